@@ -1,0 +1,36 @@
+# Two commands on a fresh machine: `make run` (service + demo mission + mock fleet) and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: install run test test-slow bench lint typecheck clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check planner gcs sitl_mocks tests bench
+
+typecheck: $(STAMP)
+	$(BIN)/mypy --strict planner gcs
+
+test: $(STAMP) lint typecheck
+	$(BIN)/pytest
+
+test-slow: $(STAMP)
+	$(BIN)/pytest -m slow
+
+bench: $(STAMP)
+	$(BIN)/python -m bench.run_all
+
+run: $(STAMP)
+	$(BIN)/python -m gcs.demo
+
+clean:
+	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache

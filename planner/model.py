@@ -1,0 +1,334 @@
+"""The contract types: the mission JSON, the stage files (fleet instance, routes) and the plan.
+
+Units everywhere: metres, seconds, m/s, m/s^2, 1/m. Positions are local ENU metres (x east, y north,
+z up) relative to ``Mission.origin``. These models are the public contract of
+``shared/design/ARCHITECTURE.md``: extend them, never rename a field.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from planner.settings import PlannerSettings
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+def _finite(values: tuple[float, ...] | list[float]) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise ValueError("must be a finite number (NaN and infinity are not allowed)")
+
+
+class _Strict(BaseModel):
+    """Base for contract models: unknown fields are errors, so typos are reported, not ignored."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Origin(_Strict):
+    """The geodetic anchor of the local frame: z = 0 is ``alt`` metres above mean sea level."""
+
+    lat: float = Field(47.397742, ge=-90, le=90, description="Latitude of the local origin, degrees WGS84.")
+    lon: float = Field(8.545594, ge=-180, le=180, description="Longitude of the local origin, degrees WGS84.")
+    alt: float = Field(488.0, ge=-500, le=9000, description="AMSL altitude of z = 0, metres (flat ground).")
+
+
+class Bounds(_Strict):
+    """The flight region Omega of eq. 1, an axis-aligned box in local metres."""
+
+    min: Vec3 = Field(description="Lower corner [x, y, z], metres.")
+    max: Vec3 = Field(description="Upper corner [x, y, z], metres; max z is the fleet-wide ceiling.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Bounds:
+        _finite(self.min + self.max)
+        for axis, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
+            if not hi > lo:
+                raise ValueError(f"max[{axis}] must be greater than min[{axis}] ({hi} <= {lo})")
+        return self
+
+
+class Depot(_Strict):
+    """The common depot (node 0): every UAV takes off and lands here."""
+
+    position: Vec3 = Field(description="Depot position [x, y, z], metres; z is usually 0 (ground).")
+
+
+class Task(_Strict):
+    """A task location visited by exactly one UAV, which holds there for ``service_time``."""
+
+    id: str = Field(min_length=1, max_length=64, description="Unique task id, used in plans and reports.")
+    position: Vec3 = Field(description="Task position [x, y, z], metres.")
+    service_time: float = Field(0.0, ge=0, le=86400, description="Hold time at the task, seconds.")
+
+
+class BoxObstacle(_Strict):
+    """An axis-aligned box."""
+
+    kind: Literal["box"] = "box"
+    id: str | None = Field(None, description="Optional name used in reports (default: obstacles[k]).")
+    min: Vec3 = Field(description="Lower corner [x, y, z], metres.")
+    max: Vec3 = Field(description="Upper corner [x, y, z], metres.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> BoxObstacle:
+        for axis, (lo, hi) in enumerate(zip(self.min, self.max, strict=True)):
+            if not hi > lo:
+                raise ValueError(f"max[{axis}] must be greater than min[{axis}] ({hi} <= {lo})")
+        return self
+
+
+class PrismObstacle(_Strict):
+    """A vertical extrusion of a simple polygon (convex or not, either orientation)."""
+
+    kind: Literal["prism"] = "prism"
+    id: str | None = Field(None, description="Optional name used in reports (default: obstacles[k]).")
+    polygon: list[Vec2] = Field(min_length=3, description="Footprint vertices [[x, y], ...], metres.")
+    z_min: float = Field(0.0, description="Bottom of the extrusion, metres.")
+    z_max: float = Field(description="Top of the extrusion, metres.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PrismObstacle:
+        if not self.z_max > self.z_min:
+            raise ValueError(f"z_max must be greater than z_min ({self.z_max} <= {self.z_min})")
+        return self
+
+
+class CylinderObstacle(_Strict):
+    """A vertical cylinder (a tower or a protected volume), ground-based or elevated."""
+
+    kind: Literal["cylinder"] = "cylinder"
+    id: str | None = Field(None, description="Optional name used in reports (default: obstacles[k]).")
+    center: Vec2 = Field(description="Axis position [x, y], metres.")
+    radius: float = Field(gt=0, description="Radius, metres.")
+    z_min: float = Field(0.0, description="Bottom, metres.")
+    z_max: float = Field(description="Top, metres.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> CylinderObstacle:
+        if not self.z_max > self.z_min:
+            raise ValueError(f"z_max must be greater than z_min ({self.z_max} <= {self.z_min})")
+        return self
+
+
+class MeshObstacle(_Strict):
+    """A closed triangle mesh (watertight, consistently oriented)."""
+
+    kind: Literal["mesh"] = "mesh"
+    id: str | None = Field(None, description="Optional name used in reports (default: obstacles[k]).")
+    vertices: list[Vec3] = Field(min_length=4, description="Vertex positions [[x, y, z], ...], metres.")
+    faces: list[tuple[int, int, int]] = Field(min_length=4, description="Triangles as vertex indices.")
+
+
+Obstacle = Annotated[
+    BoxObstacle | PrismObstacle | CylinderObstacle | MeshObstacle, Field(discriminator="kind")
+]
+
+
+class UAV(_Strict):
+    """One vehicle of the fleet and its limits (v_max, a_max, kappa_max, B_u of section 3.1)."""
+
+    id: str = Field(min_length=1, max_length=64, description="Unique UAV id.")
+    max_speed: float = Field(gt=0, le=100, description="Maximum horizontal speed, m/s.")
+    max_accel: float = Field(gt=0, le=50, description="Maximum acceleration (tangential and lateral), m/s^2.")
+    max_climb_rate: float = Field(gt=0, le=50, description="Maximum climb rate, m/s.")
+    max_descent_rate: float = Field(gt=0, le=50, description="Maximum descent rate, m/s.")
+    max_curvature: float = Field(gt=0, le=10, description="Maximum path curvature, 1/m.")
+    endurance: float = Field(gt=0, le=86400, description="Endurance budget B_u: flight + service, seconds.")
+    ceiling: float | None = Field(
+        None, description="Highest altitude the UAV may fly, metres (default: bounds.max z)."
+    )
+    autopilot: Literal["px4", "ardupilot"] = Field("px4", description="Autopilot personality for uploads.")
+
+
+class Objective(_Strict):
+    """Weights of the fleet objective F = sum C_u + beta max C_u (eq. 6)."""
+
+    beta: float = Field(0.6, ge=0, le=1000, description="Weight of the makespan term, dimensionless.")
+
+
+class Mission(_Strict):
+    """A complete mission: what an operator sends to plan."""
+
+    name: str = Field("mission", max_length=200, description="Free-form mission name.")
+    origin: Origin = Field(default_factory=Origin, description="Geodetic anchor of the local frame.")
+    bounds: Bounds
+    safety_margin: float = Field(5.0, ge=0, le=100, description="Minimum obstacle clearance, metres.")
+    depot: Depot
+    tasks: list[Task] = Field(description="Tasks to visit (N >= 1).")
+    obstacles: list[Obstacle] = Field(default_factory=list, description="Static obstacles.")
+    fleet: list[UAV] = Field(description="The heterogeneous fleet (M >= 1).")
+    objective: Objective = Field(default_factory=Objective)
+    planner: PlannerSettings = Field(
+        default_factory=PlannerSettings, description="Overrides of the planner's settings."
+    )
+
+    def ceiling_of(self, uav: UAV) -> float:
+        """The altitude limit a UAV plans under: its own ceiling, capped by the region."""
+        top = self.bounds.max[2]
+        return top if uav.ceiling is None else min(uav.ceiling, top)
+
+    def node_ids(self) -> list[str]:
+        """Node ids in matrix order: ``depot`` is node 0, then tasks in mission order."""
+        return ["depot", *(t.id for t in self.tasks)]
+
+    def node_positions(self) -> list[Vec3]:
+        return [self.depot.position, *(t.position for t in self.tasks)]
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage files
+
+
+class FleetInstance(_Strict):
+    """What stage 1 hands stage 2: per-UAV directed travel-time matrices (eq. 9), node 0 the depot."""
+
+    n_tasks: int = Field(ge=0)
+    n_uavs: int = Field(ge=1)
+    beta: float = Field(0.6, ge=0)
+    service_time: list[float] = Field(description="[N+1] seconds, 0 at the depot.")
+    budget: list[float] = Field(description="[M] endurance budgets, seconds.")
+    cost: list[list[list[float | None]]] = Field(
+        description="[M][N+1][N+1] travel times, seconds; null marks a forbidden transition."
+    )
+    nodes: list[str] | None = None
+    uavs: list[str] | None = None
+    positions: list[Vec3] | None = Field(None, description="[N+1] node coordinates, metres.")
+    reasons: dict[str, str] | None = Field(
+        None, description="Why a transition is forbidden, keyed 'p->q' by node id (extension)."
+    )
+
+    @model_validator(mode="after")
+    def _shapes(self) -> FleetInstance:
+        n1, m = self.n_tasks + 1, self.n_uavs
+        if len(self.service_time) != n1:
+            raise ValueError(f"service_time has {len(self.service_time)} entries, expected n_tasks+1 = {n1}")
+        if len(self.budget) != m:
+            raise ValueError(f"budget has {len(self.budget)} entries, expected n_uavs = {m}")
+        if len(self.cost) != m:
+            raise ValueError(f"cost has {len(self.cost)} matrices, expected n_uavs = {m}")
+        for u, mat in enumerate(self.cost):
+            if len(mat) != n1 or any(len(row) != n1 for row in mat):
+                raise ValueError(f"cost[{u}] must be {n1} x {n1}")
+        for name, opt in (("nodes", self.nodes), ("positions", self.positions)):
+            if opt is not None and len(opt) != n1:
+                raise ValueError(f"{name} has {len(opt)} entries, expected n_tasks+1 = {n1}")
+        if self.uavs is not None and len(self.uavs) != m:
+            raise ValueError(f"uavs has {len(self.uavs)} entries, expected n_uavs = {m}")
+        return self
+
+
+class PathRecord(_Strict):
+    """One stored raw path of the paths file: a certified polyline between two nodes."""
+
+    geometry_class: str
+    from_: str = Field(alias="from")
+    to: str
+    waypoints: list[Vec3]
+    length: float
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+class PathsFile(_Strict):
+    paths: list[PathRecord]
+
+
+class ObjectiveValue(_Strict):
+    """The fleet objective of a solution: F of eq. 6 and its parts."""
+
+    F: float
+    makespan: float
+    total_cost: float
+    imbalance_cv: float
+
+
+class Unassigned(_Strict):
+    """A task that is not in any route, and why (nothing is dropped silently)."""
+
+    task: int | str = Field(description="Node index (routes file) or task id (plan).")
+    reason: str
+
+
+class Routes(_Strict):
+    """What stage 2 returns: one depot-to-depot route per UAV in fleet order."""
+
+    routes: list[list[int]]
+    objective: ObjectiveValue
+    unassigned: list[Unassigned] = Field(default_factory=list)
+    method: str | None = None
+    runtime_s: float | None = None
+
+
+# ----------------------------------------------------------------------------------------------
+# The plan
+
+
+class Spline(_Strict):
+    """A cubic B-spline r(xi), 0 <= xi <= 1 (eq. 23): knot vector, control points d_j, degree."""
+
+    degree: int = 3
+    knots: list[float]
+    control_points: list[Vec3]
+
+
+class Leg(_Strict):
+    """One flown node-to-node segment of a route."""
+
+    from_: str = Field(alias="from")
+    to: str
+    raw_path: list[Vec3]
+    spline: Spline | None = Field(None, description="None where the leg is flown as the raw polyline.")
+    length: float = Field(description="Length of the flown (smoothed) geometry, metres.")
+    planned_time: float = Field(description="Matrix travel time c_u(p, q), seconds.")
+    duration: float = Field(description="Time-scaled flight time of the smoothed leg, seconds.")
+    max_curvature: float = Field(description="Max curvature of the flown geometry by eq. 25, 1/m.")
+    min_clearance: float = Field(description="Minimum obstacle clearance of the flown geometry, metres.")
+    fallback: str | None = Field(None, description="Why the leg fell back to a safer shape, if it did.")
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+class Trajectory(_Strict):
+    """A time-sampled trajectory from take-off to landing; t is seconds since mission start."""
+
+    t: list[float]
+    position: list[Vec3]
+    velocity: list[Vec3]
+    acceleration: list[Vec3] | None = None
+
+
+class UavPlan(_Strict):
+    uav: str
+    tasks: list[str] = Field(description="Ordered task ids visited.")
+    route_cost: float = Field(description="C_u of eq. 4 on the matrix, seconds.")
+    realised_duration: float = Field(0.0, description="Flight + service after smoothing, seconds.")
+    departure_delay: float = Field(0.0, description="Hold on the ground before take-off, seconds.")
+    over_budget: bool = False
+    legs: list[Leg] = Field(default_factory=list)
+    trajectory: Trajectory | None = None
+
+
+class Plan(_Strict):
+    """The whole result of ``plan_mission``."""
+
+    mission: str
+    objective: ObjectiveValue
+    uavs: list[UavPlan]
+    unassigned: list[Unassigned] = Field(default_factory=list)
+    timings: dict[str, float] = Field(default_factory=dict, description="Seconds per stage.")
+    min_separation: float | None = Field(None, description="Closest approach between UAVs, metres.")
+    warnings: list[str] = Field(default_factory=list)
+
+    @field_validator("uavs")
+    @classmethod
+    def _unique(cls, v: list[UavPlan]) -> list[UavPlan]:
+        ids = [p.uav for p in v]
+        if len(set(ids)) != len(ids):
+            raise ValueError("UAV ids must be unique")
+        return v
