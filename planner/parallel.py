@@ -49,7 +49,7 @@ class DaskExecutor:
     def __init__(self, address: str) -> None:
         from distributed import Client
 
-        self.client = Client(address)
+        self.client = Client(address)  # type: ignore[no-untyped-call]
 
     def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
         from distributed import as_completed
@@ -58,7 +58,7 @@ class DaskExecutor:
         done: dict[int, R] = {}
         order = {f.key: i for i, f in enumerate(futures)}
         nxt = 0
-        for fut in as_completed(futures):
+        for fut in as_completed(futures):  # type: ignore[no-untyped-call]
             done[order[fut.key]] = fut.result()
             while nxt in done:
                 yield done.pop(nxt)

@@ -29,8 +29,9 @@ class PathSettings(_Section):
     """Stage 1: pairwise path planning (section 3.2)."""
 
     engine: Literal["roadmap", "paper"] = Field(
-        "roadmap", description="'roadmap' seeds the metaheuristic from a visibility roadmap; "
-        "'paper' is the paper's random initialisation."
+        "roadmap",
+        description="'roadmap' seeds the metaheuristic from a visibility roadmap; "
+        "'paper' is the paper's random initialisation.",
     )
     algorithm: Literal["de_ewoa", "de", "woa", "pso", "sos", "gwo"] = "de_ewoa"
     population: int = Field(50, ge=4, le=1000, description="Population size (paper: 50).")
