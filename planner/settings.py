@@ -84,3 +84,20 @@ class PlannerSettings(_Section):
     paths: PathSettings = Field(default_factory=PathSettings)
     fleet: FleetSettings = Field(default_factory=FleetSettings)
     smoothing: SmoothingSettings = Field(default_factory=SmoothingSettings)
+
+
+def merged(base: PlannerSettings, overrides: PlannerSettings) -> PlannerSettings:
+    """``base`` with every field that ``overrides`` sets explicitly (a mission's planner block) applied."""
+    patch = overrides.model_dump(exclude_unset=True, by_alias=True)
+    data = base.model_dump(by_alias=True)
+    _deep_update(data, patch)
+    return PlannerSettings.model_validate(data)
+
+
+def _deep_update(into: dict[str, object], patch: dict[str, object]) -> None:
+    for key, value in patch.items():
+        current = into.get(key)
+        if isinstance(value, dict) and isinstance(current, dict):
+            _deep_update(current, value)
+        else:
+            into[key] = value
