@@ -1,0 +1,84 @@
+"""The fleet instance as numpy arrays, validated once, in the form every stage-2 routine uses.
+
+``arc[u, p, q] = c_u(p, q) + s_q`` folds the service time of the head node into the arc, so a route's
+cost C_u of eq. 4 is the plain sum of its arcs (s_0 = 0 at the depot). A forbidden transition
+(``None`` in the contract) becomes the large finite value ``FORBIDDEN`` rather than infinity, so that
+prefix-sum differences stay finite; every budget is capped far below it, hence a route that uses a
+forbidden arc can never be budget-feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.model import FleetInstance
+
+FORBIDDEN = 1.0e9
+"""Stand-in cost of a forbidden transition, seconds (about 31 years)."""
+
+BUDGET_CAP = 1.0e8
+"""Budgets above this are treated as this (still over three years of flight)."""
+
+
+class InstanceError(ValueError):
+    """A fleet instance that is well-shaped JSON but not a usable instance; names the field."""
+
+
+@dataclass(frozen=True)
+class FleetArrays:
+    """Numpy view of a ``FleetInstance``: M UAVs, N tasks, nodes 0..N with 0 the depot."""
+
+    n_tasks: int
+    n_uavs: int
+    beta: float
+    travel: NDArray[np.float64]  # (M, N+1, N+1) c_u(p, q), FORBIDDEN where not allowed
+    arc: NDArray[np.float64]  # (M, N+1, N+1) c_u(p, q) + s_q, FORBIDDEN where not allowed
+    service: NDArray[np.float64]  # (N+1,) s_i, 0 at the depot
+    budget: NDArray[np.float64]  # (M,) B_u, capped at BUDGET_CAP
+    allowed: NDArray[np.bool_]  # (M, N+1, N+1) transition allowed
+
+    @property
+    def tasks(self) -> range:
+        return range(1, self.n_tasks + 1)
+
+
+def to_arrays(instance: FleetInstance) -> FleetArrays:
+    """Validate the numbers of an instance (shapes are checked by the model) and build the arrays."""
+    m, n1 = instance.n_uavs, instance.n_tasks + 1
+    service = np.asarray(instance.service_time, dtype=np.float64)
+    if np.any(service < 0):
+        i = int(np.argmax(service < 0))
+        raise InstanceError(f"service_time[{i}]: must be >= 0 (got {service[i]})")
+    if service[0] != 0:
+        raise InstanceError(f"service_time[0]: the depot's service time must be 0 (got {service[0]})")
+    budget = np.asarray(instance.budget, dtype=np.float64)
+    if np.any(budget < 0):
+        u = int(np.argmax(budget < 0))
+        raise InstanceError(f"budget[{u}]: must be >= 0 (got {budget[u]})")
+    travel = np.array(instance.cost, dtype=np.float64)  # null -> NaN (the model forbids real NaN)
+    allowed = ~np.isnan(travel)
+    bad = allowed & ~(travel >= 0)
+    if np.any(bad):
+        u, p, q = (int(v) for v in np.argwhere(bad)[0])
+        raise InstanceError(f"cost[{u}][{p}][{q}]: must be a number >= 0 or null (got {travel[u, p, q]})")
+    travel[~allowed] = FORBIDDEN
+    # The diagonal is never flown; the idle route [0, 0] costs nothing.
+    idx = np.arange(n1)
+    travel[:, idx, idx] = 0.0
+    allowed[:, idx, idx] = True
+    arc = travel + service[None, None, :]
+    arc[~allowed] = FORBIDDEN
+    arc[:, idx, idx] = 0.0
+    return FleetArrays(
+        n_tasks=instance.n_tasks,
+        n_uavs=m,
+        beta=float(instance.beta),
+        travel=travel,
+        arc=arc,
+        service=service,
+        budget=np.minimum(budget, BUDGET_CAP),
+        allowed=allowed,
+    )
