@@ -1,0 +1,491 @@
+"""The obstacle world: exact signed clearance of points and segments to the static obstacles.
+
+The safety margin is a distance: a point is unsafe when ``clearance(p) < margin``, which is the exact
+Minkowski inflation of every obstacle by the margin (rounded edges, not a scaled box), so the
+admissible free space Omega_f of eq. 1 is ``{p in bounds : clearance(p) >= margin}``.
+
+Point queries are exact per primitive (boxes and polygon prisms by the extrusion of the footprint's
+signed distance, cylinders likewise, closed meshes by triangle distance and the winding-number sign).
+Segment queries minimise over convex pieces (convex prisms, cylinders, mesh triangles), where the
+distance along a segment is a convex function of the parameter, so a golden-section search is exact
+to ``tolerance`` metres.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import Polygon
+
+from planner.model import BoxObstacle, CylinderObstacle, MeshObstacle, Mission, Obstacle, PrismObstacle
+from planner.world import kernels
+from planner.world.certify import Certification, certify_polylines
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_CHUNK = 4_000_000  # elements per dense numpy block, to bound memory
+
+
+@dataclass(frozen=True)
+class Solid:
+    """One obstacle as the roadmap sees it: a vertical extrusion of a footprint (meshes: their hull)."""
+
+    name: str
+    kind: str
+    footprint: Polygon
+    z_min: float
+    z_max: float
+
+
+def _padded_edges(rings: list[FloatArray]) -> tuple[FloatArray, FloatArray]:
+    """Edge arrays (K, E, 2) of closed rings (each (k, 2), not repeating the first vertex)."""
+    width = max(len(r) for r in rings)
+    a = np.empty((len(rings), width, 2))
+    b = np.empty((len(rings), width, 2))
+    for i, ring in enumerate(rings):
+        k = len(ring)
+        a[i, :k] = ring
+        b[i, :k] = np.roll(ring, -1, axis=0)
+        a[i, k:] = ring[0]
+        b[i, k:] = ring[0]
+    return a, b
+
+
+def _ring(poly: Polygon) -> FloatArray:
+    return np.asarray(poly.exterior.coords, dtype=np.float64)[:-1]
+
+
+def _convex_pieces(poly: Polygon) -> list[Polygon]:
+    """A non-convex footprint as convex pieces (constrained Delaunay triangles); a convex one as itself."""
+    if poly.area >= poly.convex_hull.area * (1.0 - 1e-12):
+        return [poly]
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(poly))
+    return [t for t in tris if t.area > 0.0]
+
+
+def _footprint(vertices: list[tuple[float, float]], where: str) -> Polygon:
+    poly = Polygon(vertices)
+    if not poly.is_valid or poly.area <= 0.0:
+        raise ValueError(
+            f"{where}.polygon: not a simple polygon with positive area ({shapely.is_valid_reason(poly)})"
+        )
+    oriented: Polygon = shapely.orient_polygons(poly)
+    return oriented
+
+
+class World:
+    """Static obstacles and the flight region of one mission; immutable once built."""
+
+    def __init__(
+        self,
+        bounds_min: tuple[float, float, float],
+        bounds_max: tuple[float, float, float],
+        solids: list[Solid],
+        prism_rings: list[FloatArray],
+        prism_z: list[tuple[float, float]],
+        prism_owner: list[int],
+        cylinders: list[tuple[float, float, float, float, float, int]],
+        meshes: list[tuple[FloatArray, int]],
+        fingerprint: str,
+        obstacles: list[Obstacle] | None = None,
+    ) -> None:
+        self.bounds_min = np.asarray(bounds_min, dtype=np.float64)
+        self.bounds_max = np.asarray(bounds_max, dtype=np.float64)
+        self.solids = solids
+        self.fingerprint = fingerprint
+        self.obstacles: list[Obstacle] = list(obstacles or [])
+        self._meshes = meshes
+        # Exact point queries, one entry per prism / box obstacle.
+        if prism_rings:
+            self._pa, self._pb = _padded_edges(prism_rings)
+        else:
+            self._pa = self._pb = np.zeros((0, 1, 2))
+        pz = np.asarray(prism_z, dtype=np.float64).reshape(-1, 2)
+        self._p_mid, self._p_half = pz.mean(axis=1), (pz[:, 1] - pz[:, 0]) / 2.0
+        self._p_owner = np.asarray(prism_owner, dtype=np.int64)
+        cyl = np.asarray(cylinders, dtype=np.float64).reshape(-1, 6)
+        self._c_center, self._c_radius = cyl[:, :2], cyl[:, 2]
+        self._c_mid, self._c_half = (cyl[:, 3] + cyl[:, 4]) / 2.0, (cyl[:, 4] - cyl[:, 3]) / 2.0
+        self._c_owner = cyl[:, 5].astype(np.int64)
+        self._build_pieces(prism_rings, prism_z, prism_owner)
+        self._fcl: object | None = None
+
+    # ------------------------------------------------------------------------------------------
+    # Construction
+
+    @classmethod
+    def from_mission(cls, mission: Mission) -> World:
+        """The world of a mission: its bounds and obstacles (the margin is applied by the queries)."""
+        solids: list[Solid] = []
+        rings: list[FloatArray] = []
+        pz: list[tuple[float, float]] = []
+        owner: list[int] = []
+        cylinders: list[tuple[float, float, float, float, float, int]] = []
+        meshes: list[tuple[FloatArray, int]] = []
+        for k, ob in enumerate(mission.obstacles):
+            where = f"obstacles[{k}]"
+            name = ob.id or where
+            if isinstance(ob, BoxObstacle):
+                x0, y0, z0 = ob.min
+                x1, y1, z1 = ob.max
+                poly = shapely.box(x0, y0, x1, y1, ccw=True)
+                rings.append(_ring(poly))
+                pz.append((z0, z1))
+                owner.append(k)
+                solids.append(Solid(name, "box", poly, z0, z1))
+            elif isinstance(ob, PrismObstacle):
+                poly = _footprint(list(ob.polygon), where)
+                rings.append(_ring(poly))
+                pz.append((ob.z_min, ob.z_max))
+                owner.append(k)
+                solids.append(Solid(name, "prism", poly, ob.z_min, ob.z_max))
+            elif isinstance(ob, CylinderObstacle):
+                cx, cy = ob.center
+                cylinders.append((cx, cy, ob.radius, ob.z_min, ob.z_max, k))
+                # The roadmap's footprint must contain the disc: a circumscribed 32-gon.
+                circ = shapely.Point(cx, cy).buffer(ob.radius / math.cos(math.pi / 32), quad_segs=8)
+                solids.append(Solid(name, "cylinder", circ, ob.z_min, ob.z_max))
+            elif isinstance(ob, MeshObstacle):
+                tri = _mesh_triangles(ob, where)
+                meshes.append((tri, k))
+                hull = shapely.MultiPoint(tri.reshape(-1, 3)[:, :2]).convex_hull
+                if not isinstance(hull, Polygon):
+                    hull = hull.buffer(1e-3)
+                solids.append(Solid(name, "mesh", hull, float(tri[..., 2].min()), float(tri[..., 2].max())))
+        payload = json.dumps(
+            {
+                "bounds": mission.bounds.model_dump(mode="json"),
+                "obstacles": [o.model_dump(mode="json", exclude={"id"}) for o in mission.obstacles],
+            },
+            sort_keys=True,
+        )
+        fingerprint = hashlib.sha256(payload.encode()).hexdigest()[:32]
+        return cls(
+            mission.bounds.min,
+            mission.bounds.max,
+            solids,
+            rings,
+            pz,
+            owner,
+            cylinders,
+            meshes,
+            fingerprint,
+            list(mission.obstacles),
+        )
+
+    def _build_pieces(self, rings: list[FloatArray], pz: list[tuple[float, float]], owner: list[int]) -> None:
+        """Convex pieces for segment queries and their 2D index (axis-aligned boxes in an STRtree)."""
+        piece_rings: list[FloatArray] = []
+        z: list[tuple[float, float]] = []
+        piece_owner: list[int] = []
+        boxes: list[tuple[float, float, float, float]] = []
+        for ring, zr, k in zip(rings, pz, owner, strict=True):
+            for piece in _convex_pieces(Polygon(ring)):
+                piece_rings.append(_ring(shapely.orient_polygons(piece)))
+                z.append(zr)
+                piece_owner.append(k)
+                boxes.append(piece.bounds)
+        self._n_prism_pieces = len(piece_rings)
+        if piece_rings:
+            self._qa, self._qb = _padded_edges(piece_rings)
+        else:
+            self._qa = self._qb = np.zeros((0, 1, 2))
+        qz = np.asarray(z, dtype=np.float64).reshape(-1, 2)
+        self._q_mid, self._q_half = qz.mean(axis=1), (qz[:, 1] - qz[:, 0]) / 2.0
+        zlo = [*qz[:, 0]]
+        zhi = [*qz[:, 1]]
+        kinds = [0] * len(piece_rings)
+        local = list(range(len(piece_rings)))
+        owners = list(piece_owner)
+        for i in range(len(self._c_radius)):
+            cx, cy = self._c_center[i]
+            r = self._c_radius[i]
+            boxes.append((cx - r, cy - r, cx + r, cy + r))
+            zlo.append(self._c_mid[i] - self._c_half[i])
+            zhi.append(self._c_mid[i] + self._c_half[i])
+            kinds.append(1)
+            local.append(i)
+            owners.append(int(self._c_owner[i]))
+        tri_list = [t for t, _ in self._meshes]
+        self._tri = np.concatenate(tri_list) if tri_list else np.zeros((0, 3, 3))
+        offset = 0
+        for tri, k in self._meshes:
+            for j in range(len(tri)):
+                lo, hi = tri[j].min(axis=0), tri[j].max(axis=0)
+                boxes.append((lo[0], lo[1], hi[0], hi[1]))
+                zlo.append(lo[2])
+                zhi.append(hi[2])
+                kinds.append(2)
+                local.append(offset + j)
+                owners.append(k)
+            offset += len(tri)
+        self._piece_kind = np.asarray(kinds, dtype=np.int64)
+        self._piece_local = np.asarray(local, dtype=np.int64)
+        self._piece_owner = np.asarray(owners, dtype=np.int64)
+        self._piece_zlo = np.asarray(zlo, dtype=np.float64)
+        self._piece_zhi = np.asarray(zhi, dtype=np.float64)
+        pad = 1e-6
+        geoms = [shapely.box(x0 - pad, y0 - pad, x1 + pad, y1 + pad) for x0, y0, x1, y1 in boxes]
+        self._tree = shapely.STRtree(geoms) if geoms else None
+
+    # ------------------------------------------------------------------------------------------
+    # Point queries
+
+    @property
+    def n_obstacles(self) -> int:
+        return len(self.solids)
+
+    def clearance(self, points: FloatArray) -> FloatArray:
+        """Exact signed distance (n,) from each point (n, 3) to the nearest obstacle (negative inside)."""
+        return self.clearance_with_owner(points)[0]
+
+    def clearance_with_owner(self, points: FloatArray) -> tuple[FloatArray, IntArray]:
+        """Clearance (n,) and the index in ``mission.obstacles`` of the nearest obstacle (-1: none)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        best = np.full(len(p), np.inf)
+        who = np.full(len(p), -1, dtype=np.int64)
+        if len(self._pa):
+            step = max(1, _CHUNK // (len(self._pa) * self._pa.shape[1]))
+            for s in range(0, len(p), step):
+                q = p[s : s + step, None, :]
+                d = kernels.prism_sdf(q, self._pa, self._pb, self._p_mid, self._p_half)
+                self._keep_min(best, who, s, d, self._p_owner)
+        if len(self._c_radius):
+            step = max(1, _CHUNK // len(self._c_radius))
+            for s in range(0, len(p), step):
+                q = p[s : s + step, None, :]
+                d = kernels.cylinder_sdf(q, self._c_center, self._c_radius, self._c_mid, self._c_half)
+                self._keep_min(best, who, s, d, self._c_owner)
+        for tri, k in self._meshes:
+            d = self._mesh_sdf(p, tri)
+            closer = d < best
+            best[closer] = d[closer]
+            who[closer] = k
+        return best, who
+
+    @staticmethod
+    def _keep_min(best: FloatArray, who: IntArray, start: int, d: FloatArray, owner: IntArray) -> None:
+        j = np.argmin(d, axis=1)
+        v = d[np.arange(len(d)), j]
+        sl = slice(start, start + len(d))
+        closer = v < best[sl]
+        best[sl] = np.where(closer, v, best[sl])
+        who[sl] = np.where(closer, owner[j], who[sl])
+
+    @staticmethod
+    def _mesh_sdf(p: FloatArray, tri: FloatArray) -> FloatArray:
+        out = np.empty(len(p))
+        step = max(1, _CHUNK // (len(tri) * 9))
+        for s in range(0, len(p), step):
+            q = p[s : s + step]
+            dist = kernels.triangle_distance(q[:, None, :], tri[None, :, :, :]).min(axis=1)
+            inside = np.abs(kernels.winding_number(q, tri)) > 0.5
+            out[s : s + step] = np.where(inside, -dist, dist)
+        return out
+
+    def inside_bounds(self, points: FloatArray, tol: float = 1e-9) -> NDArray[np.bool_]:
+        """Whether each point (n, 3) lies in the flight region (the bounds box)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        ok: NDArray[np.bool_] = np.all((p >= self.bounds_min - tol) & (p <= self.bounds_max + tol), axis=1)
+        return ok
+
+    # ------------------------------------------------------------------------------------------
+    # Segment queries
+
+    def segment_clearance(
+        self, a: FloatArray, b: FloatArray, cap: float = math.inf, tolerance: float = 1e-6
+    ) -> FloatArray:
+        """Minimum clearance (n,) along each segment a[i] -> b[i] (n, 3), exact to ``tolerance`` m.
+
+        Values at or above ``cap`` are returned as ``cap``: a finite cap (e.g. margin + risk distance)
+        lets the search skip every obstacle farther than that, which is much faster. Where a segment
+        enters an obstacle the value is <= 0 (for a non-convex prism the depth may be under-reported).
+        """
+        return self._segment_min(a, b, cap, tolerance, None)[0]
+
+    def segment_clearance_with_owner(
+        self, a: FloatArray, b: FloatArray, cap: float = math.inf, tolerance: float = 1e-6
+    ) -> tuple[FloatArray, IntArray]:
+        """As ``segment_clearance``, plus the index of the obstacle that sets it (-1: none within cap)."""
+        return self._segment_min(a, b, cap, tolerance, None)
+
+    def segment_is_clear(self, a: FloatArray, b: FloatArray, clearance: float) -> NDArray[np.bool_]:
+        """Whether each segment keeps at least ``clearance`` (exact; stops early per segment)."""
+        d, _ = self._segment_min(a, b, clearance, 1e-7, clearance)
+        ok: NDArray[np.bool_] = d >= clearance
+        return ok
+
+    def _segment_min(
+        self, a: FloatArray, b: FloatArray, cap: float, tolerance: float, threshold: float | None
+    ) -> tuple[FloatArray, IntArray]:
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        n = len(a)
+        who = np.full(n, -1, dtype=np.int64)
+        if self._tree is None or n == 0:
+            return np.full(n, cap, dtype=np.float64), who
+        geoms = self._segment_geoms(a, b)
+        if math.isinf(cap):
+            # An upper bound from the 2D-nearest pieces at both endpoints limits the search radius.
+            ub = np.full(n, np.inf)
+            for end in (a, b):
+                si, pj = self._tree.query_nearest(shapely.points(end[:, :2]))
+                v = self._piece_sdf(pj, end[si])
+                np.minimum.at(ub, si, v)
+            best = ub.copy()
+        else:
+            best = np.full(n, cap, dtype=np.float64)
+        radius = np.maximum(best, 0.0) + 1e-9
+        si, pj = self._tree.query(geoms, predicate="dwithin", distance=radius)
+        zlo = np.minimum(a[si, 2], b[si, 2])
+        zhi = np.maximum(a[si, 2], b[si, 2])
+        zgap = np.maximum(self._piece_zlo[pj] - zhi, zlo - self._piece_zhi[pj])
+        keep = zgap <= radius[si]
+        si, pj = si[keep], pj[keep]
+        if len(si):
+            seg_len = np.linalg.norm(b - a, axis=1)
+            iters = int(
+                np.clip(
+                    math.ceil(math.log(tolerance / max(seg_len.max(), tolerance)) / math.log(_GOLDEN)), 4, 90
+                )
+            )
+            vals = self._golden(a[si], b[si], pj, seg_len[si], iters, threshold)
+            order = np.argsort(vals, kind="stable")
+            si_o, v_o, pj_o = si[order], vals[order], pj[order]
+            first = np.unique(si_o, return_index=True)[1]
+            rows = si_o[first]
+            better = v_o[first] < best[rows]
+            best[rows[better]] = v_o[first][better]
+            who[rows[better]] = self._piece_owner[pj_o[first][better]]
+        if self._meshes:
+            self._mesh_endpoint_sign(a, b, best, who)
+        return np.minimum(best, cap), who
+
+    def _mesh_endpoint_sign(self, a: FloatArray, b: FloatArray, best: FloatArray, who: IntArray) -> None:
+        """Triangle distances are unsigned: a segment starting or ending inside a mesh is negative."""
+        for tri, k in self._meshes:
+            for end in (a, b):
+                d = self._mesh_sdf(end, tri)
+                worse = d < best
+                best[worse] = d[worse]
+                who[worse] = k
+
+    @staticmethod
+    def _segment_geoms(a: FloatArray, b: FloatArray) -> NDArray[np.object_]:
+        xy = np.stack([a[:, :2], b[:, :2]], axis=1)
+        flat = np.all(np.abs(xy[:, 0] - xy[:, 1]) < 1e-9, axis=1)
+        geoms = np.empty(len(a), dtype=object)
+        if np.any(~flat):
+            geoms[~flat] = shapely.linestrings(xy[~flat])
+        if np.any(flat):
+            geoms[flat] = shapely.points(xy[flat, 0])
+        return geoms
+
+    def _piece_sdf(self, piece: IntArray, p: FloatArray) -> FloatArray:
+        """Signed distance of points p (m, 3) to pieces (m,) (convex prism, cylinder or triangle)."""
+        out = np.empty(len(piece))
+        kind = self._piece_kind[piece]
+        loc = self._piece_local[piece]
+        m = kind == 0
+        if np.any(m):
+            j = loc[m]
+            out[m] = kernels.prism_sdf(p[m], self._qa[j], self._qb[j], self._q_mid[j], self._q_half[j])
+        m = kind == 1
+        if np.any(m):
+            j = loc[m]
+            out[m] = kernels.cylinder_sdf(
+                p[m], self._c_center[j], self._c_radius[j], self._c_mid[j], self._c_half[j]
+            )
+        m = kind == 2
+        if np.any(m):
+            out[m] = kernels.triangle_distance(p[m], self._tri[loc[m]])
+        return out
+
+    def _golden(
+        self,
+        a: FloatArray,
+        b: FloatArray,
+        piece: IntArray,
+        seg_len: FloatArray,
+        iters: int,
+        threshold: float | None,
+    ) -> FloatArray:
+        """Minimum over t in [0, 1] of the (convex) piece distance along each segment."""
+        d = b - a
+        lo = np.zeros(len(a))
+        hi = np.ones(len(a))
+        f_lo = self._piece_sdf(piece, a)
+        f_hi = self._piece_sdf(piece, b)
+        x1 = hi - _GOLDEN * (hi - lo)
+        x2 = lo + _GOLDEN * (hi - lo)
+        both = self._piece_sdf(
+            np.concatenate([piece, piece]), np.concatenate([a + x1[:, None] * d, a + x2[:, None] * d])
+        )
+        f1, f2 = both[: len(a)], both[len(a) :]
+        best = np.minimum(np.minimum(f_lo, f_hi), np.minimum(f1, f2))
+        active = np.arange(len(a))
+        for _ in range(iters):
+            if threshold is not None:
+                # Decided pieces leave the search: already too close, or provably far enough.
+                lower = np.minimum(f1, f2) - seg_len[active] * (hi - lo)
+                undecided = (best[active] >= threshold) & (lower < threshold)
+                if not np.all(undecided):
+                    active = active[undecided]
+                    lo, hi, x1, x2 = lo[undecided], hi[undecided], x1[undecided], x2[undecided]
+                    f1, f2 = f1[undecided], f2[undecided]
+                if len(active) == 0:
+                    break
+            left = f1 < f2
+            hi = np.where(left, x2, hi)
+            lo = np.where(left, lo, x1)
+            new_x = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
+            f_new = self._piece_sdf(piece[active], a[active] + new_x[:, None] * d[active])
+            x2, f2, x1, f1 = (
+                np.where(left, x1, new_x),
+                np.where(left, f1, f_new),
+                np.where(left, new_x, x2),
+                np.where(left, f_new, f2),
+            )
+            best[active] = np.minimum(best[active], f_new)
+        return best
+
+    # ------------------------------------------------------------------------------------------
+    # Certification (the exact check every output path must pass)
+
+    def certify(self, polyline: FloatArray, margin: float, ceiling: float | None = None) -> Certification:
+        """Exact check that the polyline keeps ``margin``, stays in bounds and under ``ceiling``."""
+        return certify_polylines(self, [np.asarray(polyline, dtype=np.float64)], margin, ceiling)[0]
+
+    def certify_many(
+        self, polylines: list[FloatArray], margin: float, ceiling: float | None = None
+    ) -> list[Certification]:
+        """``certify`` for many polylines at once (one vectorised pass, then fcl per segment)."""
+        return certify_polylines(self, polylines, margin, ceiling)
+
+    def obstacle_name(self, index: int) -> str:
+        return self.solids[index].name if 0 <= index < len(self.solids) else "none"
+
+    @property
+    def meshes(self) -> list[tuple[FloatArray, int]]:
+        return self._meshes
+
+
+def _mesh_triangles(ob: MeshObstacle, where: str) -> FloatArray:
+    v = np.asarray(ob.vertices, dtype=np.float64)
+    f = np.asarray(ob.faces, dtype=np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{where}.faces: vertex index out of range 0..{len(v) - 1}")
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=v, faces=f, process=False)
+    if not mesh.is_watertight:
+        raise ValueError(f"{where}: the mesh is not closed (watertight), so its inside is undefined")
+    return np.asarray(v[f], dtype=np.float64)
