@@ -13,9 +13,7 @@ _MODELS: dict[str, Any] = {"mission": Mission, "instance": FleetInstance, "route
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser("schema", help="print the JSON Schema of the mission format")
-    p.add_argument(
-        "--kind", choices=sorted(_MODELS), default="mission", help="which format (default: mission)"
-    )
+    p.add_argument("--kind", choices=sorted(_MODELS), default="mission", help="which format (default: mission)")
     p.set_defaults(func=run)
 
 
