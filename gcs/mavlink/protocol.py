@@ -1,0 +1,314 @@
+"""The GCS side of the MAVLink mission protocol (upload, download, clear, set current) and a few commands.
+
+Follows https://mavlink.io/en/services/mission.html: timeouts and out-of-sequence messages are not
+errors (re-send and keep going, up to ``retries`` times without progress), a MISSION_ACK with an
+error code ends the transfer and leaves the vehicle's old plan in place. Every wait filters on the
+target system id, so several vehicles can share nothing but the process.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+
+from gcs.mavlink.items import MissionItem, MissionType
+from gcs.mavlink.transport import Message, Transport, mavlink2
+
+Progress = Callable[[int, int], None]
+"""``progress(done, total)`` items of the current transfer."""
+
+MAV_RESULT_ACCEPTED = 0
+
+# MAV_MISSION_RESULT -> a sentence an operator can act on.
+MISSION_RESULT_TEXT: dict[int, str] = {
+    0: "accepted",
+    1: "generic error / not accepting mission commands now",
+    2: "coordinate frame not supported",
+    3: "command not supported",
+    4: "mission too large for the vehicle (no space)",
+    5: "a parameter is invalid",
+    6: "param1 is invalid",
+    7: "param2 is invalid",
+    8: "param3 is invalid",
+    9: "param4 is invalid",
+    10: "x / latitude (param5) is invalid",
+    11: "y / longitude (param6) is invalid",
+    12: "z / altitude (param7) is invalid",
+    13: "item received out of sequence",
+    14: "vehicle denies mission commands from this GCS",
+    15: "operation cancelled",
+}
+
+
+def _any(msg: Message) -> bool:
+    return True
+
+
+def _seq_is(seq: int) -> Callable[[Message], bool]:
+    def accept(msg: Message) -> bool:
+        return bool(msg.seq == seq)
+    return accept
+
+
+class FailureKind(Enum):
+    """Why a transfer failed."""
+
+    TIMEOUT = "timeout"
+    NACK = "nack"
+    CANCELLED = "cancelled"
+    LINK = "link"
+    MISMATCH = "mismatch"
+    TOO_LARGE = "too-large"
+
+
+class MissionProtocolError(Exception):
+    """A failed transfer: the kind, the MAV_MISSION_RESULT when the vehicle sent one, and the reason."""
+
+    def __init__(self, kind: FailureKind, message: str, code: int | None = None) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.code = code
+
+
+@dataclass(frozen=True)
+class LinkTiming:
+    """Per-link protocol timing; the defaults are the spec's recommended values."""
+
+    timeout: float = 1.5
+    item_timeout: float = 0.25
+    retries: int = 5
+
+    def __post_init__(self) -> None:
+        if self.timeout <= 0 or self.item_timeout <= 0:
+            raise ValueError("timeouts must be positive seconds")
+        if self.retries < 0:
+            raise ValueError("retries must be >= 0")
+
+
+def nack_error(code: int, mission_type: int, during: str) -> MissionProtocolError:
+    text = MISSION_RESULT_TEXT.get(code, f"unknown MAV_MISSION_RESULT {code}")
+    kind = FailureKind.TOO_LARGE if code == 4 else FailureKind.NACK
+    name = MissionType(mission_type).name.lower() if mission_type in (0, 1, 2) else str(mission_type)
+    return MissionProtocolError(kind, f"vehicle refused the {name} {during}: {text} (code {code})", code)
+
+
+class MissionClient:
+    """Mission-protocol transfers with one vehicle over one transport (not thread-safe: one at a time)."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        target_system: int,
+        target_component: int = 1,
+        timing: LinkTiming | None = None,
+        cancel: threading.Event | None = None,
+        source_system: int = 255,
+    ) -> None:
+        self.transport = transport
+        self.target_system = target_system
+        self.target_component = target_component
+        self.timing = timing or LinkTiming()
+        self.cancel = cancel or threading.Event()
+        self.source_system = source_system
+        self.last_heartbeat: Message | None = None
+        self.last_opaque_id: int | None = None
+
+    # ---------------------------------------------------------------------------------------
+    # plumbing
+
+    def _send(self, msg: Message) -> None:
+        self.transport.send(msg)
+
+    def _check_cancel(self, mission_type: int | None = None) -> None:
+        if self.cancel.is_set():
+            if mission_type is not None:
+                self._send(mavlink2.MAVLink_mission_ack_message(
+                    self.target_system, self.target_component, 15, mission_type))
+            raise MissionProtocolError(FailureKind.CANCELLED, "cancelled by the operator")
+
+    def _from_target(self, msg: Message) -> bool:
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        target = getattr(msg, "target_system", None)
+        return target is None or target in (0, self.source_system)
+
+    def next_message(self, types: frozenset[str], timeout: float) -> Message | None:
+        """The next message of one of ``types`` from the target vehicle, or None on timeout."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            msg = self.transport.recv(min(remaining, 0.1))
+            if msg is None:
+                if self.cancel.is_set():
+                    return None
+                continue
+            if msg.get_srcSystem() == self.target_system and msg.get_type() == "HEARTBEAT":
+                self.last_heartbeat = msg
+            if msg.get_type() in types and self._from_target(msg):
+                return msg
+
+    def wait_heartbeat(self, timeout: float = 10.0, ready: bool = True) -> Message:
+        """Wait for the vehicle's heartbeat; with ``ready``, one that says it has finished booting.
+
+        A real ArduCopter refuses uploads with NO_SPACE until it has booted (facts sheet section 7),
+        so uploads wait for MAV_STATE >= STANDBY.
+        """
+        deadline = time.monotonic() + timeout
+        next_beat = 0.0
+        while True:
+            self._check_cancel()
+            if time.monotonic() >= next_beat:  # a udpin vehicle learns our address from this
+                next_beat = time.monotonic() + 0.5
+                self.send_heartbeat()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise MissionProtocolError(
+                    FailureKind.LINK,
+                    f"no {'ready ' if ready else ''}heartbeat from system {self.target_system} in {timeout:g} s",
+                )
+            msg = self.next_message(frozenset({"HEARTBEAT"}), min(remaining, 0.5))
+            if msg is None:
+                continue
+            if msg.type == mavlink2.MAV_TYPE_GCS:
+                continue
+            if not ready or msg.system_status >= mavlink2.MAV_STATE_STANDBY:
+                return msg
+
+    def send_heartbeat(self) -> None:
+        """The GCS's own HEARTBEAT (MAV_TYPE_GCS)."""
+        self._send(mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
+
+    # ---------------------------------------------------------------------------------------
+    # transfers
+
+    def upload(self, items: list[MissionItem], mission_type: int = MissionType.MISSION,
+               progress: Progress | None = None) -> int | None:
+        """Upload a whole plan of one type; returns the vehicle's new plan id when it sends one."""
+        n = len(items)
+        t = self.timing
+        count_msg = mavlink2.MAVLink_mission_count_message(
+            self.target_system, self.target_component, n, mission_type)
+        self._send(count_msg)
+        last_sent: Message = count_msg
+        highest = -1  # highest seq sent so far
+        retries = 0
+        types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
+        while True:
+            self._check_cancel(mission_type)
+            msg = self.next_message(types, t.timeout if highest < 0 else t.item_timeout)
+            if msg is None:
+                self._check_cancel(mission_type)
+                retries += 1
+                if retries > t.retries:
+                    what = "MISSION_COUNT" if highest < 0 else f"item {highest}"
+                    raise MissionProtocolError(
+                        FailureKind.TIMEOUT, f"no answer to {what} after {t.retries} retries")
+                self._send(last_sent)
+                continue
+            if getattr(msg, "mission_type", 0) != mission_type:
+                continue
+            if msg.get_type() == "MISSION_ACK":
+                if msg.type == 0:
+                    if highest == n - 1:  # an early ACCEPTED is a stale echo of an earlier transfer
+                        if progress:
+                            progress(n, n)
+                        opaque: int | None = getattr(msg, "opaque_id", None)
+                        self.last_opaque_id = opaque
+                        return opaque
+                    continue
+                raise nack_error(msg.type, mission_type, "upload")
+            seq = msg.seq
+            if seq >= n or seq > highest + 1:
+                continue  # out of sequence: the vehicle will ask again for what it needs
+            if seq == highest + 1:
+                highest = seq
+                retries = 0
+                if progress:
+                    progress(seq, n)
+            last_sent = items[seq].renumbered(seq).to_message(self.target_system, self.target_component)
+            last_sent.mission_type = mission_type
+            self._send(last_sent)
+
+    def download(self, mission_type: int = MissionType.MISSION,
+                 progress: Progress | None = None) -> list[MissionItem]:
+        """Read a whole plan of one type back from the vehicle."""
+        t = self.timing
+        request = mavlink2.MAVLink_mission_request_list_message(
+            self.target_system, self.target_component, mission_type)
+        count = self._await(request, frozenset({"MISSION_COUNT"}), mission_type, t.timeout,
+                            _any, "MISSION_REQUEST_LIST")
+        n = int(count.count)
+        items: list[MissionItem] = []
+        for seq in range(n):
+            req = mavlink2.MAVLink_mission_request_int_message(
+                self.target_system, self.target_component, seq, mission_type)
+            got = self._await(req, frozenset({"MISSION_ITEM_INT", "MISSION_ITEM"}), mission_type,
+                              t.item_timeout, _seq_is(seq), f"request for item {seq}")
+            items.append(MissionItem.from_message(got))
+            if progress:
+                progress(seq + 1, n)
+        self._send(mavlink2.MAVLink_mission_ack_message(
+            self.target_system, self.target_component, 0, mission_type))
+        return items
+
+    def _await(self, request: Message, types: frozenset[str], mission_type: int, timeout: float,
+               accept: Callable[[Message], bool], what: str) -> Message:
+        """Send ``request`` and re-send it on each timeout until an acceptable answer arrives."""
+        self._send(request)
+        for _ in range(self.timing.retries + 1):
+            deadline = time.monotonic() + timeout
+            while True:
+                self._check_cancel(mission_type)
+                msg = self.next_message(types | {"MISSION_ACK"}, max(0.0, deadline - time.monotonic()))
+                if msg is None:
+                    break
+                if getattr(msg, "mission_type", 0) != mission_type:
+                    continue
+                if msg.get_type() == "MISSION_ACK":
+                    if msg.type != 0 and "MISSION_ACK" not in types:
+                        raise nack_error(msg.type, mission_type, "download")
+                    if "MISSION_ACK" not in types:
+                        continue
+                if accept(msg):
+                    return msg
+            self._check_cancel(mission_type)
+            self._send(request)
+        raise MissionProtocolError(FailureKind.TIMEOUT, f"no answer to {what} after {self.timing.retries} retries")
+
+    def clear(self, mission_type: int = MissionType.MISSION) -> None:
+        """Delete the vehicle's plan of one type (255 = all types)."""
+        msg = mavlink2.MAVLink_mission_clear_all_message(self.target_system, self.target_component, mission_type)
+        ack = self._await(msg, frozenset({"MISSION_ACK"}), mission_type, self.timing.timeout,
+                          _any, "MISSION_CLEAR_ALL")
+        if ack.type != 0:
+            raise nack_error(ack.type, mission_type, "clear")
+
+    def command(self, command: int, *params: float, timeout: float | None = None) -> int:
+        """COMMAND_LONG with retries (confirmation counter); returns the MAV_RESULT."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        for confirmation in range(self.timing.retries + 1):
+            self._check_cancel()
+            self._send(mavlink2.MAVLink_command_long_message(
+                self.target_system, self.target_component, command, confirmation, *p))
+            deadline = time.monotonic() + (timeout or self.timing.timeout)
+            while True:
+                ack = self.next_message(frozenset({"COMMAND_ACK"}), max(0.0, deadline - time.monotonic()))
+                if ack is None:
+                    break
+                if ack.command == command:
+                    result: int = ack.result
+                    return result
+        raise MissionProtocolError(FailureKind.TIMEOUT, f"no COMMAND_ACK for command {command}")
+
+    def set_current(self, seq: int) -> None:
+        """Make ``seq`` the current mission item (MAV_CMD_DO_SET_MISSION_CURRENT)."""
+        result = self.command(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq))
+        if result != MAV_RESULT_ACCEPTED:
+            raise MissionProtocolError(FailureKind.NACK, f"vehicle refused to set the current item to {seq}"
+                                       f" (MAV_RESULT {result})", result)

@@ -1,0 +1,256 @@
+"""Verified uploads of a plan to a fleet: build, connect, upload, download back, compare, report.
+
+``upload_fleet`` is synchronous and runs one thread per vehicle (pymavlink and MAVSDK 4.x are both
+blocking libraries); each vehicle has its own connection, system id, timing and backend, and a
+failing vehicle never affects the others. A vehicle is reported VERIFIED only when every plan type
+it was given was read back from it and matched item by item under its autopilot's rounding rules.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Literal, Protocol
+
+from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
+from gcs.mavlink.fence import FenceDecision, FenceOptions, build_fence
+from gcs.mavlink.items import Autopilot, MissionItem, MissionType, compare_plans
+from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError, Progress
+from gcs.mavlink.transport import Transport, TransportError, open_transport
+from planner.model import Mission, Plan
+
+Backend = Literal["pymavlink", "mavsdk"]
+
+
+class UploadState(Enum):
+    """The outcome for one vehicle."""
+
+    VERIFIED = "verified"  # uploaded and read back identical
+    FAILED = "failed"  # a transfer failed (the vehicle keeps its previous plan)
+    MISMATCH = "mismatch"  # accepted, but the read-back differs: do not fly it
+    REFUSED = "refused"  # the plan could not become a mission for this vehicle (too large, ...)
+    NO_LINK = "no-link"  # could not connect / no heartbeat
+    CANCELLED = "cancelled"
+
+
+@dataclass(frozen=True)
+class VehicleLink:
+    """How to reach one vehicle. ``autopilot`` None: the UAV's own setting in the mission."""
+
+    url: str
+    autopilot: Autopilot | None = None
+    backend: Backend = "pymavlink"
+    system_id: int = 1
+    component_id: int = 1
+    signing_key: bytes | None = None
+    timing: LinkTiming = field(default_factory=LinkTiming)
+
+
+@dataclass(frozen=True)
+class UploadOptions:
+    build: BuildOptions = field(default_factory=BuildOptions)
+    fence_options: FenceOptions = field(default_factory=FenceOptions)
+    fence: bool = True
+    rally: bool = True
+    connect_timeout: float = 15.0
+    verify_attempts: int = 2  # read-backs before a mismatch is final (a stale reply can spoil one)
+    cancel: threading.Event | None = None
+
+
+@dataclass(frozen=True)
+class VehicleProgress:
+    """Where one vehicle's upload is: phase ('connecting', 'mission upload', 'fence verify', ...)."""
+
+    phase: str
+    done: int = 0
+    total: int = 0
+
+
+@dataclass
+class UploadResult:
+    state: UploadState
+    items_sent: int = 0
+    items_verified: int = 0
+    error: str | None = None
+    mission_items: int = 0
+    fence_items: int = 0
+    rally_items: int = 0
+    legs: list[LegTiming] = field(default_factory=list)
+    fence_decisions: list[FenceDecision] = field(default_factory=list)
+    seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.state is UploadState.VERIFIED
+
+
+class MissionBackend(Protocol):
+    """What a vehicle connection must do for a verified upload (pymavlink or MAVSDK)."""
+
+    def connect(self, timeout: float) -> None: ...
+    def upload(self, items: list[MissionItem], mission_type: int, progress: Progress | None) -> None: ...
+    def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]: ...
+    def close(self) -> None: ...
+
+
+class PymavlinkBackend:
+    """The mission protocol implemented here (gcs.mavlink.protocol) over any transport."""
+
+    def __init__(self, link: VehicleLink, cancel: threading.Event, transport: Transport | None = None) -> None:
+        self.link = link
+        self.cancel = cancel
+        self._transport = transport
+        self.client: MissionClient | None = None
+
+    def connect(self, timeout: float) -> None:
+        if self._transport is None:
+            self._transport = open_transport(self.link.url, signing_key=self.link.signing_key)
+        self.client = MissionClient(self._transport, self.link.system_id, self.link.component_id,
+                                    self.link.timing, self.cancel)
+        self.client.wait_heartbeat(timeout, ready=True)
+
+    def upload(self, items: list[MissionItem], mission_type: int, progress: Progress | None) -> None:
+        assert self.client is not None
+        self.client.upload(items, mission_type, progress)
+
+    def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]:
+        assert self.client is not None
+        return self.client.download(mission_type, progress)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+
+def make_backend(link: VehicleLink, cancel: threading.Event) -> MissionBackend:
+    if link.backend == "mavsdk":
+        from gcs.mavlink.mavsdk_backend import MavsdkBackend
+
+        backend: MissionBackend = MavsdkBackend(link, cancel)
+        return backend
+    return PymavlinkBackend(link, cancel)
+
+
+@dataclass
+class VehiclePlans:
+    """What one vehicle gets: mission, fence and rally items, and the build's report."""
+
+    built: BuiltMission
+    fence: list[MissionItem]
+    rally: list[MissionItem]
+    decisions: list[FenceDecision]
+
+
+def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
+              options: UploadOptions) -> VehiclePlans:
+    """Build the three plan types for one UAV (raises MissionBuildError with the reason)."""
+    uav_plan = next((u for u in plan.uavs if u.uav == uav), None)
+    if uav_plan is None:
+        raise MissionBuildError(f"{uav}: not in the plan (plan has {', '.join(u.uav for u in plan.uavs)})")
+    built = build_mission(uav_plan, mission, autopilot, options.build)
+    fp = build_fence(plan, mission, built.autopilot, options.fence_options)
+    return VehiclePlans(built, fp.fence if options.fence else [], fp.rally if options.rally else [],
+                        fp.decisions)
+
+
+def upload_vehicle(
+    plans: VehiclePlans,
+    backend: MissionBackend,
+    options: UploadOptions,
+    progress: Callable[[VehicleProgress], None] | None = None,
+) -> UploadResult:
+    """Upload and verify one vehicle's plans over an already constructed backend."""
+    start = time.monotonic()
+    autopilot = plans.built.autopilot
+    result = UploadResult(UploadState.FAILED, mission_items=len(plans.built.items),
+                          fence_items=len(plans.fence), rally_items=len(plans.rally),
+                          legs=plans.built.legs, fence_decisions=plans.decisions, notes=list(plans.built.notes))
+
+    def report(phase: str) -> Progress:
+        def cb(done: int, total: int) -> None:
+            if progress:
+                progress(VehicleProgress(phase, done, total))
+        return cb
+
+    try:
+        report("connecting")(0, 0)
+        try:
+            backend.connect(options.connect_timeout)
+        except (MissionProtocolError, TransportError, OSError) as exc:
+            result.state = UploadState.NO_LINK
+            result.error = str(exc)
+            return result
+        for mtype, items in ((MissionType.MISSION, plans.built.items), (MissionType.FENCE, plans.fence),
+                             (MissionType.RALLY, plans.rally)):
+            if not items and mtype != MissionType.MISSION:
+                continue
+            name = mtype.name.lower()
+            backend.upload(items, mtype, report(f"{name} upload"))
+            result.items_sent += len(items)
+            diff: str | None = "not read back"
+            for _ in range(max(1, options.verify_attempts)):
+                got = backend.download(mtype, report(f"{name} verify"))
+                diff = compare_plans(items, got, autopilot)
+                if diff is None:
+                    break
+            if diff is not None:
+                result.state = UploadState.MISMATCH
+                result.error = f"{name} read back differs from the upload: {diff}"
+                return result
+            result.items_verified += len(items)
+        result.state = UploadState.VERIFIED
+        report("verified")(result.items_verified, result.items_sent)
+    except MissionProtocolError as exc:
+        result.state = UploadState.CANCELLED if exc.kind is FailureKind.CANCELLED else UploadState.FAILED
+        result.error = str(exc)
+    except (TransportError, OSError) as exc:
+        result.state = UploadState.NO_LINK
+        result.error = f"link error: {exc}"
+    finally:
+        backend.close()
+        result.seconds = time.monotonic() - start
+    return result
+
+
+def upload_fleet(
+    plan: Plan,
+    mission: Mission,
+    vehicles: Mapping[str, VehicleLink],
+    options: UploadOptions | None = None,
+    progress: Callable[[str, VehicleProgress], None] | None = None,
+) -> dict[str, UploadResult]:
+    """Upload ``plan`` to every vehicle in ``vehicles`` (UAV id -> link) at once; blocks until all finish.
+
+    Returns one result per UAV id, in the order given. ``options.cancel`` stops every transfer.
+    """
+    options = options or UploadOptions()
+    cancel = options.cancel or threading.Event()
+
+    def one(uav: str, link: VehicleLink) -> UploadResult:
+        try:
+            plans = plans_for(plan, mission, uav, link.autopilot, options)
+        except MissionBuildError as exc:
+            return UploadResult(UploadState.REFUSED, error=str(exc))
+        try:
+            backend = make_backend(link, cancel)
+        except (ValueError, TransportError, OSError) as exc:
+            return UploadResult(UploadState.NO_LINK, error=str(exc), mission_items=len(plans.built.items))
+        cb = (lambda p: progress(uav, p)) if progress else None
+        return upload_vehicle(plans, backend, options, cb)
+
+    if not vehicles:
+        return {}
+    with ThreadPoolExecutor(max_workers=min(32, len(vehicles)), thread_name_prefix="upload") as pool:
+        futures = {uav: pool.submit(one, uav, link) for uav, link in vehicles.items()}
+        results: dict[str, UploadResult] = {}
+        for uav, fut in futures.items():
+            try:
+                results[uav] = fut.result()
+            except Exception as exc:  # a bug in one vehicle's thread must not lose the others' results
+                results[uav] = UploadResult(UploadState.FAILED, error=f"internal error: {exc!r}")
+    return results

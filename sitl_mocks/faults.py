@@ -1,0 +1,131 @@
+"""Fault injection for one mock vehicle's link: loss, duplication, reordering, delay / jitter.
+
+``FaultyTransport`` wraps any transport at the message level, in both directions, so the GCS sees
+exactly what a bad radio link would do to whole MAVLink frames. The vehicle-level faults (a drop of
+the connection mid-transfer, a reboot, NACKs on chosen items, a small item limit) are read by the
+mock vehicle itself from the same ``Faults`` value.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import random
+import threading
+import time
+from dataclasses import dataclass, field
+
+from gcs.mavlink.transport import Message, Transport
+
+
+@dataclass
+class Faults:
+    """What goes wrong on one link (all off by default). Probabilities are 0..1 per message."""
+
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    delay: float = 0.0  # seconds added to every message
+    jitter: float = 0.0  # extra uniform 0..jitter seconds
+    drop_at_item: int | None = None  # go silent when this upload item arrives ...
+    drop_for: float = 2.0  # ... for this many wall seconds (the connection drop)
+    reboot_at_item: int | None = None  # reboot when this upload item arrives (once)
+    nack_items: dict[int, int] = field(default_factory=dict)  # upload seq -> MAV_MISSION_RESULT code
+    item_limit: int | None = None  # refuse larger plans with NO_SPACE
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate", "reorder"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"faults.{name} must be a probability 0..1, got {value}")
+        if self.delay < 0 or self.jitter < 0:
+            raise ValueError("faults.delay and faults.jitter must be >= 0 seconds")
+
+    @property
+    def link_faults(self) -> bool:
+        return bool(self.loss or self.duplicate or self.reorder or self.delay or self.jitter)
+
+
+class FaultyTransport:
+    """A transport that loses, duplicates, reorders and delays messages in both directions."""
+
+    def __init__(self, inner: Transport, faults: Faults) -> None:
+        self.inner = inner
+        self.faults = faults
+        self._rng = random.Random(faults.seed)
+        self._lock = threading.Lock()
+        self._outgoing: list[tuple[float, int, Message]] = []  # (due, tie, msg) heap
+        self._incoming: list[tuple[float, int, Message]] = []
+        self._held_out: Message | None = None
+        self._held_in: Message | None = None
+        self._tie = itertools.count()
+        self.silent_until = 0.0  # a dropped connection: nothing in or out until then
+
+    def _delay(self) -> float:
+        f = self.faults
+        return f.delay + (self._rng.uniform(0.0, f.jitter) if f.jitter else 0.0)
+
+    def _schedule(self, heap: list[tuple[float, int, Message]], msg: Message, now: float) -> None:
+        """Apply loss, duplication and reordering to one message and queue what survives."""
+        f = self.faults
+        if self._rng.random() < f.loss:
+            return
+        copies = 2 if self._rng.random() < f.duplicate else 1
+        for _ in range(copies):
+            heapq.heappush(heap, (now + self._delay(), next(self._tie), msg))
+
+    def _reordered(self, msg: Message, outgoing: bool) -> list[Message]:
+        """With probability ``reorder`` hold this message back until the next one has gone."""
+        held = self._held_out if outgoing else self._held_in
+        if held is not None:
+            if outgoing:
+                self._held_out = None
+            else:
+                self._held_in = None
+            return [msg, held]
+        if self._rng.random() < self.faults.reorder:
+            if outgoing:
+                self._held_out = msg
+            else:
+                self._held_in = msg
+            return []
+        return [msg]
+
+    def _flush(self, now: float) -> None:
+        while self._outgoing and self._outgoing[0][0] <= now:
+            _, _, msg = heapq.heappop(self._outgoing)
+            self.inner.send(msg)
+
+    def send(self, msg: Message) -> None:
+        with self._lock:
+            now = time.monotonic()
+            if now < self.silent_until:
+                return
+            for m in self._reordered(msg, outgoing=True):
+                self._schedule(self._outgoing, m, now)
+            self._flush(now)
+
+    def recv(self, timeout: float) -> Message | None:
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                now = time.monotonic()
+                self._flush(now)
+                if self._incoming and self._incoming[0][0] <= now:
+                    return heapq.heappop(self._incoming)[2]
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            msg = self.inner.recv(min(remaining, 0.005))
+            if msg is None:
+                continue
+            with self._lock:
+                now = time.monotonic()
+                if now < self.silent_until:
+                    continue
+                for m in self._reordered(msg, outgoing=False):
+                    self._schedule(self._incoming, m, now)
+
+    def close(self) -> None:
+        self.inner.close()

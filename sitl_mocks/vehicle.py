@@ -1,0 +1,765 @@
+"""A mock MAVLink vehicle: the vehicle side of the mission / fence / rally protocols and a kinematic flight.
+
+Two personalities, built to behave like the real stacks (facts sheet sections 3 and 7):
+- ``px4``: seq 0 is the first item, items stored as sent, NAV_SPLINE_WAYPOINT refused, a CRC32 plan id
+  per plan type, OFFBOARD mode from SET_POSITION_TARGET_LOCAL_NED (stream must run before the switch).
+- ``ardupilot``: asks for items with the legacy MISSION_REQUEST, seq 0 is home, frames and parameters
+  stored the ArduCopter way, NO_SPACE until booted, GUIDED mode from SET_POSITION_TARGET_GLOBAL_INT.
+
+Simulated time runs ``speedup`` times faster than the wall clock (like SITL's --speedup) and every
+timestamp it sends (time_boot_ms) is simulated time. Uploads are atomic: a failed transfer leaves
+the previous plan in place.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from gcs.mavlink.geodesy import LocalFrame
+from gcs.mavlink.items import Cmd, MissionItem, MissionType
+from gcs.mavlink.transport import Message, Transport, mavlink2
+from sitl_mocks.faults import Faults, FaultyTransport
+
+Personality = Literal["px4", "ardupilot"]
+
+# Flight modes of the mock, and how each autopilot encodes them in HEARTBEAT.custom_mode.
+HOLD, MISSION, OFFBOARD, RTL, LAND = "hold", "mission", "offboard", "rtl", "land"
+_PX4_MODES = {  # (main mode, sub mode); custom_mode = main << 16 | sub << 24
+    HOLD: (4, 3), MISSION: (4, 4), OFFBOARD: (6, 0), RTL: (4, 5), LAND: (4, 6),
+}
+_APM_MODES = {HOLD: 5, MISSION: 3, OFFBOARD: 4, RTL: 6, LAND: 9}  # LOITER, AUTO, GUIDED, RTL, LAND
+
+
+@dataclass
+class FlightParams:
+    """The kinematic model's limits and the autopilot's defaults."""
+
+    max_speed: float = 20.0
+    max_accel: float = 6.0
+    default_speed: float = 5.0
+    acceptance_radius: float = 2.0
+    climb_rate: float = 3.0
+    land_speed: float = 1.5
+    offboard_timeout: float = 0.5  # PX4 COM_OF_LOSS_T-like: seconds (sim) without setpoints
+    offboard_gain: float = 1.5  # position error -> velocity correction, 1/s
+
+
+@dataclass
+class TelemetrySample:
+    """One logged physics step (simulated seconds since boot, local ENU at home)."""
+
+    t: float
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    mode: str
+    current: int
+    armed: bool
+
+
+@dataclass
+class _Transfer:
+    mission_type: int
+    count: int
+    partner: tuple[int, int]
+    expected: int = 0
+    items: list[MissionItem] = field(default_factory=list)
+    last_activity: float = 0.0
+    retries: int = 0
+
+
+class MockVehicle:
+    """One simulated vehicle on one transport; ``start()`` runs it in a daemon thread."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        system_id: int = 1,
+        personality: Personality = "px4",
+        home: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
+        speedup: float = 1.0,
+        faults: Faults | None = None,
+        flight: FlightParams | None = None,
+        item_timeout: float = 0.25,
+        item_retries: int = 5,
+        boot_time: float | None = None,
+    ) -> None:
+        self.faults = faults or Faults()
+        self.link = FaultyTransport(transport, self.faults)
+        self.system_id = system_id
+        self.personality: Personality = personality
+        self.home = home
+        self.frame = LocalFrame(*home)
+        self.speedup = speedup
+        self.params = flight or FlightParams()
+        self.item_timeout = item_timeout
+        self.item_retries = item_retries
+        self.boot_time = boot_time if boot_time is not None else (2.5 if personality == "ardupilot" else 0.5)
+        self.plans: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
+        self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
+        self.transfer: _Transfer | None = None
+        self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
+        self.log: list[TelemetrySample] = []
+        self.events: list[tuple[float, str]] = []
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._rebooted = False
+        self._reset_flight()
+        self.sim_time = 0.0
+        self._boot_sim = 0.0
+
+    # ---------------------------------------------------------------------------------------
+    # lifecycle
+
+    def start(self) -> MockVehicle:
+        self._thread = threading.Thread(target=self._run, name=f"mock-vehicle-{self.system_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.link.close()
+
+    def __enter__(self) -> MockVehicle:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _reset_flight(self) -> None:
+        self.position = np.zeros(3)
+        self.velocity = np.zeros(3)
+        self.armed = False
+        self.mode = HOLD
+        self.current = 1 if self.personality == "ardupilot" else 0
+        self.cruise_speed = self.params.default_speed
+        self.hold_until: float | None = None
+        self.landed = True
+        self.mission_finished = False
+        self._nav_phase = ""
+        self.setpoint: tuple[np.ndarray, np.ndarray] | None = None
+        self._setpoint_times: list[float] = []
+        self._last_setpoint = -1e9
+        self.hold_position = np.zeros(3)
+
+    def reboot(self) -> None:
+        """Restart: transfers and flight state are lost, stored plans survive, time_boot_ms restarts."""
+        with self._lock:
+            self.transfer = None
+            self._reset_flight()
+            self._boot_sim = self.sim_time
+            self.events.append((self.sim_time, "reboot"))
+
+    @property
+    def booted(self) -> bool:
+        return self.sim_time - self._boot_sim >= self.boot_time
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int((self.sim_time - self._boot_sim) * 1000) & 0xFFFFFFFF
+
+    def stored(self, mission_type: int = 0) -> list[MissionItem]:
+        """The plan of one type as the vehicle holds it (a copy)."""
+        with self._lock:
+            return list(self.plans[mission_type])
+
+    # ---------------------------------------------------------------------------------------
+    # the loop
+
+    def _run(self) -> None:
+        last = time.monotonic()
+        next_hb = next_pos = next_cur = 0.0
+        last_pos_wall = 0.0
+        while not self._stop.is_set():
+            msg = self.link.recv(0.002)
+            with self._lock:
+                if msg is not None:
+                    try:
+                        self._handle(msg)
+                    except Exception as exc:  # a malformed message must not kill the vehicle
+                        self.events.append((self.sim_time, f"error handling {msg.get_type()}: {exc}"))
+                now = time.monotonic()
+                dt = (now - last) * self.speedup
+                last = now
+                self._advance(dt)
+                self._transfer_timeout(now)
+                if not self.booted and self.sim_time - self._boot_sim < self.boot_time / 2:
+                    continue  # booting: silent
+                if self.sim_time >= next_hb:
+                    next_hb = self.sim_time + 1.0
+                    self._send_heartbeat()
+                if self.sim_time >= next_pos and now - last_pos_wall >= 0.02:
+                    next_pos = self.sim_time + 0.1
+                    last_pos_wall = now
+                    self._send_position()
+                if self.sim_time >= next_cur:
+                    next_cur = self.sim_time + 1.0
+                    self._send_mission_current()
+
+    def _advance(self, dt: float) -> None:
+        """Step the physics in sub-steps of at most 20 ms simulated time."""
+        while dt > 1e-9:
+            h = min(dt, 0.02)
+            self.sim_time += h
+            dt -= h
+            self._step(h)
+            self.log.append(TelemetrySample(
+                self.sim_time, (float(self.position[0]), float(self.position[1]), float(self.position[2])),
+                (float(self.velocity[0]), float(self.velocity[1]), float(self.velocity[2])),
+                self.mode, self.current, self.armed))
+
+    def _send(self, msg: Message) -> None:
+        self.link.send(msg)
+
+    # ---------------------------------------------------------------------------------------
+    # telemetry
+
+    def _custom_mode(self) -> int:
+        if self.personality == "px4":
+            main, sub = _PX4_MODES[self.mode]
+            return (main << 16) | (sub << 24)
+        return _APM_MODES[self.mode]
+
+    def _send_heartbeat(self) -> None:
+        autopilot = mavlink2.MAV_AUTOPILOT_PX4 if self.personality == "px4" else mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        if not self.booted:
+            status = mavlink2.MAV_STATE_BOOT
+        else:
+            status = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
+        self._send(mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_QUADROTOR, autopilot, base, self._custom_mode(), status, 3))
+
+    def lla(self) -> tuple[float, float, float]:
+        g = self.frame.to_geodetic(self.position)
+        return float(g[0]), float(g[1]), self.home[2] + float(self.position[2])
+
+    def _send_position(self) -> None:
+        lat, lon, alt = self.lla()
+        v = self.velocity
+        self._send(mavlink2.MAVLink_global_position_int_message(
+            self.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+            round(self.position[2] * 1000), round(v[1] * 100), round(v[0] * 100), round(-v[2] * 100), 65535))
+
+    def _send_mission_current(self) -> None:
+        n = len(self.plans[0])
+        total = n - 1 if self.personality == "ardupilot" and n else n
+        state = 1 if n == 0 else (5 if self.mission_finished else (3 if self.mode == MISSION else 2))
+        self._send(mavlink2.MAVLink_mission_current_message(
+            self.current, total if n else 65535, state, 1 if self.mode == MISSION else 0))
+
+    # ---------------------------------------------------------------------------------------
+    # protocol
+
+    def _addressed(self, msg: Message) -> bool:
+        target = getattr(msg, "target_system", None)
+        return target is None or target in (0, self.system_id)
+
+    def _handle(self, msg: Message) -> None:
+        if not self._addressed(msg):
+            return
+        kind = msg.get_type()
+        handler = {
+            "MISSION_COUNT": self._on_count,
+            "MISSION_ITEM_INT": self._on_item,
+            "MISSION_ITEM": self._on_item,
+            "MISSION_REQUEST_LIST": self._on_request_list,
+            "MISSION_REQUEST_INT": self._on_request,
+            "MISSION_REQUEST": self._on_request,
+            "MISSION_CLEAR_ALL": self._on_clear,
+            "MISSION_SET_CURRENT": self._on_set_current,
+            "COMMAND_LONG": self._on_command,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
+        }.get(kind)
+        if handler is not None:
+            handler(msg)
+
+    def _ack(self, partner: tuple[int, int], code: int, mission_type: int) -> None:
+        self._send(mavlink2.MAVLink_mission_ack_message(partner[0], partner[1], code, mission_type))
+
+    def _request(self, t: _Transfer) -> None:
+        t.last_activity = time.monotonic()
+        cls = (mavlink2.MAVLink_mission_request_message if self.personality == "ardupilot"
+               else mavlink2.MAVLink_mission_request_int_message)
+        self._send(cls(t.partner[0], t.partner[1], t.expected, t.mission_type))
+
+    def _item_limit(self) -> int:
+        return self.faults.item_limit if self.faults.item_limit is not None else (
+            650 if self.personality == "ardupilot" else 65534)
+
+    def _on_count(self, msg: Message) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = getattr(msg, "mission_type", 0)
+        if mtype not in (0, 1, 2):
+            self._ack(partner, 1, mtype)
+            return
+        if not self.booted:
+            self._ack(partner, 4, mtype)  # ArduCopter at boot: "Only 0 items are supported"
+            return
+        t = self.transfer
+        if t is not None and t.partner == partner and t.mission_type == mtype and t.count == msg.count:
+            if t.expected == 0:
+                self._request(t)  # our first request was lost: ask again
+            return  # a duplicate of the COUNT that started this transfer
+        if t is not None and t.partner != partner:
+            self._ack(partner, 1, mtype)  # busy with another GCS
+            return
+        if msg.count > self._item_limit():
+            self.transfer = None
+            self._ack(partner, 4, mtype)
+            return
+        if msg.count == 0:
+            self.transfer = None
+            self._commit(mtype, [])
+            self._ack(partner, 0, mtype)
+            return
+        self._last_done.pop(mtype, None)
+        self.transfer = _Transfer(mtype, msg.count, partner)
+        self._request(self.transfer)
+
+    def _on_item(self, msg: Message) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = getattr(msg, "mission_type", 0)
+        t = self.transfer
+        if t is None or t.mission_type != mtype or t.partner != partner:
+            done = self._last_done.get(mtype)
+            if done is not None and done[1] == partner and msg.seq == done[0] - 1:
+                self._ack(partner, 0, mtype)  # the GCS lost our final ACK and re-sent the last item
+            return
+        if msg.seq < t.expected:
+            return  # a duplicate
+        if msg.seq > t.expected:
+            self._request(t)  # out of sequence: ask for the one we need
+            return
+        f = self.faults
+        if f.drop_at_item is not None and msg.seq == f.drop_at_item:
+            f.drop_at_item = None
+            self.link.silent_until = time.monotonic() + f.drop_for
+            self.events.append((self.sim_time, f"connection dropped at item {msg.seq}"))
+            return
+        if f.reboot_at_item is not None and msg.seq == f.reboot_at_item:
+            f.reboot_at_item = None
+            self.reboot()
+            return
+        item = MissionItem.from_message(msg)
+        code = f.nack_items.get(msg.seq)
+        if code is None:
+            code = self._validate(item)
+        if code:
+            self.transfer = None
+            self._ack(partner, code, mtype)
+            return
+        t.items.append(item)
+        t.expected += 1
+        t.retries = 0
+        if t.expected < t.count:
+            self._request(t)
+            return
+        self.transfer = None
+        self._commit(mtype, t.items)
+        self._last_done[mtype] = (t.count, partner)
+        self._ack(partner, 0, mtype)
+
+    def _validate(self, item: MissionItem) -> int:
+        """0 when the vehicle accepts the item, else the MAV_MISSION_RESULT it answers."""
+        if item.frame not in (0, 2, 3, 5, 6, 10, 11):
+            return 2  # UNSUPPORTED_FRAME: both stacks fly global frames only
+        if self.personality == "px4" and item.command == Cmd.NAV_SPLINE_WAYPOINT:
+            return 3  # PX4 has no spline waypoints
+        polygon = (Cmd.NAV_FENCE_POLYGON_VERTEX_INCLUSION, Cmd.NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+        if item.command in polygon and item.param1 < 3:
+            return 6  # INVALID_PARAM1: a polygon needs >= 3 vertices
+        if item.frame in (0, 3, 5, 6, 10, 11) and item.command in (16, 21, 22, 82, 5000, 5001, 5002, 5003,
+                                                                     5004, 5100):
+            if not (-900_000_000 <= item.x <= 900_000_000):
+                return 10
+            if not (-1_800_000_000 <= item.y <= 1_800_000_000):
+                return 11
+        return 0
+
+    def _store(self, item: MissionItem, seq: int) -> MissionItem:
+        """The item as this autopilot stores it (what a download returns)."""
+        item = MissionItem(seq=seq, frame=item.frame, command=item.command, current=0,
+                           autocontinue=item.autocontinue, param1=item.param1, param2=item.param2,
+                           param3=item.param3, param4=item.param4, x=item.x, y=item.y, z=item.z,
+                           mission_type=item.mission_type)
+        if self.personality == "px4":
+            return item
+        positional = item.command in (16, 17, 18, 19, 21, 22, 82, 5000, 5001, 5002, 5003, 5004, 5100)
+        frame = {5: 0, 6: 3, 11: 10}.get(item.frame, item.frame) if positional else 0
+        p1, p2, p3, p4 = item.param1, item.param2, item.param3, item.param4
+        if item.command in (16, 82):
+            p1, p2, p3, p4 = float(int(max(0.0, min(65535.0, p1)))), 0.0, 0.0, 0.0
+        autocontinue = 0 if 5000 <= item.command <= 5004 else item.autocontinue
+        z = round(item.z * 100) / 100  # altitude stored in centimetres
+        return MissionItem(seq=seq, frame=frame, command=item.command, current=0, autocontinue=autocontinue,
+                           param1=p1, param2=p2, param3=p3, param4=p4, x=item.x, y=item.y, z=z,
+                           mission_type=item.mission_type)
+
+    def _home_item(self) -> MissionItem:
+        lat, lon, alt = self.home
+        return MissionItem(seq=0, frame=0, command=16, autocontinue=1, x=round(lat * 1e7), y=round(lon * 1e7),
+                           z=alt)
+
+    def _commit(self, mtype: int, items: list[MissionItem]) -> None:
+        stored = [self._store(it, k) for k, it in enumerate(items)]
+        if self.personality == "ardupilot" and mtype == MissionType.MISSION and stored:
+            stored[0] = self._home_item()
+        self.plans[mtype] = stored
+        crc = 0
+        for it in stored:
+            crc = zlib.crc32(repr((it.command, it.frame, it.params, it.x, it.y, it.z)).encode(), crc)
+        self.plan_ids[mtype] = crc if stored else 0
+        if mtype == MissionType.MISSION:
+            self.current = 1 if self.personality == "ardupilot" else 0
+            self.mission_finished = False
+        self.events.append((self.sim_time, f"stored {len(stored)} items of type {mtype}"))
+
+    def _on_request_list(self, msg: Message) -> None:
+        mtype = getattr(msg, "mission_type", 0)
+        if mtype not in (0, 1, 2):
+            return
+        n = len(self.plans[mtype])
+        self._send(mavlink2.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype))
+
+    def _on_request(self, msg: Message) -> None:
+        mtype = getattr(msg, "mission_type", 0)
+        if self.transfer is not None and self.transfer.mission_type == mtype:
+            return  # a vehicle being uploaded to does not serve downloads of that type
+        plan = self.plans.get(mtype, [])
+        if not 0 <= msg.seq < len(plan):
+            self._ack((msg.get_srcSystem(), msg.get_srcComponent()), 13, mtype)
+            return
+        self._send(plan[msg.seq].to_message(msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _on_clear(self, msg: Message) -> None:
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = getattr(msg, "mission_type", 0)
+        if self.personality == "ardupilot" and self.mode == MISSION and self.armed and mtype in (0, 255):
+            self._ack(partner, 1, mtype)  # ArduPilot cannot clear a mission while flying it
+            return
+        for t in (0, 1, 2) if mtype == 255 else (mtype,):
+            if t in self.plans:
+                self._commit(t, [])
+        self._ack(partner, 0, mtype)
+
+    def _on_set_current(self, msg: Message) -> None:
+        self._set_current(msg.seq)
+
+    def _set_current(self, seq: int) -> bool:
+        if not 0 <= seq < max(1, len(self.plans[0])):
+            return False
+        self.current = seq
+        self.mission_finished = False
+        self.hold_until = None
+        self._nav_phase = ""
+        self._send_mission_current()
+        return True
+
+    def _transfer_timeout(self, now: float) -> None:
+        t = self.transfer
+        if t is None or now - t.last_activity < self.item_timeout:
+            return
+        t.retries += 1
+        if t.retries > self.item_retries:
+            self.transfer = None  # give up; the old plan stays
+            self.events.append((self.sim_time, f"upload of type {t.mission_type} timed out at item {t.expected}"))
+            return
+        self._request(t)
+
+    # ---------------------------------------------------------------------------------------
+    # commands
+
+    def _command_ack(self, msg: Message, result: int) -> None:
+        self._send(mavlink2.MAVLink_command_ack_message(
+            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _mode_from(self, p1: float, p2: float, p3: float) -> str | None:
+        if self.personality == "px4":
+            for name, (main, sub) in _PX4_MODES.items():
+                if int(p2) == main and (main == 6 or int(p3) == sub):
+                    return name
+            return None
+        for name, number in _APM_MODES.items():
+            if int(p2) == number:
+                return name
+        return None
+
+    def _on_command(self, msg: Message) -> None:
+        c = msg.command
+        accepted, denied, unsupported = 0, 2, 3
+        if c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 >= 0.5:
+                if not self.booted:
+                    self._command_ack(msg, denied)
+                    return
+                self.armed = True
+                self.events.append((self.sim_time, "armed"))
+            else:
+                self.armed = False
+            self._command_ack(msg, accepted)
+        elif c == mavlink2.MAV_CMD_DO_SET_MODE:
+            mode = self._mode_from(msg.param1, msg.param2, msg.param3)
+            if mode is None:
+                self._command_ack(msg, denied)
+                return
+            if mode == OFFBOARD and not self._setpoint_stream_ok(need=1.0 if self.personality == "px4" else 0.0):
+                self._command_ack(msg, denied)  # PX4: the setpoint stream must run before the switch
+                return
+            self._enter_mode(mode)
+            self._command_ack(msg, accepted)
+        elif c == mavlink2.MAV_CMD_MISSION_START:
+            if not self.armed or not self.plans[0]:
+                self._command_ack(msg, denied)
+                return
+            first = int(msg.param1) if msg.param1 >= 1 or self.personality == "px4" else 1
+            self._set_current(max(first, 1 if self.personality == "ardupilot" else 0))
+            self._enter_mode(MISSION)
+            self._command_ack(msg, accepted)
+        elif c == mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT:
+            self._command_ack(msg, accepted if self._set_current(int(msg.param1)) else denied)
+        elif c == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._enter_mode(RTL)
+            self._command_ack(msg, accepted)
+        elif c == mavlink2.MAV_CMD_NAV_LAND:
+            self._enter_mode(LAND)
+            self._command_ack(msg, accepted)
+        elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 148) or \
+                c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._command_ack(msg, accepted)
+            self._send_autopilot_version()
+        else:
+            self._command_ack(msg, unsupported)
+
+    def _send_autopilot_version(self) -> None:
+        caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+        self._send(mavlink2.MAVLink_autopilot_version_message(
+            caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.system_id, [0] * 18))
+
+    def _enter_mode(self, mode: str) -> None:
+        if mode != self.mode:
+            self.events.append((self.sim_time, f"mode {mode}"))
+        self.mode = mode
+        self._nav_phase = ""
+        self.hold_until = None
+        if mode == HOLD:
+            self.hold_position = self.position.copy()
+
+    # ---------------------------------------------------------------------------------------
+    # setpoints (trajectory mode)
+
+    def _setpoint_stream_ok(self, need: float) -> bool:
+        """Setpoints are arriving now (>= 2 Hz) and have been for ``need`` simulated seconds."""
+        times = [t for t in self._setpoint_times if t >= self.sim_time - max(need, 0.5) - 0.5]
+        if not times or self.sim_time - times[-1] > 0.5:
+            return False
+        return times[-1] - times[0] >= need - 1e-6
+
+    def _note_setpoint(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        self.setpoint = (pos, vel)
+        self._last_setpoint = self.sim_time
+        self._setpoint_times.append(self.sim_time)
+        if len(self._setpoint_times) > 200:
+            del self._setpoint_times[:100]
+
+    def _on_setpoint_local(self, msg: Message) -> None:
+        if self.personality != "px4" or msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
+            return
+        pos = np.array([msg.y, msg.x, -msg.z])  # NED -> ENU
+        vel = np.array([msg.vy, msg.vx, -msg.vz]) if not msg.type_mask & 0b111000 else np.zeros(3)
+        self._note_setpoint(pos, vel)
+
+    def _on_setpoint_global(self, msg: Message) -> None:
+        if msg.coordinate_frame not in (mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 6):
+            return
+        e, n, _ = self.frame.to_local(np.array([msg.lat_int / 1e7, msg.lon_int / 1e7, self.home[2] + msg.alt]))
+        pos = np.array([e, n, msg.alt])
+        vel = np.array([msg.vy, msg.vx, -msg.vz]) if not msg.type_mask & 0b111000 else np.zeros(3)
+        self._note_setpoint(pos, vel)
+
+    # ---------------------------------------------------------------------------------------
+    # flight
+
+    def _move_towards(self, target: np.ndarray, speed: float, stop: bool, h: float) -> float:
+        """Fly straight at ``target`` with an accel-limited speed; returns the remaining distance."""
+        delta = target - self.position
+        dist = float(np.linalg.norm(delta))
+        if dist < 1e-9:
+            self.velocity = np.zeros(3)
+            return 0.0
+        a = self.params.max_accel
+        v_now = float(np.linalg.norm(self.velocity))
+        v_goal = min(speed, self.params.max_speed)
+        if stop:
+            v_goal = min(v_goal, math.sqrt(max(0.0, 2.0 * a * dist)))
+        v = min(v_goal, v_now + a * h) if v_goal >= v_now else max(v_goal, v_now - a * h)
+        step = min(dist, v * h)
+        direction = delta / dist
+        self.position = self.position + direction * step
+        self.velocity = direction * (step / h if h > 0 else 0.0)
+        return dist - step
+
+    def _step(self, h: float) -> None:
+        if not self.armed:
+            self.velocity = np.zeros(3)
+            return
+        if self.mode == MISSION:
+            self._step_mission(h)
+        elif self.mode == OFFBOARD:
+            self._step_offboard(h)
+        elif self.mode == RTL:
+            self._step_return(h)
+        elif self.mode == LAND:
+            self._step_land(h)
+        else:
+            if self.landed:
+                self.velocity = np.zeros(3)
+            else:
+                self._move_towards(self.hold_position, self.params.default_speed, True, h)
+
+    def _local_of(self, item: MissionItem) -> np.ndarray:
+        z = item.z - self.home[2] if item.frame in (0, 5) else item.z
+        e, n, _ = self.frame.to_local(np.array([item.x / 1e7, item.y / 1e7, self.home[2] + z]))
+        return np.array([e, n, z])
+
+    def _reached(self, seq: int) -> None:
+        self._send(mavlink2.MAVLink_mission_item_reached_message(seq))
+        self.events.append((self.sim_time, f"reached {seq}"))
+
+    def _advance_item(self) -> None:
+        self._reached(self.current)
+        self.current += 1
+        self._nav_phase = ""
+        self.hold_until = None
+        self._send_mission_current()
+
+    def _next_nav_stops(self) -> bool:
+        """Whether the vehicle must stop at the current waypoint (hold, or the next nav item lands)."""
+        plan = self.plans[0]
+        for it in plan[self.current + 1:]:
+            if it.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT):
+                return False
+            if it.command in (Cmd.NAV_LAND, Cmd.NAV_RETURN_TO_LAUNCH, Cmd.NAV_LOITER_TIME):
+                return True
+        return True
+
+    def _step_mission(self, h: float) -> None:
+        plan = self.plans[0]
+        if self.current >= len(plan):
+            self.mission_finished = True
+            if self.landed:
+                self.armed = False
+                self.velocity = np.zeros(3)
+                self._enter_mode(HOLD)
+            else:
+                self._move_towards(self.position, 0.0, True, h)
+            return
+        item = plan[self.current]
+        c = item.command
+        if self.personality == "ardupilot" and self.current == 0:
+            self.current = 1
+            return
+        if c == Cmd.DO_CHANGE_SPEED:
+            if item.param2 > 0:
+                self.cruise_speed = float(item.param2)
+            self._advance_item()
+        elif c == Cmd.NAV_TAKEOFF:
+            self.landed = False
+            target = self.position.copy()
+            target[2] = item.z
+            left = self._move_towards(target, self.params.climb_rate, True, h)
+            if left < 0.1:
+                self._advance_item()
+        elif c in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT):
+            target = self._local_of(item)
+            hold = float(item.param1)
+            if self.hold_until is not None:
+                self.velocity = np.zeros(3)
+                if self.sim_time >= self.hold_until:
+                    self._advance_item()
+                return
+            stop = hold > 0 or self._next_nav_stops()
+            radius = float(item.param2) if self.personality == "px4" and item.param2 > 0 else \
+                self.params.acceptance_radius
+            left = self._move_towards(target, self.cruise_speed, stop, h)
+            if stop:
+                if left < 0.05 and float(np.linalg.norm(self.velocity)) < 0.5:
+                    self.hold_until = self.sim_time + hold
+                    if hold <= 0:
+                        self._advance_item()
+            elif left <= radius:
+                self._advance_item()
+        elif c == Cmd.NAV_LAND:
+            self._land_at(self._local_of(item), h, advance=True)
+        elif c == Cmd.NAV_RETURN_TO_LAUNCH:
+            self._land_at(np.zeros(3), h, advance=True)
+        elif c == Cmd.NAV_LOITER_TIME:
+            if self.hold_until is None:
+                self.hold_until = self.sim_time + float(item.param1)
+            self.velocity = np.zeros(3)
+            if self.sim_time >= self.hold_until:
+                self._advance_item()
+        else:
+            self._advance_item()  # not understood: skipped, as both stacks do
+
+    def _land_at(self, ground: np.ndarray, h: float, advance: bool) -> None:
+        above = np.array([ground[0], ground[1], self.position[2]])
+        if float(np.linalg.norm(self.position[:2] - ground[:2])) > 0.2:
+            self._move_towards(above, self.cruise_speed, True, h)
+            return
+        left = self._move_towards(np.array([ground[0], ground[1], 0.0]), self.params.land_speed, False, h)
+        if left < 0.02:
+            self.position[2] = 0.0
+            self.velocity = np.zeros(3)
+            self.landed = True
+            if advance and self.mode == MISSION:
+                self._advance_item()
+            else:
+                self.armed = False
+                self._enter_mode(HOLD)
+
+    def _step_return(self, h: float) -> None:
+        self._land_at(np.zeros(3), h, advance=False)
+
+    def _step_land(self, h: float) -> None:
+        self._land_at(np.array([self.position[0], self.position[1], 0.0]), h, advance=False)
+
+    def _step_offboard(self, h: float) -> None:
+        timeout = self.params.offboard_timeout if self.personality == "px4" else 3.0
+        if self.setpoint is None or self.sim_time - self._last_setpoint > timeout:
+            self.events.append((self.sim_time, "setpoint stream lost: hold"))
+            self._enter_mode(HOLD)
+            return
+        pos, vel = self.setpoint
+        # the setpoint is ``age`` old: predict where the sender wants us now
+        age = self.sim_time - self._last_setpoint
+        target = pos + vel * age
+        v_cmd = vel + self.params.offboard_gain * (target - self.position)
+        dv = v_cmd - self.velocity
+        dv_max = self.params.max_accel * h
+        norm = float(np.linalg.norm(dv))
+        if norm > dv_max:
+            dv = dv * (dv_max / norm)
+        self.velocity = self.velocity + dv
+        speed = float(np.linalg.norm(self.velocity))
+        if speed > self.params.max_speed:
+            self.velocity *= self.params.max_speed / speed
+        self.position = self.position + self.velocity * h
+        if self.position[2] <= 0.0:
+            self.position[2] = 0.0
+            self.landed = self.velocity[2] <= 0.0 and float(np.linalg.norm(self.velocity[:2])) < 0.2
+        else:
+            self.landed = False
