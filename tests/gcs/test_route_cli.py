@@ -55,7 +55,9 @@ def test_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     assert "cannot read" in capsys.readouterr().err
 
 
-def test_wrong_matrix_shape_names_the_field(instance_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_wrong_matrix_shape_names_the_field(
+    instance_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     data = json.loads(instance_file.read_text())
     data["cost"][1] = data["cost"][1][:-1]
     assert "cost[1]" in _run_bad(tmp_path, json.dumps(data), capsys)
