@@ -1,0 +1,112 @@
+"""The paper's method: adaptive cubic B-spline (eq. 23-25) on the raw leg.
+
+1. Chord-length samples of the raw path; initial interior knots at its corners.
+2. Least-squares fit; knots are inserted where the fit error exceeds ``FIT_TOLERANCE`` (at the
+   sample of largest error in the span) and redundant knots, whose removal keeps the fit within the
+   tolerance, are dropped.
+3. Eq. 24 is minimised on that knot vector (``planner.smoothing.eq24``).
+Repair (after a failed certification) inserts knots at the failures, raises the clearance buffer
+and the local fit weights there, and minimises again from the current shape.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.settings import SmoothingSettings
+from planner.smoothing.curve import Curve
+from planner.smoothing.eq24 import Eq24
+from planner.smoothing.fit import (
+    clamped_knots,
+    constrained_lsq,
+    end_constraints,
+    resample,
+    spline_curve,
+    spread_knots,
+    turning_parameters,
+)
+from planner.smoothing.types import LegProblem
+
+FloatArray = NDArray[np.float64]
+
+SAMPLE_STEP = 2.0  # metres between raw samples
+FIT_TOLERANCE = 1.0  # metres: knot insertion / removal threshold of the least-squares fit
+CLEARANCE_BUFFER = 0.5  # metres above the margin that E_clr asks for
+INSERT_ROUNDS = 6
+
+
+class AdaptiveBSpline:
+    """Adaptive-knot cubic B-spline minimising eq. 24."""
+
+    name = "adaptive"
+
+    def __init__(self, settings: SmoothingSettings) -> None:
+        self.settings = settings
+
+    # -- knots -------------------------------------------------------------------------------
+
+    def _fit(self, problem: LegProblem, xi: FloatArray, pts: FloatArray, interior: FloatArray) -> FloatArray:
+        knots = clamped_knots(interior)
+        cons = end_constraints(len(knots) - 4, problem.raw[0], problem.raw[-1],
+                               problem.start_tangent, problem.end_tangent)
+        return constrained_lsq(xi, pts, knots, cons)
+
+    def _fit_error(self, xi: FloatArray, pts: FloatArray, interior: FloatArray, ctrl: FloatArray) -> FloatArray:
+        out: FloatArray = np.linalg.norm(spline_curve(clamped_knots(interior), ctrl).points(xi) - pts, axis=1)
+        return out
+
+    def adapt_knots(self, problem: LegProblem, xi: FloatArray, pts: FloatArray) -> FloatArray:
+        """Interior knots: corners, plus insertions where the fit is poor, minus redundant ones."""
+        interior = spread_knots(turning_parameters(problem.raw), xi)
+        for _ in range(INSERT_ROUNDS):
+            err = self._fit_error(xi, pts, interior, self._fit(problem, xi, pts, interior))
+            if err.max() <= FIT_TOLERANCE:
+                break
+            edges = np.concatenate([[0.0], interior, [1.0]])
+            span = np.clip(np.searchsorted(edges, xi, side="right") - 1, 0, len(edges) - 2)
+            new = []
+            for j in np.unique(span[err > FIT_TOLERANCE]):
+                inside = np.flatnonzero(span == j)
+                new.append(xi[inside[np.argmax(err[inside])]])
+            grown = spread_knots(np.concatenate([interior, new]), xi)
+            if len(grown) == len(interior):
+                break
+            interior = grown
+        for k in list(interior):
+            trial = interior[interior != k]
+            err = self._fit_error(xi, pts, trial, self._fit(problem, xi, pts, trial))
+            if err.max() <= FIT_TOLERANCE:
+                interior = trial
+        return interior
+
+    # -- eq. 24 ------------------------------------------------------------------------------
+
+    def _problem(self, problem: LegProblem, xi: FloatArray, pts: FloatArray, interior: FloatArray,
+                 buffer: float) -> Eq24:
+        knots = clamped_knots(interior)
+        cons = end_constraints(len(knots) - 4, problem.raw[0], problem.raw[-1],
+                               problem.start_tangent, problem.end_tangent)
+        raw_length = float(np.linalg.norm(np.diff(problem.raw, axis=0), axis=1).sum())
+        return Eq24(self.settings, problem.world, xi, pts, knots, cons, raw_length, problem.max_curvature,
+                    problem.margin, problem.margin + buffer, problem.bounds)
+
+    def smooth(self, problem: LegProblem) -> Curve:
+        xi, pts = resample(problem.raw, SAMPLE_STEP)
+        interior = self.adapt_knots(problem, xi, pts)
+        eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER)
+        x0 = eq.cons.variables(self._fit(problem, xi, pts, interior))
+        x = eq.minimise(x0)
+        return spline_curve(eq.knots, eq.cons.control_points(x))
+
+    def repair(self, problem: LegProblem, curve: Curve, failures: list[float]) -> Curve:
+        xi, pts = resample(problem.raw, SAMPLE_STEP)
+        attempt = len(failures)
+        interior = spread_knots(np.concatenate([curve.spline.t[4:-4], failures]), xi)
+        eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER * (1 + attempt))
+        for f in failures:
+            near = np.abs(xi - f) <= 0.05 * attempt
+            eq.fit_w[near] *= 3.0**attempt
+        start = constrained_lsq(xi, curve.points(xi), eq.knots, eq.cons)
+        x = eq.minimise(eq.cons.variables(start))
+        return spline_curve(eq.knots, eq.cons.control_points(x))

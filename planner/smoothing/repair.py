@@ -1,0 +1,118 @@
+"""Clearance repair and the certified fallbacks: no uncertified leg leaves stage 3.
+
+A shape is certified by stage 1's exact check on its certification polyline at the margin plus the
+polyline's distance bound to the curve. A failing shape is repaired locally by its method (up to
+``REPAIR_ATTEMPTS`` times); a leg that still fails falls back to the raw polyline with its corners
+rounded within the corridor (cubic fillets, shrunk where they do not certify), and at worst to the
+raw polyline itself flown with stops at its corners, which stage 1 certified.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.smoothing.curve import Curve, dedupe
+from planner.smoothing.methods.base import Smoother
+from planner.smoothing.types import CertificationLike, LegProblem
+
+FloatArray = NDArray[np.float64]
+
+REPAIR_ATTEMPTS = 4
+FILLET_SHRINK_ROUNDS = 10
+CERT_TOLERANCE = 0.05  # metres: certification polyline's distance bound target
+
+
+@dataclass(frozen=True)
+class Checked:
+    """A shape and stage 1's verdict on it."""
+
+    curve: Curve
+    ok: bool
+    min_clearance: float
+    failure_xi: float | None
+    margin_used: float
+    reason: str | None
+
+
+def check(curve: Curve, problem: LegProblem) -> Checked:
+    """Certify the curve: its polyline at margin + the polyline-to-curve distance bound."""
+    pts, xi, bound = curve.certification_polyline(CERT_TOLERANCE)
+    need = problem.margin + bound
+    cert: CertificationLike = problem.world.certify(pts, need, problem.ceiling)
+    at = None
+    if not cert.ok and cert.index is not None:
+        i = int(np.clip(cert.index, 0, len(xi) - 2))
+        at = float((xi[i] + xi[i + 1]) / 2.0)
+    elif not cert.ok:
+        at = 0.5
+    return Checked(curve, bool(cert.ok), float(cert.min_clearance) - bound, at, need, cert.reason)
+
+
+def repair(smoother: Smoother, problem: LegProblem, first: Checked) -> tuple[Checked, int]:
+    """Repair rounds until certified or out of attempts; the last verdict and the rounds used."""
+    result, failures = first, []
+    rounds = 0
+    while not result.ok and rounds < REPAIR_ATTEMPTS:
+        assert result.failure_xi is not None
+        failures.append(result.failure_xi)
+        rounds += 1
+        result = check(smoother.repair(problem, result.curve, failures), problem)
+    return result, rounds
+
+
+def _fillet_chain(p: FloatArray, trims: FloatArray) -> Curve:
+    """The polyline with a cubic fillet at each interior vertex (trim 0: a sharp corner, a stop)."""
+    pieces: list[FloatArray] = []
+    corners: list[int] = []
+    cursor = p[0]
+    for k in range(1, len(p) - 1):
+        u_in = (p[k] - p[k - 1]) / np.linalg.norm(p[k] - p[k - 1])
+        u_out = (p[k + 1] - p[k]) / np.linalg.norm(p[k + 1] - p[k])
+        a, b = p[k] - trims[k] * u_in, p[k] + trims[k] * u_out
+        pieces.append(np.array([cursor, cursor + (a - cursor) / 3, cursor + 2 * (a - cursor) / 3, a]))
+        if trims[k] > 0:
+            pieces.append(np.array([a, a + 2 * (p[k] - a) / 3, b + 2 * (p[k] - b) / 3, b]))
+        else:
+            corners.append(len(pieces))
+        cursor = b
+    end = p[-1]
+    pieces.append(np.array([cursor, cursor + (end - cursor) / 3, cursor + 2 * (end - cursor) / 3, end]))
+    curve = Curve.from_bezier_pieces(pieces)
+    if corners:
+        knots = np.unique(curve.spline.t)
+        curve = Curve(curve.spline, knots[np.asarray(corners)])
+    return curve
+
+
+def rounded_corners(problem: LegProblem) -> Checked | None:
+    """The raw polyline with fillets, each shrunk until the whole leg certifies (None: none does)."""
+    p = dedupe(problem.raw)
+    if len(p) < 3:
+        return None
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    trims = np.zeros(len(p))
+    trims[1:-1] = 0.45 * np.minimum(seg[:-1], seg[1:])
+    for _ in range(FILLET_SHRINK_ROUNDS):
+        result = check(_fillet_chain(p, trims), problem)
+        if result.ok:
+            return result
+        assert result.failure_xi is not None
+        # the failing fillet is the corner nearest the failure (in chord-length parameter)
+        xi_v = np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()
+        k = 1 + int(np.argmin(np.abs(xi_v[1:-1] - result.failure_xi)))
+        trims[k] = trims[k] / 3.0 if trims[k] > 0.2 else 0.0
+    return None
+
+
+def raw_with_stops(problem: LegProblem) -> Checked:
+    """The raw polyline flown as is; it must certify (stage 1's guarantee), else this is an error."""
+    result = check(Curve.from_polyline(problem.raw), problem)
+    if not result.ok:
+        raise ValueError(
+            f"raw path from {problem.raw[0].tolist()} to {problem.raw[-1].tolist()} fails certification at "
+            f"margin {problem.margin} ({result.reason}); stage 1 must only store certified paths"
+        )
+    return result

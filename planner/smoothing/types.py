@@ -1,0 +1,82 @@
+"""What stage 3 needs from the world, and what one smoothed leg is.
+
+The world is typed structurally (``ClearanceWorld``) so this stage depends on two queries only:
+the exact signed clearance of points and stage 1's exact certification of a polyline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.smoothing.curve import Curve
+
+FloatArray = NDArray[np.float64]
+
+
+class CertificationLike(Protocol):
+    """Stage 1's verdict on a polyline: ok, its minimum clearance, why not and where (segment)."""
+
+    @property
+    def ok(self) -> bool: ...
+
+    @property
+    def min_clearance(self) -> float: ...
+
+    @property
+    def reason(self) -> str | None: ...
+
+    @property
+    def index(self) -> int | None: ...
+
+
+class ClearanceWorld(Protocol):
+    """The two queries of ``planner.world.World`` this stage uses."""
+
+    def clearance(self, points: FloatArray) -> FloatArray: ...
+
+    def certify(self, polyline: FloatArray, margin: float, ceiling: float | None = None) -> CertificationLike: ...
+
+
+@dataclass(frozen=True)
+class LegProblem:
+    """One leg to smooth: the certified raw polyline and the constraints its smoothed shape must keep.
+
+    ``start_tangent`` / ``end_tangent`` (unit vectors) are set where the UAV flies through the node
+    without stopping, so that the velocity direction is continuous across the node.
+    """
+
+    raw: FloatArray
+    world: ClearanceWorld
+    margin: float
+    ceiling: float | None
+    max_curvature: float
+    start_tangent: FloatArray | None = None
+    end_tangent: FloatArray | None = None
+    bounds: tuple[FloatArray, FloatArray] | None = None  # flight region (lower, upper corner)
+
+
+@dataclass(frozen=True)
+class SmoothedLeg:
+    """A certified flown shape of one leg and how it was obtained.
+
+    ``curve`` is what is flown; ``stops`` are the parameters (corners) where the UAV must stop.
+    ``max_curvature`` is eq. 25 on the spline (0 on straight pieces; corners are stops, not curvature).
+    """
+
+    method: str
+    curve: Curve
+    raw: FloatArray
+    length: float
+    raw_length: float
+    max_curvature: float
+    min_clearance: float
+    certified_margin: float
+    fallback: str | None
+    repairs: int
+    curvature_over_limit: bool
+    tangents_kept: bool
+    compute_time: float
