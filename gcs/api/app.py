@@ -1,0 +1,139 @@
+"""The FastAPI app factory: ``create_app(settings)`` wires store, job runners, metrics and routes."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import Depends, FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from gcs.api import errors
+from gcs.api.deps import Services, require_api_key
+from gcs.api.metrics import ServiceMetrics
+from gcs.api.routes import health, missions, uploads, viewer
+from gcs.jobs import PlanFunction, PlanRunner, UploadFunction, UploadRunner, default_upload_function
+from gcs.settings import ServiceSettings
+from gcs.store import Store
+from planner.model import Mission
+from planner.validation import Limits
+
+log = logging.getLogger("gcs.api")
+
+DESCRIPTION = """\
+Multi-UAV mission planning as a service: POST a mission, follow its planning progress (stages 1-3 of
+the method), fetch or export the plan, view it in 3D, and upload it to the vehicles with verification.
+Every error is a JSON `ErrorBody` naming each problem by JSON path.
+"""
+
+
+class _Timing:
+    """Pure-ASGI request timing into ``gcs_http_request_duration_seconds`` (route template as label)."""
+
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
+        self.app, self.metrics = app, metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        start = time.perf_counter()
+        status = {"code": 500}
+
+        async def send_wrapper(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            route = scope.get("route")
+            path = getattr(route, "path", None) or "unmatched"
+            self.metrics.http_seconds.labels(scope["method"], path, str(status["code"])).observe(
+                time.perf_counter() - start
+            )
+
+
+def create_app(
+    settings: ServiceSettings | None = None,
+    *,
+    plan_fn: PlanFunction | None = None,
+    upload_fn: UploadFunction | None = None,
+) -> FastAPI:
+    """The service as an ASGI app; ``plan_fn`` / ``upload_fn`` replace the real ones only in tests."""
+    settings = settings or ServiceSettings()
+    settings.check_exposure()
+    store = Store(settings.database_url, settings.database_schema)
+    metrics = ServiceMetrics(store)
+    runner = PlanRunner(
+        store, plan_fn, workers=settings.plan_workers, queue_limit=settings.queue_limit,
+        path_db_dir=settings.path_db_dir, stage1_workers=settings.stage1_workers,
+        resume_interrupted=settings.resume_interrupted, max_attempts=settings.max_attempts, observer=metrics,
+    )
+    upload_runner = UploadRunner(
+        store, upload_fn or default_upload_function(settings.upload_timeout), workers=settings.upload_workers,
+        observer=metrics,
+    )
+    limits = Limits(max_request_bytes=settings.max_body_bytes)
+    services = Services(settings, store, runner, upload_runner, metrics, limits)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        store.migrate()
+        resumed, failed = runner.start()
+        if resumed or failed:
+            log.warning("after restart: %d interrupted plans resumed, %d marked failed", resumed, failed)
+        try:
+            yield
+        finally:
+            runner.stop()
+            upload_runner.stop()
+            store.close()
+
+    app = FastAPI(
+        title="UAV mission planner",
+        version="1",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        max_body_size=settings.max_body_bytes,
+    )
+    app.state.services = services
+    errors.install(app)
+    auth = [Depends(require_api_key)]
+    app.include_router(missions.router, dependencies=auth)
+    app.include_router(uploads.router, dependencies=auth)
+    app.include_router(health.router)
+    app.include_router(viewer.router)
+    app.include_router(viewer.data_router, dependencies=auth)
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
+        )
+    app.add_middleware(_Timing, metrics=metrics)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """The generated schema plus the Mission body of POST /v1/missions, with the demo mission as example."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    mission_schema = Mission.model_json_schema(by_alias=True, ref_template="#/components/schemas/{model}")
+    for name, sub in mission_schema.pop("$defs", {}).items():
+        components.setdefault(name, sub)
+    try:
+        mission_schema["examples"] = [missions._mission_example()]
+    except Exception:  # the example is documentation only
+        log.debug("no demo mission example", exc_info=True)
+    components["Mission"] = mission_schema
+    app.openapi_schema = schema
+    return schema

@@ -1,0 +1,297 @@
+"""/v1/missions: accept, list, show, cancel, plan, progress events and exports."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Depends, Header, Path, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from gcs.api.deps import ServicesDep
+from gcs.api.errors import ApiError, not_found
+from gcs.api.schemas import (
+    ID_PATTERN,
+    ErrorBody,
+    Links,
+    MissionAccepted,
+    MissionList,
+    MissionStatus,
+    ProblemOut,
+    Progress,
+)
+from gcs.jobs import NotRunning, QueueFull
+from gcs.store import IdempotencyConflict, JobRecord, MissionRecord
+from planner.model import Mission, Plan
+from planner.validation import parse_mission_text
+
+router = APIRouter(prefix="/v1/missions", tags=["missions"])
+
+MissionId = Annotated[str, Path(pattern=ID_PATTERN, description="Mission id (32 hex digits).")]
+_TERMINAL = ("done", "failed", "cancelled")
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorBody, "description": "Missing or wrong API key."},
+    404: {"model": ErrorBody, "description": "No such mission."},
+    422: {"model": ErrorBody, "description": "Invalid request; every problem by JSON path."},
+}
+
+EXPORT_MEDIA = {
+    "qgc-plan": ("application/json", "plan"),
+    "wpl": ("text/plain", "waypoints"),
+    "geojson": ("application/geo+json", "geojson"),
+    "csv": ("text/csv", "csv"),
+}
+
+
+def links(mission_id: str) -> Links:
+    base = f"/v1/missions/{mission_id}"
+    return Links(
+        self=base, plan=f"{base}/plan", events=f"{base}/events", view=f"/missions/{mission_id}/view",
+        uploads=f"{base}/uploads",
+    )
+
+
+def status_of(mission: MissionRecord, job: JobRecord) -> MissionStatus:
+    progress = None
+    if job.state == "planning" and job.stage is not None:
+        frac = min(1.0, job.done / job.total) if job.total > 0 else 0.0
+        progress = Progress(done=job.done, total=job.total, fraction=round(frac, 4))
+    return MissionStatus(
+        id=mission.id, name=mission.name, status=job.state,
+        stage=job.stage_index if job.stage is not None and job.state == "planning" else None,
+        stage_name=job.stage if job.state == "planning" else None, progress=progress, reason=job.reason,
+        attempts=job.attempts, stage_seconds=job.stage_seconds, created_at=mission.created_at,
+        started_at=job.started_at, finished_at=job.finished_at, links=links(mission.id),
+    )
+
+
+def _mission_example() -> dict[str, Any]:
+    from planner.scenarios import generate
+
+    return generate("demo", 1).model_dump(mode="json", by_alias=True)
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=MissionAccepted,
+    summary="Accept a mission for planning",
+    responses={
+        **_ERRORS,
+        409: {"model": ErrorBody, "description": "Idempotency-Key reused with a different mission."},
+        413: {"model": ErrorBody, "description": "Request body too large."},
+        429: {"model": ErrorBody, "description": "Planning queue full; retry after Retry-After seconds."},
+        503: {"model": ErrorBody, "description": "Planner not running."},
+    },
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Mission"}}},
+        }
+    },
+)
+async def create_mission(
+    request: Request,
+    response: Response,
+    services: ServicesDep,
+    idempotency_key: Annotated[
+        str | None,
+        Header(
+            max_length=200, pattern=r"^[\x21-\x7e]+$",
+            description="Any unique string; a retry with the same key returns the same mission.",
+        ),
+    ] = None,
+) -> MissionAccepted:
+    """Validate the mission (every problem by JSON path) and queue it; 202 with its status URL."""
+    raw = await request.body()
+    report = await run_in_threadpool(parse_mission_text, raw, services.limits)
+    if not report.ok or report.mission is None:
+        errors = report.errors or report.problems
+        problems = [ProblemOut(path=p.path, kind=p.kind, message=p.message) for p in errors]
+        n = len(problems)
+        raise ApiError(422, "invalid_mission", f"the mission has {n} problem{'s' * (n != 1)}", problems)
+    mission: Mission = report.mission
+    body = mission.model_dump(mode="json", by_alias=True)
+    try:
+        mission_rec, job, created = await run_in_threadpool(_accept, services, body, mission.name, idempotency_key)
+    except IdempotencyConflict:
+        raise ApiError(
+            409, "idempotency_conflict", "this Idempotency-Key was used before with a different mission"
+        ) from None
+    except QueueFull as exc:
+        raise ApiError(429, "queue_full", str(exc), headers={"Retry-After": "10"}) from None
+    except NotRunning as exc:
+        raise ApiError(503, "unavailable", str(exc), headers={"Retry-After": "5"}) from None
+    if created:
+        services.runner.notify()
+    else:
+        response.headers["Idempotent-Replayed"] = "true"
+    url = links(mission_rec.id).self
+    response.headers["Location"] = url
+    return MissionAccepted(id=mission_rec.id, status=job.state, status_url=url, links=links(mission_rec.id))
+
+
+def _accept(
+    services: ServicesDep, body: dict[str, Any], name: str, key: str | None
+) -> tuple[MissionRecord, JobRecord, bool]:
+    if key is not None:
+        found = services.store.find_idempotent(key, body)
+        if found is not None:
+            return (*found, False)
+    services.runner.check_capacity()
+    return services.store.add_mission(body, name, key)
+
+
+@router.get("", response_model=MissionList, summary="List missions, newest first", responses=_ERRORS)
+def list_missions(
+    services: ServicesDep,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+) -> MissionList:
+    rows = services.store.list_missions(limit, offset)
+    return MissionList(
+        items=[status_of(m, j) for m, j in rows], total=services.store.count_missions(), limit=limit, offset=offset
+    )
+
+
+@router.get("/{mission_id}", response_model=MissionStatus, summary="A mission's status", responses=_ERRORS)
+def get_mission(mission_id: MissionId, services: ServicesDep) -> MissionStatus:
+    found = services.store.mission_status(mission_id)
+    if found is None:
+        raise not_found("mission", mission_id)
+    return status_of(*found)
+
+
+@router.delete(
+    "/{mission_id}",
+    status_code=202,
+    response_model=MissionStatus,
+    summary="Cancel planning",
+    responses={**_ERRORS, 409: {"model": ErrorBody, "description": "The plan already ended."}},
+)
+def cancel_mission(mission_id: MissionId, services: ServicesDep) -> MissionStatus:
+    """A queued mission is cancelled at once; a running plan stops at its next progress report."""
+    before = services.store.job_of(mission_id)
+    if before is None:
+        raise not_found("mission", mission_id)
+    if before.state in ("done", "failed"):
+        raise ApiError(409, "already_ended", f"the plan already ended ({before.state}); nothing to cancel")
+    services.store.request_cancel(mission_id)
+    services.runner.cancel(mission_id)
+    found = services.store.mission_status(mission_id)
+    assert found is not None
+    return status_of(*found)
+
+
+def _plan_text(services: ServicesDep, mission_id: str) -> str:
+    job = services.store.job_of(mission_id)
+    if job is None:
+        raise not_found("mission", mission_id)
+    body = services.store.get_plan(mission_id)
+    if body is None:
+        detail = f" ({job.reason})" if job.reason else ""
+        raise ApiError(409, "not_ready", f"the mission has no plan: it is {job.state}{detail}")
+    return body
+
+
+@router.get(
+    "/{mission_id}/plan",
+    response_model=Plan,
+    summary="The plan (contract Plan JSON)",
+    responses={**_ERRORS, 409: {"model": ErrorBody, "description": "Not planned (yet)."}},
+)
+def get_plan(mission_id: MissionId, services: ServicesDep) -> Response:
+    return Response(_plan_text(services, mission_id), media_type="application/json")
+
+
+@router.get(
+    "/{mission_id}/mission",
+    response_model=Mission,
+    summary="The mission as accepted (defaults filled in)",
+    responses=_ERRORS,
+)
+def get_mission_body(mission_id: MissionId, services: ServicesDep) -> Response:
+    m = services.store.get_mission(mission_id)
+    if m is None:
+        raise not_found("mission", mission_id)
+    return Response(m.body, media_type="application/json")
+
+
+def _existing(mission_id: MissionId, services: ServicesDep) -> str:
+    """Checked before a stream starts, so an unknown id is a plain 404."""
+    if services.store.get_mission(mission_id) is None:
+        raise not_found("mission", mission_id)
+    return mission_id
+
+
+@router.get(
+    "/{mission_id}/events",
+    response_class=EventSourceResponse,
+    summary="Progress as server-sent events",
+    responses={
+        **_ERRORS,
+        200: {"description": "'status' events carrying MissionStatus JSON, until the plan ends.",
+              "content": {"text/event-stream": {"schema": {"type": "string"}}}},
+    },
+)
+async def mission_events(
+    mission_id: Annotated[str, Depends(_existing)],
+    services: ServicesDep,
+    max_seconds: Annotated[float, Query(gt=0, le=3600, description="End the stream after this long.")] = 900,
+) -> AsyncIterator[ServerSentEvent]:
+    """One 'status' event per change of state, stage or progress; the stream ends when the plan ends."""
+    found = await run_in_threadpool(services.store.mission_status, mission_id)
+    if found is None:
+        raise not_found("mission", mission_id)
+    deadline = time.monotonic() + max_seconds
+    last: str | None = None
+    seq = 0
+    while True:
+        status = status_of(*found)
+        text = status.model_dump_json()
+        if text != last:
+            seq += 1
+            last = text
+            yield ServerSentEvent(event="status", id=str(seq), data=status.model_dump(mode="json"))
+        if status.status in _TERMINAL or time.monotonic() > deadline:
+            return
+        await asyncio.sleep(0.2)
+        nxt = await run_in_threadpool(services.store.mission_status, mission_id)
+        if nxt is None:
+            return
+        found = nxt
+
+
+@router.get(
+    "/{mission_id}/export",
+    summary="The plan as a QGC .plan, QGC WPL 110, GeoJSON or CSV file",
+    responses={
+        **_ERRORS,
+        200: {"content": {m: {"schema": {"type": "string"}} for m, _ in EXPORT_MEDIA.values()},
+              "description": "The exported file."},
+        409: {"model": ErrorBody, "description": "Not planned (yet)."},
+    },
+)
+def export_mission(
+    mission_id: MissionId,
+    services: ServicesDep,
+    format: Annotated[Literal["qgc-plan", "wpl", "geojson", "csv"], Query(description="Export format.")],
+) -> Response:
+    plan = Plan.model_validate_json(_plan_text(services, mission_id))
+    from gcs.mavlink.export import export_plan
+
+    rec = services.store.get_mission(mission_id)
+    assert rec is not None
+    mission = Mission.model_validate_json(rec.body)
+    try:
+        text = export_plan(plan, mission, format)
+    except ValueError as exc:
+        raise ApiError(422, "cannot_export", str(exc)) from None
+    media, ext = EXPORT_MEDIA[format]
+    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in mission.name)[:60] or "mission"
+    return Response(
+        text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}.{ext}"'}
+    )

@@ -1,0 +1,238 @@
+"""Request and response bodies of the REST API (kept apart from the planner's domain types)."""
+
+from __future__ import annotations
+
+import re
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+MissionState = Literal["queued", "planning", "done", "failed", "cancelled"]
+UploadState = Literal["queued", "running", "done", "failed"]
+
+ID_PATTERN = r"^[0-9a-f]{32}$"
+_LINK_SCHEMES = ("udpin", "udpout", "tcpout", "tcp", "serial")
+_UAV_ID = re.compile(r"^[^\x00-\x1f]{1,64}$")
+
+
+class ProblemOut(BaseModel):
+    """One thing wrong with a request: where (JSON path), what kind, and a sentence for a person."""
+
+    path: str = Field(description="JSON path of the offending field ('' for the whole body).")
+    kind: str = Field(description="Machine-readable kind, e.g. 'missing', 'out_of_bounds'.")
+    message: str
+
+
+class ErrorBody(BaseModel):
+    """Every error the API returns: a code, a sentence, and (for bad input) each problem by path."""
+
+    error: str = Field(description="Machine-readable code, e.g. 'invalid_mission', 'not_found'.")
+    message: str
+    problems: list[ProblemOut] = Field(default_factory=list)
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "error": "invalid_mission",
+                    "message": "the mission has 1 problem",
+                    "problems": [
+                        {"path": "tasks[0].position", "kind": "out_of_bounds",
+                         "message": "task t01 at (1200, 830, 40) is outside bounds"}
+                    ],
+                }
+            ]
+        }
+    )
+
+
+class Links(BaseModel):
+    self: str
+    plan: str
+    events: str
+    view: str
+    uploads: str
+
+
+class Progress(BaseModel):
+    done: int
+    total: int
+    fraction: float = Field(ge=0, le=1)
+
+
+class MissionAccepted(BaseModel):
+    """Answer to POST /v1/missions: the mission is stored and queued for planning."""
+
+    id: str
+    status: MissionState
+    status_url: str
+    links: Links
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "id": "3e6b14a3897e4f33954c2084c320e413",
+                    "status": "queued",
+                    "status_url": "/v1/missions/3e6b14a3897e4f33954c2084c320e413",
+                    "links": {
+                        "self": "/v1/missions/3e6b14a3897e4f33954c2084c320e413",
+                        "plan": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/plan",
+                        "events": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/events",
+                        "view": "/missions/3e6b14a3897e4f33954c2084c320e413/view",
+                        "uploads": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/uploads",
+                    },
+                }
+            ]
+        }
+    )
+
+
+class MissionStatus(BaseModel):
+    """Where a mission is: queued, planning stage k with progress, done, failed with reason, cancelled."""
+
+    id: str
+    name: str
+    status: MissionState
+    stage: int | None = Field(None, description="Planning stage k (1 paths, 2 fleet, 3 smoothing).")
+    stage_name: str | None = None
+    progress: Progress | None = None
+    reason: str | None = Field(None, description="Why it failed or was cancelled ('interrupted' after a crash).")
+    attempts: int = 0
+    stage_seconds: dict[str, float] = Field(default_factory=dict)
+    created_at: float
+    started_at: float | None = None
+    finished_at: float | None = None
+    links: Links
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "id": "3e6b14a3897e4f33954c2084c320e413", "name": "demo", "status": "planning",
+                    "stage": 1, "stage_name": "stage1", "progress": {"done": 12, "total": 72, "fraction": 0.1667},
+                    "reason": None, "attempts": 1, "stage_seconds": {}, "created_at": 1797055341.09,
+                    "started_at": 1797055341.10, "finished_at": None,
+                    "links": {
+                        "self": "/v1/missions/3e6b14a3897e4f33954c2084c320e413",
+                        "plan": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/plan",
+                        "events": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/events",
+                        "view": "/missions/3e6b14a3897e4f33954c2084c320e413/view",
+                        "uploads": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/uploads",
+                    },
+                }
+            ]
+        }
+    )
+
+
+class MissionList(BaseModel):
+    items: list[MissionStatus]
+    total: int
+    limit: int
+    offset: int
+
+
+class VehicleLink(BaseModel):
+    """How to reach one UAV: a MAVSDK-style connection URL and the autopilot behind it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    url: str = Field(
+        max_length=200,
+        description="udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/X:BAUD "
+        "(serial devices only where the operator allowed them).",
+        examples=["udpout://127.0.0.1:14540"],
+    )
+    autopilot: Literal["px4", "ardupilot"] | None = Field(
+        None, description="Autopilot personality (default: the mission's UAV setting)."
+    )
+    backend: Literal["pymavlink", "mavsdk"] = Field("pymavlink", description="Protocol client to use.")
+    signing_key: str | None = Field(
+        None, pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+        description="Name of a MAVLink 2 signing key configured on the server (never the key itself).",
+    )
+    system_id: int | None = Field(None, ge=1, le=255, description="Target system id (default: any).")
+
+    @field_validator("url")
+    @classmethod
+    def _scheme(cls, v: str) -> str:
+        scheme, sep, _ = v.partition("://")
+        if not sep or scheme not in _LINK_SCHEMES:
+            raise ValueError(f"connection URL must start with one of {', '.join(s + '://' for s in _LINK_SCHEMES)}")
+        return v
+
+
+class UploadRequest(BaseModel):
+    """POST /v1/missions/{id}/uploads: which vehicle each planned UAV is."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"vehicles": {
+                    "uav1": {"url": "udpout://127.0.0.1:14540", "autopilot": "px4"},
+                    "uav2": {"url": "udpout://127.0.0.1:14541", "autopilot": "ardupilot", "signing_key": "fleet-a"},
+                }}
+            ]
+        },
+    )
+
+    vehicles: dict[str, VehicleLink] = Field(min_length=1, max_length=256)
+
+    @field_validator("vehicles")
+    @classmethod
+    def _ids(cls, v: dict[str, VehicleLink]) -> dict[str, VehicleLink]:
+        for uid in v:
+            if not _UAV_ID.match(uid):
+                raise ValueError(f"UAV id {uid!r} must be 1 to 64 printable characters")
+        return v
+
+
+class VehicleUpload(BaseModel):
+    state: str = Field(description="pending, connecting, uploading, verifying, verified or failed.")
+    items_sent: int = 0
+    items_verified: int = 0
+    items_total: int = 0
+    error: str | None = None
+    url: str | None = None
+
+
+class UploadAccepted(BaseModel):
+    id: str
+    status: UploadState
+    status_url: str
+
+
+class UploadStatus(BaseModel):
+    id: str
+    mission_id: str
+    status: UploadState
+    reason: str | None = None
+    vehicles: dict[str, VehicleUpload]
+    created_at: float
+    finished_at: float | None = None
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {"id": "9f1c0a8b7e6d4c3b2a1f0e9d8c7b6a59", "mission_id": "3e6b14a3897e4f33954c2084c320e413",
+                 "status": "done", "reason": None, "created_at": 1797055400.0, "finished_at": 1797055403.2,
+                 "vehicles": {"uav1": {"state": "verified", "items_sent": 42, "items_verified": 42,
+                                       "items_total": 42, "error": None, "url": "udpout://127.0.0.1:14540"}}}
+            ]
+        }
+    )
+
+
+class UploadList(BaseModel):
+    items: list[UploadStatus]
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: bool
+    planner: bool
+    queued: int
+    planning: int
+    version: str

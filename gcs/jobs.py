@@ -1,0 +1,463 @@
+"""Background work of the service: planning jobs in worker processes, uploads in worker threads.
+
+Planning is CPU-bound, so each plan runs in its own process (a forkserver child: the event loop and
+its threads are never forked) and at most ``plan_workers`` run at once. The database is the queue:
+the runner claims the oldest queued job, streams the child's progress into the job row, stores the
+plan, and after a crash finds the jobs left 'planning' and resumes them (or fails them 'interrupted').
+Uploads are I/O-bound and run in a thread pool; each vehicle's state is written as it changes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing as mp
+import os
+import re
+import signal
+import threading
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any, Protocol
+
+from gcs.store import Store
+from planner.model import Mission, Plan
+from planner.parallel import Executor, make_executor
+from planner.progress import Cancelled, Progress
+from planner.settings import PlannerSettings
+
+log = logging.getLogger("gcs.jobs")
+
+_CANCEL_GRACE_S = 5.0  # a child that ignores a cancel this long is terminated
+_PROGRESS_EVERY_S = 0.2  # progress rows are written at most this often per job (and on stage change)
+
+
+class PlanFunction(Protocol):
+    """The shape of ``planner.pipeline.plan_mission``; tests of the job machinery may inject another."""
+
+    def __call__(
+        self,
+        mission: Mission,
+        settings: PlannerSettings | None = ...,
+        progress: Progress = ...,
+        path_store: Any = ...,
+        executor: Executor | None = ...,
+    ) -> Plan: ...
+
+
+class Observer(Protocol):
+    """Where finished work is reported (the Prometheus metrics of the API)."""
+
+    def stage_finished(self, stage: str, seconds: float) -> None: ...
+
+    def job_finished(self, state: str) -> None: ...
+
+    def upload_finished(self, result: str) -> None: ...
+
+
+class _NoObserver:
+    def stage_finished(self, stage: str, seconds: float) -> None:
+        pass
+
+    def job_finished(self, state: str) -> None:
+        pass
+
+    def upload_finished(self, result: str) -> None:
+        pass
+
+
+class QueueFull(Exception):
+    """The planning queue holds ``queue_limit`` jobs; the client should retry later (429)."""
+
+
+class NotRunning(Exception):
+    """The runner is stopped or stopping (503)."""
+
+
+def default_plan_function() -> PlanFunction:
+    from planner.pipeline import plan_mission
+
+    fn: PlanFunction = plan_mission
+    return fn
+
+
+def stage_number(stage: str, seen: list[str]) -> int:
+    """'stage2' -> 2; other stage names are numbered in the order they first appear."""
+    m = re.fullmatch(r"stage(\d+)", stage)
+    if m:
+        return int(m.group(1))
+    if stage not in seen:
+        seen.append(stage)
+    return seen.index(stage) + 1
+
+
+def open_path_store(path_db_dir: Path | None, world_key: str) -> Any:
+    """The stage-1 path database of this mission's world, shared by every mission over it."""
+    if path_db_dir is None:
+        return None
+    try:
+        from gcs.pathdb import PathStore
+    except ModuleNotFoundError as exc:
+        if exc.name != "gcs.pathdb":
+            raise
+        log.warning("no path database module (gcs.pathdb): stage 1 runs without reuse")
+        return None
+    path_db_dir.mkdir(parents=True, exist_ok=True)
+    return PathStore(path_db_dir)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _plan_in_child(
+    conn: Connection,
+    mission_json: str,
+    plan_fn: PlanFunction | None,
+    path_db_dir: str | None,
+    world_key: str,
+    stage1_workers: int,
+    parent_pid: int,
+) -> None:
+    """Entry point of a planning process: plan, then send ('done', plan_json) or why it did not."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the service's; it cancels us
+    last: dict[str, Any] = {"stage": None, "at": 0.0, "alive_at": 0.0}
+
+    def progress(stage: str, done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - last["alive_at"] > 0.5:
+            last["alive_at"] = now
+            if not _alive(parent_pid):  # the service was killed: nobody will read this plan
+                raise Cancelled("the service that started this plan is gone")
+        if conn.poll() and conn.recv() == "cancel":
+            raise Cancelled("cancelled by request")
+        if stage != last["stage"] or done >= total or now - last["at"] >= _PROGRESS_EVERY_S / 2:
+            last["stage"], last["at"] = stage, now
+            conn.send(("progress", stage, int(done), int(total)))
+
+    try:
+        mission = Mission.model_validate_json(mission_json)
+        store = open_path_store(Path(path_db_dir) if path_db_dir else None, world_key)
+        executor = make_executor(stage1_workers)
+        plan_fn = plan_fn or default_plan_function()
+        plan = plan_fn(mission, settings=None, progress=progress, path_store=store, executor=executor)
+        conn.send(("done", plan.model_dump_json(by_alias=True)))
+    except Cancelled as exc:
+        conn.send(("cancelled", str(exc) or "cancelled by request"))
+    except Exception as exc:
+        log.debug("plan failed: %s", traceback.format_exc())
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+@dataclass
+class _Running:
+    job_id: str
+    mission_id: str
+    process: Any
+    conn: Connection
+    stage: str | None = None
+    stage_index: int = 0
+    done: int = 0
+    total: int = 0
+    stage_started: float = field(default_factory=time.monotonic)
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    seen: list[str] = field(default_factory=list)
+    written_at: float = 0.0
+    cancel_sent_at: float | None = None
+    result: tuple[Any, ...] | None = None
+
+
+class PlanRunner:
+    """Runs queued planning jobs, ``workers`` at a time, each in its own process."""
+
+    def __init__(
+        self,
+        store: Store,
+        plan_fn: PlanFunction | None = None,
+        *,
+        workers: int = 2,
+        queue_limit: int = 64,
+        path_db_dir: Path | None = None,
+        stage1_workers: int = 1,
+        resume_interrupted: bool = True,
+        max_attempts: int = 3,
+        observer: Observer | None = None,
+    ) -> None:
+        self.store = store
+        self.plan_fn = plan_fn  # None: planner.pipeline.plan_mission, imported in the child
+        self.workers = workers
+        self.queue_limit = queue_limit
+        self.path_db_dir = path_db_dir
+        self.stage1_workers = stage1_workers
+        self.resume_interrupted = resume_interrupted
+        self.max_attempts = max_attempts
+        self.observer: Observer = observer or _NoObserver()
+        self._ctx = mp.get_context("forkserver")
+        self._ctx.set_forkserver_preload(["planner.model", "planner.pipeline", "numpy", "scipy"])
+        self._running: dict[str, _Running] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # -- life cycle -------------------------------------------------------------------------------
+
+    def start(self) -> tuple[int, int]:
+        """Recover what a crash left behind, then start dispatching; returns (resumed, failed)."""
+        recovered = self.store.recover_interrupted(self.resume_interrupted, self.max_attempts)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="plan-runner", daemon=True)
+        self._thread.start()
+        return recovered
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop dispatching; running plans are cancelled and left for the next start to resume."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        with self._lock:
+            running = list(self._running.values())
+        for r in running:
+            if r.process.is_alive():
+                r.process.terminate()
+            r.process.join(2.0)
+            if r.process.is_alive():
+                r.process.kill()
+
+    @property
+    def accepting(self) -> bool:
+        return self._thread is not None and self._thread.is_alive() and not self._stop.is_set()
+
+    # -- requests ----------------------------------------------------------------------------------
+
+    def check_capacity(self) -> None:
+        """Raise QueueFull / NotRunning when a new plan cannot be accepted now."""
+        if not self.accepting:
+            raise NotRunning("the planning service is not running")
+        if self.store.count_jobs(["queued"]) >= self.queue_limit:
+            raise QueueFull(f"the planning queue is full ({self.queue_limit} missions waiting)")
+
+    def notify(self) -> None:
+        """A job was queued: look for work now instead of at the next tick."""
+        self._wake.set()
+
+    def cancel(self, mission_id: str) -> None:
+        """Ask a running plan of ``mission_id`` to stop (the row is flagged by the store)."""
+        with self._lock:
+            for r in self._running.values():
+                if r.mission_id == mission_id and r.cancel_sent_at is None:
+                    self._send_cancel(r)
+        self._wake.set()
+
+    def running_jobs(self) -> int:
+        with self._lock:
+            return len(self._running)
+
+    # -- the loop ------------------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._dispatch()
+                self._pump(timeout=0.1)
+                self._check_cancels()
+            except Exception:  # the loop must outlive a database hiccup
+                log.exception("plan runner iteration failed")
+                time.sleep(0.5)
+            if not self._running:
+                self._wake.wait(0.25)
+                self._wake.clear()
+
+    def _dispatch(self) -> None:
+        while len(self._running) < self.workers and not self._stop.is_set():
+            job = self.store.claim_next_job()
+            if job is None:
+                return
+            mission = self.store.get_mission(job.mission_id)
+            world = self.store.world_of(job.mission_id) or ""
+            if mission is None:  # deleted under us
+                continue
+            parent, child = self._ctx.Pipe(duplex=True)
+            proc = self._ctx.Process(
+                target=_plan_in_child,
+                args=(
+                    child, mission.body, self.plan_fn,
+                    str(self.path_db_dir) if self.path_db_dir else None, world, self.stage1_workers, os.getpid(),
+                ),
+                name=f"plan-{job.mission_id[:8]}",
+            )
+            try:
+                proc.start()
+            except Exception as exc:
+                self.store.finish_job(job.id, "failed", f"could not start a planning process: {exc}")
+                self.observer.job_finished("failed")
+                continue
+            finally:
+                child.close()
+            run = _Running(job.id, job.mission_id, proc, parent)
+            with self._lock:
+                self._running[job.id] = run
+            if job.cancel_requested:
+                self._send_cancel(run)
+            log.info("planning mission %s (job %s, attempt %d)", job.mission_id, job.id, job.attempts)
+
+    def _pump(self, timeout: float) -> None:
+        with self._lock:
+            runs = list(self._running.values())
+        if not runs:
+            return
+        by_conn: dict[Any, _Running] = {r.conn: r for r in runs}
+        by_sentinel: dict[Any, _Running] = {r.process.sentinel: r for r in runs}
+        for ready in wait([*by_conn, *by_sentinel], timeout=timeout):
+            if ready in by_conn:
+                run = by_conn[ready]
+                try:
+                    while run.conn.poll():
+                        self._on_message(run, run.conn.recv())
+                except (EOFError, OSError):
+                    pass
+        now = time.monotonic()
+        for run in runs:
+            if run.result is None and not run.process.is_alive():
+                try:  # the last message may have landed after the liveness check
+                    while run.conn.poll():
+                        self._on_message(run, run.conn.recv())
+                except (EOFError, OSError):
+                    pass
+            if run.result is not None or not run.process.is_alive():
+                self._finish(run)
+            elif run.cancel_sent_at is not None and now - run.cancel_sent_at > _CANCEL_GRACE_S:
+                run.process.terminate()
+                run.result = ("cancelled", "cancelled by request (planning process terminated)")
+
+    def _on_message(self, run: _Running, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        if kind != "progress":
+            run.result = msg
+            return
+        _, stage, done, total = msg
+        now = time.monotonic()
+        changed = stage != run.stage
+        if changed:
+            if run.stage is not None:
+                self._close_stage(run, now)
+            run.stage, run.stage_index, run.stage_started = stage, stage_number(stage, run.seen), now
+        run.done, run.total = done, total
+        if changed or done >= total or now - run.written_at >= _PROGRESS_EVERY_S:
+            run.written_at = now
+            self.store.update_progress(run.job_id, stage, run.stage_index, done, total, run.stage_seconds)
+
+    def _close_stage(self, run: _Running, now: float) -> None:
+        assert run.stage is not None
+        secs = now - run.stage_started
+        run.stage_seconds[run.stage] = round(run.stage_seconds.get(run.stage, 0.0) + secs, 4)
+        self.observer.stage_finished(run.stage, secs)
+
+    def _finish(self, run: _Running) -> None:
+        run.process.join(1.0)
+        if run.stage is not None:
+            self._close_stage(run, time.monotonic())
+        result = run.result
+        if result is None:
+            code = run.process.exitcode
+            state, reason, body = "failed", f"planning process died (exit code {code})", None
+        elif result[0] == "done":
+            state, reason, body = "done", None, str(result[1])
+        else:
+            state, reason, body = str(result[0]), str(result[1]), None
+        if self.store.finish_job(run.job_id, state, reason, body, run.stage_seconds):
+            self.observer.job_finished(state)
+        run.conn.close()
+        with self._lock:
+            self._running.pop(run.job_id, None)
+        log.info("mission %s: %s%s", run.mission_id, state, f" ({reason})" if reason else "")
+
+    def _check_cancels(self) -> None:
+        with self._lock:
+            runs = [r for r in self._running.values() if r.cancel_sent_at is None]
+        for r in runs:
+            if self.store.cancel_requested(r.job_id):
+                self._send_cancel(r)
+
+    def _send_cancel(self, run: _Running) -> None:
+        run.cancel_sent_at = time.monotonic()
+        with contextlib.suppress(OSError):
+            run.conn.send("cancel")
+
+
+# ----------------------------------------------------------------------------------------------
+# Uploads
+
+
+VehicleState = dict[str, Any]
+UploadFunction = Callable[[Plan, Mission, Mapping[str, Mapping[str, Any]], Callable[[str, VehicleState], None]],
+                          Mapping[str, VehicleState]]
+
+
+class UploadRunner:
+    """Runs uploads in a thread pool; ``upload_fn`` uploads every vehicle and verifies it by download."""
+
+    def __init__(self, store: Store, upload_fn: UploadFunction, *, workers: int = 4,
+                 observer: Observer | None = None) -> None:
+        self.store = store
+        self.upload_fn = upload_fn
+        self.observer: Observer = observer or _NoObserver()
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="upload")
+
+    def submit(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+        self._pool.submit(self._run, upload_id, plan, mission, vehicles)
+
+    def stop(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def _run(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+        self.store.update_upload(upload_id, state="running")
+        lock = threading.Lock()
+
+        def on_vehicle(uav: str, state: VehicleState) -> None:
+            with lock:
+                self.store.update_upload(upload_id, vehicles={uav: state})
+
+        try:
+            results = dict(self.upload_fn(plan, mission, vehicles, on_vehicle))
+        except Exception as exc:
+            log.exception("upload %s failed", upload_id)
+            self.store.update_upload(upload_id, state="failed", reason=f"{type(exc).__name__}: {exc}")
+            self.observer.upload_finished("error")
+            return
+        for v in results.values():
+            self.observer.upload_finished(str(v.get("state", "unknown")))
+        ok = all(v.get("state") == "verified" for v in results.values())
+        failed = sorted(uid for uid, v in results.items() if v.get("state") != "verified")
+        self.store.update_upload(
+            upload_id, state="done" if ok else "failed", vehicles=results,
+            reason=None if ok else f"not verified: {', '.join(failed)}",
+        )
+
+
+def default_upload_function(timeout: float) -> UploadFunction:
+    """Uploads through ``gcs.mavlink.upload.upload_fleet`` (the GCS link), verified by download."""
+
+    def upload(
+        plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]],
+        on_vehicle: Callable[[str, VehicleState], None],
+    ) -> Mapping[str, VehicleState]:
+        from gcs.mavlink.upload import upload_fleet
+
+        raise NotImplementedError(upload_fleet)
+
+    return upload

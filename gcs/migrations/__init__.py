@@ -1,0 +1,1 @@
+"""Alembic migrations of the service database (run by ``Store.migrate`` on every start)."""

@@ -1,0 +1,142 @@
+"""The service's one settings class: environment (``GCS_*``, ``DATABASE_URL``) over a TOML file over defaults.
+
+``gcs serve --config FILE`` names the TOML file (also ``GCS_CONFIG``); every field can also be set
+from the environment, which wins, so a container is configured without a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import ipaddress
+import os
+from pathlib import Path
+from typing import Any
+
+import platformdirs
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+_DATA_DIR = Path(platformdirs.user_data_dir("uav-mission-planner"))
+
+
+def hash_api_key(key: str) -> str:
+    """The at-rest form of an API key: ``sha256:<hex>`` (keys are random tokens, so no slow KDF)."""
+    return "sha256:" + hashlib.sha256(key.encode()).hexdigest()
+
+
+def is_loopback(host: str) -> bool:
+    """Whether binding to ``host`` only serves this machine."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class ServiceSettings(BaseSettings):
+    """Everything ``gcs serve`` needs; defaults run a loopback service on a SQLite file."""
+
+    model_config = SettingsConfigDict(env_prefix="GCS_", extra="forbid", populate_by_name=True)
+
+    host: str = Field("127.0.0.1", description="Address to bind; anything but loopback needs API keys.")
+    port: int = Field(8000, ge=0, le=65535, description="TCP port (0: any free port).")
+    public_url: str | None = Field(None, description="Base URL used in links (default: http://host:port).")
+    database_url: str = Field(
+        default_factory=lambda: f"sqlite:///{_DATA_DIR / 'gcs.sqlite3'}",
+        validation_alias=AliasChoices("DATABASE_URL", "GCS_DATABASE_URL", "database_url"),
+        description="SQLAlchemy URL: a SQLite file by default, postgresql+psycopg://... for PostgreSQL.",
+    )
+    database_schema: str | None = Field(
+        None, pattern=r"^[a-z_][a-z0-9_]{0,62}$", description="PostgreSQL schema to use (default: public)."
+    )
+    path_db_dir: Path = Field(
+        default_factory=lambda: _DATA_DIR / "pathdb", description="Stage-1 path database shared by missions."
+    )
+    api_key_hashes: list[str] = Field(
+        default_factory=list, description="Accepted API keys as 'sha256:<hex>' (see `gcs serve --hash-key`)."
+    )
+    plan_workers: int = Field(2, ge=1, le=64, description="Plans run at once, each in its own process.")
+    stage1_workers: int = Field(1, ge=1, le=256, description="Processes each plan's stage 1 may use.")
+    queue_limit: int = Field(64, ge=1, le=100000, description="Queued plans accepted before 429.")
+    upload_workers: int = Field(4, ge=1, le=64, description="Uploads run at once (threads: I/O bound).")
+    resume_interrupted: bool = Field(True, description="Re-run plans interrupted by a crash (else fail).")
+    max_attempts: int = Field(3, ge=1, le=10, description="Starts of one plan before it fails 'interrupted'.")
+    max_body_bytes: int = Field(8 * 1024 * 1024, ge=1024, description="Largest accepted request body.")
+    cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins (none: closed).")
+    signing_keys: dict[str, str] = Field(
+        default_factory=dict, description="MAVLink 2 signing keys by reference name, 64 hex digits each."
+    )
+    allowed_serial_devices: list[str] = Field(
+        default_factory=list, description="serial:// devices a request may name (none by default)."
+    )
+    upload_timeout: float = Field(60.0, gt=0, le=3600, description="Seconds per vehicle upload + verify.")
+    log_level: str = Field("info", pattern=r"^(critical|error|warning|info|debug)$")
+
+    @field_validator("api_key_hashes")
+    @classmethod
+    def _hashed(cls, v: list[str]) -> list[str]:
+        for h in v:
+            if not (h.startswith("sha256:") and len(h) == 71 and all(c in "0123456789abcdef" for c in h[7:])):
+                raise ValueError("each API key must be given hashed, as 'sha256:' + 64 lowercase hex digits")
+        return v
+
+    @field_validator("signing_keys")
+    @classmethod
+    def _keys(cls, v: dict[str, str]) -> dict[str, str]:
+        for name, key in v.items():
+            try:
+                ok = len(bytes.fromhex(key)) == 32
+            except ValueError:
+                ok = False
+            if not ok:
+                raise ValueError(f"signing key {name!r} must be 64 hex digits (32 bytes)")
+        return v
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        toml = os.environ.get("GCS_CONFIG")
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        if toml:
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=Path(toml)))
+        return tuple(sources)
+
+    @property
+    def auth_required(self) -> bool:
+        """Keys are checked whenever any are configured (and must be when not on loopback)."""
+        return bool(self.api_key_hashes)
+
+    def check_exposure(self) -> None:
+        """Refuse to serve beyond this machine without API keys."""
+        if not is_loopback(self.host) and not self.api_key_hashes:
+            raise ValueError(
+                f"host {self.host!r} is not loopback: set api_key_hashes (GCS_API_KEY_HASHES) so "
+                "requests need 'Authorization: Bearer <key>'"
+            )
+
+    def base_url(self, port: int | None = None) -> str:
+        if self.public_url:
+            return self.public_url.rstrip("/")
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{port or self.port}"
+
+
+def load_settings(config: Path | None = None, **overrides: Any) -> ServiceSettings:
+    """Settings from an optional TOML file, the environment and explicit overrides (highest first)."""
+    if config is not None:
+        if not config.is_file():
+            raise ValueError(f"config file {config} does not exist")
+        os.environ["GCS_CONFIG"] = str(config)
+    return ServiceSettings(**overrides)
