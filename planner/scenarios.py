@@ -73,11 +73,21 @@ MARGIN = 5.0
 TASK_CLEARANCE = MARGIN + 4.0  # room around a task so paths can leave it in several directions
 
 
+def preset_of(name: str) -> Preset:
+    """A named preset, or any size as ``paper-N-M`` (N tasks, M UAVs) for scaling studies."""
+    if name in PRESETS:
+        return PRESETS[name]
+    parts = name.split("-")
+    if len(parts) == 3 and parts[0] == "paper" and parts[1].isdigit() and parts[2].isdigit():
+        n, m = int(parts[1]), int(parts[2])
+        if 1 <= n <= 5000 and 1 <= m <= 500:
+            return Preset(n, m)
+    raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)} or paper-N-M")
+
+
 def generate(preset: str, seed: int) -> Mission:
     """The mission of ``preset`` for ``seed``: identical for identical arguments."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    p = PRESETS[preset]
+    p = preset_of(preset)
     rng = np.random.default_rng([seed, p.n_tasks, p.n_uavs])
     obstacles = _city(rng, p.blocks)
     footprints = [_footprint(o) for o in obstacles]

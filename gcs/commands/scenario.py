@@ -9,15 +9,25 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from planner.scenarios import PRESETS, generate
+from planner.scenarios import PRESETS, generate, preset_of
 
 
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser("scenario", help="generate a seeded paper-like mission")
-    p.add_argument("--preset", choices=sorted(PRESETS), required=True)
+    p.add_argument(
+        "--preset", type=_preset, required=True, help=f"{', '.join(PRESETS)}, or paper-N-M for any size"
+    )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("-o", "--output", type=Path, help="output file (default: standard output)")
     p.set_defaults(func=run)
+
+
+def _preset(name: str) -> str:
+    try:
+        preset_of(name)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return name
 
 
 def mission_json(preset: str, seed: int) -> str:

@@ -1,0 +1,201 @@
+"""Whole-pipeline plan times per stage, peak memory, warm-database times and the scaling curve.
+
+Each measurement runs ``gcs plan``'s library call in a fresh child process (so peak RSS is that
+run's own) with a fresh path database unless it measures the warm case. Writes
+docs/bench/pipeline.{md,json} and docs/bench/pipeline_scaling.png.
+
+    .venv/bin/python -m bench.pipeline            # targets + scaling curve up to 960 tasks
+    .venv/bin/python -m bench.pipeline --quick    # targets at 60 and 240 tasks only
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+import multiprocessing as mp
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "docs" / "bench"
+
+TARGETS = {  # seconds, from issue 8
+    "paper-60-6": {"total": 10.0},
+    "paper-240-24": {"total": 90.0, "stage1": 60.0, "stage2": 3.5, "stage3": 20.0},
+}
+WARM_TARGET = ("paper-240-24", 15.0)
+
+
+def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
+    from gcs.pathdb import open_path_store
+
+    from planner.parallel import make_executor
+    from planner.pipeline import plan_mission
+    from planner.scenarios import generate
+
+    mission = generate(preset, seed)
+    cluster = None
+    address = None
+    if dask:
+        from distributed import LocalCluster
+
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+        address = cluster.scheduler_address
+    started = time.perf_counter()
+    plan = plan_mission(mission, None, path_store=open_path_store(Path(db)), executor=make_executor(0, address))
+    wall = time.perf_counter() - started
+    if cluster is not None:
+        cluster.close()
+    self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    queue.put(
+        {
+            "preset": preset,
+            "wall": wall,
+            "timings": plan.timings,
+            "peak_rss_mb": round(self_rss, 1),
+            "peak_worker_rss_mb": round(child_rss, 1),
+            "F": plan.objective.F,
+            "makespan": plan.objective.makespan,
+            "min_separation": plan.min_separation,
+            "unassigned": len(plan.unassigned),
+        }
+    )
+
+
+def measure(preset: str, db: Path, seed: int = 1, dask: bool = False) -> dict[str, Any]:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(preset, seed, str(db), dask, queue))
+    proc.start()
+    result: dict[str, Any] = queue.get(timeout=3600)
+    proc.join()
+    result["dask"] = dask
+    return result
+
+
+def _fit_exponent(ns: list[int], ts: list[float]) -> float:
+    import numpy as np
+
+    ok = [(n, t) for n, t in zip(ns, ts, strict=True) if t > 0]
+    if len(ok) < 2:
+        return math.nan
+    x, y = np.log([n for n, _ in ok]), np.log([t for _, t in ok])
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args(argv)
+    runs: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for preset in TARGETS:
+            db = Path(tmp) / preset
+            cold = measure(preset, db)
+            cold["case"] = "cold"
+            runs.append(cold)
+            print(json.dumps(cold), flush=True)
+            if preset == WARM_TARGET[0]:
+                warm = measure(preset, db)
+                warm["case"] = "warm"
+                runs.append(warm)
+                print(json.dumps(warm), flush=True)
+        scaling: list[dict[str, Any]] = []
+        sizes = [60, 120, 240] if args.quick else [60, 120, 240, 480, 960]
+        for n in sizes:
+            r = measure(f"paper-{n}-{n // 10}", Path(tmp) / f"s{n}")
+            r["n"] = n
+            scaling.append(r)
+            print(json.dumps(r), flush=True)
+        dask_runs: list[dict[str, Any]] = []
+        if not args.quick:
+            for dask in (False, True):
+                r = measure("paper-240-24", Path(tmp) / f"d{int(dask)}", dask=dask)
+                dask_runs.append(r)
+                print(json.dumps(r), flush=True)
+    write_report(runs, scaling, dask_runs, " ".join(["python -m bench.pipeline", *(argv or sys.argv[1:])]))
+    return 0
+
+
+def write_report(
+    runs: list[dict[str, Any]], scaling: list[dict[str, Any]], dask_runs: list[dict[str, Any]], command: str
+) -> None:
+    from bench.run_all import machine
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "pipeline.json").write_text(json.dumps({"runs": runs, "scaling": scaling, "dask": dask_runs}, indent=1))
+    lines = [
+        "# Whole pipeline",
+        "",
+        f"`{command}` on {dt.date.today().isoformat()}, {machine()}. Each row is one fresh process; "
+        "'cold' starts from an empty path database, 'warm' reuses the one the cold run filled.",
+        "",
+        "| mission | case | stage 1 s | stage 2 s | stage 3 s | total s | peak RSS MB (main / workers) "
+        "| target | met |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+        t = r["timings"]
+        target = TARGETS[r["preset"]] if r["case"] == "cold" else {"total": WARM_TARGET[1]}
+        met = all(t.get(k, math.inf) <= v for k, v in target.items())
+        want = ", ".join(f"{k} <= {v:g}" for k, v in target.items())
+        lines.append(
+            f"| {r['preset']} | {r['case']} | {t.get('stage1', 0):.2f} | {t.get('stage2', 0):.2f} | "
+            f"{t.get('stage3', 0):.2f} | {t.get('total', 0):.2f} | {r['peak_rss_mb']} / {r['peak_worker_rss_mb']} | "
+            f"{want} | {'yes' if met else 'NO'} |"
+        )
+    if scaling:
+        ns = [r["n"] for r in scaling]
+        lines += ["", "## Scaling (M = N / 10, cold database)", ""]
+        lines += ["| N | stage 1 s | stage 2 s | stage 3 s | total s | peak RSS MB |", "|---|---|---|---|---|---|"]
+        for r in scaling:
+            t = r["timings"]
+            lines.append(
+                f"| {r['n']} | {t.get('stage1', 0):.2f} | {t.get('stage2', 0):.2f} | {t.get('stage3', 0):.2f} | "
+                f"{t.get('total', 0):.2f} | {r['peak_rss_mb']} |"
+            )
+        exps = {k: _fit_exponent(ns, [r["timings"].get(k, 0) for r in scaling]) for k in ("stage1", "stage2", "stage3")}
+        lines += ["", "Fitted growth exponent (time ~ N^k): " + ", ".join(f"{k} {v:.2f}" for k, v in exps.items()), ""]
+        lines.append("![scaling](pipeline_scaling.png)")
+        _plot(scaling)
+    if dask_runs:
+        lines += ["", "## Stage 1 on a Dask LocalCluster (2 workers) against the process pool, paper-240-24", ""]
+        lines += ["| executor | stage 1 s |", "|---|---|"]
+        for r in dask_runs:
+            lines.append(f"| {'Dask LocalCluster' if r['dask'] else 'process pool'} | {r['timings']['stage1']:.2f} |")
+    (OUT / "pipeline.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def _plot(scaling: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
+    ns = [r["n"] for r in scaling]
+    for k in ("stage1", "stage2", "stage3", "total"):
+        ax.loglog(ns, [max(r["timings"].get(k, 0), 1e-3) for r in scaling], "o-", label=k)
+    ax.set_xlabel("tasks N (M = N/10)")
+    ax.set_ylabel("seconds")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    bx.plot(ns, [r["peak_rss_mb"] for r in scaling], "o-", label="main process")
+    bx.plot(ns, [r["peak_worker_rss_mb"] for r in scaling], "s-", label="largest worker")
+    bx.set_xlabel("tasks N")
+    bx.set_ylabel("peak RSS, MB")
+    bx.legend()
+    fig.tight_layout()
+    fig.savefig(OUT / "pipeline_scaling.png", dpi=100)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
