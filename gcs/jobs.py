@@ -412,16 +412,19 @@ class UploadRunner:
     """Runs uploads in a thread pool; ``upload_fn`` uploads every vehicle and verifies it by download."""
 
     def __init__(self, store: Store, upload_fn: UploadFunction, *, workers: int = 4,
-                 observer: Observer | None = None) -> None:
+                 observer: Observer | None = None, cancel: threading.Event | None = None) -> None:
         self.store = store
         self.upload_fn = upload_fn
         self.observer: Observer = observer or _NoObserver()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="upload")
+        self.cancel = cancel or threading.Event()
 
     def submit(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
         self._pool.submit(self._run, upload_id, plan, mission, vehicles)
 
     def stop(self) -> None:
+        """Stop taking uploads; running ones are cancelled through ``cancel`` (given to the upload function)."""
+        self.cancel.set()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _run(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
@@ -449,15 +452,50 @@ class UploadRunner:
         )
 
 
-def default_upload_function(timeout: float) -> UploadFunction:
-    """Uploads through ``gcs.mavlink.upload.upload_fleet`` (the GCS link), verified by download."""
+def default_upload_function(timeout: float, cancel: threading.Event | None = None) -> UploadFunction:
+    """Uploads through ``gcs.mavlink.upload.upload_fleet`` (the GCS link): every vehicle verified by download.
+
+    ``vehicles`` holds the API's per-vehicle request (url, autopilot, backend, system_id,
+    signing_key_hex); per-vehicle progress is reported at most every 0.2 s and on each phase change.
+    """
 
     def upload(
         plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]],
         on_vehicle: Callable[[str, VehicleState], None],
     ) -> Mapping[str, VehicleState]:
-        from gcs.mavlink.upload import upload_fleet
+        from gcs.mavlink.upload import UploadOptions, VehicleLink, VehicleProgress, upload_fleet
 
-        raise NotImplementedError(upload_fleet)
+        links = {
+            uav: VehicleLink(
+                url=str(v["url"]), autopilot=v.get("autopilot"), backend=v.get("backend") or "pymavlink",
+                system_id=int(v.get("system_id") or 1),
+                signing_key=bytes.fromhex(v["signing_key_hex"]) if v.get("signing_key_hex") else None,
+            )
+            for uav, v in vehicles.items()
+        }
+        last: dict[str, tuple[str, float]] = {}
+
+        def progress(uav: str, p: VehicleProgress) -> None:
+            now = time.monotonic()
+            phase, at = last.get(uav, ("", 0.0))
+            if p.phase == phase and now - at < 0.2 and p.done < p.total:
+                return
+            last[uav] = (p.phase, now)
+            state = "connecting" if p.phase == "connecting" else (
+                "verifying" if p.phase.endswith("verify") else ("verified" if p.phase == "verified" else "uploading"))
+            on_vehicle(uav, {"state": state, "phase": p.phase, "done": p.done, "total": p.total,
+                             "url": vehicles[uav]["url"]})
+
+        options = UploadOptions(connect_timeout=min(timeout, 15.0), cancel=cancel)
+        results = upload_fleet(plan, mission, links, options, progress)
+        return {
+            uav: {
+                "state": r.state.value, "phase": "finished", "items_sent": r.items_sent,
+                "items_verified": r.items_verified, "items_total": r.mission_items + r.fence_items + r.rally_items,
+                "mission_items": r.mission_items, "fence_items": r.fence_items, "rally_items": r.rally_items,
+                "error": r.error, "seconds": round(r.seconds, 3), "url": vehicles[uav]["url"],
+            }
+            for uav, r in results.items()
+        }
 
     return upload

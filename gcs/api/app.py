@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -76,9 +77,10 @@ def create_app(
         path_db_dir=settings.path_db_dir, stage1_workers=settings.stage1_workers,
         resume_interrupted=settings.resume_interrupted, max_attempts=settings.max_attempts, observer=metrics,
     )
+    shutdown = threading.Event()
     upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(settings.upload_timeout), workers=settings.upload_workers,
-        observer=metrics,
+        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown),
+        workers=settings.upload_workers, observer=metrics, cancel=shutdown,
     )
     limits = Limits(max_request_bytes=settings.max_body_bytes)
     services = Services(settings, store, runner, upload_runner, metrics, limits)

@@ -152,7 +152,7 @@ class VehicleLink(BaseModel):
         None, pattern=r"^[A-Za-z0-9_.-]{1,64}$",
         description="Name of a MAVLink 2 signing key configured on the server (never the key itself).",
     )
-    system_id: int | None = Field(None, ge=1, le=255, description="Target system id (default: any).")
+    system_id: int = Field(1, ge=1, le=255, description="MAVLink system id of the vehicle.")
 
     @field_validator("url")
     @classmethod
@@ -190,7 +190,13 @@ class UploadRequest(BaseModel):
 
 
 class VehicleUpload(BaseModel):
-    state: str = Field(description="pending, connecting, uploading, verifying, verified or failed.")
+    state: str = Field(
+        description="pending, connecting, uploading, verifying, then verified, failed, mismatch, refused, "
+        "no-link or cancelled."
+    )
+    phase: str | None = Field(None, description="The transfer in progress, e.g. 'mission upload', 'fence verify'.")
+    done: int | None = Field(None, description="Items done in the current phase.")
+    total: int | None = Field(None, description="Items in the current phase.")
     items_sent: int = 0
     items_verified: int = 0
     items_total: int = 0
