@@ -128,7 +128,8 @@ def test_recovery_after_a_crash_never_leaves_planning(store: Store) -> None:
 
 def test_uploads_merge_vehicle_states(store: Store) -> None:
     m = store.add_mission(MISSION, "m")[0]
-    up = store.add_upload(m.id, {"vehicles": {"uav1": {}}}, {"uav1": {"state": "pending"}, "uav2": {"state": "pending"}})
+    pending = {"uav1": {"state": "pending"}, "uav2": {"state": "pending"}}
+    up = store.add_upload(m.id, {"vehicles": {"uav1": {}}}, pending)
     store.update_upload(up.id, vehicles={"uav1": {"state": "verified", "items_sent": 5}})
     store.update_upload(up.id, state="done")
     rec = store.get_upload(m.id, up.id)
