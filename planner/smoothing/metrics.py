@@ -3,8 +3,9 @@
 Max curvature uses one discrete estimator for all four methods: the Menger curvature (the inverse
 radius of the circle through three points) of r(s - h), r(s), r(s + h) at arc-length spacing
 h = 1 m, taken at every 0.25 m of arc length and at every corner. On a smooth curve it tends to
-eq. 25 as h -> 0; at a polyline corner of turning angle theta it reads 2 sin(theta / 2) / h, the
-curvature of the tightest circle a vehicle could fly through the corner and its neighbours 1 m away.
+eq. 25 as h -> 0; at a polyline corner of turning angle theta <= 90 deg it reads 2 sin(theta / 2) / h,
+the curvature of the circle through the corner and its neighbours 1 m away (sharper corners can read
+somewhat more off-centre). A polyline's true curvature at a corner is infinite; this is its finite proxy.
 """
 
 from __future__ import annotations

@@ -1,0 +1,201 @@
+"""Stage 3 for a whole plan: eq. 22 route geometry, per-leg smoothing, time scaling, endurance
+re-check and fleet deconfliction (``smooth_routes``, the public entry point)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.model import UAV, Leg, Mission, Routes, UavPlan
+from planner.paths.types import PairwisePaths
+from planner.progress import Progress, no_progress
+from planner.settings import SmoothingSettings
+from planner.smoothing.deconflict import Deconfliction, deconflict
+from planner.smoothing.leg import smooth_leg
+from planner.smoothing.timescale import time_scale
+from planner.smoothing.trajectory import TimedRoute
+from planner.smoothing.types import ClearanceWorld, SmoothedLeg
+
+FloatArray = NDArray[np.float64]
+
+REVERSAL_COS = -0.95  # a node whose legs turn back on themselves is a stop, not a fly-through
+
+
+@dataclass(frozen=True)
+class SmoothingResult:
+    """What stage 3 returns; ``realised_leg_times[(u, p, q)]`` is the flown time of leg p -> q of UAV u,
+    the input to re-route with (stage 2 again) when a UAV is ``over_budget``."""
+
+    uav_plans: list[UavPlan]
+    min_separation: float
+    makespan_increase: float
+    realised_leg_times: dict[tuple[int, int, int], float]
+    warnings: list[str]
+    legs: list[list[SmoothedLeg]] = field(default_factory=list)
+    timed: list[TimedRoute | None] = field(default_factory=list)
+    deconfliction: Deconfliction | None = None
+
+
+def _direction(v: FloatArray) -> FloatArray:
+    out: FloatArray = v / max(float(np.linalg.norm(v)), 1e-300)
+    return out
+
+
+def route_paths(pairwise: PairwisePaths, u: int, route: list[int]) -> list[FloatArray]:
+    """Eq. 22: the stored raw path of every leg of the route (concatenated, they are R_u)."""
+    cls = pairwise.geometry_class[u]
+    out = []
+    for p, q in itertools.pairwise(route):
+        path = pairwise.paths.get((cls, p, q))
+        if path is None:
+            why = pairwise.reasons.get((cls, p, q), "no stored path")
+            raise ValueError(f"routes[{u}]: leg {p}->{q} has no raw path for geometry class {cls!r} ({why})")
+        out.append(np.asarray(path, dtype=np.float64))
+    return out
+
+
+def _fly_through_tangents(paths: list[FloatArray], stops: list[bool]) -> list[FloatArray | None]:
+    """Per node, the common tangent where the UAV flies through (bisector of the raw directions)."""
+    tangents: list[FloatArray | None] = [None] * (len(paths) + 1)
+    for k in range(1, len(paths)):
+        if stops[k]:
+            continue
+        u_in = _direction(paths[k - 1][-1] - paths[k - 1][-2])
+        u_out = _direction(paths[k][1] - paths[k][0])
+        if float(u_in @ u_out) < REVERSAL_COS:
+            stops[k] = True
+            continue
+        tangents[k] = _direction(u_in + u_out)
+    return tangents
+
+
+def _validate(mission: Mission, pairwise: PairwisePaths, routes: Routes) -> None:
+    m, n = len(mission.fleet), len(mission.tasks)
+    if len(routes.routes) != m:
+        raise ValueError(f"routes: {len(routes.routes)} routes for a fleet of {m} UAVs")
+    if len(pairwise.geometry_class) != m:
+        raise ValueError(f"pairwise.geometry_class: {len(pairwise.geometry_class)} entries for {m} UAVs")
+    for u, r in enumerate(routes.routes):
+        if len(r) < 2 or r[0] != 0 or r[-1] != 0:
+            raise ValueError(f"routes[{u}]: a route must start and end at the depot (node 0), got {r}")
+        bad = [i for i in r if not 0 <= i <= n]
+        if bad:
+            raise ValueError(f"routes[{u}]: node indices {bad} outside 0..{n}")
+
+
+def smooth_uav(
+    mission: Mission,
+    world: ClearanceWorld,
+    pairwise: PairwisePaths,
+    u: int,
+    route: list[int],
+    settings: SmoothingSettings,
+    progress: Progress = no_progress,
+) -> tuple[list[SmoothedLeg], TimedRoute | None, list[str]]:
+    """Smooth and time-scale one UAV's route; idle UAVs ([0, 0]) have no legs."""
+    uav: UAV = mission.fleet[u]
+    if all(i == 0 for i in route):
+        return [], None, []
+    service = pairwise.instance.service_time
+    paths = route_paths(pairwise, u, route)
+    stops = [k == 0 or k == len(route) - 1 or service[route[k]] > 0 for k in range(len(route))]
+    tangents = _fly_through_tangents(paths, stops)
+    ceiling = mission.ceiling_of(uav)
+    lo = np.asarray(mission.bounds.min, dtype=np.float64)
+    hi = np.asarray(mission.bounds.max, dtype=np.float64)
+    hi[2] = ceiling
+    legs: list[SmoothedLeg] = []
+    warnings: list[str] = []
+    for k, path in enumerate(paths):
+        leg = smooth_leg(path, world, mission.safety_margin, ceiling, settings.method, settings,
+                         max_curvature=uav.max_curvature, start_tangent=tangents[k], end_tangent=tangents[k + 1],
+                         bounds=(lo, hi))
+        legs.append(leg)
+        where = f"{uav.id} leg {route[k]}->{route[k + 1]}"
+        if leg.fallback:
+            warnings.append(f"{where}: {leg.fallback}")
+        if leg.curvature_over_limit:
+            warnings.append(f"{where}: the corridor forces curvature {leg.max_curvature:.3f} 1/m above the "
+                            f"UAV's limit {uav.max_curvature} 1/m (flown slower there)")
+        progress("stage3", k + 1, len(paths))
+    for k in range(1, len(paths)):
+        if stops[k]:
+            continue
+        joined = legs[k - 1].tangents_kept and legs[k].tangents_kept
+        if not joined or float(legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9:
+            stops[k] = True
+    profiles = time_scale([leg.curve for leg in legs], uav, stops)
+    holds = [float(service[route[k + 1]]) for k in range(len(paths))]
+    holds[-1] = 0.0
+    return legs, TimedRoute(profiles, holds), warnings
+
+
+def smooth_routes(
+    mission: Mission,
+    world: ClearanceWorld,
+    pairwise: PairwisePaths,
+    routes: Routes,
+    settings: SmoothingSettings,
+    progress: Progress = no_progress,
+) -> SmoothingResult:
+    """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route."""
+    _validate(mission, pairwise, routes)
+    inst = pairwise.instance
+    ids = mission.node_ids()
+    all_legs: list[list[SmoothedLeg]] = []
+    timed: list[TimedRoute | None] = []
+    warnings: list[str] = []
+    n_legs = sum(len(r) - 1 for r in routes.routes if any(r))
+    legs_done = 0
+
+    def leg_progress(stage: str, done: int, total: int) -> None:
+        progress(stage, min(legs_done + done, n_legs), n_legs)
+
+    for u, route in enumerate(routes.routes):
+        legs, tr, warn = smooth_uav(mission, world, pairwise, u, route, settings, leg_progress)
+        legs_done += len(route) - 1
+        all_legs.append(legs)
+        timed.append(tr)
+        warnings += warn
+    dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt)
+    plans: list[UavPlan] = []
+    leg_times: dict[tuple[int, int, int], float] = {}
+    for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True)):
+        uav = mission.fleet[u]
+        tasks = [ids[i] for i in route if i != 0]
+        cost = sum(float(inst.cost[u][p][q] or 0.0) for p, q in itertools.pairwise(route))
+        cost += sum(inst.service_time[i] for i in route if i != 0)
+        if tr is None:
+            plans.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost))
+            continue
+        tr = tr.with_delay(dec.delays[u])
+        timed[u] = tr
+        model_legs = []
+        for k, (leg, prof) in enumerate(zip(legs, tr.profiles, strict=True)):
+            p, q = route[k], route[k + 1]
+            leg_times[(u, p, q)] = prof.duration
+            model_legs.append(Leg.model_validate({
+                "from": ids[p], "to": ids[q],
+                "raw_path": [tuple(map(float, w)) for w in leg.raw],
+                "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
+                "length": leg.length, "planned_time": float(inst.cost[u][p][q] or 0.0),
+                "duration": prof.duration, "max_curvature": leg.max_curvature,
+                "min_clearance": leg.min_clearance, "fallback": leg.fallback,
+            }))
+        over = tr.duration > uav.endurance
+        if over:
+            warnings.append(f"{uav.id}: realised duration {tr.duration:.1f} s exceeds the endurance budget "
+                            f"{uav.endurance:.1f} s; re-route with realised_leg_times")
+        plans.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost, realised_duration=tr.duration,
+                             departure_delay=tr.delay, over_budget=over, legs=model_legs,
+                             trajectory=tr.sample(settings.sample_dt)))
+    progress("stage3", n_legs, n_legs)
+    sep = dec.min_separation if math.isfinite(dec.min_separation) else 1e9
+    if dec.makespan_increase > 0:
+        warnings.append(f"deconfliction: departures staggered (max delay {max(dec.delays):.1f} s), makespan "
+                        f"+{100 * dec.makespan_increase:.2f} %, closest approach {sep:.1f} m")
+    return SmoothingResult(plans, sep, dec.makespan_increase, leg_times, warnings, all_legs, timed, dec)
