@@ -3,6 +3,8 @@ samples, exact task visits and holds, endurance re-check, separation."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -104,7 +106,7 @@ def test_separation_between_airborne_uavs(mission: Mission, result: SmoothingRes
 def test_realised_leg_times_and_endurance(mission: Mission, world: World, pairwise: PairwisePaths,
                                           routes: Routes, result: SmoothingResult) -> None:
     for u, route in enumerate(routes.routes):
-        for p, q in zip(route[:-1], route[1:], strict=True):
+        for p, q in itertools.pairwise(route):
             if p != q:
                 assert result.realised_leg_times[(u, p, q)] > 0
     tight = mission.model_copy(deep=True)
