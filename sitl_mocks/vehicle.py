@@ -47,7 +47,7 @@ class FlightParams:
     acceptance_radius: float = 2.0
     climb_rate: float = 3.0
     land_speed: float = 1.5
-    offboard_timeout: float = 0.5  # PX4 COM_OF_LOSS_T-like: seconds (sim) without setpoints
+    offboard_timeout: float = 1.0  # PX4 COM_OF_LOSS_T (default 1 s): seconds (sim) without setpoints
     offboard_gain: float = 1.5  # position error -> velocity correction, 1/s
 
 
@@ -106,6 +106,7 @@ class MockVehicle:
         self.transfer: _Transfer | None = None
         self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
         self.log: list[TelemetrySample] = []
+        self.setpoint_log: list[tuple[float, float]] = []  # (sim time received, sender's time stamp s)
         self.events: list[tuple[float, str]] = []
         self._lock = threading.RLock()
         self._stop = threading.Event()
@@ -513,7 +514,7 @@ class MockVehicle:
             if mode is None:
                 self._command_ack(msg, denied)
                 return
-            if mode == OFFBOARD and not self._setpoint_stream_ok(need=1.0 if self.personality == "px4" else 0.0):
+            if mode == OFFBOARD and self.personality == "px4" and not self._setpoint_stream_ok(need=1.0):
                 self._command_ack(msg, denied)  # PX4: the setpoint stream must run before the switch
                 return
             self._enter_mode(mode)
@@ -568,8 +569,9 @@ class MockVehicle:
             return False
         return times[-1] - times[0] >= need - 1e-6
 
-    def _note_setpoint(self, pos: np.ndarray, vel: np.ndarray) -> None:
+    def _note_setpoint(self, pos: np.ndarray, vel: np.ndarray, stamp_ms: int) -> None:
         self.setpoint = (pos, vel)
+        self.setpoint_log.append((self.sim_time, stamp_ms / 1000.0))
         self._last_setpoint = self.sim_time
         self._setpoint_times.append(self.sim_time)
         if len(self._setpoint_times) > 200:
@@ -580,7 +582,7 @@ class MockVehicle:
             return
         pos = np.array([msg.y, msg.x, -msg.z])  # NED -> ENU
         vel = np.array([msg.vy, msg.vx, -msg.vz]) if not msg.type_mask & 0b111000 else np.zeros(3)
-        self._note_setpoint(pos, vel)
+        self._note_setpoint(pos, vel, msg.time_boot_ms)
 
     def _on_setpoint_global(self, msg: Message) -> None:
         if msg.coordinate_frame not in (mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 6):
@@ -588,7 +590,7 @@ class MockVehicle:
         e, n, _ = self.frame.to_local(np.array([msg.lat_int / 1e7, msg.lon_int / 1e7, self.home[2] + msg.alt]))
         pos = np.array([e, n, msg.alt])
         vel = np.array([msg.vy, msg.vx, -msg.vz]) if not msg.type_mask & 0b111000 else np.zeros(3)
-        self._note_setpoint(pos, vel)
+        self._note_setpoint(pos, vel, msg.time_boot_ms)
 
     # ---------------------------------------------------------------------------------------
     # flight
@@ -740,8 +742,11 @@ class MockVehicle:
     def _step_offboard(self, h: float) -> None:
         timeout = self.params.offboard_timeout if self.personality == "px4" else 3.0
         if self.setpoint is None or self.sim_time - self._last_setpoint > timeout:
-            self.events.append((self.sim_time, "setpoint stream lost: hold"))
-            self._enter_mode(HOLD)
+            if self.personality == "px4":  # PX4 leaves offboard (COM_OBL_RC_ACT-like failsafe: hold)
+                self.events.append((self.sim_time, "setpoint stream lost: hold"))
+                self._enter_mode(HOLD)
+            elif not self.landed:  # ArduCopter GUIDED stops and holds where it is
+                self._move_towards(self.position, 0.0, True, h)
             return
         pos, vel = self.setpoint
         # the setpoint is ``age`` old: predict where the sender wants us now

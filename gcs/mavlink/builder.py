@@ -204,54 +204,63 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     t = np.asarray(traj.t, dtype=np.float64)
     p = np.asarray(traj.position, dtype=np.float64)
     frame = LocalFrame.of(mission.origin)
+    uav_speed = next(u.max_speed for u in mission.fleet if u.id == plan.uav)
     depot = np.asarray(mission.depot.position, dtype=np.float64)
     home_z = float(depot[2])
     home_lla = frame.to_geodetic(depot)
     home = (float(home_lla[0]), float(home_lla[1]), mission.origin.alt + home_z)
 
-    # take-off: the vertical climb over the depot; landing: the vertical descent at the end
+    # take-off: straight up over the depot to the height the trajectory has when it leaves the depot
+    # (at least min_takeoff_altitude); the waypoints start where the trajectory is that high.
+    # Landing: the waypoints follow the trajectory down to min_takeoff_altitude, then NAV_LAND.
     horiz0 = np.linalg.norm(p[:, :2] - p[0, :2], axis=1)
-    i0 = int(np.argmax(horiz0 > tol)) - 1 if np.any(horiz0 > tol) else len(p) - 1
-    i0 = max(i0, 0)
-    horiz1 = np.linalg.norm(p[:, :2] - p[-1, :2], axis=1)
-    outside = np.flatnonzero(horiz1 > tol)
-    i1 = int(outside[-1]) + 1 if len(outside) else len(p) - 1
+    i0 = max(int(np.argmax(horiz0 > tol)) - 1, 0) if np.any(horiz0 > tol) else len(p) - 1
     takeoff_alt = max(float(p[i0, 2]) - home_z, options.min_takeoff_altitude)
-
     stops = _find_stops(plan, mission, t, p, tol)
+    first_arrival = stops[0].arrive if stops else len(p) - 1
+    last_departure = stops[-1].depart if stops else 0
+    high = np.flatnonzero(p[:first_arrival + 1, 2] - home_z >= takeoff_alt - 0.05)
+    j0 = int(high[0]) if len(high) else first_arrival
+    low = np.flatnonzero(p[last_departure:, 2] - home_z >= options.min_takeoff_altitude)
+    j1 = last_departure + int(low[-1]) if len(low) else last_departure
+    j1 = max(j1, j0)
+
     # ordered key points: (sample index where we arrive, sample index we leave from, hold, task id)
-    nodes: list[tuple[int, int, float, str]] = [(i0, i0, 0.0, "depot")]
+    nodes: list[tuple[int, int, float, str]] = [(j0, j0, 0.0, "depot")]
     nodes += [(s.arrive, s.depart, s.hold, s.task) for s in stops]
-    nodes.append((max(i1, nodes[-1][1]), len(p) - 1, 0.0, "depot"))
+    nodes.append((max(j1, nodes[-1][1]), len(p) - 1, 0.0, "depot"))
 
     # waypoints: per span between key points, simplified; each entry (sample index, hold, task or "")
     waypoints: list[tuple[int, float, str]] = []
+    if float(np.linalg.norm(p[j0, :2] - depot[:2])) > tol:
+        waypoints.append((j0, 0.0, ""))  # where the trajectory reaches take-off height
     for (_, a_dep, _, _), (b_arr, _, b_hold, b_id) in itertools.pairwise(nodes):
         span = p[a_dep:b_arr + 1].copy()
         if len(span) < 2:
             waypoints.append((b_arr, b_hold, b_id))
             continue
-        if a_dep == i0:
-            span[0, 2] = max(span[0, 2], home_z + takeoff_alt)
         keep = simplify(span, tol)
         for k in keep[1:-1]:
             waypoints.append((a_dep + k, 0.0, ""))
         waypoints.append((b_arr, b_hold, b_id))
+    if waypoints and waypoints[-1][0] == j0 and len(waypoints) > 1:
+        waypoints.pop()
 
     # speeds: the plan's mean speed between consecutive nav points
-    pos = [p[i0].copy()]
+    pos = [p[j0].copy()]
+    pos[0][:2] = depot[:2]
     pos[0][2] = home_z + takeoff_alt
     pos += [p[i].copy() for i, _, _ in waypoints]
     for (_i, _, tid), q in zip(waypoints, pos[1:], strict=True):
         if tid and tid != "depot":
             q[:] = next(task.position for task in mission.tasks if task.id == tid)
-    leave = [i0] + [next((n[1] for n in nodes if n[0] == i and n[3] == tid), i) for i, _, tid in waypoints]
+    leave = [j0] + [next((n[1] for n in nodes if n[0] == i and n[3] == tid), i) for i, _, tid in waypoints]
     speeds: list[float] = []
     for k in range(len(waypoints)):
         i_from, i_to = leave[k], waypoints[k][0]
         dist = float(np.linalg.norm(pos[k + 1] - pos[k]))
         dt = max(float(t[i_to] - t[i_from]), 1e-3)
-        speeds.append(max(dist / dt, 0.5))
+        speeds.append(min(max(dist / dt, 0.5), uav_speed))
 
     lat_lon = frame.to_geodetic(np.asarray(pos))
     nan = float("nan")
@@ -306,13 +315,14 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
             if waypoints[seg - 1][2]:
                 break
         if n_from[3] == "depot" and n_from is nodes[0]:
-            planned += float(t[i0] - t[0])
+            planned += float(t[j0] - t[0])
             predicted += climb
         if n_to is nodes[-1]:
             planned += float(t[-1] - t[n_to[0]])
-            predicted += max(float(p[i1, 2]) - home_z, 0.0) / 1.5
+            predicted += max(float(p[j1, 2]) - home_z, 0.0) / 1.5
         legs.append(LegTiming(n_from[3], n_to[3], planned, predicted, _hold_seconds(n_to[2], ap)))
 
     polyline = np.asarray(pos)
-    deviation = polyline_deviation(p[i0:i1 + 1], polyline) if i1 > i0 else 0.0
+    followed = polyline[1:] if len(polyline) > 2 else polyline
+    deviation = polyline_deviation(p[j0:j1 + 1], followed) if j1 > j0 else 0.0
     return BuiltMission(plan.uav, ap, items, legs, polyline, tol, home, deviation)

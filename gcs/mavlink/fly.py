@@ -1,0 +1,269 @@
+"""Flying: start uploaded missions, or fly the time-scaled trajectories directly (trajectory mode).
+
+Trajectory mode keeps the plan's timing exactly (the mission items leave it to the autopilot's speed
+controller): the GCS streams position + velocity setpoints sampled from each UAV's trajectory at
+``rate_hz`` -- PX4 OFFBOARD with SET_POSITION_TARGET_LOCAL_NED (the stream started before the mode
+switch, as PX4 requires), ArduPilot GUIDED with SET_POSITION_TARGET_GLOBAL_INT -- all vehicles on
+one shared clock. A watchdog per vehicle switches it to hold (or RTL) when its stream or its link
+stalls; the autopilot's own offboard-loss failsafe is the second line.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.mavlink.geodesy import LocalFrame, to_e7
+from gcs.mavlink.items import Autopilot
+from gcs.mavlink.protocol import MissionClient, MissionProtocolError
+from gcs.mavlink.transport import Transport, mavlink2, open_transport
+from gcs.mavlink.upload import VehicleLink
+from planner.model import Mission, Plan, Trajectory
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+# (param2, param3) of MAV_CMD_DO_SET_MODE per autopilot and mode
+MODES: dict[str, dict[str, tuple[float, float]]] = {
+    "px4": {"mission": (4, 4), "hold": (4, 3), "rtl": (4, 5), "offboard": (6, 0), "land": (4, 6)},
+    "ardupilot": {"mission": (3, 0), "hold": (5, 0), "rtl": (6, 0), "offboard": (4, 0), "land": (9, 0),
+                  "guided": (4, 0)},
+}
+# ignore acceleration and yaw / yaw rate: position + velocity feed-forward
+TYPE_MASK_POS_VEL = 0b0000_1101_1100_0000
+
+
+def set_mode(client: MissionClient, autopilot: Autopilot, mode: str) -> None:
+    main, sub = MODES[autopilot][mode]
+    result = client.command(mavlink2.MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+    if result != 0:
+        raise MissionProtocolError_("set mode", mode, result)
+
+
+def arm(client: MissionClient, on: bool = True) -> None:
+    result = client.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
+    if result != 0:
+        raise MissionProtocolError_("arm" if on else "disarm", "", result)
+
+
+def MissionProtocolError_(what: str, arg: str, result: int) -> MissionProtocolError:
+    from gcs.mavlink.protocol import FailureKind
+
+    return MissionProtocolError(FailureKind.NACK, f"vehicle refused to {what} {arg} (MAV_RESULT {result})".strip(),
+                                result)
+
+
+def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
+    """Arm and start the uploaded mission the way each stack wants it.
+
+    ArduCopter (seen on a real one): arm in GUIDED, switch to AUTO, then MAV_CMD_MISSION_START.
+    PX4: arm, then AUTO.MISSION (MISSION_START as well, harmless).
+    """
+    if autopilot == "ardupilot":
+        set_mode(client, autopilot, "guided")
+        arm(client)
+        set_mode(client, autopilot, "mission")
+        result = client.command(mavlink2.MAV_CMD_MISSION_START, 1, 0)
+    else:
+        arm(client)
+        set_mode(client, autopilot, "mission")
+        result = client.command(mavlink2.MAV_CMD_MISSION_START, 0, 0)
+    if result != 0:
+        raise MissionProtocolError_("start the mission", "", result)
+
+
+def connect(link: VehicleLink, timeout: float = 15.0, transport: Transport | None = None) -> MissionClient:
+    tr = transport or open_transport(link.url, signing_key=link.signing_key)
+    client = MissionClient(tr, link.system_id, link.component_id, link.timing)
+    client.wait_heartbeat(timeout)
+    return client
+
+
+@dataclass(frozen=True)
+class TrajectoryOptions:
+    rate_hz: float = 20.0  # setpoints per second of trajectory time (>= 10)
+    time_scale: float = 1.0  # trajectory seconds per wall second (a sped-up simulator's factor)
+    lead_in: float = 1.5  # trajectory seconds of the start setpoint streamed before the mode switch
+    link_timeout: float = 3.0  # trajectory seconds without a heartbeat before the watchdog acts
+    stream_timeout: float = 1.0  # trajectory seconds without a sent setpoint before the watchdog acts
+    failsafe: Literal["hold", "rtl"] = "hold"
+    start_timeout: float = 20.0  # wall seconds to connect, arm and switch mode
+
+    def __post_init__(self) -> None:
+        if self.rate_hz < 10:
+            raise ValueError("rate_hz must be >= 10 setpoints per second")
+        if self.time_scale <= 0:
+            raise ValueError("time_scale must be > 0")
+
+
+@dataclass
+class TrajectoryResult:
+    uav: str
+    completed: bool = False
+    setpoints: int = 0
+    error: str | None = None
+    watchdog: list[str] = field(default_factory=list)
+
+
+def sample(traj: Trajectory, tau: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Position and velocity of a sampled trajectory at time ``tau`` (linear interpolation, clamped)."""
+    t = np.asarray(traj.t)
+    p = np.asarray(traj.position)
+    v = np.asarray(traj.velocity)
+    tau = float(np.clip(tau, t[0], t[-1]))
+    k = int(np.clip(np.searchsorted(t, tau) - 1, 0, len(t) - 2))
+    w = (tau - t[k]) / max(t[k + 1] - t[k], 1e-9)
+    return p[k] + w * (p[k + 1] - p[k]), v[k] + w * (v[k + 1] - v[k])
+
+
+class _Stream:
+    """The setpoint sender of one vehicle (its own thread, so commands can block meanwhile)."""
+
+    def __init__(self, transport: Transport, link: VehicleLink, autopilot: Autopilot, traj: Trajectory,
+                 frame: LocalFrame, home: NDArray[np.float64], options: TrajectoryOptions,
+                 clock: Callable[[], float]) -> None:
+        self.transport, self.link, self.autopilot, self.traj = transport, link, autopilot, traj
+        self.frame, self.home, self.options, self.clock = frame, home, options, clock
+        self.stop = threading.Event()
+        self.sent = 0
+        self.last_sent = time.monotonic()
+        self.thread = threading.Thread(target=self._run, daemon=True, name=f"setpoints-{link.system_id}")
+
+    def message(self, tau: float) -> object:
+        pos, vel = sample(self.traj, tau)
+        stamp = int(max(tau, 0.0) * 1000) & 0xFFFFFFFF
+        rel = pos - self.home
+        if self.autopilot == "px4":  # local NED at home (the EKF origin)
+            return mavlink2.MAVLink_set_position_target_local_ned_message(
+                stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_LOCAL_NED,
+                TYPE_MASK_POS_VEL, float(rel[1]), float(rel[0]), float(-rel[2]),
+                float(vel[1]), float(vel[0]), float(-vel[2]), 0, 0, 0, 0, 0)
+        g = self.frame.to_geodetic(pos)
+        return mavlink2.MAVLink_set_position_target_global_int_message(
+            stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            TYPE_MASK_POS_VEL, to_e7(float(g[0])), to_e7(float(g[1])), float(rel[2]),
+            float(vel[1]), float(vel[0]), float(-vel[2]), 0, 0, 0, 0, 0)
+
+    def _run(self) -> None:
+        period = 1.0 / (self.options.rate_hz * self.options.time_scale)
+        next_at = time.monotonic()
+        while not self.stop.is_set():
+            self.transport.send(self.message(self.clock()))
+            self.sent += 1
+            self.last_sent = time.monotonic()
+            next_at += period
+            delay = next_at - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_at = time.monotonic()
+
+
+def fly_trajectories(
+    plan: Plan,
+    mission: Mission,
+    vehicles: Mapping[str, VehicleLink],
+    options: TrajectoryOptions | None = None,
+    cancel: threading.Event | None = None,
+) -> dict[str, TrajectoryResult]:
+    """Fly every listed UAV's trajectory by streamed setpoints, all on one clock; blocks until done."""
+    options = options or TrajectoryOptions()
+    cancel = cancel or threading.Event()
+    frame = LocalFrame.of(mission.origin)
+    home = np.asarray(mission.depot.position, dtype=np.float64)
+    fleet = {u.id: u for u in mission.fleet}
+    plans = {u.uav: u for u in plan.uavs}
+    results = {uav: TrajectoryResult(uav) for uav in vehicles}
+    ready = threading.Barrier(len(vehicles)) if vehicles else None
+    start_wall: list[float] = []
+    start_lock = threading.Lock()
+
+    def clock() -> float:
+        """Trajectory time: negative during the lead-in, shared by every vehicle."""
+        if not start_wall:
+            return -options.lead_in
+        return (time.monotonic() - start_wall[0]) * options.time_scale
+
+    def one(uav: str, link: VehicleLink) -> None:
+        res = results[uav]
+        up = plans.get(uav)
+        if up is None or up.trajectory is None:
+            res.error = f"{uav}: no trajectory in the plan"
+            if ready:
+                ready.abort()
+            return
+        autopilot: Autopilot = link.autopilot or fleet[uav].autopilot if uav in fleet else "px4"
+        client: MissionClient | None = None
+        stream: _Stream | None = None
+        try:
+            client = connect(link, options.start_timeout)
+            stream = _Stream(client.transport, link, autopilot, up.trajectory, frame, home, options, clock)
+            stream.thread.start()
+            time.sleep(options.lead_in / options.time_scale)  # the stream runs before the switch
+            if autopilot == "ardupilot":
+                set_mode(client, autopilot, "guided")
+                arm(client)
+            else:
+                arm(client)
+                set_mode(client, autopilot, "offboard")
+            if ready:
+                ready.wait(timeout=options.start_timeout)
+            with start_lock:
+                if not start_wall:
+                    start_wall.append(time.monotonic())
+            end = float(up.trajectory.t[-1])
+            last_beat = time.monotonic()
+            while clock() < end + 0.5:
+                if cancel.is_set():
+                    raise _Abort("cancelled by the operator")
+                msg = client.next_message(frozenset({"HEARTBEAT"}), 0.05)
+                now = time.monotonic()
+                if msg is not None:
+                    last_beat = now
+                    if not _in_offboard(autopilot, msg.custom_mode):
+                        raise _Abort("vehicle left offboard / guided mode (its own failsafe)")
+                if (now - last_beat) * options.time_scale > options.link_timeout:
+                    raise _Abort(f"link stalled: no heartbeat for {options.link_timeout:g} s")
+                if (now - stream.last_sent) * options.time_scale > options.stream_timeout:
+                    raise _Abort(f"setpoint stream stalled for {options.stream_timeout:g} s")
+            res.completed = True
+        except _Abort as exc:
+            res.watchdog.append(str(exc))
+            res.error = str(exc)
+            if client is not None:
+                try:
+                    set_mode(client, autopilot, options.failsafe)
+                    res.watchdog.append(f"switched to {options.failsafe}")
+                except MissionProtocolError as exc2:
+                    res.watchdog.append(f"could not switch to {options.failsafe}: {exc2}")
+        except (MissionProtocolError, threading.BrokenBarrierError, OSError) as exc:
+            res.error = str(exc) or type(exc).__name__
+            if ready:
+                ready.abort()
+        finally:
+            if stream is not None:
+                stream.stop.set()
+                stream.thread.join(timeout=2.0)
+                res.setpoints = stream.sent
+            if client is not None:
+                client.transport.close()
+
+    with ThreadPoolExecutor(max_workers=max(1, len(vehicles)), thread_name_prefix="trajectory") as pool:
+        for f in [pool.submit(one, uav, link) for uav, link in vehicles.items()]:
+            f.result()
+    return results
+
+
+def _in_offboard(autopilot: Autopilot, custom_mode: int) -> bool:
+    if autopilot == "px4":
+        return (custom_mode >> 16) & 0xFF == 6
+    return custom_mode == 4
+
+
+class _Abort(Exception):
+    """The watchdog's reason to stop streaming."""
