@@ -81,11 +81,13 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
         g = frame.to_geodetic(np.array([x, y, 0.0]))
         return to_e7(float(g[0])), to_e7(float(g[1]))
 
-    fence: list[MissionItem] = []
+    polygons: list[MissionItem] = []
+    circles: list[MissionItem] = []  # after every polygon, the order QGC .plan files imply
 
     def add(cmd: int, p1: float, p2: float, xy: tuple[int, int]) -> None:
-        fence.append(MissionItem(seq=len(fence), frame=Frame.GLOBAL_INT, command=cmd, param1=p1, param2=p2,
-                                 x=xy[0], y=xy[1], z=0.0, mission_type=MissionType.FENCE))
+        out = circles if cmd in (Cmd.NAV_FENCE_CIRCLE_EXCLUSION, Cmd.NAV_FENCE_CIRCLE_INCLUSION) else polygons
+        out.append(MissionItem(seq=0, frame=Frame.GLOBAL_INT, command=cmd, param1=p1, param2=p2,
+                               x=xy[0], y=xy[1], z=0.0, mission_type=MissionType.FENCE))
 
     (bx0, by0, _), (bx1, by1, bz1) = mission.bounds.min, mission.bounds.max
     for x, y in ((bx0, by0), (bx0, by1), (bx1, by1), (bx1, by0)):  # clockwise, as QGC writes them
@@ -134,6 +136,7 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
             add(Cmd.NAV_FENCE_POLYGON_VERTEX_EXCLUSION, len(ring), 0, latlon(x, y))
         decisions.append(FenceDecision(name, True, f"exclusion polygon, {len(ring)} vertices (margin {margin:g} m)"))
 
+    fence = [it.renumbered(k) for k, it in enumerate(polygons + circles)]
     dz = mission.depot.position[2]
     rally_alt = min(options.rally_altitude, bz1 - dz)
     rally = [MissionItem(seq=0, frame=Frame.GLOBAL_RELATIVE_ALT_INT, command=Cmd.NAV_RALLY_POINT,

@@ -1,0 +1,131 @@
+"""``gcs upload PLAN.json --mission MISSION.json --vehicle uav1=udpin://127.0.0.1:14540 ...``.
+
+Uploads mission, fence and rally to every vehicle at once, reads each back and compares; prints a
+per-vehicle table and exits 0 only when every vehicle verified.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from gcs.commands.export import add_build_options, build_options, load_plan_and_mission
+from gcs.commands.validate import EXIT_INVALID
+
+EXIT_NOT_VERIFIED = 1
+
+
+def register(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser("upload", help="upload a plan to vehicles and verify it")
+    p.add_argument("plan", type=Path, help="plan JSON file")
+    p.add_argument("--mission", type=Path, required=True, help="the mission JSON the plan was made for")
+    p.add_argument("--vehicle", action="append", default=[], metavar="UAV=URL[,sysid=N][,autopilot=px4|ardupilot]"
+                   "[,backend=pymavlink|mavsdk][,key=HEX]", required=True,
+                   help="one vehicle: UAV id, connection URL (udpin:// udpout:// tcpout:// serial://) and options")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink", help="default backend")
+    p.add_argument("--timeout", type=float, default=1.5, help="protocol timeout, s (default 1.5)")
+    p.add_argument("--item-timeout", type=float, default=0.25, help="per-item timeout, s (default 0.25)")
+    p.add_argument("--retries", type=int, default=5, help="retries per step (default 5)")
+    p.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for a heartbeat")
+    p.add_argument("--no-fence", action="store_true", help="do not upload the geofence")
+    p.add_argument("--no-rally", action="store_true", help="do not upload the rally point")
+    add_build_options(p)
+    p.set_defaults(func=run)
+
+
+def parse_vehicle(spec: str, default_backend: str, timing: Any, system_id: int) -> tuple[str, Any]:
+    """``uav1=udpin://127.0.0.1:14540,sysid=2,autopilot=px4,backend=mavsdk,key=<64 hex>``."""
+    from gcs.mavlink.transport import parse_url
+    from gcs.mavlink.upload import VehicleLink
+
+    if "=" not in spec:
+        raise ValueError(f"--vehicle {spec!r}: expected UAV=URL")
+    uav, rest = spec.split("=", 1)
+    url, *opts = rest.split(",")
+    parse_url(url)
+    fields: dict[str, Any] = {"backend": default_backend, "system_id": system_id}
+    for opt in opts:
+        key, sep, value = opt.partition("=")
+        if not sep:
+            raise ValueError(f"--vehicle {spec!r}: option {opt!r} is not KEY=VALUE")
+        if key == "sysid":
+            if not value.isdigit() or not 1 <= int(value) <= 255:
+                raise ValueError(f"--vehicle {spec!r}: sysid must be 1..255")
+            fields["system_id"] = int(value)
+        elif key == "autopilot":
+            if value not in ("px4", "ardupilot"):
+                raise ValueError(f"--vehicle {spec!r}: autopilot must be px4 or ardupilot")
+            fields["autopilot"] = value
+        elif key == "backend":
+            if value not in ("pymavlink", "mavsdk"):
+                raise ValueError(f"--vehicle {spec!r}: backend must be pymavlink or mavsdk")
+            fields["backend"] = value
+        elif key == "key":
+            try:
+                fields["signing_key"] = bytes.fromhex(value)
+            except ValueError:
+                raise ValueError(f"--vehicle {spec!r}: key must be 64 hex digits") from None
+            if len(fields["signing_key"]) != 32:
+                raise ValueError(f"--vehicle {spec!r}: key must be 32 bytes (64 hex digits)")
+        else:
+            raise ValueError(f"--vehicle {spec!r}: unknown option {key!r}")
+    return uav, VehicleLink(url, timing=timing, **fields)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from gcs.mavlink.protocol import LinkTiming
+    from gcs.mavlink.upload import UploadOptions, VehicleProgress, upload_fleet
+
+    loaded = load_plan_and_mission(args.plan, args.mission)
+    if loaded is None:
+        return EXIT_INVALID
+    plan, mission = loaded
+    try:
+        timing = LinkTiming(args.timeout, args.item_timeout, args.retries)
+        vehicles = dict(parse_vehicle(spec, args.backend, timing, k + 1) for k, spec in enumerate(args.vehicle))
+        options = UploadOptions(build=build_options(args), fence=not args.no_fence, rally=not args.no_rally,
+                                connect_timeout=args.connect_timeout, cancel=threading.Event())
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+    known = {u.uav for u in plan.uavs}
+    unknown = [u for u in vehicles if u not in known]
+    if unknown:
+        print(f"error: --vehicle {', '.join(unknown)}: not in the plan (plan has {', '.join(sorted(known))})",
+              file=sys.stderr)
+        return EXIT_INVALID
+    console = Console(stderr=True)
+
+    def progress(uav: str, p: VehicleProgress) -> None:
+        if p.phase in ("connecting", "verified") or (p.total and p.done == p.total):
+            console.log(f"{uav}: {p.phase} {p.done}/{p.total}" if p.total else f"{uav}: {p.phase}")
+
+    try:
+        results = upload_fleet(plan, mission, vehicles, options, progress)
+    except KeyboardInterrupt:
+        assert options.cancel is not None
+        options.cancel.set()
+        raise
+    table = Table(title="upload")
+    for col in ("vehicle", "url", "state", "mission", "fence", "rally", "sent", "verified", "planned s",
+                "predicted s", "time s", "error"):
+        table.add_column(col)
+    for uav, r in results.items():
+        planned = sum(leg.planned for leg in r.legs)
+        predicted = sum(leg.predicted for leg in r.legs)
+        table.add_row(uav, vehicles[uav].url, r.state.value, str(r.mission_items), str(r.fence_items),
+                      str(r.rally_items), str(r.items_sent), str(r.items_verified), f"{planned:.1f}",
+                      f"{predicted:.1f}", f"{r.seconds:.2f}", r.error or "")
+    Console(width=None if sys.stdout.isatty() else 200).print(table)
+    for uav, r in results.items():
+        for d in r.fence_decisions:
+            print(f"{uav}: obstacle {d.obstacle}: {'fenced' if d.fenced else 'not fenced'}: {d.reason}")
+        for note in r.notes:
+            print(f"{uav}: {note}")
+    return 0 if results and all(r.ok for r in results.values()) else EXIT_NOT_VERIFIED
