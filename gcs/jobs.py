@@ -87,8 +87,8 @@ def default_plan_function() -> PlanFunction:
 
 
 def stage_number(stage: str, seen: list[str]) -> int:
-    """'stage2' -> 2; other stage names are numbered in the order they first appear."""
-    m = re.fullmatch(r"stage(\d+)", stage)
+    """'stage2' and 'stage2-search' -> 2; other stage names are numbered in the order they first appear."""
+    m = re.match(r"stage(\d+)", stage)
     if m:
         return int(m.group(1))
     if stage not in seen:

@@ -30,7 +30,7 @@ from planner.model import (
 )
 
 PALETTE = qualitative.Plotly + qualitative.D3 + qualitative.Dark24
-FRAMES = 80  # slider positions
+FRAMES = 61  # slider positions
 MAX_POINTS = 1500  # trajectory samples drawn per UAV
 
 Mesh = tuple[list[tuple[float, float, float]], list[tuple[int, int, int]]]
@@ -182,6 +182,7 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
         margin={"l": 0, "r": 0, "t": 40, "b": 0},
         legend={"x": 0, "y": 1},
         sliders=[{"active": 0, "currentvalue": {"prefix": "t = ", "suffix": " s"}, "pad": {"t": 10},
+                  "font": {"size": 8}, "ticklen": 3,
                   "steps": steps, "name": "time"}],
         updatemenus=[{"type": "buttons", "showactive": False, "x": 0, "y": 0, "xanchor": "right",
                       "buttons": [{"label": "Play", "method": "animate",

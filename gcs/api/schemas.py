@@ -192,7 +192,7 @@ class UploadRequest(BaseModel):
 class VehicleUpload(BaseModel):
     state: str = Field(
         description="pending, connecting, uploading, verifying, then verified, failed, mismatch, refused, "
-        "no-link or cancelled."
+        "no-link or cancelled; 'idle' for a UAV with no tasks in the plan (nothing is uploaded to it)."
     )
     phase: str | None = Field(None, description="The transfer in progress, e.g. 'mission upload', 'fence verify'.")
     done: int | None = Field(None, description="Items done in the current phase.")

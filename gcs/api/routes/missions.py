@@ -279,6 +279,10 @@ def export_mission(
     mission_id: MissionId,
     services: ServicesDep,
     format: Annotated[Literal["qgc-plan", "wpl", "geojson", "csv"], Query(description="Export format.")],
+    uav: Annotated[
+        str | None,
+        Query(max_length=64, description="The UAV whose mission to export (qgc-plan and wpl hold one vehicle)."),
+    ] = None,
 ) -> Response:
     plan = Plan.model_validate_json(_plan_text(services, mission_id))
     from gcs.mavlink.export import export_plan
@@ -287,11 +291,14 @@ def export_mission(
     assert rec is not None
     mission = Mission.model_validate_json(rec.body)
     try:
-        text = export_plan(plan, mission, format)
+        text = export_plan(plan, mission, format, uav=uav)
     except ValueError as exc:
-        raise ApiError(422, "cannot_export", str(exc)) from None
+        path = "query:uav" if format in ("qgc-plan", "wpl") else "query:format"
+        problem = ProblemOut(path=path, kind="invalid", message=str(exc))
+        raise ApiError(422, "cannot_export", str(exc), [problem]) from None
     media, ext = EXPORT_MEDIA[format]
-    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in mission.name)[:60] or "mission"
+    stem = f"{mission.name}-{uav}" if uav else mission.name
+    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in stem)[:80] or "mission"
     return Response(
         text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}.{ext}"'}
     )

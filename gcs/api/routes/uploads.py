@@ -78,14 +78,17 @@ def start_upload(
     rec = services.store.get_mission(mission_id)
     assert rec is not None
     mission = Mission.model_validate_json(rec.body)
+    flying = {u.uav for u in plan.uavs if u.tasks}
     vehicles: dict[str, dict[str, Any]] = {}
     for uid, link in body.vehicles.items():
+        if uid not in flying:
+            continue  # an idle UAV has nothing to fly: it is reported 'idle', not uploaded
         spec = link.model_dump()
         if spec["signing_key"] is not None:
             spec["signing_key_hex"] = services.settings.signing_keys[spec["signing_key"]]
         vehicles[uid] = spec
-    initial = {uid: {"state": "pending", "items_sent": 0, "items_verified": 0, "items_total": 0,
-                     "error": None, "url": link.url} for uid, link in body.vehicles.items()}
+    initial = {uid: {"state": "pending" if uid in flying else "idle", "items_sent": 0, "items_verified": 0,
+                     "items_total": 0, "error": None, "url": link.url} for uid, link in body.vehicles.items()}
     up = services.store.add_upload(mission_id, body.model_dump(mode="json"), initial)
     services.uploads.submit(up.id, plan, mission, vehicles)
     url = f"/v1/missions/{mission_id}/uploads/{up.id}"

@@ -7,6 +7,13 @@
   const key = new URLSearchParams(window.location.hash.slice(1)).get("key");
   const headers = key ? { Authorization: "Bearer " + key } : {};
 
+  const errors = [];
+  window.addEventListener("error", function (ev) {
+    errors.push(String(ev.message || ev));
+    document.body.dataset.errors = String(errors.length);
+    status.textContent = "script error: " + errors[errors.length - 1];
+  });
+
   function fail(msg) {
     status.textContent = msg;
     status.className = "error";

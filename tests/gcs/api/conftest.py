@@ -68,3 +68,39 @@ def client(settings: ServiceSettings) -> Iterator[TestClient]:
     app = create_app(settings, plan_fn=quick_plan, upload_fn=quick_upload)
     with TestClient(app) as c:
         yield c
+
+
+class LiveServer:
+    """The app served by uvicorn in a thread on 127.0.0.1 and a free port (for browsers and load tools)."""
+
+    def __init__(self, app: object) -> None:
+        import socket
+        import threading
+
+        import uvicorn
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = int(s.getsockname()[1])
+        self.url = f"http://127.0.0.1:{self.port}"
+        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")  # type: ignore[arg-type]
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        import time
+
+        deadline = time.monotonic() + 30
+        while not self.server.started:
+            assert time.monotonic() < deadline, "uvicorn did not start"
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(20)
+
+
+@pytest.fixture
+def live_server(settings: ServiceSettings) -> Iterator[LiveServer]:
+    server = LiveServer(create_app(settings, plan_fn=quick_plan, upload_fn=quick_upload))
+    yield server
+    server.stop()
