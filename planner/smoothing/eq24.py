@@ -74,6 +74,8 @@ class Eq24:
         self.sigma = max(FIT_SCALE * self.raw_length, 1.0)
         self.interior = np.ones(n, dtype=bool)
         self.interior[[0, -1]] = False
+        self._ref_pts: FloatArray | None = None
+        self._ref_clr: FloatArray = np.zeros(0)
 
     # -- the four terms ----------------------------------------------------------------------
 
@@ -85,9 +87,28 @@ class Eq24:
         clr = float(np.sqrt(s.clearance_weight / n)) / max(self.margin, 1.0)
         return fit, curv, length, clr
 
+    def clearance(self, pts: FloatArray) -> FloatArray:
+        """Clearance at the samples, exact wherever it can matter (below c_req), else a lower bound.
+
+        Clearance is 1-Lipschitz, so d(p) >= d(p_ref) - |p - p_ref| for the last exactly evaluated
+        p_ref of each sample: only samples whose bound falls below c_req are queried again.
+        """
+        if self._ref_pts is None:
+            self._ref_pts, self._ref_clr = pts.copy(), self.world.clearance(pts)
+            return self._ref_clr.copy()
+        bound = self._ref_clr - np.linalg.norm(pts - self._ref_pts, axis=1)
+        need = np.flatnonzero(bound < self.c_req)
+        if len(need):
+            exact = self.world.clearance(pts[need])
+            bound[need] = exact
+            self._ref_pts[need] = pts[need]
+            self._ref_clr[need] = exact
+        out: FloatArray = bound
+        return out
+
     def violations(self, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Hinge amounts (n,) of obstacle clearance and of distance to the region's faces."""
-        clr = self.world.clearance(pts)
+        clr = self.clearance(pts)
         obstacle = np.where(self.interior, np.maximum(0.0, self.c_req - clr), 0.0)
         if self.bounds is None:
             return obstacle, np.zeros(len(pts))
@@ -170,7 +191,7 @@ class Eq24:
             x_new = solve_normal(h_lin + a_c.T @ a_c, g_lin + a_c.T @ b_c)
             step = x_new - x
             move = np.linalg.norm((self.l0 @ step).reshape(-1, 3), axis=1)
-            clr = self.world.clearance(pts)
+            clr = self.clearance(pts)  # a lower bound where it is not exact: a safe step bound
             allow = np.maximum(clr - 0.5 * self.margin, 0.25 * max(self.margin, 1.0))
             alpha = float(min(1.0, np.min(allow / np.maximum(move, 1e-12))))
             accepted = False

@@ -22,7 +22,7 @@ from planner.smoothing.types import ClearanceWorld, SmoothedLeg
 
 FloatArray = NDArray[np.float64]
 
-REVERSAL_COS = -0.95  # a node whose legs turn back on themselves is a stop, not a fly-through
+FLY_THROUGH_COS = 0.5  # a node where the raw path turns by more than 60 degrees is a stop
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,7 @@ def _fly_through_tangents(paths: list[FloatArray], stops: list[bool]) -> list[Fl
             continue
         u_in = _direction(paths[k - 1][-1] - paths[k - 1][-2])
         u_out = _direction(paths[k][1] - paths[k][0])
-        if float(u_in @ u_out) < REVERSAL_COS:
+        if float(u_in @ u_out) < FLY_THROUGH_COS:
             stops[k] = True
             continue
         tangents[k] = _direction(u_in + u_out)

@@ -92,6 +92,9 @@ class AdaptiveBSpline:
                     problem.margin, problem.margin + buffer, problem.bounds)
 
     def smooth(self, problem: LegProblem) -> Curve:
+        if len(problem.raw) == 2 and problem.start_tangent is None and problem.end_tangent is None:
+            a, b = problem.raw
+            return spline_curve(clamped_knots(np.zeros(0)), np.array([a, a + (b - a) / 3, a + 2 * (b - a) / 3, b]))
         xi, pts = resample(problem.raw, SAMPLE_STEP)
         interior = self.adapt_knots(problem, xi, pts)
         eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER)

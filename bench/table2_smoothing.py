@@ -1,0 +1,197 @@
+"""Paper Table 2 on this planner: the four smoothing methods on the same raw routes.
+
+For each preset and stage-1 engine (``paper``: the raw metaheuristic paths; ``roadmap``: the default
+near-shortest paths), stage 1 builds the pairwise paths, stage 2 the routes, and every UAV's route
+is smoothed leg by leg by each method (raw polyline, uniform, fixed-knot, adaptive) and time-scaled.
+Per method: mean route length, mean of the per-route max curvature (one estimator for all methods:
+Menger curvature at 1 m spacing, see planner/smoothing/metrics.py), geometry compute time per route,
+straightness (route length over the sum of straight node-to-node distances), min clearance, the share
+of legs certified (checked again here on 20 000 points a leg), legs over the UAV's curvature limit
+by eq. 25, fallbacks, and limit violations of the time-scaled trajectory found by finite differences
+of samples every 0.05 s.
+
+    .venv/bin/python -m bench.table2_smoothing [--quick] [--presets ...] [--engines paper roadmap]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import itertools
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.run_all import machine
+from planner.fleet import solve_routes
+from planner.model import UAV, Mission, Routes
+from planner.paths.types import PairwisePaths
+from planner.scenarios import generate
+from planner.settings import PlannerSettings
+from planner.smoothing import METHODS
+from planner.smoothing.metrics import estimated_max_curvature
+from planner.smoothing.stage import smooth_uav
+from planner.smoothing.trajectory import TimedRoute
+from planner.world.world import World
+
+OUT = Path("docs/bench")
+CHECK_DT = 0.05
+PAPER = {"length": -8.5, "curvature": -41.5}
+PAPER_ROWS = {"raw": (2984.6, 0.65, 0.0, 1.107), "uniform": (2840.8, 0.56, 0.25, 1.053),
+              "fixed-knot": (2803.2, 0.49, 0.31, 1.039), "adaptive": (2731.4, 0.38, 0.42, 1.013)}
+
+
+def raw_routes(preset: str, seed: int, engine: str) -> tuple[Mission, World, PairwisePaths, Routes, dict[str, float]]:
+    """Stage 1 (with ``engine``) and stage 2 on the preset: the raw routes every method smooths."""
+    from planner.paths.matrix import build_pairwise_paths
+
+    mission = generate(preset, seed)
+    settings = mission.planner.model_copy(deep=True)
+    settings.paths.engine = engine  # type: ignore[assignment]
+    t0 = time.perf_counter()
+    pairwise = build_pairwise_paths(mission, settings.paths)
+    t1 = time.perf_counter()
+    routes = solve_routes(pairwise.instance, "default", settings.fleet, seed=seed)
+    t2 = time.perf_counter()
+    return mission, World.from_mission(mission), pairwise, routes, {"stage1_s": t1 - t0, "stage2_s": t2 - t1}
+
+
+def limit_violations(route: TimedRoute, uav: UAV) -> int:
+    """Samples (every 0.05 s) whose finite-difference speed, acceleration or climb exceeds a limit."""
+    t = route.delay + np.arange(0.0, route.duration, CHECK_DT)
+    p, _, _ = route.state(t)
+    v = np.diff(p, axis=0) / CHECK_DT
+    a = np.diff(p, 2, axis=0) / CHECK_DT**2
+    tol = 1 + 1e-6
+    bad = int(np.sum(np.linalg.norm(v, axis=1) > uav.max_speed * tol))
+    bad += int(np.sum(v[:, 2] > uav.max_climb_rate * tol) + np.sum(-v[:, 2] > uav.max_descent_rate * tol))
+    bad += int(np.sum(np.linalg.norm(a, axis=1) > uav.max_accel * (1 + 1e-3)))
+    return bad
+
+
+def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Routes, method: str,
+             settings: PlannerSettings) -> dict[str, Any]:
+    s = settings.smoothing.model_copy(update={"method": method})
+    lengths, kappas, times, straight, clear, scale_times = [], [], [], [], [], []
+    legs_total = certified = over_limit = fallbacks = violations = 0
+    nodes = np.asarray(mission.node_positions())
+    for u, route in enumerate(routes.routes):
+        if all(i == 0 for i in route):
+            continue
+        uav = mission.fleet[u]
+        t0 = time.perf_counter()
+        legs, timed, _ = smooth_uav(mission, world, pairwise, u, route, s)
+        total = time.perf_counter() - t0
+        assert timed is not None
+        times.append(sum(leg.compute_time for leg in legs))
+        scale_times.append(total - times[-1])  # time scaling and route assembly
+        length = sum(leg.length for leg in legs)
+        lengths.append(length)
+        direct = sum(float(np.linalg.norm(nodes[q] - nodes[p])) for p, q in itertools.pairwise(route))
+        straight.append(length / direct)
+        kappas.append(max(estimated_max_curvature(leg.curve) for leg in legs))
+        for leg in legs:
+            legs_total += 1
+            pts = leg.curve.at_s(np.linspace(0.0, leg.curve.length, 20000))
+            c = float(world.clearance(pts).min())
+            inside = bool(np.all(pts[:, 2] <= mission.ceiling_of(uav) + 1e-9) and np.all(pts[:, 2] >= -1e-9))
+            certified += int(c >= mission.safety_margin and inside)
+            clear.append(c)
+            over_limit += int(leg.max_curvature > uav.max_curvature * (1 + 1e-9))
+            fallbacks += int(leg.fallback is not None)
+        violations += limit_violations(timed, uav)
+    return {
+        "method": method,
+        "routes": len(lengths),
+        "legs": legs_total,
+        "length_m": statistics.fmean(lengths),
+        "max_curvature": statistics.fmean(kappas),
+        "max_curvature_worst": max(kappas),
+        "compute_s_per_route": statistics.fmean(times),
+        "compute_s_per_route_max": max(times),
+        "time_scaling_s_per_route": statistics.fmean(scale_times),
+        "straightness": statistics.fmean(straight),
+        "min_clearance_m": min(clear),
+        "certified_pct": 100.0 * certified / legs_total,
+        "legs_over_curvature_limit": over_limit,
+        "fallbacks": fallbacks,
+        "limit_violations": violations,
+    }
+
+
+def verdicts(engine: str, rows: dict[str, dict[str, Any]]) -> list[str]:
+    raw, ada = rows["raw"], rows["adaptive"]
+    dl = 100.0 * (ada["length_m"] / raw["length_m"] - 1.0)
+    dk = 100.0 * (ada["max_curvature"] / raw["max_curvature"] - 1.0)
+    out = [f"adaptive vs raw: length {dl:+.1f} %, max curvature {dk:+.1f} %"]
+    if engine == "paper":
+        out.append(f"  target length <= {PAPER['length']} %: {'met' if dl <= PAPER['length'] else 'NOT met'}; "
+                   f"curvature <= {PAPER['curvature']} %: {'met' if dk <= PAPER['curvature'] else 'NOT met'}")
+        for base in ("uniform", "fixed-knot"):
+            b = rows[base]
+            ok = ada["length_m"] < b["length_m"] and ada["max_curvature"] < b["max_curvature"]
+            out.append(f"  better than {base} on both: {'met' if ok else 'NOT met'}")
+    else:
+        ok = ada["length_m"] <= 1.02 * raw["length_m"]
+        out.append(f"  target smoothed length <= 1.02 x raw: {'met' if ok else 'NOT met'} "
+                   f"({ada['length_m'] / raw['length_m']:.3f} x)")
+        out.append(f"  legs over the UAV curvature limit (eq. 25): {ada['legs_over_curvature_limit']}")
+    ok_t = ada["compute_s_per_route"] <= 0.42
+    out.append(f"  adaptive compute {ada['compute_s_per_route']:.3f} s per route (max "
+               f"{ada['compute_s_per_route_max']:.3f}): target <= 0.42 s {'met' if ok_t else 'NOT met'}")
+    out.append(f"  certified legs: {ada['certified_pct']:.1f} %, limit violations: {ada['limit_violations']}")
+    return out
+
+
+def table(rows: dict[str, dict[str, Any]]) -> list[str]:
+    head = ("| Method | Length (m) | Max curvature (1/m) | Compute (s/route) | Straightness | Min clearance (m) "
+            "| Certified | Over kappa_max | Fallbacks | Limit violations |")
+    lines = [head, "|" + "---|" * 10]
+    for m in METHODS:
+        r = rows[m]
+        lines.append(
+            f"| {m} | {r['length_m']:.1f} | {r['max_curvature']:.3f} | {r['compute_s_per_route']:.3f} | "
+            f"{r['straightness']:.3f} | {r['min_clearance_m']:.2f} | {r['certified_pct']:.1f} % | "
+            f"{r['legs_over_curvature_limit']} | {r['fallbacks']} | {r['limit_violations']} |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="one small preset (paper-60-6) only")
+    ap.add_argument("--presets", nargs="*", default=None)
+    ap.add_argument("--engines", nargs="*", default=["paper", "roadmap"])
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    presets = args.presets or (["paper-60-6"] if args.quick else ["paper-60-6", "paper-120-12", "paper-240-24"])
+    command = "python -m bench.table2_smoothing " + " ".join(argv if argv is not None else sys.argv[1:])
+    results: dict[str, Any] = {"command": command.strip(), "machine": machine(),
+                               "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "runs": []}
+    md = ["# Stage 3: smoothing methods (paper Table 2)", "", f"Command: `{results['command']}`  ",
+          f"Machine: {results['machine']}  ", f"Date: {results['date']}", "",
+          "Paper (Table 2, one route): " + "; ".join(
+              f"{k} {v[0]} m, {v[1]} 1/m, {v[2]} s, {v[3]}" for k, v in PAPER_ROWS.items()), ""]
+    for engine in args.engines:
+        for preset in presets:
+            mission, world, pairwise, routes, stage_t = raw_routes(preset, args.seed, engine)
+            rows = {m: evaluate(mission, world, pairwise, routes, m, mission.planner) for m in METHODS}
+            verdict = verdicts(engine, rows)
+            results["runs"].append({"preset": preset, "engine": engine, "seed": args.seed, **stage_t,
+                                    "rows": rows, "verdicts": verdict})
+            md += [f"## {preset}, stage-1 engine `{engine}` (seed {args.seed}; stage 1 {stage_t['stage1_s']:.0f} s, "
+                   f"stage 2 {stage_t['stage2_s']:.1f} s)", "", *table(rows), "", *[f"- {v}" for v in verdict], ""]
+            print("\n".join(md[-(len(table(rows)) + len(verdict) + 4):]), flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "table2_smoothing.md").write_text("\n".join(md) + "\n")
+    (OUT / "table2_smoothing.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {OUT / 'table2_smoothing.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
