@@ -38,9 +38,13 @@ class Certification:
 
 
 def certify_polylines(
-    world: World, polylines: list[FloatArray], margin: float, ceiling: float | None = None
+    world: World, polylines: list[FloatArray], margin: float, ceiling: float | None = None, exact: bool = True
 ) -> list[Certification]:
-    """Certify many polylines in one vectorised analytic pass plus the fcl second opinion."""
+    """Certify many polylines in one vectorised analytic pass plus the fcl second opinion.
+
+    With ``exact=False`` the verdicts are the same but a passing polyline's ``min_clearance`` is only
+    the certified lower bound ``margin`` (the search stops as soon as a segment is proven safe).
+    """
     shaped: list[FloatArray | None] = []
     verdict: list[Certification | None] = []
     for line in polylines:
@@ -60,7 +64,14 @@ def certify_polylines(
     ends = [p[1:] for p in shaped if p is not None]
     if starts:
         a, b = np.concatenate(starts), np.concatenate(ends)
-        clear, owner = world.segment_clearance_with_owner(a, b)
+        if exact:
+            clear, owner = world.segment_clearance_with_owner(a, b)
+        else:
+            safe = world.segment_is_clear(a, b, margin)
+            clear = np.full(len(a), float(margin))
+            owner = np.full(len(a), -1, dtype=np.int64)
+            if not np.all(safe):
+                clear[~safe], owner[~safe] = world.segment_clearance_with_owner(a[~safe], b[~safe])
     else:
         a = b = clear = np.zeros((0, 3))
         owner = np.zeros(0, dtype=np.int64)

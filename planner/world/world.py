@@ -230,8 +230,9 @@ class World:
         self._piece_kind = np.asarray(kinds, dtype=np.int64)
         self._piece_local = np.asarray(local, dtype=np.int64)
         self._piece_owner = np.asarray(owners, dtype=np.int64)
-        self._piece_zlo = np.asarray(zlo, dtype=np.float64)
-        self._piece_zhi = np.asarray(zhi, dtype=np.float64)
+        xy = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        self._piece_lo = np.column_stack([xy[:, 0], xy[:, 1], np.asarray(zlo, dtype=np.float64)])
+        self._piece_hi = np.column_stack([xy[:, 2], xy[:, 3], np.asarray(zhi, dtype=np.float64)])
         pad = 1e-6
         geoms = [shapely.box(x0 - pad, y0 - pad, x1 + pad, y1 + pad) for x0, y0, x1, y1 in boxes]
         self._tree = shapely.STRtree(geoms) if geoms else None
@@ -317,14 +318,27 @@ class World:
         """As ``segment_clearance``, plus the index of the obstacle that sets it (-1: none within cap)."""
         return self._segment_min(a, b, cap, tolerance, None)
 
-    def segment_is_clear(self, a: FloatArray, b: FloatArray, clearance: float) -> NDArray[np.bool_]:
-        """Whether each segment keeps at least ``clearance`` (exact; stops early per segment)."""
-        d, _ = self._segment_min(a, b, clearance, 1e-7, clearance)
-        ok: NDArray[np.bool_] = d >= clearance
+    def segment_is_clear(
+        self, a: FloatArray, b: FloatArray, clearance: float | FloatArray, resolution: float = 1e-7
+    ) -> NDArray[np.bool_]:
+        """Whether each segment keeps at least ``clearance`` (scalar or per segment), stopping early.
+
+        Never true for an unsafe segment; a safe one whose clearance is within ``resolution`` metres of
+        the threshold may be reported blocked (the search gives up there), so a coarse resolution is
+        a cheap, conservative test.
+        """
+        need = np.broadcast_to(np.asarray(clearance, dtype=np.float64), (len(np.atleast_2d(a)),))
+        d, _ = self._segment_min(a, b, float(need.max(initial=0.0)), max(resolution, 1e-7), need)
+        ok: NDArray[np.bool_] = d >= need
         return ok
 
     def _segment_min(
-        self, a: FloatArray, b: FloatArray, cap: float, tolerance: float, threshold: float | None
+        self,
+        a: FloatArray,
+        b: FloatArray,
+        cap: float,
+        tolerance: float,
+        threshold: FloatArray | None,
     ) -> tuple[FloatArray, IntArray]:
         a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
         b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
@@ -332,32 +346,32 @@ class World:
         who = np.full(n, -1, dtype=np.int64)
         if self._tree is None or n == 0:
             return np.full(n, cap, dtype=np.float64), who
-        geoms = self._segment_geoms(a, b)
-        if math.isinf(cap):
+        if threshold is not None:
+            best = threshold.astype(np.float64, copy=True)
+        elif math.isinf(cap):
             # An upper bound from the 2D-nearest pieces at both endpoints limits the search radius.
-            ub = np.full(n, np.inf)
+            best = np.full(n, np.inf)
             for end in (a, b):
                 si, pj = self._tree.query_nearest(shapely.points(end[:, :2]))
-                v = self._piece_sdf(pj, end[si])
-                np.minimum.at(ub, si, v)
-            best = ub.copy()
+                np.minimum.at(best, si, self._piece_sdf(pj, end[si]))
         else:
             best = np.full(n, cap, dtype=np.float64)
         radius = np.maximum(best, 0.0) + 1e-9
-        si, pj = self._tree.query(geoms, predicate="dwithin", distance=radius)
-        zlo = np.minimum(a[si, 2], b[si, 2])
-        zhi = np.maximum(a[si, 2], b[si, 2])
-        zgap = np.maximum(self._piece_zlo[pj] - zhi, zlo - self._piece_zhi[pj])
-        keep = zgap <= radius[si]
-        si, pj = si[keep], pj[keep]
+        si, pj = self._tree.query(_segment_geoms(a, b), predicate="dwithin", distance=radius)
+        # Only where the segment passes through the piece's box grown by the radius can it come closer.
+        t0, t1 = _slab(
+            a[si], b[si], self._piece_lo[pj] - radius[si, None], self._piece_hi[pj] + radius[si, None]
+        )
+        keep = t0 <= t1
+        si, pj, t0, t1 = si[keep], pj[keep], t0[keep], t1[keep]
         if len(si):
             seg_len = np.linalg.norm(b - a, axis=1)
+            span = float(np.max((t1 - t0) * seg_len[si]))
             iters = int(
-                np.clip(
-                    math.ceil(math.log(tolerance / max(seg_len.max(), tolerance)) / math.log(_GOLDEN)), 4, 90
-                )
+                np.clip(math.ceil(math.log(tolerance / max(span, tolerance)) / math.log(_GOLDEN)), 2, 90)
             )
-            vals = self._golden(a[si], b[si], pj, seg_len[si], iters, threshold)
+            need = None if threshold is None else threshold[si]
+            vals = self._golden(a[si], b[si], pj, seg_len[si], t0, t1, iters, need)
             order = np.argsort(vals, kind="stable")
             si_o, v_o, pj_o = si[order], vals[order], pj[order]
             first = np.unique(si_o, return_index=True)[1]
@@ -377,17 +391,6 @@ class World:
                 worse = d < best
                 best[worse] = d[worse]
                 who[worse] = k
-
-    @staticmethod
-    def _segment_geoms(a: FloatArray, b: FloatArray) -> NDArray[np.object_]:
-        xy = np.stack([a[:, :2], b[:, :2]], axis=1)
-        flat = np.all(np.abs(xy[:, 0] - xy[:, 1]) < 1e-9, axis=1)
-        geoms = np.empty(len(a), dtype=object)
-        if np.any(~flat):
-            geoms[~flat] = shapely.linestrings(xy[~flat])
-        if np.any(flat):
-            geoms[flat] = shapely.points(xy[flat, 0])
-        return geoms
 
     def _piece_sdf(self, piece: IntArray, p: FloatArray) -> FloatArray:
         """Signed distance of points p (m, 3) to pieces (m,) (convex prism, cylinder or triangle)."""
@@ -415,28 +418,27 @@ class World:
         b: FloatArray,
         piece: IntArray,
         seg_len: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
         iters: int,
-        threshold: float | None,
+        threshold: FloatArray | None,
     ) -> FloatArray:
-        """Minimum over t in [0, 1] of the (convex) piece distance along each segment."""
+        """Minimum over t in [lo, hi] of the (convex) piece distance along each segment a + t (b - a)."""
         d = b - a
-        lo = np.zeros(len(a))
-        hi = np.ones(len(a))
-        f_lo = self._piece_sdf(piece, a)
-        f_hi = self._piece_sdf(piece, b)
+        m = len(a)
         x1 = hi - _GOLDEN * (hi - lo)
         x2 = lo + _GOLDEN * (hi - lo)
-        both = self._piece_sdf(
-            np.concatenate([piece, piece]), np.concatenate([a + x1[:, None] * d, a + x2[:, None] * d])
-        )
-        f1, f2 = both[: len(a)], both[len(a) :]
-        best = np.minimum(np.minimum(f_lo, f_hi), np.minimum(f1, f2))
-        active = np.arange(len(a))
+        ts = np.concatenate([lo, hi, x1, x2])
+        f = self._piece_sdf(np.tile(piece, 4), np.tile(a, (4, 1)) + ts[:, None] * np.tile(d, (4, 1)))
+        f1, f2 = f[2 * m : 3 * m], f[3 * m :]
+        best = np.minimum(np.minimum(f[:m], f[m : 2 * m]), np.minimum(f1, f2))
+        active = np.arange(m)
         for _ in range(iters):
             if threshold is not None:
-                # Decided pieces leave the search: already too close, or provably far enough.
+                # Decided pieces leave the search: already too close, or provably far enough
+                # (the distance is 1-Lipschitz in space, so seg_len-Lipschitz in t).
                 lower = np.minimum(f1, f2) - seg_len[active] * (hi - lo)
-                undecided = (best[active] >= threshold) & (lower < threshold)
+                undecided = (best[active] >= threshold[active]) & (lower < threshold[active])
                 if not np.all(undecided):
                     active = active[undecided]
                     lo, hi, x1, x2 = lo[undecided], hi[undecided], x1[undecided], x2[undecided]
@@ -455,6 +457,9 @@ class World:
                 np.where(left, f_new, f2),
             )
             best[active] = np.minimum(best[active], f_new)
+        if threshold is not None and len(active):
+            # Still undecided at the resolution: report it blocked (conservative).
+            best[active] = np.minimum(best[active], np.nextafter(threshold[active], -np.inf))
         return best
 
     # ------------------------------------------------------------------------------------------
@@ -465,10 +470,13 @@ class World:
         return certify_polylines(self, [np.asarray(polyline, dtype=np.float64)], margin, ceiling)[0]
 
     def certify_many(
-        self, polylines: list[FloatArray], margin: float, ceiling: float | None = None
+        self, polylines: list[FloatArray], margin: float, ceiling: float | None = None, exact: bool = True
     ) -> list[Certification]:
-        """``certify`` for many polylines at once (one vectorised pass, then fcl per segment)."""
-        return certify_polylines(self, polylines, margin, ceiling)
+        """``certify`` for many polylines at once (one vectorised pass, then fcl per segment).
+
+        ``exact=False``: same verdicts, but a passing polyline reports ``min_clearance = margin``.
+        """
+        return certify_polylines(self, polylines, margin, ceiling, exact)
 
     def obstacle_name(self, index: int) -> str:
         return self.solids[index].name if 0 <= index < len(self.solids) else "none"
@@ -476,6 +484,37 @@ class World:
     @property
     def meshes(self) -> list[tuple[FloatArray, int]]:
         return self._meshes
+
+
+def _segment_geoms(a: FloatArray, b: FloatArray) -> NDArray[np.object_]:
+    """The segments' xy projections as shapely geometries (a point where the segment is vertical)."""
+    xy = np.stack([a[:, :2], b[:, :2]], axis=1)
+    flat = np.all(np.abs(xy[:, 0] - xy[:, 1]) < 1e-9, axis=1)
+    geoms = np.empty(len(a), dtype=object)
+    if np.any(~flat):
+        geoms[~flat] = shapely.linestrings(xy[~flat])
+    if np.any(flat):
+        geoms[flat] = shapely.points(xy[flat, 0])
+    return geoms
+
+
+def _slab(a: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The parameter interval [t0, t1] within [0, 1] where a + t (b - a) is inside the box [lo, hi].
+
+    Empty where t0 > t1 (the slab test, vectorised over rows).
+    """
+    d = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        ta = (lo - a) * inv
+        tb = (hi - a) * inv
+    still = d == 0.0
+    inside = (a >= lo) & (a <= hi)
+    t_near = np.where(still, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
+    t_far = np.where(still, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
+    t0 = np.maximum(t_near.max(axis=1), 0.0)
+    t1 = np.minimum(t_far.min(axis=1), 1.0)
+    return t0, t1
 
 
 def _mesh_triangles(ob: MeshObstacle, where: str) -> FloatArray:

@@ -1,0 +1,469 @@
+"""The matrix builder of stage 1 (section 3.2, eq. 9): certified paths and per-UAV travel-time matrices.
+
+For every geometry class (UAVs sharing margin and ceiling share geometry) and every unordered pair of
+mission nodes (depot and tasks) one certified path is planned; the ordered pair q -> p flies it
+reversed. Time is per UAV: the motion model of eq. 9 over the directed path, so c(p, q) != c(q, p).
+A pair with no feasible path is forbidden (null) with the reason kept.
+
+Engines (``PathSettings.engine``):
+
+- ``roadmap`` (default): a pair in line of sight gets its straight segment; any other pair is seeded
+  by the shortest path on the world's corner roadmap and pulled taut by the certified local
+  refinement (``planner.paths.roadmap``). A pair the roadmap cannot connect falls back to the
+  metaheuristic from a random start. See docs/stage1-geometry.md for why this, and not a full
+  50 x 50 DE + E-WOA run per pair, refines the seeds (measured there).
+- ``paper``: the paper's setting, one randomly initialised ``population`` x ``iterations`` run of
+  ``algorithm`` (DE + E-WOA) on eq. 8 per pair not in line of sight.
+
+Every output path passes ``World.certify`` at the mission's margin and the class ceiling; planning
+keeps ``extra_clearance`` above the margin so smoothing has room.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.model import UAV, FleetInstance, Mission, PathRecord, PathsFile
+from planner.parallel import Executor, ProcessPool
+from planner.paths.pathdb import PathStore, StoredPath, pair_key
+from planner.paths.roadmap import RoadmapSettings, attach, build_roadmap, refine, seed_paths
+from planner.paths.types import PairKey, PairwisePaths
+from planner.progress import Progress, no_progress
+from planner.settings import PathSettings
+from planner.world import World
+
+FloatArray = NDArray[np.float64]
+
+CHUNK = 400  # pairs per parallel work item
+
+
+@dataclass(frozen=True)
+class GeometryClass:
+    """UAVs that share geometry: the same safety margin and ceiling."""
+
+    margin: float
+    ceiling: float
+
+    @property
+    def name(self) -> str:
+        return f"margin{self.margin:g}-ceiling{self.ceiling:g}"
+
+
+def geometry_classes(mission: Mission) -> list[GeometryClass]:
+    """The geometry class of each UAV, in fleet order."""
+    return [GeometryClass(mission.safety_margin, mission.ceiling_of(u)) for u in mission.fleet]
+
+
+def settings_digest(settings: PathSettings, seed: int) -> str:
+    """What of the settings shapes a path (not the worker count); the seed matters only when random."""
+    shape = settings.model_dump(mode="json", exclude={"workers"})
+    shape["seed"] = seed if settings.engine == "paper" else None
+    return hashlib.sha256(json.dumps(shape, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------------------
+# Parallel work items (top-level and picklable: they run in a process pool or on Dask workers)
+
+
+@dataclass(frozen=True)
+class _Item:
+    pair: int
+    start: FloatArray
+    goal: FloatArray
+    need: float
+    seed: FloatArray | None  # roadmap seed; None for the metaheuristic
+    straight: bool
+    rng_key: int
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    mission_json: str
+    margin: float
+    ceiling: float
+    settings: PathSettings
+    seed: int
+    items: list[_Item]
+
+
+@dataclass
+class _Done:
+    pair: int
+    path: FloatArray | None
+    reason: str | None
+
+
+@dataclass
+class _ChunkResult:
+    done: list[_Done]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+_WORLDS: dict[str, World] = {}
+
+
+def _world_of(mission_json: str) -> World:
+    key = hashlib.sha256(mission_json.encode()).hexdigest()
+    if key not in _WORLDS:
+        _WORLDS.clear()  # one world per worker at a time is plenty
+        _WORLDS[key] = World.from_mission(Mission.model_validate_json(mission_json))
+    return _WORLDS[key]
+
+
+def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
+    """Refine (or search) and certify every pair of one chunk."""
+    world = _world_of(chunk.mission_json)
+    t0 = time.perf_counter()
+    seeded = [it for it in chunk.items if it.seed is not None and not it.straight]
+    refined = refine(
+        world,
+        [it.seed for it in seeded if it.seed is not None],
+        np.array([it.need for it in seeded]),
+        chunk.ceiling,
+    )
+    t1 = time.perf_counter()
+    candidates: dict[int, FloatArray | None] = {it.pair: None for it in chunk.items}
+    reasons: dict[int, str] = {}
+    for it, p in zip(seeded, refined, strict=True):
+        candidates[it.pair] = p
+    for it in chunk.items:
+        if it.straight:
+            candidates[it.pair] = np.vstack([it.start, it.goal])
+        elif it.seed is None:
+            candidates[it.pair], why = _metaheuristic(world, it, chunk)
+            if why:
+                reasons[it.pair] = why
+    t2 = time.perf_counter()
+    order = [it for it in chunk.items if candidates[it.pair] is not None]
+    lines = [candidates[it.pair] for it in order]
+    certs = world.certify_many([p for p in lines if p is not None], chunk.margin, chunk.ceiling, exact=False)
+    done: list[_Done] = []
+    failed: list[_Item] = []
+    for it, line, cert in zip(order, lines, certs, strict=True):
+        if cert.ok:
+            done.append(_Done(it.pair, line, None))
+        elif it.seed is not None and not it.straight:
+            failed.append(it)  # the refinement must never lose certification; retry the raw seed
+        else:
+            done.append(_Done(it.pair, None, f"path failed certification: {cert.reason}"))
+    if failed:
+        raw = world.certify_many(
+            [it.seed for it in failed if it.seed is not None], chunk.margin, chunk.ceiling
+        )
+        for it, cert in zip(failed, raw, strict=True):
+            ok = cert.ok and it.seed is not None
+            done.append(
+                _Done(it.pair, it.seed if ok else None, None if ok else f"not certified: {cert.reason}")
+            )
+    for it in chunk.items:
+        if candidates[it.pair] is None:
+            done.append(_Done(it.pair, None, reasons.get(it.pair, "no feasible path found")))
+    t3 = time.perf_counter()
+    timing = {"refinement": t1 - t0, "metaheuristic": t2 - t1, "certification": t3 - t2}
+    return _ChunkResult(done, timing)
+
+
+def _metaheuristic(world: World, it: _Item, chunk: _Chunk) -> tuple[FloatArray | None, str | None]:
+    """One run of the configured metaheuristic on eq. 8 from a random start (the paper's engine)."""
+    from planner.model import Bounds
+    from planner.paths.cost import PathCost
+    from planner.paths.metaheuristics import optimise
+
+    s = chunk.settings
+    bounds = Bounds(min=tuple(world.bounds_min), max=tuple(world.bounds_max))
+    cost = PathCost(
+        world, it.start, it.goal, it.need, chunk.ceiling, bounds, s.weights, s.waypoints, s.risk_distance
+    )
+    params: dict[str, float] = {}
+    if s.algorithm == "de_ewoa":
+        params = {"de_fraction": s.de_fraction, "scale": s.de_scale, "crossover": s.de_crossover}
+    rng = np.random.default_rng([chunk.seed, it.rng_key])
+    result = optimise(s.algorithm, cost, s.population, s.iterations, rng, None, **params)
+    if not cost.is_feasible(result.best_x):
+        return None, f"{s.algorithm} ({s.population} x {s.iterations}) found no feasible path"
+    return cost.decode(result.best_x), None
+
+
+# ----------------------------------------------------------------------------------------------
+# The builder
+
+
+def build_pairwise_paths(
+    mission: Mission,
+    settings: PathSettings | None = None,
+    progress: Progress = no_progress,
+    store: PathStore | None = None,
+    executor: Executor | None = None,
+    seed: int | None = None,
+) -> PairwisePaths:
+    """Certified paths for all ordered pairs of depot and tasks, and the per-UAV matrices (eq. 9).
+
+    ``store`` reuses and keeps paths across runs; ``executor`` fans the per-pair work out (a local
+    process pool by default). ``seed`` defaults to the mission's planner seed.
+    """
+    s = settings or mission.planner.paths
+    seed = mission.planner.seed if seed is None else seed
+    executor = executor or ProcessPool(s.workers)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {
+        k: 0.0
+        for k in (
+            "store_read",
+            "roadmap",
+            "search",
+            "refinement",
+            "metaheuristic",
+            "certification",
+            "parallel_wall",
+            "travel_time",
+            "store_write",
+        )
+    }
+    world = World.from_mission(mission)
+    points = np.asarray(mission.node_positions(), dtype=np.float64)
+    ids = mission.node_ids()
+    n = len(points)
+    classes = geometry_classes(mission)
+    unique = list(dict.fromkeys(classes))
+    digest = settings_digest(s, seed)
+    mission_json = mission.model_dump_json(by_alias=True)
+    node_clear = world.clearance(points)
+    iu, ju = np.triu_indices(n, 1)
+
+    paths: dict[PairKey, FloatArray] = {}
+    reasons: dict[PairKey, str] = {}
+    total_units = len(unique) * len(iu)
+    done_units = 0
+    progress("stage1", 0, total_units)
+    for gc in unique:
+        scope = f"{world.fingerprint}|{gc.name}|{digest}"
+        keys = [pair_key(scope, points[i], points[j]) for i, j in zip(iu, ju, strict=True)]
+        resolved: dict[int, StoredPath] = {}
+        blocked_node = _node_problems(world, points, ids, node_clear, gc)
+        for k, (i, j) in enumerate(zip(iu, ju, strict=True)):
+            why = blocked_node.get(int(i)) or blocked_node.get(int(j))
+            if why:
+                resolved[k] = StoredPath(None, why)
+        t = time.perf_counter()
+        stored = store.get_many([keys[k][0] for k in range(len(keys)) if k not in resolved]) if store else {}
+        for k, (key, flipped) in enumerate(keys):
+            if k not in resolved and key in stored:
+                sp = stored[key]
+                resolved[k] = StoredPath(
+                    None if sp.waypoints is None else (sp.waypoints[::-1] if flipped else sp.waypoints),
+                    sp.reason,
+                )
+        timings["store_read"] += time.perf_counter() - t
+        done_units += len(resolved)
+        progress("stage1", done_units, total_units)
+
+        todo = np.array([k for k in range(len(keys)) if k not in resolved], dtype=np.int64)
+        if len(todo):
+            planned = _plan_pairs(
+                world,
+                mission_json,
+                points,
+                node_clear,
+                iu[todo],
+                ju[todo],
+                todo,
+                gc,
+                s,
+                seed,
+                executor,
+                timings,
+                progress,
+                done_units,
+                total_units,
+            )
+            done_units += len(todo)
+            fresh: dict[str, StoredPath] = {}
+            for k, sp in planned.items():
+                resolved[k] = sp
+                key, flipped = keys[k]
+                w = sp.waypoints
+                fresh[key] = StoredPath(None if w is None else (w[::-1] if flipped else w), sp.reason)
+            if store is not None:
+                t = time.perf_counter()
+                store.put_many(fresh)
+                timings["store_write"] += time.perf_counter() - t
+        for k, (i, j) in enumerate(zip(iu, ju, strict=True)):
+            sp = resolved[k]
+            if sp.waypoints is None:
+                why = sp.reason or "no feasible path"
+                reasons[(gc.name, int(i), int(j))] = why
+                reasons[(gc.name, int(j), int(i))] = why
+            else:
+                paths[(gc.name, int(i), int(j))] = sp.waypoints
+                paths[(gc.name, int(j), int(i))] = sp.waypoints[::-1]
+    progress("stage1", total_units, total_units)
+
+    t = time.perf_counter()
+    cost = _travel_costs(mission.fleet, classes, paths, n)
+    timings["travel_time"] = time.perf_counter() - t
+    instance = FleetInstance(
+        n_tasks=len(mission.tasks),
+        n_uavs=len(mission.fleet),
+        beta=mission.objective.beta,
+        service_time=[0.0, *(task.service_time for task in mission.tasks)],
+        budget=[u.endurance for u in mission.fleet],
+        cost=cost,
+        nodes=ids,
+        uavs=[u.id for u in mission.fleet],
+        positions=[tuple(p) for p in points.tolist()],
+        reasons=_reason_map(reasons, ids) or None,
+    )
+    timings["total"] = time.perf_counter() - t_start
+    return PairwisePaths(instance, [c.name for c in classes], paths, reasons, timings)
+
+
+def _reason_map(reasons: dict[PairKey, str], ids: list[str]) -> dict[str, str]:
+    """Reasons keyed 'p->q' by node id (the first geometry class's where classes differ)."""
+    out: dict[str, str] = {}
+    for (_, p, q), why in sorted(reasons.items()):
+        out.setdefault(f"{ids[p]}->{ids[q]}", why)
+    return out
+
+
+def _node_problems(
+    world: World, points: FloatArray, ids: list[str], clear: FloatArray, gc: GeometryClass
+) -> dict[int, str]:
+    """Nodes no path of this class can start or end at, and why (every pair touching one is forbidden)."""
+    out: dict[int, str] = {}
+    inside = world.inside_bounds(points)
+    for i, p in enumerate(points):
+        if not inside[i]:
+            out[i] = f"node {ids[i]} is outside the mission bounds"
+        elif p[2] > gc.ceiling + 1e-9:
+            out[i] = f"node {ids[i]} at z={p[2]:g} is above the ceiling {gc.ceiling:g} m"
+        elif clear[i] < gc.margin:
+            out[i] = (
+                f"node {ids[i]} is {clear[i]:.2f} m from an obstacle, inside the safety margin {gc.margin:g} m"
+            )
+    return out
+
+
+def _plan_pairs(
+    world: World,
+    mission_json: str,
+    points: FloatArray,
+    node_clear: FloatArray,
+    pi: NDArray[np.int64],
+    pj: NDArray[np.int64],
+    keys: NDArray[np.int64],
+    gc: GeometryClass,
+    s: PathSettings,
+    seed: int,
+    executor: Executor,
+    timings: dict[str, float],
+    progress: Progress,
+    done_before: int,
+    total_units: int,
+) -> dict[int, StoredPath]:
+    """Plan the given unordered pairs of one class: line of sight, roadmap seeds, then parallel work."""
+    planning = gc.margin + s.extra_clearance
+    need = np.maximum(np.minimum(np.minimum(node_clear[pi], node_clear[pj]), planning), gc.margin)
+    t = time.perf_counter()
+    straight = world.segment_is_clear(points[pi], points[pj], need)
+    timings["search"] += time.perf_counter() - t
+    seeds: list[FloatArray | None] = [None] * len(pi)
+    if s.engine == "roadmap" and not np.all(straight):
+        t = time.perf_counter()
+        rm = build_roadmap(world, planning, gc.ceiling, RoadmapSettings(altitudes=s.roadmap_altitudes))
+        att = attach(world, rm, points, np.minimum(node_clear, planning))
+        timings["roadmap"] += time.perf_counter() - t
+        t = time.perf_counter()
+        blocked = np.flatnonzero(~straight)
+        for b, sp in zip(
+            blocked, seed_paths(rm, points, att, np.column_stack([pi[blocked], pj[blocked]])), strict=True
+        ):
+            seeds[b] = sp
+        timings["search"] += time.perf_counter() - t
+    items = [
+        _Item(
+            int(k),
+            points[pi[x]],
+            points[pj[x]],
+            float(need[x]),
+            seeds[x],
+            bool(straight[x]),
+            _stable_int(points[pi[x]], points[pj[x]]),
+        )
+        for x, k in enumerate(keys)
+    ]
+    # Expensive items first (metaheuristic runs, then long seeds) so the pool's tail is short.
+    items.sort(key=lambda it: (it.straight, it.seed is not None, -(0 if it.seed is None else len(it.seed))))
+    chunks = [
+        _Chunk(mission_json, gc.margin, gc.ceiling, s, seed, items[c : c + CHUNK])
+        for c in range(0, len(items), CHUNK)
+    ]
+    out: dict[int, StoredPath] = {}
+    t = time.perf_counter()
+    done = done_before
+    for res in executor.map(_plan_chunk, chunks):
+        for d in res.done:
+            out[d.pair] = StoredPath(d.path, d.reason)
+        for name, v in res.timings.items():
+            timings[name] += v
+        done += len(res.done)
+        progress("stage1", done, total_units)
+    timings["parallel_wall"] += time.perf_counter() - t
+    return out
+
+
+def _stable_int(a: FloatArray, b: FloatArray) -> int:
+    """A per-pair integer for the pair's random stream, independent of node order and process."""
+    ends = sorted([tuple(np.round(a, 3)), tuple(np.round(b, 3))])
+    return int(hashlib.sha256(repr(ends).encode()).hexdigest()[:12], 16)
+
+
+def _travel_costs(
+    fleet: Sequence[UAV], classes: list[GeometryClass], paths: dict[PairKey, FloatArray], n: int
+) -> list[list[list[float | None]]]:
+    """c_u(p, q) = tau of eq. 9 for every UAV over its class's directed paths; None where forbidden."""
+    from planner.paths.motion import travel_times
+
+    cost = np.full((len(fleet), n, n), np.nan)
+    by_class: dict[str, list[int]] = {}
+    for u, c in enumerate(classes):
+        by_class.setdefault(c.name, []).append(u)
+    for name, members in by_class.items():
+        keys = [k for k in paths if k[0] == name]
+        if keys:
+            tau = travel_times([paths[k] for k in keys], [fleet[u] for u in members])
+            p = np.array([k[1] for k in keys])
+            q = np.array([k[2] for k in keys])
+            cost[np.asarray(members)[:, None], p[None, :], q[None, :]] = tau
+    cost[:, np.arange(n), np.arange(n)] = 0.0
+    cost[~np.isfinite(cost)] = np.nan
+    out: list[list[list[float | None]]] = cost.tolist()
+    for u, p, q in np.argwhere(np.isnan(cost)):
+        out[u][p][q] = None
+    return out
+
+
+def to_paths_file(pairwise: PairwisePaths, mission: Mission) -> PathsFile:
+    """The paths file of the contract: one record per ordered pair and geometry class."""
+    ids = mission.node_ids()
+    records = []
+    for (cls, p, q), line in sorted(pairwise.paths.items()):
+        length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+        records.append(
+            PathRecord.model_validate(
+                {
+                    "geometry_class": cls,
+                    "from": ids[p],
+                    "to": ids[q],
+                    "waypoints": line.tolist(),
+                    "length": length,
+                }
+            )
+        )
+    return PathsFile(paths=records)

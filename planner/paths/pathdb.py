@@ -1,0 +1,64 @@
+"""The path database seam: where stage 1 keeps certified paths between runs (pure; no I/O here).
+
+A stored path is keyed by the world (a fingerprint of bounds and obstacles), the geometry class
+(margin, ceiling), the planner settings that shape paths and the pair's two endpoints, so a second
+run over the same world reuses every path and a mission with more tasks plans only the new pairs.
+Keys are unordered: the path is stored from the endpoint that sorts first, and reversed on use.
+``gcs.pathdb`` is the on-disk (SQLite) implementation; ``MemoryPathStore`` keeps them in a dict.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class StoredPath:
+    """A certified polyline from the key's first endpoint, or None and why the pair is forbidden."""
+
+    waypoints: FloatArray | None
+    reason: str | None = None
+
+
+class PathStore(Protocol):
+    """Read and write stored paths in batches (one round trip per build, not one per pair)."""
+
+    def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]: ...
+
+    def put_many(self, items: Mapping[str, StoredPath]) -> None: ...
+
+
+class MemoryPathStore:
+    """A PathStore in a dict: for tests and for reuse within one process."""
+
+    def __init__(self) -> None:
+        self.items: dict[str, StoredPath] = {}
+
+    def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
+        return {k: self.items[k] for k in keys if k in self.items}
+
+    def put_many(self, items: Mapping[str, StoredPath]) -> None:
+        self.items.update(items)
+
+
+def _endpoint(p: FloatArray) -> tuple[float, float, float]:
+    x, y, z = (round(float(v), 3) for v in p)  # millimetres: positions are given to 0.1 m or so
+    return (x, y, z)
+
+
+def pair_key(scope: str, a: FloatArray, b: FloatArray) -> tuple[str, bool]:
+    """The store key of the pair (a, b) within ``scope`` (world, class, settings) and whether the stored
+    path runs b -> a (so it must be reversed for a -> b)."""
+    ea, eb = _endpoint(a), _endpoint(b)
+    flipped = eb < ea
+    lo, hi = (eb, ea) if flipped else (ea, eb)
+    digest = hashlib.sha256(f"{scope}|{lo}|{hi}".encode()).hexdigest()[:40]
+    return digest, flipped

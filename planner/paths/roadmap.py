@@ -1,0 +1,338 @@
+"""Roadmap seeding (the default engine): a visibility roadmap of the free space and shortest paths on it.
+
+Built once per world and geometry class (margin, ceiling) and independent of the mission's nodes, so
+a stored path depends only on the world, the class, its endpoints and the settings (what the path
+database is keyed by). Nodes are the corners of every obstacle's footprint grown by the planning
+clearance (margin + extra clearance), at several altitudes between the obstacle's bottom and top,
+on its roof and, for an elevated obstacle, under it. Edges join each corner to its nearest
+neighbours, each certified by an exact segment-clearance query; one Dijkstra search from every
+corner (scipy.sparse.csgraph) gives all shortest corner-to-corner paths at once. A mission node is
+attached to its nearest corners by certified edges, and the seed of a pair (p, q) is the best
+p -> corner -> ... -> corner -> q chain. ``refine`` then pulls it taut against the inflated
+obstacles (a certified local shortening).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from planner.world import World
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+RESOLUTION = 0.01  # metres: a move or edge within 1 cm of its clearance is refused (conservative, cheap)
+
+
+@dataclass(frozen=True)
+class RoadmapSettings:
+    """How fine the roadmap is (the defaults are the product's; the bench reference is finer)."""
+
+    altitudes: int = 3
+    neighbours: int = 24
+    attach: int = 48
+    cylinder_sides: int = 12
+
+
+@dataclass(frozen=True)
+class Roadmap:
+    """Corner nodes (V, 3), all-pairs shortest corner distances and Dijkstra predecessors."""
+
+    corners: FloatArray
+    clearance: float
+    ceiling: float
+    settings: RoadmapSettings
+    distance: FloatArray  # (V, V)
+    predecessor: NDArray[np.int32]  # (V, V), -9999 where unreachable
+    n_edges: int
+
+    def chain(self, c1: int, c2: int) -> list[int]:
+        """Corner indices of the shortest corner path c1 -> c2 (both included)."""
+        out = [c2]
+        pred = self.predecessor[c1]
+        while out[-1] != c1:
+            out.append(int(pred[out[-1]]))
+        return out[::-1]
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """Each mission point's certified edges to its nearest corners (inf weight where blocked)."""
+
+    corner: IntArray  # (n, K)
+    weight: FloatArray  # (n, K)
+
+
+def corner_nodes(world: World, clearance: float, ceiling: float, settings: RoadmapSettings) -> FloatArray:
+    """Candidate roadmap nodes around every obstacle, kept only where they are clear and in bounds."""
+    grow = clearance + max(0.05, 0.02 * clearance)  # a little slack so corners are strictly clear
+    floor = float(world.bounds_min[2])
+    sides = settings.cylinder_sides
+    out: list[FloatArray] = []
+    for solid in world.solids:
+        if solid.kind == "cylinder":
+            # The footprint circumscribes the disc; grow it and circumscribe again.
+            c = solid.footprint.centroid
+            radius = float(np.max(np.hypot(*(np.asarray(solid.footprint.exterior.coords) - [c.x, c.y]).T)))
+            r = (radius + grow) / math.cos(math.pi / sides)
+            ang = 2 * math.pi * (np.arange(sides) + 0.5) / sides
+            xy = np.column_stack([c.x + r * np.cos(ang), c.y + r * np.sin(ang)])
+        else:
+            grown = shapely.orient_polygons(solid.footprint.buffer(grow, join_style="mitre", mitre_limit=2.0))
+            ring = np.asarray(grown.exterior.coords)[:-1]
+            turn = np.cross(ring - np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0) - ring)
+            xy = ring[turn > 1e-9]  # convex corners only: a shortest path never bends at a reflex one
+        frac = (np.arange(settings.altitudes) + 0.5) / settings.altitudes
+        zs = [*(solid.z_min + frac * (solid.z_max - solid.z_min))]
+        if solid.z_max + grow <= ceiling:
+            zs.append(solid.z_max + grow)  # the roof
+        if solid.z_min - grow >= floor:
+            zs.append(solid.z_min - grow)  # under an elevated obstacle
+        for z in zs:
+            out.append(np.column_stack([xy, np.full(len(xy), z)]))
+    if not out:
+        return np.zeros((0, 3))
+    nodes = np.vstack(out)
+    lo, hi = world.bounds_min.copy(), world.bounds_max.copy()
+    hi[2] = min(hi[2], ceiling)
+    nodes = nodes[np.all((nodes >= lo) & (nodes <= hi), axis=1)]
+    return nodes[world.clearance(nodes) >= clearance]
+
+
+def build_roadmap(
+    world: World, clearance: float, ceiling: float, settings: RoadmapSettings = RoadmapSettings()
+) -> Roadmap:
+    """The corner roadmap of one geometry class; ``clearance`` is the planning clearance."""
+    corners = corner_nodes(world, clearance, ceiling, settings)
+    v = len(corners)
+    if v < 2:
+        return Roadmap(
+            corners,
+            clearance,
+            ceiling,
+            settings,
+            np.full((v, v), np.inf),
+            np.full((v, v), -9999, dtype=np.int32),
+            0,
+        )
+    k = min(settings.neighbours + 1, v)
+    _, nn = cKDTree(corners).query(corners, k=k)
+    cand = np.sort(np.column_stack([np.repeat(np.arange(v), k), np.asarray(nn).reshape(-1)]), axis=1)
+    cand = np.unique(cand[cand[:, 0] != cand[:, 1]], axis=0)
+    ok = world.segment_is_clear(corners[cand[:, 0]], corners[cand[:, 1]], clearance, resolution=RESOLUTION)
+    edges = cand[ok]
+    length = np.maximum(np.linalg.norm(corners[edges[:, 0]] - corners[edges[:, 1]], axis=1), 1e-9)
+    graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(v, v)).tocsr()
+    dist, pred = dijkstra(graph, directed=False, return_predecessors=True)
+    return Roadmap(
+        corners,
+        clearance,
+        ceiling,
+        settings,
+        np.asarray(dist, dtype=np.float64),
+        np.asarray(pred, dtype=np.int32),
+        len(edges),
+    )
+
+
+def attach(world: World, roadmap: Roadmap, points: FloatArray, point_clearance: FloatArray) -> Attachment:
+    """Certified edges from each point to its nearest corners; an edge keeps the planning clearance,
+    or the point's own clearance where that is smaller (a path cannot do better at its endpoint)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    v = len(roadmap.corners)
+    if v == 0:
+        return Attachment(np.zeros((len(points), 0), dtype=np.int64), np.zeros((len(points), 0)))
+    k = min(roadmap.settings.attach, v)
+    _, nn = cKDTree(roadmap.corners).query(points, k=k)
+    nn = np.asarray(nn, dtype=np.int64).reshape(len(points), k)
+    a = np.repeat(points, k, axis=0)
+    b = roadmap.corners[nn.reshape(-1)]
+    need = np.repeat(np.minimum(point_clearance, roadmap.clearance), k)
+    ok = world.segment_is_clear(a, b, need, resolution=RESOLUTION).reshape(len(points), k)
+    w = np.where(ok, np.linalg.norm(a - b, axis=1).reshape(len(points), k), np.inf)
+    return Attachment(nn, w)
+
+
+def seed_paths(
+    roadmap: Roadmap,
+    points: FloatArray,
+    att: Attachment,
+    pairs: IntArray,
+    chunk: int = 1024,
+) -> list[FloatArray | None]:
+    """The shortest roadmap polyline for each pair (p, q) of point indices (None: no roadmap path)."""
+    out: list[FloatArray | None] = []
+    if att.corner.shape[1] == 0:
+        return [None] * len(pairs)
+    for s in range(0, len(pairs), chunk):
+        p, q = pairs[s : s + chunk, 0], pairs[s : s + chunk, 1]
+        cp, cq = att.corner[p], att.corner[q]
+        total = (
+            att.weight[p][:, :, None]
+            + roadmap.distance[cp[:, :, None], cq[:, None, :]]
+            + att.weight[q][:, None, :]
+        )
+        flat = total.reshape(len(p), -1).argmin(axis=1)
+        i1, i2 = np.unravel_index(flat, total.shape[1:])
+        best = total[np.arange(len(p)), i1, i2]
+        for r in range(len(p)):
+            if not math.isfinite(best[r]):
+                out.append(None)
+                continue
+            chain = roadmap.chain(int(cp[r, i1[r]]), int(cq[r, i2[r]]))
+            out.append(np.vstack([points[p[r]], roadmap.corners[chain], points[q[r]]]))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Certified local refinement
+
+
+def refine(
+    world: World,
+    paths: list[FloatArray],
+    clearance: FloatArray,
+    ceiling: float,
+    rounds: int = 6,
+    tries: int = 3,
+) -> list[FloatArray]:
+    """Pull each polyline taut while every segment keeps ``clearance[i]``; endpoints stay fixed.
+
+    Each round moves every interior vertex (odd ones, then even ones, so neighbours stay put) first
+    to the altitude that minimises its two segments for its horizontal position, then towards the
+    closest point of the chord between its neighbours; a move is cut by 4 until both new segments
+    keep the clearance (up to ``tries`` times). Both moves can only shorten the path (the length of
+    the two segments is convex in the vertex), so the result is never longer than the input.
+    Vertices that end on their chord are dropped; a path whose vertices stopped moving is done.
+    """
+    if not paths:
+        return []
+    lo = world.bounds_min.copy()
+    hi = world.bounds_max.copy()
+    hi[2] = min(hi[2], ceiling)
+    x, count = _pad(paths)
+    need = np.asarray(clearance, dtype=np.float64)
+    active = count > 2
+    for _ in range(rounds):
+        if not np.any(active):
+            break
+        moved = np.zeros(len(x), dtype=bool)
+        for parity in (1, 0):
+            for mode in ("altitude", "chord"):
+                moved |= _move_vertices(world, x, count, active, need, lo, hi, parity, mode, tries)
+        x, count = _drop_collinear(x, count)
+        active = moved & (count > 2)
+    return [x[k, : count[k]].copy() for k in range(len(x))]
+
+
+def _pad(paths: list[FloatArray]) -> tuple[FloatArray, IntArray]:
+    count = np.array([len(p) for p in paths], dtype=np.int64)
+    x = np.empty((len(paths), int(count.max()), 3))
+    for k, p in enumerate(paths):
+        x[k, : len(p)] = p
+        x[k, len(p) :] = p[-1]
+    return x, count
+
+
+def _move_vertices(
+    world: World,
+    x: FloatArray,
+    count: IntArray,
+    active: NDArray[np.bool_],
+    need: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    parity: int,
+    mode: str,
+    tries: int,
+) -> NDArray[np.bool_]:
+    """One vectorised move of the interior vertices of one parity; returns which paths moved."""
+    v = np.arange(x.shape[1])
+    mask = (
+        (v[None, :] >= 1) & (v[None, :] <= count[:, None] - 2) & (v[None, :] % 2 == parity) & active[:, None]
+    )
+    pk, pv = np.nonzero(mask)
+    moved = np.zeros(len(x), dtype=bool)
+    if len(pk) == 0:
+        return moved
+    prev, cur, nxt = x[pk, pv - 1], x[pk, pv], x[pk, pv + 1]
+    if mode == "altitude":
+        h1 = np.linalg.norm(cur[:, :2] - prev[:, :2], axis=1)
+        h2 = np.linalg.norm(nxt[:, :2] - cur[:, :2], axis=1)
+        w = np.where(h1 + h2 > 1e-9, h1 / np.maximum(h1 + h2, 1e-9), 0.5)
+        target = cur.copy()
+        target[:, 2] = prev[:, 2] + w * (nxt[:, 2] - prev[:, 2])
+    else:
+        chord = nxt - prev
+        t = np.einsum("ij,ij->i", cur - prev, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-18)
+        target = prev + np.clip(t, 0.0, 1.0)[:, None] * chord
+    step = target - cur
+    gain = _two(prev, cur, nxt) - _two(prev, target, nxt)
+    pending = np.flatnonzero(gain > 1e-3)  # moves worth less than a millimetre are not tried
+    scale = 1.0
+    for _ in range(tries):
+        if len(pending) == 0:
+            break
+        cand = np.clip(cur[pending] + scale * step[pending], lo, hi)
+        a = np.concatenate([prev[pending], cand])
+        b = np.concatenate([cand, nxt[pending]])
+        req = need[pk[pending]]
+        ok2 = world.segment_is_clear(a, b, np.concatenate([req, req]), resolution=RESOLUTION)
+        ok = ok2[: len(pending)] & ok2[len(pending) :]
+        done = pending[ok]
+        x[pk[done], pv[done]] = cand[ok]
+        moved[pk[done]] = True
+        pending = pending[~ok]
+        scale /= 4.0
+    return moved
+
+
+def _two(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    out: FloatArray = np.linalg.norm(b - a, axis=1) + np.linalg.norm(c - b, axis=1)
+    return out
+
+
+def _drop_collinear(x: FloatArray, count: IntArray, tol: float = 1e-9) -> tuple[FloatArray, IntArray]:
+    """Remove repeated vertices, then interior vertices lying on the segment between their neighbours.
+
+    Without repeats, all such vertices can go at once: if b lies on [a, c] and c on [b, d], then a, b,
+    c, d are collinear.
+    """
+    v = np.arange(x.shape[1])
+    interior = (v[None, :] >= 1) & (v[None, :] <= count[:, None] - 2)
+    step = np.zeros(x.shape[:2])
+    step[:, 1:] = np.linalg.norm(np.diff(x, axis=1), axis=2)
+    x, count = _compact(x, count, interior & (step <= tol))
+    ab = np.linalg.norm(np.diff(x, axis=1), axis=2)  # (P, K-1)
+    ac = np.linalg.norm(x[:, 2:] - x[:, :-2], axis=2)  # (P, K-2)
+    drop = np.zeros(x.shape[:2], dtype=bool)
+    inner = np.arange(1, x.shape[1] - 1)[None, :] <= count[:, None] - 2
+    drop[:, 1:-1] = inner & (ab[:, :-1] + ab[:, 1:] - ac <= tol)
+    return _compact(x, count, drop)
+
+
+def _compact(x: FloatArray, count: IntArray, drop: NDArray[np.bool_]) -> tuple[FloatArray, IntArray]:
+    if not np.any(drop):
+        return x, count
+    keep = ~drop & (np.arange(x.shape[1])[None, :] < count[:, None])
+    new_count = keep.sum(axis=1)
+    order = np.argsort(~keep, axis=1, kind="stable")
+    y = np.take_along_axis(x, order[:, :, None], axis=1)
+    width = int(new_count.max())
+    y = y[:, :width].copy()
+    pad = np.arange(width)[None, :] >= new_count[:, None]
+    last = y[np.arange(len(y)), new_count - 1]
+    y[pad] = np.broadcast_to(last[:, None, :], y.shape)[pad]
+    return y, new_count
+
+
+def path_length(p: FloatArray) -> float:
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
