@@ -504,7 +504,7 @@ def _slab(a: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple
     Empty where t0 > t1 (the slab test, vectorised over rows).
     """
     d = b - a
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = 1.0 / d
         ta = (lo - a) * inv
         tb = (hi - a) * inv

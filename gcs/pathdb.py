@@ -1,0 +1,81 @@
+"""The on-disk path database: stage-1 paths in one SQLite file, reused by every run over the same world.
+
+Implements ``planner.paths.pathdb.PathStore``. Keys already encode world, geometry class, settings and
+endpoints, so the table is a plain key -> (waypoints, reason) map; waypoints are little-endian float64
+triples in a BLOB. WAL mode and a busy timeout let several planning processes share one database.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import platformdirs
+
+from planner.paths.pathdb import StoredPath
+
+APP_NAME = "uav-mission-planner"
+FILE_NAME = "paths.sqlite3"
+_BATCH = 900  # SQLite's default limit on bound parameters is 999
+
+
+def default_directory() -> Path:
+    """Where the path database lives unless ``--path-db`` says otherwise (the user's data directory)."""
+    return platformdirs.user_data_path(APP_NAME) / "pathdb"
+
+
+class SqlitePathStore:
+    """A PathStore in ``DIRECTORY/paths.sqlite3`` (created on first use)."""
+
+    def __init__(self, directory: Path | str | None = None) -> None:
+        self.directory = Path(directory) if directory is not None else default_directory()
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.file = self.directory / FILE_NAME
+        self._db = sqlite3.connect(self.file, timeout=60.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute(
+            "CREATE TABLE IF NOT EXISTS paths (key TEXT PRIMARY KEY, waypoints BLOB, reason TEXT) WITHOUT ROWID"
+        )
+        self._db.commit()
+
+    def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
+        out: dict[str, StoredPath] = {}
+        for s in range(0, len(keys), _BATCH):
+            part = list(keys[s : s + _BATCH])
+            marks = ",".join("?" * len(part))
+            rows = self._db.execute(f"SELECT key, waypoints, reason FROM paths WHERE key IN ({marks})", part)
+            for key, blob, reason in rows:
+                line = None if blob is None else np.frombuffer(blob, dtype="<f8").reshape(-1, 3).copy()
+                out[key] = StoredPath(line, reason)
+        return out
+
+    def put_many(self, items: Mapping[str, StoredPath]) -> None:
+        rows = [
+            (
+                key,
+                None if sp.waypoints is None else np.ascontiguousarray(sp.waypoints, dtype="<f8").tobytes(),
+                sp.reason,
+            )
+            for key, sp in items.items()
+        ]
+        with self._db:
+            self._db.executemany("INSERT OR REPLACE INTO paths (key, waypoints, reason) VALUES (?, ?, ?)", rows)
+
+    def __len__(self) -> int:
+        (count,) = self._db.execute("SELECT COUNT(*) FROM paths").fetchone()
+        return int(count)
+
+    def close(self) -> None:
+        self._db.close()
+
+
+PathStore = SqlitePathStore
+"""The name the service uses for the on-disk store."""
+
+
+def open_path_store(directory: Path | str | None = None) -> SqlitePathStore:
+    """The path database in ``directory`` (default: under the user's data directory)."""
+    return SqlitePathStore(directory)
