@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot, Cmd, Frame, MissionItem, MissionType
 from planner.model import Mission, UavPlan
+from planner.world.world import World
 
 DEFAULT_ITEM_LIMIT: dict[str, int] = {"px4": 2000, "ardupilot": 650}
 
@@ -44,6 +46,7 @@ class BuildOptions:
     speed_step: float = 0.25  # m/s: a DO_CHANGE_SPEED only where the speed changes by more
     min_takeoff_altitude: float = 2.5  # metres above the depot
     acceptance_radius: float = 2.0  # PX4 NAV_WAYPOINT param2, metres
+    keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
 
     def __post_init__(self) -> None:
         if not self.chord_tolerance > 0:
@@ -100,8 +103,13 @@ def point_segment_distance(p: NDArray[np.float64], a: NDArray[np.float64], b: ND
     return out
 
 
-def simplify(points: NDArray[np.float64], tolerance: float) -> list[int]:
-    """Indices of ``points`` kept by Douglas-Peucker with point-to-segment distances (ends always kept)."""
+def simplify(points: NDArray[np.float64], tolerance: float,
+             segment_ok: Callable[[NDArray[np.float64], NDArray[np.float64]], bool] | None = None) -> list[int]:
+    """Indices of ``points`` kept by Douglas-Peucker with point-to-segment distances (ends always kept).
+
+    ``segment_ok(a, b)`` may veto a chord (e.g. one that cuts closer to an obstacle than the
+    trajectory does): such a chord is split at its farthest sample like one outside the tolerance.
+    """
     n = len(points)
     if n <= 2:
         return list(range(n))
@@ -114,7 +122,7 @@ def simplify(points: NDArray[np.float64], tolerance: float) -> list[int]:
             continue
         d = point_segment_distance(points[i + 1:j], points[i], points[j])
         k = int(np.argmax(d))
-        if d[k] > tolerance:
+        if d[k] > tolerance or (segment_ok is not None and not segment_ok(points[i], points[j])):
             m = i + 1 + k
             keep[m] = True
             stack.append((i, m))
@@ -168,6 +176,57 @@ def _find_stops(plan: UavPlan, mission: Mission, t: NDArray[np.float64], p: NDAr
     return stops
 
 
+def _clearance_guard(world: World | None, span: NDArray[np.float64], margin: float
+                     ) -> Callable[[NDArray[np.float64], NDArray[np.float64]], bool] | None:
+    """A chord veto: the chord must keep the safety margin, or what the trajectory itself keeps there."""
+    if world is None or len(span) < 3:
+        return None
+    need = min(margin, float(world.clearance(span).min())) - 1e-3
+
+    def ok(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+        return bool(world.segment_is_clear(a[None, :], b[None, :], need)[0])
+
+    return ok
+
+
+def _flown_corners(points: NDArray[np.float64], stops: NDArray[np.bool_], radius: float) -> NDArray[np.float64]:
+    """Where a vehicle that switches to the next waypoint within ``radius`` of a pass-through one flies.
+
+    After switching at F_k it heads straight for W_k+1 and switches again ``radius`` before it, so
+    the flown path is F_0 -> F_1 -> ... with F_k+1 = W_k+1 - radius * unit(W_k+1 - F_k) (stops: F = W).
+    """
+    flown = [points[0]]
+    for k in range(1, len(points)):
+        w = points[k]
+        d = w - flown[-1]
+        n = float(np.linalg.norm(d))
+        flown.append(w if stops[k] or n <= radius else w - d * (radius / n))
+    return np.asarray(flown)
+
+
+def _corner_safe(waypoints: list[tuple[int, float, str]], p: NDArray[np.float64], world: World, margin: float,
+                 radius: float) -> list[tuple[int, float, str]]:
+    """Add trajectory samples as waypoints until the corner-cutting flight keeps the clearance it must.
+
+    Autopilots round pass-through corners inside the acceptance radius; next to an obstacle that can
+    cut into the margin even when the waypoint chords keep it. Denser waypoints make the turns gentler.
+    """
+    for _ in range(20):
+        idx = np.array([w[0] for w in waypoints])
+        pts = p[idx]
+        stops = np.array([w[1] > 0 or k == len(waypoints) - 1 for k, w in enumerate(waypoints)])
+        flown = _flown_corners(pts, stops, radius)
+        need = np.minimum(margin, world.clearance(pts)) - 1e-3
+        need = np.minimum(need[:-1], need[1:])
+        ok = world.segment_is_clear(flown[:-1], flown[1:], need)
+        bad = [k for k in np.flatnonzero(~ok) if idx[k + 1] - idx[k] >= 2]
+        if not bad:
+            return waypoints
+        for k in sorted(bad, reverse=True):
+            waypoints.insert(int(k) + 1, ((int(idx[k]) + int(idx[k + 1])) // 2, 0.0, ""))
+    return waypoints
+
+
 def _hold_seconds(hold: float, autopilot: Autopilot) -> float:
     return float(math.ceil(hold - 1e-9)) if autopilot == "ardupilot" else hold
 
@@ -217,6 +276,7 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     i0 = max(int(np.argmax(horiz0 > tol)) - 1, 0) if np.any(horiz0 > tol) else len(p) - 1
     takeoff_alt = max(float(p[i0, 2]) - home_z, options.min_takeoff_altitude)
     stops = _find_stops(plan, mission, t, p, tol)
+    world = World.from_mission(mission) if options.keep_clearance and mission.obstacles else None
     first_arrival = stops[0].arrive if stops else len(p) - 1
     last_departure = stops[-1].depart if stops else 0
     high = np.flatnonzero(p[:first_arrival + 1, 2] - home_z >= takeoff_alt - 0.05)
@@ -239,12 +299,14 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
         if len(span) < 2:
             waypoints.append((b_arr, b_hold, b_id))
             continue
-        keep = simplify(span, tol)
+        keep = simplify(span, tol, _clearance_guard(world, span, mission.safety_margin))
         for k in keep[1:-1]:
             waypoints.append((a_dep + k, 0.0, ""))
         waypoints.append((b_arr, b_hold, b_id))
     if waypoints and waypoints[-1][0] == j0 and len(waypoints) > 1:
         waypoints.pop()
+    if world is not None:
+        waypoints = _corner_safe(waypoints, p, world, mission.safety_margin, options.acceptance_radius)
 
     # speeds: the plan's mean speed between consecutive nav points
     pos = [p[j0].copy()]

@@ -77,6 +77,43 @@ def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
         raise MissionProtocolError_("start the mission", "", result)
 
 
+def start_fleet_missions(plan: Plan, vehicles: Mapping[str, VehicleLink], time_scale: float = 1.0,
+                         timeout: float = 15.0) -> dict[str, str | None]:
+    """Start every vehicle's uploaded mission on one clock, each after its planned departure delay.
+
+    The delay is where the trajectory's clock starts (stage 3 staggers departures for separation);
+    returns UAV id -> None when started, or the reason it was not.
+    """
+    delays = {u.uav: (u.trajectory.t[0] if u.trajectory is not None else u.departure_delay) for u in plan.uavs}
+    clients: dict[str, MissionClient] = {}
+    out: dict[str, str | None] = {}
+    for uav, link in vehicles.items():
+        try:
+            clients[uav] = connect(link, timeout)
+        except (MissionProtocolError, OSError) as exc:
+            out[uav] = str(exc)
+    t0 = time.monotonic() + 0.2
+
+    def go(uav: str) -> None:
+        client = clients[uav]
+        link = vehicles[uav]
+        try:
+            time.sleep(max(0.0, t0 + delays.get(uav, 0.0) / time_scale - time.monotonic()))
+            start_mission(client, link.autopilot or "px4")
+            out[uav] = None
+        except MissionProtocolError as exc:
+            out[uav] = str(exc)
+        finally:
+            client.transport.close()
+
+    threads = [threading.Thread(target=go, args=(uav,), daemon=True) for uav in clients]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return out
+
+
 def connect(link: VehicleLink, timeout: float = 15.0, transport: Transport | None = None) -> MissionClient:
     tr = transport or open_transport(link.url, signing_key=link.signing_key)
     client = MissionClient(tr, link.system_id, link.component_id, link.timing)

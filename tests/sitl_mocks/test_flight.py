@@ -1,0 +1,152 @@
+"""A planned mission flown by the mock fleet: in mission mode (uploaded items) and in trajectory mode."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, sample, start_fleet_missions
+from gcs.mavlink.geodesy import LocalFrame
+from gcs.mavlink.upload import UploadState, upload_fleet
+from planner.model import Mission, Plan
+from planner.world.world import World
+from sitl_mocks.fleet import MockFleet
+from sitl_mocks.plans import straight_plan
+from sitl_mocks.vehicle import TelemetrySample
+
+
+@pytest.fixture(scope="module")
+def demo() -> tuple[Mission, Plan]:
+    """``gcs scenario --preset demo`` planned by the real pipeline (three stages)."""
+    from planner.pipeline import plan_mission
+    from planner.scenarios import generate
+
+    mission = generate("demo", 1)
+    return mission, plan_mission(mission, mission.planner)
+
+
+def _home(mission: Mission) -> tuple[float, float, float]:
+    g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position))
+    return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
+
+
+def _flown(log: list[TelemetrySample], depot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t = np.array([s.t for s in log])
+    p = np.array([s.position for s in log]) + depot  # the mock flies in ENU at home = the depot
+    return t, p
+
+
+def _check_visits(mission: Mission, plan_tasks: list[str], t: np.ndarray, p: np.ndarray, radius: float,
+                  ardupilot: bool) -> None:
+    tasks = {task.id: task for task in mission.tasks}
+    for tid in plan_tasks:
+        d = np.linalg.norm(p - np.asarray(tasks[tid].position), axis=1)
+        inside = d <= radius
+        assert inside.any(), f"task {tid} never visited (closest {d.min():.1f} m)"
+        # the longest stay inside the acceptance radius covers the service time
+        longest, start = 0.0, None
+        for k, flag in enumerate(inside):
+            if flag and start is None:
+                start = t[k]
+            if (not flag or k == len(inside) - 1) and start is not None:
+                longest = max(longest, t[k] - start)
+                start = None
+        need = math.ceil(tasks[tid].service_time) if ardupilot else tasks[tid].service_time
+        assert longest >= need - 0.05, f"task {tid}: held {longest:.2f} s of {need} s"
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: str) -> None:
+    mission, plan = demo
+    flying = [u for u in plan.uavs if u.trajectory is not None and u.tasks]
+    assert len(flying) >= 2
+    speedup = 40.0
+    depot = np.asarray(mission.depot.position)
+    world = World.from_mission(mission)
+    with MockFleet(len(flying), autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
+        links = fleet.links([u.uav for u in flying])
+        results = upload_fleet(plan, mission, links)
+        assert all(r.state is UploadState.VERIFIED for r in results.values()), results
+        started = start_fleet_missions(plan, links, time_scale=speedup)
+        assert all(v is None for v in started.values()), started
+        longest = max(u.trajectory.t[-1] for u in flying if u.trajectory is not None)
+        deadline = longest * 1.5 / speedup
+        import time
+
+        t_end = time.monotonic() + deadline
+        while time.monotonic() < t_end and not all(v.mission_finished and not v.armed for v in fleet.vehicles):
+            time.sleep(0.1)
+        for i, up in enumerate(flying):
+            assert up.trajectory is not None
+            log = fleet.telemetry(i)
+            t, p = _flown(log, depot)
+            airborne = np.flatnonzero(p[:, 2] - depot[2] > 0.05)
+            assert len(airborne), f"{up.uav} never took off"
+            flown = t[airborne[-1]] - t[airborne[0]]
+            planned = up.trajectory.t[-1] - up.trajectory.t[0]
+            assert abs(flown - planned) <= 0.10 * planned, f"{up.uav}: flew {flown:.1f} s, planned {planned:.1f} s"
+            _check_visits(mission, up.tasks, t, p, 2.0, autopilot == "ardupilot")
+            clearance = world.clearance(p[airborne])
+            assert clearance.min() >= mission.safety_margin - 0.05, f"{up.uav}: {clearance.min():.2f} m"
+
+
+def _trajectory_errors(fleet: MockFleet, index: int, plan: Plan, depot: np.ndarray) -> np.ndarray:
+    v = fleet.vehicles[index]
+    up = plan.uavs[index]
+    assert up.trajectory is not None
+    stamps = [(recv, sent) for recv, sent in v.setpoint_log if sent > 0]
+    offset = float(np.median([recv - sent for recv, sent in stamps]))
+    errors = []
+    for s in fleet.telemetry(index):
+        tau = s.t - offset
+        if up.trajectory.t[0] <= tau <= up.trajectory.t[-1]:
+            want, _ = sample(up.trajectory, tau)
+            errors.append(float(np.linalg.norm(np.asarray(s.position) + depot - want)))
+    return np.asarray(errors)
+
+
+@pytest.mark.parametrize("autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
+def test_trajectory_mode_tracks_within_two_metres(mission: Mission, autopilot: str) -> None:
+    dx, dy, _ = mission.depot.position
+    short = Mission.model_validate({**mission.model_dump(by_alias=True), "obstacles": [], "tasks": [
+        {"id": "near-east", "position": [dx + 70, dy + 10, 25.0], "service_time": 3.0},
+        {"id": "near-north", "position": [dx - 20, dy + 60, 15.0], "service_time": 2.0}]})
+    plan = straight_plan(short, {"uav1": ["near-east"], "uav2": ["near-north"]}, cruise_altitude=12.0)
+    speedup = 3.0
+    depot = np.asarray(mission.depot.position)
+    with MockFleet(2, autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
+        results = fly_trajectories(plan, short, fleet.links(["uav1", "uav2"]),
+                                   TrajectoryOptions(time_scale=speedup))
+        assert all(r.completed for r in results.values()), results
+        for i, up in enumerate(plan.uavs):
+            errors = _trajectory_errors(fleet, i, plan, depot)
+            assert up.trajectory is not None
+            duration = up.trajectory.t[-1] - up.trajectory.t[0]
+            assert len(errors) > 0.9 * duration / 0.02, (len(errors), duration)  # every physics step compared
+            assert errors.max() <= 2.0, f"{up.uav}: off by {errors.max():.2f} m"
+            t, p = _flown(fleet.telemetry(i), depot)
+            _check_visits(short, up.tasks, t, p, 2.0, False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilot: str) -> None:
+    mission, plan = demo
+    flying = Plan.model_validate({**plan.model_dump(by_alias=True), "uavs": [
+        u.model_dump(by_alias=True) for u in plan.uavs if u.trajectory is not None and u.tasks]})
+    speedup = 2.0
+    depot = np.asarray(mission.depot.position)
+    world = World.from_mission(mission)
+    with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
+        results = fly_trajectories(flying, mission, fleet.links([u.uav for u in flying.uavs]),
+                                   TrajectoryOptions(time_scale=speedup))
+        assert all(r.completed for r in results.values()), results
+        for i, up in enumerate(flying.uavs):
+            errors = _trajectory_errors(fleet, i, flying, depot)
+            assert errors.max() <= 2.0, f"{up.uav}: off by {errors.max():.2f} m"
+            t, p = _flown(fleet.telemetry(i), depot)
+            _check_visits(mission, up.tasks, t, p, 2.0, False)
+            air = p[p[:, 2] - depot[2] > 0.05]
+            assert world.clearance(air).min() >= mission.safety_margin - 2.0
