@@ -7,6 +7,9 @@ included, with a small blink rate. Touched routes are then polished by the direc
 Candidates are accepted by simulated annealing with a geometric cooling schedule over the iteration
 budget; the best solution seen is kept and finished by the exchange refinement of eq. 20-21.
 
+The start is the better of the paper's full method and PyVRP's min-sum solution (``minsum``), so
+the search begins from a strong total cost and spends its moves on the makespan trade-off of F.
+
 Determinism: the time limit is converted once, by a fixed formula (``work_budget``), into a number
 of iterations; nothing reads the clock afterwards, so a seed gives the same routes on any machine.
 """
@@ -14,6 +17,7 @@ of iterations; nothing reads the clock afterwards, so a seed gives the same rout
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,8 +29,12 @@ from planner.fleet.routing import improve
 from planner.fleet.solution import FLEET_BUDGET_REASON, InsertionTable, Solution
 from planner.progress import Progress
 
-ITERATIONS_PER_SECOND_AT_100 = 1500.0
-"""Calibration of ``work_budget``: iterations per second on the reference machine for N + M = 100."""
+RR_RATE = 1500.0
+"""Calibration: ruin-and-recreate iterations per CPU second at N + M = 100 on the reference machine."""
+PYVRP_RATE = 1100.0
+"""Calibration: PyVRP iterations per CPU second at N + M = 100 on the reference machine."""
+PYVRP_SHARE = 0.5
+"""Share of the time limit given to the PyVRP min-sum core; the rest goes to our F search."""
 
 AVERAGE_REMOVED = 10
 MAX_STRING = 10
@@ -34,6 +42,7 @@ BLINK = 0.01
 MAKESPAN_RUIN = 0.25  # share of ruins seeded on the longest route
 T_START = 0.02  # initial temperature as a share of the mean arc cost
 T_END = 0.001
+POLISH_WINDOW = 0.5  # polish touched routes only when within this many mean arcs of acceptance
 
 
 def default_time_limit(n_tasks: int) -> float:
@@ -41,11 +50,25 @@ def default_time_limit(n_tasks: int) -> float:
     return max(0.5, n_tasks / 60.0 if n_tasks <= 120 else 2.0 + (n_tasks - 120) / 40.0)
 
 
-def work_budget(fa: FleetArrays, time_limit: float) -> int:
-    """Iterations for a time limit: a fixed, machine-independent formula calibrated once here."""
-    size = fa.n_tasks + fa.n_uavs
-    rate = ITERATIONS_PER_SECOND_AT_100 * (100.0 / max(size, 1))
-    return max(1, int(rate * time_limit))
+@dataclass(frozen=True)
+class WorkBudget:
+    """Fixed iteration counts standing for a time limit (so results never depend on the clock)."""
+
+    pyvrp_iterations: int
+    search_iterations: int
+
+
+def work_budget(fa: FleetArrays, time_limit: float) -> WorkBudget:
+    """Iterations for a time limit: a fixed, machine-independent formula calibrated once here.
+
+    Per-iteration cost grows about linearly with N + M for both parts (route lengths and insertion
+    tables grow with it), hence the rates are scaled by 100 / (N + M).
+    """
+    scale = 100.0 / max(fa.n_tasks + fa.n_uavs, 1)
+    return WorkBudget(
+        pyvrp_iterations=int(PYVRP_SHARE * time_limit * PYVRP_RATE * scale),
+        search_iterations=max(1, int((1 - PYVRP_SHARE) * time_limit * RR_RATE * scale)),
+    )
 
 
 def _ruin(
@@ -146,10 +169,12 @@ def ruin_and_recreate(
         cand = current.copy()
         removed = _ruin(cand, knn, sortie_rank, rng, fa)
         touched = _recreate(fa, cand, removed + sorted(cand.unassigned), mask, sortie_rank, rng)
-        for u in sorted(touched):
-            cand.set_route(fa, u, improve(fa.arc[u], cand.routes[u]))
         key = cand.key(beta)
         threshold = cur_key[1] - temperature * math.log(max(rng.random(), 1e-300))
+        if key[0] <= cur_key[0] and key[1] < threshold + POLISH_WINDOW * mean_arc:
+            for u in sorted(touched):
+                cand.set_route(fa, u, improve(fa.arc[u], cand.routes[u]))
+            key = cand.key(beta)
         if key[0] < cur_key[0] or (key[0] == cur_key[0] and key[1] < threshold):
             current, cur_key = cand, key
             if key < best_key:

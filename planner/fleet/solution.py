@@ -63,6 +63,7 @@ class InsertionTable:
         self.fa = fa
         self.sol = sol
         self.allowed_uavs = allowed_uavs
+        self.all_allowed = allowed_uavs is None or bool(allowed_uavs[:, 1:].all())
         self.rebuild()
 
     def rebuild(self) -> None:
@@ -70,17 +71,30 @@ class InsertionTable:
         to: list[int] = []
         uav: list[int] = []
         pos: list[int] = []
+        start = [0]
         for u, r in enumerate(self.sol.routes):
             k = len(r) - 1
             frm.extend(r[:-1])
             to.extend(r[1:])
             uav.extend([u] * k)
             pos.extend(range(k))
-        self.frm = np.array(frm, dtype=np.int64)
-        self.to = np.array(to, dtype=np.int64)
-        self.uav = np.array(uav, dtype=np.int64)
-        self.pos = np.array(pos, dtype=np.int64)
-        self.base = self.fa.arc[self.uav, self.frm, self.to]
+            start.append(start[-1] + k)
+        n, cap = len(frm), len(frm) + self.fa.n_tasks + 1
+        self.n = n
+        self._frm = np.zeros(cap, dtype=np.int64)
+        self._to = np.zeros(cap, dtype=np.int64)
+        self._uav = np.zeros(cap, dtype=np.int64)
+        self._pos = np.zeros(cap, dtype=np.int64)
+        self._frm[:n], self._to[:n], self._uav[:n], self._pos[:n] = frm, to, uav, pos
+        self.start = np.array(start, dtype=np.int64)  # route u's arcs are start[u] .. start[u+1]-1
+        self._base = np.zeros(cap)
+        self._base[:n] = self.fa.arc[self._uav[:n], self._frm[:n], self._to[:n]]
+        self._views()
+
+    def _views(self) -> None:
+        n = self.n
+        self.frm, self.to, self.uav = self._frm[:n], self._to[:n], self._uav[:n]
+        self.pos, self.base = self._pos[:n], self._base[:n]
 
     def deltas(
         self, xs: NDArray[np.int64], beta: float, rng: np.random.Generator | None = None, blink: float = 0.0
@@ -90,12 +104,17 @@ class InsertionTable:
         x = xs[:, None]
         delta = fa.arc[self.uav, self.frm, x] + fa.arc[self.uav, x, self.to] - self.base
         new_cost = cost[self.uav] + delta
-        top = np.argsort(cost)[::-1][:2]
-        rest = np.full(fa.n_uavs, cost[top[0]])
-        rest[top[0]] = cost[top[1]] if top.size > 1 else 0.0
-        d_f = delta + beta * (np.maximum(new_cost, rest[self.uav]) - cost[top[0]])
+        top = int(np.argmax(cost))
+        rest = np.full(fa.n_uavs, cost[top])
+        if fa.n_uavs > 1:
+            masked = cost.copy()
+            masked[top] = -np.inf
+            rest[top] = masked.max()
+        else:
+            rest[top] = 0.0
+        d_f = delta + beta * (np.maximum(new_cost, rest[self.uav]) - cost[top])
         bad = new_cost > fa.budget[self.uav] + EPS
-        if self.allowed_uavs is not None:
+        if self.allowed_uavs is not None and not self.all_allowed:
             bad |= ~self.allowed_uavs[self.uav[None, :], x]
         if blink > 0 and rng is not None:
             bad |= rng.random(d_f.shape) < blink
@@ -113,10 +132,25 @@ class InsertionTable:
         return float(d_f[k]), int(self.uav[k]), int(self.pos[k])
 
     def insert(self, x: int, u: int, pos: int) -> None:
-        r = self.sol.routes[u]
-        r.insert(pos + 1, x)
-        self.sol.cost[u] = cost_of(self.fa.arc[u], r)
-        self.rebuild()
+        """Insert x on arc ``pos`` of route u, updating the flat arrays in place of a rebuild."""
+        a = self.fa.arc[u]
+        self.sol.routes[u].insert(pos + 1, x)
+        k = int(self.start[u]) + pos
+        head, tail = int(self.frm[k]), int(self.to[k])
+        self.to[k] = x
+        self.base[k] = a[head, x]
+        n = self.n
+        for arr, value in (
+            (self._frm, x), (self._to, tail), (self._uav, u), (self._pos, pos + 1), (self._base, a[x, tail])
+        ):
+            arr[k + 2 : n + 1] = arr[k + 1 : n]
+            arr[k + 1] = value
+        self.n = n + 1
+        self._views()
+        self.start[u + 1 :] += 1
+        end = int(self.start[u + 1])
+        self.pos[k + 2 : end] += 1
+        self.sol.cost[u] = float(self.base[self.start[u] : end].sum())
 
 
 FLEET_BUDGET_REASON = (

@@ -5,7 +5,8 @@ Methods (the paper's Table 1 plus ours):
 * ``cost-greedy``, ``greedy-balance``: the baseline assignments of ``baselines``;
 * ``partition-only``: the weighted spatial partition of eq. 16-19;
 * ``paper-full`` (alias ``full``): partition, then exchange refinement of eq. 20-21;
-* ``default``: paper-full, then ruin-and-recreate search on F within a deterministic work budget.
+* ``default``: the better of paper-full and PyVRP's min-sum routes, then ruin-and-recreate on F,
+  within a deterministic work budget.
 
 Every method routes each UAV's tasks by cheapest insertion and the directed local search on its exact
 matrix, repairs budgets (eq. 5), and lists every task it could not place with the reason.
@@ -22,6 +23,7 @@ from planner.fleet.embedding import horizontal_positions
 from planner.fleet.exchange import exchange_refinement
 from planner.fleet.feasibility import feasibility_mask, sortie_cost, surrogate_weights
 from planner.fleet.instance import FORBIDDEN, FleetArrays, to_arrays
+from planner.fleet.minsum import minsum_pyvrp
 from planner.fleet.objective import budget_violations, evaluate_routes
 from planner.fleet.partition import weighted_partition
 from planner.fleet.routing import build_route
@@ -107,7 +109,13 @@ def solve_routes(
     if method == "default":
         limit = time_limit if time_limit is not None else settings.time_limit
         limit = limit if limit is not None else default_time_limit(fa.n_tasks)
-        sol = ruin_and_recreate(fa, sol, y, mask, rng, work_budget(fa, limit), progress)
+        budget = work_budget(fa, limit)
+        if budget.pyvrp_iterations > 0 and fa.n_tasks > 1:
+            core = minsum_pyvrp(fa, mask, budget.pyvrp_iterations, seed, optional=bool(sol.unassigned))
+            repair_budgets(fa, core, fa.beta, mask)
+            if core.key(fa.beta) < sol.key(fa.beta):
+                sol = core
+        sol = ruin_and_recreate(fa, sol, y, mask, rng, budget.search_iterations, progress)
     progress("stage2", 4, 4)
 
     sortie = sortie_cost(fa)
