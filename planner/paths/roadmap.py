@@ -37,6 +37,7 @@ class RoadmapSettings:
     """How fine the roadmap is (the defaults are the product's; the bench reference is finer)."""
 
     altitudes: int = 3
+    roof_spacing: float = 40.0  # metres between roof nodes along a footprint edge, so paths cross roofs
     neighbours: int = 24
     attach: int = 48
     cylinder_sides: int = 12
@@ -85,19 +86,22 @@ def corner_nodes(world: World, clearance: float, ceiling: float, settings: Roadm
             r = (radius + grow) / math.cos(math.pi / sides)
             ang = 2 * math.pi * (np.arange(sides) + 0.5) / sides
             xy = np.column_stack([c.x + r * np.cos(ang), c.y + r * np.sin(ang)])
+            roof = xy
         else:
             grown = shapely.orient_polygons(solid.footprint.buffer(grow, join_style="mitre", mitre_limit=2.0))
             ring = np.asarray(grown.exterior.coords)[:-1]
-            turn = np.cross(ring - np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0) - ring)
-            xy = ring[turn > 1e-9]  # convex corners only: a shortest path never bends at a reflex one
+            d1 = ring - np.roll(ring, 1, axis=0)
+            d2 = np.roll(ring, -1, axis=0) - ring
+            xy = ring[d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] > 1e-9]  # convex corners: a shortest path
+            # never bends at a reflex one; on the roof also points along the edges, where paths cross it.
+            roof = np.asarray(shapely.segmentize(grown, settings.roof_spacing).exterior.coords)[:-1]
         frac = (np.arange(settings.altitudes) + 0.5) / settings.altitudes
-        zs = [*(solid.z_min + frac * (solid.z_max - solid.z_min))]
-        if solid.z_max + grow <= ceiling:
-            zs.append(solid.z_max + grow)  # the roof
-        if solid.z_min - grow >= floor:
-            zs.append(solid.z_min - grow)  # under an elevated obstacle
-        for z in zs:
+        for z in solid.z_min + frac * (solid.z_max - solid.z_min):
             out.append(np.column_stack([xy, np.full(len(xy), z)]))
+        if solid.z_max + grow <= ceiling:
+            out.append(np.column_stack([roof, np.full(len(roof), solid.z_max + grow)]))
+        if solid.z_min - grow >= floor:
+            out.append(np.column_stack([roof, np.full(len(roof), solid.z_min - grow)]))  # under it
     if not out:
         return np.zeros((0, 3))
     nodes = np.vstack(out)

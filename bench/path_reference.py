@@ -1,0 +1,260 @@
+"""Path length of stage 1's engines against a near-optimal reference, on the paper's scenario worlds.
+
+The reference for a pair is the shorter of two heavy searches, each pulled taut by 40 rounds of
+the certified refinement, then twice subdivided and pulled again so it can wrap round the inflated
+(rounded) corners: (a) from the path of a fine visibility roadmap (10 altitude layers per obstacle,
+roof nodes every 10 m, 32-gon cylinders, 60 neighbours per node, 200 attachments per mission node)
+searched with Dijkstra, (b) from the product's own path: the best path known. Both keep the same
+planning clearance (margin + extra clearance), so ratios compare like with like. Pairs in line of
+sight are optimal by construction (straight) and are left out of the ratios.
+
+Engines: ``roadmap`` (the default) through the real builder ``build_pairwise_paths`` on a
+sub-mission holding the sampled tasks (a path depends only on world, class, endpoints and settings,
+so this is exactly what the full build produces for those pairs); ``paper``, one randomly
+initialised 50 x 50 DE + E-WOA run per pair, on a smaller sample because it costs seconds a pair.
+
+    .venv/bin/python -m bench.path_reference [--quick]
+
+Writes docs/bench/path_reference.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.run_all import machine
+from planner.model import Mission
+from planner.parallel import ProcessPool
+from planner.paths.matrix import build_pairwise_paths
+from planner.paths.roadmap import RoadmapSettings, attach, build_roadmap, path_length, refine, seed_paths
+from planner.scenarios import generate
+from planner.settings import PathSettings
+from planner.world import World
+
+OUT = Path(__file__).resolve().parent.parent / "docs" / "bench"
+WORLDS = ["paper-60-6:1", "paper-120-12:2", "paper-240-24:3"]
+FINE = RoadmapSettings(altitudes=10, roof_spacing=10.0, neighbours=60, attach=200, cylinder_sides=32)
+
+
+def sub_mission(mission: Mission, keep: list[int]) -> Mission:
+    """The mission with only the tasks ``keep`` (indices into mission.tasks)."""
+    data = mission.model_dump(by_alias=True)
+    data["tasks"] = [data["tasks"][i] for i in keep]
+    return Mission.model_validate(data)
+
+
+def reference(
+    world: World,
+    points: np.ndarray,
+    pairs: np.ndarray,
+    clearance: float,
+    ceiling: float,
+    product: list[np.ndarray],
+) -> list[np.ndarray | None]:
+    """Per pair the shorter of two heavy searches: the fine roadmap's path and the product's path,
+    each pulled taut for 40 rounds, subdivided twice and pulled again (see the module doc)."""
+    rm = build_roadmap(world, clearance, ceiling, FINE)
+    att = attach(world, rm, points, np.minimum(world.clearance(points), clearance))
+    seeds = seed_paths(rm, points, att, pairs)
+    fine = _heavy(
+        world, [s if s is not None else product[k] for k, s in enumerate(seeds)], clearance, ceiling
+    )
+    own = _heavy(world, product, clearance, ceiling)
+    return [f if path_length(f) < path_length(o) else o for f, o in zip(fine, own, strict=True)]
+
+
+def _heavy(world: World, lines: list[np.ndarray], clearance: float, ceiling: float) -> list[np.ndarray]:
+    need = np.full(len(lines), clearance)
+    lines = refine(world, lines, need, ceiling, rounds=40, tries=8)
+    for _ in range(2):
+        lines = [np.vstack([_halves(p), p[-1:]]) for p in lines]
+        lines = refine(world, lines, need, ceiling, rounds=40, tries=8)
+    return lines
+
+
+def _halves(p: np.ndarray) -> np.ndarray:
+    """Each segment's start and midpoint, interleaved: (2 (k - 1), 3)."""
+    mids = (p[:-1] + p[1:]) / 2
+    return np.stack([p[:-1], mids], axis=1).reshape(-1, 3)
+
+
+def run_world(spec: str, n_tasks: int, n_paper: int, seed: int) -> dict[str, Any]:
+    preset, world_seed = spec.split(":")
+    mission = generate(preset, int(world_seed))
+    rng = np.random.default_rng(seed)
+    keep = sorted(
+        rng.choice(len(mission.tasks), size=min(n_tasks, len(mission.tasks)), replace=False).tolist()
+    )
+    sub = sub_mission(mission, keep)
+    world = World.from_mission(sub)
+    settings = PathSettings()
+    clearance = sub.safety_margin + settings.extra_clearance
+    ceiling = sub.ceiling_of(sub.fleet[0])
+    cls = f"margin{sub.safety_margin:g}-ceiling{ceiling:g}"
+    points = np.array(sub.node_positions())
+
+    t = time.perf_counter()
+    product = build_pairwise_paths(sub, settings, executor=ProcessPool(0))
+    t_product = time.perf_counter() - t
+    n = len(points)
+    iu, ju = np.triu_indices(n, 1)
+    blocked = [
+        (int(i), int(j))
+        for i, j in zip(iu, ju, strict=True)
+        if (cls, int(i), int(j)) in product.paths and len(product.paths[(cls, int(i), int(j))]) > 2
+    ]
+    pairs = np.array(blocked, dtype=np.int64).reshape(-1, 2)
+    t = time.perf_counter()
+    ref = reference(
+        world, points, pairs, clearance, ceiling, [product.paths[(cls, i, j)] for i, j in blocked]
+    )
+    t_ref = time.perf_counter() - t
+
+    rows: list[dict[str, Any]] = []
+    for k, (i, j) in enumerate(blocked):
+        mine = path_length(product.paths[(cls, i, j)])
+        best = path_length(ref[k]) if ref[k] is not None else float("inf")
+        rows.append({"pair": [i, j], "roadmap": mine, "reference": min(mine, best)})
+
+    # The paper's engine on the first few tasks of the same sample (seconds per pair).
+    paper_sub = sub_mission(mission, keep[:n_paper])
+    t = time.perf_counter()
+    paper = build_pairwise_paths(
+        paper_sub, settings.model_copy(update={"engine": "paper"}), executor=ProcessPool(0)
+    )
+    t_paper = time.perf_counter() - t
+    paper_rows: list[dict[str, Any]] = []
+    lookup = {(tuple(points[i]), tuple(points[j])): k for k, (i, j) in enumerate(blocked)}
+    ppts = np.array(paper_sub.node_positions())
+    for (c, i, j), line in paper.paths.items():
+        if c != cls or i >= j or len(line) <= 2:
+            continue
+        k = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
+        if k is not None:
+            paper_rows.append(
+                {"pair": rows[k]["pair"], "paper": path_length(line), "reference": rows[k]["reference"]}
+            )
+    n_paper_blocked = sum(
+        1 for (c, i, j), line in paper.paths.items() if c == cls and i < j and len(line) > 2
+    )
+    return {
+        "world": spec,
+        "tasks": len(keep),
+        "blocked_pairs": len(blocked),
+        "all_pairs": len(iu),
+        "product_seconds": t_product,
+        "reference_seconds": t_ref,
+        "paper_seconds": t_paper,
+        "paper_blocked_pairs": n_paper_blocked,
+        "paper_forbidden": len([k for k in paper.reasons if k[1] < k[2]]),
+        "rows": rows,
+        "paper_rows": paper_rows,
+    }
+
+
+def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
+    rows = [r for w in results for r in w["rows"]]
+    prow = [r for w in results for r in w["paper_rows"]]
+    ratio = np.array([r["roadmap"] / r["reference"] for r in rows]) if rows else np.zeros(0)
+    pr = np.array([r["paper"] / r["reference"] for r in prow]) if prow else np.zeros(0)
+
+    def stats(x: np.ndarray) -> dict[str, float]:
+        if len(x) == 0:
+            return {"n": 0}
+        return {
+            "n": len(x),
+            "median": float(np.median(x)),
+            "p90": float(np.percentile(x, 90)),
+            "max": float(x.max()),
+            "mean": float(x.mean()),
+        }
+
+    return {"roadmap": stats(ratio), "paper": stats(pr)}
+
+
+def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    r, p = summary["roadmap"], summary["paper"]
+    lines = [
+        "# Stage 1: path length against a near-optimal reference",
+        "",
+        f"Command: `{meta['command']}`  ",
+        f"Machine: {meta['machine']}  ",
+        f"Date: {meta['date']}",
+        "",
+        "Ratio = engine path length / reference length, over pairs NOT in line of sight (those are",
+        "straight and optimal). Reference: per pair the shorter of a fine roadmap + Dijkstra path and the",
+        "product's path, each refined 40 rounds, subdivided twice and refined again (bench/path_reference.py).",
+        "",
+        "| engine | pairs | median | p90 | max | target |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    if r["n"]:
+        lines.append(
+            f"| roadmap (default) | {r['n']} | {r['median']:.4f} | {r['p90']:.4f} | {r['max']:.4f} "
+            "| median <= 1.01, p90 <= 1.03 |"
+        )
+    if p["n"]:
+        lines.append(
+            f"| paper (50 x 50 DE+E-WOA, random init) | {p['n']} | {p['median']:.4f} | {p['p90']:.4f} "
+            f"| {p['max']:.4f} | (paper: ~1.09) |"
+        )
+    lines += [
+        "",
+        "| world | tasks sampled | blocked pairs / all | product s | reference s | paper engine s (blocked pairs) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for w in results:
+        lines.append(
+            f"| {w['world']} | {w['tasks']} | {w['blocked_pairs']} / {w['all_pairs']} | {w['product_seconds']:.1f} "
+            f"| {w['reference_seconds']:.1f} | {w['paper_seconds']:.1f} ({w['paper_blocked_pairs']}, "
+            f"{w['paper_forbidden']} forbidden) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="one world, 8 tasks, 3 for the paper engine")
+    ap.add_argument("--worlds", nargs="+", default=WORLDS, help="preset:seed scenario worlds")
+    ap.add_argument(
+        "--tasks", type=int, default=24, help="tasks sampled per world (all their pairs are used)"
+    )
+    ap.add_argument(
+        "--paper-tasks", type=int, default=4, help="tasks of the sample given to the paper engine"
+    )
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.worlds, args.tasks, args.paper_tasks = args.worlds[:1], 8, 3
+    t0 = time.perf_counter()
+    results = [run_world(w, args.tasks, args.paper_tasks, args.seed) for w in args.worlds]
+    summary = summarise(results)
+    meta = {
+        "command": ".venv/bin/python -m bench.path_reference"
+        + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip(),
+        "machine": machine(),
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "elapsed": time.perf_counter() - t0,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    name = "path_reference" if not args.quick else "path_reference_quick"
+    (args.out / f"{name}.json").write_text(
+        json.dumps({"meta": meta, "summary": summary, "worlds": results}, indent=1)
+    )
+    text = markdown(summary, results, meta)
+    (args.out / f"{name}.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
