@@ -1,0 +1,102 @@
+"""plan_mission: the three stages end to end (paths -> routes -> trajectories) as one typed call."""
+
+from __future__ import annotations
+
+import time
+
+from planner.fleet import evaluate_routes, solve_routes
+from planner.model import FleetInstance, Mission, Plan, Routes, Unassigned
+from planner.parallel import Executor
+from planner.paths.matrix import build_pairwise_paths
+from planner.paths.pathdb import PathStore
+from planner.paths.types import PairwisePaths
+from planner.progress import Progress, no_progress
+from planner.settings import PlannerSettings, merged
+from planner.smoothing import SmoothingResult, smooth_routes
+from planner.world.world import World
+
+REPAIR_ROUNDS = 2
+"""How often stage 2 is re-run with the realised (smoothed) leg times when a route breaks its budget."""
+
+
+def plan_mission(
+    mission: Mission,
+    settings: PlannerSettings | None = None,
+    progress: Progress = no_progress,
+    path_store: PathStore | None = None,
+    executor: Executor | None = None,
+) -> Plan:
+    """Plan a validated mission: who flies where, in what order, along which trajectory.
+
+    ``settings`` are the deployment's defaults; the mission's own ``planner`` block overrides them.
+    """
+    s = merged(settings or PlannerSettings(), mission.planner)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    world = World.from_mission(mission)
+    pairwise = build_pairwise_paths(
+        mission, s.paths, progress=progress, store=path_store, executor=executor, seed=s.seed
+    )
+    timings["stage1"] = time.perf_counter() - t0
+
+    instance = pairwise.instance
+    warnings: list[str] = []
+    for attempt in range(REPAIR_ROUNDS + 1):
+        t1 = time.perf_counter()
+        routes = solve_routes(
+            instance, s.fleet.method, s.fleet, seed=s.seed, time_limit=s.fleet.time_limit, progress=progress
+        )
+        timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t1
+
+        t2 = time.perf_counter()
+        smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress)
+        timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t2
+        over = [p.uav for p in smoothed.uav_plans if p.over_budget]
+        if not over or attempt == REPAIR_ROUNDS:
+            break
+        warnings.append(
+            f"routes of {', '.join(over)} broke their budgets after smoothing; re-routing with the realised "
+            f"leg times (repair round {attempt + 1})"
+        )
+        instance = with_realised_times(instance, smoothed)
+    timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
+    return _assemble(mission, pairwise, instance, routes, smoothed, timings, warnings)
+
+
+def with_realised_times(instance: FleetInstance, smoothed: SmoothingResult) -> FleetInstance:
+    """The instance with every flown leg's matrix entry replaced by its time after smoothing."""
+    cost = [[list(row) for row in mat] for mat in instance.cost]
+    for (u, p, q), seconds in smoothed.realised_leg_times.items():
+        cost[u][p][q] = max(seconds, cost[u][p][q] or 0.0)
+    return instance.model_copy(update={"cost": cost})
+
+
+def _assemble(
+    mission: Mission,
+    pairwise: PairwisePaths,
+    instance: FleetInstance,
+    routes: Routes,
+    smoothed: SmoothingResult,
+    timings: dict[str, float],
+    warnings: list[str],
+) -> Plan:
+    ids = mission.node_ids()
+    unassigned = [
+        Unassigned(task=ids[int(u.task)] if isinstance(u.task, int) else u.task, reason=u.reason)
+        for u in routes.unassigned
+    ]
+    over = [p.uav for p in smoothed.uav_plans if p.over_budget]
+    if over:
+        warnings.append(f"still over budget after {REPAIR_ROUNDS} repair rounds: {', '.join(over)}")
+    return Plan(
+        mission=mission.name,
+        objective=evaluate_routes(instance, routes.routes),
+        uavs=smoothed.uav_plans,
+        unassigned=unassigned,
+        timings={
+            k: round(v, 4) for k, v in ({f"stage1.{k}": v for k, v in pairwise.timings.items()} | timings).items()
+        },
+        min_separation=smoothed.min_separation,
+        warnings=[*warnings, *smoothed.warnings],
+    )
