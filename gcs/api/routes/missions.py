@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
@@ -28,6 +29,7 @@ from gcs.store import IdempotencyConflict, JobRecord, MissionRecord
 from planner.model import Mission, Plan
 from planner.validation import parse_mission_text
 
+log = logging.getLogger("gcs.api")
 router = APIRouter(prefix="/v1/missions", tags=["missions"])
 
 MissionId = Annotated[str, Path(pattern=ID_PATTERN, description="Mission id (32 hex digits).")]
@@ -107,7 +109,12 @@ async def create_mission(
 ) -> MissionAccepted:
     """Validate the mission (every problem by JSON path) and queue it; 202 with its status URL."""
     raw = await request.body()
-    report = await run_in_threadpool(parse_mission_text, raw, services.limits)
+    try:
+        report = await run_in_threadpool(parse_mission_text, raw, services.limits)
+    except Exception as exc:  # a validator defect must still answer 4xx naming the input, never 500
+        log.exception("validator raised on a mission body")
+        problem = ProblemOut(path="", kind="unreadable", message=f"mission could not be validated: {exc}")
+        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
     if not report.ok or report.mission is None:
         errors = report.errors or report.problems
         problems = [ProblemOut(path=p.path, kind=p.kind, message=p.message) for p in errors]
