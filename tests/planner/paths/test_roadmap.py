@@ -23,8 +23,15 @@ def mission(obstacles: list[dict[str, Any]], tasks: list[list[float]]) -> Missio
             "tasks": [{"id": f"t{i}", "position": p} for i, p in enumerate(tasks[1:])],
             "obstacles": obstacles,
             "fleet": [
-                {"id": "u", "max_speed": 10, "max_accel": 3, "max_climb_rate": 3, "max_descent_rate": 2,
-                 "max_curvature": 0.2, "endurance": 1000}
+                {
+                    "id": "u",
+                    "max_speed": 10,
+                    "max_accel": 3,
+                    "max_climb_rate": 3,
+                    "max_descent_rate": 2,
+                    "max_curvature": 0.2,
+                    "endurance": 1000,
+                }
             ],
         }
     )
@@ -82,8 +89,10 @@ def test_enclosed_goal_has_no_seed() -> None:
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.lists(st.tuples(st.floats(20, 380), st.floats(20, 380), st.floats(5, 95)), min_size=1, max_size=4),
-       st.integers(0, 2**16))
+@given(
+    st.lists(st.tuples(st.floats(20, 380), st.floats(20, 380), st.floats(5, 95)), min_size=1, max_size=4),
+    st.integers(0, 2**16),
+)
 def test_refine_never_lengthens_and_keeps_the_clearance(inner: list[tuple[float, float, float]], seed: int) -> None:
     boxes = [
         {"kind": "box", "min": [100, 100, 0], "max": [160, 180, 60]},
