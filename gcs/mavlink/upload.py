@@ -158,6 +158,22 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
                         fp.decisions)
 
 
+def verify(backend: MissionBackend, items: list[MissionItem], mission_type: int, autopilot: Autopilot,
+           attempts: int = 2, progress: Progress | None = None) -> str | None:
+    """Download the plan back and compare; None when it matches, else the first difference.
+
+    A mismatch is re-read (up to ``attempts`` times) because a stale reply from an earlier transfer
+    can spoil one read-back; a match is final since only the vehicle's store can produce it.
+    """
+    diff: str | None = "not read back"
+    for _ in range(max(1, attempts)):
+        got = backend.download(mission_type, progress)
+        diff = compare_plans(items, got, autopilot)
+        if diff is None:
+            return None
+    return diff
+
+
 def upload_vehicle(
     plans: VehiclePlans,
     backend: MissionBackend,
@@ -192,12 +208,11 @@ def upload_vehicle(
             name = mtype.name.lower()
             backend.upload(items, mtype, report(f"{name} upload"))
             result.items_sent += len(items)
-            diff: str | None = "not read back"
-            for _ in range(max(1, options.verify_attempts)):
-                got = backend.download(mtype, report(f"{name} verify"))
-                diff = compare_plans(items, got, autopilot)
-                if diff is None:
-                    break
+            try:
+                diff = verify(backend, items, mtype, autopilot, options.verify_attempts, report(f"{name} verify"))
+            except MissionProtocolError as exc:
+                raise MissionProtocolError(exc.kind, f"{name} was accepted but could not be read back to verify it:"
+                                           f" {exc}", exc.code) from exc
             if diff is not None:
                 result.state = UploadState.MISMATCH
                 result.error = f"{name} read back differs from the upload: {diff}"
