@@ -96,19 +96,13 @@ def stage_number(stage: str, seen: list[str]) -> int:
     return seen.index(stage) + 1
 
 
-def open_path_store(path_db_dir: Path | None, world_key: str) -> Any:
-    """The stage-1 path database of this mission's world, shared by every mission over it."""
+def open_path_store(path_db_dir: Path | None) -> Any:
+    """The stage-1 path database (SQLite, keyed by world inside): every mission over a world shares it."""
     if path_db_dir is None:
         return None
-    try:
-        from gcs.pathdb import PathStore
-    except ModuleNotFoundError as exc:
-        if exc.name != "gcs.pathdb":
-            raise
-        log.warning("no path database module (gcs.pathdb): stage 1 runs without reuse")
-        return None
-    path_db_dir.mkdir(parents=True, exist_ok=True)
-    return PathStore(path_db_dir)
+    from gcs.pathdb import open_path_store as open_store
+
+    return open_store(path_db_dir)
 
 
 def _alive(pid: int) -> bool:
@@ -126,7 +120,6 @@ def _plan_in_child(
     mission_json: str,
     plan_fn: PlanFunction | None,
     path_db_dir: str | None,
-    world_key: str,
     stage1_workers: int,
     parent_pid: int,
 ) -> None:
@@ -148,10 +141,14 @@ def _plan_in_child(
 
     try:
         mission = Mission.model_validate_json(mission_json)
-        store = open_path_store(Path(path_db_dir) if path_db_dir else None, world_key)
+        store = open_path_store(Path(path_db_dir) if path_db_dir else None)
         executor = make_executor(stage1_workers)
         plan_fn = plan_fn or default_plan_function()
-        plan = plan_fn(mission, settings=None, progress=progress, path_store=store, executor=executor)
+        try:
+            plan = plan_fn(mission, settings=None, progress=progress, path_store=store, executor=executor)
+        finally:
+            if store is not None:
+                store.close()
         conn.send(("done", plan.model_dump_json(by_alias=True)))
     except Cancelled as exc:
         conn.send(("cancelled", str(exc) or "cancelled by request"))
@@ -288,7 +285,6 @@ class PlanRunner:
             if job is None:
                 return
             mission = self.store.get_mission(job.mission_id)
-            world = self.store.world_of(job.mission_id) or ""
             if mission is None:  # deleted under us
                 continue
             parent, child = self._ctx.Pipe(duplex=True)
@@ -296,7 +292,7 @@ class PlanRunner:
                 target=_plan_in_child,
                 args=(
                     child, mission.body, self.plan_fn,
-                    str(self.path_db_dir) if self.path_db_dir else None, world, self.stage1_workers, os.getpid(),
+                    str(self.path_db_dir) if self.path_db_dir else None, self.stage1_workers, os.getpid(),
                 ),
                 name=f"plan-{job.mission_id[:8]}",
             )
