@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install run test test-slow bench lint typecheck clean
+.PHONY: install run test test-slow bench lint typecheck clean chromium
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,11 +20,18 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy --strict planner gcs
 
-test: $(STAMP) lint typecheck
+test: $(STAMP) lint typecheck chromium
 	$(BIN)/pytest
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) chromium
 	$(BIN)/pytest -m slow
+
+# Headless Chromium for the viewer test and wrk for bench/service_load (Debian packages); where they
+# cannot be installed the viewer test skips with a loud message.
+chromium:
+	@command -v chromium >/dev/null && command -v wrk >/dev/null || \
+	  { apt-get update -qq && apt-get install -y -qq chromium wrk >/dev/null; } || \
+	  echo "WARNING: could not install chromium / wrk: the viewer test will be SKIPPED"
 
 bench: $(STAMP)
 	$(BIN)/python -m bench.run_all
