@@ -173,12 +173,16 @@ class Eq24:
             return np.zeros((0, len(x))), np.zeros(0)
         return np.vstack(rows), np.asarray(rhs)
 
-    def _reweight_curvature(self, x: FloatArray) -> None:
+    def _reweight_curvature(self, x: FloatArray) -> bool:
+        """Raise c_i where eq. 25 exceeds the target; whether any weight changed."""
         d1 = (self.l1 @ x + self.o1).reshape(-1, 3)
         d2 = (self.l2 @ x + self.o2).reshape(-1, 3)
         kappa = np.linalg.norm(np.cross(d1, d2), axis=1) / np.maximum(np.linalg.norm(d1, axis=1), 1e-12) ** 3
         ratio = kappa / (CURVATURE_TARGET * self.kappa_max)
-        self.curv_w = np.clip(self.curv_w * np.maximum(1.0, ratio), 1.0, 1e3)
+        new = np.clip(self.curv_w * np.maximum(1.0, ratio), 1.0, 1e3)
+        changed = bool(np.any(new > self.curv_w * (1.0 + 1e-3)))
+        self.curv_w = new
+        return changed
 
     def minimise(self, x0: FloatArray, iterations: int = 10) -> FloatArray:
         """Gauss-Newton on eq. 24 from x0, with the anti-tunnelling step bound and backtracking."""
@@ -194,7 +198,7 @@ class Eq24:
             clr = self.clearance(pts)  # a lower bound where it is not exact: a safe step bound
             allow = np.maximum(clr - 0.5 * self.margin, 0.25 * max(self.margin, 1.0))
             alpha = float(min(1.0, np.min(allow / np.maximum(move, 1e-12))))
-            accepted = False
+            accepted, previous = False, current
             for _ in range(5):
                 trial = x + alpha * step
                 val = self.value(trial)
@@ -202,9 +206,10 @@ class Eq24:
                     x, current, accepted = trial, val, True
                     break
                 alpha /= 2.0
-            self._reweight_curvature(x)
+            gain = (previous - current) / max(previous, 1e-300)
+            reweighted = self._reweight_curvature(x)
             h_lin, g_lin = self._linear_part()
             current = self.value(x)
-            if not accepted or alpha * float(np.max(move)) < 1e-3:
+            if not accepted or alpha * float(np.max(move)) < 1e-3 or (gain < 1e-4 and not reweighted):
                 break
         return x

@@ -1,20 +1,44 @@
-"""One leg through stage 3's geometry: smooth, certify, repair, fall back (per-leg API)."""
+"""Legs through stage 3's geometry: smooth, certify, repair, fall back.
+
+``smooth_leg`` does one leg (the per-leg API for benchmarks); ``smooth_legs`` does a route's legs
+with one batched certification of all first shapes (one vectorised exact pass instead of one per
+leg), then repairs only the legs that failed.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.settings import SmoothingSettings
-from planner.smoothing.curve import dedupe
-from planner.smoothing.methods import make_smoother
-from planner.smoothing.repair import Checked, check, raw_with_stops, repair, rounded_corners
+from planner.smoothing.curve import Curve, dedupe
+from planner.smoothing.methods import Smoother, make_smoother
+from planner.smoothing.repair import Checked, check, check_many, raw_with_stops, repair, rounded_corners
 from planner.smoothing.types import ClearanceWorld, LegProblem, SmoothedLeg
 
 FloatArray = NDArray[np.float64]
+
+
+def leg_problem(
+    polyline: FloatArray,
+    world: ClearanceWorld,
+    margin: float,
+    ceiling: float | None,
+    *,
+    max_curvature: float = 0.1,
+    start_tangent: FloatArray | None = None,
+    end_tangent: FloatArray | None = None,
+    bounds: tuple[FloatArray, FloatArray] | None = None,
+) -> LegProblem:
+    """The checked inputs of one leg (a clear error for a degenerate polyline)."""
+    raw = dedupe(np.asarray(polyline, dtype=np.float64))
+    if raw.ndim != 2 or len(raw) < 2 or not np.all(np.isfinite(raw)):
+        raise ValueError("polyline: a leg needs at least two distinct finite 3-D points")
+    return LegProblem(raw, world, margin, ceiling, max_curvature, _unit(start_tangent), _unit(end_tangent), bounds)
 
 
 def smooth_leg(
@@ -35,16 +59,31 @@ def smooth_leg(
     Tangents (unit vectors) ask for a fly-through at that end; if no certified shape keeps them, the
     leg is returned with ``tangents_kept = False`` and the UAV must stop at that node.
     """
-    t0 = time.perf_counter()
-    raw = dedupe(np.asarray(polyline, dtype=np.float64))
-    if len(raw) < 2:
-        raise ValueError("polyline: a leg needs at least two distinct points")
+    problem = leg_problem(polyline, world, margin, ceiling, max_curvature=max_curvature,
+                          start_tangent=start_tangent, end_tangent=end_tangent, bounds=bounds)
+    return smooth_legs([problem], method, settings)[0]
+
+
+def smooth_legs(problems: Sequence[LegProblem], method: str, settings: SmoothingSettings) -> list[SmoothedLeg]:
+    """Every leg's certified shape; the first shapes are certified together in one batch."""
     smoother = make_smoother(method, settings)
-    problem = LegProblem(raw, world, margin, ceiling, max_curvature, _unit(start_tangent), _unit(end_tangent),
-                         bounds)
+    t0 = time.process_time()
+    shapes = [smoother.smooth(p) for p in problems]
+    verdicts = check_many(shapes, problems)
+    share = (time.process_time() - t0) / max(len(problems), 1)
+    out = []
+    for p, first in zip(problems, verdicts, strict=True):
+        t1 = time.process_time()
+        leg = _finish(smoother, method, p, first)
+        out.append(replace(leg, compute_time=share + time.process_time() - t1))
+    return out
+
+
+def _finish(smoother: Smoother, method: str, problem: LegProblem, first: Checked) -> SmoothedLeg:
+    """Repair a failed first shape, then fall back; the leg's result."""
     want_tangents = problem.start_tangent is not None or problem.end_tangent is not None
     fallback: str | None = None
-    result, rounds = repair(smoother, problem, check(smoother.smooth(problem), problem))
+    result, rounds = repair(smoother, problem, first)
     tangents_kept = want_tangents
     if not result.ok and want_tangents:
         free = replace(problem, start_tangent=None, end_tangent=None)
@@ -63,22 +102,22 @@ def smooth_leg(
             result = raw_with_stops(problem)
     if method == "raw":
         tangents_kept = False
-    curve = result.curve
+    curve: Curve = result.curve
     kappa = curve.max_curvature()
     return SmoothedLeg(
         method=method,
         curve=curve,
-        raw=raw,
+        raw=problem.raw,
         length=curve.length,
-        raw_length=float(np.linalg.norm(np.diff(raw, axis=0), axis=1).sum()),
+        raw_length=float(np.linalg.norm(np.diff(problem.raw, axis=0), axis=1).sum()),
         max_curvature=kappa,
         min_clearance=result.min_clearance,
         certified_margin=result.margin_used,
         fallback=fallback,
         repairs=rounds,
-        curvature_over_limit=kappa > max_curvature * (1.0 + 1e-9),
-        tangents_kept=tangents_kept and (start_tangent is not None or end_tangent is not None),
-        compute_time=time.perf_counter() - t0,
+        curvature_over_limit=kappa > problem.max_curvature * (1.0 + 1e-9),
+        tangents_kept=tangents_kept and want_tangents,
+        compute_time=0.0,
     )
 
 

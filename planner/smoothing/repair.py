@@ -9,6 +9,7 @@ raw polyline itself flown with stops at its corners, which stage 1 certified.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from planner.smoothing.curve import Curve, dedupe
 from planner.smoothing.methods.base import Smoother
-from planner.smoothing.types import CertificationLike, LegProblem
+from planner.smoothing.types import LegProblem
 
 FloatArray = NDArray[np.float64]
 
@@ -39,16 +40,36 @@ class Checked:
 
 def check(curve: Curve, problem: LegProblem) -> Checked:
     """Certify the curve: its polyline at margin + the polyline-to-curve distance bound."""
-    pts, xi, bound = curve.certification_polyline(CERT_TOLERANCE)
-    need = problem.margin + bound
-    cert: CertificationLike = problem.world.certify(pts, need, problem.ceiling)
-    at = None
-    if not cert.ok and cert.index is not None:
-        i = int(np.clip(cert.index, 0, len(xi) - 2))
-        at = float((xi[i] + xi[i + 1]) / 2.0)
-    elif not cert.ok:
-        at = 0.5
-    return Checked(curve, bool(cert.ok), float(cert.min_clearance) - bound, at, need, cert.reason)
+    return check_many([curve], [problem])[0]
+
+
+def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[Checked]:
+    """``check`` for many legs: legs of one world, margin and ceiling go to stage 1 in one batch,
+    certified at the margin plus the largest distance bound of the batch (<= CERT_TOLERANCE)."""
+    polys = [c.certification_polyline(CERT_TOLERANCE) for c in curves]
+    groups: dict[tuple[int, float, float | None], list[int]] = {}
+    for i, p in enumerate(problems):
+        groups.setdefault((id(p.world), p.margin, p.ceiling), []).append(i)
+    out: list[Checked | None] = [None] * len(curves)
+    for (_, margin, ceiling), idx in groups.items():
+        world = problems[idx[0]].world
+        need = margin + max(polys[i][2] for i in idx)
+        many = getattr(world, "certify_many", None)
+        if many is not None and len(idx) > 1:
+            certs = list(many([polys[i][0] for i in idx], need, ceiling))
+        else:
+            certs = [world.certify(polys[i][0], need, ceiling) for i in idx]
+        for i, cert in zip(idx, certs, strict=True):
+            xi = polys[i][1]
+            at = None
+            if not cert.ok and cert.index is not None:
+                j = int(np.clip(cert.index, 0, len(xi) - 2))
+                at = float((xi[j] + xi[j + 1]) / 2.0)
+            elif not cert.ok:
+                at = 0.5
+            out[i] = Checked(curves[i], bool(cert.ok), float(cert.min_clearance) - (need - margin), at, need,
+                             cert.reason)
+    return [c for c in out if c is not None]
 
 
 def repair(smoother: Smoother, problem: LegProblem, first: Checked) -> tuple[Checked, int]:

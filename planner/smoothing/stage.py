@@ -15,7 +15,7 @@ from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import SmoothingSettings
 from planner.smoothing.deconflict import Deconfliction, deconflict
-from planner.smoothing.leg import smooth_leg
+from planner.smoothing.leg import leg_problem, smooth_legs
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import ClearanceWorld, SmoothedLeg
@@ -108,20 +108,19 @@ def smooth_uav(
     lo = np.asarray(mission.bounds.min, dtype=np.float64)
     hi = np.asarray(mission.bounds.max, dtype=np.float64)
     hi[2] = ceiling
-    legs: list[SmoothedLeg] = []
+    problems = [leg_problem(path, world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
+                            start_tangent=tangents[k], end_tangent=tangents[k + 1], bounds=(lo, hi))
+                for k, path in enumerate(paths)]
+    legs = smooth_legs(problems, settings.method, settings)
     warnings: list[str] = []
-    for k, path in enumerate(paths):
-        leg = smooth_leg(path, world, mission.safety_margin, ceiling, settings.method, settings,
-                         max_curvature=uav.max_curvature, start_tangent=tangents[k], end_tangent=tangents[k + 1],
-                         bounds=(lo, hi))
-        legs.append(leg)
+    for k, leg in enumerate(legs):
         where = f"{uav.id} leg {route[k]}->{route[k + 1]}"
         if leg.fallback:
             warnings.append(f"{where}: {leg.fallback}")
         if leg.curvature_over_limit:
             warnings.append(f"{where}: the corridor forces curvature {leg.max_curvature:.3f} 1/m above the "
                             f"UAV's limit {uav.max_curvature} 1/m (flown slower there)")
-        progress("stage3", k + 1, len(paths))
+    progress("stage3", len(paths), len(paths))
     for k in range(1, len(paths)):
         if stops[k]:
             continue

@@ -84,14 +84,15 @@ def _local_max(point: FloatArray, mid: FloatArray) -> FloatArray:
 
 def _pass(v: FloatArray, cap: FloatArray, ds: FloatArray, kappa: FloatArray, accel: float) -> FloatArray:
     """One forward pass: v_{i+1}^2 = min(cap^2, largest x with x - v_i^2 <= 2 ds sqrt(A^2 - (x kappa)^2))."""
-    out = v.copy()
-    for i in range(len(ds)):
-        v2 = out[i] ** 2
-        c = 4.0 * ds[i] ** 2 * kappa[i] ** 2
-        disc = 4.0 * ds[i] ** 2 * ((1.0 + c) * accel**2 - kappa[i] ** 2 * v2**2)
+    out, caps, steps, curv = v.tolist(), cap.tolist(), ds.tolist(), kappa.tolist()  # plain floats: fast loop
+    a2 = accel * accel
+    for i, (h, k) in enumerate(zip(steps, curv, strict=True)):
+        v2 = out[i] * out[i]
+        c = 4.0 * h * h * k * k
+        disc = 4.0 * h * h * ((1.0 + c) * a2 - k * k * v2 * v2)
         x = (v2 + math.sqrt(disc)) / (1.0 + c) if disc > 0 else v2
-        out[i + 1] = min(out[i + 1], cap[i + 1], math.sqrt(max(x, 0.0)))
-    return out
+        out[i + 1] = min(out[i + 1], caps[i + 1], math.sqrt(max(x, 0.0)))
+    return np.asarray(out, dtype=np.float64)
 
 
 def time_scale(

@@ -79,4 +79,4 @@ class SmoothedLeg:
     repairs: int
     curvature_over_limit: bool
     tangents_kept: bool
-    compute_time: float
+    compute_time: float  # CPU seconds of this process spent on the leg's geometry
