@@ -47,18 +47,45 @@ PAPER_ROWS = {"raw": (2984.6, 0.65, 0.0, 1.107), "uniform": (2840.8, 0.56, 0.25,
 
 
 def raw_routes(preset: str, seed: int, engine: str) -> tuple[Mission, World, PairwisePaths, Routes, dict[str, float]]:
-    """Stage 1 (with ``engine``) and stage 2 on the preset: the raw routes every method smooths."""
+    """The raw routes every method smooths.
+
+    Routes are stage 2's (default method) on the default engine's matrices. With ``engine='roadmap'``
+    the legs' raw paths are those of that build; with ``engine='paper'`` each leg's raw path is the
+    paper engine's path for that pair (stage 1 run on a mission of the leg's nodes only, with a
+    path store shared across legs): a stage-1 path depends only on the world, the class, the settings
+    and the endpoints, so it is the path a full paper-engine build would store, without planning the
+    other ~N^2 / 2 pairs.
+    """
+    from planner.parallel import SerialExecutor
     from planner.paths.matrix import build_pairwise_paths
+    from planner.paths.pathdb import MemoryPathStore
 
     mission = generate(preset, seed)
     settings = mission.planner.model_copy(deep=True)
-    settings.paths.engine = engine  # type: ignore[assignment]
     t0 = time.perf_counter()
     pairwise = build_pairwise_paths(mission, settings.paths)
     t1 = time.perf_counter()
     routes = solve_routes(pairwise.instance, "default", settings.fleet, seed=seed)
     t2 = time.perf_counter()
-    return mission, World.from_mission(mission), pairwise, routes, {"stage1_s": t1 - t0, "stage2_s": t2 - t1}
+    if engine == "paper":
+        paper = settings.paths.model_copy(update={"engine": "paper"})
+        store = MemoryPathStore()
+        paths = {}
+        for u, route in enumerate(routes.routes):
+            cls = pairwise.geometry_class[u]
+            for p, q in itertools.pairwise(route):
+                if p == q or (cls, p, q) in paths:
+                    continue
+                nodes = [i for i in (p, q) if i != 0]
+                sub = mission.model_copy(update={"tasks": [mission.tasks[i - 1] for i in nodes]})
+                built = build_pairwise_paths(sub, paper, store=store, executor=SerialExecutor())
+                local = {0: 0, **{i: k + 1 for k, i in enumerate(nodes)}}
+                sub_cls = built.geometry_class[u]
+                paths[(cls, p, q)] = built.paths[(sub_cls, local[p], local[q])]
+        pairwise = PairwisePaths(pairwise.instance, pairwise.geometry_class, paths)
+    t3 = time.perf_counter()
+    return mission, World.from_mission(mission), pairwise, routes, {
+        "stage1_roadmap_s": t1 - t0, "stage2_s": t2 - t1, "stage1_paper_legs_s": t3 - t2}
 
 
 def limit_violations(route: TimedRoute, uav: UAV) -> int:
@@ -149,7 +176,7 @@ def verdicts(engine: str, rows: dict[str, dict[str, Any]]) -> list[str]:
 
 
 def table(rows: dict[str, dict[str, Any]]) -> list[str]:
-    head = ("| Method | Length (m) | Max curvature (1/m) | Compute (s/route) | Straightness | Min clearance (m) "
+    head = ("| Method | Length (m) | Max curvature (1/m) | Compute (CPU s/route) | Straightness | Min clearance (m) "
             "| Certified | Over kappa_max | Fallbacks | Limit violations |")
     lines = [head, "|" + "---|" * 10]
     for m in METHODS:
@@ -183,8 +210,10 @@ def main(argv: list[str] | None = None) -> int:
             verdict = verdicts(engine, rows)
             results["runs"].append({"preset": preset, "engine": engine, "seed": args.seed, **stage_t,
                                     "rows": rows, "verdicts": verdict})
-            md += [f"## {preset}, stage-1 engine `{engine}` (seed {args.seed}; stage 1 {stage_t['stage1_s']:.0f} s, "
-                   f"stage 2 {stage_t['stage2_s']:.1f} s)", "", *table(rows), "", *[f"- {v}" for v in verdict], ""]
+            md += [f"## {preset}, raw paths of stage-1 engine `{engine}` (seed {args.seed}; "
+                   f"stage 1 roadmap {stage_t['stage1_roadmap_s']:.0f} s, paper-engine legs "
+                   f"{stage_t['stage1_paper_legs_s']:.0f} s, stage 2 {stage_t['stage2_s']:.1f} s)", "",
+                   *table(rows), "", *[f"- {v}" for v in verdict], ""]
             print("\n".join(md[-(len(table(rows)) + len(verdict) + 4):]), flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "table2_smoothing.md").write_text("\n".join(md) + "\n")
