@@ -182,6 +182,8 @@ def _clearance_guard(world: World | None, span: NDArray[np.float64], margin: flo
     if world is None or len(span) < 3:
         return None
     need = min(margin, float(world.clearance(span).min())) - 1e-3
+    if need <= 0.0:
+        return None  # the trajectory itself touches an obstacle: nothing to keep
 
     def ok(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
         return bool(world.segment_is_clear(a[None, :], b[None, :], need)[0])
@@ -218,7 +220,7 @@ def _corner_safe(waypoints: list[tuple[int, float, str]], p: NDArray[np.float64]
         flown = _flown_corners(pts, stops, radius)
         need = np.minimum(margin, world.clearance(pts)) - 1e-3
         need = np.minimum(need[:-1], need[1:])
-        ok = world.segment_is_clear(flown[:-1], flown[1:], need)
+        ok = world.segment_is_clear(flown[:-1], flown[1:], np.maximum(need, 0.0)) | (need <= 0.0)
         bad = [k for k in np.flatnonzero(~ok) if idx[k + 1] - idx[k] >= 2]
         if not bad:
             return waypoints

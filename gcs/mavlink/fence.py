@@ -86,7 +86,7 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
 
     def add(cmd: int, p1: float, p2: float, xy: tuple[int, int]) -> None:
         out = circles if cmd in (Cmd.NAV_FENCE_CIRCLE_EXCLUSION, Cmd.NAV_FENCE_CIRCLE_INCLUSION) else polygons
-        out.append(MissionItem(seq=0, frame=Frame.GLOBAL_INT, command=cmd, param1=p1, param2=p2,
+        out.append(MissionItem(seq=0, frame=Frame.GLOBAL_INT, command=cmd, autocontinue=0, param1=p1, param2=p2,
                                x=xy[0], y=xy[1], z=0.0, mission_type=MissionType.FENCE))
 
     (bx0, by0, _), (bx1, by1, bz1) = mission.bounds.min, mission.bounds.max
@@ -139,7 +139,8 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
     fence = [it.renumbered(k) for k, it in enumerate(polygons + circles)]
     dz = mission.depot.position[2]
     rally_alt = min(options.rally_altitude, bz1 - dz)
-    rally = [MissionItem(seq=0, frame=Frame.GLOBAL_RELATIVE_ALT_INT, command=Cmd.NAV_RALLY_POINT,
+    # fence and rally items are not flown: autocontinue 0, as ArduPilot stores and .plan imports them
+    rally = [MissionItem(seq=0, frame=Frame.GLOBAL_RELATIVE_ALT_INT, command=Cmd.NAV_RALLY_POINT, autocontinue=0,
                          x=latlon(*mission.depot.position[:2])[0], y=latlon(*mission.depot.position[:2])[1],
                          z=rally_alt, mission_type=MissionType.RALLY)]
     return FencePlan(fence, rally, decisions, (CEILING_PARAMETER[autopilot], bz1 - dz))

@@ -156,7 +156,8 @@ class MissionClient:
         """Wait for the vehicle's heartbeat; with ``ready``, one that says it has finished booting.
 
         A real ArduCopter refuses uploads with NO_SPACE until it has booted (facts sheet section 7),
-        so uploads wait for MAV_STATE >= STANDBY.
+        so uploads wait while the vehicle reports MAV_STATE_BOOT (MAVSDK's vehicle side always says
+        UNINIT, so that one counts as ready).
         """
         deadline = time.monotonic() + timeout
         next_beat = 0.0
@@ -176,7 +177,7 @@ class MissionClient:
                 continue
             if msg.type == mavlink2.MAV_TYPE_GCS:
                 continue
-            if not ready or msg.system_status >= mavlink2.MAV_STATE_STANDBY:
+            if not ready or msg.system_status != mavlink2.MAV_STATE_BOOT:
                 return msg
 
     def send_heartbeat(self) -> None:

@@ -9,7 +9,7 @@ import pytest
 
 from gcs.mavlink.items import MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError
-from gcs.mavlink.transport import memory_pair, mavlink2, parse_url
+from gcs.mavlink.transport import mavlink2, memory_pair, parse_url
 from gcs.mavlink.upload import (
     PymavlinkBackend,
     UploadOptions,

@@ -1,0 +1,160 @@
+"""The same uploads through MAVSDK 4.x (the ctypes binding: MissionRaw for mission / geofence / rally).
+
+A small typed adapter: our ``MissionItem`` values in and out, MAVSDK's result codes mapped onto our
+``FailureKind`` with a sentence, one ``Mavsdk`` instance per vehicle (its own connection), the
+vehicle picked by system id. MAVSDK runs its own transfer state machine (its timeouts and retries);
+verification still downloads and compares here, with the same rules as the pymavlink backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import replace
+from typing import Any
+
+from gcs.mavlink.items import MissionItem, MissionType
+from gcs.mavlink.protocol import FailureKind, MissionProtocolError, Progress
+from gcs.mavlink.transport import parse_url
+
+# MissionRawResult name -> (kind, sentence)
+_RESULTS: dict[str, tuple[FailureKind, str]] = {
+    "ERROR": (FailureKind.NACK, "the vehicle reported an error"),
+    "TOO_MANY_MISSION_ITEMS": (FailureKind.TOO_LARGE, "mission too large for the vehicle"),
+    "BUSY": (FailureKind.NACK, "the vehicle is busy with another transfer"),
+    "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle stopped answering"),
+    "INVALID_ARGUMENT": (FailureKind.NACK, "an item was refused as invalid"),
+    "UNSUPPORTED": (FailureKind.NACK, "the vehicle does not support this plan type or command"),
+    "NO_MISSION_AVAILABLE": (FailureKind.NACK, "the vehicle has no plan of this type"),
+    "TRANSFER_CANCELLED": (FailureKind.CANCELLED, "the transfer was cancelled"),
+    "NO_SYSTEM": (FailureKind.LINK, "no vehicle connected"),
+    "DENIED": (FailureKind.NACK, "the vehicle denies mission commands from this GCS"),
+    "MISSION_TYPE_NOT_CONSISTENT": (FailureKind.NACK, "items of mixed mission types"),
+    "INVALID_SEQUENCE": (FailureKind.NACK, "items out of sequence"),
+    "PROTOCOL_ERROR": (FailureKind.NACK, "mission protocol error"),
+    "INT_MESSAGES_NOT_SUPPORTED": (FailureKind.NACK, "the vehicle does not support MISSION_ITEM_INT"),
+}
+
+
+_log = logging.getLogger("mavsdk")
+_routed = False
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines to Python logging (logger 'mavsdk') instead of stdout."""
+    global _routed
+    if _routed:
+        return
+    from mavsdk.logging import log_subscribe
+
+    levels = {"DEBUG": logging.DEBUG, "INFO": logging.INFO, "WARN": logging.WARNING, "ERROR": logging.ERROR}
+
+    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
+        _log.log(levels.get(getattr(level, "name", ""), logging.INFO), "%s", message)
+        return True
+
+    log_subscribe(handler)
+    _routed = True
+
+
+def to_mavsdk(item: MissionItem) -> Any:
+    from mavsdk.plugins.mission_raw.mission_raw import MissionItem as RawItem
+
+    return RawItem(item.seq, item.frame, item.command, item.current, item.autocontinue, item.param1, item.param2,
+                   item.param3, item.param4, item.x, item.y, item.z, item.mission_type)
+
+
+def from_mavsdk(raw: Any) -> MissionItem:
+    return MissionItem(seq=int(raw.seq), frame=int(raw.frame), command=int(raw.command), current=int(raw.current),
+                       autocontinue=int(raw.autocontinue), param1=float(raw.param1), param2=float(raw.param2),
+                       param3=float(raw.param3), param4=float(raw.param4), x=int(raw.x), y=int(raw.y),
+                       z=float(raw.z), mission_type=int(raw.mission_type))
+
+
+def _error(exc: Exception, what: str) -> MissionProtocolError:
+    result = getattr(exc, "result", None)
+    name = getattr(result, "name", str(result))
+    kind, text = _RESULTS.get(name, (FailureKind.NACK, f"MAVSDK result {name}"))
+    return MissionProtocolError(kind, f"{what} failed: {text} (MAVSDK {name})")
+
+
+class MavsdkBackend:
+    """One vehicle through MAVSDK's MissionRaw plugin (the GCS role)."""
+
+    def __init__(self, link: Any, cancel: threading.Event) -> None:
+        if link.signing_key is not None:
+            raise ValueError("MAVLink signing is not available through the MAVSDK backend; use pymavlink")
+        parse_url(link.url)
+        self.link = link
+        self.cancel = cancel
+        self._mavsdk: Any = None
+        self._raw: Any = None
+        self.boot_grace = 6.0  # seconds after connecting in which NO_SPACE means "still booting"
+        self._boot_grace_until = 0.0
+
+    def connect(self, timeout: float) -> None:
+        from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+        from mavsdk.plugins.mission_raw import MissionRaw
+
+        route_mavsdk_logs()
+        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        url = self.link.url.replace("tcpout://", "tcp://") if self.link.url.startswith("tcpout") else self.link.url
+        result = self._mavsdk.add_any_connection(url)
+        if result != ConnectionResult.SUCCESS:
+            raise MissionProtocolError(FailureKind.LINK, f"MAVSDK cannot open {self.link.url}: {result.name}")
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.cancel.is_set():
+                raise MissionProtocolError(FailureKind.CANCELLED, "cancelled by the operator")
+            for system in self._mavsdk.get_systems():
+                if system.get_system_id() == self.link.system_id and system.is_connected():
+                    self._raw = MissionRaw(system)
+                    self._boot_grace_until = time.monotonic() + self.boot_grace
+                    return
+            time.sleep(0.05)
+        raise MissionProtocolError(FailureKind.LINK,
+                                   f"MAVSDK saw no vehicle with system id {self.link.system_id} in {timeout:g} s")
+
+    def upload(self, items: list[MissionItem], mission_type: int, progress: Progress | None) -> None:
+        from mavsdk.plugins.mission_raw.mission_raw import MissionRawError
+
+        # MAVSDK insists on exactly one current item (CURRENT_INVALID otherwise): the first
+        raw = [to_mavsdk(replace(it, seq=k, current=int(k == 0))) for k, it in enumerate(items)]
+        call = {MissionType.MISSION: self._raw.upload_mission, MissionType.FENCE: self._raw.upload_geofence,
+                MissionType.RALLY: self._raw.upload_rally_points}[MissionType(mission_type)]
+        if progress:
+            progress(0, len(items))
+        while True:
+            try:
+                call(raw)
+                break
+            except MissionRawError as exc:
+                err = _error(exc, f"{MissionType(mission_type).name.lower()} upload")
+                # ArduCopter answers NO_SPACE until it has booted (facts sheet section 7): retry a while
+                if err.kind is FailureKind.TOO_LARGE and time.monotonic() < self._boot_grace_until:
+                    time.sleep(0.5)
+                    continue
+                raise err from exc
+        if progress:
+            progress(len(items), len(items))
+
+    def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]:
+        from mavsdk.plugins.mission_raw.mission_raw import MissionRawError
+
+        call = {MissionType.MISSION: self._raw.download_mission, MissionType.FENCE: self._raw.download_geofence,
+                MissionType.RALLY: self._raw.download_rallypoints}[MissionType(mission_type)]
+        try:
+            got = [from_mavsdk(r) for r in call()]
+        except MissionRawError as exc:
+            if getattr(getattr(exc, "result", None), "name", "") == "NO_MISSION_AVAILABLE":
+                return []
+            raise _error(exc, f"{MissionType(mission_type).name.lower()} download") from exc
+        if progress:
+            progress(len(got), len(got))
+        return got
+
+    def close(self) -> None:
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
