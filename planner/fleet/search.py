@@ -29,12 +29,14 @@ from planner.fleet.routing import improve
 from planner.fleet.solution import FLEET_BUDGET_REASON, InsertionTable, Solution
 from planner.progress import Progress
 
-RR_RATE = 1500.0
-"""Calibration: ruin-and-recreate iterations per CPU second at N + M = 100 on the reference machine."""
-PYVRP_RATE = 1100.0
-"""Calibration: PyVRP iterations per CPU second at N + M = 100 on the reference machine."""
+# Calibration of ``work_budget`` on the reference machine (2 shared cores, CPU seconds), as a cost per
+# iteration a + b (N + M): see docs/stage2-fleet.md for the measurement.
+RR_COST = (0.44e-3, 0.9e-6)
+PYVRP_COST = (0.27e-3, 8.5e-6)
+SEARCH_SHARE = 0.8
+"""Share of the time limit for PyVRP and ruin-and-recreate; the rest covers construction and finish."""
 PYVRP_SHARE = 0.5
-"""Share of the time limit given to the PyVRP min-sum core; the rest goes to our F search."""
+"""Share of the search time given to the PyVRP min-sum core; the rest goes to our F search."""
 
 AVERAGE_REMOVED = 10
 MAX_STRING = 10
@@ -61,13 +63,14 @@ class WorkBudget:
 def work_budget(fa: FleetArrays, time_limit: float) -> WorkBudget:
     """Iterations for a time limit: a fixed, machine-independent formula calibrated once here.
 
-    Per-iteration cost grows about linearly with N + M for both parts (route lengths and insertion
-    tables grow with it), hence the rates are scaled by 100 / (N + M).
+    Per-iteration cost is modelled as affine in N + M for both parts (fixed overhead plus route
+    lengths and insertion tables that grow with the instance).
     """
-    scale = 100.0 / max(fa.n_tasks + fa.n_uavs, 1)
+    size = fa.n_tasks + fa.n_uavs
+    usable = SEARCH_SHARE * time_limit
     return WorkBudget(
-        pyvrp_iterations=int(PYVRP_SHARE * time_limit * PYVRP_RATE * scale),
-        search_iterations=max(1, int((1 - PYVRP_SHARE) * time_limit * RR_RATE * scale)),
+        pyvrp_iterations=int(PYVRP_SHARE * usable / (PYVRP_COST[0] + PYVRP_COST[1] * size)),
+        search_iterations=max(1, int((1 - PYVRP_SHARE) * usable / (RR_COST[0] + RR_COST[1] * size))),
     )
 
 
