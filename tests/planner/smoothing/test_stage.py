@@ -129,3 +129,22 @@ def test_bad_routes_are_clear_errors(mission: Mission, world: World, pairwise: P
 def test_curve_from_polyline_has_stops_at_corners() -> None:
     c = Curve.from_polyline(np.array([[0.0, 0, 0], [10, 0, 0], [20, 0, 0], [20, 10, 0]]))
     assert len(c.corners) == 1 and c.length == pytest.approx(30.0)
+
+
+@pytest.mark.parametrize("method", ["raw", "uniform", "fixed-knot"])
+def test_baseline_routes_are_within_limits_too(mission: Mission, world: World, pairwise: PairwisePaths,
+                                               routes: Routes, method: str) -> None:
+    from planner.smoothing.stage import smooth_uav
+
+    uav = mission.fleet[1]
+    legs, timed, _ = smooth_uav(mission, world, pairwise, 1, routes.routes[1], SmoothingSettings(method=method))
+    assert timed is not None
+    t = np.arange(0.0, timed.duration, DT)
+    p = timed.state(t)[0]
+    v = np.diff(p, axis=0) / DT
+    a = np.diff(p, 2, axis=0) / DT**2
+    assert np.linalg.norm(v, axis=1).max() <= uav.max_speed * (1 + 1e-6)
+    assert np.linalg.norm(a, axis=1).max() <= uav.max_accel * (1 + 1e-3)
+    assert v[:, 2].max() <= uav.max_climb_rate * (1 + 1e-6)
+    if method == "raw":
+        assert all(leg.curve.degree == 1 for leg in legs)
