@@ -294,7 +294,8 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
 
     # waypoints: per span between key points, simplified; each entry (sample index, hold, task or "")
     waypoints: list[tuple[int, float, str]] = []
-    if float(np.linalg.norm(p[j0, :2] - depot[:2])) > tol:
+    connector = float(np.linalg.norm(p[j0, :2] - depot[:2])) > tol
+    if connector:
         waypoints.append((j0, 0.0, ""))  # where the trajectory reaches take-off height
     for (_, a_dep, _, _), (b_arr, _, b_hold, b_id) in itertools.pairwise(nodes):
         span = p[a_dep:b_arr + 1].copy()
@@ -387,6 +388,6 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
         legs.append(LegTiming(n_from[3], n_to[3], planned, predicted, _hold_seconds(n_to[2], ap)))
 
     polyline = np.asarray(pos)
-    followed = polyline[1:] if len(polyline) > 2 else polyline
+    followed = polyline[1:] if connector and len(polyline) > 2 else polyline
     deviation = polyline_deviation(p[j0:j1 + 1], followed) if j1 > j0 else 0.0
     return BuiltMission(plan.uav, ap, items, legs, polyline, tol, home, deviation)
