@@ -7,6 +7,7 @@ triples in a BLOB. WAL mode and a busy timeout let several planning processes sh
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -37,8 +38,12 @@ class SqlitePathStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute(
-            "CREATE TABLE IF NOT EXISTS paths (key TEXT PRIMARY KEY, waypoints BLOB, reason TEXT) WITHOUT ROWID"
+            "CREATE TABLE IF NOT EXISTS paths (key TEXT PRIMARY KEY, waypoints BLOB, reason TEXT, times TEXT)"
+            " WITHOUT ROWID"
         )
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(paths)")}
+        if "times" not in columns:  # a database written before travel times were cached
+            self._db.execute("ALTER TABLE paths ADD COLUMN times TEXT")
         self._db.commit()
 
     def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
@@ -46,10 +51,11 @@ class SqlitePathStore:
         for s in range(0, len(keys), _BATCH):
             part = list(keys[s : s + _BATCH])
             marks = ",".join("?" * len(part))
-            rows = self._db.execute(f"SELECT key, waypoints, reason FROM paths WHERE key IN ({marks})", part)
-            for key, blob, reason in rows:
+            rows = self._db.execute(f"SELECT key, waypoints, reason, times FROM paths WHERE key IN ({marks})", part)
+            for key, blob, reason, times in rows:
                 line = None if blob is None else np.frombuffer(blob, dtype="<f8").reshape(-1, 3).copy()
-                out[key] = StoredPath(line, reason)
+                cached = {k: (float(v[0]), float(v[1])) for k, v in json.loads(times).items()} if times else {}
+                out[key] = StoredPath(line, reason, cached)
         return out
 
     def put_many(self, items: Mapping[str, StoredPath]) -> None:
@@ -58,11 +64,14 @@ class SqlitePathStore:
                 key,
                 None if sp.waypoints is None else np.ascontiguousarray(sp.waypoints, dtype="<f8").tobytes(),
                 sp.reason,
+                json.dumps(sp.times, separators=(",", ":")) if sp.times else None,
             )
             for key, sp in items.items()
         ]
         with self._db:
-            self._db.executemany("INSERT OR REPLACE INTO paths (key, waypoints, reason) VALUES (?, ?, ?)", rows)
+            self._db.executemany(
+                "INSERT OR REPLACE INTO paths (key, waypoints, reason, times) VALUES (?, ?, ?, ?)", rows
+            )
 
     def __len__(self) -> int:
         (count,) = self._db.execute("SELECT COUNT(*) FROM paths").fetchone()

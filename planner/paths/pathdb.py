@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -22,10 +22,20 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class StoredPath:
-    """A certified polyline from the key's first endpoint, or None and why the pair is forbidden."""
+    """A certified polyline from the key's first endpoint, or None and why the pair is forbidden.
+
+    ``times`` caches eq. 9 per motion class (a UAV's limits, see ``motion_key``): (forward, backward)
+    seconds along the stored orientation, so a warm run needs no motion-model evaluation either.
+    """
 
     waypoints: FloatArray | None
     reason: str | None = None
+    times: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def reversed(self) -> StoredPath:
+        """The same entry seen from the other endpoint."""
+        line = None if self.waypoints is None else self.waypoints[::-1]
+        return StoredPath(line, self.reason, {k: (b, a) for k, (a, b) in self.times.items()})
 
 
 class PathStore(Protocol):
@@ -57,8 +67,18 @@ def _endpoint(p: FloatArray) -> tuple[float, float, float]:
 def pair_key(scope: str, a: FloatArray, b: FloatArray) -> tuple[str, bool]:
     """The store key of the pair (a, b) within ``scope`` (world, class, settings) and whether the stored
     path runs b -> a (so it must be reversed for a -> b)."""
-    ea, eb = _endpoint(a), _endpoint(b)
-    flipped = eb < ea
-    lo, hi = (eb, ea) if flipped else (ea, eb)
-    digest = hashlib.sha256(f"{scope}|{lo}|{hi}".encode()).hexdigest()[:40]
-    return digest, flipped
+    return pair_keys(scope, np.vstack([a, b]), np.array([0]), np.array([1]))[0]
+
+
+def pair_keys(
+    scope: str, points: FloatArray, first: NDArray[np.int64], second: NDArray[np.int64]
+) -> list[tuple[str, bool]]:
+    """``pair_key`` for many pairs of rows of ``points`` (each endpoint formatted once)."""
+    ends = [_endpoint(p) for p in np.asarray(points, dtype=np.float64).reshape(-1, 3)]
+    text = [repr(e) for e in ends]
+    out: list[tuple[str, bool]] = []
+    for i, j in zip(first.tolist(), second.tolist(), strict=True):
+        flipped = ends[j] < ends[i]
+        lo, hi = (text[j], text[i]) if flipped else (text[i], text[j])
+        out.append((hashlib.sha256(f"{scope}|{lo}|{hi}".encode()).hexdigest()[:40], flipped))
+    return out
