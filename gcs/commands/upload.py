@@ -128,4 +128,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{uav}: obstacle {d.obstacle}: {'fenced' if d.fenced else 'not fenced'}: {d.reason}")
         for note in r.notes:
             print(f"{uav}: {note}")
+        if r.ceiling is not None:
+            print(f"{uav}: fence ceiling: set parameter {r.ceiling[0]} = {r.ceiling[1]:g} m on the vehicle "
+                  "(fence items carry no height)")
     return 0 if results and all(r.ok for r in results.values()) else EXIT_NOT_VERIFIED

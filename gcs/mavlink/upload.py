@@ -81,6 +81,7 @@ class UploadResult:
     rally_items: int = 0
     legs: list[LegTiming] = field(default_factory=list)
     fence_decisions: list[FenceDecision] = field(default_factory=list)
+    ceiling: tuple[str, float] | None = None  # the autopilot parameter to set for the fence's top, metres
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -144,6 +145,7 @@ class VehiclePlans:
     fence: list[MissionItem]
     rally: list[MissionItem]
     decisions: list[FenceDecision]
+    ceiling: tuple[str, float] | None = None
 
 
 def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
@@ -155,7 +157,7 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
     built = build_mission(uav_plan, mission, autopilot, options.build)
     fp = build_fence(plan, mission, built.autopilot, options.fence_options)
     return VehiclePlans(built, fp.fence if options.fence else [], fp.rally if options.rally else [],
-                        fp.decisions)
+                        fp.decisions, fp.ceiling if options.fence else None)
 
 
 def verify(backend: MissionBackend, items: list[MissionItem], mission_type: int, autopilot: Autopilot,
@@ -185,7 +187,8 @@ def upload_vehicle(
     autopilot = plans.built.autopilot
     result = UploadResult(UploadState.FAILED, mission_items=len(plans.built.items),
                           fence_items=len(plans.fence), rally_items=len(plans.rally),
-                          legs=plans.built.legs, fence_decisions=plans.decisions, notes=list(plans.built.notes))
+                          legs=plans.built.legs, fence_decisions=plans.decisions, ceiling=plans.ceiling,
+                          notes=list(plans.built.notes))
 
     def report(phase: str) -> Progress:
         def cb(done: int, total: int) -> None:

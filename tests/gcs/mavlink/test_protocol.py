@@ -53,6 +53,14 @@ def test_fleet_round_trip_mission_fence_rally_over_udp(plan: Plan, mission: Miss
             assert fleet.vehicles[0].stored(1)[0].frame == 0  # fence items stored in GLOBAL
 
 
+def test_tcp_links(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
+    with MockFleet(2, "px4", home=home, link="tcp") as fleet:
+        assert all(url.startswith("tcpout://") for url in fleet.urls)
+        results = upload_fleet(plan, mission, fleet.links(["uav1", "uav2"]))
+    assert all(r.ok for r in results.values()), {k: r.error for k, r in results.items()}
+    assert results["uav1"].ceiling == ("GF_MAX_VER_DIST", 300.0)
+
+
 def _client(vehicle_kwargs: dict[str, object], timing: LinkTiming = FAST) -> tuple[MissionClient, MockVehicle]:
     gcs, veh = memory_pair()
     vehicle = MockVehicle(veh, 1, boot_time=0.0, item_timeout=0.05, **vehicle_kwargs).start()  # type: ignore[arg-type]
