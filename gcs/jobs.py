@@ -122,9 +122,12 @@ def _plan_in_child(
     path_db_dir: str | None,
     stage1_workers: int,
     parent_pid: int,
+    nice: int = 0,
 ) -> None:
     """Entry point of a planning process: plan, then send ('done', plan_json) or why it did not."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the service's; it cancels us
+    if nice:
+        os.nice(nice)  # planning yields the CPU to the API process, which must stay responsive
     last: dict[str, Any] = {"stage": None, "at": 0.0, "alive_at": 0.0}
 
     def progress(stage: str, done: int, total: int) -> None:
@@ -192,8 +195,10 @@ class PlanRunner:
         resume_interrupted: bool = True,
         max_attempts: int = 3,
         observer: Observer | None = None,
+        nice: int = 10,
     ) -> None:
         self.store = store
+        self.nice = nice
         self.plan_fn = plan_fn  # None: planner.pipeline.plan_mission, imported in the child
         self.workers = workers
         self.queue_limit = queue_limit
@@ -293,6 +298,7 @@ class PlanRunner:
                 args=(
                     child, mission.body, self.plan_fn,
                     str(self.path_db_dir) if self.path_db_dir else None, self.stage1_workers, os.getpid(),
+                    self.nice,
                 ),
                 name=f"plan-{job.mission_id[:8]}",
             )

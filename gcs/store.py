@@ -24,6 +24,7 @@ from sqlalchemy import (
     Integer,
     String,
     Text,
+    bindparam,
     create_engine,
     event,
     func,
@@ -33,7 +34,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, sessionmaker
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, aliased, mapped_column, sessionmaker
 
 JOB_STATES = ("queued", "planning", "done", "failed", "cancelled")
 UPLOAD_STATES = ("queued", "running", "done", "failed")
@@ -99,11 +100,17 @@ class UploadRow(Base):
 
 
 @dataclass(frozen=True)
-class MissionRecord:
+class MissionSummary:
+    """A mission without its body (what status and listings need)."""
+
     id: str
     name: str
     idempotency_key: str | None
     created_at: float
+
+
+@dataclass(frozen=True)
+class MissionRecord(MissionSummary):
     body: str
 
 
@@ -137,6 +144,34 @@ class UploadRecord:
     created_at: float
     finished_at: float | None
     updated_at: float
+
+
+_JOB_COLUMNS = [c for c in JobRow.__table__.columns]
+_latest = aliased(JobRow)
+_LATEST_JOB_ID = (
+    select(_latest.id).where(_latest.mission_id == MissionRow.id)
+    .order_by(_latest.created_at.desc()).limit(1).correlate(MissionRow).scalar_subquery()
+)
+_SUMMARY_SELECT = (
+    select(MissionRow.id, MissionRow.name, MissionRow.idempotency_key, MissionRow.created_at, *_JOB_COLUMNS)
+    .select_from(MissionRow).join(JobRow, JobRow.id == _LATEST_JOB_ID)
+)
+_STATUS = _SUMMARY_SELECT.where(MissionRow.id == bindparam("mid"))
+_LIST = (
+    _SUMMARY_SELECT.order_by(MissionRow.created_at.desc(), MissionRow.id)
+    .limit(bindparam("limit")).offset(bindparam("offset"))
+)
+
+
+def _summary_and_job(r: Any) -> tuple[MissionSummary, JobRecord]:
+    """A row of _SUMMARY_SELECT: four mission columns, then every jobs column in table order."""
+    m = MissionSummary(r[0], r[1], r[2], r[3])
+    j = dict(zip((c.name for c in _JOB_COLUMNS), r[4:], strict=True))
+    return m, JobRecord(
+        j["id"], j["mission_id"], j["state"], j["stage"], j["stage_index"], j["done"], j["total"], j["reason"],
+        j["attempts"], bool(j["cancel_requested"]), dict(j["stage_seconds"] or {}), j["created_at"],
+        j["started_at"], j["finished_at"], j["updated_at"],
+    )
 
 
 class IdempotencyConflict(Exception):
@@ -293,13 +328,11 @@ class Store:
         with self.session() as s:
             return s.scalar(select(MissionRow.world_key).where(MissionRow.id == mission_id))
 
-    def list_missions(self, limit: int = 50, offset: int = 0) -> list[tuple[MissionRecord, JobRecord]]:
-        """Newest first, each with its latest planning job."""
-        with self.session() as s:
-            rows = s.scalars(
-                select(MissionRow).order_by(MissionRow.created_at.desc(), MissionRow.id).limit(limit).offset(offset)
-            ).all()
-            return [(_mission(r), _job(self._latest_job(s, r.id))) for r in rows]
+    def list_missions(self, limit: int = 50, offset: int = 0) -> list[tuple[MissionSummary, JobRecord]]:
+        """Newest first, each with its latest planning job (one query, bodies not read)."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(_LIST, {"limit": limit, "offset": offset}).all()
+        return [_summary_and_job(r) for r in rows]
 
     def count_missions(self) -> int:
         with self.session() as s:
@@ -321,12 +354,11 @@ class Store:
                 return None
             return _job(self._latest_job(s, mission_id))
 
-    def mission_status(self, mission_id: str) -> tuple[MissionRecord, JobRecord] | None:
-        with self.session() as s:
-            row = s.get(MissionRow, mission_id)
-            if row is None:
-                return None
-            return _mission(row), _job(self._latest_job(s, mission_id))
+    def mission_status(self, mission_id: str) -> tuple[MissionSummary, JobRecord] | None:
+        """The mission (without its body) and its latest job in one prepared query: the API's hot read."""
+        with self.engine.connect() as conn:
+            r = conn.execute(_STATUS, {"mid": mission_id}).first()
+        return None if r is None else _summary_and_job(r)
 
     def count_jobs(self, states: Sequence[str]) -> int:
         with self.session() as s:

@@ -25,7 +25,7 @@ from gcs.api.schemas import (
     Progress,
 )
 from gcs.jobs import NotRunning, QueueFull
-from gcs.store import IdempotencyConflict, JobRecord, MissionRecord
+from gcs.store import IdempotencyConflict, JobRecord, MissionRecord, MissionSummary
 from planner.model import Mission, Plan
 from planner.validation import parse_mission_text
 
@@ -56,7 +56,7 @@ def links(mission_id: str) -> Links:
     )
 
 
-def status_of(mission: MissionRecord, job: JobRecord) -> MissionStatus:
+def status_of(mission: MissionSummary, job: JobRecord) -> MissionStatus:
     progress = None
     if job.state == "planning" and job.stage is not None:
         frac = min(1.0, job.done / job.total) if job.total > 0 else 0.0

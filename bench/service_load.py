@@ -1,0 +1,260 @@
+"""Service under load, measured with wrk: read-endpoint latency while plans run, and 20 missions at once.
+
+Runs ``gcs serve`` as its own process (SQLite, 2 planning workers, the real pipeline) on 127.0.0.1 and:
+
+1. baseline: wrk on GET /v1/missions/{id}, GET /v1/missions and GET /v1/missions/{id}/plan, idle;
+2. two plans running: the same status reads while exactly two plans are in their worker processes
+   (the target: p99 of GET /v1/missions/{id} under 50 ms);
+3. 20 ``demo`` missions POSTed at once: every one must finish; planning throughput, and the read
+   endpoints' latency measured by wrk while the 20 are queued and planning.
+
+``--quick`` sends 6 missions and runs wrk for 3 s per measurement. Every request goes to loopback only;
+each wrk run is bounded in time. Writes docs/bench/service_load.md and .json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "docs" / "bench"
+_UNIT = {"us": 1e-3, "ms": 1.0, "s": 1e3, "m": 60e3}
+
+
+def machine() -> str:
+    cpu = platform.machine()
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            cpu = line.split(":", 1)[1].strip()
+            break
+    return f"{os.cpu_count()} cores (nproc), {cpu}, Python {platform.python_version()}"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _ms(text: str) -> float:
+    m = re.fullmatch(r"([\d.]+)(us|ms|s|m)", text.strip())
+    if not m:
+        raise ValueError(f"cannot read wrk latency {text!r}")
+    return float(m.group(1)) * _UNIT[m.group(2)]
+
+
+def wrk(url: str, seconds: float, connections: int, threads: int = 2) -> dict[str, float]:
+    """One bounded wrk run; p50 / p90 / p99 in ms, requests per second, and non-2xx responses."""
+    exe = shutil.which("wrk")
+    if exe is None:
+        raise SystemExit("wrk is not installed: `make chromium` (or apt-get install wrk) installs it")
+    out = subprocess.run(
+        [exe, f"-t{min(threads, connections)}", f"-c{connections}", f"-d{max(1, round(seconds))}s", "--latency",
+         "--timeout", "5s", url],
+        capture_output=True, text=True, timeout=seconds + 30, check=True,
+    ).stdout
+    pct = dict(re.findall(r"^\s+(50|75|90|99)%\s+(\S+)$", out, re.MULTILINE))
+    rps = re.search(r"Requests/sec:\s+([\d.]+)", out)
+    non2xx = re.search(r"Non-2xx or 3xx responses:\s+(\d+)", out)
+    total = re.search(r"(\d+) requests in", out)
+    if not pct or rps is None or total is None:
+        raise RuntimeError(f"unexpected wrk output:\n{out}")
+    return {
+        "p50_ms": _ms(pct["50"]), "p90_ms": _ms(pct["90"]), "p99_ms": _ms(pct["99"]), "rps": float(rps.group(1)),
+        "requests": int(total.group(1)), "non_2xx": int(non2xx.group(1)) if non2xx else 0,
+    }
+
+
+class Service:
+    """``gcs serve`` in its own process over a fresh SQLite file."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        env = {**os.environ, "DATABASE_URL": f"sqlite:///{tmp / 'gcs.sqlite3'}", "GCS_PATH_DB_DIR": str(tmp / "pathdb"),
+               "GCS_PLAN_WORKERS": "2", "GCS_QUEUE_LIMIT": "64", "GCS_LOG_LEVEL": "warning"}
+        self.log = (tmp / "service.log").open("w")
+        self.proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "serve", "--port", str(self.port)],
+                                     env=env, stdout=self.log, stderr=subprocess.STDOUT, cwd=ROOT)
+        self.http = httpx.Client(base_url=self.url, timeout=30)
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if self.http.get("/healthz").status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"service did not start: {(tmp / 'service.log').read_text()}")
+            time.sleep(0.1)
+
+    def stop(self) -> None:
+        self.http.close()
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+
+    def post(self, body: dict[str, Any]) -> tuple[str, float]:
+        t0 = time.perf_counter()
+        r = httpx.post(f"{self.url}/v1/missions", json=body, timeout=30)
+        r.raise_for_status()
+        return str(r.json()["id"]), (time.perf_counter() - t0) * 1e3
+
+    def counts(self) -> dict[str, int]:
+        h = self.http.get("/healthz").json()
+        return {"queued": int(h["queued"]), "planning": int(h["planning"])}
+
+    def wait_all(self, ids: list[str], timeout: float) -> dict[str, str]:
+        deadline = time.monotonic() + timeout
+        while True:
+            states = {i: self.http.get(f"/v1/missions/{i}").json()["status"] for i in ids}
+            if all(s in ("done", "failed", "cancelled") for s in states.values()) or time.monotonic() > deadline:
+                return states
+            time.sleep(0.5)
+
+
+def _mission(seed: int, name: str) -> dict[str, Any]:
+    from planner.scenarios import generate
+
+    body = generate("demo", seed).model_dump(mode="json", by_alias=True)
+    body["name"] = name
+    return body
+
+
+def run(quick: bool) -> dict[str, Any]:
+    secs = 3.0 if quick else 8.0
+    n_missions = 6 if quick else 20
+    results: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="service_load_") as tmpdir:
+        svc = Service(Path(tmpdir))
+        try:
+            warm, _ = svc.post(_mission(100, "warm-up"))
+            svc.wait_all([warm], 300)
+            reads = {
+                "GET /v1/missions/{id}": f"{svc.url}/v1/missions/{warm}",
+                "GET /v1/missions": f"{svc.url}/v1/missions?limit=20",
+                "GET /v1/missions/{id}/plan": f"{svc.url}/v1/missions/{warm}/plan",
+            }
+            results["baseline"] = {name: wrk(url, secs, 4) for name, url in reads.items()}
+
+            # two plans in flight: keep the queue fed so both workers stay busy through the wrk run
+            feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(6)]
+            deadline = time.monotonic() + 60
+            while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            before = svc.counts()
+            busy = {c: wrk(reads["GET /v1/missions/{id}"], secs, c) for c in (1, 4)}
+            after = svc.counts()
+            results["two_plans"] = {"planning_before": before["planning"], "planning_after": after["planning"],
+                                    "by_connections": busy}
+            svc.wait_all(feed, 900)
+
+            # N missions at once
+            bodies = [_mission(seed, f"load-{seed}") for seed in range(1, n_missions + 1)]
+            t0 = time.perf_counter()
+            with ThreadPoolExecutor(max_workers=n_missions) as pool:
+                posted = list(pool.map(svc.post, bodies))
+            accept_ms = sorted(ms for _, ms in posted)
+            ids = [i for i, _ in posted]
+            under_load = {name: wrk(url, secs, 4) for name, url in reads.items()}
+            states = svc.wait_all(ids, 1800)
+            wall = time.perf_counter() - t0
+            done = sum(1 for s in states.values() if s == "done")
+            results["burst"] = {
+                "missions": n_missions, "done": done, "states": sorted(set(states.values())),
+                "wall_s": round(wall, 2), "missions_per_min": round(60 * done / wall, 2),
+                "accept_ms_p50": round(accept_ms[len(accept_ms) // 2], 1), "accept_ms_max": round(accept_ms[-1], 1),
+                "reads_under_load": under_load,
+            }
+        finally:
+            svc.stop()
+    return results
+
+
+def _row(name: str, r: dict[str, float], base: dict[str, float] | None = None) -> str:
+    ratio = f"{r['p99_ms'] / base['p99_ms']:.1f}x" if base else "1.0x"
+    return (f"| {name} | {r['rps']:.0f} | {r['p50_ms']:.2f} | {r['p90_ms']:.2f} | {r['p99_ms']:.2f} | {ratio} "
+            f"| {r['non_2xx']} |")
+
+
+def report(results: dict[str, Any], quick: bool, command: str) -> str:
+    base = results["baseline"]
+    head = "| endpoint | req/s | p50 ms | p90 ms | p99 ms | p99 vs idle | non-2xx |\n|---|---|---|---|---|---|---|"
+    two = results["two_plans"]
+    burst = results["burst"]
+    target = two["by_connections"][1]["p99_ms"]
+    lines = [
+        "# Service load (wrk)",
+        "",
+        f"- command: `{command}`" + (" (quick)" if quick else ""),
+        f"- machine: {machine()}",
+        f"- date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
+        "- service: `gcs serve` in its own process, SQLite, 2 planning worker processes, real pipeline, "
+        "`demo` missions; wrk on loopback, 2 threads, bounded runs",
+        "",
+        "## Idle baseline (4 connections)",
+        "",
+        head,
+        *(_row(k, v) for k, v in base.items()),
+        "",
+        f"## GET /v1/missions/{{id}} while two plans run (planning jobs: {two['planning_before']} before, "
+        f"{two['planning_after']} after)",
+        "",
+        head.replace("endpoint", "connections"),
+        *(_row(f"{c}", v, base["GET /v1/missions/{id}"]) for c, v in two["by_connections"].items()),
+        "",
+        f"Target p99 < 50 ms (one polling client): **{target:.1f} ms, {'met' if target < 50 else 'NOT met'}**.",
+        "",
+        f"## {burst['missions']} missions posted at once",
+        "",
+        f"- finished: {burst['done']} / {burst['missions']} done (states seen: {', '.join(burst['states'])})",
+        f"- wall time until the last one finished: {burst['wall_s']} s; throughput "
+        f"{burst['missions_per_min']} missions/min with 2 workers",
+        f"- POST latency (202): p50 {burst['accept_ms_p50']} ms, max {burst['accept_ms_max']} ms",
+        "",
+        "Read endpoints while the missions were queued and planning (4 connections):",
+        "",
+        head,
+        *(_row(k, v, base[k]) for k, v in burst["reads_under_load"].items()),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="6 missions, 3 s per wrk run")
+    args = parser.parse_args(argv)
+    command = "python -m bench.service_load" + (" --quick" if args.quick else "")
+    results = run(args.quick)
+    OUT.mkdir(parents=True, exist_ok=True)
+    stem = "service_load_quick" if args.quick else "service_load"
+    text = report(results, args.quick, command)
+    (OUT / f"{stem}.md").write_text(text)
+    (OUT / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine(), **results}, indent=2))
+    print(text)
+    return 0 if results["burst"]["done"] == results["burst"]["missions"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
