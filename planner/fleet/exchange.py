@@ -116,8 +116,13 @@ def exchange_refinement(
     neighbours: int = 6,
     screened: int = 30,
     max_rounds: int = 10_000,
+    keep_makespan: bool = True,
 ) -> int:
-    """Improve ``sol`` in place by boundary relocations and swaps; returns the number of moves taken."""
+    """Improve ``sol`` in place by boundary relocations and swaps; returns the number of moves taken.
+
+    With ``keep_makespan`` a move must also not lengthen the longest route, so the refinement trades
+    total cost only against balance, never balance away (the paper's refinement shortens the makespan).
+    """
     knn = nearest_tasks(y, neighbours)
     taken = 0
     for _ in range(max_rounds):
@@ -128,6 +133,8 @@ def exchange_refinement(
             if result is None:
                 continue
             ra, rb, ca, cb = result
+            if keep_makespan and max(ca, cb) > float(sol.cost.max()) + EPS:
+                continue
             if delta_F(sol.cost, fa.beta, {move.a: ca, move.b: cb}) < -EPS * max(1.0, current):
                 sol.routes[move.a], sol.routes[move.b] = ra, rb
                 sol.cost[move.a], sol.cost[move.b] = ca, cb

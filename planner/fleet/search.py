@@ -33,7 +33,7 @@ from planner.progress import Progress
 # iteration a + b (N + M): see docs/stage2-fleet.md for the measurement.
 RR_COST = (0.44e-3, 0.9e-6)
 PYVRP_COST = (0.27e-3, 8.5e-6)
-SEARCH_SHARE = 0.8
+SEARCH_SHARE = 0.7
 """Share of the time limit for PyVRP and ruin-and-recreate; the rest covers construction and finish."""
 PYVRP_SHARE = 0.5
 """Share of the search time given to the PyVRP min-sum core; the rest goes to our F search."""
@@ -184,5 +184,5 @@ def ruin_and_recreate(
                 best, best_key = cand.copy(), key
         if it % report == 0:
             progress("stage2-search", it, iterations)
-    exchange_refinement(fa, best, y, mask)
+    exchange_refinement(fa, best, y, mask, keep_makespan=False)
     return best
