@@ -88,6 +88,23 @@ def raw_routes(preset: str, seed: int, engine: str) -> tuple[Mission, World, Pai
         "stage1_roadmap_s": t1 - t0, "stage2_s": t2 - t1, "stage1_paper_legs_s": t3 - t2}
 
 
+def cached_raw_routes(preset: str, seed: int, engine: str, cache: Path | None
+                      ) -> tuple[Mission, World, PairwisePaths, Routes, dict[str, float]]:
+    """``raw_routes``, kept in ``cache`` (a directory) between runs when one is given."""
+    import pickle
+
+    if cache is None:
+        return raw_routes(preset, seed, engine)
+    path = cache / f"table2-{preset}-{engine}-{seed}.pkl"
+    if path.exists():
+        mission, pairwise, routes, stage_t = pickle.loads(path.read_bytes())
+        return mission, World.from_mission(mission), pairwise, routes, stage_t
+    mission, world, pairwise, routes, stage_t = raw_routes(preset, seed, engine)
+    cache.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps((mission, pairwise, routes, stage_t)))
+    return mission, world, pairwise, routes, stage_t
+
+
 def limit_violations(route: TimedRoute, uav: UAV) -> int:
     """Samples (every 0.05 s) whose finite-difference speed, acceleration or climb exceeds a limit."""
     t = route.delay + np.arange(0.0, route.duration, CHECK_DT)
@@ -194,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--presets", nargs="*", default=None)
     ap.add_argument("--engines", nargs="*", default=["paper", "roadmap"])
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cache", type=Path, default=None, help="keep stage 1-2 results here between runs")
     args = ap.parse_args(argv)
     presets = args.presets or (["paper-60-6"] if args.quick else ["paper-60-6", "paper-120-12", "paper-240-24"])
     command = "python -m bench.table2_smoothing " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -205,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{k} {v[0]} m, {v[1]} 1/m, {v[2]} s, {v[3]}" for k, v in PAPER_ROWS.items()), ""]
     for engine in args.engines:
         for preset in presets:
-            mission, world, pairwise, routes, stage_t = raw_routes(preset, args.seed, engine)
+            mission, world, pairwise, routes, stage_t = cached_raw_routes(preset, args.seed, engine, args.cache)
             rows = {m: evaluate(mission, world, pairwise, routes, m, mission.planner) for m in METHODS}
             verdict = verdicts(engine, rows)
             results["runs"].append({"preset": preset, "engine": engine, "seed": args.seed, **stage_t,

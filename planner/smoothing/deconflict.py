@@ -43,7 +43,8 @@ class Deconfliction:
 
 
 def _samples(route: TimedRoute, dt: float) -> FloatArray:
-    n = math.floor(route.duration / dt) + 1
+    """Positions every dt from take-off up to and including the first sample at or after landing."""
+    n = math.ceil(route.duration / dt - 1e-9) + 1
     pos, _, _ = route.with_delay(0.0).state(np.arange(n, dtype=np.float64) * dt)
     return pos
 
