@@ -8,6 +8,9 @@ searched with Dijkstra, (b) from the product's own path: the best path known. Bo
 planning clearance (margin + extra clearance), so ratios compare like with like. Pairs in line of
 sight are optimal by construction (straight) and are left out of the ratios.
 
+Cross-check: OMPL's InformedRRT* (1 s a pair, the same clearance test) on a few blocked pairs per
+world; if the reference is near-optimal it should not beat it.
+
 Engines: ``roadmap`` (the default) through the real builder ``build_pairwise_paths`` on a
 sub-mission holding the sampled tasks (a path depends only on world, class, endpoints and settings,
 so this is exactly what the full build produces for those pairs); ``paper``, one randomly
@@ -64,9 +67,7 @@ def reference(
     rm = build_roadmap(world, clearance, ceiling, FINE)
     att = attach(world, rm, points, np.minimum(world.clearance(points), clearance))
     seeds = seed_paths(rm, points, att, pairs)
-    fine = _heavy(
-        world, [s if s is not None else product[k] for k, s in enumerate(seeds)], clearance, ceiling
-    )
+    fine = _heavy(world, [s if s is not None else product[k] for k, s in enumerate(seeds)], clearance, ceiling)
     own = _heavy(world, product, clearance, ceiling)
     return [f if path_length(f) < path_length(o) else o for f, o in zip(fine, own, strict=True)]
 
@@ -80,19 +81,64 @@ def _heavy(world: World, lines: list[np.ndarray], clearance: float, ceiling: flo
     return lines
 
 
+def ompl_lengths(
+    world: World, points: np.ndarray, pairs: list[tuple[int, int]], clearance: float, ceiling: float, seconds: float
+) -> list[float]:
+    """Cross-check: OMPL's InformedRRT* for ``seconds`` per pair (NaN where it finds nothing or OMPL is absent).
+
+    Validity is the same exact clearance test at points; motions are checked at 0.5 m steps.
+    """
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+    except ImportError:
+        return [float("nan")] * len(pairs)
+    ou.setLogLevel(ou.LOG_NONE)
+    space = ob.RealVectorStateSpace(3)
+    bounds = ob.RealVectorBounds(3)
+    hi = world.bounds_max.copy()
+    hi[2] = min(hi[2], ceiling)
+    for axis in range(3):
+        bounds.setLow(axis, float(world.bounds_min[axis]))
+        bounds.setHigh(axis, float(hi[axis]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+
+    def valid(state: object) -> bool:
+        p = np.array([[state[0], state[1], state[2]]])  # type: ignore[index]
+        return bool(world.clearance(p)[0] >= clearance)
+
+    si.setStateValidityChecker(valid)
+    si.setStateValidityCheckingResolution(0.5 / float(np.linalg.norm(hi - world.bounds_min)))
+    si.setup()
+    out: list[float] = []
+    for i, j in pairs:
+        start, goal = si.allocState(), si.allocState()
+        for axis in range(3):
+            start[axis] = float(points[i][axis])
+            goal[axis] = float(points[j][axis])
+        ss = og.SimpleSetup(si)
+        ss.setStartAndGoalStates(start, goal)
+        ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        ss.setPlanner(og.InformedRRTstar(si))
+        solved = ss.solve(seconds)
+        exact = solved and ss.haveExactSolutionPath()
+        out.append(float(ss.getSolutionPath().length()) if exact else float("nan"))
+    return out
+
+
 def _halves(p: np.ndarray) -> np.ndarray:
     """Each segment's start and midpoint, interleaved: (2 (k - 1), 3)."""
     mids = (p[:-1] + p[1:]) / 2
     return np.stack([p[:-1], mids], axis=1).reshape(-1, 3)
 
 
-def run_world(spec: str, n_tasks: int, n_paper: int, seed: int) -> dict[str, Any]:
+def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> dict[str, Any]:
     preset, world_seed = spec.split(":")
     mission = generate(preset, int(world_seed))
     rng = np.random.default_rng(seed)
-    keep = sorted(
-        rng.choice(len(mission.tasks), size=min(n_tasks, len(mission.tasks)), replace=False).tolist()
-    )
+    keep = sorted(rng.choice(len(mission.tasks), size=min(n_tasks, len(mission.tasks)), replace=False).tolist())
     sub = sub_mission(mission, keep)
     world = World.from_mission(sub)
     settings = PathSettings()
@@ -113,9 +159,7 @@ def run_world(spec: str, n_tasks: int, n_paper: int, seed: int) -> dict[str, Any
     ]
     pairs = np.array(blocked, dtype=np.int64).reshape(-1, 2)
     t = time.perf_counter()
-    ref = reference(
-        world, points, pairs, clearance, ceiling, [product.paths[(cls, i, j)] for i, j in blocked]
-    )
+    ref = reference(world, points, pairs, clearance, ceiling, [product.paths[(cls, i, j)] for i, j in blocked])
     t_ref = time.perf_counter() - t
 
     rows: list[dict[str, Any]] = []
@@ -124,12 +168,20 @@ def run_world(spec: str, n_tasks: int, n_paper: int, seed: int) -> dict[str, Any
         best = path_length(ref[k]) if ref[k] is not None else float("inf")
         rows.append({"pair": [i, j], "roadmap": mine, "reference": min(mine, best)})
 
+    # Cross-check of the reference with a sampling planner (1 s a pair) on the first few blocked pairs.
+    sample = blocked[:n_ompl]
+    t = time.perf_counter()
+    ompl = ompl_lengths(world, points, sample, clearance, ceiling, 1.0)
+    t_ompl = time.perf_counter() - t
+    ompl_rows = [
+        {"pair": [i, j], "ompl": length, "reference": rows[k]["reference"]}
+        for k, ((i, j), length) in enumerate(zip(sample, ompl, strict=True))
+    ]
+
     # The paper's engine on the first few tasks of the same sample (seconds per pair).
     paper_sub = sub_mission(mission, keep[:n_paper])
     t = time.perf_counter()
-    paper = build_pairwise_paths(
-        paper_sub, settings.model_copy(update={"engine": "paper"}), executor=ProcessPool(0)
-    )
+    paper = build_pairwise_paths(paper_sub, settings.model_copy(update={"engine": "paper"}), executor=ProcessPool(0))
     t_paper = time.perf_counter() - t
     paper_rows: list[dict[str, Any]] = []
     lookup = {(tuple(points[i]), tuple(points[j])): k for k, (i, j) in enumerate(blocked)}
@@ -139,12 +191,8 @@ def run_world(spec: str, n_tasks: int, n_paper: int, seed: int) -> dict[str, Any
             continue
         k = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
         if k is not None:
-            paper_rows.append(
-                {"pair": rows[k]["pair"], "paper": path_length(line), "reference": rows[k]["reference"]}
-            )
-    n_paper_blocked = sum(
-        1 for (c, i, j), line in paper.paths.items() if c == cls and i < j and len(line) > 2
-    )
+            paper_rows.append({"pair": rows[k]["pair"], "paper": path_length(line), "reference": rows[k]["reference"]})
+    n_paper_blocked = sum(1 for (c, i, j), line in paper.paths.items() if c == cls and i < j and len(line) > 2)
     return {
         "world": spec,
         "tasks": len(keep),
@@ -155,8 +203,10 @@ def run_world(spec: str, n_tasks: int, n_paper: int, seed: int) -> dict[str, Any
         "paper_seconds": t_paper,
         "paper_blocked_pairs": n_paper_blocked,
         "paper_forbidden": len([k for k in paper.reasons if k[1] < k[2]]),
+        "ompl_seconds": t_ompl,
         "rows": rows,
         "paper_rows": paper_rows,
+        "ompl_rows": ompl_rows,
     }
 
 
@@ -165,19 +215,23 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     prow = [r for w in results for r in w["paper_rows"]]
     ratio = np.array([r["roadmap"] / r["reference"] for r in rows]) if rows else np.zeros(0)
     pr = np.array([r["paper"] / r["reference"] for r in prow]) if prow else np.zeros(0)
+    orow = [r for w in results for r in w["ompl_rows"] if np.isfinite(r["ompl"])]
+    om = np.array([r["ompl"] / r["reference"] for r in orow]) if orow else np.zeros(0)
 
     def stats(x: np.ndarray) -> dict[str, float]:
         if len(x) == 0:
             return {"n": 0}
         return {
             "n": len(x),
+            "min": float(x.min()),
             "median": float(np.median(x)),
             "p90": float(np.percentile(x, 90)),
             "max": float(x.max()),
             "mean": float(x.mean()),
         }
 
-    return {"roadmap": stats(ratio), "paper": stats(pr)}
+    tried = sum(len(w["ompl_rows"]) for w in results)
+    return {"roadmap": stats(ratio), "paper": stats(pr), "ompl": stats(om), "ompl_tried": tried}
 
 
 def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
@@ -200,6 +254,13 @@ def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[
         lines.append(
             f"| roadmap (default) | {r['n']} | {r['median']:.4f} | {r['p90']:.4f} | {r['max']:.4f} "
             "| median <= 1.01, p90 <= 1.03 |"
+        )
+    o = summary["ompl"]
+    if o["n"]:
+        lines.append(
+            f"| cross-check: OMPL InformedRRT*, 1 s a pair ({o['n']} solved of {summary['ompl_tried']}) | {o['n']} "
+            f"| {o['median']:.4f} | {o['p90']:.4f} | {o['max']:.4f} | >= 1 if the reference is near-optimal "
+            f"(min {o['min']:.4f}) |"
         )
     if p["n"]:
         lines.append(
@@ -224,19 +285,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="one world, 8 tasks, 3 for the paper engine")
     ap.add_argument("--worlds", nargs="+", default=WORLDS, help="preset:seed scenario worlds")
-    ap.add_argument(
-        "--tasks", type=int, default=24, help="tasks sampled per world (all their pairs are used)"
-    )
-    ap.add_argument(
-        "--paper-tasks", type=int, default=4, help="tasks of the sample given to the paper engine"
-    )
+    ap.add_argument("--tasks", type=int, default=24, help="tasks sampled per world (all their pairs are used)")
+    ap.add_argument("--paper-tasks", type=int, default=4, help="tasks of the sample given to the paper engine")
+    ap.add_argument("--ompl-pairs", type=int, default=8, help="blocked pairs cross-checked with OMPL per world")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     if args.quick:
-        args.worlds, args.tasks, args.paper_tasks = args.worlds[:1], 8, 3
+        args.worlds, args.tasks, args.paper_tasks, args.ompl_pairs = args.worlds[:1], 8, 3, 3
     t0 = time.perf_counter()
-    results = [run_world(w, args.tasks, args.paper_tasks, args.seed) for w in args.worlds]
+    results = [run_world(w, args.tasks, args.paper_tasks, args.ompl_pairs, args.seed) for w in args.worlds]
     summary = summarise(results)
     meta = {
         "command": ".venv/bin/python -m bench.path_reference"
@@ -247,9 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     args.out.mkdir(parents=True, exist_ok=True)
     name = "path_reference" if not args.quick else "path_reference_quick"
-    (args.out / f"{name}.json").write_text(
-        json.dumps({"meta": meta, "summary": summary, "worlds": results}, indent=1)
-    )
+    (args.out / f"{name}.json").write_text(json.dumps({"meta": meta, "summary": summary, "worlds": results}, indent=1))
     text = markdown(summary, results, meta)
     (args.out / f"{name}.md").write_text(text)
     print(text)

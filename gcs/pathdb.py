@@ -1,13 +1,13 @@
 """The on-disk path database: stage-1 paths in one SQLite file, reused by every run over the same world.
 
 Implements ``planner.paths.pathdb.PathStore``. Keys already encode world, geometry class, settings and
-endpoints, so the table is a plain key -> (waypoints, reason) map; waypoints are little-endian float64
-triples in a BLOB. WAL mode and a busy timeout let several planning processes share one database.
+endpoints, so the table is a plain key -> (waypoints, reason, cached travel times) map; waypoints are
+little-endian float64 triples in a BLOB, times float64 (forward, backward) pairs, one per motion class
+named in ``motions`` ('|'-separated). WAL mode and a busy timeout let several planning processes share one database.
 """
 
 from __future__ import annotations
 
-import json
 import sqlite3
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -19,6 +19,7 @@ from planner.paths.pathdb import StoredPath
 
 APP_NAME = "uav-mission-planner"
 FILE_NAME = "paths.sqlite3"
+TABLE = "paths_v2"  # v1 had no cached times; its rows are simply not read
 _BATCH = 900  # SQLite's default limit on bound parameters is 999
 
 
@@ -38,12 +39,9 @@ class SqlitePathStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute(
-            "CREATE TABLE IF NOT EXISTS paths (key TEXT PRIMARY KEY, waypoints BLOB, reason TEXT, times TEXT)"
-            " WITHOUT ROWID"
+            f"CREATE TABLE IF NOT EXISTS {TABLE} (key TEXT PRIMARY KEY, waypoints BLOB, reason TEXT, motions TEXT,"
+            " times BLOB) WITHOUT ROWID"
         )
-        columns = {row[1] for row in self._db.execute("PRAGMA table_info(paths)")}
-        if "times" not in columns:  # a database written before travel times were cached
-            self._db.execute("ALTER TABLE paths ADD COLUMN times TEXT")
         self._db.commit()
 
     def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
@@ -51,11 +49,13 @@ class SqlitePathStore:
         for s in range(0, len(keys), _BATCH):
             part = list(keys[s : s + _BATCH])
             marks = ",".join("?" * len(part))
-            rows = self._db.execute(f"SELECT key, waypoints, reason, times FROM paths WHERE key IN ({marks})", part)
-            for key, blob, reason, times in rows:
-                line = None if blob is None else np.frombuffer(blob, dtype="<f8").reshape(-1, 3).copy()
-                cached = {k: (float(v[0]), float(v[1])) for k, v in json.loads(times).items()} if times else {}
-                out[key] = StoredPath(line, reason, cached)
+            rows = self._db.execute(
+                f"SELECT key, waypoints, reason, motions, times FROM {TABLE} WHERE key IN ({marks})", part
+            )
+            for key, blob, reason, motions, times in rows:
+                line = None if blob is None else np.frombuffer(blob, dtype="<f8").reshape(-1, 3)
+                tau = None if times is None else np.frombuffer(times, dtype="<f8").reshape(-1, 2)
+                out[key] = StoredPath(line, reason, tuple(motions.split("|")) if motions else (), tau)
         return out
 
     def put_many(self, items: Mapping[str, StoredPath]) -> None:
@@ -64,17 +64,19 @@ class SqlitePathStore:
                 key,
                 None if sp.waypoints is None else np.ascontiguousarray(sp.waypoints, dtype="<f8").tobytes(),
                 sp.reason,
-                json.dumps(sp.times, separators=(",", ":")) if sp.times else None,
+                "|".join(sp.motions) if sp.motions else None,
+                None if sp.times is None else np.ascontiguousarray(sp.times, dtype="<f8").tobytes(),
             )
             for key, sp in items.items()
         ]
         with self._db:
             self._db.executemany(
-                "INSERT OR REPLACE INTO paths (key, waypoints, reason, times) VALUES (?, ?, ?, ?)", rows
+                f"INSERT OR REPLACE INTO {TABLE} (key, waypoints, reason, motions, times) VALUES (?, ?, ?, ?, ?)",
+                rows,
             )
 
     def __len__(self) -> int:
-        (count,) = self._db.execute("SELECT COUNT(*) FROM paths").fetchone()
+        (count,) = self._db.execute(f"SELECT COUNT(*) FROM {TABLE}").fetchone()
         return int(count)
 
     def close(self) -> None:

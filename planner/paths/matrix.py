@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -245,6 +244,8 @@ def build_pairwise_paths(
         name = gc.name
         scope = f"{world.fingerprint}|{name}|{digest}"
         keys = pair_keys(scope, points, iu, ju)
+        flip = [f for _, f in keys]
+        # Entries in the store's orientation (from the endpoint that sorts first): reversed on use only.
         resolved: dict[int, StoredPath] = {}
         blocked_node = _node_problems(world, points, ids, node_clear, gc)
         if blocked_node:
@@ -253,10 +254,11 @@ def build_pairwise_paths(
                 if why:
                     resolved[k] = StoredPath(None, why)
         t = time.perf_counter()
-        stored = store.get_many([keys[k][0] for k in range(len(keys)) if k not in resolved]) if store else {}
-        for k, (key, flipped) in enumerate(keys):
-            if k not in resolved and key in stored:
-                resolved[k] = stored[key].reversed() if flipped else stored[key]
+        if store is not None:
+            stored = store.get_many([keys[k][0] for k in range(len(keys)) if k not in resolved])
+            for k, (key, _) in enumerate(keys):
+                if k not in resolved and key in stored:
+                    resolved[k] = stored[key]
         timings["store_read"] += time.perf_counter() - t
         done_units += len(resolved)
         progress("stage1", done_units, total_units)
@@ -282,7 +284,8 @@ def build_pairwise_paths(
                 total_units,
             )
             done_units += len(todo)
-            resolved.update(planned)
+            for k, sp in planned.items():
+                resolved[k] = sp.reversed() if flip[k] else sp
             changed.update(planned)
         members = [u for u, c in enumerate(classes) if c == gc]
         t = time.perf_counter()
@@ -290,14 +293,10 @@ def build_pairwise_paths(
         timings["travel_time"] += time.perf_counter() - t
         if store is not None and changed:
             t = time.perf_counter()
-            fresh = {}
-            for k in changed:
-                key, flipped = keys[k]
-                fresh[key] = resolved[k].reversed() if flipped else resolved[k]
-            store.put_many(fresh)
+            store.put_many({keys[k][0]: resolved[k] for k in changed})
             timings["store_write"] += time.perf_counter() - t
         t = time.perf_counter()
-        ok = [k for k in range(len(keys)) if resolved[k].waypoints is not None]
+        ok: list[int] = []
         for k in range(len(keys)):
             sp = resolved[k]
             i, j = int(iu[k]), int(ju[k])
@@ -305,15 +304,12 @@ def build_pairwise_paths(
                 why = sp.reason or "no feasible path"
                 reasons[(name, i, j)] = why
                 reasons[(name, j, i)] = why
-            else:
-                paths[(name, i, j)] = sp.waypoints
-                paths[(name, j, i)] = sp.waypoints[::-1]
+                continue
+            ok.append(k)
+            w = sp.waypoints
+            paths[(name, i, j)], paths[(name, j, i)] = (w[::-1], w) if flip[k] else (w, w[::-1])
         if ok:
-            oi, oj = iu[ok], ju[ok]
-            for u in members:
-                fwd = np.array([resolved[k].times[motion[u]] for k in ok])
-                cost[u, oi, oj] = fwd[:, 0]
-                cost[u, oj, oi] = fwd[:, 1]
+            _fill_costs(cost, resolved, ok, iu, ju, np.asarray(flip), members, motion)
         timings["travel_time"] += time.perf_counter() - t
     progress("stage1", total_units, total_units)
     cost[:, np.arange(n), np.arange(n)] = 0.0
@@ -445,16 +441,43 @@ def _fill_times(resolved: dict[int, StoredPath], uavs: dict[str, UAV]) -> set[in
 
     changed: set[int] = set()
     for key, uav in uavs.items():
-        need = [k for k, sp in resolved.items() if sp.waypoints is not None and key not in sp.times]
+        need = [k for k, sp in resolved.items() if sp.waypoints is not None and key not in sp.motions]
         if not need:
             continue
-        lines = [resolved[k].waypoints for k in need]
-        both = travel_times([*lines, *(w[::-1] for w in lines if w is not None)], [uav])[0]  # type: ignore[list-item]
+        lines: list[FloatArray] = [resolved[k].waypoints for k in need]  # type: ignore[misc]
+        both = travel_times([*lines, *(w[::-1] for w in lines)], [uav])[0]
+        tau = np.column_stack([both[: len(need)], both[len(need) :]])
+        tau[~np.isfinite(tau).all(axis=1)] = np.nan
         for x, k in enumerate(need):
-            fwd, bwd = float(both[x]), float(both[x + len(need)])
-            resolved[k].times[key] = (fwd, bwd) if math.isfinite(fwd) and math.isfinite(bwd) else (math.nan, math.nan)
+            resolved[k] = resolved[k].with_times((key,), tau[x : x + 1])
             changed.add(k)
     return changed
+
+
+def _fill_costs(
+    cost: FloatArray,
+    resolved: dict[int, StoredPath],
+    ok: list[int],
+    iu: NDArray[np.int64],
+    ju: NDArray[np.int64],
+    flip: NDArray[np.bool_],
+    members: list[int],
+    motion: list[str],
+) -> None:
+    """cost[u, p, q] for the UAVs of one class from the cached times (one gather per motion layout)."""
+    by_layout: dict[tuple[str, ...], list[int]] = {}
+    for k in ok:
+        by_layout.setdefault(resolved[k].motions, []).append(k)
+    for layout, ks in by_layout.items():
+        tau = np.stack([resolved[k].times for k in ks])  # type: ignore[misc]  # (K, len(layout), 2)
+        kk = np.asarray(ks)
+        p, q, f = iu[kk], ju[kk], flip[kk]
+        for u in members:
+            m = layout.index(motion[u])
+            fwd = np.where(f, tau[:, m, 1], tau[:, m, 0])  # stored orientation runs q -> p where flipped
+            bwd = np.where(f, tau[:, m, 0], tau[:, m, 1])
+            cost[u, p, q] = fwd
+            cost[u, q, p] = bwd
 
 
 def to_paths_file(pairwise: PairwisePaths, mission: Mission) -> PathsFile:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -24,18 +24,26 @@ FloatArray = NDArray[np.float64]
 class StoredPath:
     """A certified polyline from the key's first endpoint, or None and why the pair is forbidden.
 
-    ``times`` caches eq. 9 per motion class (a UAV's limits, see ``motion_key``): (forward, backward)
-    seconds along the stored orientation, so a warm run needs no motion-model evaluation either.
+    ``times[m]`` caches eq. 9 for motion class ``motions[m]`` (a UAV's limits, see
+    ``planner.paths.matrix.motion_key``): (forward, backward) seconds along the stored orientation, so
+    a warm run needs no motion-model evaluation either.
     """
 
     waypoints: FloatArray | None
     reason: str | None = None
-    times: dict[str, tuple[float, float]] = field(default_factory=dict)
+    motions: tuple[str, ...] = ()
+    times: FloatArray | None = None  # (len(motions), 2)
 
     def reversed(self) -> StoredPath:
         """The same entry seen from the other endpoint."""
         line = None if self.waypoints is None else self.waypoints[::-1]
-        return StoredPath(line, self.reason, {k: (b, a) for k, (a, b) in self.times.items()})
+        times = None if self.times is None else self.times[:, ::-1]
+        return StoredPath(line, self.reason, self.motions, times)
+
+    def with_times(self, motions: tuple[str, ...], times: FloatArray) -> StoredPath:
+        """This entry with more cached times (``times`` (len(motions), 2) for the new motion classes)."""
+        old = self.times if self.times is not None else np.zeros((0, 2))
+        return StoredPath(self.waypoints, self.reason, self.motions + motions, np.vstack([old, times]))
 
 
 class PathStore(Protocol):
