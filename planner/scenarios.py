@@ -36,10 +36,12 @@ class Preset:
     n_tasks: int
     n_uavs: int
     blocks: int = 7  # blocks per side of the city grid
+    beta: float = 0.6  # eq. 6; the paper's value
 
 
 PRESETS: dict[str, Preset] = {
-    "demo": Preset(n_tasks=8, n_uavs=3, blocks=4),
+    # The demo weights makespan more, so its small fleet shares the work and shows several routes.
+    "demo": Preset(n_tasks=8, n_uavs=3, blocks=4, beta=3.0),
     "paper-60-6": Preset(60, 6),
     "paper-120-12": Preset(120, 12),
     "paper-240-24": Preset(240, 24),
@@ -102,7 +104,7 @@ def generate(preset: str, seed: int) -> Mission:
         tasks=tasks,
         obstacles=obstacles,
         fleet=fleet,
-        objective=Objective(beta=0.6),
+        objective=Objective(beta=p.beta),
         planner=PlannerSettings(seed=seed),
     )
 
