@@ -62,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     instance, problems = load_instance(args.instance)
     if args.time_limit is not None and not args.time_limit > 0:
         problems.append(f"--time-limit: must be a positive number of seconds (got {args.time_limit})")
+    if args.seed < 0:
+        problems.append(f"--seed: must be >= 0 (got {args.seed})")
     if instance is None or problems:
         for p in problems:
             print(f"error: {p}", file=sys.stderr)

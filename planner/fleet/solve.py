@@ -70,6 +70,10 @@ def solve_routes(
     """
     started = time.perf_counter()
     method = canonical_method(method)
+    if seed < 0:
+        raise ValueError(f"seed: must be >= 0 (got {seed})")
+    if time_limit is not None and not time_limit > 0:
+        raise ValueError(f"time_limit: must be a positive number of seconds (got {time_limit})")
     settings = settings or FleetSettings()
     fa = to_arrays(instance)
     rng = np.random.default_rng(seed)
@@ -78,12 +82,13 @@ def solve_routes(
     names = instance.uavs or [f"uav[{u}]" for u in range(fa.n_uavs)]
     progress("stage2", 0, 4)
 
-    y = horizontal_positions(instance, fa)
+    y = horizontal_positions(instance, fa) if method not in ("cost-greedy", "greedy-balance") else None
     if method == "cost-greedy":
         owner = cost_greedy_owner(weights, mask)
     elif method == "greedy-balance":
         owner = greedy_balance_owner(weights, mask)
     else:
+        assert y is not None
         owner = weighted_partition(
             fa,
             y,
@@ -103,6 +108,7 @@ def solve_routes(
     progress("stage2", 2, 4)
 
     if method in ("paper-full", "default"):
+        assert y is not None
         exchange_refinement(fa, sol, y, mask)
     progress("stage2", 3, 4)
 
@@ -115,6 +121,7 @@ def solve_routes(
             repair_budgets(fa, core, fa.beta, mask)
             if core.key(fa.beta) < sol.key(fa.beta):
                 sol = core
+        assert y is not None
         sol = ruin_and_recreate(fa, sol, y, mask, rng, budget.search_iterations, progress)
     progress("stage2", 4, 4)
 

@@ -52,3 +52,11 @@ def test_unknown_method_is_a_clear_error() -> None:
 def test_full_is_an_alias_of_paper_full() -> None:
     inst = random_instance(1, 12, 2)
     assert solve_routes(inst, "full").routes == solve_routes(inst, "paper-full").routes
+
+
+def test_bad_seed_and_time_limit_are_clear_errors() -> None:
+    inst = random_instance(1, 3, 1)
+    with pytest.raises(ValueError, match="seed"):
+        solve_routes(inst, seed=-1)
+    with pytest.raises(ValueError, match="time_limit"):
+        solve_routes(inst, time_limit=0)
