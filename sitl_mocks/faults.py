@@ -115,10 +115,10 @@ class FaultyTransport:
                 if self._incoming and self._incoming[0][0] <= now:
                     return heapq.heappop(self._incoming)[2]
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
-            msg = self.inner.recv(min(remaining, 0.005))
+            msg = self.inner.recv(max(0.0, min(remaining, 0.005)))
             if msg is None:
+                if remaining <= 0:
+                    return None
                 continue
             with self._lock:
                 now = time.monotonic()

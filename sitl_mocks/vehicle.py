@@ -183,11 +183,16 @@ class MockVehicle:
         while not self._stop.is_set():
             msg = self.link.recv(0.002)
             with self._lock:
-                if msg is not None:
+                # everything that arrived is handled before physics runs (like an autopilot's loop),
+                # so after a stall the latest setpoint, not the oldest queued one, drives the catch-up
+                for _ in range(200):
+                    if msg is None:
+                        break
                     try:
                         self._handle(msg)
                     except Exception as exc:  # a malformed message must not kill the vehicle
                         self.events.append((self.sim_time, f"error handling {msg.get_type()}: {exc}"))
+                    msg = self.link.recv(0.0)
                 now = time.monotonic()
                 dt = (now - last) * self.speedup
                 last = now

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
-from gcs.mavlink.protocol import MissionClient, MissionProtocolError
+from gcs.mavlink.protocol import FailureKind, MissionClient, MissionProtocolError
 from gcs.mavlink.transport import Transport, mavlink2, open_transport
 from gcs.mavlink.upload import VehicleLink
 from planner.model import Mission, Plan, Trajectory
@@ -38,24 +38,23 @@ MODES: dict[str, dict[str, tuple[float, float]]] = {
 TYPE_MASK_POS_VEL = 0b0000_1101_1100_0000
 
 
-def set_mode(client: MissionClient, autopilot: Autopilot, mode: str) -> None:
+def _refused(what: str, result: int) -> MissionProtocolError:
+    return MissionProtocolError(FailureKind.NACK, f"vehicle refused to {what} (MAV_RESULT {result})", result)
+
+
+def set_mode(client: MissionClient, autopilot: Autopilot, mode: str, urgent: bool = False) -> None:
+    """MAV_CMD_DO_SET_MODE; ``urgent``: one short try (a failsafe must not wait out a dead link)."""
     main, sub = MODES[autopilot][mode]
-    result = client.command(mavlink2.MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+    result = client.command(mavlink2.MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                            timeout=0.5 if urgent else None, retries=1 if urgent else None)
     if result != 0:
-        raise MissionProtocolError_("set mode", mode, result)
+        raise _refused(f"set mode {mode}", result)
 
 
 def arm(client: MissionClient, on: bool = True) -> None:
     result = client.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0)
     if result != 0:
-        raise MissionProtocolError_("arm" if on else "disarm", "", result)
-
-
-def MissionProtocolError_(what: str, arg: str, result: int) -> MissionProtocolError:
-    from gcs.mavlink.protocol import FailureKind
-
-    return MissionProtocolError(FailureKind.NACK, f"vehicle refused to {what} {arg} (MAV_RESULT {result})".strip(),
-                                result)
+        raise _refused("arm" if on else "disarm", result)
 
 
 def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
@@ -74,11 +73,11 @@ def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
         set_mode(client, autopilot, "mission")
         result = client.command(mavlink2.MAV_CMD_MISSION_START, 0, 0)
     if result != 0:
-        raise MissionProtocolError_("start the mission", "", result)
+        raise _refused("start the mission", result)
 
 
-def start_fleet_missions(plan: Plan, vehicles: Mapping[str, VehicleLink], time_scale: float = 1.0,
-                         timeout: float = 15.0) -> dict[str, str | None]:
+def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, VehicleLink],
+                         time_scale: float = 1.0, timeout: float = 15.0) -> dict[str, str | None]:
     """Start every vehicle's uploaded mission on one clock, each after its planned departure delay.
 
     The delay is where the trajectory's clock starts (stage 3 staggers departures for separation);
@@ -99,7 +98,7 @@ def start_fleet_missions(plan: Plan, vehicles: Mapping[str, VehicleLink], time_s
         link = vehicles[uav]
         try:
             time.sleep(max(0.0, t0 + delays.get(uav, 0.0) / time_scale - time.monotonic()))
-            start_mission(client, link.autopilot or "px4")
+            start_mission(client, autopilot_of(uav, link, mission))
             out[uav] = None
         except MissionProtocolError as exc:
             out[uav] = str(exc)
@@ -112,6 +111,14 @@ def start_fleet_missions(plan: Plan, vehicles: Mapping[str, VehicleLink], time_s
     for th in threads:
         th.join()
     return out
+
+
+def autopilot_of(uav: str, link: VehicleLink, mission: Mission) -> Autopilot:
+    """The link's autopilot, else the UAV's own in the mission, else PX4."""
+    if link.autopilot is not None:
+        return link.autopilot
+    own = next((u.autopilot for u in mission.fleet if u.id == uav), None)
+    return own or "px4"
 
 
 def connect(link: VehicleLink, timeout: float = 15.0, transport: Transport | None = None) -> MissionClient:
@@ -147,11 +154,13 @@ class TrajectoryResult:
     watchdog: list[str] = field(default_factory=list)
 
 
-def sample(traj: Trajectory, tau: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def sample(traj: Trajectory | tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], tau: float
+           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Position and velocity of a sampled trajectory at time ``tau`` (linear interpolation, clamped)."""
-    t = np.asarray(traj.t)
-    p = np.asarray(traj.position)
-    v = np.asarray(traj.velocity)
+    if isinstance(traj, Trajectory):
+        t, p, v = np.asarray(traj.t), np.asarray(traj.position), np.asarray(traj.velocity)
+    else:
+        t, p, v = traj
     tau = float(np.clip(tau, t[0], t[-1]))
     k = int(np.clip(np.searchsorted(t, tau) - 1, 0, len(t) - 2))
     w = (tau - t[k]) / max(t[k + 1] - t[k], 1e-9)
@@ -166,13 +175,14 @@ class _Stream:
                  clock: Callable[[], float]) -> None:
         self.transport, self.link, self.autopilot, self.traj = transport, link, autopilot, traj
         self.frame, self.home, self.options, self.clock = frame, home, options, clock
+        self.arrays = (np.asarray(traj.t), np.asarray(traj.position), np.asarray(traj.velocity))
         self.stop = threading.Event()
         self.sent = 0
         self.last_sent = time.monotonic()
         self.thread = threading.Thread(target=self._run, daemon=True, name=f"setpoints-{link.system_id}")
 
     def message(self, tau: float) -> object:
-        pos, vel = sample(self.traj, tau)
+        pos, vel = sample(self.arrays, tau)
         stamp = int(max(tau, 0.0) * 1000) & 0xFFFFFFFF
         rel = pos - self.home
         if self.autopilot == "px4":  # local NED at home (the EKF origin)
@@ -213,7 +223,6 @@ def fly_trajectories(
     cancel = cancel or threading.Event()
     frame = LocalFrame.of(mission.origin)
     home = np.asarray(mission.depot.position, dtype=np.float64)
-    fleet = {u.id: u for u in mission.fleet}
     plans = {u.uav: u for u in plan.uavs}
     results = {uav: TrajectoryResult(uav) for uav in vehicles}
     ready = threading.Barrier(len(vehicles)) if vehicles else None
@@ -234,7 +243,7 @@ def fly_trajectories(
             if ready:
                 ready.abort()
             return
-        autopilot: Autopilot = link.autopilot or fleet[uav].autopilot if uav in fleet else "px4"
+        autopilot = autopilot_of(uav, link, mission)
         client: MissionClient | None = None
         stream: _Stream | None = None
         try:
@@ -274,7 +283,7 @@ def fly_trajectories(
             res.error = str(exc)
             if client is not None:
                 try:
-                    set_mode(client, autopilot, options.failsafe)
+                    set_mode(client, autopilot, options.failsafe, urgent=True)
                     res.watchdog.append(f"switched to {options.failsafe}")
                 except MissionProtocolError as exc2:
                     res.watchdog.append(f"could not switch to {options.failsafe}: {exc2}")

@@ -290,10 +290,10 @@ class MissionClient:
         if ack.type != 0:
             raise nack_error(ack.type, mission_type, "clear")
 
-    def command(self, command: int, *params: float, timeout: float | None = None) -> int:
+    def command(self, command: int, *params: float, timeout: float | None = None, retries: int | None = None) -> int:
         """COMMAND_LONG with retries (confirmation counter); returns the MAV_RESULT."""
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        for confirmation in range(self.timing.retries + 1):
+        for confirmation in range(1 + (self.timing.retries if retries is None else retries)):
             self._check_cancel()
             self._send(mavlink2.MAVLink_command_long_message(
                 self.target_system, self.target_component, command, confirmation, *p))

@@ -208,10 +208,8 @@ class MemoryTransport:
         deadline = time.monotonic() + timeout
         while not self._pending:
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
             try:
-                data = self._inbox.get(timeout=remaining)
+                data = self._inbox.get(timeout=remaining) if remaining > 0 else self._inbox.get_nowait()
             except queue.Empty:
                 return None
             msgs = self.mav.parse_buffer(data) or []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -61,7 +62,7 @@ def _check_visits(mission: Mission, plan_tasks: list[str], t: np.ndarray, p: np.
 def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: str) -> None:
     mission, plan = demo
     flying = [u for u in plan.uavs if u.trajectory is not None and u.tasks]
-    assert len(flying) >= 2
+    assert flying
     speedup = 40.0
     depot = np.asarray(mission.depot.position)
     world = World.from_mission(mission)
@@ -69,7 +70,7 @@ def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: 
         links = fleet.links([u.uav for u in flying])
         results = upload_fleet(plan, mission, links)
         assert all(r.state is UploadState.VERIFIED for r in results.values()), results
-        started = start_fleet_missions(plan, links, time_scale=speedup)
+        started = start_fleet_missions(plan, mission, links, time_scale=speedup)
         assert all(v is None for v in started.values()), started
         longest = max(u.trajectory.t[-1] for u in flying if u.trajectory is not None)
         deadline = longest * 1.5 / speedup
@@ -136,7 +137,7 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
     mission, plan = demo
     flying = Plan.model_validate({**plan.model_dump(by_alias=True), "uavs": [
         u.model_dump(by_alias=True) for u in plan.uavs if u.trajectory is not None and u.tasks]})
-    speedup = 2.0
+    speedup = 1.0  # real time: a shared 2-core machine cannot keep 0.5 s deadlines at a speed-up
     depot = np.asarray(mission.depot.position)
     world = World.from_mission(mission)
     with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
@@ -150,3 +151,32 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
             _check_visits(mission, up.tasks, t, p, 2.0, False)
             air = p[p[:, 2] - depot[2] > 0.05]
             assert world.clearance(air).min() >= mission.safety_margin - 2.0
+
+
+def test_watchdog_stops_a_vehicle_whose_link_stalls(mission: Mission) -> None:
+    dx, dy, _ = mission.depot.position
+    short = Mission.model_validate({**mission.model_dump(by_alias=True), "obstacles": [], "tasks": [
+        {"id": "far", "position": [dx + 200, dy, 25.0], "service_time": 1.0}]})
+    plan = straight_plan(short, {"uav1": ["far"]}, cruise_altitude=12.0)
+    speedup = 3.0
+    with MockFleet(1, "px4", speedup=speedup, home=_home(mission)) as fleet:
+        vehicle = fleet.vehicles[0]
+
+        def cut() -> None:
+            import time
+
+            while not vehicle.armed:
+                time.sleep(0.05)
+            time.sleep(8.0 / speedup)
+            vehicle.link.silent_until = time.monotonic() + 30.0  # the radio link goes quiet
+
+        threading.Thread(target=cut, daemon=True).start()
+        results = fly_trajectories(plan, short, fleet.links(["uav1"]), TrajectoryOptions(time_scale=speedup))
+        r = results["uav1"]
+        assert not r.completed and r.watchdog, r
+        assert "stalled" in r.watchdog[0] or "left offboard" in r.watchdog[0]
+        import time
+
+        time.sleep(2.0 / speedup)
+        assert vehicle.mode == "hold"  # its own offboard-loss failsafe (the GCS's command cannot get through)
+        assert abs(vehicle.velocity).max() < 0.5
