@@ -156,9 +156,10 @@ def run(quick: bool) -> dict[str, Any]:
                 "GET /v1/missions/{id}/plan": f"{svc.url}/v1/missions/{warm}/plan",
             }
             results["baseline"] = {name: wrk(url, secs, 4) for name, url in reads.items()}
+            results["baseline_1"] = wrk(reads["GET /v1/missions/{id}"], secs, 1)
 
             # two plans in flight: keep the queue fed so both workers stay busy through the wrk run
-            feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(6)]
+            feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(8 if quick else 16)]
             deadline = time.monotonic() + 60
             while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
                 time.sleep(0.05)
@@ -221,7 +222,9 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
         f"{two['planning_after']} after)",
         "",
         head.replace("endpoint", "connections"),
-        *(_row(f"{c}", v, base["GET /v1/missions/{id}"]) for c, v in two["by_connections"].items()),
+        _row("1 (idle baseline)", results["baseline_1"]),
+        *(_row(f"{c}", v, results["baseline_1"] if c == 1 else base["GET /v1/missions/{id}"])
+          for c, v in two["by_connections"].items()),
         "",
         f"Target p99 < 50 ms (one polling client): **{target:.1f} ms, {'met' if target < 50 else 'NOT met'}**.",
         "",

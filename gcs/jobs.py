@@ -226,19 +226,24 @@ class PlanRunner:
         return recovered
 
     def stop(self, timeout: float = 10.0) -> None:
-        """Stop dispatching; running plans are cancelled and left for the next start to resume."""
+        """Stop dispatching; running plans are stopped and queued again (not counted as an attempt)."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
         with self._lock:
             running = list(self._running.values())
+            self._running.clear()
         for r in running:
             if r.process.is_alive():
                 r.process.terminate()
             r.process.join(2.0)
             if r.process.is_alive():
                 r.process.kill()
+        try:
+            self.store.requeue([r.job_id for r in running])
+        except Exception:  # the next start recovers them anyway
+            log.exception("could not re-queue running plans at shutdown")
 
     @property
     def accepting(self) -> bool:

@@ -442,6 +442,19 @@ class Store:
         with self.session() as s:
             return bool(s.scalar(select(JobRow.cancel_requested).where(JobRow.id == job_id)))
 
+    def requeue(self, job_ids: Sequence[str]) -> int:
+        """Put running jobs back in the queue without counting the start (a graceful shutdown)."""
+        if not job_ids:
+            return 0
+        with self.session() as s:
+            res = s.execute(
+                update(JobRow)
+                .where(JobRow.id.in_(list(job_ids)), JobRow.state == "planning", JobRow.cancel_requested.is_(False))
+                .values(state="queued", stage=None, stage_index=0, done=0, total=0,
+                        attempts=JobRow.attempts - 1, updated_at=time.time())
+            )
+            return int(res.rowcount)  # type: ignore[attr-defined]
+
     def recover_interrupted(self, resume: bool, max_attempts: int) -> tuple[int, int]:
         """After a crash: re-queue (or fail 'interrupted') every job left 'planning'; fail running uploads.
 

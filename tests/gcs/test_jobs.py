@@ -127,3 +127,16 @@ def test_missions_over_one_world_share_stage1_paths(tmp_path: Path) -> None:
         assert {s for s, _ in rec.stages} >= {"stage1", "stage3"} and rec.jobs == ["done", "done"]
     finally:
         runner.stop()
+
+
+def test_a_graceful_stop_requeues_running_plans_without_counting_them(tmp_path: Path) -> None:
+    store = _store(tmp_path)
+    runner = PlanRunner(store, never_reports, workers=1)
+    runner.start()
+    mid = store.add_mission(_body(generate("demo", 1)), "demo")[0].id
+    runner.notify()
+    while runner.running_jobs() == 0:
+        time.sleep(0.02)
+    runner.stop()
+    job = store.job_of(mid)
+    assert job is not None and job.state == "queued" and job.attempts == 0

@@ -165,7 +165,8 @@ def list_missions(
 
 
 @router.get("/{mission_id}", response_model=MissionStatus, summary="A mission's status", responses=_ERRORS)
-def get_mission(mission_id: MissionId, services: ServicesDep) -> MissionStatus:
+async def get_mission(mission_id: MissionId, services: ServicesDep) -> MissionStatus:
+    """The hot read (clients poll it): one prepared primary-key query, run on the loop without a thread hop."""
     found = services.store.mission_status(mission_id)
     if found is None:
         raise not_found("mission", mission_id)
