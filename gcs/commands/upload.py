@@ -124,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
                       f"{predicted:.1f}", f"{r.seconds:.2f}", r.error or "")
     Console(width=None if sys.stdout.isatty() else 200).print(table)
     for uav, r in results.items():
+        for leg in r.legs:
+            print(f"{uav}: leg {leg.from_} -> {leg.to}: planned {leg.planned:.1f} s, predicted {leg.predicted:.1f} s"
+                  f" (hold {leg.hold:g} s)")
         for d in r.fence_decisions:
             print(f"{uav}: obstacle {d.obstacle}: {'fenced' if d.fenced else 'not fenced'}: {d.reason}")
         for note in r.notes:

@@ -14,6 +14,7 @@ import queue
 import select
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -218,6 +219,32 @@ class MemoryTransport:
 
     def close(self) -> None:
         self.closed = True
+
+
+class MockTransport:
+    """A scripted peer, like httpx.MockTransport: ``handler(sent_message)`` returns the replies.
+
+    For unit tests of GCS code against a hand-written vehicle: every message sent goes through real
+    MAVLink 2 encoding to ``handler``; what it returns is what ``recv`` yields next.
+    """
+
+    def __init__(self, handler: Callable[[Message], list[Message]], vehicle_ids: tuple[int, int] = (1, 1)) -> None:
+        self._gcs, self._vehicle = memory_pair(vehicle_ids=vehicle_ids)
+        self._handler = handler
+
+    def send(self, msg: Message) -> None:
+        self._gcs.send(msg)
+        got = self._vehicle.recv(1.0)
+        if got is not None:
+            for reply in self._handler(got):
+                self._vehicle.send(reply)
+
+    def recv(self, timeout: float) -> Message | None:
+        return self._gcs.recv(timeout)
+
+    def close(self) -> None:
+        self._gcs.close()
+        self._vehicle.close()
 
 
 def memory_pair(

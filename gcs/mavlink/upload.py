@@ -176,6 +176,33 @@ def verify(backend: MissionBackend, items: list[MissionItem], mission_type: int,
     return diff
 
 
+def upload_and_verify(backend: MissionBackend, items: list[MissionItem], mission_type: int, autopilot: Autopilot,
+                      attempts: int = 2, upload_progress: Progress | None = None,
+                      verify_progress: Progress | None = None, name: str = "plan") -> str | None:
+    """Upload one plan type and read it back: None when verified, the difference when it does not match.
+
+    Raises MissionProtocolError when it cannot tell. A transfer that timed out may have been accepted
+    with only the final ACK lost, so the vehicle is asked what it holds before the upload is called
+    failed; a plan accepted but not readable back is reported as such (the vehicle holds it, unverified).
+    """
+    try:
+        backend.upload(items, mission_type, upload_progress)
+    except MissionProtocolError as exc:
+        if exc.kind is not FailureKind.TIMEOUT:
+            raise
+        try:
+            if verify(backend, items, mission_type, autopilot, 1, verify_progress) is None:
+                return None  # the vehicle took it; only its final MISSION_ACK was lost
+        except MissionProtocolError:
+            pass
+        raise
+    try:
+        return verify(backend, items, mission_type, autopilot, attempts, verify_progress)
+    except MissionProtocolError as exc:
+        raise MissionProtocolError(exc.kind, f"{name} was accepted but could not be read back to verify it:"
+                                   f" {exc}", exc.code) from exc
+
+
 def upload_vehicle(
     plans: VehiclePlans,
     backend: MissionBackend,
@@ -209,13 +236,9 @@ def upload_vehicle(
             if not items and mtype != MissionType.MISSION:
                 continue
             name = mtype.name.lower()
-            backend.upload(items, mtype, report(f"{name} upload"))
+            diff = upload_and_verify(backend, items, mtype, autopilot, options.verify_attempts,
+                                     report(f"{name} upload"), report(f"{name} verify"), name)
             result.items_sent += len(items)
-            try:
-                diff = verify(backend, items, mtype, autopilot, options.verify_attempts, report(f"{name} verify"))
-            except MissionProtocolError as exc:
-                raise MissionProtocolError(exc.kind, f"{name} was accepted but could not be read back to verify it:"
-                                           f" {exc}", exc.code) from exc
             if diff is not None:
                 result.state = UploadState.MISMATCH
                 result.error = f"{name} read back differs from the upload: {diff}"

@@ -14,7 +14,7 @@ import pytest
 from gcs.mavlink.items import MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
 from gcs.mavlink.transport import memory_pair
-from gcs.mavlink.upload import PymavlinkBackend, VehicleLink, verify
+from gcs.mavlink.upload import PymavlinkBackend, VehicleLink, upload_and_verify
 from sitl_mocks.faults import Faults
 from sitl_mocks.vehicle import MockVehicle
 
@@ -40,20 +40,16 @@ def run_uploads(autopilot: str, uploads: int, items: int, seed: int) -> tuple[in
         backend.connect(10.0)
         for k in range(uploads):
             new = mission_of(items, k)
-            phase = "upload"
             try:
-                backend.upload(new, MissionType.MISSION, None)
-                phase = "verify"
-                diff = verify(backend, new, MissionType.MISSION, autopilot, 2)  # type: ignore[arg-type]
+                diff = upload_and_verify(backend, new, MissionType.MISSION, autopilot, 2)  # type: ignore[arg-type]
             except MissionProtocolError as exc:
-                failures.append(f"{phase}: {exc}")
+                failures.append(str(exc))
                 held = vehicle.stored()
-                if phase == "upload":
-                    assert compare_plans(previous, held, autopilot) is None, "a failed upload changed the mission"  # type: ignore[arg-type]
-                else:  # accepted, not verifiable: the vehicle holds the whole new mission
+                if "accepted" in str(exc):  # accepted, not verifiable: the vehicle holds the whole new mission
                     assert compare_plans(new, held, autopilot) is None  # type: ignore[arg-type]
                     previous = new
-                assert str(exc)
+                else:
+                    assert compare_plans(previous, held, autopilot) is None, "a failed upload changed the mission"  # type: ignore[arg-type]
                 continue
             held = vehicle.stored()
             if diff is None:

@@ -6,6 +6,8 @@ import os
 import threading
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs.mavlink.items import MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError
@@ -17,6 +19,7 @@ from gcs.mavlink.upload import (
     VehicleLink,
     VehicleProgress,
     plans_for,
+    upload_and_verify,
     upload_fleet,
     upload_vehicle,
 )
@@ -285,3 +288,52 @@ def test_parse_serial_and_bad_urls() -> None:
     for bad in ("127.0.0.1:14540", "ftp://x:1", "udpin://127.0.0.1", "udpin://h:99999", "serial://dev"):
         with pytest.raises(ValueError, match="connection URL"):
             parse_url(bad)
+
+
+def test_mock_transport_scripted_vehicle() -> None:
+    """httpx-style MockTransport: a hand-written vehicle that refuses every upload with NO_SPACE."""
+    from gcs.mavlink.transport import MockTransport
+
+    def vehicle(msg: object) -> list[object]:
+        if msg.get_type() == "MISSION_COUNT":  # type: ignore[attr-defined]
+            return [mavlink2.MAVLink_mission_ack_message(255, 190, 4, msg.mission_type)]  # type: ignore[attr-defined]
+        if msg.get_type() == "HEARTBEAT":  # type: ignore[attr-defined]
+            return [mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)]
+        return []
+
+    client = MissionClient(MockTransport(vehicle), 1, timing=FAST)
+    client.wait_heartbeat(2.0)
+    with pytest.raises(MissionProtocolError, match="no space") as err:
+        client.upload(waypoints(3), MissionType.FENCE)
+    assert err.value.kind is FailureKind.TOO_LARGE and "fence" in str(err.value)
+
+
+@settings(max_examples=12, deadline=None)
+@given(n=st.integers(0, 25), loss=st.floats(0.0, 0.3), dup=st.floats(0.0, 0.3), seed=st.integers(0, 10_000),
+       autopilot=st.sampled_from(["px4", "ardupilot"]))
+def test_any_link_any_size_verified_or_old_plan_intact(n: int, loss: float, dup: float, seed: int,
+                                                       autopilot: str) -> None:
+    gcs, veh = memory_pair()
+    faults = Faults(loss=loss, duplicate=dup, reorder=dup, seed=seed)
+    vehicle = MockVehicle(veh, 1, autopilot, faults=faults, boot_time=0.0, item_timeout=0.01,  # type: ignore[arg-type]
+                          item_retries=8).start()
+    client = MissionClient(gcs, 1, timing=LinkTiming(0.05, 0.01, 8))
+    try:
+        client.wait_heartbeat(5.0)
+        old = vehicle.stored()
+        new = waypoints(n, z0=33.0)
+        backend = PymavlinkBackend(VehicleLink("udpout://127.0.0.1:9", autopilot), threading.Event(), gcs)  # type: ignore[arg-type]
+        backend.client = client
+        try:
+            diff = upload_and_verify(backend, new, MissionType.MISSION, autopilot)  # type: ignore[arg-type]
+        except MissionProtocolError as exc:
+            assert str(exc)
+            held = vehicle.stored()
+            # never a partial or mixed plan: the old one, or (accepted, not readable back) the whole new one
+            assert compare_plans(old, held, autopilot) is None or (  # type: ignore[arg-type]
+                "accepted" in str(exc) and compare_plans(new, held, autopilot) is None)  # type: ignore[arg-type]
+            return
+        assert diff is None
+        assert compare_plans(new, vehicle.stored(), autopilot) is None  # type: ignore[arg-type]
+    finally:
+        vehicle.stop()
