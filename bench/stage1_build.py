@@ -157,18 +157,20 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         f"Load average at start: {meta['load']} (the machine is shared; every figure is wall-clock under it)",
         "",
         "Cold = empty on-disk path DB; warm = the same DB again. Split in seconds (refinement, certification",
-        "and metaheuristic are CPU seconds summed over the pool's workers; parallel is their wall time).",
+        "and eq. 9 in workers are seconds summed over the pool's workers; parallel wall is their wall time;",
+        "the rest runs in the main process).",
         "",
         "| preset | ordered pairs | UAVs | cold s | warm s | roadmap | search | refinement | certification "
-        "| parallel wall | travel time | DB read | DB write |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| eq. 9 in workers | parallel wall | eq. 9 + matrices (main) | DB read | DB write |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         s = r["split"]
         out.append(
             f"| {r['preset']} | {r['ordered_pairs']} | {r['uavs']} | {r['cold_seconds']:.1f} | {r['warm_seconds']:.2f} "
             f"| {s['roadmap']:.2f} | {s['search']:.2f} | {s['refinement']:.1f} | {s['certification']:.1f} "
-            f"| {s['parallel_wall']:.1f} | {s['travel_time']:.2f} | {s['store_read']:.2f} | {s['store_write']:.2f} |"
+            f"| {s['travel_time_workers']:.1f} | {s['parallel_wall']:.1f} | {s['travel_time']:.2f} "
+            f"| {s['store_read']:.2f} | {s['store_write']:.2f} |"
         )
     out += [
         "",

@@ -53,7 +53,7 @@ class SqlitePathStore:
                 f"SELECT key, waypoints, reason, motions, times FROM {TABLE} WHERE key IN ({marks})", part
             )
             for key, blob, reason, motions, times in rows:
-                line = None if blob is None else np.frombuffer(blob, dtype="<f8").reshape(-1, 3)
+                line = None if blob is None else np.frombuffer(blob, dtype="<f8").reshape(-1, 3).copy()
                 tau = None if times is None else np.frombuffer(times, dtype="<f8").reshape(-1, 2)
                 out[key] = StoredPath(line, reason, tuple(motions.split("|")) if motions else (), tau)
         return out

@@ -91,6 +91,7 @@ class _Chunk:
     settings: PathSettings
     seed: int
     items: list[_Item]
+    uavs: tuple[tuple[str, UAV], ...] = ()  # one UAV per motion class: eq. 9 times are computed here too
 
 
 @dataclass
@@ -98,6 +99,7 @@ class _Done:
     pair: int
     path: FloatArray | None
     reason: str | None
+    times: FloatArray | None = None  # (motion classes, 2): forward, backward
 
 
 @dataclass
@@ -164,8 +166,24 @@ def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
         if candidates[it.pair] is None:
             done.append(_Done(it.pair, None, reasons.get(it.pair, "no feasible path found")))
     t3 = time.perf_counter()
-    timing = {"refinement": t1 - t0, "metaheuristic": t2 - t1, "certification": t3 - t2}
+    with_path = [d for d in done if d.path is not None]
+    if with_path and chunk.uavs:
+        tau = _times([d.path for d in with_path if d.path is not None], [u for _, u in chunk.uavs])
+        for x, d in enumerate(with_path):
+            d.times = tau[:, x, :]
+    t4 = time.perf_counter()
+    timing = {"refinement": t1 - t0, "metaheuristic": t2 - t1, "certification": t3 - t2, "travel_time_workers": t4 - t3}
     return _ChunkResult(done, timing)
+
+
+def _times(lines: list[FloatArray], uavs: list[UAV]) -> FloatArray:
+    """eq. 9 forward and backward along each line for each UAV: (len(uavs), len(lines), 2), NaN if infinite."""
+    from planner.paths.motion import travel_times
+
+    both = travel_times([*lines, *(w[::-1] for w in lines)], uavs)
+    tau = np.stack([both[:, : len(lines)], both[:, len(lines) :]], axis=-1)
+    tau[~np.isfinite(tau)] = np.nan
+    return tau
 
 
 def _metaheuristic(world: World, it: _Item, chunk: _Chunk) -> tuple[FloatArray | None, str | None]:
@@ -219,6 +237,7 @@ def build_pairwise_paths(
             "certification",
             "parallel_wall",
             "travel_time",
+            "travel_time_workers",
             "store_write",
         )
     }
@@ -265,6 +284,8 @@ def build_pairwise_paths(
 
         todo = np.array([k for k in range(len(keys)) if k not in resolved], dtype=np.int64)
         changed: set[int] = set()
+        members = [u for u, c in enumerate(classes) if c == gc]
+        uavs = {motion[u]: mission.fleet[u] for u in members}
         if len(todo):
             planned = _plan_pairs(
                 world,
@@ -282,14 +303,14 @@ def build_pairwise_paths(
                 progress,
                 done_units,
                 total_units,
+                uavs,
             )
             done_units += len(todo)
             for k, sp in planned.items():
                 resolved[k] = sp.reversed() if flip[k] else sp
             changed.update(planned)
-        members = [u for u, c in enumerate(classes) if c == gc]
         t = time.perf_counter()
-        changed |= _fill_times(resolved, {motion[u]: mission.fleet[u] for u in members})
+        changed |= _fill_times(resolved, uavs)
         timings["travel_time"] += time.perf_counter() - t
         if store is not None and changed:
             t = time.perf_counter()
@@ -373,6 +394,7 @@ def _plan_pairs(
     progress: Progress,
     done_before: int,
     total_units: int,
+    uavs: dict[str, UAV],
 ) -> dict[int, StoredPath]:
     """Plan the given unordered pairs of one class: line of sight, roadmap seeds, then parallel work."""
     planning = gc.margin + s.extra_clearance
@@ -407,15 +429,17 @@ def _plan_pairs(
     ]
     # Expensive items first (metaheuristic runs, then long seeds) so the pool's tail is short.
     items.sort(key=lambda it: (it.straight, it.seed is not None, -(0 if it.seed is None else len(it.seed))))
+    motions = tuple(uavs)
     chunks = [
-        _Chunk(mission_json, gc.margin, gc.ceiling, s, seed, items[c : c + CHUNK]) for c in range(0, len(items), CHUNK)
+        _Chunk(mission_json, gc.margin, gc.ceiling, s, seed, items[c : c + CHUNK], tuple(uavs.items()))
+        for c in range(0, len(items), CHUNK)
     ]
     out: dict[int, StoredPath] = {}
     t = time.perf_counter()
     done = done_before
     for res in executor.map(_plan_chunk, chunks):
         for d in res.done:
-            out[d.pair] = StoredPath(d.path, d.reason)
+            out[d.pair] = StoredPath(d.path, d.reason, motions if d.times is not None else (), d.times)
         for name, v in res.timings.items():
             timings[name] += v
         done += len(res.done)
@@ -436,22 +460,18 @@ def motion_key(uav: UAV) -> str:
 
 
 def _fill_times(resolved: dict[int, StoredPath], uavs: dict[str, UAV]) -> set[int]:
-    """Add the missing eq. 9 times (forward and backward) to every path; returns the pairs it changed."""
-    from planner.paths.motion import travel_times
-
-    changed: set[int] = set()
-    for key, uav in uavs.items():
-        need = [k for k, sp in resolved.items() if sp.waypoints is not None and key not in sp.motions]
-        if not need:
-            continue
-        lines: list[FloatArray] = [resolved[k].waypoints for k in need]  # type: ignore[misc]
-        both = travel_times([*lines, *(w[::-1] for w in lines)], [uav])[0]
-        tau = np.column_stack([both[: len(need)], both[len(need) :]])
-        tau[~np.isfinite(tau).all(axis=1)] = np.nan
-        for x, k in enumerate(need):
-            resolved[k] = resolved[k].with_times((key,), tau[x : x + 1])
-            changed.add(k)
-    return changed
+    """Add the missing eq. 9 times to every path (grouped by what is missing); returns the pairs changed."""
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for k, sp in resolved.items():
+        if sp.waypoints is not None:
+            missing = tuple(key for key in uavs if key not in sp.motions)
+            if missing:
+                groups.setdefault(missing, []).append(k)
+    for missing, ks in groups.items():
+        tau = _times([resolved[k].waypoints for k in ks], [uavs[key] for key in missing])  # type: ignore[misc]
+        for x, k in enumerate(ks):
+            resolved[k] = resolved[k].with_times(missing, tau[:, x, :])
+    return {k for ks in groups.values() for k in ks}
 
 
 def _fill_costs(

@@ -42,8 +42,8 @@ class StoredPath:
 
     def with_times(self, motions: tuple[str, ...], times: FloatArray) -> StoredPath:
         """This entry with more cached times (``times`` (len(motions), 2) for the new motion classes)."""
-        old = self.times if self.times is not None else np.zeros((0, 2))
-        return StoredPath(self.waypoints, self.reason, self.motions + motions, np.vstack([old, times]))
+        merged = times if self.times is None else np.vstack([self.times, times])
+        return StoredPath(self.waypoints, self.reason, self.motions + motions, merged)
 
 
 class PathStore(Protocol):
