@@ -40,7 +40,7 @@ from planner.world import World
 
 FloatArray = NDArray[np.float64]
 
-CHUNK = 400  # pairs per parallel work item
+CHUNK = 1000  # pairs per parallel work item (fewer, larger numpy batches; still 20 items on paper-240-24)
 REFINE_ROUNDS, REFINE_TRIES = 4, 2  # measured: within 0.1 % of (6, 3) in total length at half the cost
 
 

@@ -179,11 +179,7 @@ def seed_paths(
     for s in range(0, len(pairs), chunk):
         p, q = pairs[s : s + chunk, 0], pairs[s : s + chunk, 1]
         cp, cq = att.corner[p], att.corner[q]
-        total = (
-            att.weight[p][:, :, None]
-            + roadmap.distance[cp[:, :, None], cq[:, None, :]]
-            + att.weight[q][:, None, :]
-        )
+        total = att.weight[p][:, :, None] + roadmap.distance[cp[:, :, None], cq[:, None, :]] + att.weight[q][:, None, :]
         flat = total.reshape(len(p), -1).argmin(axis=1)
         i1, i2 = np.unravel_index(flat, total.shape[1:])
         best = total[np.arange(len(p)), i1, i2]
@@ -215,7 +211,8 @@ def refine(
     closest point of the chord between its neighbours; a move is cut by 4 until both new segments
     keep the clearance (up to ``tries`` times). Both moves can only shorten the path (the length of
     the two segments is convex in the vertex), so the result is never longer than the input.
-    Vertices that end on their chord are dropped; a path whose vertices stopped moving is done.
+    Vertices that end on their chord are dropped; a path whose vertices stopped moving is done. A move
+    that failed is not tried again until the vertex or a neighbour moves (it would fail the same way).
     """
     if not paths:
         return []
@@ -225,14 +222,18 @@ def refine(
     x, count = _pad(paths)
     need = np.asarray(clearance, dtype=np.float64)
     active = count > 2
+    stuck = np.zeros((*x.shape[:2], 2), dtype=bool)  # per vertex and move: failed, nothing changed since
     for _ in range(rounds):
         if not np.any(active):
             break
         moved = np.zeros(len(x), dtype=bool)
         for parity in (1, 0):
-            for mode in ("altitude", "chord"):
-                moved |= _move_vertices(world, x, count, active, need, lo, hi, parity, mode, tries)
+            for mode in (0, 1):
+                moved |= _move_vertices(world, x, count, active, need, lo, hi, parity, mode, tries, stuck)
+        before = count
         x, count = _drop_collinear(x, count)
+        stuck = stuck[:, : x.shape[1]]
+        stuck[count != before] = False  # vertices were renumbered
         active = moved & (count > 2)
     return [x[k, : count[k]].copy() for k in range(len(x))]
 
@@ -255,20 +256,28 @@ def _move_vertices(
     lo: FloatArray,
     hi: FloatArray,
     parity: int,
-    mode: str,
+    mode: int,
     tries: int,
+    stuck: NDArray[np.bool_],
 ) -> NDArray[np.bool_]:
-    """One vectorised move of the interior vertices of one parity; returns which paths moved."""
+    """One vectorised move (0: altitude, 1: chord) of the interior vertices of one parity.
+
+    Returns which paths moved; updates ``stuck`` (vertex, move) flags.
+    """
     v = np.arange(x.shape[1])
     mask = (
-        (v[None, :] >= 1) & (v[None, :] <= count[:, None] - 2) & (v[None, :] % 2 == parity) & active[:, None]
+        (v[None, :] >= 1)
+        & (v[None, :] <= count[:, None] - 2)
+        & (v[None, :] % 2 == parity)
+        & active[:, None]
+        & ~stuck[:, :, mode]
     )
     pk, pv = np.nonzero(mask)
     moved = np.zeros(len(x), dtype=bool)
     if len(pk) == 0:
         return moved
     prev, cur, nxt = x[pk, pv - 1], x[pk, pv], x[pk, pv + 1]
-    if mode == "altitude":
+    if mode == 0:
         h1 = np.linalg.norm(cur[:, :2] - prev[:, :2], axis=1)
         h2 = np.linalg.norm(nxt[:, :2] - cur[:, :2], axis=1)
         w = np.where(h1 + h2 > 1e-9, h1 / np.maximum(h1 + h2, 1e-9), 0.5)
@@ -294,8 +303,11 @@ def _move_vertices(
         done = pending[ok]
         x[pk[done], pv[done]] = cand[ok]
         moved[pk[done]] = True
+        for dv in (-1, 0, 1):  # a moved vertex changes its own and its neighbours' targets
+            stuck[pk[done], pv[done] + dv, :] = False
         pending = pending[~ok]
         scale /= 4.0
+    stuck[pk[pending], pv[pending], mode] = True
     return moved
 
 
