@@ -60,8 +60,10 @@ def build(preset: str, seed: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="pathdb-") as tmp:
         store = SqlitePathStore(tmp)
         t = time.perf_counter()
+        cpu = time.process_time()
         cold = build_pairwise_paths(mission, PathSettings(), store=store, executor=ProcessPool(0))
         t_cold = time.perf_counter() - t
+        main_cpu = time.process_time() - cpu
         t = time.perf_counter()
         warm = build_pairwise_paths(mission, PathSettings(), store=SqlitePathStore(tmp), executor=ProcessPool(0))
         t_warm = time.perf_counter() - t
@@ -90,6 +92,8 @@ def build(preset: str, seed: int) -> dict[str, Any]:
         "straight_paths": straight,
         "forbidden_ordered": len(cold.reasons),
         "cold_seconds": t_cold,
+        "main_cpu": main_cpu,
+        "worker_cpu": cold.timings.get("worker_cpu", 0.0),
         "warm_seconds": t_warm,
         "warm_identical": same,
         "stored_rows": stored,
@@ -183,6 +187,20 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
         out.append(
             f"| {r['preset']} | {r['distinct_paths']} | {r['straight_paths']} | {r['certified']} | {rate:.2f} % "
             f"| {r['forbidden_ordered']} | {r['warm_identical']} |"
+        )
+    out += [
+        "",
+        "CPU seconds of the cold build, to separate the method's cost from the machine's load: main process",
+        "(serial) and pool workers (parallel); on an otherwise idle 2-core machine the wall time would be",
+        "about main + workers / 2.",
+        "",
+        "| preset | main CPU s | workers CPU s | main + workers / 2 | measured wall s |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        out.append(
+            f"| {r['preset']} | {r['main_cpu']:.1f} | {r['worker_cpu']:.1f} "
+            f"| {r['main_cpu'] + r['worker_cpu'] / 2:.1f} | {r['cold_seconds']:.1f} |"
         )
     big = next((r for r in rows if r["preset"] == "paper-240-24"), None)
     if big is not None:

@@ -121,6 +121,7 @@ def _world_of(mission_json: str) -> World:
 
 def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
     """Refine (or search) and certify every pair of one chunk."""
+    cpu0 = time.process_time()
     world = _world_of(chunk.mission_json)
     t0 = time.perf_counter()
     seeded = [it for it in chunk.items if it.seed is not None and not it.straight]
@@ -172,7 +173,13 @@ def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
         for x, d in enumerate(with_path):
             d.times = tau[:, x, :]
     t4 = time.perf_counter()
-    timing = {"refinement": t1 - t0, "metaheuristic": t2 - t1, "certification": t3 - t2, "travel_time_workers": t4 - t3}
+    timing = {
+        "refinement": t1 - t0,
+        "metaheuristic": t2 - t1,
+        "certification": t3 - t2,
+        "travel_time_workers": t4 - t3,
+        "worker_cpu": time.process_time() - cpu0,
+    }
     return _ChunkResult(done, timing)
 
 
@@ -238,6 +245,7 @@ def build_pairwise_paths(
             "parallel_wall",
             "travel_time",
             "travel_time_workers",
+            "worker_cpu",
             "store_write",
         )
     }
