@@ -48,6 +48,7 @@ SPLIT = [
     "refinement",
     "metaheuristic",
     "certification",
+    "travel_time_workers",
     "parallel_wall",
     "travel_time",
     "store_read",
