@@ -15,7 +15,7 @@ from planner.model import Mission, Plan
 from planner.world.world import World
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.plans import straight_plan
-from sitl_mocks.vehicle import TelemetrySample
+from sitl_mocks.vehicle import FlightParams, TelemetrySample
 
 
 @pytest.fixture(scope="module")
@@ -132,20 +132,26 @@ def test_trajectory_mode_tracks_within_two_metres(mission: Mission, autopilot: s
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilot: str) -> None:
     mission, plan = demo
     flying = Plan.model_validate({**plan.model_dump(by_alias=True), "uavs": [
         u.model_dump(by_alias=True) for u in plan.uavs if u.trajectory is not None and u.tasks]})
-    speedup = 1.0  # real time: a shared 2-core machine cannot keep 0.5 s deadlines at a speed-up
+    speedup = 2.0
+    # the shared 2-core test machine can stall a thread for longer than PX4's 1 s offboard-loss time at
+    # a speed-up; the watchdog is tested on its own above
+    flight = FlightParams(offboard_timeout=3.0)
+    options = TrajectoryOptions(time_scale=speedup, stream_timeout=3.0, link_timeout=6.0)
     depot = np.asarray(mission.depot.position)
     world = World.from_mission(mission)
-    with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
-        results = fly_trajectories(flying, mission, fleet.links([u.uav for u in flying.uavs]),
-                                   TrajectoryOptions(time_scale=speedup))
+    with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=_home(mission),  # type: ignore[arg-type]
+                   flight=flight) as fleet:
+        results = fly_trajectories(flying, mission, fleet.links([u.uav for u in flying.uavs]), options)
         assert all(r.completed for r in results.values()), results
         for i, up in enumerate(flying.uavs):
             errors = _trajectory_errors(fleet, i, flying, depot)
+            print(f"{autopilot} {up.uav}: max tracking error {errors.max():.2f} m over {len(errors)} steps")
             assert errors.max() <= 2.0, f"{up.uav}: off by {errors.max():.2f} m"
             t, p = _flown(fleet.telemetry(i), depot)
             _check_visits(mission, up.tasks, t, p, 2.0, False)
