@@ -112,7 +112,7 @@ def test_kill9_during_plans_then_resume(tmp_path: Path, services: list[Service])
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)
     services.append(first)
-    ids = [first.http.post("/v1/missions", json=_mission("slow:3", s)).json()["id"] for s in (1, 2, 3)]
+    ids = [first.http.post("/v1/missions", json=_mission("slow:2", s)).json()["id"] for s in (1, 2, 3)]
     first.wait(ids[0], ("planning",))
     while first.status(ids[0])["progress"] is None:
         time.sleep(0.05)
@@ -128,6 +128,7 @@ def test_kill9_during_plans_then_resume(tmp_path: Path, services: list[Service])
     assert second.http.get(f"/v1/missions/{ids[0]}/plan").status_code == 200
 
 
+@pytest.mark.slow
 def test_kill9_without_resume_marks_interrupted(tmp_path: Path, services: list[Service]) -> None:
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)

@@ -25,6 +25,11 @@
     if (!resp.ok) {
       let msg = resp.status + " " + resp.statusText;
       try { msg = (await resp.json()).message || msg; } catch (e) { /* not JSON */ }
+      if (resp.status === 409 && /queued|planning/.test(msg)) {  // not planned yet: wait for it
+        status.textContent = "waiting for the plan (" + msg + ")";
+        setTimeout(function () { main().catch(function (err) { fail("viewer error: " + err); }); }, 2000);
+        return;
+      }
       fail("cannot show the plan: " + msg);
       return;
     }

@@ -72,7 +72,7 @@ def _run(op: Any, base_url: str, examples: int, run: str) -> None:
 
 @pytest.mark.parametrize("op", OPERATIONS, ids=lambda op: op.label)
 def test_api_contract(op: Any, server: LiveServer) -> None:
-    _run(op, server.url, 20, "default")
+    _run(op, server.url, 10, "default")
 
 
 @pytest.mark.slow

@@ -46,12 +46,12 @@ def test_viewer_page_in_headless_chromium(live_server: LiveServer) -> None:
     shot = ARTIFACTS / "viewer.png"
     shot.unlink(missing_ok=True)
     run = subprocess.run([exe, *FLAGS, "--enable-logging=stderr", "--v=0", "--window-size=1400,1100",
-                          f"--screenshot={shot}", url], capture_output=True, text=True, timeout=120)
+                          f"--screenshot={shot}", "--dump-dom", url], capture_output=True, text=True, timeout=120)
     console = [ln for ln in run.stderr.splitlines() if "CONSOLE" in ln]
     bad = [ln for ln in console if re.search(r"uncaught|error|failed to load", ln, re.IGNORECASE)]
     assert not bad, bad
-    assert shot.is_file() and shot.stat().st_size > 20_000
-    dom = subprocess.run([exe, *FLAGS, "--dump-dom", url], capture_output=True, text=True, timeout=120).stdout
+    assert shot.is_file() and shot.stat().st_size > 50_000  # a drawn scene, not a blank page
+    dom = run.stdout
     body = re.search(r"<body[^>]*>", dom)
     assert body is not None, dom[:500]
     attrs = dict(re.findall(r'data-([a-z]+)="([^"]*)"', body.group(0)))
