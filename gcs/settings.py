@@ -108,10 +108,10 @@ class ServiceSettings(BaseSettings):
         dotenv_settings: PydanticBaseSettingsSource,
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
-        toml = os.environ.get("GCS_CONFIG")
+        toml = settings_cls.model_config.get("toml_file") or os.environ.get("GCS_CONFIG")
         sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
         if toml:
-            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=Path(toml)))
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=Path(str(toml))))
         return tuple(sources)
 
     @property
@@ -136,8 +136,12 @@ class ServiceSettings(BaseSettings):
 
 def load_settings(config: Path | None = None, **overrides: Any) -> ServiceSettings:
     """Settings from an optional TOML file, the environment and explicit overrides (highest first)."""
-    if config is not None:
-        if not config.is_file():
-            raise ValueError(f"config file {config} does not exist")
-        os.environ["GCS_CONFIG"] = str(config)
-    return ServiceSettings(**overrides)
+    if config is None:
+        return ServiceSettings(**overrides)
+    if not config.is_file():
+        raise ValueError(f"config file {config} does not exist")
+
+    class FromFile(ServiceSettings):
+        model_config = SettingsConfigDict(**{**ServiceSettings.model_config, "toml_file": config})
+
+    return FromFile(**overrides)
