@@ -138,9 +138,8 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
     mission, plan = demo
     flying = Plan.model_validate({**plan.model_dump(by_alias=True), "uavs": [
         u.model_dump(by_alias=True) for u in plan.uavs if u.trajectory is not None and u.tasks]})
-    speedup = 2.0
-    # the shared 2-core test machine can stall a thread for longer than PX4's 1 s offboard-loss time at
-    # a speed-up; the watchdog is tested on its own above
+    speedup = 1.0  # real time: the shared 2-core test machine stalls threads; at a speed-up a stall costs more
+    # a stall can also outlast PX4's 1 s offboard-loss time; the watchdog is tested on its own above
     flight = FlightParams(offboard_timeout=3.0)
     options = TrajectoryOptions(time_scale=speedup, stream_timeout=3.0, link_timeout=6.0)
     depot = np.asarray(mission.depot.position)
