@@ -38,7 +38,7 @@ def test_post_follow_events_and_fetch_plan(client: TestClient) -> None:
 
 
 def test_progress_reports_stage_and_fraction(client: TestClient) -> None:
-    mid = client.post("/v1/missions", json=demo_mission("slow:3")).json()["id"]
+    mid = client.post("/v1/missions", json=demo_mission("slow:1.5")).json()["id"]
     seen = wait_for(client, mid, ("planning",))
     while seen["status"] == "planning" and seen["progress"] is None:
         seen = client.get(f"/v1/missions/{mid}").json()

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
+import io
 from pathlib import Path
 
 import pytest
 
+from gcs.cli import main
 from gcs.settings import ServiceSettings, hash_api_key, is_loopback, load_settings
 
 
@@ -35,14 +35,14 @@ def test_loopback_rule() -> None:
         ServiceSettings(host="0.0.0.0").check_exposure()
 
 
-def test_cli_refuses_exposure_and_makes_keys() -> None:
-    run = subprocess.run([sys.executable, "-m", "gcs.cli", "serve", "--host", "0.0.0.0"],
-                         capture_output=True, text=True, timeout=60)
-    assert run.returncode == 2 and "not loopback" in run.stderr and "Traceback" not in run.stderr
-    made = subprocess.run([sys.executable, "-m", "gcs.cli", "serve", "--new-key"],
-                          capture_output=True, text=True, timeout=60).stdout.splitlines()
+def test_cli_refuses_exposure_and_makes_keys(capsys: pytest.CaptureFixture[str],
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    assert main(["serve", "--host", "0.0.0.0"]) == 2
+    assert "not loopback" in capsys.readouterr().err
+    assert main(["serve", "--new-key"]) == 0
+    made = capsys.readouterr().out.splitlines()
     key, digest = made[0].rsplit(" ", 1)[1], made[1].rsplit(" ", 1)[1]
     assert digest == hash_api_key(key) and len(key) >= 40
-    hashed = subprocess.run([sys.executable, "-m", "gcs.cli", "serve", "--hash-key"], input=f"{key}\n",
-                            capture_output=True, text=True, timeout=60).stdout.strip()
-    assert hashed == digest
+    monkeypatch.setattr("sys.stdin", io.StringIO(f"{key}\n"))
+    assert main(["serve", "--hash-key"]) == 0
+    assert capsys.readouterr().out.strip() == digest
