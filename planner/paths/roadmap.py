@@ -38,8 +38,8 @@ class RoadmapSettings:
 
     altitudes: int = 3
     roof_spacing: float = 40.0  # metres between roof nodes along a footprint edge, so paths cross roofs
-    neighbours: int = 24
-    attach: int = 48
+    neighbours: int = 60
+    attach: int = 300
     cylinder_sides: int = 12
 
 
@@ -170,25 +170,31 @@ def seed_paths(
     points: FloatArray,
     att: Attachment,
     pairs: IntArray,
-    chunk: int = 1024,
 ) -> list[FloatArray | None]:
-    """The shortest roadmap polyline for each pair (p, q) of point indices (None: no roadmap path)."""
-    out: list[FloatArray | None] = []
-    if att.corner.shape[1] == 0:
-        return [None] * len(pairs)
-    for s in range(0, len(pairs), chunk):
-        p, q = pairs[s : s + chunk, 0], pairs[s : s + chunk, 1]
-        cp, cq = att.corner[p], att.corner[q]
-        total = att.weight[p][:, :, None] + roadmap.distance[cp[:, :, None], cq[:, None, :]] + att.weight[q][:, None, :]
-        flat = total.reshape(len(p), -1).argmin(axis=1)
-        i1, i2 = np.unravel_index(flat, total.shape[1:])
-        best = total[np.arange(len(p)), i1, i2]
-        for r in range(len(p)):
+    """The shortest roadmap polyline for each pair (p, q) of point indices (None: no roadmap path).
+
+    For each source p, ``reach[c] = min over p's attachments c1 of w(p, c1) + D[c1, c]`` is one
+    (attach x V) min; the pair's best chain then is ``min over q's attachments c2 of reach[c2] + w(c2, q)``.
+    """
+    out: list[FloatArray | None] = [None] * len(pairs)
+    if att.corner.shape[1] == 0 or len(pairs) == 0:
+        return out
+    for p in np.unique(pairs[:, 0]):
+        rows = np.flatnonzero(pairs[:, 0] == p)
+        via_dist = att.weight[p][:, None] + roadmap.distance[att.corner[p]]  # (K, V)
+        via = np.argmin(via_dist, axis=0)
+        reach = via_dist[via, np.arange(via_dist.shape[1])]
+        q = pairs[rows, 1]
+        total = reach[att.corner[q]] + att.weight[q]  # (rows, K)
+        k2 = np.argmin(total, axis=1)
+        best = total[np.arange(len(rows)), k2]
+        for r, row in enumerate(rows):
             if not math.isfinite(best[r]):
-                out.append(None)
                 continue
-            chain = roadmap.chain(int(cp[r, i1[r]]), int(cq[r, i2[r]]))
-            out.append(np.vstack([points[p[r]], roadmap.corners[chain], points[q[r]]]))
+            c2 = int(att.corner[q[r], k2[r]])
+            c1 = int(att.corner[p, via[c2]])
+            chain = roadmap.chain(c1, c2)
+            out[row] = np.vstack([points[p], roadmap.corners[chain], points[q[r]]])
     return out
 
 
