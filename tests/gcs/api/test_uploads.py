@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
+from conftest import make_settings
 from fastapi.testclient import TestClient
 from helpers import demo_mission, wait_for
+from standin import quick_plan
+
+from gcs.api.app import create_app
 
 
 def _planned(client: TestClient) -> str:
@@ -14,8 +20,8 @@ def _planned(client: TestClient) -> str:
     return mid
 
 
-def _wait_upload(client: TestClient, url: str) -> dict[str, object]:
-    deadline = time.monotonic() + 20
+def _wait_upload(client: TestClient, url: str, timeout: float = 20) -> dict[str, object]:
+    deadline = time.monotonic() + timeout
     while True:
         body: dict[str, object] = client.get(url).json()
         if body["status"] in ("done", "failed"):
@@ -70,3 +76,28 @@ def test_upload_before_plan_is_409(client: TestClient) -> None:
     mid = client.post("/v1/missions", json=demo_mission("slow:5")).json()["id"]
     r = client.post(f"/v1/missions/{mid}/uploads", json={"vehicles": {"uav1": {"url": "udpout://127.0.0.1:1"}}})
     assert r.status_code == 409 and r.json()["error"] == "not_ready"
+
+
+def test_signed_upload_by_key_reference_through_the_real_link(tmp_path: Path) -> None:
+    """Real GCS link and mock vehicles with MAVLink 2 signing: the key is named, never sent; the vehicle
+    whose key does not match fails alone, the others verify."""
+    from sitl_mocks.fleet import MockFleet
+
+    key_a, key_b = bytes(range(32)), bytes(range(1, 33))
+    settings = make_settings(tmp_path, (f"sqlite:///{tmp_path / 'db.sqlite3'}", None),
+                             signing_keys={"fleet-a": key_a.hex()}, upload_timeout=3)
+    uavs = [u["id"] for u in demo_mission()["fleet"]]
+    keys = [key_a] * (len(uavs) - 1) + [key_b]
+    with TestClient(create_app(settings, plan_fn=quick_plan)) as client, \
+            MockFleet(len(uavs), "px4", signing_keys=keys) as fleet:
+        mid = _planned(client)
+        vehicles = {u: {"url": url, "system_id": sid, "autopilot": "px4", "signing_key": "fleet-a"}
+                    for u, url, sid in zip(uavs, fleet.urls, fleet.system_ids, strict=True)}
+        r = client.post(f"/v1/missions/{mid}/uploads", json={"vehicles": vehicles})
+        assert r.status_code == 202, r.text
+        assert key_a.hex() not in json.dumps(client.get(r.json()["status_url"]).json())
+        st = _wait_upload(client, r.json()["status_url"], timeout=90)
+    per = st["vehicles"]
+    assert isinstance(per, dict)
+    assert [per[u]["state"] for u in uavs[:-1]] == ["verified"] * (len(uavs) - 1), per
+    assert per[uavs[-1]]["state"] == "no-link" and st["status"] == "failed", per
