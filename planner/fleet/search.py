@@ -33,8 +33,10 @@ from planner.progress import Progress
 # iteration a + b (N + M): see docs/stage2-fleet.md for the measurement.
 RR_COST = (0.44e-3, 0.9e-6)
 PYVRP_COST = (0.27e-3, 8.5e-6)
-SEARCH_SHARE = 0.7
-"""Share of the time limit for PyVRP and ruin-and-recreate; the rest covers construction and finish."""
+CONSTRUCTION_COST = 0.5
+"""Calibration: CPU seconds of the paper-full construction at N + M = 264, scaling with (N + M)^2."""
+SEARCH_SHARE = 0.75
+"""Share of the time limit, less the construction, for PyVRP and ruin-and-recreate (the rest: finish)."""
 PYVRP_SHARE = 0.5
 """Share of the search time given to the PyVRP min-sum core; the rest goes to our F search."""
 
@@ -42,8 +44,8 @@ AVERAGE_REMOVED = 10
 MAX_STRING = 10
 BLINK = 0.01
 MAKESPAN_RUIN = 0.25  # share of ruins seeded on the longest route
-T_START = 0.02  # initial temperature as a share of the mean arc cost
-T_END = 0.001
+T_START = 0.1  # initial temperature as a share of the mean arc cost
+T_END = 0.005
 POLISH_WINDOW = 0.5  # polish touched routes only when within this many mean arcs of acceptance
 
 
@@ -67,7 +69,7 @@ def work_budget(fa: FleetArrays, time_limit: float) -> WorkBudget:
     lengths and insertion tables that grow with the instance).
     """
     size = fa.n_tasks + fa.n_uavs
-    usable = SEARCH_SHARE * time_limit
+    usable = max(0.0, SEARCH_SHARE * time_limit - CONSTRUCTION_COST * (size / 264.0) ** 2)
     return WorkBudget(
         pyvrp_iterations=int(PYVRP_SHARE * usable / (PYVRP_COST[0] + PYVRP_COST[1] * size)),
         search_iterations=max(1, int((1 - PYVRP_SHARE) * usable / (RR_COST[0] + RR_COST[1] * size))),
