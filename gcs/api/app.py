@@ -12,6 +12,7 @@ from typing import Any
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from gcs.api import errors
@@ -61,6 +62,36 @@ class _Timing:
             )
 
 
+class _BodyLimit:
+    """413 as an ErrorBody: at once for a declared Content-Length over the limit, and while reading for
+    a body without one (the HTTPException raised from ``receive`` reaches the app's error handlers)."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.limit:
+            message = f"the request body is {int(declared)} bytes; the limit is {self.limit}"
+            await errors.error_response(413, "too_large", message)(scope, receive, send)
+            return
+        seen = 0
+
+        async def counted() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > self.limit:
+                    raise StarletteHTTPException(413, f"the request body exceeds the limit of {self.limit} bytes")
+            return message
+
+        await self.app(scope, counted, send)
+
+
 def create_app(
     settings: ServiceSettings | None = None,
     *,
@@ -104,7 +135,6 @@ def create_app(
         version="1",
         description=DESCRIPTION,
         lifespan=lifespan,
-        max_body_size=settings.max_body_bytes,
     )
     app.state.services = services
     errors.install(app)
@@ -119,6 +149,7 @@ def create_app(
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"],
             allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
         )
+    app.add_middleware(_BodyLimit, limit=settings.max_body_bytes)
     app.add_middleware(_Timing, metrics=metrics)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app

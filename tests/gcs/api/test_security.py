@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -51,7 +52,13 @@ def test_body_size_limit(tmp_path: Path) -> None:
         big["tasks"] = big["tasks"] * 20
         r = c.post("/v1/missions", json=big)
         assert r.status_code == 413, r.text
-        assert "too large" in r.text.lower()
+        assert r.json()["error"] == "too_large" and "limit is 4096" in r.json()["message"]
+
+        def chunks() -> Iterator[bytes]:  # no Content-Length: cut while reading
+            yield from (b" " * 1000 for _ in range(10))
+
+        r = c.post("/v1/missions", content=chunks(), headers={"content-type": "application/json"})
+        assert r.status_code == 413 and r.json()["error"], r.text
 
 
 def test_cors_closed_by_default_and_open_when_configured(tmp_path: Path) -> None:
