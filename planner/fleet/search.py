@@ -3,7 +3,8 @@
 Slack-induced string removal (after Christiaens and Vanden Berghe's SISR) around a seed task's
 granular neighbourhood, or around the makespan route, removes a few strings of consecutive tasks;
 they are re-inserted one by one at the budget-feasible position of least change of F, makespan term
-included, with a small blink rate. Touched routes are then polished by the directed local search.
+included, with a small blink rate. Touched routes are polished by the directed local search when
+the candidate comes close to acceptance.
 Candidates are accepted by simulated annealing with a geometric cooling schedule over the iteration
 budget; the best solution seen is kept and finished by the exchange refinement of eq. 20-21.
 
@@ -25,7 +26,7 @@ from numpy.typing import NDArray
 from planner.fleet.exchange import exchange_refinement, nearest_tasks
 from planner.fleet.feasibility import sortie_cost
 from planner.fleet.instance import FleetArrays
-from planner.fleet.routing import improve
+from planner.fleet.routing import cost_of, improve
 from planner.fleet.solution import FLEET_BUDGET_REASON, InsertionTable, Solution
 from planner.progress import Progress
 
@@ -76,13 +77,8 @@ def work_budget(fa: FleetArrays, time_limit: float) -> WorkBudget:
     )
 
 
-def _ruin(
-    sol: Solution,
-    knn: NDArray[np.int64],
-    sortie_rank: NDArray[np.float64],
-    rng: np.random.Generator,
-    fa: FleetArrays,
-) -> list[int]:
+def _ruin(sol: Solution, knn: NDArray[np.int64], rng: np.random.Generator, fa: FleetArrays) -> list[int]:
+    """Remove a few strings of consecutive tasks from routes near a seed task; return them."""
     owner: dict[int, int] = {x: u for u, r in enumerate(sol.routes) for x in r[1:-1]}
     if not owner:
         return []
@@ -114,7 +110,7 @@ def _ruin(
         cut = inner[start : start + length]
         removed.extend(cut)
         sol.routes[u] = [0, *inner[:start], *inner[start + length :], 0]
-        sol.cost[u] = float(fa.arc[u][np.asarray(sol.routes[u][:-1]), np.asarray(sol.routes[u][1:])].sum())
+        sol.cost[u] = cost_of(fa.arc[u], sol.routes[u])
         ruined.add(u)
     return removed
 
@@ -127,6 +123,7 @@ def _recreate(
     sortie_rank: NDArray[np.float64],
     rng: np.random.Generator,
 ) -> set[int]:
+    """Re-insert ``tasks`` one by one where F grows least; returns the UAVs whose routes changed."""
     order = rng.random()
     if order < 0.5:
         rng.shuffle(tasks)
@@ -172,7 +169,7 @@ def ruin_and_recreate(
     for it in range(iterations):
         temperature = t0 * (t1 / t0) ** (it / max(1, iterations - 1))
         cand = current.copy()
-        removed = _ruin(cand, knn, sortie_rank, rng, fa)
+        removed = _ruin(cand, knn, rng, fa)
         touched = _recreate(fa, cand, removed + sorted(cand.unassigned), mask, sortie_rank, rng)
         key = cand.key(beta)
         threshold = cur_key[1] - temperature * math.log(max(rng.random(), 1e-300))
