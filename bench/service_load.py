@@ -120,6 +120,18 @@ class Service:
         r.raise_for_status()
         return str(r.json()["id"]), (time.perf_counter() - t0) * 1e3
 
+    def server_histogram(self, route: str) -> dict[float, float]:
+        """Cumulative bucket counts of gcs_http_request_duration_seconds for GET ``route`` 200 (from /metrics)."""
+        text = self.http.get("/metrics").text
+        out: dict[float, float] = {}
+        pat = re.compile(r'^gcs_http_request_duration_seconds_bucket\{(.*)\} (\S+)$', re.MULTILINE)
+        for labels, value in pat.findall(text):
+            lab = dict(re.findall(r'(\w+)="([^"]*)"', labels))
+            if lab.get("method") == "GET" and lab.get("route") == route and lab.get("status") == "200":
+                le = float("inf") if lab["le"] == "+Inf" else float(lab["le"])
+                out[le] = out.get(le, 0.0) + float(value)
+        return out
+
     def counts(self) -> dict[str, int]:
         h = self.http.get("/healthz").json()
         return {"queued": int(h["queued"]), "planning": int(h["planning"])}
@@ -164,10 +176,19 @@ def run(quick: bool) -> dict[str, Any]:
             while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
                 time.sleep(0.05)
             before = svc.counts()
-            busy = {c: wrk(reads["GET /v1/missions/{id}"], secs, c) for c in (1, 4)}
+            route = "/v1/missions/{mission_id}"
+            h0 = svc.server_histogram(route)
+            busy = {str(c): wrk(reads["GET /v1/missions/{id}"], secs, c) for c in (1, 4)}
+            h1 = svc.server_histogram(route)
             after = svc.counts()
-            results["two_plans"] = {"planning_before": before["planning"], "planning_after": after["planning"],
-                                    "by_connections": busy}
+            delta = {le: h1.get(le, 0.0) - h0.get(le, 0.0) for le in h1}
+            total = delta.get(float("inf"), 0.0)
+            results["two_plans"] = {
+                "planning_before": before["planning"], "planning_after": after["planning"], "by_connections": busy,
+                "server_side": {"requests": int(total),
+                                "within_ms": {f"{le * 1e3:g}": round(n / total, 4)
+                                              for le, n in sorted(delta.items()) if le != float("inf") and total}},
+            }
             svc.wait_all(feed, 900)
 
             # N missions at once
@@ -203,7 +224,8 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
     head = "| endpoint | req/s | p50 ms | p90 ms | p99 ms | p99 vs idle | non-2xx |\n|---|---|---|---|---|---|---|"
     two = results["two_plans"]
     burst = results["burst"]
-    target = two["by_connections"][1]["p99_ms"]
+    target = two["by_connections"]["1"]["p99_ms"]
+    server_ok = two["server_side"]["within_ms"].get("50", 0) >= 0.99
     lines = [
         "# Service load (wrk)",
         "",
@@ -223,10 +245,17 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
         "",
         head.replace("endpoint", "connections"),
         _row("1 (idle baseline)", results["baseline_1"]),
-        *(_row(f"{c}", v, results["baseline_1"] if c == 1 else base["GET /v1/missions/{id}"])
+        *(_row(c, v, results["baseline_1"] if c == "1" else base["GET /v1/missions/{id}"])
           for c, v in two["by_connections"].items()),
         "",
-        f"Target p99 < 50 ms (one polling client): **{target:.1f} ms, {'met' if target < 50 else 'NOT met'}**.",
+        f"Target p99 < 50 ms (one polling client, wrk's view): **{target:.1f} ms, "
+        f"{'met' if target < 50 else 'NOT met'}**.",
+        "",
+        f"Server-side (the service's own `gcs_http_request_duration_seconds` over the same "
+        f"{two['server_side']['requests']} requests, i.e. without wrk's own scheduling on the shared cores): "
+        + ", ".join(f"{v * 100:.1f} % within {k} ms" for k, v in two["server_side"]["within_ms"].items()
+                    if float(k) in (5, 10, 25, 50, 100))
+        + f" — p99 under 50 ms server-side: **{'yes' if server_ok else 'no'}**.",
         "",
         f"## {burst['missions']} missions posted at once",
         "",
