@@ -37,8 +37,8 @@ class PathSettings(_Section):
     population: int = Field(50, ge=4, le=1000, description="Population size (paper: 50).")
     iterations: int = Field(50, ge=1, le=10000, description="Iterations (paper: 50).")
     waypoints: int = Field(5, ge=1, le=30, description="Intermediate waypoints per candidate path.")
-    de_fraction: float = Field(0.5, gt=0, lt=1, description="Share of iterations spent in the DE phase.")
-    de_scale: float = Field(0.6, gt=0, le=2, description="DE scaling factor F of eq. 10.")
+    de_fraction: float = Field(0.2, gt=0, lt=1, description="Share of iterations spent in the DE phase.")
+    de_scale: float = Field(0.8, gt=0, le=2, description="DE scaling factor F of eq. 10.")
     de_crossover: float = Field(0.9, ge=0, le=1, description="DE binomial crossover rate.")
     risk_distance: float = Field(10.0, ge=0, description="Clearance beyond the margin that costs risk, m.")
     extra_clearance: float = Field(

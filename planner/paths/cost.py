@@ -60,6 +60,7 @@ class PathCost:
         n_waypoints: int,
         risk_distance: float,
         subdivisions: int = 3,
+        relative: bool = True,
     ) -> None:
         if n_waypoints < 1:
             raise ValueError(f"n_waypoints must be at least 1 (got {n_waypoints})")
@@ -83,8 +84,11 @@ class PathCost:
         self.subdivisions = subdivisions
         self.box_lower, self.box_upper = lo, hi
         self.dim = 3 * n_waypoints
-        self.lower: FloatArray = np.tile(lo, n_waypoints)
-        self.upper: FloatArray = np.tile(hi, n_waypoints)
+        frac = np.arange(1, n_waypoints + 1, dtype=np.float64)[:, None] / (n_waypoints + 1)
+        straight = (self.start + frac * (self.goal - self.start)).reshape(-1)
+        self.reference: FloatArray = straight if relative else np.zeros(self.dim)
+        self.lower: FloatArray = np.tile(lo, n_waypoints) - self.reference
+        self.upper: FloatArray = np.tile(hi, n_waypoints) - self.reference
         self.penalty_base = self._feasible_cost_bound()
         self.evaluations = 0
 
@@ -108,7 +112,7 @@ class PathCost:
         spare = self.n_waypoints - (len(inner) - 2)
         if spare > 0:
             inner = _densify(inner, spare)
-        return np.asarray(inner[1:-1].reshape(-1), dtype=np.float64)
+        return np.asarray(inner[1:-1].reshape(-1) - self.reference, dtype=np.float64)
 
     # -- evaluation ----------------------------------------------------------------------------
     def evaluate(self, pop: FloatArray) -> FloatArray:
@@ -166,7 +170,7 @@ class PathCost:
     # -- internals -----------------------------------------------------------------------------
     def _polylines(self, pop: FloatArray) -> FloatArray:
         n = len(pop)
-        inner = pop.reshape(n, self.n_waypoints, 3)
+        inner = (pop + self.reference).reshape(n, self.n_waypoints, 3)
         ends = np.broadcast_to(self.start, (n, 1, 3)), np.broadcast_to(self.goal, (n, 1, 3))
         return np.concatenate([ends[0], inner, ends[1]], axis=1)
 

@@ -7,9 +7,11 @@ best, |A| <= a <= 1 so it exploits) or the spiral move, with
 
 - boundary repair: an out-of-box coordinate lands between its parent and the violated bound;
 - greedy selection, so refinement never loses what DE found;
-- quasi-oppositional learning: with probability ``qol_rate`` the quasi-opposite of every whale within
-  the population's current extent (between the extent's centre and the mirrored point) is evaluated,
-  and the best P of whales and mirrors survive;
+- quasi-oppositional learning: with probability ``qol_rate`` every whale's quasi-opposite, a random
+  point between the centre of opposition and the whale mirrored through it, is evaluated and the best
+  P of whales and mirrors survive. The centre is the origin of the search coordinates when the box
+  holds it, else the box centre; PathCost measures waypoints from the straight start-goal path, so
+  there the mirror is the detour on the other side of that line (the "mirrored alternative");
 - adaptive diversification: after ``stall_limit`` iterations without improvement the worst
   ``diversify_fraction`` of whales are re-drawn around the best with a spread that doubles on each
   consecutive stagnation (reset on improvement).
@@ -28,16 +30,16 @@ class DeEwoa(Metaheuristic):
     """The hybrid of the paper, the default engine of stage 1."""
 
     name = "de_ewoa"
-    de_fraction: float = 0.5  # share of the iterations spent in DE
-    scale: float = 0.6  # F of eq. 10
+    de_fraction: float = 0.2  # share of the iterations spent in DE (tuned, docs/stage1-cost.md)
+    scale: float = 0.8  # F of eq. 10
     crossover: float = 0.9  # CR
     a_start: float = 1.0  # a falls linearly from a_start to 0 over the E-WOA phase
     spiral_b: float = 1.0
-    qol_rate: float = 0.5
+    qol_rate: float = 1.0
     stall_limit: int = 3
     diversify_fraction: float = 0.3
     diversify_sigma: float = 0.02  # initial spread, share of the box width
-    improvement_tol: float = 1e-9  # relative improvement that counts as progress
+    improvement_tol: float = 1e-2  # relative improvement of the best per iteration that counts as progress
 
     def _search(self) -> Search:
         pop = self._initial_population()
@@ -80,11 +82,11 @@ class DeEwoa(Metaheuristic):
             self._end_iteration()
 
     def _quasi_opposite(self, pop: FloatArray) -> FloatArray:
-        """Quasi-opposite points within the population's extent [lo, hi] (dynamic QOBL)."""
-        lo, hi = pop.min(axis=0), pop.max(axis=0)
-        centre = 0.5 * (lo + hi)
-        opposite = lo + hi - pop
-        return self.clip(centre + self.rng.random(pop.shape) * (opposite - centre))
+        """Quasi-opposite points: uniform between the centre of opposition and the mirrored whale."""
+        holds_origin = bool(np.all(self.lower <= 0.0) and np.all(self.upper >= 0.0))
+        centre = np.zeros(self.dim) if holds_origin else 0.5 * (self.lower + self.upper)
+        mirrored = 2.0 * centre - pop
+        return self.clip(centre + self.rng.random(pop.shape) * (mirrored - centre))
 
     def _survivors(self, pop: FloatArray, fit: FloatArray) -> tuple[FloatArray, FloatArray]:
         keep = np.argsort(fit, kind="stable")[: self.population]

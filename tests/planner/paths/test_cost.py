@@ -38,9 +38,10 @@ START, GOAL = np.array([10.0, 100.0, 20.0]), np.array([190.0, 100.0, 20.0])
 
 
 def cost(weights: dict[str, float] | None = None, n: int = 2, risk: float = 10.0, ceiling: float = 100.0,
-         ) -> PathCost:
+         relative: bool = False) -> PathCost:
+    """Absolute waypoint coordinates by default, so the cases below read as positions."""
     return PathCost(WORLD, START, GOAL, MARGIN, ceiling, BOUNDS,
-                    CostWeights(**(weights or {})), n, risk)
+                    CostWeights(**(weights or {})), n, risk, relative=relative)
 
 
 def only(term: str) -> dict[str, float]:
@@ -119,6 +120,17 @@ def test_every_feasible_cost_is_below_the_penalty(u: list[float]) -> None:
     x = c.lower + np.array(u) * (c.upper - c.lower)
     f = c.evaluate(x[None])[0]
     assert (f < c.penalty_base) == c.is_feasible(x)
+
+
+def test_relative_encoding_is_the_same_cost_measured_from_the_straight_path() -> None:
+    a, r = cost(n=2), cost(n=2, relative=True)
+    straight = np.array([70.0, 100.0, 20.0, 130.0, 100.0, 20.0])
+    assert np.allclose(r.reference, straight)
+    assert np.allclose(r.lower, a.lower - straight) and np.allclose(r.upper, a.upper - straight)
+    pts = np.vstack([DETOUR, straight, [5.0, 5.0, 5.0, 150.0, 20.0, 90.0]])
+    assert np.allclose(r.evaluate(pts - straight), a.evaluate(pts))
+    assert np.allclose(r.decode(np.zeros(6)), [START, [70, 100, 20], [130, 100, 20], GOAL])
+    assert np.allclose(r.encode(a.decode(DETOUR)), DETOUR - straight)
 
 
 def test_decode_and_encode() -> None:
