@@ -147,7 +147,7 @@ class MockVehicle:
         self.landed = True
         self.mission_finished = False
         self._nav_phase = ""
-        self.setpoint: tuple[np.ndarray, np.ndarray] | None = None
+        self.setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._setpoint_times: list[float] = []
         self._last_setpoint = -1e9
         self.hold_position = np.zeros(3)
@@ -181,7 +181,7 @@ class MockVehicle:
         next_hb = next_pos = next_cur = 0.0
         last_pos_wall = 0.0
         while not self._stop.is_set():
-            msg = self.link.recv(0.002)
+            msg = self.link.recv(0.004)
             with self._lock:
                 # everything that arrived is handled before physics runs (like an autopilot's loop),
                 # so after a stall the latest setpoint, not the oldest queued one, drives the catch-up
@@ -574,8 +574,8 @@ class MockVehicle:
             return False
         return times[-1] - times[0] >= need - 1e-6
 
-    def _note_setpoint(self, pos: np.ndarray, vel: np.ndarray, stamp_ms: int) -> None:
-        self.setpoint = (pos, vel)
+    def _note_setpoint(self, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, stamp_ms: int) -> None:
+        self.setpoint = (pos, vel, acc)
         self.setpoint_log.append((self.sim_time, stamp_ms / 1000.0))
         self._last_setpoint = self.sim_time
         self._setpoint_times.append(self.sim_time)
@@ -586,16 +586,21 @@ class MockVehicle:
         if self.personality != "px4" or msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
             return
         pos = np.array([msg.y, msg.x, -msg.z])  # NED -> ENU
-        vel = np.array([msg.vy, msg.vx, -msg.vz]) if not msg.type_mask & 0b111000 else np.zeros(3)
-        self._note_setpoint(pos, vel, msg.time_boot_ms)
+        self._note_setpoint(pos, *self._feed_forward(msg), msg.time_boot_ms)
 
     def _on_setpoint_global(self, msg: Message) -> None:
         if msg.coordinate_frame not in (mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 6):
             return
         e, n, _ = self.frame.to_local(np.array([msg.lat_int / 1e7, msg.lon_int / 1e7, self.home[2] + msg.alt]))
         pos = np.array([e, n, msg.alt])
+        self._note_setpoint(pos, *self._feed_forward(msg), msg.time_boot_ms)
+
+    @staticmethod
+    def _feed_forward(msg: Message) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity and acceleration of a setpoint (NED -> ENU), zero where the type mask ignores them."""
         vel = np.array([msg.vy, msg.vx, -msg.vz]) if not msg.type_mask & 0b111000 else np.zeros(3)
-        self._note_setpoint(pos, vel, msg.time_boot_ms)
+        acc = np.array([msg.afy, msg.afx, -msg.afz]) if not msg.type_mask & 0b111000000 else np.zeros(3)
+        return vel, acc
 
     # ---------------------------------------------------------------------------------------
     # flight
@@ -753,11 +758,11 @@ class MockVehicle:
             elif not self.landed:  # ArduCopter GUIDED stops and holds where it is
                 self._move_towards(self.position, 0.0, True, h)
             return
-        pos, vel = self.setpoint
-        # the setpoint is ``age`` old: predict where the sender wants us now
-        age = self.sim_time - self._last_setpoint
-        target = pos + vel * age
-        v_cmd = vel + self.params.offboard_gain * (target - self.position)
+        pos, vel, acc = self.setpoint
+        # the setpoint is ``age`` old: predict where the sender wants us now (up to 1 s ahead)
+        age = min(self.sim_time - self._last_setpoint, 1.0)
+        target = pos + vel * age + 0.5 * acc * age * age
+        v_cmd = vel + acc * age + self.params.offboard_gain * (target - self.position)
         dv = v_cmd - self.velocity
         dv_max = self.params.max_accel * h
         norm = float(np.linalg.norm(dv))

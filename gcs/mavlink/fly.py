@@ -34,8 +34,8 @@ MODES: dict[str, dict[str, tuple[float, float]]] = {
     "ardupilot": {"mission": (3, 0), "hold": (5, 0), "rtl": (6, 0), "offboard": (4, 0), "land": (9, 0),
                   "guided": (4, 0)},
 }
-# ignore acceleration and yaw / yaw rate: position + velocity feed-forward
-TYPE_MASK_POS_VEL = 0b0000_1101_1100_0000
+# position, velocity and acceleration feed-forward; yaw and yaw rate ignored (POSITION_TARGET_TYPEMASK)
+TYPE_MASK_POS_VEL_ACC = 0b0000_1100_0000_0000
 
 
 def _refused(what: str, result: int) -> MissionProtocolError:
@@ -176,6 +176,10 @@ class _Stream:
         self.transport, self.link, self.autopilot, self.traj = transport, link, autopilot, traj
         self.frame, self.home, self.options, self.clock = frame, home, options, clock
         self.arrays = (np.asarray(traj.t), np.asarray(traj.position), np.asarray(traj.velocity))
+        t = self.arrays[0]
+        acc = (np.asarray(traj.acceleration) if traj.acceleration is not None
+               else np.gradient(self.arrays[2], t, axis=0) if len(t) > 1 else np.zeros((len(t), 3)))
+        self.accel = (t, acc, acc)
         self.stop = threading.Event()
         self.sent = 0
         self.last_sent = time.monotonic()
@@ -183,18 +187,19 @@ class _Stream:
 
     def message(self, tau: float) -> object:
         pos, vel = sample(self.arrays, tau)
+        acc, _ = sample(self.accel, tau)
         stamp = int(max(tau, 0.0) * 1000) & 0xFFFFFFFF
         rel = pos - self.home
         if self.autopilot == "px4":  # local NED at home (the EKF origin)
             return mavlink2.MAVLink_set_position_target_local_ned_message(
                 stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_LOCAL_NED,
-                TYPE_MASK_POS_VEL, float(rel[1]), float(rel[0]), float(-rel[2]),
-                float(vel[1]), float(vel[0]), float(-vel[2]), 0, 0, 0, 0, 0)
+                TYPE_MASK_POS_VEL_ACC, float(rel[1]), float(rel[0]), float(-rel[2]),
+                float(vel[1]), float(vel[0]), float(-vel[2]), float(acc[1]), float(acc[0]), float(-acc[2]), 0, 0)
         g = self.frame.to_geodetic(pos)
         return mavlink2.MAVLink_set_position_target_global_int_message(
             stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-            TYPE_MASK_POS_VEL, to_e7(float(g[0])), to_e7(float(g[1])), float(rel[2]),
-            float(vel[1]), float(vel[0]), float(-vel[2]), 0, 0, 0, 0, 0)
+            TYPE_MASK_POS_VEL_ACC, to_e7(float(g[0])), to_e7(float(g[1])), float(rel[2]),
+            float(vel[1]), float(vel[0]), float(-vel[2]), float(acc[1]), float(acc[0]), float(-acc[2]), 0, 0)
 
     def _run(self) -> None:
         period = 1.0 / (self.options.rate_hz * self.options.time_scale)
