@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         f"{args.output}: {len(mission.fleet)} matrices of {n} x {n}, {classes} geometry class(es), "
         f"{len(pairwise.paths)} certified paths, {forbidden} forbidden pairs, "
         f"{time.perf_counter() - started:.1f} s (roadmap {t.get('roadmap', 0):.1f} s, "
-        f"refinement {t.get('refinement', 0):.1f} cpu-s, certification {t.get('certification', 0):.1f} cpu-s)"
+        f"refinement {t.get('refinement', 0):.1f} worker-s, certification {t.get('certification', 0):.1f} worker-s)"
     )
     if pairwise.instance.reasons:
         for pair, why in list(pairwise.instance.reasons.items())[:10]:
