@@ -4,7 +4,8 @@ J_sm = eta_1 E_fit + eta_2 E_kappa + eta_3 E_len + eta_4 E_clr, each term a mean
 xi_i of the leg (uniform in the raw path's chord length):
 
 - E_fit   = mean |r(xi_i) - p_i|^2 / sigma^2 with w_i: deviation from the raw path's point p_i at the
-  same chord-length parameter, in units of sigma = FIT_SCALE * raw length (a corridor-sized scale);
+  same chord-length parameter, in units of sigma = FIT_SCALE * raw length (a loose scale: E_len
+  straightens the raw path's zigzags, E_clr keeps it in its corridor, E_fit keeps its topology);
   w_i are local weights that clearance repair raises ("tightening the fit").
 - E_kappa = mean c_i |r''(xi_i)|^2 / (L^2 kappa_max)^2: the bending energy, the quadratic proxy of
   (kappa / kappa_max)^2 (|r''| ~ kappa L^2 for a chord-length parameter); c_i are reweighted where
@@ -33,8 +34,8 @@ from planner.smoothing.types import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 
-FIT_SCALE = 0.1  # sigma / raw length
-CURVATURE_TARGET = 0.8  # reweight curvature above this share of kappa_max
+FIT_SCALE = 0.5  # sigma / raw length
+CURVATURE_TARGET = 0.5  # reweight curvature above this share of kappa_max
 GRADIENT_STEP = 1e-3  # metres, finite-difference step of the clearance gradient
 
 
