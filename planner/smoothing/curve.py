@@ -21,6 +21,8 @@ FloatArray = NDArray[np.float64]
 
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(3)
 _ARC_STEP = 0.5  # metres between arc-length table nodes
+_MAX_TURN = 0.05  # radians of turning per arc-length table interval, at most (refined where sharper)
+_REFINE_ROUNDS = 12
 
 
 def chord_parameters(points: FloatArray) -> FloatArray:
@@ -159,7 +161,8 @@ class Curve:
     # -- arc length --------------------------------------------------------------------------
 
     def arc_table(self) -> tuple[FloatArray, FloatArray]:
-        """Nodes xi (every ~0.5 m, all breakpoints included) and the arc length s at each."""
+        """Nodes xi (every ~0.5 m, finer where the curve bends sharply, all breakpoints included) and
+        the arc length s at each."""
         if self._arc is None:
             self._arc = self._build_arc_table()
         return self._arc
@@ -175,12 +178,26 @@ class Curve:
             n = max(2, math.ceil(est / _ARC_STEP)) if self.degree > 1 else 1
             xs.append(np.linspace(a, b, n + 1)[:-1])
         xi = np.concatenate([*xs, [1.0]])
+        ds = self._gauss_lengths(xi)
+        if self.degree > 1:
+            for _ in range(_REFINE_ROUNDS):  # resolve sharp bends: turning per interval <= _MAX_TURN
+                mid = (xi[:-1] + xi[1:]) / 2.0
+                kappa = np.maximum(np.maximum(self.curvature(xi[:-1]), self.curvature(xi[1:])), self.curvature(mid))
+                split = kappa * ds > _MAX_TURN
+                if not split.any():
+                    break
+                xi = np.sort(np.concatenate([xi, mid[split]]))
+                ds = self._gauss_lengths(xi)
+        return xi, np.concatenate([[0.0], np.cumsum(ds)])
+
+    def _gauss_lengths(self, xi: FloatArray) -> FloatArray:
+        """Arc length of each interval of xi (3-point Gauss-Legendre on |r'|)."""
         lo, hi = xi[:-1], xi[1:]
         half, mid = (hi - lo) / 2.0, (hi + lo) / 2.0
         nodes = mid[:, None] + half[:, None] * _GAUSS_X[None, :]
         speed = np.linalg.norm(self.d1(nodes.ravel()), axis=1).reshape(nodes.shape)
-        ds = half * (speed @ _GAUSS_W)
-        return xi, np.concatenate([[0.0], np.cumsum(ds)])
+        out: FloatArray = half * (speed @ _GAUSS_W)
+        return out
 
     @property
     def length(self) -> float:

@@ -59,7 +59,8 @@ class LegProfile:
 
 
 def _leg_grid(curve: Curve) -> tuple[FloatArray, FloatArray]:
-    """Arc-length grid of one leg (corners included, at least two intervals between corners)."""
+    """Arc-length grid of one leg: every <= 0.5 m, the curve's arc-length table nodes (dense where it
+    bends sharply), corners included, at least two intervals between corners."""
     length = curve.length
     xi_tab, s_tab = curve.arc_table()
     cuts = np.concatenate([[0.0], np.interp(curve.corners, xi_tab, s_tab), [length]])
@@ -68,8 +69,11 @@ def _leg_grid(curve: Curve) -> tuple[FloatArray, FloatArray]:
         n = max(2, math.ceil((b - a) / GRID_STEP))
         parts.append(np.linspace(a, b, n + 1)[:-1])
     s = np.concatenate([*parts, [length]])
+    s = np.unique(np.concatenate([s, s_tab]))  # the table is refined where the curve bends sharply
+    s = s[np.concatenate([[True], np.diff(s) > 1e-6])]
     corner = np.zeros(len(s), dtype=bool)
-    idx = np.searchsorted(s, cuts[1:-1])
+    idx = np.clip(np.searchsorted(s, cuts[1:-1]), 1, len(s) - 1)
+    idx = np.where(np.abs(s[idx - 1] - cuts[1:-1]) < np.abs(s[idx] - cuts[1:-1]), idx - 1, idx)  # nearest
     corner[idx] = True
     return s, corner
 
