@@ -2,7 +2,7 @@
 every interrupted plan is resumed (or failed 'interrupted' when resuming is off), never stuck 'planning'.
 
 The service runs as a real separate process (uvicorn) on 127.0.0.1; the planner is the stand-in of
-tests/gcs/api/standin.py so that a plan is reliably in flight when the kill lands.
+tests.gcs.api.standin so that a plan is reliably in flight when the kill lands.
 """
 
 from __future__ import annotations
@@ -23,12 +23,10 @@ import pytest
 from planner.scenarios import generate
 
 ROOT = Path(__file__).resolve().parents[2]
-STANDIN_DIR = ROOT / "tests" / "gcs" / "api"
 
 LAUNCHER = """
-import sys, uvicorn
-sys.path.insert(0, {standin!r})
-from standin import quick_plan
+import uvicorn
+from tests.gcs.api.standin import quick_plan
 from gcs.api.app import create_app
 from gcs.settings import ServiceSettings
 uvicorn.run(create_app(ServiceSettings(), plan_fn=quick_plan), host="127.0.0.1", port={port}, log_level="warning")
@@ -47,7 +45,7 @@ class Service:
     def __init__(self, tmp: Path, db: Path, env: dict[str, str] | None = None) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        code = LAUNCHER.format(standin=str(STANDIN_DIR), port=self.port)
+        code = LAUNCHER.format(port=self.port)
         full_env = {**os.environ, "DATABASE_URL": f"sqlite:///{db}", "GCS_PATH_DB_DIR": str(tmp / "pathdb"),
                     "GCS_PLAN_WORKERS": "2", **(env or {})}
         self.log = open(tmp / f"service-{self.port}.log", "w")  # noqa: SIM115

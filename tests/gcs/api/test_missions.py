@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from conftest import make_settings
 from fastapi.testclient import TestClient
-from helpers import demo_mission, wait_for
-from standin import quick_plan, quick_upload
 
 from gcs.api.app import create_app
 from planner.model import Plan
+from tests.gcs.api.helpers import demo_mission, wait_for
+from tests.gcs.api.standin import quick_plan, quick_upload
+from tests.gcs.api.support import make_settings
 
 
 def test_post_follow_events_and_fetch_plan(client: TestClient) -> None:

@@ -14,13 +14,13 @@ from typing import Any
 
 import pytest
 import schemathesis
-from conftest import LiveServer, make_settings
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
-from standin import quick_plan, quick_upload
 
 from gcs.api.app import create_app
 from gcs.settings import ServiceSettings
+from tests.gcs.api.standin import quick_plan, quick_upload
+from tests.gcs.api.support import LiveServer, make_settings
 
 SENT: dict[str, int] = {"default": 0, "slow": 0}
 

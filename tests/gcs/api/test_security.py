@@ -6,13 +6,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import make_settings
 from fastapi.testclient import TestClient
-from helpers import demo_mission
-from standin import quick_plan, quick_upload
 
 from gcs.api.app import create_app
 from gcs.settings import ServiceSettings, hash_api_key
+from tests.gcs.api.helpers import demo_mission
+from tests.gcs.api.standin import quick_plan, quick_upload
+from tests.gcs.api.support import make_settings
 
 
 def _sqlite(tmp_path: Path) -> tuple[str, None]:

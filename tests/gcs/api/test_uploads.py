@@ -6,12 +6,12 @@ import json
 import time
 from pathlib import Path
 
-from conftest import make_settings
 from fastapi.testclient import TestClient
-from helpers import demo_mission, wait_for
-from standin import quick_plan
 
 from gcs.api.app import create_app
+from tests.gcs.api.helpers import demo_mission, wait_for
+from tests.gcs.api.standin import quick_plan
+from tests.gcs.api.support import make_settings
 
 
 def _planned(client: TestClient) -> str:

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import LiveServer
-from helpers import demo_mission
+
+from tests.gcs.api.helpers import demo_mission
+from tests.gcs.api.support import LiveServer
 
 ARTIFACTS = Path(__file__).resolve().parents[3] / "artifacts"
 FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
