@@ -81,6 +81,36 @@ def _heavy(world: World, lines: list[np.ndarray], clearance: float, ceiling: flo
     return lines
 
 
+def seeded_de_ewoa(
+    world: World,
+    line: np.ndarray,
+    clearance: float,
+    ceiling: float,
+    mission: Mission,
+    settings: PathSettings,
+    seed: int,
+) -> np.ndarray | None:
+    """The product's path as one member of a 50 x 50 DE + E-WOA population on eq. 8 (what the issue's
+    'roadmap seeds refined by DE + E-WOA' would do); None if the result is not feasible."""
+    from planner.paths.cost import PathCost
+    from planner.paths.metaheuristics import optimise
+
+    cost = PathCost(
+        world,
+        line[0],
+        line[-1],
+        clearance,
+        ceiling,
+        mission.bounds,
+        settings.weights,
+        settings.waypoints,
+        settings.risk_distance,
+    )
+    x0 = cost.encode(line)[None, :]
+    res = optimise("de_ewoa", cost, settings.population, settings.iterations, np.random.default_rng(seed), x0)
+    return cost.decode(res.best_x) if cost.is_feasible(res.best_x) else None
+
+
 def ompl_lengths(
     world: World, points: np.ndarray, pairs: list[tuple[int, int]], clearance: float, ceiling: float, seconds: float
 ) -> list[float]:
@@ -191,7 +221,16 @@ def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> 
             continue
         k = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
         if k is not None:
-            paper_rows.append({"pair": rows[k]["pair"], "paper": path_length(line), "reference": rows[k]["reference"]})
+            i0, j0 = rows[k]["pair"]
+            seeded = seeded_de_ewoa(world, product.paths[(cls, i0, j0)], clearance, ceiling, sub, settings, seed)
+            paper_rows.append(
+                {
+                    "pair": rows[k]["pair"],
+                    "paper": path_length(line),
+                    "seeded": path_length(seeded) if seeded is not None else float("nan"),
+                    "reference": rows[k]["reference"],
+                }
+            )
     n_paper_blocked = sum(1 for (c, i, j), line in paper.paths.items() if c == cls and i < j and len(line) > 2)
     return {
         "world": spec,
@@ -215,6 +254,7 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     prow = [r for w in results for r in w["paper_rows"]]
     ratio = np.array([r["roadmap"] / r["reference"] for r in rows]) if rows else np.zeros(0)
     pr = np.array([r["paper"] / r["reference"] for r in prow]) if prow else np.zeros(0)
+    sr = np.array([r["seeded"] / r["reference"] for r in prow if np.isfinite(r["seeded"])]) if prow else np.zeros(0)
     orow = [r for w in results for r in w["ompl_rows"] if np.isfinite(r["ompl"])]
     om = np.array([r["ompl"] / r["reference"] for r in orow]) if orow else np.zeros(0)
 
@@ -231,7 +271,7 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         }
 
     tried = sum(len(w["ompl_rows"]) for w in results)
-    return {"roadmap": stats(ratio), "paper": stats(pr), "ompl": stats(om), "ompl_tried": tried}
+    return {"roadmap": stats(ratio), "paper": stats(pr), "seeded": stats(sr), "ompl": stats(om), "ompl_tried": tried}
 
 
 def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
@@ -254,6 +294,13 @@ def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[
         lines.append(
             f"| roadmap (default) | {r['n']} | {r['median']:.4f} | {r['p90']:.4f} | {r['max']:.4f} "
             "| median <= 1.01, p90 <= 1.03 |"
+        )
+    sd = summary["seeded"]
+    if sd["n"]:
+        lines.append(
+            f"| roadmap path seeding a 50 x 50 DE+E-WOA on eq. 8 (same pairs as paper) | {sd['n']} "
+            f"| {sd['median']:.4f} | {sd['p90']:.4f} | {sd['max']:.4f} "
+            "| eq. 8 trades length for clearance and smoothness |"
         )
     o = summary["ompl"]
     if o["n"]:
