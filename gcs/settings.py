@@ -69,6 +69,10 @@ class ServiceSettings(BaseSettings):
     resume_interrupted: bool = Field(True, description="Re-run plans interrupted by a crash (else fail).")
     max_attempts: int = Field(3, ge=1, le=10, description="Starts of one plan before it fails 'interrupted'.")
     max_body_bytes: int = Field(8 * 1024 * 1024, ge=1024, description="Largest accepted request body.")
+    max_tasks: int = Field(2000, ge=1, description="Largest mission accepted: tasks (the validator's Limits).")
+    max_uavs: int = Field(200, ge=1, description="Largest fleet accepted.")
+    max_obstacles: int = Field(5000, ge=0, description="Most obstacles accepted.")
+    max_mesh_faces: int = Field(200_000, ge=0, description="Most mesh faces accepted over all meshes.")
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins (none: closed).")
     signing_keys: dict[str, str] = Field(
         default_factory=dict, description="MAVLink 2 signing keys by reference name, 64 hex digits each."

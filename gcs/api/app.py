@@ -114,7 +114,10 @@ def create_app(
         store, upload_fn or default_upload_function(settings.upload_timeout, shutdown),
         workers=settings.upload_workers, observer=metrics, cancel=shutdown,
     )
-    limits = Limits(max_request_bytes=settings.max_body_bytes)
+    limits = Limits(
+        max_tasks=settings.max_tasks, max_uavs=settings.max_uavs, max_obstacles=settings.max_obstacles,
+        max_mesh_faces=settings.max_mesh_faces, max_request_bytes=settings.max_body_bytes,
+    )
     services = Services(settings, store, runner, upload_runner, metrics, limits)
 
     @asynccontextmanager

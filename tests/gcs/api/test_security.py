@@ -73,9 +73,14 @@ def test_cors_closed_by_default_and_open_when_configured(tmp_path: Path) -> None
         assert r.headers["access-control-allow-origin"] == "https://ops.example"
 
 
-def test_mission_size_limits_come_from_the_validator(client: TestClient) -> None:
+def test_mission_size_limits_come_from_the_validator(client: TestClient, tmp_path: Path) -> None:
     big = demo_mission()
     big["tasks"] = [{**big["tasks"][0], "id": f"t{i}"} for i in range(2001)]
     r = client.post("/v1/missions", json=big)
     assert r.status_code == 422
     assert any(p["path"] == "tasks" for p in r.json()["problems"]), r.json()
+    settings = make_settings(tmp_path, _sqlite(tmp_path), max_tasks=4, max_uavs=2)
+    with TestClient(create_app(settings, plan_fn=quick_plan)) as c:
+        r = c.post("/v1/missions", json=demo_mission())  # 8 tasks, 3 UAVs
+        assert r.status_code == 422
+        assert {p["path"] for p in r.json()["problems"]} >= {"tasks", "fleet"}, r.json()

@@ -1,0 +1,1 @@
+"""Static files of the plan viewer (a package so that they ship in the wheel)."""
