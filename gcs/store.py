@@ -6,8 +6,10 @@ from it and writes progress to it, so a restart finds everything that was accept
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import threading
 import time
 import uuid
 from collections.abc import Iterator, Sequence
@@ -243,10 +245,16 @@ class Store:
         self.schema = schema
         self.engine = make_engine(url, schema)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
+        is_sqlite = self.engine.dialect.name == "sqlite"
+        self._write_lock: contextlib.AbstractContextManager[Any] = (
+            threading.RLock() if is_sqlite else contextlib.nullcontext()
+        )
 
     @contextmanager
     def session(self) -> Iterator[Session]:
-        with self._session.begin() as s:
+        # SQLite has one writer at a time; queueing writers on a lock here replaces its busy-wait
+        # polling (sleeps of up to 100 ms) with a prompt hand-over. The hot reads do not take it.
+        with self._write_lock, self._session.begin() as s:
             yield s
 
     def migrate(self) -> None:
