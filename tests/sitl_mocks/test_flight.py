@@ -93,18 +93,22 @@ def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: 
             assert clearance.min() >= mission.safety_margin - 0.05, f"{up.uav}: {clearance.min():.2f} m"
 
 
-def _trajectory_errors(fleet: MockFleet, index: int, plan: Plan, depot: np.ndarray) -> np.ndarray:
+def _trajectory_errors(fleet: MockFleet, index: int, plan: Plan, depot: np.ndarray,
+                       taus: list[float] | None = None) -> np.ndarray:
     v = fleet.vehicles[index]
     up = plan.uavs[index]
     assert up.trajectory is not None
     stamps = [(recv, sent) for recv, sent in v.setpoint_log if sent > 0]
     offset = float(np.median([recv - sent for recv, sent in stamps]))
     errors = []
+    arrays = (np.asarray(up.trajectory.t), np.asarray(up.trajectory.position), np.asarray(up.trajectory.velocity))
     for s in fleet.telemetry(index):
         tau = s.t - offset
         if up.trajectory.t[0] <= tau <= up.trajectory.t[-1]:
-            want, _ = sample(up.trajectory, tau)
+            want, _ = sample(arrays, tau)
             errors.append(float(np.linalg.norm(np.asarray(s.position) + depot - want)))
+            if taus is not None:
+                taus.append(tau)
     return np.asarray(errors)
 
 
@@ -149,8 +153,11 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
         results = fly_trajectories(flying, mission, fleet.links([u.uav for u in flying.uavs]), options)
         assert all(r.completed for r in results.values()), results
         for i, up in enumerate(flying.uavs):
-            errors = _trajectory_errors(fleet, i, flying, depot)
-            print(f"{autopilot} {up.uav}: max tracking error {errors.max():.2f} m over {len(errors)} steps")
+            taus: list[float] = []
+            errors = _trajectory_errors(fleet, i, flying, depot, taus)
+            worst = int(np.argmax(errors))
+            print(f"{autopilot} {up.uav}: max tracking error {errors.max():.2f} m at t = {taus[worst]:.1f} s "
+                  f"over {len(errors)} steps; 99th percentile {np.percentile(errors, 99):.2f} m")
             assert errors.max() <= 2.0, f"{up.uav}: off by {errors.max():.2f} m"
             t, p = _flown(fleet.telemetry(i), depot)
             _check_visits(mission, up.tasks, t, p, 2.0, False)
