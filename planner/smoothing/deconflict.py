@@ -93,22 +93,28 @@ def deconflict(
         placed.append(u)
     delays = [start[u] * dt if routes[u] is not None else 0.0 for u in range(m)]
     after = max((delays[u] + r.duration for u, r in enumerate(routes) if r is not None), default=0.0)
-    sampled = separation(grid)
-    vmax = float(speed.max()) if m else 0.0
-    guaranteed = sampled - vmax * dt if math.isfinite(sampled) else sampled
+    pair = pair_separation(grid)
+    sampled = float(pair.min()) if pair.size else math.inf
+    iu, ju = np.triu_indices(m, 1)
+    slack = pair - (speed[iu] + speed[ju]) * dt / 2.0  # what each pair keeps at every instant
+    guaranteed = float(slack.min()) if slack.size else math.inf
     return Deconfliction(delays, sampled, guaranteed, before, after)
+
+
+def pair_separation(grid: FloatArray) -> FloatArray:
+    """Per pair (i < j, triu order) the closest distance while both are present (inf: never)."""
+    m = grid.shape[1]
+    iu, ju = np.triu_indices(m, 1)
+    best = np.full(len(iu), np.inf)
+    for a in range(0, len(grid), CHUNK):
+        g = grid[a : a + CHUNK]
+        d = np.linalg.norm(g[:, iu] - g[:, ju], axis=2)
+        d = np.where(np.isnan(d), np.inf, d)
+        best = np.minimum(best, d.min(axis=0)) if len(d) else best
+    return best
 
 
 def separation(grid: FloatArray) -> float:
     """Closest distance between two present (non-NaN) UAVs over a (T, M, 3) sample grid."""
-    m = grid.shape[1]
-    if m < 2:
-        return math.inf
-    iu, ju = np.triu_indices(m, 1)
-    best = math.inf
-    for a in range(0, len(grid), CHUNK):
-        g = grid[a : a + CHUNK]
-        d = np.linalg.norm(g[:, iu] - g[:, ju], axis=2)
-        if np.any(np.isfinite(d)):
-            best = min(best, float(np.nanmin(d)))
-    return best
+    pair = pair_separation(grid)
+    return float(pair.min()) if pair.size else math.inf
