@@ -14,8 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from planner.settings import PlannerSettings
 
-Vec2 = tuple[float, float]
-Vec3 = tuple[float, float, float]
+Coord = Annotated[float, Field(ge=-1e7, le=1e7)]
+"""A local coordinate in metres; 10,000 km either way is past any mission (and keeps arithmetic finite)."""
+Vec2 = tuple[Coord, Coord]
+Vec3 = tuple[Coord, Coord, Coord]
+VertexIndex = Annotated[int, Field(ge=0, le=2**31 - 1)]
 
 
 def _finite(values: tuple[float, ...] | list[float]) -> None:
@@ -122,7 +125,9 @@ class MeshObstacle(_Strict):
     kind: Literal["mesh"] = "mesh"
     id: str | None = Field(None, description="Optional name used in reports (default: obstacles[k]).")
     vertices: list[Vec3] = Field(min_length=4, description="Vertex positions [[x, y, z], ...], metres.")
-    faces: list[tuple[int, int, int]] = Field(min_length=4, description="Triangles as vertex indices.")
+    faces: list[tuple[VertexIndex, VertexIndex, VertexIndex]] = Field(
+        min_length=4, description="Triangles as vertex indices."
+    )
 
 
 Obstacle = Annotated[

@@ -244,11 +244,14 @@ def _semantic_problems(parts: _Parts) -> Iterable[Problem]:
     if parts.depot is not None:
         points.append(("depot.position", parts.depot.position))
     points += [(f"tasks[{i}].position", t.position) for i, t in parts.tasks]
+    found_geometry: list[Problem] = []
     if parts.bounds is not None:
-        yield from _bounds_problems(parts.bounds, points, parts.fleet)
+        found_geometry += _bounds_problems(parts.bounds, points, parts.fleet)
     if shapes_ok and points:
-        yield from _obstacle_problems(parts, [o for _, o in shapes_ok], points)
-    if parts.depot is not None and parts.fleet:
+        found_geometry += _obstacle_problems(parts, [o for _, o in shapes_ok], points)
+    yield from found_geometry
+    depot_ok = parts.depot is not None and not any(p.path == "depot.position" for p in found_geometry)
+    if depot_ok and parts.fleet:
         yield from _reach_problems(parts)
 
 
@@ -308,7 +311,9 @@ def _bounds_problems(
     for path, p in points:
         q = np.asarray(p)
         if np.any(q < lo) or np.any(q > hi):
-            yield Problem(path, "outside_bounds", f"position {list(p)} is outside the bounds {list(lo)}..{list(hi)}")
+            yield Problem(
+                path, "outside_bounds", f"position {list(p)} is outside the bounds {lo.tolist()}..{hi.tolist()}"
+            )
         elif ceilings and p[2] > max(ceilings):
             yield Problem(
                 path, "above_ceiling", f"altitude {p[2]} m is above every UAV's ceiling (highest {max(ceilings)} m)"

@@ -99,6 +99,9 @@ CATALOGUE: list[tuple[str, Mutation, str, str]] = [
     ("short position", _set("tasks.0.position", [100, 100]), "tasks[0].position[2]", "missing"),
     ("text coordinate", _set("tasks.0.position", ["east", 100, 50]), "tasks[0].position[0]", "wrong_type"),
     ("empty task id", _set("tasks.0.id", ""), "tasks[0].id", "too_short"),
+    ("huge mesh index", _set("obstacles.3.faces.0", [0, 2, 2**70]), "obstacles[3].faces[0][2]", "out_of_range"),
+    ("negative mesh index", _set("obstacles.3.faces.1", [-1, 1, 3]), "obstacles[3].faces[1][0]", "out_of_range"),
+    ("astronomic coordinate", _set("tasks.0.position", [1e300, 0, 0]), "tasks[0].position[0]", "out_of_range"),
     ("unreachable task", _set("fleet", [SMALL_MISSION["fleet"][0] | {"endurance": 30}]), "tasks[1]", "unreachable"),
 ]
 
