@@ -74,9 +74,7 @@ def _convex_pieces(poly: Polygon) -> list[Polygon]:
 def _footprint(vertices: list[tuple[float, float]], where: str) -> Polygon:
     poly = Polygon(vertices)
     if not poly.is_valid or poly.area <= 0.0:
-        raise ValueError(
-            f"{where}.polygon: not a simple polygon with positive area ({shapely.is_valid_reason(poly)})"
-        )
+        raise ValueError(f"{where}.polygon: not a simple polygon with positive area ({shapely.is_valid_reason(poly)})")
     oriented: Polygon = shapely.orient_polygons(poly)
     return oriented
 
@@ -359,17 +357,13 @@ class World:
         radius = np.maximum(best, 0.0) + 1e-9
         si, pj = self._tree.query(_segment_geoms(a, b), predicate="dwithin", distance=radius)
         # Only where the segment passes through the piece's box grown by the radius can it come closer.
-        t0, t1 = _slab(
-            a[si], b[si], self._piece_lo[pj] - radius[si, None], self._piece_hi[pj] + radius[si, None]
-        )
+        t0, t1 = _slab(a[si], b[si], self._piece_lo[pj] - radius[si, None], self._piece_hi[pj] + radius[si, None])
         keep = t0 <= t1
         si, pj, t0, t1 = si[keep], pj[keep], t0[keep], t1[keep]
         if len(si):
             seg_len = np.linalg.norm(b - a, axis=1)
             span = float(np.max((t1 - t0) * seg_len[si]))
-            iters = int(
-                np.clip(math.ceil(math.log(tolerance / max(span, tolerance)) / math.log(_GOLDEN)), 2, 90)
-            )
+            iters = int(np.clip(math.ceil(math.log(tolerance / max(span, tolerance)) / math.log(_GOLDEN)), 2, 90))
             need = None if threshold is None else threshold[si]
             vals = self._golden(a[si], b[si], pj, seg_len[si], t0, t1, iters, need)
             order = np.argsort(vals, kind="stable")
@@ -404,9 +398,7 @@ class World:
         m = kind == 1
         if np.any(m):
             j = loc[m]
-            out[m] = kernels.cylinder_sdf(
-                p[m], self._c_center[j], self._c_radius[j], self._c_mid[j], self._c_half[j]
-            )
+            out[m] = kernels.cylinder_sdf(p[m], self._c_center[j], self._c_radius[j], self._c_mid[j], self._c_half[j])
         m = kind == 2
         if np.any(m):
             out[m] = kernels.triangle_distance(p[m], self._tri[loc[m]])
@@ -430,22 +422,23 @@ class World:
         x2 = lo + _GOLDEN * (hi - lo)
         ts = np.concatenate([lo, hi, x1, x2])
         f = self._piece_sdf(np.tile(piece, 4), np.tile(a, (4, 1)) + ts[:, None] * np.tile(d, (4, 1)))
-        f1, f2 = f[2 * m : 3 * m], f[3 * m :]
-        best = np.minimum(np.minimum(f[:m], f[m : 2 * m]), np.minimum(f1, f2))
+        f_lo, f_hi, f1, f2 = f[:m], f[m : 2 * m], f[2 * m : 3 * m], f[3 * m :]
+        best = np.minimum(np.minimum(f_lo, f_hi), np.minimum(f1, f2))
         active = np.arange(m)
         for _ in range(iters):
             if threshold is not None:
-                # Decided pieces leave the search: already too close, or provably far enough
-                # (the distance is 1-Lipschitz in space, so seg_len-Lipschitz in t).
-                lower = np.minimum(f1, f2) - seg_len[active] * (hi - lo)
+                # Decided pieces leave the search: already too close, or provably far enough.
+                lower = _convex_lower_bound(lo, x1, x2, hi, f_lo, f1, f2, f_hi, seg_len[active])
                 undecided = (best[active] >= threshold[active]) & (lower < threshold[active])
                 if not np.all(undecided):
                     active = active[undecided]
                     lo, hi, x1, x2 = lo[undecided], hi[undecided], x1[undecided], x2[undecided]
-                    f1, f2 = f1[undecided], f2[undecided]
+                    f_lo, f_hi, f1, f2 = f_lo[undecided], f_hi[undecided], f1[undecided], f2[undecided]
                 if len(active) == 0:
                     break
             left = f1 < f2
+            f_hi = np.where(left, f2, f_hi)
+            f_lo = np.where(left, f_lo, f1)
             hi = np.where(left, x2, hi)
             lo = np.where(left, lo, x1)
             new_x = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
@@ -484,6 +477,53 @@ class World:
     @property
     def meshes(self) -> list[tuple[FloatArray, int]]:
         return self._meshes
+
+
+def _convex_lower_bound(
+    lo: FloatArray,
+    x1: FloatArray,
+    x2: FloatArray,
+    hi: FloatArray,
+    f_lo: FloatArray,
+    f1: FloatArray,
+    f2: FloatArray,
+    f_hi: FloatArray,
+    seg_len: FloatArray,
+) -> FloatArray:
+    """A lower bound of a convex f on [lo, hi] from its values at lo < x1 < x2 < hi.
+
+    The minimum lies in [lo, x2] when f1 <= f2 (mirror otherwise). There, f is above the chord line
+    through x1, x2 extended left, and above the chords of [lo, x1] and [x2, hi] extended inwards.
+    The distance is also seg_len-Lipschitz in t; the larger of both bounds is returned.
+    """
+    lipschitz = np.minimum(f1, f2) - seg_len * (hi - lo)
+    mirror = f1 > f2
+    # Mirror so that the minimum is always in [lo, x2]: t -> -t swaps the roles.
+    a0 = np.where(mirror, -hi, lo)
+    a1 = np.where(mirror, -x2, x1)
+    a2 = np.where(mirror, -x1, x2)
+    a3 = np.where(mirror, -lo, hi)
+    g0 = np.where(mirror, f_hi, f_lo)
+    g1 = np.where(mirror, f2, f1)
+    g2 = np.where(mirror, f1, f2)
+    g3 = np.where(mirror, f_lo, f_hi)
+    tiny = 1e-300
+    s12 = (g2 - g1) / np.maximum(a2 - a1, tiny)
+    outer = g1 - np.maximum(s12, 0.0) * (a1 - a0)  # on [a0, a1]
+    s01 = (g1 - g0) / np.maximum(a1 - a0, tiny)
+    s23 = (g3 - g2) / np.maximum(a3 - a2, tiny)
+    # On [a1, a2]: f >= max(g1 + s01 (t - a1), g2 + s23 (t - a2)); its minimum over the interval.
+    denom = s01 - s23
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_star = np.where(np.abs(denom) > tiny, (g2 - s23 * a2 - g1 + s01 * a1) / denom, a1)
+    t_star = np.clip(t_star, a1, a2)
+    inner = np.maximum(g1 + s01 * (t_star - a1), g2 + s23 * (t_star - a2))
+    inner = np.minimum(
+        inner, np.minimum(np.maximum(g1 + s01 * 0.0, g2 + s23 * (a1 - a2)), np.maximum(g1 + s01 * (a2 - a1), g2))
+    )
+    convex = np.minimum(outer, inner)
+    out: FloatArray = np.maximum(lipschitz, np.where(np.isfinite(convex), convex, -np.inf))
+    return out
 
 
 def _segment_geoms(a: FloatArray, b: FloatArray) -> NDArray[np.object_]:
