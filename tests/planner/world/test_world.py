@@ -111,9 +111,7 @@ point = st.tuples(st.floats(-150, 380), st.floats(-150, 380), st.floats(0, 260))
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(point, min_size=1, max_size=20))
-def test_clearance_agrees_with_fcl_and_dense_sampling(
-    world: World, pts: list[tuple[float, float, float]]
-) -> None:
+def test_clearance_agrees_with_fcl_and_dense_sampling(world: World, pts: list[tuple[float, float, float]]) -> None:
     p = np.array(pts)
     c = world.clearance(p)
     surface = SURFACE
@@ -217,3 +215,30 @@ def test_bad_polygon_is_a_clear_error() -> None:
     bow = {"kind": "prism", "polygon": [[0, 0], [10, 10], [10, 0], [0, 10]], "z_max": 5}
     with pytest.raises(ValueError, match=r"obstacles\[0\]\.polygon"):
         World.from_mission(mission([bow]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(0.01, 50),
+    st.floats(-2, 3),
+    st.floats(-20, 20),
+    st.floats(-5, 5),
+    st.floats(0, 0.9),
+    st.floats(0.05, 1.0),
+    st.floats(1, 500),
+)
+def test_convex_lower_bound_never_exceeds_the_minimum(
+    a: float, c: float, d: float, slope: float, lo: float, width: float, seg_len: float
+) -> None:
+    """The early-exit bound behind segment_is_clear (and fast certification) must be a true lower bound."""
+    from planner.world.world import _GOLDEN, _convex_lower_bound
+
+    def f(t: np.ndarray) -> np.ndarray:  # convex, L-Lipschitz-ish in t: a hyperbola plus a line
+        return np.sqrt(a * a + (seg_len * (t - c)) ** 2) + slope * t + d
+
+    hi = lo + width
+    x1, x2 = hi - _GOLDEN * width, lo + _GOLDEN * width
+    arr = [np.array([v]) for v in (lo, x1, x2, hi)]
+    bound = _convex_lower_bound(*arr, *(f(v) for v in arr), np.array([seg_len + abs(slope)]))
+    grid = np.linspace(lo, hi, 2001)
+    assert bound[0] <= f(grid).min() + 1e-9
