@@ -9,6 +9,7 @@ named in ``motions`` ('|'-separated). WAL mode and a busy timeout let several pl
 from __future__ import annotations
 
 import sqlite3
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -35,7 +36,9 @@ class SqlitePathStore:
         self.directory = Path(directory) if directory is not None else default_directory()
         self.directory.mkdir(parents=True, exist_ok=True)
         self.file = self.directory / FILE_NAME
-        self._db = sqlite3.connect(self.file, timeout=60.0)
+        # One connection per store, usable from any thread of the service (calls are serialised).
+        self._db = sqlite3.connect(self.file, timeout=60.0, check_same_thread=False)
+        self._lock = threading.Lock()
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute(
@@ -45,6 +48,10 @@ class SqlitePathStore:
         self._db.commit()
 
     def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
+        with self._lock:
+            return self._get_many(keys)
+
+    def _get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
         out: dict[str, StoredPath] = {}
         for s in range(0, len(keys), _BATCH):
             part = list(keys[s : s + _BATCH])
@@ -69,7 +76,7 @@ class SqlitePathStore:
             )
             for key, sp in items.items()
         ]
-        with self._db:
+        with self._lock, self._db:
             self._db.executemany(
                 f"INSERT OR REPLACE INTO {TABLE} (key, waypoints, reason, motions, times) VALUES (?, ?, ?, ?, ?)",
                 rows,

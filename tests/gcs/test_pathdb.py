@@ -94,3 +94,17 @@ def test_gcs_matrices_rejects_a_bad_mission_clearly(tmp_path: Path, capsys: pyte
     err = capsys.readouterr().err
     assert code == 2 and "tasks[0]" in err and "Traceback" not in err
     assert not (tmp_path / "i.json").exists()
+
+
+def test_one_store_is_usable_from_several_threads(tmp_path: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    store = SqlitePathStore(tmp_path)
+    line = np.zeros((2, 3))
+
+    def work(i: int) -> int:
+        store.put_many({f"t{i}": StoredPath(line + i)})
+        return len(store.get_many([f"t{i}"]))
+
+    with ThreadPoolExecutor(4) as pool:
+        assert sum(pool.map(work, range(40))) == 40
