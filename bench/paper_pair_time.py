@@ -49,7 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     n = len(pos)
     classes = sorted({(mission.safety_margin, mission.ceiling_of(u)) for u in mission.fleet})
     rng = np.random.default_rng(args.seed)
-    seconds, feasible = [], 0
+    seconds: list[float] = []
+    evaluations: list[int] = []
+    per_eval: list[float] = []
+    feasible = 0
     for k in range(args.pairs):
         i, j = (int(v) for v in rng.choice(n, 2, replace=False))
         margin, ceiling = classes[k % len(classes)]
@@ -60,7 +63,13 @@ def main(argv: list[str] | None = None) -> int:
                        np.random.default_rng([args.seed, k]), None, scale=settings.de_scale,
                        crossover=settings.de_crossover, de_fraction=settings.de_fraction)
         seconds.append(time.perf_counter() - t0)
+        evaluations.append(res.evaluations)
         feasible += int(res.best_cost < cost.penalty_base)
+        # the same process's baseline: one vectorised evaluation of a population (the unit of work)
+        pop = cost.lower + np.random.default_rng(k).random((settings.population, cost.dim)) * (cost.upper - cost.lower)
+        t0 = time.perf_counter()
+        cost.evaluate(pop)
+        per_eval.append(time.perf_counter() - t0)
     per_pair = float(np.mean(seconds))
     ordered = n * (n - 1)
     total = per_pair * ordered * len(classes)
@@ -73,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         "seconds_per_pair_std": float(np.std(seconds)), "feasible_share": feasible / args.pairs,
         "ordered_pairs": ordered, "geometry_classes": len(classes),
         "estimated_total_core_seconds": total, "world_build_seconds": t_world,
+        "evaluations_per_pair_mean": float(np.mean(evaluations)),
+        "seconds_per_population_evaluation_median": float(np.median(per_eval)),
     }
     text = "\n".join([
         "# The paper's approach: one 50 x 50 DE + E-WOA run per pair",
@@ -92,7 +103,11 @@ def main(argv: list[str] | None = None) -> int:
         f"({total / 3600 / 2:.1f} h on 2 cores) |",
         "",
         "The estimate is seconds per pair x ordered pairs x geometry classes (the metaheuristic is run once per "
-        "class, the time per UAV then comes from the motion model).",
+        "class, the time per UAV then comes from the motion model). The machine is shared, so as a same-process "
+        f"baseline: one evaluation of {settings.population} candidates takes "
+        f"{1000 * result['seconds_per_population_evaluation_median']:.1f} ms (median) and a run uses "
+        f"{result['evaluations_per_pair_mean']:.0f} candidate evaluations, i.e. "
+        f"{result['evaluations_per_pair_mean'] / settings.population:.0f} population evaluations.",
         "",
     ])
     args.out.mkdir(parents=True, exist_ok=True)
