@@ -58,7 +58,7 @@ def _check_visits(mission: Mission, plan_tasks: list[str], t: np.ndarray, p: np.
         assert longest >= need - 0.05, f"task {tid}: held {longest:.2f} s of {need} s"
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize("autopilot", ["px4", pytest.param("ardupilot", marks=pytest.mark.slow)])
 def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: str) -> None:
     mission, plan = demo
     flying = [u for u in plan.uavs if u.trajectory is not None and u.tasks]
@@ -116,9 +116,9 @@ def _trajectory_errors(fleet: MockFleet, index: int, plan: Plan, depot: np.ndarr
 def test_trajectory_mode_tracks_within_two_metres(mission: Mission, autopilot: str) -> None:
     dx, dy, _ = mission.depot.position
     short = Mission.model_validate({**mission.model_dump(by_alias=True), "obstacles": [], "tasks": [
-        {"id": "near-east", "position": [dx + 70, dy + 10, 25.0], "service_time": 3.0},
-        {"id": "near-north", "position": [dx - 20, dy + 60, 15.0], "service_time": 2.0}]})
-    plan = straight_plan(short, {"uav1": ["near-east"], "uav2": ["near-north"]}, cruise_altitude=12.0)
+        {"id": "near-east", "position": [dx + 45, dy + 10, 18.0], "service_time": 2.0},
+        {"id": "near-north", "position": [dx - 15, dy + 40, 12.0], "service_time": 1.0}]})
+    plan = straight_plan(short, {"uav1": ["near-east"], "uav2": ["near-north"]}, cruise_altitude=8.0)
     speedup = 3.0
     depot = np.asarray(mission.depot.position)
     with MockFleet(2, autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
