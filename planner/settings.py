@@ -16,7 +16,7 @@ class _Section(BaseModel):
 
 
 class CostWeights(_Section):
-    """alpha_L .. alpha_H of eq. 8 (see docs/stage1-paths.md for each term's formula)."""
+    """alpha_L .. alpha_H of eq. 8 (see docs/stage1-cost.md for each term's formula)."""
 
     length: float = Field(1.0, ge=0, description="alpha_L, weight of path length L.")
     smoothness: float = Field(20.0, ge=0, description="alpha_S, weight of turn / climb changes S.")
