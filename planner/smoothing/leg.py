@@ -17,7 +17,15 @@ from numpy.typing import NDArray
 from planner.settings import SmoothingSettings
 from planner.smoothing.curve import Curve, dedupe
 from planner.smoothing.methods import Smoother, make_smoother
-from planner.smoothing.repair import Checked, check, check_many, raw_with_stops, repair, rounded_corners
+from planner.smoothing.repair import (
+    Checked,
+    check,
+    check_many,
+    into_region,
+    raw_with_stops,
+    repair,
+    rounded_corners,
+)
 from planner.smoothing.types import ClearanceWorld, LegProblem, SmoothedLeg
 
 FloatArray = NDArray[np.float64]
@@ -68,7 +76,7 @@ def smooth_legs(problems: Sequence[LegProblem], method: str, settings: Smoothing
     """Every leg's certified shape; the first shapes are certified together in one batch."""
     smoother = make_smoother(method, settings)
     t0 = time.process_time()
-    shapes = [smoother.smooth(p) for p in problems]
+    shapes = [into_region(smoother.smooth(p), p) for p in problems]
     verdicts = check_many(shapes, problems)
     share = (time.process_time() - t0) / max(len(problems), 1)
     out = []
@@ -87,7 +95,7 @@ def _finish(smoother: Smoother, method: str, problem: LegProblem, first: Checked
     tangents_kept = want_tangents
     if not result.ok and want_tangents:
         free = replace(problem, start_tangent=None, end_tangent=None)
-        result, more = repair(smoother, free, check(smoother.smooth(free), free))
+        result, more = repair(smoother, free, check(into_region(smoother.smooth(free), free), free))
         rounds += more
         tangents_kept = False
         problem = free

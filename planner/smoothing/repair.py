@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.interpolate import BSpline
 
 from planner.smoothing.curve import Curve, dedupe
 from planner.smoothing.methods.base import Smoother
@@ -62,6 +63,14 @@ def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[
         for i, cert in zip(idx, certs, strict=True):
             xi = polys[i][1]
             at = None
+            lo, hi = _region(problems[i])
+            ctrl = curves[i].control_points
+            outside = np.flatnonzero(np.any((ctrl < lo - 1e-12) | (ctrl > hi + 1e-12), axis=1))
+            if cert.ok and len(outside):  # the convex-hull test of ``into_region`` failed
+                at = float(np.clip(outside[0] / max(len(ctrl) - 1, 1), 0.0, 1.0))
+                out[i] = Checked(curves[i], False, float(cert.min_clearance), at, need,
+                                 "control polygon leaves the flight region")
+                continue
             if not cert.ok and cert.index is not None:
                 j = int(np.clip(cert.index, 0, len(xi) - 2))
                 at = float((xi[j] + xi[j + 1]) / 2.0)
@@ -72,6 +81,29 @@ def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[
     return [c for c in out if c is not None]
 
 
+def into_region(curve: Curve, problem: LegProblem) -> Curve:
+    """The curve with its control points projected into the flight region (bounds, ceiling).
+
+    A B-spline lies in the convex hull of its control points, so with every control point in the
+    (convex) region the whole curve is: the exact region check. Smoothing moves points by at most the
+    few millimetres a fit can overshoot the ground or a face; clearance is certified afterwards.
+    """
+    lo, hi = _region(problem)
+    ctrl = curve.control_points
+    inside = np.clip(ctrl, lo, hi)
+    if np.array_equal(inside, ctrl):
+        return curve
+    return Curve(BSpline(curve.spline.t, inside, curve.degree), curve.corners)
+
+
+def _region(problem: LegProblem) -> tuple[FloatArray, FloatArray]:
+    lo = np.full(3, -np.inf) if problem.bounds is None else np.asarray(problem.bounds[0], dtype=np.float64)
+    hi = np.full(3, np.inf) if problem.bounds is None else np.asarray(problem.bounds[1], dtype=np.float64).copy()
+    if problem.ceiling is not None:
+        hi[2] = min(hi[2], problem.ceiling)
+    return lo, hi
+
+
 def repair(smoother: Smoother, problem: LegProblem, first: Checked) -> tuple[Checked, int]:
     """Repair rounds until certified or out of attempts; the last verdict and the rounds used."""
     result, failures = first, []
@@ -80,7 +112,7 @@ def repair(smoother: Smoother, problem: LegProblem, first: Checked) -> tuple[Che
         assert result.failure_xi is not None
         failures.append(result.failure_xi)
         rounds += 1
-        result = check(smoother.repair(problem, result.curve, failures), problem)
+        result = check(into_region(smoother.repair(problem, result.curve, failures), problem), problem)
     return result, rounds
 
 

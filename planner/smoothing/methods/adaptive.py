@@ -31,7 +31,8 @@ from planner.smoothing.types import LegProblem
 FloatArray = NDArray[np.float64]
 
 SAMPLE_STEP = 2.0  # metres between raw samples
-FIT_TOLERANCE = 1.0  # metres: knot insertion / removal threshold of the least-squares fit
+FIT_TOLERANCE = 1.0  # metres: knot insertion / removal threshold of the least-squares fit ...
+FIT_TOLERANCE_SHARE = 0.02  # ... or this share of the raw length if larger (eq. 24 moves further anyway)
 CLEARANCE_BUFFER = 0.5  # metres above the margin that E_clr asks for
 INSERT_ROUNDS = 6
 
@@ -58,15 +59,17 @@ class AdaptiveBSpline:
 
     def adapt_knots(self, problem: LegProblem, xi: FloatArray, pts: FloatArray) -> FloatArray:
         """Interior knots: corners, plus insertions where the fit is poor, minus redundant ones."""
+        raw_length = float(np.linalg.norm(np.diff(problem.raw, axis=0), axis=1).sum())
+        tol = max(FIT_TOLERANCE, FIT_TOLERANCE_SHARE * raw_length)
         interior = spread_knots(turning_parameters(problem.raw), xi)
         for _ in range(INSERT_ROUNDS):
             err = self._fit_error(xi, pts, interior, self._fit(problem, xi, pts, interior))
-            if err.max() <= FIT_TOLERANCE:
+            if err.max() <= tol:
                 break
             edges = np.concatenate([[0.0], interior, [1.0]])
             span = np.clip(np.searchsorted(edges, xi, side="right") - 1, 0, len(edges) - 2)
             new = []
-            for j in np.unique(span[err > FIT_TOLERANCE]):
+            for j in np.unique(span[err > tol]):
                 inside = np.flatnonzero(span == j)
                 new.append(xi[inside[np.argmax(err[inside])]])
             grown = spread_knots(np.concatenate([interior, new]), xi)
@@ -76,7 +79,7 @@ class AdaptiveBSpline:
         for k in list(interior):
             trial = interior[interior != k]
             err = self._fit_error(xi, pts, trial, self._fit(problem, xi, pts, trial))
-            if err.max() <= FIT_TOLERANCE:
+            if err.max() <= tol:
                 interior = trial
         return interior
 
@@ -97,9 +100,11 @@ class AdaptiveBSpline:
             return spline_curve(clamped_knots(np.zeros(0)), np.array([a, a + (b - a) / 3, a + 2 * (b - a) / 3, b]))
         xi, pts = resample(problem.raw, SAMPLE_STEP)
         interior = self.adapt_knots(problem, xi, pts)
+        return self._minimise(problem, xi, pts, interior)
+
+    def _minimise(self, problem: LegProblem, xi: FloatArray, pts: FloatArray, interior: FloatArray) -> Curve:
         eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER)
-        x0 = eq.cons.variables(self._fit(problem, xi, pts, interior))
-        x = eq.minimise(x0)
+        x = eq.minimise(eq.cons.variables(self._fit(problem, xi, pts, interior)))
         return spline_curve(eq.knots, eq.cons.control_points(x))
 
     def repair(self, problem: LegProblem, curve: Curve, failures: list[float]) -> Curve:
