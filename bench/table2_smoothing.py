@@ -46,7 +46,8 @@ PAPER_ROWS = {"raw": (2984.6, 0.65, 0.0, 1.107), "uniform": (2840.8, 0.56, 0.25,
               "fixed-knot": (2803.2, 0.49, 0.31, 1.039), "adaptive": (2731.4, 0.38, 0.42, 1.013)}
 
 
-def raw_routes(preset: str, seed: int, engine: str) -> tuple[Mission, World, PairwisePaths, Routes, dict[str, float]]:
+def raw_routes(preset: str, seed: int, engine: str, base: tuple[Mission, PairwisePaths, Routes, dict[str, float]]
+               | None = None) -> tuple[Mission, World, PairwisePaths, Routes, dict[str, float]]:
     """The raw routes every method smooths.
 
     Routes are stage 2's (default method) on the default engine's matrices. With ``engine='roadmap'``
@@ -60,13 +61,18 @@ def raw_routes(preset: str, seed: int, engine: str) -> tuple[Mission, World, Pai
     from planner.paths.matrix import build_pairwise_paths
     from planner.paths.pathdb import MemoryPathStore
 
-    mission = generate(preset, seed)
+    if base is None:
+        mission = generate(preset, seed)
+        t0 = time.perf_counter()
+        pairwise = build_pairwise_paths(mission, mission.planner.paths)
+        t1 = time.perf_counter()
+        routes = solve_routes(pairwise.instance, "default", mission.planner.fleet, seed=seed)
+        t2 = time.perf_counter()
+        stage_t = {"stage1_roadmap_s": t1 - t0, "stage2_s": t2 - t1}
+    else:
+        mission, pairwise, routes, stage_t = base
+        t2 = time.perf_counter()
     settings = mission.planner.model_copy(deep=True)
-    t0 = time.perf_counter()
-    pairwise = build_pairwise_paths(mission, settings.paths)
-    t1 = time.perf_counter()
-    routes = solve_routes(pairwise.instance, "default", settings.fleet, seed=seed)
-    t2 = time.perf_counter()
     if engine == "paper":
         paper = settings.paths.model_copy(update={"engine": "paper"})
         store = MemoryPathStore()
@@ -84,8 +90,7 @@ def raw_routes(preset: str, seed: int, engine: str) -> tuple[Mission, World, Pai
                 paths[(cls, p, q)] = built.paths[(sub_cls, local[p], local[q])]
         pairwise = PairwisePaths(pairwise.instance, pairwise.geometry_class, paths)
     t3 = time.perf_counter()
-    return mission, World.from_mission(mission), pairwise, routes, {
-        "stage1_roadmap_s": t1 - t0, "stage2_s": t2 - t1, "stage1_paper_legs_s": t3 - t2}
+    return mission, World.from_mission(mission), pairwise, routes, {**stage_t, "stage1_paper_legs_s": t3 - t2}
 
 
 def cached_raw_routes(preset: str, seed: int, engine: str, cache: Path | None
@@ -99,7 +104,11 @@ def cached_raw_routes(preset: str, seed: int, engine: str, cache: Path | None
     if path.exists():
         mission, pairwise, routes, stage_t = pickle.loads(path.read_bytes())
         return mission, World.from_mission(mission), pairwise, routes, stage_t
-    mission, world, pairwise, routes, stage_t = raw_routes(preset, seed, engine)
+    base = cache / f"table2-{preset}-roadmap-{seed}.pkl"
+    if engine != "roadmap" and base.exists():
+        mission, world, pairwise, routes, stage_t = raw_routes(preset, seed, engine, pickle.loads(base.read_bytes()))
+    else:
+        mission, world, pairwise, routes, stage_t = raw_routes(preset, seed, engine)
     cache.mkdir(parents=True, exist_ok=True)
     path.write_bytes(pickle.dumps((mission, pairwise, routes, stage_t)))
     return mission, world, pairwise, routes, stage_t
