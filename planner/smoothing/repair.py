@@ -25,6 +25,7 @@ FloatArray = NDArray[np.float64]
 REPAIR_ATTEMPTS = 4
 FILLET_SHRINK_ROUNDS = 10
 CERT_TOLERANCE = 0.05  # metres: certification polyline's distance bound target
+CUSP_CURVATURE = 20.0  # 1/m: a turn radius under 5 cm is a cusp (direction reversal), a failed shape
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,13 @@ def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[
         for i, cert in zip(idx, certs, strict=True):
             xi = polys[i][1]
             at = None
+            kappa = curves[i].max_curvature()
+            if cert.ok and kappa > CUSP_CURVATURE:  # a cusp: the direction reverses, not a flyable curve
+                xi_tab = curves[i].arc_table()[0]
+                at = float(xi_tab[int(np.argmax(curves[i].curvature(xi_tab)))])
+                out[i] = Checked(curves[i], False, float(cert.min_clearance), at, need,
+                                 f"a cusp (curvature {kappa:.0f} 1/m)")
+                continue
             lo, hi = _region(problems[i])
             ctrl = curves[i].control_points
             outside = np.flatnonzero(np.any((ctrl < lo - 1e-12) | (ctrl > hi + 1e-12), axis=1))

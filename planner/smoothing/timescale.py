@@ -3,7 +3,7 @@
 A forward-backward pass over a fine arc-length grid (every <= 0.5 m, corners included) of the
 route's legs, joined where the UAV flies through a node. The limits at each grid point:
 
-- speed:       v <= v_max
+- speed:       v <= SPEED_SHARE * v_max
 - climb rate:  v T_z <= LIMIT_SHARE * climb rate, and -v T_z <= LIMIT_SHARE * descent rate
 - lateral:     v^2 kappa <= LIMIT_SHARE * a_max (the geometric curvature sets a speed)
 - tangential:  |dv/dt| <= sqrt((LIMIT_SHARE a_max)^2 - (v^2 kappa)^2), so the total acceleration
@@ -31,6 +31,7 @@ FloatArray = NDArray[np.float64]
 
 GRID_STEP = 0.5  # metres
 LIMIT_SHARE = 0.95  # share of each limit the profile plans to; the rest absorbs discretisation
+SPEED_SHARE = 0.995  # of v_max: absorbs the arc-length inverse's error on unevenly parameterised curves
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ def time_scale(
         up = _local_max(np.maximum(tz_pt, 0.0), np.maximum(tz_mid, 0.0))
         down = _local_max(np.maximum(-tz_pt, 0.0), np.maximum(-tz_mid, 0.0))
         a = share * uav.max_accel
-        cap = np.full(len(s), uav.max_speed)
+        cap = np.full(len(s), SPEED_SHARE * uav.max_speed)
         with np.errstate(divide="ignore"):
             cap = np.minimum(cap, np.where(up > 0, share * uav.max_climb_rate / up, np.inf))
             cap = np.minimum(cap, np.where(down > 0, share * uav.max_descent_rate / down, np.inf))
