@@ -528,6 +528,9 @@ class MockVehicle:
             if not self.armed or not self.plans[0]:
                 self._command_ack(msg, denied)
                 return
+            if self.personality == "ardupilot" and self.mode == MISSION and not self.mission_finished:
+                self._command_ack(msg, accepted)  # ArduCopter: start_or_resume only when not running
+                return
             first = int(msg.param1) if msg.param1 >= 1 or self.personality == "px4" else 1
             self._set_current(max(first, 1 if self.personality == "ardupilot" else 0))
             self._enter_mode(MISSION)

@@ -60,20 +60,23 @@ def arm(client: MissionClient, on: bool = True) -> None:
 def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
     """Arm and start the uploaded mission the way each stack wants it.
 
-    ArduCopter (seen on a real one): arm in GUIDED, switch to AUTO, then MAV_CMD_MISSION_START.
-    PX4: arm, then AUTO.MISSION (MISSION_START as well, harmless).
+    ArduCopter (seen on a real one): arm in GUIDED, switch to AUTO, then MAV_CMD_MISSION_START
+    (ArduCopter ignores a repeated MISSION_START while its mission runs, so a retry is safe).
+    PX4: current item 0, arm, then AUTO.MISSION, which starts the mission. No MISSION_START: PX4 jumps
+    to its param1 item on every one it receives, so a retry after a lost ACK would restart the
+    mission from the first item in mid-air.
     """
     if autopilot == "ardupilot":
         set_mode(client, autopilot, "guided")
         arm(client)
         set_mode(client, autopilot, "mission")
         result = client.command(mavlink2.MAV_CMD_MISSION_START, 1, 0)
+        if result != 0:
+            raise _refused("start the mission", result)
     else:
+        client.set_current(0)
         arm(client)
         set_mode(client, autopilot, "mission")
-        result = client.command(mavlink2.MAV_CMD_MISSION_START, 0, 0)
-    if result != 0:
-        raise _refused("start the mission", result)
 
 
 def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, VehicleLink],
