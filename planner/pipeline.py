@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from planner.fleet import evaluate_routes, solve_routes
+from planner.fleet.search import default_time_limit
 from planner.model import FleetInstance, Mission, Plan, Routes, Unassigned
 from planner.parallel import Executor
 from planner.paths.matrix import build_pairwise_paths
@@ -17,6 +18,11 @@ from planner.world.world import World
 
 REPAIR_ROUNDS = 2
 """How often stage 2 is re-run with the realised (smoothed) leg times when a route breaks its budget."""
+
+STAGE2_SHARE = 0.5
+"""Share of stage 2's stand-alone default time limit the pipeline gives its first solve (a repair round
+gets a quarter of that). The whole pipeline has 3.5 s for stage 2 at 240 tasks, repairs included;
+`gcs route` keeps the full default. An explicit ``fleet.time_limit`` is used as it is."""
 
 
 def plan_mission(
@@ -42,10 +48,16 @@ def plan_mission(
 
     instance = pairwise.instance
     warnings: list[str] = []
+    limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(instance.n_tasks)
     for attempt in range(REPAIR_ROUNDS + 1):
         t1 = time.perf_counter()
         routes = solve_routes(
-            instance, s.fleet.method, s.fleet, seed=s.seed, time_limit=s.fleet.time_limit, progress=progress
+            instance,
+            s.fleet.method,
+            s.fleet,
+            seed=s.seed,
+            time_limit=limit if attempt == 0 else limit / 4,
+            progress=progress,
         )
         timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t1
 
