@@ -33,7 +33,7 @@ chromium:
 	  { apt-get update -qq && apt-get install -y -qq chromium wrk >/dev/null; } || \
 	  echo "WARNING: could not install chromium / wrk: the viewer test will be SKIPPED"
 
-bench: $(STAMP)
+bench: $(STAMP) chromium
 	$(BIN)/python -m bench.run_all
 
 run: $(STAMP)
