@@ -34,7 +34,6 @@ WARM_TARGET = ("paper-240-24", 15.0)
 
 def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
     from gcs.pathdb import open_path_store
-
     from planner.parallel import make_executor
     from planner.pipeline import plan_mission
     from planner.scenarios import generate
