@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.run_all import machine
+from bench.common import machine
 from planner.fleet import solve_routes
 from planner.scenarios import generate
 from planner.smoothing import smooth_routes

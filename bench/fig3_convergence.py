@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
-import platform
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -27,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.common import machine
 from planner.model import Mission
 from planner.paths.cost import PathCost
 from planner.paths.metaheuristics import optimise
@@ -65,25 +64,41 @@ def blocked_pairs(mission: Mission, world: World, count: int, rng: np.random.Gen
     return out
 
 
-def pair_cost(mission: Mission, world: World, pair: Pair, settings: PathSettings,
-              relative: bool = True) -> PathCost:
+def pair_cost(mission: Mission, world: World, pair: Pair, settings: PathSettings, relative: bool = True) -> PathCost:
     pos = np.array(mission.node_positions())
-    return PathCost(world, pos[pair.start], pos[pair.goal], mission.safety_margin, mission.bounds.max[2],
-                    mission.bounds, settings.weights, settings.waypoints, settings.risk_distance,
-                    relative=relative)
+    return PathCost(
+        world,
+        pos[pair.start],
+        pos[pair.goal],
+        mission.safety_margin,
+        mission.bounds.max[2],
+        mission.bounds,
+        settings.weights,
+        settings.waypoints,
+        settings.risk_distance,
+        relative=relative,
+    )
 
 
 def params_of(name: str, settings: PathSettings) -> dict[str, float]:
     """The product's settings for its engine (DE + E-WOA); the others keep their textbook defaults."""
     if name == "de_ewoa":
-        return {"scale": settings.de_scale, "crossover": settings.de_crossover,
-                "de_fraction": settings.de_fraction}
+        return {"scale": settings.de_scale, "crossover": settings.de_crossover, "de_fraction": settings.de_fraction}
     return {}
 
 
-def run(worlds: list[str], per_world: int, population: int, iterations: int, seed: int,
-        algorithms: list[str], settings: PathSettings, overrides: dict[str, dict[str, float]] | None = None,
-        relative: bool = True, equal_evaluations: bool = False) -> dict[str, Any]:
+def run(
+    worlds: list[str],
+    per_world: int,
+    population: int,
+    iterations: int,
+    seed: int,
+    algorithms: list[str],
+    settings: PathSettings,
+    overrides: dict[str, dict[str, float]] | None = None,
+    relative: bool = True,
+    equal_evaluations: bool = False,
+) -> dict[str, Any]:
     """Every algorithm on every pair; raw per-run records (plus SOS at the hybrid's evaluations)."""
     records: list[dict[str, Any]] = []
     equal: list[dict[str, Any]] = []
@@ -103,18 +118,35 @@ def run(worlds: list[str], per_world: int, population: int, iterations: int, see
                 res = optimise(name, cost, population, iterations, rng, None, **params)
                 elapsed = time.perf_counter() - t0
                 line = cost.decode(res.best_x)
-                ok = bool(res.best_cost < cost.penalty_base) and world.certify(
-                    line, mission.safety_margin, mission.bounds.max[2]).ok
-                records.append({"algorithm": name, "pair": len(pairs) - 1, "history": res.history.tolist(),
-                                "final": res.best_cost, "feasible": ok, "seconds": elapsed,
-                                "evaluations": res.evaluations,
-                                "length": float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())})
+                ok = (
+                    bool(res.best_cost < cost.penalty_base)
+                    and world.certify(line, mission.safety_margin, mission.bounds.max[2]).ok
+                )
+                records.append(
+                    {
+                        "algorithm": name,
+                        "pair": len(pairs) - 1,
+                        "history": res.history.tolist(),
+                        "final": res.best_cost,
+                        "feasible": ok,
+                        "seconds": elapsed,
+                        "evaluations": res.evaluations,
+                        "length": float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()),
+                    }
+                )
                 if name == "de_ewoa" and equal_evaluations:
                     # SOS spends 4 P evaluations per iteration: give it the hybrid's evaluations instead
                     its = max(1, round((res.evaluations - population) / (4 * population)))
                     sos = optimise("sos", cost, population, its, np.random.default_rng([seed, w_idx, p_idx]))
-                    equal.append({"pair": len(pairs) - 1, "iterations": its, "final": sos.best_cost,
-                                  "evaluations": sos.evaluations, "hybrid_evaluations": res.evaluations})
+                    equal.append(
+                        {
+                            "pair": len(pairs) - 1,
+                            "iterations": its,
+                            "final": sos.best_cost,
+                            "evaluations": sos.evaluations,
+                            "hybrid_evaluations": res.evaluations,
+                        }
+                    )
     return {"pairs": [p.__dict__ for p in pairs], "records": records, "sos_equal_evaluations": equal}
 
 
@@ -131,7 +163,8 @@ def summarise(raw: dict[str, Any], algorithms: list[str]) -> dict[str, dict[str,
         hist = np.array([r["history"] for r in mine])
         ratio = final / best[[r["pair"] for r in mine]]
         out[name] = {
-            "final_mean": float(final.mean()), "final_std": float(final.std()),
+            "final_mean": float(final.mean()),
+            "final_std": float(final.std()),
             "final_median": float(np.median(final)),
             "ratio_to_best_mean": float(ratio.mean()),
             "wins": int(np.sum(final <= best[[r["pair"] for r in mine]])),
@@ -143,19 +176,6 @@ def summarise(raw: dict[str, Any], algorithms: list[str]) -> dict[str, dict[str,
             "ratio_curve": (hist / best[[r["pair"] for r in mine], None]).mean(axis=0).tolist(),
         }
     return out
-
-
-def machine() -> str:
-    cpu = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    nproc = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip()
-    return f"nproc {nproc}, {cpu}"
 
 
 def plot(summary: dict[str, dict[str, Any]], algorithms: list[str], path: Path, title: str) -> None:
@@ -191,9 +211,11 @@ def markdown(summary: dict[str, dict[str, Any]], algorithms: list[str], meta: di
     ]
     for name in sorted(algorithms, key=lambda a: summary[a]["final_mean"]):
         s = summary[name]
-        rows.append(f"| {LABEL[name]} | {s['final_mean']:.1f} +- {s['final_std']:.1f} | {s['final_median']:.1f} | "
-                    f"{s['ratio_to_best_mean']:.3f} | {s['wins']}/{meta['n_pairs']} | {100 * s['feasible']:.0f} % | "
-                    f"{s['seconds_mean']:.2f} | {s['evaluations_mean']:.0f} |")
+        rows.append(
+            f"| {LABEL[name]} | {s['final_mean']:.1f} +- {s['final_std']:.1f} | {s['final_median']:.1f} | "
+            f"{s['ratio_to_best_mean']:.3f} | {s['wins']}/{meta['n_pairs']} | {100 * s['feasible']:.0f} % | "
+            f"{s['seconds_mean']:.2f} | {s['evaluations_mean']:.0f} |"
+        )
     lowest = min(algorithms, key=lambda a: summary[a]["final_mean"])
     paper = summary.get("de_ewoa")
     lines = [
@@ -261,16 +283,29 @@ def main(argv: list[str] | None = None) -> int:
         args.pairs_per_world, args.population, args.iterations = 2, 20, 20
     settings = PathSettings()
     t0 = time.perf_counter()
-    raw = run(args.worlds, args.pairs_per_world, args.population, args.iterations, args.seed, ORDER, settings,
-              equal_evaluations=True)
+    raw = run(
+        args.worlds,
+        args.pairs_per_world,
+        args.population,
+        args.iterations,
+        args.seed,
+        ORDER,
+        settings,
+        equal_evaluations=True,
+    )
     summary = summarise(raw, ORDER)
     eq = raw["sos_equal_evaluations"]
     meta = {
-        "command": ".venv/bin/python -m bench.fig3_convergence" + (" " + " ".join(argv if argv is not None
-                                                                               else sys.argv[1:])).rstrip(),
-        "machine": machine(), "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "population": args.population, "iterations": args.iterations, "waypoints": settings.waypoints,
-        "worlds": args.worlds, "n_pairs": len(raw["pairs"]), "elapsed": time.perf_counter() - t0,
+        "command": ".venv/bin/python -m bench.fig3_convergence"
+        + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip(),
+        "machine": machine(),
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "population": args.population,
+        "iterations": args.iterations,
+        "waypoints": settings.waypoints,
+        "worlds": args.worlds,
+        "n_pairs": len(raw["pairs"]),
+        "elapsed": time.perf_counter() - t0,
         "seed": args.seed,
         "sos_equal": {
             "iterations": float(np.mean([e["iterations"] for e in eq])),
@@ -278,15 +313,21 @@ def main(argv: list[str] | None = None) -> int:
             "hybrid_evaluations": float(np.mean([e["hybrid_evaluations"] for e in eq])),
             "final_mean": float(np.mean([e["final"] for e in eq])),
             "final_std": float(np.std([e["final"] for e in eq])),
-        } if eq else None,
+        }
+        if eq
+        else None,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     name = "fig3_convergence" if not args.quick else "fig3_convergence_quick"
     if args.seed != 1:
         name += f"_seed{args.seed}"
     (args.out / f"{name}.json").write_text(json.dumps({"meta": meta, "summary": summary, **raw}, indent=1))
-    plot(summary, ORDER, args.out / f"{name}.png", f"{meta['n_pairs']} blocked pairs, "
-         f"{args.population} x {args.iterations}")
+    plot(
+        summary,
+        ORDER,
+        args.out / f"{name}.png",
+        f"{meta['n_pairs']} blocked pairs, {args.population} x {args.iterations}",
+    )
     text = markdown(summary, ORDER, meta).replace("fig3_convergence.png", f"{name}.png")
     (args.out / f"{name}.md").write_text(text)
     print(text)

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.run_all import machine
+from bench.common import machine
 from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.paths.matrix import build_pairwise_paths

@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
 def write_report(
     runs: list[dict[str, Any]], scaling: list[dict[str, Any]], dask_runs: list[dict[str, Any]], command: str
 ) -> None:
-    from bench.run_all import machine
+    from bench.common import machine
 
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "pipeline.json").write_text(json.dumps({"runs": runs, "scaling": scaling, "dask": dask_runs}, indent=1))

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from bench.common import machine
 
 ROOT = Path(__file__).resolve().parent.parent
 REPORTS = ROOT / "docs" / "bench"
@@ -31,18 +31,6 @@ BENCHMARKS = [
     ("service_load", "Service: load figures"),
     ("pipeline", "Whole pipeline: plan times, memory and the scaling curve"),
 ]
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
 def main(argv: list[str] | None = None) -> int:

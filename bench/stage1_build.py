@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.run_all import machine
+from bench.common import machine
 from gcs.pathdb import SqlitePathStore
 from planner.parallel import ProcessPool
 from planner.paths.cost import PathCost

@@ -22,13 +22,13 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import statistics
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from bench.common import machine
 from bench.fleet_synthetic import synthetic_preset
 from bench.ortools_fleet import solve_ortools
 from planner.fleet import solve_routes
@@ -45,18 +45,6 @@ PAPER_TABLE = {  # the paper's Table 1 F and makespan, for the side-by-side view
     "paper-120-12": {"partition-only": (12.84, 136.31), "paper-full": (12.41, 134.76)},
     "paper-240-24": {"partition-only": (11.76, 266.68), "paper-full": (11.51, 264.34)},
 }
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
 def stage1_instance(preset: str, seed: int, cache: Path) -> FleetInstance:
@@ -150,20 +138,40 @@ def targets(summary: dict[tuple[str, str], dict[str, Any]], presets: list[str]) 
         f = statistics.mean(pf["F"]) < statistics.mean(po["F"])
         d_mk = statistics.mean(pf["makespan"]) / statistics.mean(po["makespan"]) - 1
         d_f = statistics.mean(pf["F"]) / statistics.mean(po["F"]) - 1
-        checks.append((f"{p}: paper-full better than partition-only on makespan and F", mk and f,
-                       f"makespan {d_mk:+.1%}, F {d_f:+.1%} (paper: -2.1..-3.4 %, -0.9..-1.4 %)"))
+        checks.append(
+            (
+                f"{p}: paper-full better than partition-only on makespan and F",
+                mk and f,
+                f"makespan {d_mk:+.1%}, F {d_f:+.1%} (paper: -2.1..-3.4 %, -0.9..-1.4 %)",
+            )
+        )
         limit = PAPER_FULL_RUNTIME[p]
-        checks.append((f"{p}: paper-full median runtime <= {limit} s (wall)", pf["wall_median"] <= limit,
-                       f"{pf['wall_median']:.3f} s wall, {pf['cpu_median']:.3f} s CPU"))
+        checks.append(
+            (
+                f"{p}: paper-full median runtime <= {limit} s (wall)",
+                pf["wall_median"] <= limit,
+                f"{pf['wall_median']:.3f} s wall, {pf['cpu_median']:.3f} s CPU",
+            )
+        )
         wins = sum(a <= b + 1e-9 for a, b in zip(de["F"], orl["F"], strict=True))
         mean_ok = statistics.mean(de["F"]) <= statistics.mean(orl["F"])
         tl = de["rows"][0]["time_limit"]
-        checks.append((f"{p}: default F <= OR-Tools-long F (mean over seeds)", mean_ok,
-                       f"{statistics.mean(de['F']):.1f} vs {statistics.mean(orl['F']):.1f}; "
-                       f"per seed {wins}/{len(de['F'])} at or below"))
-        checks.append((f"{p}: default within its {tl:g} s limit (median CPU seconds)", de["cpu_median"] <= tl,
-                       f"{de['cpu_median']:.2f} s CPU, {de['wall_median']:.2f} s wall under the load above; "
-                       f"OR-Tools-long got {orl['cpu_median']:.1f} s CPU of its {orl['rows'][0]['wall_s']:.0f} s"))
+        checks.append(
+            (
+                f"{p}: default F <= OR-Tools-long F (mean over seeds)",
+                mean_ok,
+                f"{statistics.mean(de['F']):.1f} vs {statistics.mean(orl['F']):.1f}; "
+                f"per seed {wins}/{len(de['F'])} at or below",
+            )
+        )
+        checks.append(
+            (
+                f"{p}: default within its {tl:g} s limit (median CPU seconds)",
+                de["cpu_median"] <= tl,
+                f"{de['cpu_median']:.2f} s CPU, {de['wall_median']:.2f} s wall under the load above; "
+                f"OR-Tools-long got {orl['cpu_median']:.1f} s CPU of its {orl['rows'][0]['wall_s']:.0f} s",
+            )
+        )
     return checks
 
 
@@ -206,8 +214,13 @@ def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
                 f"{_ms(c['imbalance_cv'], '.3f')} | {statistics.mean(c['gap']):+.2%} | {sum(c['unassigned'])} | "
                 f"{c['wall_median']:.3f} | {c['cpu_median']:.3f} |"
             )
-    lines += ["", "Paper-full against partition-only (ours and the paper's):", "",
-              "| instance | ours: makespan | ours: F | paper: makespan | paper: F |", "| --- | --- | --- | --- | --- |"]
+    lines += [
+        "",
+        "Paper-full against partition-only (ours and the paper's):",
+        "",
+        "| instance | ours: makespan | ours: F | paper: makespan | paper: F |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for p in presets:
         po, pf = summary[(p, "partition-only")], summary[(p, "paper-full")]
         (pm0, pf0), (pm1, pf1) = PAPER_TABLE[p]["partition-only"], PAPER_TABLE[p]["paper-full"]
@@ -219,8 +232,13 @@ def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
     lines += ["", "Targets of issue 4:", "", "| target | met | figures |", "| --- | --- | --- |"]
     for name, ok, figures in targets(summary, presets):
         lines.append(f"| {name} | {'yes' if ok else 'NO'} | {figures} |")
-    lines += ["", "Per instance F (every method):", "", "| instance | seed | " + " | ".join(methods) + " |",
-              "| --- | --- | " + " | ".join("---" for _ in methods) + " |"]
+    lines += [
+        "",
+        "Per instance F (every method):",
+        "",
+        "| instance | seed | " + " | ".join(methods) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in methods) + " |",
+    ]
     for p in presets:
         for s in sorted({r["seed"] for r in rows if r["preset"] == p}):
             by = {r["method"]: r["F"] for r in rows if r["preset"] == p and r["seed"] == s}

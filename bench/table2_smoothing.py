@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.run_all import machine
+from bench.common import machine
 from planner.fleet import solve_routes
 from planner.model import UAV, Mission, Routes
 from planner.paths.types import PairwisePaths

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import threading
@@ -22,6 +20,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from bench.common import machine
 from gcs.mavlink.items import MissionItem, MissionType
 from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
 from gcs.mavlink.upload import PymavlinkBackend, UploadOptions, upload_fleet, verify
@@ -35,21 +34,13 @@ SPEC = LinkTiming()  # 1.5 s / 0.25 s / 5 retries, the mission protocol's recomm
 LOOPBACK = LinkTiming(timeout=0.2, item_timeout=0.02, retries=12)  # tuned for a sub-millisecond link
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores (nproc), {cpu}, Python {platform.python_version()}"
-
-
 def items_of(n: int, k: int = 0) -> list[MissionItem]:
-    return [MissionItem(seq=s, frame=6, command=16, param1=float(s % 3), x=473977420 + 90 * s + k, y=85455940 - k,
-                        z=20.0 + 0.1 * s) for s in range(n)]
+    return [
+        MissionItem(
+            seq=s, frame=6, command=16, param1=float(s % 3), x=473977420 + 90 * s + k, y=85455940 - k, z=20.0 + 0.1 * s
+        )
+        for s in range(n)
+    ]
 
 
 def one_upload(n: int, loss: float, timing: LinkTiming, repeats: int) -> dict[str, Any]:
@@ -82,17 +73,28 @@ def one_upload(n: int, loss: float, timing: LinkTiming, repeats: int) -> dict[st
         finally:
             backend.close()
     total = [a + b for a, b in zip(up_s, ver_s, strict=True)]
-    return {"items": n, "loss": loss, "timing": timing.__dict__, "repeats": repeats, "verified": len(total),
-            "failed": failed, "upload_s": statistics.median(up_s) if up_s else None,
-            "verify_s": statistics.median(ver_s) if ver_s else None,
-            "total_s": statistics.median(total) if total else None}
+    return {
+        "items": n,
+        "loss": loss,
+        "timing": timing.__dict__,
+        "repeats": repeats,
+        "verified": len(total),
+        "failed": failed,
+        "upload_s": statistics.median(up_s) if up_s else None,
+        "verify_s": statistics.median(ver_s) if ver_s else None,
+        "total_s": statistics.median(total) if total else None,
+    }
 
 
 def fleet_upload(count: int, mission: Mission) -> dict[str, Any]:
     """One plan (mission + fence + rally per UAV) uploaded to ``count`` vehicles at once."""
     uav = mission.fleet[0]
-    many = Mission.model_validate({**mission.model_dump(by_alias=True), "fleet": [
-        {**uav.model_dump(), "id": f"uav{k + 1}"} for k in range(count)]})
+    many = Mission.model_validate(
+        {
+            **mission.model_dump(by_alias=True),
+            "fleet": [{**uav.model_dump(), "id": f"uav{k + 1}"} for k in range(count)],
+        }
+    )
     routes = {f"uav{k + 1}": [mission.tasks[k % len(mission.tasks)].id] for k in range(count)}
     plan = straight_plan(many, routes, cruise_altitude=30.0)
     with MockFleet(count, "px4") as fleet:
@@ -101,15 +103,21 @@ def fleet_upload(count: int, mission: Mission) -> dict[str, Any]:
         results = upload_fleet(plan, many, links, UploadOptions(connect_timeout=20.0))
         wall = time.perf_counter() - t0
     per = [r.seconds for r in results.values()]
-    return {"vehicles": count, "wall_s": wall, "verified": sum(r.ok for r in results.values()),
-            "items_per_vehicle": statistics.median(r.items_sent for r in results.values()),
-            "per_vehicle_median_s": statistics.median(per), "per_vehicle_max_s": max(per),
-            "errors": sorted({r.error for r in results.values() if r.error})}
+    return {
+        "vehicles": count,
+        "wall_s": wall,
+        "verified": sum(r.ok for r in results.values()),
+        "items_per_vehicle": statistics.median(r.items_sent for r in results.values()),
+        "per_vehicle_median_s": statistics.median(per),
+        "per_vehicle_max_s": max(per),
+        "errors": sorted({r.error for r in results.values() if r.error}),
+    }
 
 
 def run(quick: bool) -> dict[str, Any]:
     mission = Mission.model_validate_json(
-        (Path(__file__).resolve().parents[1] / "configs/missions/example.json").read_text())
+        (Path(__file__).resolve().parents[1] / "configs/missions/example.json").read_text()
+    )
     repeats = 2 if quick else 5
     sizes = (100, 500, 1000)
     clean = [one_upload(n, 0.0, SPEC, repeats) for n in sizes]
@@ -126,7 +134,8 @@ def _fmt(v: float | None) -> str:
 def report(res: dict[str, Any], quick: bool, command: str) -> str:
     base = {r["items"]: r["total_s"] for r in res["clean"]}
     lines = [
-        "# Upload + verify benchmark", "",
+        "# Upload + verify benchmark",
+        "",
         f"- command: `{command}`{' (quick)' if quick else ''}",
         f"- machine: {machine()}",
         f"- date: {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}",
@@ -134,23 +143,32 @@ def report(res: dict[str, Any], quick: bool, command: str) -> str:
         " a figure is the median of verified uploads (upload, then read-back and item-by-item comparison)",
         f"- timings: spec = {SPEC.timeout} s / {SPEC.item_timeout} s item / {SPEC.retries} retries;"
         f" loopback-tuned = {LOOPBACK.timeout} s / {LOOPBACK.item_timeout} s / {LOOPBACK.retries}",
-        "- loss: each message in either direction dropped with probability 0.10", "",
+        "- loss: each message in either direction dropped with probability 0.10",
+        "",
         "| items | loss | timing | verified | upload s | verify s | total s | vs clean |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for group, name in (("clean", "spec"), ("loss10", "loopback-tuned"), ("loss10_spec_timing", "spec")):
         for r in res[group]:
-            ratio = (f"{r['total_s'] / base[r['items']]:.1f}x" if r["total_s"] and base.get(r["items"]) else "-")
-            lines.append(f"| {r['items']} | {int(r['loss'] * 100)} % | {name} | {r['verified']}/{r['repeats']} | "
-                         f"{_fmt(r['upload_s'])} | {_fmt(r['verify_s'])} | {_fmt(r['total_s'])} | {ratio} |")
-    lines += ["", "## Several vehicles at once (mission + fence + rally each, spec timing)", "",
-              "| vehicles | verified | items / vehicle | wall s | per vehicle median s | per vehicle max s |"
-              " vs 1 vehicle |", "|---|---|---|---|---|---|---|"]
+            ratio = f"{r['total_s'] / base[r['items']]:.1f}x" if r["total_s"] and base.get(r["items"]) else "-"
+            lines.append(
+                f"| {r['items']} | {int(r['loss'] * 100)} % | {name} | {r['verified']}/{r['repeats']} | "
+                f"{_fmt(r['upload_s'])} | {_fmt(r['verify_s'])} | {_fmt(r['total_s'])} | {ratio} |"
+            )
+    lines += [
+        "",
+        "## Several vehicles at once (mission + fence + rally each, spec timing)",
+        "",
+        "| vehicles | verified | items / vehicle | wall s | per vehicle median s | per vehicle max s | vs 1 vehicle |",
+        "|---|---|---|---|---|---|---|",
+    ]
     one = res["fleet"][0]["wall_s"]
     for r in res["fleet"]:
-        lines.append(f"| {r['vehicles']} | {r['verified']}/{r['vehicles']} | {r['items_per_vehicle']} | "
-                     f"{r['wall_s']:.2f} | {r['per_vehicle_median_s']:.2f} | {r['per_vehicle_max_s']:.2f} | "
-                     f"{r['wall_s'] / one:.1f}x |")
+        lines.append(
+            f"| {r['vehicles']} | {r['verified']}/{r['vehicles']} | {r['items_per_vehicle']} | "
+            f"{r['wall_s']:.2f} | {r['per_vehicle_median_s']:.2f} | {r['per_vehicle_max_s']:.2f} | "
+            f"{r['wall_s'] / one:.1f}x |"
+        )
         for e in r["errors"]:
             lines.append(f"  - error: {e}")
     return "\n".join(lines) + "\n"
