@@ -8,8 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gcs.commands.plan import add_planning_options
-from gcs.commands.validate import read_text
+from gcs.commands.planning import add_planning_options, prepare
 
 EXIT_INVALID = 2
 
@@ -21,9 +20,7 @@ def register(sub: Any) -> None:
     p.add_argument("mission", type=Path, help="mission JSON file ('-' for standard input)")
     p.add_argument("-o", "--output", type=Path, required=True, help="fleet instance JSON file to write")
     p.add_argument("--paths", type=Path, help="also write the paths file (the raw certified geometry)")
-    p.add_argument(
-        "--engine", choices=["roadmap", "paper"], help="path engine (default: the settings', 'roadmap')"
-    )
+    p.add_argument("--engine", choices=["roadmap", "paper"], help="path engine (default: the settings', 'roadmap')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_planning_options(p)
     p.set_defaults(func=run)
@@ -31,49 +28,19 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gcs.console import progress_bar
-    from gcs.pathdb import open_path_store
-    from gcs.planner_config import ConfigError, load_planner_settings
-    from planner.parallel import make_executor
     from planner.paths.matrix import build_pairwise_paths, to_paths_file
-    from planner.settings import merged
-    from planner.validation import parse_mission_text
 
-    text = read_text(args.mission)
-    if text is None:
+    ready = prepare(args)
+    if ready is None:
         return EXIT_INVALID
-    report = parse_mission_text(text)
-    if not report.ok or report.mission is None:
-        for problem in report.errors:
-            print(f"error: {problem}", file=sys.stderr)
-        print(f"{args.mission}: not planned; fix the problems above (gcs validate lists them)", file=sys.stderr)
-        return EXIT_INVALID
-    try:
-        base = load_planner_settings(args.config)
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_INVALID
-    mission = report.mission
-    settings = merged(base, mission.planner)
+    mission, settings = ready.mission, ready.settings
     if args.engine:
         settings.paths.engine = args.engine
-    if args.workers is not None:
-        if args.workers < 0:
-            print("error: --workers must be 0 (one per core) or more", file=sys.stderr)
-            return EXIT_INVALID
-        settings.paths.workers = args.workers
-    try:
-        store = open_path_store(args.path_db)
-    except OSError as exc:
-        print(f"error: --path-db {args.path_db}: {exc}", file=sys.stderr)
-        return EXIT_INVALID
-    try:
-        executor = make_executor(settings.paths.workers, args.dask)
-    except OSError as exc:
-        print(f"error: --dask {args.dask}: cannot reach the scheduler ({exc})", file=sys.stderr)
-        return EXIT_INVALID
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:
-        pairwise = build_pairwise_paths(mission, settings.paths, progress, store, executor, seed=settings.seed)
+        pairwise = build_pairwise_paths(
+            mission, settings.paths, progress, ready.store, ready.executor, seed=settings.seed
+        )
     args.output.write_text(pairwise.instance.model_dump_json(by_alias=True, exclude_none=True))
     if args.paths is not None:
         args.paths.write_text(to_paths_file(pairwise, mission).model_dump_json(by_alias=True))

@@ -1,0 +1,72 @@
+"""What every planning command shares: the contract options and turning them into ready inputs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from gcs.commands.validate import read_text
+from planner.model import Mission
+from planner.parallel import Executor
+from planner.paths.pathdb import PathStore
+from planner.settings import PlannerSettings
+
+
+def add_planning_options(p: argparse.ArgumentParser) -> None:
+    """The options every planning command takes (contract: --path-db, --dask)."""
+    p.add_argument("--path-db", type=Path, help="directory of the stage-1 path database (default: user data dir)")
+    p.add_argument("--dask", metavar="tcp://HOST:PORT", help="run stage 1 on this Dask scheduler")
+    p.add_argument("--config", type=Path, help="planner settings TOML (default: built-in, see configs/planner.toml)")
+    p.add_argument("--workers", type=int, help="stage-1 process-pool size (default: one per core)")
+
+
+@dataclass(frozen=True)
+class Planning:
+    """A validated mission with its effective settings, path database and executor."""
+
+    mission: Mission
+    settings: PlannerSettings  # the config file's, with the mission's own block applied
+    store: PathStore
+    executor: Executor
+
+
+def prepare(args: argparse.Namespace) -> Planning | None:
+    """The inputs of a planning command, or None after printing one clear line per problem."""
+    from gcs.pathdb import open_path_store
+    from gcs.planner_config import ConfigError, load_planner_settings
+    from planner.parallel import make_executor
+    from planner.settings import merged
+    from planner.validation import parse_mission_text
+
+    text = read_text(args.mission)
+    if text is None:
+        return None
+    report = parse_mission_text(text)
+    if not report.ok or report.mission is None:
+        for problem in report.errors:
+            print(f"error: {problem}", file=sys.stderr)
+        print(f"{args.mission}: not planned; fix the problems above (gcs validate lists them)", file=sys.stderr)
+        return None
+    try:
+        settings = merged(load_planner_settings(args.config), report.mission.planner)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+    if args.workers is not None:
+        if args.workers < 0:
+            print("error: --workers must be 0 (one per core) or more", file=sys.stderr)
+            return None
+        settings.paths.workers = args.workers
+    try:
+        store = open_path_store(args.path_db)
+    except OSError as exc:
+        print(f"error: --path-db {args.path_db}: {exc}", file=sys.stderr)
+        return None
+    try:
+        executor = make_executor(settings.paths.workers, args.dask)
+    except OSError as exc:
+        print(f"error: --dask {args.dask}: cannot reach the scheduler ({exc})", file=sys.stderr)
+        return None
+    return Planning(report.mission, settings, store, executor)
