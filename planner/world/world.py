@@ -308,13 +308,16 @@ class World:
         lets the search skip every obstacle farther than that, which is much faster. Where a segment
         enters an obstacle the value is <= 0 (for a non-convex prism the depth may be under-reported).
         """
-        return self._segment_min(a, b, cap, tolerance, None)[0]
+        return self.segment_clearance_with_owner(a, b, cap, tolerance)[0]
 
     def segment_clearance_with_owner(
         self, a: FloatArray, b: FloatArray, cap: float = math.inf, tolerance: float = 1e-6
     ) -> tuple[FloatArray, IntArray]:
         """As ``segment_clearance``, plus the index of the obstacle that sets it (-1: none within cap)."""
-        return self._segment_min(a, b, cap, tolerance, None)
+        d, who = self._segment_min(a, b, cap, tolerance, None)
+        # A segment found within ``tolerance`` of a surface touches or crosses it (a mesh crossed with
+        # both ends outside comes back as a tiny positive distance): never report that as clear.
+        return np.where(d < tolerance, np.minimum(d, 0.0), d), who
 
     def segment_is_clear(
         self, a: FloatArray, b: FloatArray, clearance: float | FloatArray, resolution: float = 1e-7
