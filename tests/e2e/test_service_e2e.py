@@ -5,10 +5,8 @@ on SQLite and on PostgreSQL."""
 from __future__ import annotations
 
 import json
-import os
 import time
 import uuid
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,20 +18,7 @@ from gcs.api.app import create_app
 from gcs.settings import ServiceSettings
 from planner.model import Plan
 from planner.scenarios import generate
-
-PG_URL = os.environ.get("DATABASE_URL_TEST", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-
-
-def _postgres_or_skip() -> str:
-    import psycopg
-
-    try:
-        psycopg.connect(PG_URL.replace("+psycopg", ""), connect_timeout=2).close()
-    except Exception as exc:
-        msg = f"PostgreSQL NOT REACHABLE at {PG_URL} ({type(exc).__name__}): PostgreSQL e2e test SKIPPED"
-        warnings.warn(msg, pytest.PytestWarning, stacklevel=2)
-        pytest.skip(msg)
-    return PG_URL
+from tests.gcs.api.support import postgres_or_skip
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.slow)])
@@ -42,7 +27,7 @@ def settings(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Service
     if request.param == "sqlite":
         yield ServiceSettings(database_url=f"sqlite:///{tmp_path / 'gcs.sqlite3'}", **common)
         return
-    url = _postgres_or_skip()
+    url = postgres_or_skip()
     schema = f"e2e_{uuid.uuid4().hex[:12]}"
     yield ServiceSettings(database_url=url, database_schema=schema, **common)
     import psycopg

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import os
 import uuid
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,20 +10,7 @@ import pytest
 from sqlalchemy import inspect
 
 from gcs.store import IdempotencyConflict, Store, world_key
-
-PG_URL = os.environ.get("DATABASE_URL_TEST", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-
-
-def _postgres_or_skip() -> str:
-    import psycopg
-
-    try:
-        psycopg.connect(PG_URL.replace("+psycopg", ""), connect_timeout=2).close()
-    except Exception as exc:
-        msg = f"PostgreSQL NOT REACHABLE at {PG_URL} ({type(exc).__name__}): PostgreSQL store tests SKIPPED"
-        warnings.warn(msg, pytest.PytestWarning, stacklevel=2)
-        pytest.skip(msg)
-    return PG_URL
+from tests.gcs.api.support import postgres_or_skip
 
 
 @pytest.fixture(params=["sqlite", "postgres"])
@@ -36,7 +21,7 @@ def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Store]:
         yield s
         s.close()
         return
-    url = _postgres_or_skip()
+    url = postgres_or_skip()
     schema = f"t_{uuid.uuid4().hex[:12]}"  # one schema per test: parallel runs never collide
     s = Store(url, schema)
     s.migrate()
