@@ -9,8 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.commands.planning import add_planning_options, prepare
-
-EXIT_INVALID = 2
+from gcs.commands.validate import EXIT_INVALID
 
 
 def register(sub: Any) -> None:

@@ -10,12 +10,11 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from gcs.commands.validate import EXIT_INVALID
 from gcs.console import progress_bar
 from planner.fleet import METHODS, InstanceError, solve_routes
 from planner.model import FleetInstance
 from planner.validation import format_path
-
-EXIT_INVALID = 2
 
 
 def register(sub: Any) -> None:
