@@ -32,6 +32,8 @@ class Faults:
     reboot_at_item: int | None = None  # reboot when this upload item arrives (once)
     nack_items: dict[int, int] = field(default_factory=dict)  # upload seq -> MAV_MISSION_RESULT code
     item_limit: int | None = None  # refuse larger plans with NO_SPACE
+    param_refuse: frozenset[str] = frozenset()  # parameters whose PARAM_SET is answered with the old value
+    param_value_drop: int = 0  # swallow this many PARAM_VALUE answers (then answer normally)
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -14,6 +14,7 @@ the previous plan in place.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 import zlib
@@ -35,6 +36,17 @@ _PX4_MODES = {  # (main mode, sub mode); custom_mode = main << 16 | sub << 24
     HOLD: (4, 3), MISSION: (4, 4), OFFBOARD: (6, 0), RTL: (4, 5), LAND: (4, 6),
 }
 _APM_MODES = {HOLD: 5, MISSION: 3, OFFBOARD: 4, RTL: 6, LAND: 9}  # LOITER, AUTO, GUIDED, RTL, LAND
+
+_REAL32, _INT8, _INT32 = 9, 2, 6  # MAV_PARAM_TYPE
+# A few parameters per personality: name -> (MAV_PARAM_TYPE, default), the stacks' own defaults.
+PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
+    "px4": {"GF_MAX_VER_DIST": (_REAL32, 0.0), "GF_MAX_HOR_DIST": (_REAL32, 0.0), "GF_ACTION": (_INT32, 2.0),
+            "COM_OF_LOSS_T": (_REAL32, 1.0), "MIS_TAKEOFF_ALT": (_REAL32, 2.5)},
+    "ardupilot": {"FENCE_ENABLE": (_INT8, 0.0), "FENCE_TYPE": (_INT8, 7.0), "FENCE_ACTION": (_INT8, 1.0),
+                  "FENCE_ALT_MAX": (_REAL32, 100.0), "FENCE_MARGIN": (_REAL32, 2.0),
+                  "WPNAV_SPEED": (_REAL32, 1000.0)},
+}
+_INT_RANGE = {_INT8: (-128, 127), _INT32: (-(2**31), 2**31 - 1)}
 
 
 @dataclass
@@ -103,6 +115,8 @@ class MockVehicle:
         self.boot_time = boot_time if boot_time is not None else (2.5 if personality == "ardupilot" else 0.5)
         self.plans: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
+        self.param_types = {name: t for name, (t, _) in PARAMETERS[personality].items()}
+        self.param_values = {name: v for name, (_, v) in PARAMETERS[personality].items()}
         self.transfer: _Transfer | None = None
         self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
         self.log: list[TelemetrySample] = []
@@ -284,6 +298,9 @@ class MockVehicle:
             "MISSION_CLEAR_ALL": self._on_clear,
             "MISSION_SET_CURRENT": self._on_set_current,
             "COMMAND_LONG": self._on_command,
+            "PARAM_SET": self._on_param_set,
+            "PARAM_REQUEST_READ": self._on_param_read,
+            "PARAM_REQUEST_LIST": self._on_param_list,
             "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint_local,
             "SET_POSITION_TARGET_GLOBAL_INT": self._on_setpoint_global,
         }.get(kind)
@@ -458,6 +475,61 @@ class MockVehicle:
             if t in self.plans:
                 self._commit(t, [])
         self._ack(partner, 0, mtype)
+
+    # ---------------------------------------------------------------------------------------
+    # parameters: PX4 bit-copies integers into param_value, ArduPilot casts them (both as MAVSDK expects)
+
+    def param(self, name: str) -> float:
+        """A parameter's current value."""
+        with self._lock:
+            return self.param_values[name]
+
+    def _param_field(self, name: str) -> float:
+        value, ptype = self.param_values[name], self.param_types[name]
+        if ptype == _REAL32 or self.personality == "ardupilot":
+            return value
+        return float(struct.unpack("<f", struct.pack("<i", int(value)))[0])
+
+    def _send_param(self, name: str) -> None:
+        if self.faults.param_value_drop > 0:
+            self.faults.param_value_drop -= 1
+            self.events.append((self.sim_time, f"PARAM_VALUE {name} swallowed"))
+            return
+        names = list(self.param_values)
+        self._send(mavlink2.MAVLink_param_value_message(
+            name.encode("ascii"), self._param_field(name), self.param_types[name], len(names), names.index(name)))
+
+    def _on_param_set(self, msg: Message) -> None:
+        name = msg.param_id
+        if name not in self.param_values:
+            return  # both stacks ignore unknown parameters (the GCS times out)
+        ptype = self.param_types[name]
+        if msg.param_type != ptype:
+            self._send_param(name)  # a type mismatch is refused: the current value is the answer
+            return
+        if name not in self.faults.param_refuse:
+            if ptype == _REAL32:
+                value = float(struct.unpack("<f", struct.pack("<f", msg.param_value))[0])
+            elif self.personality == "ardupilot":
+                value = float(round(msg.param_value))
+            else:
+                value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+            lo, hi = _INT_RANGE.get(ptype, (-math.inf, math.inf))
+            if lo <= value <= hi:
+                self.param_values[name] = value
+                self.events.append((self.sim_time, f"param {name} = {value:g}"))
+        self._send_param(name)
+
+    def _on_param_read(self, msg: Message) -> None:
+        names = list(self.param_values)
+        name = msg.param_id if msg.param_index < 0 else (
+            names[msg.param_index] if msg.param_index < len(names) else "")
+        if name in self.param_values:
+            self._send_param(name)
+
+    def _on_param_list(self, msg: Message) -> None:
+        for name in self.param_values:
+            self._send_param(name)
 
     def _on_set_current(self, msg: Message) -> None:
         self._set_current(msg.seq)

@@ -132,6 +132,6 @@ def run(args: argparse.Namespace) -> int:
         for note in r.notes:
             print(f"{uav}: {note}")
         if r.ceiling is not None:
-            print(f"{uav}: fence ceiling: set parameter {r.ceiling[0]} = {r.ceiling[1]:g} m on the vehicle "
-                  "(fence items carry no height)")
+            state = "written and confirmed" if r.ceiling_verified else (r.ceiling_error or "not written")
+            print(f"{uav}: fence ceiling {r.ceiling[0]} = {r.ceiling[1]:g} m: {state}")
     return 0 if results and all(r.ok for r in results.values()) else EXIT_NOT_VERIFIED

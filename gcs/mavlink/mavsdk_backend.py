@@ -15,7 +15,7 @@ from dataclasses import replace
 from typing import Any
 
 from gcs.mavlink.items import MissionItem, MissionType
-from gcs.mavlink.protocol import FailureKind, MissionProtocolError, Progress
+from gcs.mavlink.protocol import PARAM_TYPE_REAL32, FailureKind, MissionProtocolError, Progress, float32
 from gcs.mavlink.transport import parse_url
 
 # MissionRawResult name -> (kind, sentence)
@@ -36,6 +36,19 @@ _RESULTS: dict[str, tuple[FailureKind, str]] = {
     "INT_MESSAGES_NOT_SUPPORTED": (FailureKind.NACK, "the vehicle does not support MISSION_ITEM_INT"),
 }
 
+
+# ParamResult name -> (kind, sentence)
+_PARAM_RESULTS: dict[str, tuple[FailureKind, str]] = {
+    "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle did not confirm the value (no PARAM_VALUE with it)"),
+    "CONNECTION_ERROR": (FailureKind.LINK, "the connection failed"),
+    "NO_SYSTEM": (FailureKind.LINK, "no vehicle connected"),
+    "DOES_NOT_EXIST": (FailureKind.REFUSED, "the vehicle has no such parameter"),
+    "VALUE_OUT_OF_RANGE": (FailureKind.REFUSED, "the value is out of the parameter's range"),
+    "PERMISSION_DENIED": (FailureKind.REFUSED, "the vehicle denied the change"),
+    "READ_ONLY": (FailureKind.REFUSED, "the parameter is read-only"),
+    "WRONG_TYPE": (FailureKind.REFUSED, "the parameter has another type"),
+    "TYPE_MISMATCH": (FailureKind.REFUSED, "the parameter has another type"),
+}
 
 _log = logging.getLogger("mavsdk")
 _routed = False
@@ -79,6 +92,12 @@ def _error(exc: Exception, what: str) -> MissionProtocolError:
     return MissionProtocolError(kind, f"{what} failed: {text} (MAVSDK {name})")
 
 
+def _param_error(exc: Exception, what: str) -> MissionProtocolError:
+    name = getattr(getattr(exc, "result", None), "name", str(exc))
+    kind, text = _PARAM_RESULTS.get(name, (FailureKind.REFUSED, f"MAVSDK result {name}"))
+    return MissionProtocolError(kind, f"{what} failed: {text} (MAVSDK {name})")
+
+
 class MavsdkBackend:
     """One vehicle through MAVSDK's MissionRaw plugin (the GCS role)."""
 
@@ -90,6 +109,8 @@ class MavsdkBackend:
         self.cancel = cancel
         self._mavsdk: Any = None
         self._raw: Any = None
+        self._system: Any = None
+        self._param: Any = None
         self.boot_grace = 6.0  # seconds after connecting in which NO_SPACE means "still booting"
         self._boot_grace_until = 0.0
 
@@ -110,6 +131,7 @@ class MavsdkBackend:
             for system in self._mavsdk.get_systems():
                 if system.get_system_id() == self.link.system_id and system.is_connected():
                     self._raw = MissionRaw(system)
+                    self._system = system
                     self._boot_grace_until = time.monotonic() + self.boot_grace
                     return
             time.sleep(0.05)
@@ -154,7 +176,48 @@ class MavsdkBackend:
             progress(len(got), len(got))
         return got
 
+    def _params(self) -> Any:
+        if self._param is None:
+            from mavsdk.plugins.param import Param
+
+            self._param = Param(self._system)
+        return self._param
+
+    def get_param(self, name: str, param_type: int) -> float:
+        """MAVSDK's Param plugin (get_param_float / get_param_int: it knows each stack's integer encoding)."""
+        from mavsdk.plugins.param.param import ParamError
+
+        param = self._params()
+        try:
+            if param_type == PARAM_TYPE_REAL32:
+                return float32(float(param.get_param_float(name)))
+            return float(param.get_param_int(name))
+        except ParamError as exc:
+            raise _param_error(exc, f"reading {name}") from exc
+
+    def set_param(self, name: str, value: float, param_type: int) -> float:
+        """Set through MAVSDK, then read back and compare (float32), so a vehicle that kept another value fails."""
+        from mavsdk.plugins.param.param import ParamError
+
+        param = self._params()
+        want = float32(value) if param_type == PARAM_TYPE_REAL32 else float(round(value))
+        try:
+            if param_type == PARAM_TYPE_REAL32:
+                param.set_param_float(name, want)
+            else:
+                param.set_param_int(name, int(want))
+        except ParamError as exc:
+            raise _param_error(exc, f"setting {name} = {want:g}") from exc
+        got = self.get_param(name, param_type)
+        if got != want:
+            raise MissionProtocolError(FailureKind.REFUSED,
+                                       f"vehicle kept {name} = {got:g} instead of {want:g} (parameter not set)")
+        return got
+
     def close(self) -> None:
+        if self._param is not None:
+            self._param.destroy()
+            self._param = None
         if self._mavsdk is not None:
             self._mavsdk.destroy()
             self._mavsdk = None

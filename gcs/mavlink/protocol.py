@@ -8,6 +8,8 @@ target system id, so several vehicles can share nothing but the process.
 
 from __future__ import annotations
 
+import math
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -43,6 +45,38 @@ MISSION_RESULT_TEXT: dict[int, str] = {
 }
 
 
+# MAV_PARAM_TYPE values used here
+PARAM_TYPE_INT8 = 2
+PARAM_TYPE_INT32 = 6
+PARAM_TYPE_REAL32 = 9
+_INT_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+
+
+def float32(value: float) -> float:
+    """``value`` as the float32 that PARAM_SET / PARAM_VALUE carry."""
+    return float(struct.unpack("<f", struct.pack("<f", value))[0])
+
+
+def encode_param(value: float, param_type: int, bytewise: bool) -> float:
+    """The param_value field for ``value``: a float, or an integer cast (ArduPilot) or bit-copied (PX4)."""
+    if param_type not in _INT_TYPES:
+        return float32(value)
+    if not bytewise:
+        return float(round(value))
+    raw = struct.pack(_INT_TYPES[param_type], round(value)).ljust(4, b"\0")
+    return float(struct.unpack("<f", raw)[0])
+
+
+def decode_param(field: float, param_type: int, bytewise: bool) -> float:
+    """The value a PARAM_VALUE's param_value field stands for (inverse of ``encode_param``)."""
+    if param_type not in _INT_TYPES:
+        return float32(field)
+    if not bytewise:
+        return float(round(field)) if math.isfinite(field) else field
+    fmt = _INT_TYPES[param_type]
+    return float(struct.unpack(fmt, struct.pack("<f", field)[:struct.calcsize(fmt)])[0])
+
+
 def _any(msg: Message) -> bool:
     return True
 
@@ -62,6 +96,7 @@ class FailureKind(Enum):
     LINK = "link"
     MISMATCH = "mismatch"
     TOO_LARGE = "too-large"
+    REFUSED = "refused"  # a parameter the vehicle answered with another value
 
 
 class MissionProtocolError(Exception):
@@ -313,3 +348,51 @@ class MissionClient:
         if result != MAV_RESULT_ACCEPTED:
             raise MissionProtocolError(FailureKind.NACK, f"vehicle refused to set the current item to {seq}"
                                        f" (MAV_RESULT {result})", result)
+
+    # ---------------------------------------------------------------------------------------
+    # parameters (https://mavlink.io/en/services/parameter.html)
+
+    def _param_exchange(self, request: Message, name: str, what: str) -> Message:
+        """Send ``request`` until a PARAM_VALUE for ``name`` arrives (re-sent after ``timeout``, ``retries`` times)."""
+        for _ in range(self.timing.retries + 1):
+            self._check_cancel()
+            self._send(request)
+            deadline = time.monotonic() + self.timing.timeout
+            while True:
+                msg = self.next_message(frozenset({"PARAM_VALUE"}), max(0.0, deadline - time.monotonic()))
+                if msg is None:
+                    break
+                if msg.param_id == name:
+                    return msg
+        self._check_cancel()
+        raise MissionProtocolError(FailureKind.TIMEOUT,
+                                   f"no PARAM_VALUE for {name} after {what} ({self.timing.retries} retries)")
+
+    def read_param(self, name: str, bytewise: bool = False) -> tuple[float, int]:
+        """PARAM_REQUEST_READ by name: the vehicle's value and its MAV_PARAM_TYPE."""
+        request = mavlink2.MAVLink_param_request_read_message(
+            self.target_system, self.target_component, name.encode("ascii"), -1)
+        msg = self._param_exchange(request, name, "PARAM_REQUEST_READ")
+        return decode_param(msg.param_value, msg.param_type, bytewise), int(msg.param_type)
+
+    def set_param(self, name: str, value: float, param_type: int = PARAM_TYPE_REAL32, bytewise: bool = False) -> float:
+        """PARAM_SET confirmed by the PARAM_VALUE the vehicle broadcasts back; returns the confirmed value.
+
+        The spec: the vehicle answers every PARAM_SET with its current value, whether it took the new one
+        or not, and a GCS without an answer re-sends. The comparison is on float32 (integers exactly).
+        A different answer is read once more (a stale broadcast can precede the answer) before it counts
+        as refused (``FailureKind.REFUSED``); no answer after ``retries`` re-sends is a TIMEOUT.
+        """
+        want = decode_param(encode_param(value, param_type, bytewise), param_type, bytewise)
+        request = mavlink2.MAVLink_param_set_message(
+            self.target_system, self.target_component, name.encode("ascii"),
+            encode_param(value, param_type, bytewise), param_type)
+        msg = self._param_exchange(request, name, "PARAM_SET")
+        got = decode_param(msg.param_value, msg.param_type, bytewise)
+        if got == want:
+            return got
+        got, _ = self.read_param(name, bytewise)
+        if got == want:
+            return got
+        raise MissionProtocolError(FailureKind.REFUSED,
+                                   f"vehicle kept {name} = {got:g} instead of {want:g} (parameter not set)")

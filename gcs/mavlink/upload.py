@@ -19,8 +19,17 @@ from typing import Literal, Protocol
 from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
 from gcs.mavlink.fence import FenceDecision, FenceOptions, build_fence
 from gcs.mavlink.items import Autopilot, MissionItem, MissionType, compare_plans
-from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError, Progress
-from gcs.mavlink.transport import Transport, TransportError, open_transport
+from gcs.mavlink.protocol import (
+    PARAM_TYPE_INT8,
+    PARAM_TYPE_REAL32,
+    FailureKind,
+    LinkTiming,
+    MissionClient,
+    MissionProtocolError,
+    Progress,
+    float32,
+)
+from gcs.mavlink.transport import Transport, TransportError, mavlink2, open_transport
 from planner.model import Mission, Plan
 
 Backend = Literal["pymavlink", "mavsdk"]
@@ -56,6 +65,7 @@ class UploadOptions:
     fence_options: FenceOptions = field(default_factory=FenceOptions)
     fence: bool = True
     rally: bool = True
+    ceiling: bool = True  # with the fence, write its ceiling parameter (and confirm it by PARAM_VALUE)
     connect_timeout: float = 15.0
     verify_attempts: int = 2  # read-backs before a mismatch is final (a stale reply can spoil one)
     cancel: threading.Event | None = None
@@ -81,7 +91,9 @@ class UploadResult:
     rally_items: int = 0
     legs: list[LegTiming] = field(default_factory=list)
     fence_decisions: list[FenceDecision] = field(default_factory=list)
-    ceiling: tuple[str, float] | None = None  # the autopilot parameter to set for the fence's top, metres
+    ceiling: tuple[str, float] | None = None  # the autopilot parameter for the fence's top, metres
+    ceiling_verified: bool = False  # the vehicle confirmed the ceiling parameter (PARAM_VALUE read back)
+    ceiling_error: str | None = None  # why the ceiling was not confirmed, when it was asked for
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -96,6 +108,8 @@ class MissionBackend(Protocol):
     def connect(self, timeout: float) -> None: ...
     def upload(self, items: list[MissionItem], mission_type: int, progress: Progress | None) -> None: ...
     def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]: ...
+    def get_param(self, name: str, param_type: int) -> float: ...
+    def set_param(self, name: str, value: float, param_type: int) -> float: ...
     def close(self) -> None: ...
 
 
@@ -122,6 +136,20 @@ class PymavlinkBackend:
     def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]:
         assert self.client is not None
         return self.client.download(mission_type, progress)
+
+    def _bytewise(self) -> bool:
+        """PX4 bit-copies integer parameters into param_value; ArduPilot casts them (as MAVSDK tells them apart)."""
+        assert self.client is not None
+        beat = self.client.last_heartbeat
+        return beat is not None and beat.autopilot == mavlink2.MAV_AUTOPILOT_PX4
+
+    def get_param(self, name: str, param_type: int) -> float:
+        assert self.client is not None
+        return self.client.read_param(name, self._bytewise())[0]
+
+    def set_param(self, name: str, value: float, param_type: int) -> float:
+        assert self.client is not None
+        return self.client.set_param(name, value, param_type, self._bytewise())
 
     def close(self) -> None:
         if self._transport is not None:
@@ -203,6 +231,40 @@ def upload_and_verify(backend: MissionBackend, items: list[MissionItem], mission
                                    f" {exc}", exc.code) from exc
 
 
+ARDUPILOT_FENCE_ALT_MAX_BIT = 1  # FENCE_TYPE bit of the maximum-altitude fence (AC_Fence.h AC_FENCE_TYPE_ALT_MAX)
+
+
+def write_ceiling(backend: MissionBackend, autopilot: Autopilot, ceiling: tuple[str, float],
+                  progress: Progress | None = None) -> list[str]:
+    """Write the fence ceiling parameter and confirm it; returns notes for the operator.
+
+    PX4: GF_MAX_VER_DIST (float, metres above home). ArduPilot: FENCE_ALT_MAX (float), and the
+    max-altitude bit of FENCE_TYPE set (without it the value is stored but not enforced; the other
+    bits are kept). FENCE_ENABLE is left to the operator (a vehicle-wide arming decision); a note says
+    when it is off. Raises MissionProtocolError when a value is not confirmed.
+    """
+    name, metres = ceiling
+    steps = 3 if autopilot == "ardupilot" else 1
+    if progress:
+        progress(0, steps)
+    backend.set_param(name, metres, PARAM_TYPE_REAL32)
+    notes: list[str] = []
+    if autopilot == "ardupilot":
+        types = int(backend.get_param("FENCE_TYPE", PARAM_TYPE_INT8))
+        if progress:
+            progress(1, steps)
+        if not types & ARDUPILOT_FENCE_ALT_MAX_BIT:
+            backend.set_param("FENCE_TYPE", types | ARDUPILOT_FENCE_ALT_MAX_BIT, PARAM_TYPE_INT8)
+            notes.append(f"FENCE_TYPE {types} -> {types | ARDUPILOT_FENCE_ALT_MAX_BIT} (max-altitude fence on)")
+        if progress:
+            progress(2, steps)
+        if int(backend.get_param("FENCE_ENABLE", PARAM_TYPE_INT8)) == 0:
+            notes.append("FENCE_ENABLE is 0 on the vehicle: the fences are stored but not enforced until enabled")
+    if progress:
+        progress(steps, steps)
+    return notes
+
+
 def upload_vehicle(
     plans: VehiclePlans,
     backend: MissionBackend,
@@ -223,6 +285,16 @@ def upload_vehicle(
                 progress(VehicleProgress(phase, done, total))
         return cb
 
+    def ceiling(value: tuple[str, float]) -> None:
+        """The ceiling parameter: confirmed, or the reason recorded (the rally upload still goes ahead)."""
+        try:
+            result.notes += write_ceiling(backend, autopilot, value, report("ceiling"))
+            result.ceiling_verified = True
+        except MissionProtocolError as exc:
+            if exc.kind is FailureKind.CANCELLED:
+                raise
+            result.ceiling_error = f"fence ceiling {value[0]} = {float32(value[1]):g} m not confirmed: {exc}"
+
     try:
         report("connecting")(0, 0)
         try:
@@ -233,6 +305,8 @@ def upload_vehicle(
             return result
         for mtype, items in ((MissionType.MISSION, plans.built.items), (MissionType.FENCE, plans.fence),
                              (MissionType.RALLY, plans.rally)):
+            if mtype == MissionType.RALLY and plans.ceiling is not None and options.ceiling:
+                ceiling(plans.ceiling)  # after the fence it belongs to
             if not items and mtype != MissionType.MISSION:
                 continue
             name = mtype.name.lower()
@@ -244,6 +318,10 @@ def upload_vehicle(
                 result.error = f"{name} read back differs from the upload: {diff}"
                 return result
             result.items_verified += len(items)
+        if result.ceiling_error is not None:
+            result.state = UploadState.FAILED
+            result.error = result.ceiling_error
+            return result
         result.state = UploadState.VERIFIED
         report("verified")(result.items_verified, result.items_sent)
     except MissionProtocolError as exc:
