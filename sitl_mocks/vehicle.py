@@ -25,7 +25,7 @@ import numpy as np
 
 from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.items import Cmd, MissionItem, MissionType
-from gcs.mavlink.transport import Message, Transport, mavlink2
+from gcs.mavlink.transport import PLAN_IDS, Message, Transport, mavlink2
 from sitl_mocks.faults import Faults, FaultyTransport
 
 Personality = Literal["px4", "ardupilot"]
@@ -46,6 +46,11 @@ PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
                   "FENCE_ALT_MAX": (_REAL32, 100.0), "FENCE_MARGIN": (_REAL32, 2.0),
                   "WPNAV_SPEED": (_REAL32, 1000.0)},
 }
+def _ids(*ids: int) -> tuple[int, ...]:
+    """Plan-id extension fields, when the dialect has them (gcs.mavlink.dialect)."""
+    return ids if PLAN_IDS else ()
+
+
 _INT_RANGE = {_INT8: (-128, 127), _INT32: (-(2**31), 2**31 - 1)}
 
 
@@ -275,7 +280,8 @@ class MockVehicle:
         total = n - 1 if self.personality == "ardupilot" and n else n
         state = 1 if n == 0 else (5 if self.mission_finished else (3 if self.mode == MISSION else 2))
         self._send(mavlink2.MAVLink_mission_current_message(
-            self.current, total if n else 65535, state, 1 if self.mode == MISSION else 0))
+            self.current, total if n else 65535, state, 1 if self.mode == MISSION else 0,
+            *_ids(self.plan_id(0), self.plan_id(1), self.plan_id(2))))
 
     # ---------------------------------------------------------------------------------------
     # protocol
@@ -307,8 +313,14 @@ class MockVehicle:
         if handler is not None:
             handler(msg)
 
+    def plan_id(self, mission_type: int) -> int:
+        """The id of the stored plan of one type as sent on the wire (PX4 only; ArduPilot has none: 0)."""
+        return self.plan_ids.get(mission_type, 0) if self.personality == "px4" else 0
+
     def _ack(self, partner: tuple[int, int], code: int, mission_type: int) -> None:
-        self._send(mavlink2.MAVLink_mission_ack_message(partner[0], partner[1], code, mission_type))
+        # an accepted upload carries the new plan's id (MISSION_ACK.opaque_id, MAVLink 2 extension)
+        opaque = self.plan_id(mission_type) if code == 0 and mission_type in (0, 1, 2) else 0
+        self._send(mavlink2.MAVLink_mission_ack_message(partner[0], partner[1], code, mission_type, *_ids(opaque)))
 
     def _request(self, t: _Transfer) -> None:
         t.last_activity = time.monotonic()
@@ -453,7 +465,8 @@ class MockVehicle:
         if mtype not in (0, 1, 2):
             return
         n = len(self.plans[mtype])
-        self._send(mavlink2.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype))
+        self._send(mavlink2.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype,
+                                                          *_ids(self.plan_id(mtype))))
 
     def _on_request(self, msg: Message) -> None:
         mtype = getattr(msg, "mission_type", 0)

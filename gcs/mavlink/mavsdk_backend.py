@@ -176,6 +176,10 @@ class MavsdkBackend:
             progress(len(got), len(got))
         return got
 
+    def plan_id(self, mission_type: int) -> int | None:
+        """MAVSDK's MissionRaw does not expose plan ids."""
+        return None
+
     def _params(self) -> Any:
         if self._param is None:
             from mavsdk.plugins.param import Param

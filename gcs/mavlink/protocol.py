@@ -149,7 +149,8 @@ class MissionClient:
         self.cancel = cancel or threading.Event()
         self.source_system = source_system
         self.last_heartbeat: Message | None = None
-        self.last_opaque_id: int | None = None
+        self.last_opaque_id: int | None = None  # plan id in the last accepted upload's MISSION_ACK
+        self.last_count_opaque_id: int | None = None  # plan id in the last download's MISSION_COUNT
 
     # ---------------------------------------------------------------------------------------
     # plumbing
@@ -280,6 +281,7 @@ class MissionClient:
         count = self._await(request, frozenset({"MISSION_COUNT"}), mission_type, t.timeout,
                             _any, "MISSION_REQUEST_LIST")
         n = int(count.count)
+        self.last_count_opaque_id = getattr(count, "opaque_id", None)
         items: list[MissionItem] = []
         for seq in range(n):
             req = mavlink2.MAVLink_mission_request_int_message(

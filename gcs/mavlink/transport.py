@@ -21,13 +21,17 @@ from typing import Any, Protocol, runtime_checkable
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "") != "2.0":  # imported earlier without MAVLINK20
-    os.environ["MAVLINK20"] = "1"
-    mavutil.set_dialect("ardupilotmega")
+from gcs.mavlink.dialect import load_or_fallback
 
-__all__ = ["Message", "Transport", "mavlink2", "mavutil"]
+# the current common.xml through pymavlink's mavgen (plan ids on the wire), see gcs.mavlink.dialect;
+# mavutil's connections decode with whatever module its global ``mavlink`` names, so it is this one
+mavlink2: Any
+mavlink2, PLAN_IDS = load_or_fallback()
+mavutil.mavlink = mavlink2
+mavutil.current_dialect = mavlink2.__name__.rsplit(".", 1)[-1]
+
+__all__ = ["PLAN_IDS", "Message", "Transport", "mavlink2", "mavutil"]
 
 Message = Any
 """A decoded pymavlink message (``mavlink2.MAVLink_message``); pymavlink ships no usable types."""

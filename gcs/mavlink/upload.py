@@ -94,6 +94,7 @@ class UploadResult:
     ceiling: tuple[str, float] | None = None  # the autopilot parameter for the fence's top, metres
     ceiling_verified: bool = False  # the vehicle confirmed the ceiling parameter (PARAM_VALUE read back)
     ceiling_error: str | None = None  # why the ceiling was not confirmed, when it was asked for
+    plan_ids: dict[str, int] = field(default_factory=dict)  # plan type -> the vehicle's id of the verified plan
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -110,6 +111,7 @@ class MissionBackend(Protocol):
     def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]: ...
     def get_param(self, name: str, param_type: int) -> float: ...
     def set_param(self, name: str, value: float, param_type: int) -> float: ...
+    def plan_id(self, mission_type: int) -> int | None: ...
     def close(self) -> None: ...
 
 
@@ -121,6 +123,8 @@ class PymavlinkBackend:
         self.cancel = cancel
         self._transport = transport
         self.client: MissionClient | None = None
+        self._acked: dict[int, int | None] = {}
+        self._read: dict[int, int | None] = {}
 
     def connect(self, timeout: float) -> None:
         if self._transport is None:
@@ -131,11 +135,28 @@ class PymavlinkBackend:
 
     def upload(self, items: list[MissionItem], mission_type: int, progress: Progress | None) -> None:
         assert self.client is not None
-        self.client.upload(items, mission_type, progress)
+        self._acked[mission_type] = None  # a transfer that times out leaves no acknowledged id
+        self._acked[mission_type] = self.client.upload(items, mission_type, progress)
 
     def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]:
         assert self.client is not None
-        return self.client.download(mission_type, progress)
+        got = self.client.download(mission_type, progress)
+        self._read[mission_type] = self.client.last_count_opaque_id
+        return got
+
+    def plan_id(self, mission_type: int) -> int | None:
+        """The vehicle's id of the plan last read back (MISSION_COUNT.opaque_id); None when it sends none.
+
+        An id that differs from the one the upload's MISSION_ACK gave is a plan that changed in between.
+        """
+        read = self._read.get(mission_type)
+        acked = self._acked.get(mission_type)
+        if not read:
+            return None
+        if acked and acked != read:
+            raise MissionProtocolError(FailureKind.MISMATCH, f"plan id {read:#010x} read back, {acked:#010x}"
+                                       " acknowledged: the vehicle's plan changed after the upload")
+        return read
 
     def _bytewise(self) -> bool:
         """PX4 bit-copies integer parameters into param_value; ArduPilot casts them (as MAVSDK tells them apart)."""
@@ -318,6 +339,14 @@ def upload_vehicle(
                 result.error = f"{name} read back differs from the upload: {diff}"
                 return result
             result.items_verified += len(items)
+            try:
+                plan_id = backend.plan_id(mtype)
+            except MissionProtocolError as exc:
+                result.state = UploadState.MISMATCH
+                result.error = f"{name}: {exc}"
+                return result
+            if plan_id is not None:
+                result.plan_ids[name] = plan_id
         if result.ceiling_error is not None:
             result.state = UploadState.FAILED
             result.error = result.ceiling_error
