@@ -1,4 +1,4 @@
-"""The four smoothing methods of Table 2 behind one small interface (one class a file)."""
+"""The four smoothing methods of Table 2 (adaptive in two variants) behind one small interface."""
 
 from __future__ import annotations
 
@@ -9,13 +9,15 @@ from planner.smoothing.methods.fixed_knot import FixedKnotBSpline
 from planner.smoothing.methods.raw import RawPolyline
 from planner.smoothing.methods.uniform import UniformBSpline
 
-METHODS = ("raw", "uniform", "fixed-knot", "adaptive")
+METHODS = ("raw", "uniform", "fixed-knot", "adaptive-paper", "adaptive")
 
 
 def make_smoother(method: str, settings: SmoothingSettings) -> Smoother:
     """The smoother named ``method`` (one of ``METHODS``)."""
     if method == "adaptive":
         return AdaptiveBSpline(settings)
+    if method == "adaptive-paper":
+        return AdaptiveBSpline(settings, pull=False)
     if method == "fixed-knot":
         return FixedKnotBSpline()
     if method == "uniform":

@@ -1,5 +1,9 @@
 """The paper's method: adaptive cubic B-spline (eq. 23-25) on the raw leg.
 
+0. (``adaptive`` only, not ``adaptive-paper``) the raw leg is string-pulled inside its corridor at
+   margin + ``SHORTCUT_BUFFER`` (``planner.smoothing.shortcut``, stage 1's segment query) and that
+   certified polyline is what steps 1-3 fit: the paper fits the raw path itself, which keeps a
+   wandering metaheuristic path's detours; the buffer leaves room to round the pulled corners.
 1. Chord-length samples of the raw path; initial interior knots at its corners.
 2. Least-squares fit; knots are inserted where the fit error exceeds ``FIT_TOLERANCE`` (at the
    sample of largest error in the span) and redundant knots, whose removal keeps the fit within the
@@ -10,6 +14,8 @@ and the local fit weights there, and minimises again from the current shape.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +32,7 @@ from planner.smoothing.fit import (
     spread_knots,
     turning_parameters,
 )
+from planner.smoothing.shortcut import SegmentWorld, shortcut
 from planner.smoothing.types import LegProblem
 
 FloatArray = NDArray[np.float64]
@@ -35,15 +42,31 @@ FIT_TOLERANCE = 1.0  # metres: knot insertion / removal threshold of the least-s
 FIT_TOLERANCE_SHARE = 0.02  # ... or this share of the raw length if larger (eq. 24 moves further anyway)
 CLEARANCE_BUFFER = 0.5  # metres above the margin that E_clr asks for
 INSERT_ROUNDS = 6
+SHORTCUT_BUFFER = 2.0  # metres above the margin that the string-pulled corridor keeps
 
 
 class AdaptiveBSpline:
-    """Adaptive-knot cubic B-spline minimising eq. 24."""
+    """Adaptive-knot cubic B-spline minimising eq. 24 (``pull``: on the string-pulled raw leg)."""
 
-    name = "adaptive"
-
-    def __init__(self, settings: SmoothingSettings) -> None:
+    def __init__(self, settings: SmoothingSettings, pull: bool = True) -> None:
         self.settings = settings
+        self.pull = pull
+        self.name = "adaptive" if pull else "adaptive-paper"
+        self._pulled: dict[bytes, FloatArray] = {}
+
+    def target(self, problem: LegProblem) -> LegProblem:
+        """The leg with the polyline the spline is fitted to: the raw one, or its string-pulled one.
+
+        The world must offer ``segment_is_clear`` (``planner.world.World`` does); otherwise, and for
+        ``adaptive-paper``, the raw polyline is fitted as the paper does.
+        """
+        world = problem.world
+        if not self.pull or len(problem.raw) < 3 or not isinstance(world, SegmentWorld):
+            return problem
+        key = problem.raw.tobytes() + np.float64(problem.margin).tobytes()
+        if key not in self._pulled:
+            self._pulled[key] = shortcut(problem.raw, world, problem.margin + SHORTCUT_BUFFER)
+        return replace(problem, raw=self._pulled[key])
 
     # -- knots -------------------------------------------------------------------------------
 
@@ -95,6 +118,7 @@ class AdaptiveBSpline:
                     problem.margin, problem.margin + buffer, problem.bounds)
 
     def smooth(self, problem: LegProblem) -> Curve:
+        problem = self.target(problem)
         if len(problem.raw) == 2 and problem.start_tangent is None and problem.end_tangent is None:
             a, b = problem.raw
             return spline_curve(clamped_knots(np.zeros(0)), np.array([a, a + (b - a) / 3, a + 2 * (b - a) / 3, b]))
@@ -108,6 +132,7 @@ class AdaptiveBSpline:
         return spline_curve(eq.knots, eq.cons.control_points(x))
 
     def repair(self, problem: LegProblem, curve: Curve, failures: list[float]) -> Curve:
+        problem = self.target(problem)
         xi, pts = resample(problem.raw, SAMPLE_STEP)
         attempt = len(failures)
         interior = spread_knots(np.concatenate([curve.spline.t[4:-4], failures]), xi)

@@ -10,8 +10,9 @@ from planner.settings import SmoothingSettings
 from planner.smoothing import METHODS, smooth_leg
 from planner.smoothing import repair as repair_module
 from planner.smoothing.metrics import estimated_max_curvature
+from planner.smoothing.shortcut import shortcut
 from planner.world.world import World
-from tests.planner.smoothing.scene import ZIGZAG
+from tests.planner.smoothing.scene import ZIGZAG, path_length
 
 MARGIN = 5.0
 BOUNDS = (np.zeros(3), np.array([400.0, 400.0, 150.0]))
@@ -43,6 +44,28 @@ def test_adaptive_beats_raw_and_baselines(world: World) -> None:
         assert legs["adaptive"].length < legs[base].length
         assert kappa["adaptive"] < kappa[base]
     assert legs["adaptive"].max_curvature <= 0.1  # eq. 25 within the UAV's limit here
+
+
+def test_string_pulling_is_certified_and_tends_to_the_taut_string(world: World) -> None:
+    taut = shortcut(ZIGZAG, world, MARGIN, step=2.0, passes=4)
+    assert np.allclose(taut[[0, -1]], ZIGZAG[[0, -1]])
+    assert len(taut) < len(ZIGZAG)
+    assert world.segment_clearance(taut[:-1], taut[1:]).min() >= MARGIN
+    assert path_length(taut) < 0.91 * path_length(ZIGZAG)
+    leg = smooth_leg(ZIGZAG, world, MARGIN, 150.0, "adaptive", SmoothingSettings(), bounds=BOUNDS)
+    assert path_length(taut) - 1e-6 <= leg.length <= 1.01 * path_length(taut)  # at the taut string's length
+    assert world.clearance(_dense(leg.curve)).min() >= MARGIN
+    assert leg.max_curvature <= 0.1
+
+
+def test_string_pulling_removes_a_detour_the_paper_variant_keeps(world: World) -> None:
+    wander = np.array([[20, 20, 40], [100, 70, 40], [200, 40, 40], [300, 75, 40], [380, 30, 40]], dtype=np.float64)
+    chord = float(np.linalg.norm(wander[-1] - wander[0]))  # clear of both obstacles
+    s = SmoothingSettings()
+    pulled = smooth_leg(wander, world, MARGIN, 150.0, "adaptive", s, bounds=BOUNDS)
+    paper = smooth_leg(wander, world, MARGIN, 150.0, "adaptive-paper", s, bounds=BOUNDS)
+    assert pulled.length == pytest.approx(chord, abs=0.01)
+    assert paper.length > chord + 0.5
 
 
 def test_fly_through_tangents_are_kept(world: World) -> None:
