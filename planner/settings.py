@@ -68,7 +68,7 @@ class FleetSettings(_Section):
 class SmoothingSettings(_Section):
     """Stage 3: B-spline smoothing and time scaling (section 3.4)."""
 
-    method: Literal["adaptive", "fixed-knot", "uniform", "raw"] = "adaptive"
+    method: Literal["adaptive", "adaptive-paper", "fixed-knot", "uniform", "raw"] = "adaptive"
     fit_weight: float = Field(1.0, ge=0, description="eta_1 of eq. 24 (fit).")
     curvature_weight: float = Field(50.0, ge=0, description="eta_2 of eq. 24 (curvature).")
     length_weight: float = Field(0.5, ge=0, description="eta_3 of eq. 24 (length).")
