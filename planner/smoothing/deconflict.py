@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,17 +29,27 @@ CHUNK = 512  # time steps per vectorised block
 
 @dataclass(frozen=True)
 class Deconfliction:
-    """Departure delays (seconds, per UAV; 0 for idle ones) and what they achieved and cost."""
+    """Departure delays and hover holds (seconds) per UAV, and what they achieved and cost.
+
+    ``holds[u][k]`` is the extra hover at the end of leg k of UAV u (at a node where it is at rest),
+    on top of the service time; all zero for a UAV that is only staggered, empty for an idle one.
+    """
 
     delays: list[float]
     min_separation: float  # closest sampled approach of two airborne UAVs (inf: never two airborne)
     guaranteed_separation: float  # lower bound at every instant
     makespan_before: float
     makespan_after: float
+    holds: list[list[float]] = field(default_factory=list)
 
     @property
     def makespan_increase(self) -> float:
         return (self.makespan_after - self.makespan_before) / self.makespan_before if self.makespan_before else 0.0
+
+    def apply(self, u: int, route: TimedRoute) -> TimedRoute:
+        """UAV u's timed route with its departure delay and holds."""
+        extra = self.holds[u] if u < len(self.holds) and self.holds[u] else [0.0] * len(route.holds)
+        return TimedRoute(route.profiles, [h + e for h, e in zip(route.holds, extra, strict=True)], self.delays[u])
 
 
 def _samples(route: TimedRoute, dt: float) -> FloatArray:
@@ -49,13 +59,60 @@ def _samples(route: TimedRoute, dt: float) -> FloatArray:
     return pos
 
 
-def _conflict(window: FloatArray, own: FloatArray, radius: FloatArray) -> bool:
-    """Whether own (K, 3) comes within radius (P,) of any placed UAV in window (K, P, 3) (NaN: absent)."""
-    for a in range(0, len(own), CHUNK):
+def _first_conflict(window: FloatArray, own: FloatArray, radius: FloatArray, start: int = 0) -> int | None:
+    """First index >= start where own (K, 3) comes within radius (P,) of a placed UAV in window (K, P, 3)."""
+    for a in range(start, len(own), CHUNK):
         d = np.linalg.norm(window[a : a + CHUNK] - own[a : a + CHUNK, None, :], axis=2)
-        if np.any(d < radius[None, :]):
-            return True
-    return False
+        hit = np.any(d < radius[None, :], axis=1)
+        if np.any(hit):
+            return a + int(np.argmax(hit))
+    return None
+
+
+def _rests(route: TimedRoute) -> list[tuple[int, float, FloatArray]]:
+    """(leg k, departure time from take-off, node) of every node before landing where the UAV is at rest."""
+    starts = route.starts
+    out = []
+    for k in range(len(route.profiles) - 1):
+        prof = route.profiles[k]
+        if prof.v[-1] <= 1e-9:
+            out.append((k, float(starts[k + 1]), prof.curve.end))
+    return out
+
+
+def _with_holds(grid: FloatArray, placed: list[int], route: TimedRoute, own: FloatArray, radius: FloatArray,
+                step_n: int, dt: float, limit: int, budget: float) -> tuple[int, list[int], FloatArray] | None:
+    """Departure index, hold steps per leg and samples of the earliest-finishing schedule with holds.
+
+    Greedy on the first conflict: the UAV holds one more step at its latest rest before the conflict
+    (a task it has just served, or a stop), or leaves one step later if there is none. Only the part
+    after the hold is checked again. None if it does not finish before sample ``limit`` (the
+    departure-only schedule) or the holds would exceed the endurance ``budget``.
+    """
+    rests = _rests(route)
+    steps = [0] * len(route.profiles)
+    n, scan = 0, 0
+    while n + len(own) < limit and route.duration + sum(steps) * dt <= budget:
+        if n + len(own) > len(grid):
+            return None
+        c = _first_conflict(grid[n : n + len(own)][:, placed], own, radius, scan)
+        if c is None:
+            return n, steps, own
+        best: tuple[int, int, FloatArray] | None = None
+        shift = 0
+        for k, t_dep, node in rests:
+            shift += steps[k]
+            j = math.floor((t_dep / dt) + shift + 1e-9) + 1  # first sample after leaving the node
+            if j <= c:
+                best = (k, j, node)
+        if best is None:
+            n, scan = n + step_n, 0
+            continue
+        k, j, node = best
+        own = np.concatenate([own[:j], np.repeat(node[None, :], step_n, axis=0), own[j:]])
+        steps[k] += step_n
+        scan = max(j - 1, 0)
+    return None
 
 
 def deconflict(
@@ -64,8 +121,31 @@ def deconflict(
     min_sep: float,
     dt: float,
     step: float = 0.5,
+    endurance: Sequence[float] | None = None,
+    holds: bool = True,
 ) -> Deconfliction:
-    """Staggered departure delays that keep ``min_sep`` between airborne UAVs (see module doc)."""
+    """Staggered departures, and holds where they finish earlier, keeping ``min_sep`` (module doc).
+
+    Staggering alone is planned first; only if it costs makespan is the plan with holds made too,
+    and the one with the smaller makespan is kept (staggering on a tie: it costs no endurance).
+    """
+    stagger = _place(routes, max_speeds, min_sep, dt, step, endurance, False)
+    if not holds or stagger.makespan_after <= stagger.makespan_before + 1e-9:
+        return stagger
+    held = _place(routes, max_speeds, min_sep, dt, step, endurance, True)
+    return held if held.makespan_after < stagger.makespan_after - 1e-9 else stagger
+
+
+def _place(
+    routes: Sequence[TimedRoute | None],
+    max_speeds: Sequence[float],
+    min_sep: float,
+    dt: float,
+    step: float,
+    endurance: Sequence[float] | None,
+    holds: bool,
+) -> Deconfliction:
+    """One greedy placement, longest route first: departure delay, or holds where they finish earlier."""
     m = len(routes)
     step_n = max(1, round(step / dt))
     samples = {u: _samples(r, dt) for u, r in enumerate(routes) if r is not None}
@@ -75,30 +155,41 @@ def deconflict(
     grid = np.full((horizon, m, 3), np.nan)
     placed: list[int] = []
     start = [0] * m
+    extra: list[list[float]] = [[] if r is None else [0.0] * len(r.profiles) for r in routes]
     speed = np.asarray(max_speeds, dtype=np.float64)
+    makespan_n = max((len(p) for p in samples.values()), default=0)
     for u in order:
         own = samples[u]
+        route = routes[u]
+        assert route is not None
         radius = min_sep + (speed[u] + speed[placed]) * dt / 2.0 if placed else np.zeros(0)
         n = 0
         while placed:
             if n + len(own) > len(grid):
                 grid = np.concatenate([grid, np.full((len(grid), m, 3), np.nan)])
-            if not _conflict(grid[n : n + len(own)][:, placed], own, radius):
+            if _first_conflict(grid[n : n + len(own)][:, placed], own, radius) is None:
                 break
             n += step_n
+        if holds and placed and n + len(own) > makespan_n:  # staggering alone would cost makespan
+            budget = math.inf if endurance is None else float(endurance[u])
+            held = _with_holds(grid, placed, route, own, radius, step_n, dt, n + len(own), budget)
+            if held is not None:
+                n, steps, own = held
+                extra[u] = [s * dt for s in steps]
         if n + len(own) > len(grid):
             grid = np.concatenate([grid, np.full((n + len(own), m, 3), np.nan)])
         grid[n : n + len(own), u] = own
         start[u] = n
         placed.append(u)
+        makespan_n = max(makespan_n, n + len(own))
     delays = [start[u] * dt if routes[u] is not None else 0.0 for u in range(m)]
-    after = max((delays[u] + r.duration for u, r in enumerate(routes) if r is not None), default=0.0)
+    after = max((delays[u] + r.duration + sum(extra[u]) for u, r in enumerate(routes) if r is not None), default=0.0)
     pair = pair_separation(grid)
     sampled = float(pair.min()) if pair.size else math.inf
     iu, ju = np.triu_indices(m, 1)
     slack = pair - (speed[iu] + speed[ju]) * dt / 2.0  # what each pair keeps at every instant
     guaranteed = float(slack.min()) if slack.size else math.inf
-    return Deconfliction(delays, sampled, guaranteed, before, after)
+    return Deconfliction(delays, sampled, guaranteed, before, after, extra)
 
 
 def pair_separation(grid: FloatArray) -> FloatArray:

@@ -160,7 +160,8 @@ def smooth_routes(
         all_legs.append(legs)
         timed.append(tr)
         warnings += warn
-    dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt)
+    dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt,
+                     endurance=[uav.endurance for uav in mission.fleet])
     plans: list[UavPlan] = []
     leg_times: dict[tuple[int, int, int], float] = {}
     for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True)):
@@ -171,8 +172,12 @@ def smooth_routes(
         if tr is None:
             plans.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost))
             continue
-        tr = tr.with_delay(dec.delays[u])
+        tr = dec.apply(u, tr)
         timed[u] = tr
+        for k, h in enumerate(dec.holds[u]):
+            if h > 0:
+                warnings.append(f"deconfliction: {uav.id} holds {h:.1f} s at {ids[route[k + 1]]} before leg "
+                                f"{route[k + 1]}->{route[k + 2]} (cheaper in makespan than a later departure)")
         model_legs = []
         for k, (leg, prof) in enumerate(zip(legs, tr.profiles, strict=True)):
             p, q = route[k], route[k + 1]
@@ -195,6 +200,7 @@ def smooth_routes(
     progress("stage3", n_legs, n_legs)
     sep = dec.min_separation if math.isfinite(dec.min_separation) else 1e9
     if dec.makespan_increase > 0:
-        warnings.append(f"deconfliction: departures staggered (max delay {max(dec.delays):.1f} s), makespan "
+        warnings.append(f"deconfliction: departures staggered (max delay {max(dec.delays):.1f} s) and "
+                        f"{sum(h > 0 for hs in dec.holds for h in hs)} holds, makespan "
                         f"+{100 * dec.makespan_increase:.2f} %, closest approach {sep:.1f} m")
     return SmoothingResult(plans, sep, dec.makespan_increase, leg_times, warnings, all_legs, timed, dec)

@@ -3,13 +3,18 @@ separation at every instant (checked here on a finer grid than the planner's own
 
 from __future__ import annotations
 
-import numpy as np
+import itertools
+import math
 
-from planner.model import Mission, Routes
+import numpy as np
+import pytest
+
+from planner.model import FleetInstance, Mission, Routes
 from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
 from planner.smoothing.deconflict import deconflict, separation
 from planner.smoothing.stage import smooth_uav
+from planner.smoothing.trajectory import TimedRoute
 from planner.world.world import World
 
 
@@ -40,3 +45,64 @@ def test_no_delay_when_routes_never_meet(mission: Mission, world: World, pairwis
     assert a is not None
     dec = deconflict([a], [15.0], 15.0, 0.1)
     assert dec.delays == [0.0] and dec.makespan_increase == 0.0
+
+
+def _congested() -> list[TimedRoute | None]:
+    """Eight UAVs with short routes (one or two 5 s tasks within 150 m) around one depot, open air."""
+    rng = np.random.default_rng(4)
+    m = 8
+    tasks = []
+    for k in range(2 * m):
+        ang, r = rng.uniform(0, 2 * math.pi), rng.uniform(40, 150)
+        tasks.append({"id": f"t{k}", "position": [200 + r * math.cos(ang), 200 + r * math.sin(ang), 30],
+                      "service_time": 5.0})
+    mission = Mission.model_validate({
+        "bounds": {"min": [0, 0, 0], "max": [400, 400, 150]}, "safety_margin": 5.0,
+        "depot": {"position": [200, 200, 0]}, "tasks": tasks, "obstacles": [],
+        "fleet": [{"id": f"u{k}", "max_speed": 10, "max_accel": 3, "max_climb_rate": 3, "max_descent_rate": 2,
+                   "max_curvature": 0.1, "endurance": 2000} for k in range(m)]})
+    world = World.from_mission(mission)
+    nodes = np.asarray(mission.node_positions())
+    n = len(nodes)
+    paths = {("c0", p, q): np.array([nodes[p], nodes[q]]) for p, q in itertools.permutations(range(n), 2)}
+    cost = [[[float(np.linalg.norm(nodes[p] - nodes[q])) / 10 for q in range(n)] for p in range(n)]
+            for _ in range(m)]
+    inst = FleetInstance(n_tasks=n - 1, n_uavs=m, service_time=[0.0] + [5.0] * (n - 1), budget=[2000.0] * m,
+                         cost=cost)
+    pw = PairwisePaths(instance=inst, geometry_class=["c0"] * m, paths=paths)
+    routes = [[0, 2 * u + 1, 2 * u + 2, 0] if rng.random() < 0.6 else [0, 2 * u + 1, 0] for u in range(m)]
+    return [smooth_uav(mission, world, pw, u, routes[u], SmoothingSettings())[1] for u in range(m)]
+
+
+def _fine_separation(fleet: list[TimedRoute]) -> float:
+    t = np.arange(0.0, max(r.end for r in fleet), 0.02)
+    grid = np.full((len(t), len(fleet), 3), np.nan)
+    for j, r in enumerate(fleet):
+        on = r.airborne(t)
+        grid[on, j] = r.state(t[on])[0]
+    return separation(grid)
+
+
+def test_holds_cut_the_makespan_of_a_congested_depot_and_keep_the_separation() -> None:
+    timed = _congested()
+    speeds = [10.0] * len(timed)
+    stagger = deconflict(timed, speeds, 15.0, 0.1, holds=False)
+    held = deconflict(timed, speeds, 15.0, 0.1, endurance=[2000.0] * len(timed))
+    assert stagger.makespan_increase > 0.3  # the depot is congested: staggering alone is expensive
+    assert held.makespan_after < 0.85 * stagger.makespan_after
+    assert sum(map(sum, held.holds)) > 0
+    fleet = [held.apply(u, r) for u, r in enumerate(timed) if r is not None]
+    assert max(r.end for r in fleet) == pytest.approx(held.makespan_after)
+    assert _fine_separation(fleet) >= 15.0
+    assert held.guaranteed_separation >= 15.0
+    for u, r in enumerate(timed):  # a hold is a hover at a node where the UAV is at rest
+        assert r is not None
+        for k, h in enumerate(held.holds[u]):
+            assert h == 0.0 or r.profiles[k].v[-1] == 0.0
+
+
+def test_no_holds_without_endurance_to_spare() -> None:
+    timed = _congested()
+    dec = deconflict(timed, [10.0] * len(timed), 15.0, 0.1, endurance=[r.duration for r in timed if r])
+    assert sum(map(sum, dec.holds)) == 0.0
+    assert dec.delays == deconflict(timed, [10.0] * len(timed), 15.0, 0.1, holds=False).delays
