@@ -33,9 +33,11 @@ from typing import Any
 import httpx
 
 from bench.common import machine
+from bench.latency_probe import collect, spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "bench"
+PROBE_HZ = 20.0  # an operator UI polling a mission's status
 _UNIT = {"us": 1e-3, "ms": 1.0, "s": 1e3, "m": 60e3}
 
 
@@ -139,6 +141,17 @@ class Service:
             time.sleep(0.5)
 
 
+def _probes(url: str, mission_id: str, seconds: float) -> dict[str, Any]:
+    """A 20 Hz polling client on the status read and on an unknown route (the framework alone: a JSON 404,
+    no database), and the stall probe, all at once."""
+    procs = {
+        "status": spawn("http", f"{url}/v1/missions/{mission_id}", "--rate", str(PROBE_HZ), "--seconds", str(seconds)),
+        "baseline": spawn("http", f"{url}/v1/no-such-route", "--rate", str(PROBE_HZ), "--seconds", str(seconds)),
+        "stalls": spawn("stalls", "--seconds", str(seconds)),
+    }
+    return {name: collect(p, seconds + 60) for name, p in procs.items()}
+
+
 def _mission(seed: int, name: str) -> dict[str, Any]:
     from planner.scenarios import generate
 
@@ -165,11 +178,12 @@ def run(quick: bool) -> dict[str, Any]:
             results["baseline_1"] = wrk(reads["GET /v1/missions/{id}"], secs, 1)
 
             # two plans in flight: keep the queue fed so both workers stay busy through the wrk run
-            feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(8 if quick else 16)]
+            feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(10 if quick else 40)]
             deadline = time.monotonic() + 60
             while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
                 time.sleep(0.05)
             before = svc.counts()
+            probes = _probes(svc.url, warm, 5.0 if quick else 20.0)
             route = "/v1/missions/{mission_id}"
             h0 = svc.server_histogram(route)
             busy = {str(c): wrk(reads["GET /v1/missions/{id}"], secs, c) for c in (1, 4)}
@@ -179,6 +193,7 @@ def run(quick: bool) -> dict[str, Any]:
             total = delta.get(float("inf"), 0.0)
             results["two_plans"] = {
                 "planning_before": before["planning"], "planning_after": after["planning"], "by_connections": busy,
+                "probes": probes,
                 "server_side": {"requests": int(total),
                                 "within_ms": {f"{le * 1e3:g}": round(n / total, 4)
                                               for le, n in sorted(delta.items()) if le != float("inf") and total}},
@@ -218,7 +233,8 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
     head = "| endpoint | req/s | p50 ms | p90 ms | p99 ms | p99 vs idle | non-2xx |\n|---|---|---|---|---|---|---|"
     two = results["two_plans"]
     burst = results["burst"]
-    target = two["by_connections"]["1"]["p99_ms"]
+    probes = two["probes"]
+    target = probes["status"]["p99_ms"]
     server_ok = two["server_side"]["within_ms"].get("50", 0) >= 0.99
     lines = [
         "# Service load (wrk)",
@@ -242,8 +258,27 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
         *(_row(c, v, results["baseline_1"] if c == "1" else base["GET /v1/missions/{id}"])
           for c, v in two["by_connections"].items()),
         "",
-        f"Target p99 < 50 ms (one polling client, wrk's view): **{target:.1f} ms, "
-        f"{'met' if target < 50 else 'NOT met'}**.",
+        "wrk's latency columns are its coordinated-omission-corrected figures at its own back-to-back rate "
+        "(thousands of requests a second): every pause of the machine is counted once per request wrk would "
+        "have sent during it. The polling client below is the target's client.",
+        "",
+        f"### One client polling at {PROBE_HZ:g} Hz ({probes['status']['requests']} requests, latency from the "
+        "intended send time; `bench/latency_probe.py`)",
+        "",
+        "| endpoint | p50 ms | p90 ms | p99 ms | max ms | p99 send-to-reply ms | 5xx |",
+        "|---|---|---|---|---|---|---|",
+        *(f"| {label} | {r['p50_ms']} | {r['p90_ms']} | {r['p99_ms']} | {r['max_ms']} | {r['response']['p99_ms']} "
+          f"| {r['server_errors']} |"
+          for label, r in (("GET /v1/missions/{id}", probes["status"]),
+                           ("unknown route (framework only, JSON 404)", probes["baseline"]))),
+        "",
+        f"Machine, same seconds: {probes['stalls']['over_20ms']} wake-ups of a sleeping process more than 20 ms "
+        f"late and {probes['stalls']['over_50ms']} more than 50 ms late (max {probes['stalls']['max_ms']} ms), "
+        f"out of {probes['stalls']['wakeups']}.",
+        "",
+        f"Target p99 < 50 ms of GET /v1/missions/{{id}} while two plans run: **{target:.1f} ms, "
+        f"{'met' if target < 50 else 'NOT met'}** (framework-only route in the same seconds: "
+        f"{probes['baseline']['p99_ms']} ms).",
         "",
         f"Server-side (the service's own `gcs_http_request_duration_seconds` over the same "
         f"{two['server_side']['requests']} requests, i.e. without wrk's own scheduling on the shared cores): "
