@@ -26,8 +26,8 @@ from planner.model import Mission, Plan
 from planner.scenarios import generate
 from planner.world.world import World
 from sitl_mocks.faults import Faults
-from sitl_mocks.fleet import MockFleet
-from sitl_mocks.vehicle import FlightParams, MockVehicle
+from sitl_mocks.process_fleet import FlownLog, ProcessMockFleet, VehicleSpec
+from sitl_mocks.vehicle import FlightParams
 
 HOLD_RADIUS = 3.0  # m: a vehicle holding at a task stays this close (acceptance radius 2 m + tracking)
 GRID = 0.5  # s: common time grid for the separation check
@@ -75,21 +75,23 @@ def _upload_via_service(client: TestClient, mid: str, links: dict[str, VehicleLi
     assert st["status"] == "done", {u: (v["state"], v.get("error")) for u, v in st["vehicles"].items()}
 
 
-def _fleets(mission: Mission, speedup: float, lossy_every: int) -> tuple[list[MockFleet], dict[str, tuple[int, int]]]:
-    """One mock vehicle per UAV, flying with that UAV's limits; every ``lossy_every``-th link drops 10 %."""
-    fleets: list[MockFleet] = []
-    where: dict[str, tuple[int, int]] = {}
-    for k, u in enumerate(mission.fleet):
-        flight = FlightParams(
-            max_speed=u.max_speed, max_accel=u.max_accel, climb_rate=min(u.max_climb_rate, u.max_descent_rate)
+def _fleet(mission: Mission, speedup: float, lossy_every: int) -> ProcessMockFleet:
+    """One mock vehicle per UAV, flying with that UAV's limits; every ``lossy_every``-th link drops 10 %.
+
+    The vehicles run in their own processes (four at most): in the GCS's process their physics loops
+    would starve its setpoint streams.
+    """
+    home = _home(mission)
+    specs = [
+        VehicleSpec(
+            k + 1, u.autopilot, home, speedup,
+            Faults(loss=0.10, seed=k) if k % lossy_every == lossy_every - 1 else Faults(seed=k),
+            FlightParams(max_speed=u.max_speed, max_accel=u.max_accel,
+                         climb_rate=min(u.max_climb_rate, u.max_descent_rate)),
         )
-        faults = Faults(loss=0.10, seed=k) if k % lossy_every == lossy_every - 1 else Faults(seed=k)
-        fleet = MockFleet(
-            1, u.autopilot, speedup=speedup, faults=faults, first_system_id=k + 1, home=_home(mission), flight=flight
-        )
-        where[u.id] = (len(fleets), 0)
-        fleets.append(fleet)
-    return fleets, where
+        for k, u in enumerate(mission.fleet)
+    ]
+    return ProcessMockFleet(specs, processes=min(4, len(specs)))
 
 
 def _home(mission: Mission) -> tuple[float, float, float]:
@@ -98,20 +100,18 @@ def _home(mission: Mission) -> tuple[float, float, float]:
     return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
 
 
-def _flown(vehicle: MockVehicle, mode: str, departure: float, depot: NDArray[np.float64]) -> Flown:
-    with vehicle._lock:
-        log = list(vehicle.log)
-        stamps = np.array(vehicle.setpoint_log)
-    t = np.array([s.t for s in log])
-    p = np.array([s.position for s in log]) + depot  # the mock logs ENU at its home, the depot
-    armed = np.array([s.armed for s in log])
+def _flown(log: FlownLog, mode: str, departure: float, depot: NDArray[np.float64]) -> Flown:
+    t = np.array([s.t for s in log.telemetry])
+    p = np.array([s.position for s in log.telemetry]) + depot  # the mock logs ENU at its home, the depot
+    armed = np.array([s.armed for s in log.telemetry])
     if mode == "trajectory":
         # every setpoint carries the GCS's trajectory time: the least-delayed one fixes the offset
+        stamps = np.array(log.setpoints)
         assert len(stamps), "the vehicle received no setpoints"
         live = stamps[stamps[:, 1] > 0]
         offset = float(np.min(live[:, 0] - live[:, 1]))
     else:
-        started = np.array([s.armed and s.mode == "mission" for s in log])
+        started = np.array([s.armed and s.mode == "mission" for s in log.telemetry])
         assert started.any(), "the vehicle never started its mission"
         offset = float(t[np.argmax(started)]) - departure
     airborne = armed & (p[:, 2] > 0.5)
@@ -123,14 +123,13 @@ def fly_and_check(
 ) -> None:
     """Plan through the service, upload, fly in ``mode`` ("mission" or "trajectory"), and judge."""
     settings = ServiceSettings(database_url=f"sqlite:///{tmp / 'gcs.sqlite3'}", path_db_dir=tmp / "paths")
-    fleets, where = _fleets(mission, speedup, lossy_every)
-    for f in fleets:
-        f.start()
-    try:
+    index = {u.id: k for k, u in enumerate(mission.fleet)}
+    with _fleet(mission, speedup, lossy_every) as fleet:
         with TestClient(create_app(settings)) as client:
             mid, plan = _plan_via_service(client, mission, plan_timeout)
             flying = [u for u in plan.uavs if u.tasks and u.trajectory is not None]
-            links = {u.uav: fleets[where[u.uav][0]].links([u.uav])[u.uav] for u in flying}
+            every = fleet.links([u.id for u in mission.fleet])
+            links = {u.uav: every[u.uav] for u in flying}
             _upload_via_service(client, mid, links, timeout=300)
         planned_end = max(u.trajectory.t[-1] for u in flying if u.trajectory is not None)
         if mode == "trajectory":
@@ -144,20 +143,19 @@ def fly_and_check(
             started = start_fleet_missions(plan, mission, links, time_scale=speedup)
             assert all(v is None for v in started.values()), started
         deadline = time.monotonic() + 1.3 * planned_end / speedup + 30
-        depot = np.asarray(mission.depot.position)
-        flown: dict[str, Flown] = {}
+        went_up: set[str] = set()
         while time.monotonic() < deadline:
-            flown = {
-                u.uav: _flown(fleets[where[u.uav][0]].vehicles[0], mode, u.trajectory.t[0], depot)
-                for u in flying
-                if u.trajectory is not None
-            }
-            if all(not f.airborne[-20:].any() and f.airborne.any() for f in flown.values()):
+            states = fleet.states()
+            now = {u.uav: states[index[u.uav]] for u in flying}
+            went_up |= {uav for uav, s in now.items() if s.armed and s.position[2] > 0.5}
+            if len(went_up) == len(flying) and all(not s.armed or s.position[2] <= 0.5 for s in now.values()):
                 break
             time.sleep(1.0)
-    finally:
-        for f in fleets:
-            f.stop()
+        logs = fleet.logs()
+    depot = np.asarray(mission.depot.position)
+    flown = {
+        u.uav: _flown(logs[index[u.uav]], mode, u.trajectory.t[0], depot) for u in flying if u.trajectory is not None
+    }
     _judge(mission, plan, flown, planned_end, check_separation=mode == "trajectory")
 
 
