@@ -4,9 +4,13 @@ Stage 1 (default engine) and stage 2 build each preset's routes; stage 3 smooths
 them and staggers departures from the shared depot until every pair of airborne UAVs keeps
 ``min_separation`` (15 m by default). Reported: the closest sampled approach, an independent check
 of it on trajectories resampled every 0.05 s, the guaranteed bound at every instant, the makespan
-before and after staggering (target increase <= 5 %), the largest delay and the stage's run time.
+before and after staggering (target increase <= 5 %), the largest delay, holds and the stage's run
+time. A second table shows a congested depot (``congested_depot``: eight UAVs with short routes
+around one depot, ten random layouts) with staggering alone against the plan that may add holds.
 
-    .venv/bin/python -m bench.deconfliction [--quick] [--presets ...] [--seed N]
+    .venv/bin/python -m bench.deconfliction [--quick] [--presets ...] [--seed N] [--cache DIR]
+
+``--cache`` shares bench.table2_smoothing's cache of stage 1-2 results (same default-engine routes).
 """
 
 from __future__ import annotations
@@ -23,8 +27,6 @@ from typing import Any
 import numpy as np
 
 from bench.common import machine
-from planner.fleet import solve_routes
-from planner.scenarios import generate
 from planner.smoothing import smooth_routes
 from planner.smoothing.trajectory import TimedRoute
 from planner.world.world import World
@@ -50,15 +52,64 @@ def independent_separation(routes: list[TimedRoute | None], dt_check: float = 0.
     return best
 
 
-def run(preset: str, seed: int) -> dict[str, Any]:
-    from planner.paths.matrix import build_pairwise_paths
+def congested_depot(m: int = 8, seed: int = 4) -> list[TimedRoute | None]:
+    """``m`` UAVs, each with one or two 5 s tasks within 150 m of one depot, in open air (straight raw
+    legs), smoothed and time-scaled: a depot where take-offs, landings and routes keep meeting."""
+    import itertools
 
-    mission = generate(preset, seed)
-    t0 = time.perf_counter()
-    pairwise = build_pairwise_paths(mission, mission.planner.paths)
-    routes = solve_routes(pairwise.instance, "default", mission.planner.fleet, seed=seed)
-    t1 = time.perf_counter()
+    from planner.model import FleetInstance, Mission
+    from planner.paths.types import PairwisePaths
+    from planner.settings import SmoothingSettings
+    from planner.smoothing.stage import smooth_uav
+
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for k in range(2 * m):
+        ang, r = rng.uniform(0, 2 * math.pi), rng.uniform(40, 150)
+        tasks.append({"id": f"t{k}", "position": [200 + r * math.cos(ang), 200 + r * math.sin(ang), 30],
+                      "service_time": 5.0})
+    mission = Mission.model_validate({
+        "bounds": {"min": [0, 0, 0], "max": [400, 400, 150]}, "safety_margin": 5.0,
+        "depot": {"position": [200, 200, 0]}, "tasks": tasks, "obstacles": [],
+        "fleet": [{"id": f"u{k}", "max_speed": 10, "max_accel": 3, "max_climb_rate": 3, "max_descent_rate": 2,
+                   "max_curvature": 0.1, "endurance": 2000} for k in range(m)]})
     world = World.from_mission(mission)
+    nodes = np.asarray(mission.node_positions())
+    n = len(nodes)
+    paths = {("c0", p, q): np.array([nodes[p], nodes[q]]) for p, q in itertools.permutations(range(n), 2)}
+    cost = [[[float(np.linalg.norm(nodes[p] - nodes[q])) / 10 for q in range(n)] for p in range(n)]
+            for _ in range(m)]
+    inst = FleetInstance(n_tasks=n - 1, n_uavs=m, service_time=[0.0] + [5.0] * (n - 1), budget=[2000.0] * m,
+                         cost=cost)
+    pw = PairwisePaths(instance=inst, geometry_class=["c0"] * m, paths=paths)
+    routes = [[0, 2 * u + 1, 2 * u + 2, 0] if rng.random() < 0.6 else [0, 2 * u + 1, 0] for u in range(m)]
+    return [smooth_uav(mission, world, pw, u, routes[u], SmoothingSettings())[1] for u in range(m)]
+
+
+def congested(seed: int) -> dict[str, Any]:
+    """Staggering alone against the plan that may hold, on one congested-depot layout."""
+    from planner.smoothing.deconflict import deconflict
+
+    timed = congested_depot(8, seed)
+    speeds = [10.0] * len(timed)
+    stagger = deconflict(timed, speeds, 15.0, 0.1, holds=False)
+    t0 = time.perf_counter()
+    held = deconflict(timed, speeds, 15.0, 0.1, endurance=[2000.0] * len(timed))
+    elapsed = time.perf_counter() - t0
+    return {"layout_seed": seed, "makespan_before_s": held.makespan_before,
+            "stagger_increase_pct": 100.0 * stagger.makespan_increase,
+            "holds_increase_pct": 100.0 * held.makespan_increase,
+            "holds_s": sum(map(sum, held.holds)),
+            "independent_check_m": independent_separation([held.apply(u, r) for u, r in enumerate(timed) if r]),
+            "guaranteed_m": held.guaranteed_separation, "deconflict_s": elapsed}
+
+
+def run(preset: str, seed: int, cache: Path | None = None) -> dict[str, Any]:
+    from bench.table2_smoothing import cached_raw_routes
+
+    t0 = time.perf_counter()
+    mission, world, pairwise, routes, _ = cached_raw_routes(preset, seed, "roadmap", cache)
+    t1 = time.perf_counter()
     res = smooth_routes(mission, world, pairwise, routes, mission.planner.smoothing)
     t2 = time.perf_counter()
     dec = res.deconfliction
@@ -73,6 +124,7 @@ def run(preset: str, seed: int) -> dict[str, Any]:
         "makespan_before_s": dec.makespan_before, "makespan_after_s": dec.makespan_after,
         "makespan_increase_pct": 100.0 * res.makespan_increase,
         "max_delay_s": max(dec.delays), "delayed_uavs": sum(d > 0 for d in dec.delays),
+        "holds_s": sum(map(sum, dec.holds)),
         "stage12_s": t1 - t0, "stage3_s": t2 - t1,
         "over_budget": [p.uav for p in res.uav_plans if p.over_budget],
     }
@@ -83,31 +135,47 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="paper-60-6 only")
     ap.add_argument("--presets", nargs="*", default=None)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cache", type=Path, default=None, help="stage 1-2 cache shared with bench.table2_smoothing")
     args = ap.parse_args(argv)
     presets = args.presets or (["paper-60-6"] if args.quick else ["paper-60-6", "paper-120-12", "paper-240-24"])
     command = ("python -m bench.deconfliction " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
     date = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     rows = []
     for preset in presets:
-        rows.append(run(preset, args.seed))
+        rows.append(run(preset, args.seed, args.cache))
         print(json.dumps(rows[-1]), flush=True)
     md = ["# Stage 3: deconfliction", "", f"Command: `{command}`  ", f"Machine: {machine()}  ", f"Date: {date}", "",
           "| Preset | UAVs flying | Min separation (m) | Check at 0.05 s (m) | Guaranteed (m) | Makespan before (s) "
-          "| after (s) | Increase | Max delay (s) | Stage 3 (s) |", "|" + "---|" * 10]
+          "| after (s) | Increase | Max delay (s) | Holds (s) | Stage 3 (s) |", "|" + "---|" * 11]
     for r in rows:
         md.append(f"| {r['preset']} | {r['flying']} | {r['min_separation_m']:.1f} | {r['independent_check_m']:.1f} | "
                   f"{r['guaranteed_m']:.1f} | {r['makespan_before_s']:.1f} | {r['makespan_after_s']:.1f} | "
-                  f"{r['makespan_increase_pct']:.2f} % | {r['max_delay_s']:.1f} | {r['stage3_s']:.1f} |")
+                  f"{r['makespan_increase_pct']:.2f} % | {r['max_delay_s']:.1f} | {r['holds_s']:.1f} | "
+                  f"{r['stage3_s']:.1f} |")
     md += [""]
     for r in rows:
         ok_sep = r["independent_check_m"] >= r["min_separation_setting_m"]
         ok_ms = r["makespan_increase_pct"] <= 5.0
         md.append(f"- {r['preset']}: separation >= {r['min_separation_setting_m']} m {'met' if ok_sep else 'NOT met'}; "
                   f"makespan increase <= 5 % {'met' if ok_ms else 'NOT met'}")
+    jam = [congested(k) for k in range(1, 4 if args.quick else 11)]
+    md += ["", "Congested depot (`congested_depot`: 8 UAVs, one or two 5 s tasks each within 150 m of the depot, "
+           "15 m separation, 0.1 s samples): makespan increase with staggered departures alone and with holds "
+           "allowed (the plan kept is the one with the smaller makespan).", "",
+           "| Layout | Makespan before (s) | Staggering alone | With holds | Holds (s) | Check at 0.05 s (m) "
+           "| Guaranteed (m) | Deconflict (s) |", "|" + "---|" * 8]
+    for j in jam:
+        md.append(f"| {j['layout_seed']} | {j['makespan_before_s']:.1f} | {j['stagger_increase_pct']:.1f} % | "
+                  f"{j['holds_increase_pct']:.1f} % | {j['holds_s']:.1f} | {j['independent_check_m']:.1f} | "
+                  f"{j['guaranteed_m']:.1f} | {j['deconflict_s']:.2f} |")
+    mean_s = sum(j["stagger_increase_pct"] for j in jam) / len(jam)
+    mean_h = sum(j["holds_increase_pct"] for j in jam) / len(jam)
+    md += ["", f"Mean makespan increase: {mean_s:.1f} % staggering alone, {mean_h:.1f} % with holds; holds win on "
+           f"{sum(j['holds_increase_pct'] < j['stagger_increase_pct'] - 1e-9 for j in jam)} of {len(jam)} layouts."]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "deconfliction.md").write_text("\n".join(md) + "\n")
     (OUT / "deconfliction.json").write_text(json.dumps({"command": command, "machine": machine(), "date": date,
-                                                        "rows": rows}, indent=2) + "\n")
+                                                        "rows": rows, "congested": jam}, indent=2) + "\n")
     print("\n".join(md))
     return 0
 

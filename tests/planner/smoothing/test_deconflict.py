@@ -3,13 +3,11 @@ separation at every instant (checked here on a finer grid than the planner's own
 
 from __future__ import annotations
 
-import itertools
-import math
-
 import numpy as np
 import pytest
 
-from planner.model import FleetInstance, Mission, Routes
+from bench.deconfliction import congested_depot
+from planner.model import Mission, Routes
 from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
 from planner.smoothing.deconflict import deconflict, separation
@@ -48,30 +46,9 @@ def test_no_delay_when_routes_never_meet(mission: Mission, world: World, pairwis
 
 
 def _congested() -> list[TimedRoute | None]:
-    """Eight UAVs with short routes (one or two 5 s tasks within 150 m) around one depot, open air."""
-    rng = np.random.default_rng(4)
-    m = 8
-    tasks = []
-    for k in range(2 * m):
-        ang, r = rng.uniform(0, 2 * math.pi), rng.uniform(40, 150)
-        tasks.append({"id": f"t{k}", "position": [200 + r * math.cos(ang), 200 + r * math.sin(ang), 30],
-                      "service_time": 5.0})
-    mission = Mission.model_validate({
-        "bounds": {"min": [0, 0, 0], "max": [400, 400, 150]}, "safety_margin": 5.0,
-        "depot": {"position": [200, 200, 0]}, "tasks": tasks, "obstacles": [],
-        "fleet": [{"id": f"u{k}", "max_speed": 10, "max_accel": 3, "max_climb_rate": 3, "max_descent_rate": 2,
-                   "max_curvature": 0.1, "endurance": 2000} for k in range(m)]})
-    world = World.from_mission(mission)
-    nodes = np.asarray(mission.node_positions())
-    n = len(nodes)
-    paths = {("c0", p, q): np.array([nodes[p], nodes[q]]) for p, q in itertools.permutations(range(n), 2)}
-    cost = [[[float(np.linalg.norm(nodes[p] - nodes[q])) / 10 for q in range(n)] for p in range(n)]
-            for _ in range(m)]
-    inst = FleetInstance(n_tasks=n - 1, n_uavs=m, service_time=[0.0] + [5.0] * (n - 1), budget=[2000.0] * m,
-                         cost=cost)
-    pw = PairwisePaths(instance=inst, geometry_class=["c0"] * m, paths=paths)
-    routes = [[0, 2 * u + 1, 2 * u + 2, 0] if rng.random() < 0.6 else [0, 2 * u + 1, 0] for u in range(m)]
-    return [smooth_uav(mission, world, pw, u, routes[u], SmoothingSettings())[1] for u in range(m)]
+    """Eight UAVs with short routes (one or two 5 s tasks within 150 m) around one depot, open air:
+    the layout (4) of bench.deconfliction's congested-depot table where holds win."""
+    return congested_depot(8, 4)
 
 
 def _fine_separation(fleet: list[TimedRoute]) -> float:
