@@ -459,18 +459,21 @@ class UploadRunner:
         )
 
 
-def default_upload_function(timeout: float, cancel: threading.Event | None = None) -> UploadFunction:
+def default_upload_function(timeout: float, cancel: threading.Event | None = None, attempts: int = 2
+                            ) -> UploadFunction:
     """Uploads through ``gcs.mavlink.upload.upload_fleet`` (the GCS link): every vehicle verified by download.
 
     ``vehicles`` holds the API's per-vehicle request (url, autopilot, backend, system_id,
     signing_key_hex); per-vehicle progress is reported at most every 0.2 s and on each phase change.
+    A vehicle whose transfer failed (a link that stalled past the protocol's retries) is tried again,
+    up to ``attempts`` in all: the transfer is atomic and verified, so a retry cannot half-apply a plan.
     """
 
     def upload(
         plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]],
         on_vehicle: Callable[[str, VehicleState], None],
     ) -> Mapping[str, VehicleState]:
-        from gcs.mavlink.upload import UploadOptions, VehicleLink, VehicleProgress, upload_fleet
+        from gcs.mavlink.upload import UploadOptions, UploadState, VehicleLink, VehicleProgress, upload_fleet
 
         links = {
             uav: VehicleLink(
@@ -495,12 +498,23 @@ def default_upload_function(timeout: float, cancel: threading.Event | None = Non
 
         options = UploadOptions(connect_timeout=min(timeout, 15.0), cancel=cancel)
         results = upload_fleet(plan, mission, links, options, progress)
+        tries = dict.fromkeys(results, 1)
+        for _ in range(attempts - 1):
+            again = {uav: links[uav] for uav, r in results.items() if r.state is UploadState.FAILED}
+            if not again or (cancel is not None and cancel.is_set()):
+                break
+            log.warning("retrying the upload to %s: %s", ", ".join(sorted(again)),
+                        "; ".join(f"{u}: {results[u].error}" for u in sorted(again)))
+            results.update(upload_fleet(plan, mission, again, options, progress))
+            for uav in again:
+                tries[uav] += 1
         return {
             uav: {
                 "state": r.state.value, "phase": "finished", "items_sent": r.items_sent,
                 "items_verified": r.items_verified, "items_total": r.mission_items + r.fence_items + r.rally_items,
                 "mission_items": r.mission_items, "fence_items": r.fence_items, "rally_items": r.rally_items,
                 "error": r.error, "seconds": round(r.seconds, 3), "url": vehicles[uav]["url"],
+                "attempts": tries[uav],
             }
             for uav, r in results.items()
         }

@@ -81,6 +81,10 @@ class ServiceSettings(BaseSettings):
         default_factory=list, description="serial:// devices a request may name (none by default)."
     )
     upload_timeout: float = Field(60.0, gt=0, le=3600, description="Seconds per vehicle upload + verify.")
+    upload_attempts: int = Field(
+        2, ge=1, le=5,
+        description="Tries per vehicle when a transfer fails (uploads are atomic and verified, so a retry is safe).",
+    )
     log_level: str = Field("info", pattern=r"^(critical|error|warning|info|debug)$")
 
     @field_validator("api_key_hashes")

@@ -202,6 +202,7 @@ class VehicleUpload(BaseModel):
     items_total: int = 0
     error: str | None = None
     url: str | None = None
+    attempts: int | None = Field(None, description="Transfers tried (a failed one is retried: GCS_UPLOAD_ATTEMPTS).")
 
 
 class UploadAccepted(BaseModel):

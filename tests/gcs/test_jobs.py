@@ -140,3 +140,24 @@ def test_a_graceful_stop_requeues_running_plans_without_counting_them(tmp_path: 
     runner.stop()
     job = store.job_of(mid)
     assert job is not None and job.state == "queued" and job.attempts == 0
+
+
+@pytest.mark.parametrize(("attempts", "expected"), [(1, "failed"), (2, "verified")])
+def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int, expected: str) -> None:
+    """A link silent for longer than the protocol's retries fails the transfer; the retry verifies it."""
+    from gcs.jobs import default_upload_function
+    from sitl_mocks.faults import Faults
+    from sitl_mocks.fleet import MockFleet
+    from sitl_mocks.plans import straight_plan
+
+    mission = Mission.model_validate_json((Path(__file__).parents[2] / "configs/missions/example.json").read_text())
+    plan = straight_plan(mission, {"uav1": ["t01", "t06"]}, cruise_altitude=30.0)
+    upload = default_upload_function(30.0, attempts=attempts)
+    with MockFleet(1, "px4", faults=Faults(drop_at_item=3, drop_for=1.8)) as fleet:
+        link = fleet.links(["uav1"])["uav1"]
+        result = upload(plan, mission, {"uav1": {"url": link.url, "system_id": link.system_id}},
+                        lambda uav, state: None)
+    assert result["uav1"]["state"] == expected, result
+    assert result["uav1"]["attempts"] == attempts
+    if expected == "verified":
+        assert result["uav1"]["items_verified"] == result["uav1"]["items_total"] > 0
