@@ -10,7 +10,7 @@ of legs certified (checked again here on 20 000 points a leg), legs over the UAV
 by eq. 25, fallbacks, and limit violations of the time-scaled trajectory found by finite differences
 of samples every 0.05 s.
 
-    .venv/bin/python -m bench.table2_smoothing [--quick] [--presets ...] [--engines paper roadmap]
+    .venv/bin/python -m bench.table2_smoothing [--quick] [--presets ...] [--engines paper roadmap] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -132,6 +132,7 @@ def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Ro
     s = settings.smoothing.model_copy(update={"method": method})
     lengths, kappas, times, straight, clear, scale_times = [], [], [], [], [], []
     legs_total = certified = over_limit = fallbacks = violations = 0
+    leg_lengths: list[float] = []
     nodes = np.asarray(mission.node_positions())
     for u, route in enumerate(routes.routes):
         if all(i == 0 for i in route):
@@ -148,6 +149,7 @@ def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Ro
         direct = sum(float(np.linalg.norm(nodes[q] - nodes[p])) for p, q in itertools.pairwise(route))
         straight.append(length / direct)
         kappas.append(max(estimated_max_curvature(leg.curve) for leg in legs))
+        leg_lengths += [leg.length for leg in legs]
         for leg in legs:
             legs_total += 1
             pts = leg.curve.at_s(np.linspace(0.0, leg.curve.length, 20000))
@@ -174,26 +176,77 @@ def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Ro
         "legs_over_curvature_limit": over_limit,
         "fallbacks": fallbacks,
         "limit_violations": violations,
+        "leg_lengths": leg_lengths,
     }
 
 
-def verdicts(engine: str, rows: dict[str, dict[str, Any]]) -> list[str]:
-    raw, ada = rows["raw"], rows["adaptive"]
+def taut_lengths(mission: Mission, world: World, pairwise: PairwisePaths, routes: Routes) -> list[float]:
+    """Per leg (route order), the taut string of the raw leg at the margin: the shortest path in the raw
+    path's corridor whose every segment keeps the margin (string pulling, then corner sliding on 2 m
+    samples until no vertex moves), i.e. the bound on what smoothing inside that corridor can reach."""
+    from planner.smoothing.shortcut import densify, length, pull, shortcut, slide
+    from planner.smoothing.stage import route_paths
+
+    out = []
+    for u, route in enumerate(routes.routes):
+        if all(i == 0 for i in route):
+            continue
+        for raw in route_paths(pairwise, u, route):
+            p = shortcut(raw, world, mission.safety_margin, 2.0, 4)
+            for _ in range(2):
+                p = pull(slide(densify(p, 2.0), world, mission.safety_margin, 40), world, mission.safety_margin)
+            out.append(length(p))
+    return out
+
+
+def other_engine_lengths(other: PairwisePaths, routes: Routes) -> list[float] | None:
+    """Per leg (route order), the length of the other stage-1 engine's certified path of the same pair
+    (None if that cache holds another stage-2 solution, whose legs differ)."""
+    out = []
+    for u, route in enumerate(routes.routes):
+        if all(i == 0 for i in route):
+            continue
+        cls = other.geometry_class[u]
+        for p, q in itertools.pairwise(route):
+            path = other.paths.get((cls, p, q))
+            if path is None:
+                return None
+            out.append(float(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).sum()))
+    return out
+
+
+def bound_row(rows: dict[str, dict[str, Any]], taut: list[float], other: list[float] | None) -> dict[str, Any]:
+    """Mean per-route lengths of the taut strings and of the shortest certified leg found by any means."""
+    n = rows["raw"]["routes"]
+    candidates = [taut, *[rows[m]["leg_lengths"] for m in METHODS], *([other] if other else [])]
+    best = [min(c) for c in zip(*candidates, strict=True)]
+    return {"taut_length_m": sum(taut) / n, "best_certified_length_m": sum(best) / n,
+            "other_engine_length_m": sum(other) / n if other else None}
+
+
+def verdicts(engine: str, rows: dict[str, dict[str, Any]], bound: dict[str, Any]) -> list[str]:
+    raw, ada, pap = rows["raw"], rows["adaptive"], rows["adaptive-paper"]
     dl = 100.0 * (ada["length_m"] / raw["length_m"] - 1.0)
     dk = 100.0 * (ada["max_curvature"] / raw["max_curvature"] - 1.0)
-    out = [f"adaptive vs raw: length {dl:+.1f} %, max curvature {dk:+.1f} %"]
+    out = [f"adaptive vs raw: length {dl:+.1f} %, max curvature {dk:+.1f} %; adaptive-paper (pure eq. 23-25): "
+           f"length {100.0 * (pap['length_m'] / raw['length_m'] - 1.0):+.1f} %, max curvature "
+           f"{100.0 * (pap['max_curvature'] / raw['max_curvature'] - 1.0):+.1f} %"]
+    taut = 100.0 * (bound["taut_length_m"] / raw["length_m"] - 1.0)
+    best = 100.0 * (bound["best_certified_length_m"] / raw["length_m"] - 1.0)
+    out.append(f"  lower bound: taut strings of the raw legs at the margin {taut:+.1f} %; shortest certified leg "
+               f"found by any means (taut string, any method, the other engine's path) {best:+.1f} % vs raw")
     if engine == "paper":
         out.append(f"  target length <= {PAPER['length']} %: {'met' if dl <= PAPER['length'] else 'NOT met'}; "
                    f"curvature <= {PAPER['curvature']} %: {'met' if dk <= PAPER['curvature'] else 'NOT met'}")
-        for base in ("uniform", "fixed-knot"):
-            b = rows[base]
-            ok = ada["length_m"] < b["length_m"] and ada["max_curvature"] < b["max_curvature"]
-            out.append(f"  better than {base} on both: {'met' if ok else 'NOT met'}")
     else:
         ok = ada["length_m"] <= 1.02 * raw["length_m"]
         out.append(f"  target smoothed length <= 1.02 x raw: {'met' if ok else 'NOT met'} "
                    f"({ada['length_m'] / raw['length_m']:.3f} x)")
         out.append(f"  legs over the UAV curvature limit (eq. 25): {ada['legs_over_curvature_limit']}")
+    for base in ("uniform", "fixed-knot"):
+        b = rows[base]
+        ok = ada["length_m"] < b["length_m"] and ada["max_curvature"] < b["max_curvature"]
+        out.append(f"  better than {base} on length and curvature: {'met' if ok else 'NOT met'}")
     ok_t = ada["compute_s_per_route"] <= 0.42
     out.append(f"  adaptive compute {ada['compute_s_per_route']:.3f} s per route (max "
                f"{ada['compute_s_per_route_max']:.3f}): target <= 0.42 s {'met' if ok_t else 'NOT met'}")
@@ -201,7 +254,7 @@ def verdicts(engine: str, rows: dict[str, dict[str, Any]]) -> list[str]:
     return out
 
 
-def table(rows: dict[str, dict[str, Any]]) -> list[str]:
+def table(rows: dict[str, dict[str, Any]], bound: dict[str, Any]) -> list[str]:
     head = ("| Method | Length (m) | Max curvature (1/m) | Compute (CPU s/route) | Straightness | Min clearance (m) "
             "| Certified | Over kappa_max | Fallbacks | Limit violations |")
     lines = [head, "|" + "---|" * 10]
@@ -211,6 +264,8 @@ def table(rows: dict[str, dict[str, Any]]) -> list[str]:
             f"| {m} | {r['length_m']:.1f} | {r['max_curvature']:.3f} | {r['compute_s_per_route']:.3f} | "
             f"{r['straightness']:.3f} | {r['min_clearance_m']:.2f} | {r['certified_pct']:.1f} % | "
             f"{r['legs_over_curvature_limit']} | {r['fallbacks']} | {r['limit_violations']} |")
+    lines.append(f"| (bound) taut strings at the margin | {bound['taut_length_m']:.1f} |" + " |" * 8)
+    lines.append(f"| (bound) shortest certified leg found | {bound['best_certified_length_m']:.1f} |" + " |" * 8)
     return lines
 
 
@@ -234,14 +289,22 @@ def main(argv: list[str] | None = None) -> int:
         for preset in presets:
             mission, world, pairwise, routes, stage_t = cached_raw_routes(preset, args.seed, engine, args.cache)
             rows = {m: evaluate(mission, world, pairwise, routes, m, mission.planner) for m in METHODS}
-            verdict = verdicts(engine, rows)
+            other_engine = "roadmap" if engine == "paper" else "paper"
+            other_path = None if args.cache is None else args.cache / f"table2-{preset}-{other_engine}-{args.seed}.pkl"
+            other = None
+            if other_path is not None and other_path.exists():
+                other = other_engine_lengths(cached_raw_routes(preset, args.seed, other_engine, args.cache)[2], routes)
+            bound = bound_row(rows, taut_lengths(mission, world, pairwise, routes), other)
+            verdict = verdicts(engine, rows, bound)
+            for r in rows.values():
+                r.pop("leg_lengths")
             results["runs"].append({"preset": preset, "engine": engine, "seed": args.seed, **stage_t,
-                                    "rows": rows, "verdicts": verdict})
+                                    "rows": rows, "bound": bound, "verdicts": verdict})
             md += [f"## {preset}, raw paths of stage-1 engine `{engine}` (seed {args.seed}; "
                    f"stage 1 roadmap {stage_t['stage1_roadmap_s']:.0f} s, paper-engine legs "
                    f"{stage_t['stage1_paper_legs_s']:.0f} s, stage 2 {stage_t['stage2_s']:.1f} s)", "",
-                   *table(rows), "", *[f"- {v}" for v in verdict], ""]
-            print("\n".join(md[-(len(table(rows)) + len(verdict) + 4):]), flush=True)
+                   *table(rows, bound), "", *[f"- {v}" for v in verdict], ""]
+            print("\n".join(md[-(len(table(rows, bound)) + len(verdict) + 4):]), flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "table2_smoothing.md").write_text("\n".join(md) + "\n")
     (OUT / "table2_smoothing.json").write_text(json.dumps(results, indent=2) + "\n")
