@@ -30,7 +30,8 @@ from planner.smoothing.trajectory import TimedRoute
 
 FloatArray = NDArray[np.float64]
 
-CHUNK = 512  # time steps per vectorised block
+CHUNK = 512  # time steps per vectorised block of the dense all-pairs check
+BLOCK = 64  # samples per bounding-box block of the placement checks
 
 
 @dataclass(frozen=True)
@@ -65,14 +66,85 @@ def _samples(route: TimedRoute, dt: float) -> FloatArray:
     return pos
 
 
-def _first_conflict(window: FloatArray, own: FloatArray, radius: FloatArray, start: int = 0) -> int | None:
-    """First index >= start where own (K, 3) comes within radius (P,) of a placed UAV in window (K, P, 3)."""
-    for a in range(start, len(own), CHUNK):
-        d = np.linalg.norm(window[a : a + CHUNK] - own[a : a + CHUNK, None, :], axis=2)
-        hit = np.any(d < radius[None, :], axis=1)
-        if np.any(hit):
-            return a + int(np.argmax(hit))
-    return None
+class _Airspace:
+    """The (T, M, 3) samples of the placed flights (NaN: absent) and their bounding boxes per block of
+    ``BLOCK`` samples: a query gathers only the UAVs whose box in that block comes within reach, so
+    a check costs about T x (UAVs nearby), not T x M (the O(M^2 T) of a dense all-pairs check)."""
+
+    def __init__(self, length: int, m: int) -> None:
+        self.m = m
+        self.grid = np.full((0, m, 3), np.nan)
+        self.lo = np.full((0, m, 3), np.inf)
+        self.hi = np.full((0, m, 3), -np.inf)
+        self.ensure(length)
+
+    def ensure(self, length: int) -> None:
+        """Room for samples up to ``length`` (grown geometrically, in whole blocks)."""
+        if length <= len(self.grid):
+            return
+        blocks = max(math.ceil(length / BLOCK), 2 * len(self.lo))
+        more = blocks - len(self.lo)
+        self.grid = np.concatenate([self.grid, np.full((more * BLOCK, self.m, 3), np.nan)])
+        self.lo = np.concatenate([self.lo, np.full((more, self.m, 3), np.inf)])
+        self.hi = np.concatenate([self.hi, np.full((more, self.m, 3), -np.inf)])
+
+    def put(self, u: int, n: int, own: FloatArray) -> None:
+        """Place UAV u's samples from sample n on (replacing whatever it had)."""
+        self.ensure(n + len(own))
+        self.grid[:, u] = np.nan
+        self.lo[:, u], self.hi[:, u] = np.inf, -np.inf
+        self.grid[n : n + len(own), u] = own
+        b0, b1 = n // BLOCK, (n + len(own) - 1) // BLOCK + 1
+        seg = self.grid[b0 * BLOCK : b1 * BLOCK, u].reshape(b1 - b0, BLOCK, 3)
+        lo, hi = np.fmin.reduce(seg, axis=1), np.fmax.reduce(seg, axis=1)
+        self.lo[b0:b1, u] = np.where(np.isnan(lo), np.inf, lo)
+        self.hi[b0:b1, u] = np.where(np.isnan(hi), -np.inf, hi)
+
+    def first_conflict(self, n: int, others: list[int], own: FloatArray, radius: FloatArray,
+                       start: int = 0) -> int | None:
+        """First i >= start where own[i] comes within radius (P,) of UAV others[j] at sample n + i.
+
+        Block by block with early exit (most candidate delays fail in the first block, near the
+        depot); squared distances of the UAVs whose block box is within reach only.
+        """
+        self.ensure(n + len(own))
+        cols = np.asarray(others, dtype=np.intp)
+        i = start
+        while i < len(own):
+            b = (n + i) // BLOCK
+            j = min(len(own), (b + 1) * BLOCK - n)
+            seg = own[i:j]
+            reach = radius[:, None]
+            near = np.all((self.lo[b, cols] - reach <= seg.max(axis=0)) & (self.hi[b, cols] + reach >= seg.min(axis=0)),
+                          axis=1)
+            if np.any(near):
+                diff = self.grid[n + i : n + j][:, cols[near]] - seg[:, None, :]
+                hit = np.any(np.einsum("tpk,tpk->tp", diff, diff) < radius[near][None, :] ** 2, axis=1)
+                if np.any(hit):
+                    return i + int(np.argmax(hit))
+            i = j
+        return None
+
+    def closest(self, speed: FloatArray, dt: float) -> tuple[float, float]:
+        """Closest sampled approach of two present UAVs, and the least of distance - (v_i + v_j) dt / 2
+        over pairs (the separation guaranteed at every instant). A pair's block is measured only if
+        its boxes' gap could still beat the best found so far."""
+        iu, ju = np.triu_indices(self.m, 1)
+        guard = (speed[iu] + speed[ju]) * dt / 2.0
+        sampled = guaranteed = math.inf
+        for b in range(len(self.lo)):
+            lo, hi = self.lo[b], self.hi[b]
+            gap = np.maximum(np.maximum(lo[ju] - hi[iu], lo[iu] - hi[ju]), 0.0)
+            lower = np.sqrt(np.einsum("pk,pk->p", gap, gap))  # inf where either is absent
+            cand = np.flatnonzero((lower < sampled) | (lower - guard < guaranteed))
+            if len(cand) == 0:
+                continue
+            g = self.grid[b * BLOCK : (b + 1) * BLOCK]
+            d = np.linalg.norm(g[:, iu[cand]] - g[:, ju[cand]], axis=2)
+            d = np.where(np.isnan(d), np.inf, d).min(axis=0)
+            sampled = min(sampled, float(d.min()))
+            guaranteed = min(guaranteed, float((d - guard[cand]).min()))
+        return sampled, guaranteed
 
 
 def _rests(route: TimedRoute) -> list[tuple[int, float, FloatArray]]:
@@ -86,7 +158,7 @@ def _rests(route: TimedRoute) -> list[tuple[int, float, FloatArray]]:
     return out
 
 
-def _with_holds(grid: FloatArray, others: list[int], route: TimedRoute, own: FloatArray, radius: FloatArray,
+def _with_holds(air: _Airspace, others: list[int], route: TimedRoute, own: FloatArray, radius: FloatArray,
                 step_n: int, dt: float, limit: int, budget: float) -> tuple[int, list[int], FloatArray] | None:
     """Departure index, hold steps per leg and samples of the earliest-finishing schedule with holds.
 
@@ -99,9 +171,7 @@ def _with_holds(grid: FloatArray, others: list[int], route: TimedRoute, own: Flo
     steps = [0] * len(route.profiles)
     n, scan = 0, 0
     while n + len(own) < limit and route.duration + sum(steps) * dt <= budget:
-        if n + len(own) > len(grid):
-            return None
-        c = _first_conflict(grid[n : n + len(own)][:, others], own, radius, scan)
+        c = air.first_conflict(n, others, own, radius, scan)
         if c is None:
             return n, steps, own
         best: tuple[int, int, FloatArray] | None = None
@@ -160,17 +230,14 @@ class _Plan:
         self.speed = np.asarray(max_speeds, dtype=np.float64)
         self.budget = [math.inf if endurance is None else float(endurance[u]) for u in range(self.m)]
 
-    def _grid(self, length: int) -> FloatArray:
-        return np.full((length, self.m, 3), np.nan)
-
     def _radius(self, u: int, others: list[int]) -> FloatArray:
         out: FloatArray = self.min_sep + (self.speed[u] + self.speed[others]) * self.dt / 2.0
         return out
 
-    def greedy(self, holds: bool) -> tuple[list[int], list[list[int]], FloatArray]:
+    def greedy(self, holds: bool) -> tuple[list[int], list[list[int]], _Airspace]:
         """Longest route first, each at its smallest departure delay; with ``holds``, a UAV whose delay
         would cost makespan holds at its rests instead wherever that lands it earlier."""
-        grid = self._grid(max((len(p) for p in self.samples.values()), default=0) * 2 + 1)
+        air = _Airspace(max((len(p) for p in self.samples.values()), default=0) * 2 + 1, self.m)
         placed: list[int] = []
         start = [0] * self.m
         steps: list[list[int]] = [[] if r is None else [0] * len(r.profiles) for r in self.routes]
@@ -181,37 +248,27 @@ class _Plan:
             assert route is not None
             radius = self._radius(u, placed)
             n = 0
-            while placed:
-                if n + len(own) > len(grid):
-                    grid = np.concatenate([grid, self._grid(len(grid))])
-                if _first_conflict(grid[n : n + len(own)][:, placed], own, radius) is None:
-                    break
+            while placed and air.first_conflict(n, placed, own, radius) is not None:
                 n += self.step_n
             if holds and placed and n + len(own) > makespan_n:  # staggering alone would cost makespan
-                held = _with_holds(grid, placed, route, own, radius, self.step_n, self.dt, n + len(own),
+                held = _with_holds(air, placed, route, own, radius, self.step_n, self.dt, n + len(own),
                                    self.budget[u])
                 if held is not None:
                     n, steps[u], own = held
-            if n + len(own) > len(grid):
-                grid = np.concatenate([grid, self._grid(n + len(own))])
-            grid[n : n + len(own), u] = own
+            air.put(u, n, own)
             start[u] = n
             placed.append(u)
             makespan_n = max(makespan_n, n + len(own))
-        return start, steps, grid
+        return start, steps, air
 
-    def result(self, start: list[int], steps: list[list[int]], grid: FloatArray) -> Deconfliction:
+    def result(self, start: list[int], steps: list[list[int]], air: _Airspace) -> Deconfliction:
         """The plan's delays, holds, separation reached and guaranteed, and makespan."""
         dt, m, speed = self.dt, self.m, self.speed
         delays = [start[u] * dt if self.routes[u] is not None else 0.0 for u in range(m)]
         extra = [[s * dt for s in steps[u]] for u in range(m)]
         after = max((delays[u] + r.duration + sum(extra[u]) for u, r in enumerate(self.routes) if r is not None),
                     default=0.0)
-        pair = pair_separation(grid)
-        sampled = float(pair.min()) if pair.size else math.inf
-        iu, ju = np.triu_indices(m, 1)
-        slack = pair - (speed[iu] + speed[ju]) * dt / 2.0  # what each pair keeps at every instant
-        guaranteed = float(slack.min()) if slack.size else math.inf
+        sampled, guaranteed = air.closest(speed, dt)
         return Deconfliction(delays, sampled, guaranteed, self.before, after, extra)
 
 
