@@ -87,21 +87,24 @@ def congested_depot(m: int = 8, seed: int = 4) -> list[TimedRoute | None]:
 
 
 def congested(seed: int) -> dict[str, Any]:
-    """Staggering alone against the plan that may hold, on one congested-depot layout."""
+    """Staggering alone, with holds, and the chosen plan (holds and other placement orders) on one
+    congested-depot layout."""
     from planner.smoothing.deconflict import deconflict
 
     timed = congested_depot(8, seed)
-    speeds = [10.0] * len(timed)
-    stagger = deconflict(timed, speeds, 15.0, 0.1, holds=False)
+    speeds, endurance = [10.0] * len(timed), [2000.0] * len(timed)
+    stagger = deconflict(timed, speeds, 15.0, 0.1, holds=False, orders=1)
+    held = deconflict(timed, speeds, 15.0, 0.1, endurance=endurance, orders=1)
     t0 = time.perf_counter()
-    held = deconflict(timed, speeds, 15.0, 0.1, endurance=[2000.0] * len(timed))
+    best = deconflict(timed, speeds, 15.0, 0.1, endurance=endurance)
     elapsed = time.perf_counter() - t0
-    return {"layout_seed": seed, "makespan_before_s": held.makespan_before,
+    return {"layout_seed": seed, "makespan_before_s": best.makespan_before,
             "stagger_increase_pct": 100.0 * stagger.makespan_increase,
             "holds_increase_pct": 100.0 * held.makespan_increase,
-            "holds_s": sum(map(sum, held.holds)),
-            "independent_check_m": independent_separation([held.apply(u, r) for u, r in enumerate(timed) if r]),
-            "guaranteed_m": held.guaranteed_separation, "deconflict_s": elapsed}
+            "chosen_increase_pct": 100.0 * best.makespan_increase,
+            "holds_s": sum(map(sum, best.holds)),
+            "independent_check_m": independent_separation([best.apply(u, r) for u, r in enumerate(timed) if r]),
+            "guaranteed_m": best.guaranteed_separation, "deconflict_s": elapsed}
 
 
 def run(preset: str, seed: int, cache: Path | None = None) -> dict[str, Any]:
@@ -160,18 +163,23 @@ def main(argv: list[str] | None = None) -> int:
                   f"makespan increase <= 5 % {'met' if ok_ms else 'NOT met'}")
     jam = [congested(k) for k in range(1, 4 if args.quick else 11)]
     md += ["", "Congested depot (`congested_depot`: 8 UAVs, one or two 5 s tasks each within 150 m of the depot, "
-           "15 m separation, 0.1 s samples): makespan increase with staggered departures alone and with holds "
-           "allowed (the plan kept is the one with the smaller makespan).", "",
-           "| Layout | Makespan before (s) | Staggering alone | With holds | Holds (s) | Check at 0.05 s (m) "
-           "| Guaranteed (m) | Deconflict (s) |", "|" + "---|" * 8]
+           "15 m separation, 0.1 s samples): makespan increase with staggered departures alone (longest route "
+           "first), with holds allowed (longest first), and of the plan stage 3 keeps (staggering or holds, in "
+           "the longest-first order or one of 7 seeded shuffles, the smallest makespan). Separation and time of "
+           "the kept plan.", "",
+           "| Layout | Makespan before (s) | Staggering alone | With holds | Kept plan | Its holds (s) "
+           "| Check at 0.05 s (m) | Guaranteed (m) | Deconflict (s) |", "|" + "---|" * 9]
     for j in jam:
         md.append(f"| {j['layout_seed']} | {j['makespan_before_s']:.1f} | {j['stagger_increase_pct']:.1f} % | "
-                  f"{j['holds_increase_pct']:.1f} % | {j['holds_s']:.1f} | {j['independent_check_m']:.1f} | "
-                  f"{j['guaranteed_m']:.1f} | {j['deconflict_s']:.2f} |")
-    mean_s = sum(j["stagger_increase_pct"] for j in jam) / len(jam)
-    mean_h = sum(j["holds_increase_pct"] for j in jam) / len(jam)
-    md += ["", f"Mean makespan increase: {mean_s:.1f} % staggering alone, {mean_h:.1f} % with holds; holds win on "
-           f"{sum(j['holds_increase_pct'] < j['stagger_increase_pct'] - 1e-9 for j in jam)} of {len(jam)} layouts."]
+                  f"{j['holds_increase_pct']:.1f} % | {j['chosen_increase_pct']:.1f} % | {j['holds_s']:.1f} | "
+                  f"{j['independent_check_m']:.1f} | {j['guaranteed_m']:.1f} | {j['deconflict_s']:.2f} |")
+    mean = {k: sum(j[k] for j in jam) / len(jam) for k in ("stagger_increase_pct", "holds_increase_pct",
+                                                           "chosen_increase_pct")}
+    md += ["", f"Mean makespan increase: {mean['stagger_increase_pct']:.1f} % staggering alone, "
+           f"{mean['holds_increase_pct']:.1f} % with holds (they win on "
+           f"{sum(j['holds_increase_pct'] < j['stagger_increase_pct'] - 1e-9 for j in jam)} of {len(jam)} layouts), "
+           f"{mean['chosen_increase_pct']:.1f} % for the kept plan; the 5 % target is for the presets, a depot "
+           "this congested queues its take-offs and landings whatever the plan."]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "deconfliction.md").write_text("\n".join(md) + "\n")
     (OUT / "deconfliction.json").write_text(json.dumps({"command": command, "machine": machine(), "date": date,

@@ -32,6 +32,8 @@ FloatArray = NDArray[np.float64]
 
 CHUNK = 512  # time steps per vectorised block of the dense all-pairs check
 BLOCK = 64  # samples per bounding-box block of the placement checks
+ORDERS = 8  # placement orders tried when staggering costs makespan (longest first + seeded shuffles) ...
+ORDER_BUDGET = 64  # ... at most this many UAV placements per plan kind, so big fleets try fewer
 
 
 @dataclass(frozen=True)
@@ -199,21 +201,30 @@ def deconflict(
     step: float = 0.5,
     endurance: Sequence[float] | None = None,
     holds: bool = True,
+    orders: int = ORDERS,
 ) -> Deconfliction:
     """Staggered departures, and holds where they land the fleet earlier, keeping ``min_sep`` (module doc).
 
-    Staggering alone is planned first; only if it costs makespan is the plan with holds made too,
-    and the one with the smaller makespan is kept (staggering on a tie: it costs no endurance). Greedy
-    holds do not always win (a UAV hovering at a task can be in the way of later ones): on eight
-    UAVs with short routes around one depot they land the fleet earlier in 3 of 10 random cases
-    (by 12-30 %), and then the plan with holds is the one kept.
+    Staggering alone, longest route first, is planned first; only if it costs makespan are more
+    plans made: with holds (``holds``), and both kinds in up to ``orders`` - 1 other placement
+    orders (seeded shuffles; the greedy is order-sensitive), and the one with the smallest makespan
+    is kept (the first on a tie, so staggering longest first wins ties: it costs no endurance).
     """
     plan = _Plan(routes, max_speeds, min_sep, dt, step, endurance)
-    stagger = plan.result(*plan.greedy(False))
-    if not holds or stagger.makespan_after <= stagger.makespan_before + 1e-9:
+    stagger = plan.result(*plan.greedy(False, plan.order))
+    if not (holds or orders > 1) or stagger.makespan_after <= stagger.makespan_before + 1e-9:
         return stagger
-    held = plan.result(*plan.greedy(True))
-    return held if held.makespan_after < stagger.makespan_after - 1e-9 else stagger
+    best = stagger
+    rng = np.random.default_rng(0)  # fixed: the plan is deterministic
+    tried = [plan.order] + [[plan.order[i] for i in rng.permutation(len(plan.order))]
+                             for _ in range(max(0, min(orders, ORDER_BUDGET // max(len(plan.order), 1)) - 1))]
+    kinds = (False, True) if holds else (False,)
+    for k, order in enumerate(tried):
+        for with_holds in kinds if k else kinds[1:]:
+            result = plan.result(*plan.greedy(with_holds, order))
+            if result.makespan_after < best.makespan_after - 1e-9:
+                best = result
+    return best
 
 
 class _Plan:
@@ -234,15 +245,15 @@ class _Plan:
         out: FloatArray = self.min_sep + (self.speed[u] + self.speed[others]) * self.dt / 2.0
         return out
 
-    def greedy(self, holds: bool) -> tuple[list[int], list[list[int]], _Airspace]:
-        """Longest route first, each at its smallest departure delay; with ``holds``, a UAV whose delay
+    def greedy(self, holds: bool, order: list[int]) -> tuple[list[int], list[list[int]], _Airspace]:
+        """UAVs in ``order``, each at its smallest departure delay; with ``holds``, a UAV whose delay
         would cost makespan holds at its rests instead wherever that lands it earlier."""
         air = _Airspace(max((len(p) for p in self.samples.values()), default=0) * 2 + 1, self.m)
         placed: list[int] = []
         start = [0] * self.m
         steps: list[list[int]] = [[] if r is None else [0] * len(r.profiles) for r in self.routes]
         makespan_n = max((len(p) for p in self.samples.values()), default=0)
-        for u in self.order:
+        for u in order:
             own = self.samples[u]
             route = self.routes[u]
             assert route is not None

@@ -62,16 +62,19 @@ def _fine_separation(fleet: list[TimedRoute]) -> float:
 
 def test_holds_cut_the_makespan_of_a_congested_depot_and_keep_the_separation() -> None:
     timed = _congested()
-    speeds = [10.0] * len(timed)
-    stagger = deconflict(timed, speeds, 15.0, 0.1, holds=False)
-    held = deconflict(timed, speeds, 15.0, 0.1, endurance=[2000.0] * len(timed))
+    speeds, endurance = [10.0] * len(timed), [2000.0] * len(timed)
+    stagger = deconflict(timed, speeds, 15.0, 0.1, holds=False, orders=1)
+    held = deconflict(timed, speeds, 15.0, 0.1, endurance=endurance, orders=1)  # longest first, + holds
     assert stagger.makespan_increase > 0.3  # the depot is congested: staggering alone is expensive
     assert held.makespan_after < 0.85 * stagger.makespan_after
     assert sum(map(sum, held.holds)) > 0
-    fleet = [held.apply(u, r) for u, r in enumerate(timed) if r is not None]
-    assert max(r.end for r in fleet) == pytest.approx(held.makespan_after)
-    assert _fine_separation(fleet) >= 15.0
-    assert held.guaranteed_separation >= 15.0
+    best = deconflict(timed, speeds, 15.0, 0.1, endurance=endurance)  # + other placement orders
+    assert best.makespan_after <= held.makespan_after
+    for dec in (held, best):
+        fleet = [dec.apply(u, r) for u, r in enumerate(timed) if r is not None]
+        assert max(r.end for r in fleet) == pytest.approx(dec.makespan_after)
+        assert _fine_separation(fleet) >= 15.0
+        assert dec.guaranteed_separation >= 15.0
     for u, r in enumerate(timed):  # a hold is a hover at a node where the UAV is at rest
         assert r is not None
         for k, h in enumerate(held.holds[u]):
@@ -80,6 +83,7 @@ def test_holds_cut_the_makespan_of_a_congested_depot_and_keep_the_separation() -
 
 def test_no_holds_without_endurance_to_spare() -> None:
     timed = _congested()
-    dec = deconflict(timed, [10.0] * len(timed), 15.0, 0.1, endurance=[r.duration for r in timed if r])
+    speeds = [10.0] * len(timed)
+    dec = deconflict(timed, speeds, 15.0, 0.1, endurance=[r.duration for r in timed if r])
     assert sum(map(sum, dec.holds)) == 0.0
-    assert dec.delays == deconflict(timed, [10.0] * len(timed), 15.0, 0.1, holds=False).delays
+    assert dec.makespan_after <= deconflict(timed, speeds, 15.0, 0.1, holds=False, orders=1).makespan_after
