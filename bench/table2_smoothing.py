@@ -2,13 +2,16 @@
 
 For each preset and stage-1 engine (``paper``: the raw metaheuristic paths; ``roadmap``: the default
 near-shortest paths), stage 1 builds the pairwise paths, stage 2 the routes, and every UAV's route
-is smoothed leg by leg by each method (raw polyline, uniform, fixed-knot, adaptive) and time-scaled.
+is smoothed leg by leg by each method (raw polyline, uniform, fixed-knot, adaptive-paper: the paper's
+pure eq. 23-25, adaptive: the default, fitted to the string-pulled leg) and time-scaled.
 Per method: mean route length, mean of the per-route max curvature (one estimator for all methods:
 Menger curvature at 1 m spacing, see planner/smoothing/metrics.py), geometry compute time per route,
 straightness (route length over the sum of straight node-to-node distances), min clearance, the share
 of legs certified (checked again here on 20 000 points a leg), legs over the UAV's curvature limit
 by eq. 25, fallbacks, and limit violations of the time-scaled trajectory found by finite differences
-of samples every 0.05 s.
+of samples every 0.05 s. Two bound rows: the taut strings of the raw legs at the margin (what smoothing
+inside the raw corridor can reach) and, per leg, the shortest certified shape found by any means
+(taut string, any method, the other engine's path of the same pair).
 
     .venv/bin/python -m bench.table2_smoothing [--quick] [--presets ...] [--engines paper roadmap] [--cache DIR]
 """
