@@ -123,10 +123,15 @@ def _plan_in_child(
     stage1_workers: int,
     parent_pid: int,
     nice: int = 0,
+    idle_class: bool = False,
 ) -> None:
     """Entry point of a planning process: plan, then send ('done', plan_json) or why it did not."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the service's; it cancels us
-    if nice:
+    if idle_class and hasattr(os, "SCHED_IDLE"):
+        # planning gets only the CPU nobody else wants: a waking API thread preempts it at once (with a
+        # nice level it may wait out a time slice); its stage-1 worker processes inherit the class
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    elif nice:
         os.nice(nice)  # planning yields the CPU to the API process, which must stay responsive
     last: dict[str, Any] = {"stage": None, "at": 0.0, "alive_at": 0.0}
 
@@ -196,9 +201,11 @@ class PlanRunner:
         max_attempts: int = 3,
         observer: Observer | None = None,
         nice: int = 10,
+        idle_class: bool = False,
     ) -> None:
         self.store = store
         self.nice = nice
+        self.idle_class = idle_class
         self.plan_fn = plan_fn  # None: planner.pipeline.plan_mission, imported in the child
         self.workers = workers
         self.queue_limit = queue_limit
@@ -303,7 +310,7 @@ class PlanRunner:
                 args=(
                     child, mission.body, self.plan_fn,
                     str(self.path_db_dir) if self.path_db_dir else None, self.stage1_workers, os.getpid(),
-                    self.nice,
+                    self.nice, self.idle_class,
                 ),
                 name=f"plan-{job.mission_id[:8]}",
             )

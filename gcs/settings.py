@@ -64,6 +64,10 @@ class ServiceSettings(BaseSettings):
     plan_workers: int = Field(2, ge=1, le=64, description="Plans run at once, each in its own process.")
     stage1_workers: int = Field(1, ge=1, le=256, description="Processes each plan's stage 1 may use.")
     plan_nice: int = Field(10, ge=0, le=19, description="Nice increment of planning processes (API first).")
+    plan_idle_class: bool = Field(
+        True, description="Run planning processes in Linux's SCHED_IDLE class: any request that wakes the API "
+        "preempts them at once (plan_nice applies where the class does not exist).",
+    )
     queue_limit: int = Field(64, ge=1, le=100000, description="Queued plans accepted before 429.")
     upload_workers: int = Field(4, ge=1, le=64, description="Uploads run at once (threads: I/O bound).")
     resume_interrupted: bool = Field(True, description="Re-run plans interrupted by a crash (else fail).")

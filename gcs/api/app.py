@@ -107,7 +107,7 @@ def create_app(
         store, plan_fn, workers=settings.plan_workers, queue_limit=settings.queue_limit,
         path_db_dir=settings.path_db_dir, stage1_workers=settings.stage1_workers,
         resume_interrupted=settings.resume_interrupted, max_attempts=settings.max_attempts, observer=metrics,
-        nice=settings.plan_nice,
+        nice=settings.plan_nice, idle_class=settings.plan_idle_class,
     )
     shutdown = threading.Event()
     upload_runner = UploadRunner(

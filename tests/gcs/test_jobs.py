@@ -26,6 +26,11 @@ def never_reports(mission: Mission, **_: Any) -> Plan:
     raise AssertionError("not reached")
 
 
+def tells_its_priority(mission: Mission, **_: Any) -> Plan:
+    """Fails with the planning process's scheduling class and nice value in the reason."""
+    raise RuntimeError(f"class {os.sched_getscheduler(0)} nice {os.nice(0)}")
+
+
 class Recorder:
     def __init__(self) -> None:
         self.stages: list[tuple[str, float]] = []
@@ -79,6 +84,21 @@ def test_a_dead_worker_fails_its_job_with_the_exit_code(tmp_path: Path) -> None:
         job = _wait(store, mid)
         assert job.state == "failed" and job.reason == "planning process died (exit code 3)"
         assert rec.jobs == ["failed"]
+    finally:
+        runner.stop()
+
+
+@pytest.mark.parametrize(("idle_class", "expected"), [(True, f"class {os.SCHED_IDLE} nice 0"),
+                                                       (False, f"class {os.SCHED_OTHER} nice 10")])
+def test_planning_processes_leave_the_cpu_to_the_api(tmp_path: Path, idle_class: bool, expected: str) -> None:
+    store = _store(tmp_path)
+    runner = PlanRunner(store, tells_its_priority, workers=1, nice=10, idle_class=idle_class)
+    runner.start()
+    try:
+        mid = store.add_mission(_body(generate("demo", 1)), "demo")[0].id
+        runner.notify()
+        job = _wait(store, mid)
+        assert job.state == "failed" and job.reason == f"RuntimeError: {expected}"
     finally:
         runner.stop()
 
