@@ -295,6 +295,8 @@ class Leg(_Strict):
     max_curvature: float = Field(description="Max curvature of the flown geometry by eq. 25, 1/m.")
     min_clearance: float = Field(description="Minimum obstacle clearance of the flown geometry, metres.")
     fallback: str | None = Field(None, description="Why the leg fell back to a safer shape, if it did.")
+    hold: float = Field(0.0, ge=0, description="Hover at the leg's end before the next leg, seconds: the task's "
+                        "service time plus any deconfliction hold (0 back at the depot).")
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 

@@ -195,7 +195,7 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
 
 
 def timeline(plan: Plan, mission: Mission) -> dict[str, list[dict[str, Any]]]:
-    """Per UAV the intervals it flies legs and holds at tasks, seconds since mission start."""
+    """Per UAV the intervals it flies legs, serves tasks and holds for deconfliction, seconds since start."""
     service = {t.id: t.service_time for t in mission.tasks}
     out: dict[str, list[dict[str, Any]]] = {}
     for u in plan.uavs:
@@ -204,29 +204,35 @@ def timeline(plan: Plan, mission: Mission) -> dict[str, list[dict[str, Any]]]:
         for leg in u.legs:
             bars.append({"kind": "leg", "label": f"{leg.from_} → {leg.to}", "start": t, "duration": leg.duration})
             t += leg.duration
-            hold = service.get(leg.to, 0.0)
-            if hold > 0:
-                bars.append({"kind": "service", "label": f"service {leg.to}", "start": t, "duration": hold})
-                t += hold
+            hold = leg.hold if "hold" in leg.model_fields_set else service.get(leg.to, 0.0)  # older plans
+            serve = min(service.get(leg.to, 0.0), hold)
+            if serve > 0:
+                bars.append({"kind": "service", "label": f"service {leg.to}", "start": t, "duration": serve})
+            if hold - serve > 1e-9:
+                bars.append({"kind": "hold", "label": f"deconfliction hold at {leg.to}", "start": t + serve,
+                             "duration": hold - serve})
+            t += hold
         out[u.uav] = bars
     return out
 
 
 def gantt_figure(plan: Plan, mission: Mission) -> go.Figure:
-    """One row per UAV: legs in the UAV's colour, services hatched grey."""
+    """One row per UAV: legs in the UAV's colour, services hatched grey, deconfliction holds dotted."""
+    names = {"leg": "legs", "service": "services", "hold": "holds"}
+    colours = {"service": "#bbbbbb", "hold": "#f0c36d"}
+    patterns = {"leg": "", "service": "/", "hold": "."}
     fig = go.Figure()
     for i, (uav, bars) in enumerate(timeline(plan, mission).items()):
-        for kind in ("leg", "service"):
+        for kind in ("leg", "service", "hold"):
             sel = [b for b in bars if b["kind"] == kind]
             if not sel:
                 continue
             fig.add_trace(go.Bar(
                 y=[uav] * len(sel), x=[b["duration"] for b in sel], base=[b["start"] for b in sel],
-                orientation="h", name=f"{uav} {'legs' if kind == 'leg' else 'services'}",
+                orientation="h", name=f"{uav} {names[kind]}",
                 text=[b["label"] for b in sel], textposition="none",
                 hovertemplate="%{text}: %{base:.1f} s + %{x:.1f} s<extra></extra>",
-                marker={"color": colour(i) if kind == "leg" else "#bbbbbb",
-                        "pattern": {"shape": "" if kind == "leg" else "/"},
+                marker={"color": colours.get(kind, colour(i)), "pattern": {"shape": patterns[kind]},
                         "line": {"color": "white", "width": 1}},
                 legendgroup=uav, showlegend=False, meta={"kind": kind, "uav": uav},
             ))

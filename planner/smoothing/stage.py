@@ -188,7 +188,7 @@ def smooth_routes(
                 "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
                 "length": leg.length, "planned_time": float(inst.cost[u][p][q] or 0.0),
                 "duration": prof.duration, "max_curvature": leg.max_curvature,
-                "min_clearance": leg.min_clearance, "fallback": leg.fallback,
+                "min_clearance": leg.min_clearance, "fallback": leg.fallback, "hold": float(tr.holds[k]),
             }))
         over = tr.duration > uav.endurance
         if over:

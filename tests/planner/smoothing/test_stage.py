@@ -66,6 +66,16 @@ def test_routes_go_depot_to_depot_through_every_task(mission: Mission, routes: R
             assert t[at].max() - t[at].min() >= task.service_time - 1e-6
 
 
+def test_legs_and_their_holds_add_up_to_the_flown_duration(mission: Mission, result: SmoothingResult) -> None:
+    service = {t.id: t.service_time for t in mission.tasks}
+    for plan in result.uav_plans:
+        if not plan.legs:
+            continue
+        assert [leg.hold >= service.get(leg.to, 0.0) for leg in plan.legs] == [True] * len(plan.legs)
+        assert plan.legs[-1].hold == 0.0
+        assert sum(leg.duration + leg.hold for leg in plan.legs) == pytest.approx(plan.realised_duration)
+
+
 def test_every_leg_is_certified(mission: Mission, world: World, result: SmoothingResult) -> None:
     for legs in result.legs:
         for leg in legs:
