@@ -13,6 +13,7 @@ the previous plan in place.
 
 from __future__ import annotations
 
+import bisect
 import math
 import struct
 import threading
@@ -134,6 +135,8 @@ class MockVehicle:
         self._reset_flight()
         self.sim_time = 0.0
         self._boot_sim = 0.0
+        self._sim_wall: float | None = None  # time.monotonic() at which sim_time was current
+        self.wall_start = 0.0  # time.monotonic() at simulated time 0: sim time = (wall - this) * speedup
 
     # ---------------------------------------------------------------------------------------
     # lifecycle
@@ -169,6 +172,10 @@ class MockVehicle:
         self.setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._setpoint_times: list[float] = []
         self._last_setpoint = -1e9
+        # setpoints on the sender's clock: (stamp s, pos, vel, acc) sorted by stamp, and the clock's offset
+        self._timed: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._offsets: list[tuple[float, float]] = []  # (receipt sim time, receipt - stamp)
+        self.setpoint_offset: float | None = None  # sim time - sender's stamp, least-delayed estimate
         self.hold_position = np.zeros(3)
 
     def reboot(self) -> None:
@@ -196,12 +203,13 @@ class MockVehicle:
     # the loop
 
     def _run(self) -> None:
-        last = time.monotonic()
+        last = self.wall_start = time.monotonic()
         next_hb = next_pos = next_cur = 0.0
         last_pos_wall = 0.0
         while not self._stop.is_set():
             msg = self.link.recv(0.004)
             with self._lock:
+                self._sim_wall = last  # the wall instant of sim_time (see sim_now)
                 # everything that arrived is handled before physics runs (like an autopilot's loop),
                 # so after a stall the latest setpoint, not the oldest queued one, drives the catch-up
                 for _ in range(200):
@@ -596,8 +604,14 @@ class MockVehicle:
                     return
                 self.armed = True
                 self.events.append((self.sim_time, "armed"))
+            elif self.position[2] > 0.1 and int(msg.param2) != 21196:
+                self._command_ack(msg, denied)  # both stacks refuse to disarm in the air (21196: force)
+                return
             else:
                 self.armed = False
+                self.position[2], self.velocity = 0.0, np.zeros(3)  # on the ground: at rest on it
+                self.landed = True
+                self.events.append((self.sim_time, "disarmed"))
             self._command_ack(msg, accepted)
         elif c == mavlink2.MAV_CMD_DO_SET_MODE:
             mode = self._mode_from(msg.param1, msg.param2, msg.param3)
@@ -663,12 +677,66 @@ class MockVehicle:
         return times[-1] - times[0] >= need - 1e-6
 
     def _note_setpoint(self, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, stamp_ms: int) -> None:
+        """Keep a setpoint; one with a time stamp is also queued on the sender's clock.
+
+        A real autopilot runs its loop in real time and takes each setpoint the moment it arrives. This
+        loop catches up on a stalled thread in one pass, so it places each setpoint where it belongs on
+        the sender's clock instead (time_boot_ms, here the GCS's trajectory time): the clock's offset is
+        the least-delayed receipt - stamp over the last seconds, and each physics step flies the setpoints
+        around its own moment. Stamp 0 (a sender without a clock, or the GCS's lead-in) is taken on receipt.
+        """
+        now = self.sim_now()
         self.setpoint = (pos, vel, acc)
-        self.setpoint_log.append((self.sim_time, stamp_ms / 1000.0))
-        self._last_setpoint = self.sim_time
-        self._setpoint_times.append(self.sim_time)
+        stamp = stamp_ms / 1000.0
+        self.setpoint_log.append((now, stamp))
+        self._last_setpoint = now
+        self._setpoint_times.append(now)
         if len(self._setpoint_times) > 200:
             del self._setpoint_times[:100]
+        if stamp_ms <= 0:
+            return
+        if self._timed and stamp < self._timed[-1][0] - 2.0:  # the sender's clock restarted
+            self._timed.clear()
+            self._offsets.clear()
+        bisect.insort(self._timed, (stamp, pos, vel, acc), key=lambda e: e[0])
+        self._offsets.append((now, now - stamp))
+        while self._offsets and self._offsets[0][0] < now - 3.0:
+            del self._offsets[0]
+        self.setpoint_offset = min(d for _, d in self._offsets)
+
+    def sim_now(self) -> float:
+        """The simulated time of this very moment: sim_time plus the wall time since it was current.
+
+        Messages are taken at this time, not at sim_time, even when the physics has a stall of this
+        thread still to catch up on: what arrives now arrives at the simulated now.
+        """
+        if self._sim_wall is None:
+            return self.sim_time
+        return self.sim_time + (time.monotonic() - self._sim_wall) * self.speedup
+
+    def _setpoint_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The target (position, velocity, acceleration) at simulated time ``t``.
+
+        Timed setpoints: interpolated between the two around ``t`` on the sender's clock, else predicted
+        from the nearest one (up to 1 s); untimed: the latest one, predicted from its receipt.
+        """
+        timed = self._timed
+        if timed and self.setpoint_offset is not None:
+            tau = t - self.setpoint_offset
+            while len(timed) > 2 and timed[1][0] < tau - 1.0:
+                del timed[0]
+            k = bisect.bisect_right(timed, tau, key=lambda e: e[0])
+            if 0 < k < len(timed) and timed[k][0] - timed[k - 1][0] <= 0.5:
+                (ta, pa, va, aa), (tb, pb, vb, ab) = timed[k - 1], timed[k]
+                w = (tau - ta) / max(tb - ta, 1e-9)
+                return pa + w * (pb - pa), va + w * (vb - va), aa + w * (ab - aa)
+            stamp, pos, vel, acc = timed[k - 1] if k > 0 else timed[0]
+            age = float(np.clip(tau - stamp, -1.0, 1.0))
+        else:
+            assert self.setpoint is not None
+            pos, vel, acc = self.setpoint
+            age = min(t - self._last_setpoint, 1.0)
+        return pos + vel * age + 0.5 * acc * age * age, vel + acc * age, acc
 
     def _on_setpoint_local(self, msg: Message) -> None:
         if self.personality != "px4" or msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
@@ -846,11 +914,8 @@ class MockVehicle:
             elif not self.landed:  # ArduCopter GUIDED stops and holds where it is
                 self._move_towards(self.position, 0.0, True, h)
             return
-        pos, vel, acc = self.setpoint
-        # the setpoint is ``age`` old: predict where the sender wants us now (up to 1 s ahead)
-        age = min(self.sim_time - self._last_setpoint, 1.0)
-        target = pos + vel * age + 0.5 * acc * age * age
-        v_cmd = vel + acc * age + self.params.offboard_gain * (target - self.position)
+        target, v_target, _ = self._setpoint_at(self.sim_time)
+        v_cmd = v_target + self.params.offboard_gain * (target - self.position)
         dv = v_cmd - self.velocity
         dv_max = self.params.max_accel * h
         norm = float(np.linalg.norm(dv))
@@ -861,8 +926,10 @@ class MockVehicle:
         if speed > self.params.max_speed:
             self.velocity *= self.params.max_speed / speed
         self.position = self.position + self.velocity * h
-        if self.position[2] <= 0.0:
+        # ground contact: below 0, or within 5 cm of it with the target on the ground (a land detector)
+        if self.position[2] <= 0.0 or (self.position[2] < 0.05 and target[2] <= 0.05 and self.velocity[2] <= 0.0):
             self.position[2] = 0.0
-            self.landed = self.velocity[2] <= 0.0 and float(np.linalg.norm(self.velocity[:2])) < 0.2
+            self.velocity[2] = 0.0
+            self.landed = float(np.linalg.norm(self.velocity[:2])) < 0.2
         else:
             self.landed = False

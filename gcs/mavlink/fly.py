@@ -140,6 +140,8 @@ class TrajectoryOptions:
     stream_timeout: float = 1.0  # trajectory seconds without a sent setpoint before the watchdog acts
     failsafe: Literal["hold", "rtl"] = "hold"
     start_timeout: float = 20.0  # wall seconds to connect, arm and switch mode
+    land_timeout: float = 10.0  # trajectory seconds after the end to wait for touchdown before disarming
+    touchdown_height: float = 0.05  # metres above home (and < 0.3 m/s) that count as landed
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
@@ -155,16 +157,24 @@ class TrajectoryResult:
     setpoints: int = 0
     error: str | None = None
     watchdog: list[str] = field(default_factory=list)
+    landed: bool = False  # touchdown seen after the end (the last setpoint held until then), then disarmed
+    start: float | None = None  # time.monotonic() at trajectory time 0 (the fleet's common start)
+    notes: list[str] = field(default_factory=list)
 
 
 def sample(traj: Trajectory | tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], tau: float
            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Position and velocity of a sampled trajectory at time ``tau`` (linear interpolation, clamped)."""
+    """Position and velocity of a sampled trajectory at time ``tau`` (linear interpolation).
+
+    Outside the trajectory's time span the vehicle is to stay at its first / last position: the
+    position is clamped and the velocity is zero (a rate of change of a held point).
+    """
     if isinstance(traj, Trajectory):
         t, p, v = np.asarray(traj.t), np.asarray(traj.position), np.asarray(traj.velocity)
     else:
         t, p, v = traj
-    tau = float(np.clip(tau, t[0], t[-1]))
+    if tau <= t[0] or tau >= t[-1]:
+        return (p[0] if tau <= t[0] else p[-1]).copy(), np.zeros_like(p[0])
     k = int(np.clip(np.searchsorted(t, tau) - 1, 0, len(t) - 2))
     w = (tau - t[k]) / max(t[k + 1] - t[k], 1e-9)
     return p[k] + w * (p[k + 1] - p[k]), v[k] + w * (v[k + 1] - v[k])
@@ -190,7 +200,8 @@ class _Stream:
 
     def message(self, tau: float) -> object:
         pos, vel = sample(self.arrays, tau)
-        acc, _ = sample(self.accel, tau)
+        t = self.arrays[0]
+        acc = sample(self.accel, tau)[0] if t[0] < tau < t[-1] else np.zeros(3)  # held: no feed-forward
         stamp = int(max(tau, 0.0) * 1000) & 0xFFFFFFFF
         rel = pos - self.home
         if self.autopilot == "px4":  # local NED at home (the EKF origin)
@@ -208,7 +219,8 @@ class _Stream:
         period = 1.0 / (self.options.rate_hz * self.options.time_scale)
         next_at = time.monotonic()
         while not self.stop.is_set():
-            self.transport.send(self.message(self.clock()))
+            tau = self.clock()
+            self.transport.send(self.message(tau))
             self.sent += 1
             self.last_sent = time.monotonic()
             next_at += period
@@ -258,7 +270,9 @@ def fly_trajectories(
             client = connect(link, options.start_timeout)
             stream = _Stream(client.transport, link, autopilot, up.trajectory, frame, home, options, clock)
             stream.thread.start()
-            time.sleep(options.lead_in / options.time_scale)  # the stream runs before the switch
+            lead_end = time.monotonic() + options.lead_in / options.time_scale  # stream before the switch
+            while time.monotonic() < lead_end:
+                client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
             if autopilot == "ardupilot":
                 set_mode(client, autopilot, "guided")
                 arm(client)
@@ -270,22 +284,39 @@ def fly_trajectories(
             with start_lock:
                 if not start_wall:
                     start_wall.append(time.monotonic())
+            res.start = start_wall[0]
             end = float(up.trajectory.t[-1])
-            last_beat = time.monotonic()
-            while clock() < end + 0.5:
+            last_beat = awake_since = last_pass = time.monotonic()
+            touchdown = False
+            # past the end the last (landing) setpoint is held until the vehicle reports touchdown
+            while not (touchdown and clock() >= end) and clock() < end + options.land_timeout:
                 if cancel.is_set():
                     raise _Abort("cancelled by the operator")
-                msg = client.next_message(frozenset({"HEARTBEAT"}), 0.05)
+                msg = client.next_message(frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT"}), 0.05)
                 now = time.monotonic()
-                if msg is not None:
+                if now - last_pass > 0.2:  # this thread was stalled itself (a loaded machine): so may the
+                    awake_since = now  # others have been; judge them only on time it was awake to see them
+                last_pass = now
+                if msg is not None and msg.get_type() == "GLOBAL_POSITION_INT":
+                    speed = float(np.linalg.norm([msg.vx, msg.vy, msg.vz])) / 100.0
+                    touchdown = msg.relative_alt / 1000.0 <= options.touchdown_height and speed < 0.3
+                elif msg is not None:
                     last_beat = now
                     if not _in_offboard(autopilot, msg.custom_mode):
                         raise _Abort("vehicle left offboard / guided mode (its own failsafe)")
-                if (now - last_beat) * options.time_scale > options.link_timeout:
+                if (now - max(last_beat, awake_since)) * options.time_scale > options.link_timeout:
                     raise _Abort(f"link stalled: no heartbeat for {options.link_timeout:g} s")
-                if (now - stream.last_sent) * options.time_scale > options.stream_timeout:
+                if (now - max(stream.last_sent, awake_since)) * options.time_scale > options.stream_timeout:
                     raise _Abort(f"setpoint stream stalled for {options.stream_timeout:g} s")
             res.completed = True
+            res.landed = touchdown
+            if touchdown:
+                try:
+                    arm(client, False)
+                except MissionProtocolError as exc:
+                    res.notes.append(f"landed, but could not disarm: {exc}")
+            else:
+                res.notes.append(f"no touchdown {options.land_timeout:g} s after the end: left armed, holding")
         except _Abort as exc:
             res.watchdog.append(str(exc))
             res.error = str(exc)

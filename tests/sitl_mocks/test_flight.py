@@ -15,7 +15,8 @@ from planner.model import Mission, Plan
 from planner.world.world import World
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.plans import straight_plan
-from sitl_mocks.vehicle import FlightParams, TelemetrySample
+from sitl_mocks.tracking import short_plan, tracking_errors
+from sitl_mocks.vehicle import FlightParams, MockVehicle, TelemetrySample
 
 
 @pytest.fixture(scope="module")
@@ -93,43 +94,30 @@ def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: 
             assert clearance.min() >= mission.safety_margin - 0.05, f"{up.uav}: {clearance.min():.2f} m"
 
 
-def _trajectory_errors(fleet: MockFleet, index: int, plan: Plan, depot: np.ndarray,
+def _trajectory_errors(fleet: MockFleet, index: int, plan: Plan, depot: np.ndarray, start: float | None,
                        taus: list[float] | None = None) -> np.ndarray:
-    v = fleet.vehicles[index]
     up = plan.uavs[index]
     assert up.trajectory is not None
-    stamps = [(recv, sent) for recv, sent in v.setpoint_log if sent > 0]
-    offset = float(np.median([recv - sent for recv, sent in stamps]))
-    errors = []
-    arrays = (np.asarray(up.trajectory.t), np.asarray(up.trajectory.position), np.asarray(up.trajectory.velocity))
-    for s in fleet.telemetry(index):
-        tau = s.t - offset
-        if up.trajectory.t[0] <= tau <= up.trajectory.t[-1]:
-            want, _ = sample(arrays, tau)
-            errors.append(float(np.linalg.norm(np.asarray(s.position) + depot - want)))
-            if taus is not None:
-                taus.append(tau)
-    return np.asarray(errors)
+    return tracking_errors(fleet.vehicles[index], up.trajectory, start, depot, taus)
 
 
-# Sped-up tracking depends on wall-clock scheduling (a clean-clone CI run measured 2.15 m once), so
-# both personalities are in the slow set; the default run keeps the mission-mode flight.
-@pytest.mark.slow
+# 3x: the mock places each setpoint on the GCS's clock (its time stamp), so thread stalls of a loaded
+# machine no longer become tracking error (docs/mavlink.md, "Trajectory mode", for the figures)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_trajectory_mode_tracks_within_two_metres(mission: Mission, autopilot: str) -> None:
-    dx, dy, _ = mission.depot.position
-    short = Mission.model_validate({**mission.model_dump(by_alias=True), "obstacles": [], "tasks": [
-        {"id": "near-east", "position": [dx + 45, dy + 10, 18.0], "service_time": 2.0},
-        {"id": "near-north", "position": [dx - 15, dy + 40, 12.0], "service_time": 1.0}]})
-    plan = straight_plan(short, {"uav1": ["near-east"], "uav2": ["near-north"]}, cruise_altitude=8.0)
+    short, plan = short_plan(mission)
     speedup = 3.0
     depot = np.asarray(mission.depot.position)
     with MockFleet(2, autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
         results = fly_trajectories(plan, short, fleet.links(["uav1", "uav2"]),
                                    TrajectoryOptions(time_scale=speedup))
-        assert all(r.completed for r in results.values()), results
+        assert all(r.completed and r.landed for r in results.values()), results
         for i, up in enumerate(plan.uavs):
-            errors = _trajectory_errors(fleet, i, plan, depot)
+            # the landing setpoint was held until touchdown, then the GCS disarmed: down on the pad
+            final = fleet.telemetry(i)[-1]
+            assert not fleet.vehicles[i].armed and final.position[2] == 0.0, (results[up.uav], final)
+            assert float(np.linalg.norm(final.position[:2])) < 0.3, final.position
+            errors = _trajectory_errors(fleet, i, plan, depot, results[up.uav].start)
             assert up.trajectory is not None
             duration = up.trajectory.t[-1] - up.trajectory.t[0]
             assert len(errors) > 0.9 * duration / 0.02, (len(errors), duration)  # every physics step compared
@@ -157,7 +145,7 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
         assert all(r.completed for r in results.values()), results
         for i, up in enumerate(flying.uavs):
             taus: list[float] = []
-            errors = _trajectory_errors(fleet, i, flying, depot, taus)
+            errors = _trajectory_errors(fleet, i, flying, depot, results[up.uav].start, taus)
             worst = int(np.argmax(errors))
             print(f"{autopilot} {up.uav}: max tracking error {errors.max():.2f} m at t = {taus[worst]:.1f} s "
                   f"over {len(errors)} steps; 99th percentile {np.percentile(errors, 99):.2f} m")
@@ -195,3 +183,35 @@ def test_watchdog_stops_a_vehicle_whose_link_stalls(mission: Mission) -> None:
         time.sleep(2.0 / speedup)
         assert vehicle.mode == "hold"  # its own offboard-loss failsafe (the GCS's command cannot get through)
         assert abs(vehicle.velocity).max() < 0.5
+
+
+def test_mock_places_setpoints_on_the_senders_clock() -> None:
+    """Setpoints handled late (a stalled vehicle thread) still act at the moment their stamps say."""
+    from gcs.mavlink.transport import memory_pair
+
+    _, end = memory_pair()
+    vehicle = MockVehicle(end, 1, "px4")  # not started: its clock is set by hand
+    speed = np.array([4.0, 0.0, 0.0])
+
+    def feed(stamp: float, received: float) -> None:
+        vehicle.sim_time = received
+        vehicle._note_setpoint(speed * stamp, speed, np.zeros(3), round(stamp * 1000))
+
+    feed(1.0, 11.0)  # the least-delayed one: the sender's clock is 10 s behind this one
+    for k in range(1, 21):
+        feed(1.0 + 0.05 * k, 13.0)  # the rest all handled at once, 1-2 s late
+    assert vehicle.setpoint_offset == pytest.approx(10.0)
+    for t in (11.02, 11.37, 11.99):
+        pos, vel, _ = vehicle._setpoint_at(t)
+        assert pos == pytest.approx(speed * (t - 10.0)) and vel == pytest.approx(speed)
+    pos, _, _ = vehicle._setpoint_at(12.5)  # past the newest: predicted from it
+    assert pos == pytest.approx(speed * 2.5)
+
+
+def test_sample_holds_still_outside_the_trajectory(plan: Plan) -> None:
+    up = plan.uavs[0]
+    assert up.trajectory is not None
+    t0, t1 = up.trajectory.t[0], up.trajectory.t[-1]
+    for tau, k in ((t0 - 1.0, 0), (t1 + 5.0, -1)):
+        pos, vel = sample(up.trajectory, tau)
+        assert pos == pytest.approx(np.asarray(up.trajectory.position[k])) and not vel.any()
