@@ -39,7 +39,7 @@ class UploadState(Enum):
     """The outcome for one vehicle."""
 
     VERIFIED = "verified"  # uploaded and read back identical
-    FAILED = "failed"  # a transfer failed (the vehicle keeps its previous plan)
+    FAILED = "failed"  # a transfer failed (the vehicle keeps its previous plan), or the ceiling was not confirmed
     MISMATCH = "mismatch"  # accepted, but the read-back differs: do not fly it
     REFUSED = "refused"  # the plan could not become a mission for this vehicle (too large, ...)
     NO_LINK = "no-link"  # could not connect / no heartbeat
