@@ -125,6 +125,7 @@ class PymavlinkBackend:
         self.client: MissionClient | None = None
         self._acked: dict[int, int | None] = {}
         self._read: dict[int, int | None] = {}
+        self.id_notes: list[str] = []
 
     def connect(self, timeout: float) -> None:
         if self._transport is None:
@@ -147,15 +148,17 @@ class PymavlinkBackend:
     def plan_id(self, mission_type: int) -> int | None:
         """The vehicle's id of the plan last read back (MISSION_COUNT.opaque_id); None when it sends none.
 
-        An id that differs from the one the upload's MISSION_ACK gave is a plan that changed in between.
+        The items have matched when this is asked, so an id other than the upload's MISSION_ACK gave is a
+        stale acknowledgement (a lossy link duplicates and delays them) or a plan re-sent in between:
+        worth a note (``id_notes``), not a failure.
         """
         read = self._read.get(mission_type)
         acked = self._acked.get(mission_type)
         if not read:
             return None
         if acked and acked != read:
-            raise MissionProtocolError(FailureKind.MISMATCH, f"plan id {read:#010x} read back, {acked:#010x}"
-                                       " acknowledged: the vehicle's plan changed after the upload")
+            self.id_notes.append(f"plan type {mission_type}: id {acked:#010x} acknowledged, {read:#010x} read "
+                                 "back with the verified items (a stale acknowledgement?)")
         return read
 
     def _bytewise(self) -> bool:
@@ -339,18 +342,14 @@ def upload_vehicle(
                 result.error = f"{name} read back differs from the upload: {diff}"
                 return result
             result.items_verified += len(items)
-            try:
-                plan_id = backend.plan_id(mtype)
-            except MissionProtocolError as exc:
-                result.state = UploadState.MISMATCH
-                result.error = f"{name}: {exc}"
-                return result
+            plan_id = backend.plan_id(mtype)
             if plan_id is not None:
                 result.plan_ids[name] = plan_id
         if result.ceiling_error is not None:
             result.state = UploadState.FAILED
             result.error = result.ceiling_error
             return result
+        result.notes += getattr(backend, "id_notes", [])
         result.state = UploadState.VERIFIED
         report("verified")(result.items_verified, result.items_sent)
     except MissionProtocolError as exc:

@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as shipped
 
 from gcs.mavlink import dialect
-from gcs.mavlink.protocol import FailureKind, MissionClient, MissionProtocolError
+from gcs.mavlink.protocol import MissionClient
 from gcs.mavlink.transport import PLAN_IDS, mavlink2, open_transport
 from gcs.mavlink.upload import PymavlinkBackend, UploadState, VehicleLink, upload_fleet
 from planner.model import Mission, Plan
@@ -88,11 +88,10 @@ def test_ardupilot_mock_has_no_plan_ids(plan: Plan, mission: Mission, home: tupl
         assert r.plan_ids == {}
 
 
-def test_a_plan_id_that_changed_after_the_upload_is_a_mismatch() -> None:
+def test_a_plan_id_other_than_the_acknowledged_one_is_noted() -> None:
     backend = PymavlinkBackend(VehicleLink("udpout://127.0.0.1:1"), threading.Event())
     backend._acked[0], backend._read[0] = 0x1234, 0x1234
-    assert backend.plan_id(0) == 0x1234
-    backend._read[0] = 0x9999
-    with pytest.raises(MissionProtocolError) as err:
-        backend.plan_id(0)
-    assert err.value.kind is FailureKind.MISMATCH and "changed after the upload" in str(err.value)
+    assert backend.plan_id(0) == 0x1234 and backend.id_notes == []
+    backend._read[0] = 0x9999  # the items matched, so the read-back id is the vehicle's
+    assert backend.plan_id(0) == 0x9999
+    assert "0x00001234 acknowledged, 0x00009999 read back" in backend.id_notes[0]
