@@ -153,6 +153,8 @@ class _Stop:
 def _find_stops(plan: UavPlan, mission: Mission, t: NDArray[np.float64], p: NDArray[np.float64],
                 tol: float) -> list[_Stop]:
     tasks = {task.id: task for task in mission.tasks}
+    # the hover at each task: the plan's own (service + any deconfliction hold) where its legs say it
+    holds = {leg.to: leg.hold for leg in plan.legs if "hold" in leg.model_fields_set}
     stops: list[_Stop] = []
     start = 0
     for tid in plan.tasks:
@@ -171,7 +173,7 @@ def _find_stops(plan: UavPlan, mission: Mission, t: NDArray[np.float64], p: NDAr
         depart = arrive
         while depart + 1 < len(p) and float(np.linalg.norm(p[depart + 1] - p[arrive])) < 0.05:
             depart += 1
-        stops.append(_Stop(tid, arrive, depart, tasks[tid].service_time))
+        stops.append(_Stop(tid, arrive, depart, holds.get(tid, tasks[tid].service_time)))
         start = depart
     return stops
 

@@ -105,6 +105,21 @@ def test_holds_and_whole_seconds_on_ardupilot(plan: Plan, mission: Mission) -> N
         assert holds == pytest.approx(want)
 
 
+def test_a_deconfliction_hold_in_the_plan_is_flown_as_a_longer_hold(plan: Plan, mission: Mission) -> None:
+    """Stage 3 may hover a UAV longer at a task (Leg.hold); the waypoint holds that long, not just the service."""
+    up = plan.uavs[0]
+    first = up.tasks[0]
+    services = {t.id: t.service_time for t in mission.tasks}
+    legs = [leg.model_copy(update={"hold": services.get(leg.to, 0.0) + (7.3 if leg.to == first else 0.0)})
+            for leg in up.legs]
+    longer = up.model_copy(update={"legs": legs})
+    for autopilot, extra in (("px4", 7.3), ("ardupilot", 8.0)):
+        built = build_mission(longer, mission, autopilot)  # type: ignore[arg-type]
+        holds = [it.param1 for it in built.items if it.command == Cmd.NAV_WAYPOINT and it.param1 > 0]
+        want = [services[t] + (extra if t == first else 0.0) for t in up.tasks]
+        assert holds == pytest.approx([w for w in want if w > 0])
+
+
 def test_speeds_keep_the_planned_timing(plan: Plan, mission: Mission) -> None:
     for up in plan.uavs:
         built = build_mission(up, mission)
