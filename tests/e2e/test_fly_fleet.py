@@ -7,9 +7,12 @@ The demo preset runs by default; ``paper-240-24`` with 24 vehicles is the slow t
 
 from __future__ import annotations
 
+import json
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,6 +35,7 @@ from sitl_mocks.vehicle import FlightParams
 HOLD_RADIUS = 3.0  # m: a vehicle holding at a task stays this close (acceptance radius 2 m + tracking)
 GRID = 0.5  # s: common time grid for the separation check
 CLEARANCE_TOL = 0.05  # m of numerical slack on the inflated obstacles
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"  # what each flight measured, as JSON
 
 
 @dataclass
@@ -156,16 +160,22 @@ def fly_and_check(
     flown = {
         u.uav: _flown(logs[index[u.uav]], mode, u.trajectory.t[0], depot) for u in flying if u.trajectory is not None
     }
-    _judge(mission, plan, flown, planned_end, check_separation=mode == "trajectory")
+    summary = _judge(mission, plan, flown, planned_end, check_separation=mode == "trajectory")
+    ARTIFACTS.mkdir(exist_ok=True)
+    name = re.sub(r"[^\w.-]", "_", mission.name)
+    (ARTIFACTS / f"flight_{name}_{mode}.json").write_text(json.dumps(summary, indent=2))
 
 
-def _judge(mission: Mission, plan: Plan, flown: dict[str, Flown], planned_end: float, check_separation: bool) -> None:
-    """Every check of issue 8 on the flown logs; separation only where the GCS keeps the plan's clock."""
+def _judge(mission: Mission, plan: Plan, flown: dict[str, Flown], planned_end: float, check_separation: bool
+           ) -> dict[str, Any]:
+    """Every check of issue 8 on the flown logs (separation only where the GCS keeps the plan's clock);
+    returns what was measured, for the test's artifact."""
     world = World.from_mission(mission)
     depot = np.asarray(mission.depot.position)
     budget = {u.id: u.endurance for u in mission.fleet}
     tasks = {t.id: t for t in mission.tasks}
     landed_at: dict[str, float] = {}
+    min_clearance: dict[str, float] = {}
     for u in plan.uavs:
         if u.uav not in flown:
             continue
@@ -185,6 +195,7 @@ def _judge(mission: Mission, plan: Plan, flown: dict[str, Flown], planned_end: f
             assert held >= task.service_time - 0.5, f"{u.uav} held {tid} {held:.1f} s of {task.service_time} s"
         clearance = world.clearance(f.p[air])
         worst = int(np.argmin(clearance))
+        min_clearance[u.uav] = float(clearance[worst])
         assert clearance[worst] >= mission.safety_margin - CLEARANCE_TOL, (
             f"{u.uav} flew {clearance[worst]:.2f} m from an obstacle at {f.p[air][worst]}"
         )
@@ -197,11 +208,18 @@ def _judge(mission: Mission, plan: Plan, flown: dict[str, Flown], planned_end: f
     assert abs(makespan - planned_end) <= 0.10 * planned_end, (
         f"flown makespan {makespan:.0f} s, planned {planned_end:.0f} s; landed / planned per UAV: {per_uav}"
     )
+    summary: dict[str, Any] = {
+        "flying_uavs": len(landed_at), "planned_makespan_s": round(planned_end, 1),
+        "flown_makespan_s": round(makespan, 1), "landed_vs_planned_s": per_uav,
+        "min_clearance_m": round(min(min_clearance.values()), 2),
+    }
     if check_separation:  # mission mode leaves the timing to each autopilot: UAVs drift apart by seconds
         closest = _closest_approach(flown)
+        summary["closest_approach_m"] = round(closest[0], 2)
         assert closest[0] >= mission.planner.smoothing.min_separation - 0.5, (
             f"closest approach {closest[0]:.1f} m at t = {closest[1]:.1f} s ({closest[2]})"
         )
+    return summary
 
 
 def _longest_run(t: NDArray[np.float64], mask: NDArray[np.bool_]) -> float:
@@ -249,7 +267,10 @@ def test_demo_fleet_flies_the_plan_in_mission_mode(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(2400)
 def test_paper_240_24_through_the_service_to_the_air(tmp_path: Path) -> None:
     mission = generate("paper-240-24", 1)
     assert len(mission.fleet) == 24 and {u.autopilot for u in mission.fleet} == {"px4", "ardupilot"}
-    fly_and_check(mission, tmp_path, "trajectory", speedup=4.0, plan_timeout=1200, lossy_every=4)
+    # 2x, not 4x: 16 setpoint streams and 24 vehicles share two cores with the service, and a sped-up
+    # clock turns every scheduling stall of the GCS into a longer one in simulated time
+    fly_and_check(mission, tmp_path, "trajectory", speedup=2.0, plan_timeout=1200, lossy_every=4)
