@@ -76,8 +76,8 @@ def _serve(specs: Sequence[VehicleSpec], conn: Connection) -> None:
             for v in vehicles:
                 with v._lock:
                     if command == "state":
-                        reply.append(VehicleState(v.sim_time, tuple(float(x) for x in v.position),  # type: ignore[arg-type]
-                                                  bool(v.armed), v.mode, len(v.log)))
+                        x, y, z = (float(c) for c in v.position)
+                        reply.append(VehicleState(v.sim_time, (x, y, z), bool(v.armed), v.mode, len(v.log)))
                     else:  # "logs"
                         reply.append(FlownLog(list(v.log), list(v.setpoint_log), list(v.events)))
             conn.send(reply)

@@ -22,7 +22,6 @@ from scipy.spatial.distance import pdist
 
 from gcs.api.app import create_app
 from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, start_fleet_missions
-from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.upload import VehicleLink
 from gcs.settings import ServiceSettings
 from planner.model import Mission, Plan
@@ -30,6 +29,7 @@ from planner.scenarios import generate
 from planner.world.world import World
 from sitl_mocks.faults import Faults
 from sitl_mocks.process_fleet import FlownLog, ProcessMockFleet, VehicleSpec
+from sitl_mocks.tracking import home_of
 from sitl_mocks.vehicle import FlightParams
 
 HOLD_RADIUS = 3.0  # m: a vehicle holding at a task stays this close (acceptance radius 2 m + tracking)
@@ -85,7 +85,7 @@ def _fleet(mission: Mission, speedup: float, lossy_every: int) -> ProcessMockFle
     The vehicles run in their own processes (four at most): in the GCS's process their physics loops
     would starve its setpoint streams.
     """
-    home = _home(mission)
+    home = home_of(mission)  # vehicles stand at the depot before take-off
     specs = [
         VehicleSpec(
             k + 1, u.autopilot, home, speedup,
@@ -96,12 +96,6 @@ def _fleet(mission: Mission, speedup: float, lossy_every: int) -> ProcessMockFle
         for k, u in enumerate(mission.fleet)
     ]
     return ProcessMockFleet(specs, processes=min(4, len(specs)))
-
-
-def _home(mission: Mission) -> tuple[float, float, float]:
-    """Vehicles stand at the depot before take-off: that is their home."""
-    g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position))
-    return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
 
 
 def _flown(log: FlownLog, mode: str, departure: float, depot: NDArray[np.float64]) -> Flown:

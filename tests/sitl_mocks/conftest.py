@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from gcs.mavlink.geodesy import LocalFrame
 from planner.model import Mission, Plan
 from sitl_mocks.plans import straight_plan
+from sitl_mocks.tracking import home_of
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -27,5 +26,4 @@ def plan(mission: Mission) -> Plan:
 
 @pytest.fixture(scope="session")
 def home(mission: Mission) -> tuple[float, float, float]:
-    g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position))
-    return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
+    return home_of(mission)

@@ -9,13 +9,12 @@ import numpy as np
 import pytest
 
 from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, sample, start_fleet_missions
-from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.upload import UploadState, upload_fleet
 from planner.model import Mission, Plan
 from planner.world.world import World
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.plans import straight_plan
-from sitl_mocks.tracking import short_plan, tracking_errors
+from sitl_mocks.tracking import home_of, short_plan, tracking_errors
 from sitl_mocks.vehicle import FlightParams, MockVehicle, TelemetrySample
 
 
@@ -27,11 +26,6 @@ def demo() -> tuple[Mission, Plan]:
 
     mission = generate("demo", 1)
     return mission, plan_mission(mission, mission.planner)
-
-
-def _home(mission: Mission) -> tuple[float, float, float]:
-    g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position))
-    return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
 
 
 def _flown(log: list[TelemetrySample], depot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +61,7 @@ def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: 
     speedup = 40.0
     depot = np.asarray(mission.depot.position)
     world = World.from_mission(mission)
-    with MockFleet(len(flying), autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
+    with MockFleet(len(flying), autopilot, speedup=speedup, home=home_of(mission)) as fleet:  # type: ignore[arg-type]
         links = fleet.links([u.uav for u in flying])
         results = upload_fleet(plan, mission, links)
         assert all(r.state is UploadState.VERIFIED for r in results.values()), results
@@ -108,7 +102,7 @@ def test_trajectory_mode_tracks_within_two_metres(mission: Mission, autopilot: s
     short, plan = short_plan(mission)
     speedup = 3.0
     depot = np.asarray(mission.depot.position)
-    with MockFleet(2, autopilot, speedup=speedup, home=_home(mission)) as fleet:  # type: ignore[arg-type]
+    with MockFleet(2, autopilot, speedup=speedup, home=home_of(mission)) as fleet:  # type: ignore[arg-type]
         results = fly_trajectories(plan, short, fleet.links(["uav1", "uav2"]),
                                    TrajectoryOptions(time_scale=speedup))
         assert all(r.completed and r.landed for r in results.values()), results
@@ -139,7 +133,7 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
     options = TrajectoryOptions(time_scale=speedup, stream_timeout=3.0, link_timeout=6.0)
     depot = np.asarray(mission.depot.position)
     world = World.from_mission(mission)
-    with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=_home(mission),  # type: ignore[arg-type]
+    with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=home_of(mission),  # type: ignore[arg-type]
                    flight=flight) as fleet:
         results = fly_trajectories(flying, mission, fleet.links([u.uav for u in flying.uavs]), options)
         assert all(r.completed for r in results.values()), results
@@ -162,7 +156,7 @@ def test_watchdog_stops_a_vehicle_whose_link_stalls(mission: Mission) -> None:
         {"id": "far", "position": [dx + 200, dy, 25.0], "service_time": 1.0}]})
     plan = straight_plan(short, {"uav1": ["far"]}, cruise_altitude=12.0)
     speedup = 3.0
-    with MockFleet(1, "px4", speedup=speedup, home=_home(mission)) as fleet:
+    with MockFleet(1, "px4", speedup=speedup, home=home_of(mission)) as fleet:
         vehicle = fleet.vehicles[0]
 
         def cut() -> None:
