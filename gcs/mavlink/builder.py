@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot, Cmd, Frame, MissionItem, MissionType
-from planner.model import Mission, UavPlan
+from planner.model import UAV, Mission, UavPlan
 from planner.world.world import World
 
 DEFAULT_ITEM_LIMIT: dict[str, int] = {"px4": 2000, "ardupilot": 650}
@@ -53,6 +53,131 @@ class BuildOptions:
             raise ValueError("chord_tolerance must be > 0 metres")
         if self.item_limit is not None and self.item_limit < 4:
             raise ValueError("item_limit must be >= 4")
+
+
+PARAM_REAL32 = 9  # MAV_PARAM_TYPE_REAL32
+PARAM_INT16 = 4  # MAV_PARAM_TYPE_INT16
+
+
+@dataclass(frozen=True)
+class WaypointNav:
+    """An autopilot's waypoint navigation as the builder predicts it (SI units).
+
+    Built from the parameters ``navigation_parameters`` sets on the vehicle from the UAV's limits, so the
+    prediction and the vehicle use the same numbers. A leg between two stops is flown as ArduCopter's
+    S-curve (``AP_Math/SCurve.cpp``) or PX4's jerk-limited line follower (``FlightTaskAuto``) fly it: every
+    straight segment at ``min(v, kinematic limit)`` (the speed along the track at which neither the
+    horizontal nor the vertical component exceeds its own limit, ``kinematic_limit`` in
+    ``AP_Math/vector3.cpp``), plus one jerk-limited start and stop, ``v / a + a / j`` seconds together
+    (``2 sqrt(v / j)`` when ``a`` is not reached). ``settle`` is what a stop costs beyond that before a
+    hold's timer starts, ``takeoff`` the spool-up and clearing of the ground before the climb.
+    """
+
+    speed_xy: float
+    speed_up: float
+    speed_down: float
+    accel: float
+    accel_z: float
+    jerk: float
+    settle: float
+    takeoff: float
+    land_speed: float
+
+    def track_speed(self, d: NDArray[np.float64], v: float) -> NDArray[np.float64]:
+        """The speed along each segment ``d`` [K, 3] (ENU deltas) when ``v`` is commanded horizontally."""
+        h = np.linalg.norm(d[:, :2], axis=1)
+        z = d[:, 2]
+        n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            by_xy = np.where(h > 1e-9, min(v, self.speed_xy) * n / np.maximum(h, 1e-12), np.inf)
+            vz = np.where(z > 0, self.speed_up, self.speed_down)
+            by_z = np.where(np.abs(z) > 1e-9, vz * n / np.maximum(np.abs(z), 1e-12), np.inf)
+        out: NDArray[np.float64] = np.minimum(by_xy, by_z)
+        return out
+
+    def ramp(self, v: float) -> float:
+        """Extra seconds of one jerk-limited start from rest to ``v`` and stop (over ``L / v``)."""
+        a, j = self.accel, self.jerk
+        return v / a + a / j if v >= a * a / j else 2.0 * math.sqrt(v / j)
+
+    def span_time(self, d: NDArray[np.float64], v: float) -> float:
+        """Seconds from one stop to the next over the segments ``d`` at commanded speed ``v``."""
+        if len(d) == 0:
+            return 0.0
+        lengths = np.linalg.norm(d, axis=1)
+        speeds = self.track_speed(d, v)
+        return float(np.sum(lengths / speeds)) + self.ramp(float(np.max(np.minimum(speeds, v))))
+
+    def speed_for(self, d: NDArray[np.float64], seconds: float, v_max: float) -> float:
+        """The commanded speed that flies ``d`` stop to stop in ``seconds`` (the slowest such; capped)."""
+        lo, hi = 0.5, max(0.5, min(v_max, self.speed_xy))
+        if self.span_time(d, hi) >= seconds:
+            return hi  # cannot be that fast: fly as fast as allowed
+        if self.span_time(d, lo) <= seconds:
+            return lo
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if self.span_time(d, mid) > seconds:
+                lo = mid
+            else:
+                hi = mid
+        return hi
+
+
+def navigation_parameters(uav: UAV, autopilot: Autopilot) -> dict[str, tuple[float, int]]:
+    """The autopilot parameters that make its waypoint navigation fly the UAV's limits (name -> value, type).
+
+    The planner profiles every leg to ``max_speed`` / ``max_accel`` / climb and descent rates; the stacks'
+    defaults are slower (ArduCopter WPNAV_ACCEL 2.5 m/s^2, WPNAV_SPEED_UP 2.5 m/s, WPNAV_JERK 1 m/s^3;
+    PX4 MPC_ACC_HOR 3 m/s^2, MPC_Z_V_AUTO_UP 3 m/s, MPC_JERK_AUTO 4 m/s^3), so the GCS sets them and
+    confirms each by PARAM_VALUE before the flight. Values are clamped to each parameter's documented range.
+    """
+    def clamp(x: float, lo: float, hi: float) -> float:
+        return float(min(max(x, lo), hi))
+
+    if autopilot == "ardupilot":  # centimetres (AC_WPNav.cpp parameter table)
+        return {
+            "WPNAV_SPEED": (clamp(100 * uav.max_speed, 10, 2000), PARAM_REAL32),
+            "WPNAV_ACCEL": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
+            "WPNAV_ACCEL_Z": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
+            "WPNAV_SPEED_UP": (clamp(100 * uav.max_climb_rate, 10, 1000), PARAM_REAL32),
+            "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
+            "WPNAV_JERK": (clamp(ARDUPILOT_JERK, 1, 20), PARAM_REAL32),
+        }
+    return {
+        "MPC_XY_CRUISE": (clamp(uav.max_speed, 3, 20), PARAM_REAL32),
+        "MPC_XY_VEL_MAX": (clamp(uav.max_speed, 0, 20), PARAM_REAL32),
+        "MPC_ACC_HOR": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
+        "MPC_ACC_HOR_MAX": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
+        "MPC_JERK_AUTO": (clamp(PX4_JERK, 1, 80), PARAM_REAL32),
+        "MPC_Z_V_AUTO_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
+        "MPC_Z_VEL_MAX_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
+        "MPC_Z_V_AUTO_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
+        "MPC_Z_VEL_MAX_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
+        "MPC_TKO_SPEED": (clamp(uav.max_climb_rate, 1, 5), PARAM_REAL32),
+    }
+
+
+ARDUPILOT_JERK = 10.0  # m/s^3 set as WPNAV_JERK (default 1: a 10 m/s leg would spend 5 s more ramping)
+PX4_JERK = 10.0  # m/s^3 set as MPC_JERK_AUTO (default 4)
+
+
+def waypoint_nav(uav: UAV, autopilot: Autopilot) -> WaypointNav:
+    """The navigation model of ``autopilot`` flying with ``navigation_parameters(uav, autopilot)``."""
+    par = {k: v for k, (v, _) in navigation_parameters(uav, autopilot).items()}
+    if autopilot == "ardupilot":
+        return WaypointNav(par["WPNAV_SPEED"] / 100, par["WPNAV_SPEED_UP"] / 100, par["WPNAV_SPEED_DN"] / 100,
+                           par["WPNAV_ACCEL"] / 100, par["WPNAV_ACCEL_Z"] / 100, par["WPNAV_JERK"],
+                           settle=ARDUPILOT_SETTLE, takeoff=ARDUPILOT_TAKEOFF, land_speed=0.5)
+    return WaypointNav(par["MPC_XY_VEL_MAX"], par["MPC_Z_V_AUTO_UP"], par["MPC_Z_V_AUTO_DN"], par["MPC_ACC_HOR"],
+                       par["MPC_ACC_HOR"], par["MPC_JERK_AUTO"], settle=PX4_SETTLE, takeoff=PX4_TAKEOFF,
+                       land_speed=0.7)
+
+
+ARDUPILOT_SETTLE = 1.0  # s a stop costs before the hold timer runs (measured on 4.7.0-dev SITL)
+ARDUPILOT_TAKEOFF = 1.0  # s spool-up before the take-off climb (measured)
+PX4_SETTLE = 1.0  # s (measured on v1.16.0 SIH)
+PX4_TAKEOFF = 1.0  # s (measured)
 
 
 @dataclass(frozen=True)
@@ -313,7 +438,6 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     if world is not None:
         waypoints = _corner_safe(waypoints, p, world, mission.safety_margin, options.acceptance_radius)
 
-    # speeds: the plan's mean speed between consecutive nav points
     pos = [p[j0].copy()]
     pos[0][:2] = depot[:2]
     pos[0][2] = home_z + takeoff_alt
@@ -322,12 +446,31 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
         if tid and tid != "depot":
             q[:] = next(task.position for task in mission.tasks if task.id == tid)
     leave = [j0] + [next((n[1] for n in nodes if n[0] == i and n[3] == tid), i) for i, _, tid in waypoints]
-    speeds: list[float] = []
-    for k in range(len(waypoints)):
-        i_from, i_to = leave[k], waypoints[k][0]
-        dist = float(np.linalg.norm(pos[k + 1] - pos[k]))
-        dt = max(float(t[i_to] - t[i_from]), 1e-3)
-        speeds.append(min(max(dist / dt, 0.5), uav_speed))
+    # speeds: one per stop-to-stop span, the one at which the autopilot's own waypoint navigation
+    # (WaypointNav, with the parameters the GCS sets) flies the span in the plan's time
+    uav = next(u for u in mission.fleet if u.id == plan.uav)
+    nav = waypoint_nav(uav, ap)
+    pts = np.asarray(pos)
+    speeds = [0.0] * len(waypoints)
+    span_predicted: dict[int, float] = {}  # waypoint index of a stop -> predicted seconds of its span
+    climb = nav.takeoff + takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
+    landing = max(float(p[j1, 2]) - home_z, 0.0) / nav.land_speed
+    first = 0
+    for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
+        d = np.diff(pts[first:k_end + 2], axis=0)
+        planned_span = float(t[waypoints[k_end][0]] - t[leave[first]])
+        # what the vehicle spends beyond the plan around the span is made up for on it: the stop's
+        # settling, a hold rounded up to whole seconds, the vertical take-off and the landing
+        planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ap) - waypoints[k_end][1]
+        if first == 0:
+            planned_span -= climb - float(t[j0] - t[0])
+        if k_end == len(waypoints) - 1:
+            planned_span -= landing - float(t[-1] - t[j1])
+        planned_span = max(planned_span, 1e-3)
+        v = nav.speed_for(d, planned_span, min(uav_speed, nav.speed_xy))
+        speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
+        span_predicted[k_end] = nav.span_time(d, v) + nav.settle
+        first = k_end + 1
 
     lat_lon = frame.to_geodetic(np.asarray(pos))
     nan = float("nan")
@@ -353,11 +496,16 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     spline = options.splines and ap == "ardupilot"
     accept = options.acceptance_radius if ap == "px4" else 0.0
     predicted_segments: list[float] = []
-    for k, (_, hold, tid) in enumerate(waypoints):
-        v = speeds[k]
+
+    def change_speed(v: float) -> None:
+        nonlocal current_speed
         if abs(v - current_speed) > options.speed_step:
             add(Cmd.DO_CHANGE_SPEED, Frame.MISSION, (1, round(v, 2), -1, 0), (0, 0, 0.0))
             current_speed = round(v, 2)
+
+    for k, (_, hold, tid) in enumerate(waypoints):
+        if ap == "px4":  # PX4 runs a DO item when the mission reaches it: before the leg it is for
+            change_speed(speeds[k])
         last = k == len(waypoints) - 1
         hold_s = _hold_seconds(hold, ap)
         xyz = (to_e7(float(lat_lon[k + 1][0])), to_e7(float(lat_lon[k + 1][1])), alt(float(pos[k + 1][2])))
@@ -366,12 +514,13 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
         else:
             cmd = Cmd.NAV_SPLINE_WAYPOINT if spline and not tid else Cmd.NAV_WAYPOINT
             add(cmd, f_nav, (hold_s, accept, 0, yaw), xyz)
-        predicted_segments.append(float(np.linalg.norm(pos[k + 1] - pos[k])) / current_speed + hold_s)
+        if ap == "ardupilot":  # ArduPilot runs the DO items after a nav item as soon as that item starts
+            change_speed(speeds[k])
+        predicted_segments.append(span_predicted.get(k, 0.0) + hold_s)
     add(Cmd.NAV_LAND, f_nav, (0, 0, 0, yaw), (*home_xy, alt(home_z)))
 
-    # per-leg timing: planned from the trajectory's own clock, predicted from the emitted speeds
+    # per-leg timing: planned from the trajectory's own clock, predicted by the navigation model
     legs: list[LegTiming] = []
-    climb = takeoff_alt / 3.0
     seg = 0
     for n_from, n_to in itertools.pairwise(nodes):
         planned = float(t[n_to[0]] - t[n_from[1]]) + n_to[2]
@@ -386,7 +535,7 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
             predicted += climb
         if n_to is nodes[-1]:
             planned += float(t[-1] - t[n_to[0]])
-            predicted += max(float(p[j1, 2]) - home_z, 0.0) / 1.5
+            predicted += landing
         legs.append(LegTiming(n_from[3], n_to[3], planned, predicted, _hold_seconds(n_to[2], ap)))
 
     polyline = np.asarray(pos)

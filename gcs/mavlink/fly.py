@@ -20,6 +20,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.mavlink.builder import navigation_parameters
 from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import FailureKind, MissionClient, MissionProtocolError
@@ -60,8 +61,9 @@ def arm(client: MissionClient, on: bool = True) -> None:
 def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
     """Arm and start the uploaded mission the way each stack wants it.
 
-    ArduCopter (seen on a real one): arm in GUIDED, switch to AUTO, then MAV_CMD_MISSION_START
-    (ArduCopter ignores a repeated MISSION_START while its mission runs, so a retry is safe).
+    ArduCopter (seen on a real one): arm in GUIDED, switch to AUTO, then MAV_CMD_MISSION_START with
+    param1 = param2 = 0 (4.7.0-dev denies any first / last item other than 0 with MAV_RESULT_DENIED, and
+    then disarms on the ground); a repeated MISSION_START while its mission runs is accepted and ignored.
     PX4: current item 0, arm, then AUTO.MISSION, which starts the mission. No MISSION_START: PX4 jumps
     to its param1 item on every one it receives, so a retry after a lost ACK would restart the
     mission from the first item in mid-air.
@@ -70,7 +72,7 @@ def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
         set_mode(client, autopilot, "guided")
         arm(client)
         set_mode(client, autopilot, "mission")
-        result = client.command(mavlink2.MAV_CMD_MISSION_START, 1, 0)
+        result = client.command(mavlink2.MAV_CMD_MISSION_START, 0, 0)
         if result != 0:
             raise _refused("start the mission", result)
     else:
@@ -79,9 +81,26 @@ def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
         set_mode(client, autopilot, "mission")
 
 
+def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot: Autopilot) -> list[str]:
+    """Set (and confirm by PARAM_VALUE) the waypoint-navigation parameters the mission's timing was built
+    for (``builder.navigation_parameters``); returns "NAME = value" of each. Raises when one is refused."""
+    own = next((u for u in mission.fleet if u.id == uav), None)
+    if own is None:
+        return []
+    done = []
+    for name, (value, ptype) in navigation_parameters(own, autopilot).items():
+        got = client.set_param(name, value, ptype, bytewise=autopilot == "px4")
+        done.append(f"{name} = {got:g}")
+    return done
+
+
 def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, VehicleLink],
-                         time_scale: float = 1.0, timeout: float = 15.0) -> dict[str, str | None]:
+                         time_scale: float = 1.0, timeout: float = 15.0, navigation: bool = True
+                         ) -> dict[str, str | None]:
     """Start every vehicle's uploaded mission on one clock, each after its planned departure delay.
+
+    ``navigation``: first set the waypoint-navigation parameters the mission's speeds were chosen for
+    (``set_navigation``; a vehicle that refuses one is not started).
 
     The delay is where the trajectory's clock starts (stage 3 staggers departures for separation);
     returns UAV id -> None when started, or the reason it was not.
@@ -100,8 +119,11 @@ def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, Ve
         client = clients[uav]
         link = vehicles[uav]
         try:
+            autopilot = autopilot_of(uav, link, mission)
+            if navigation:
+                set_navigation(client, mission, uav, autopilot)
             time.sleep(max(0.0, t0 + delays.get(uav, 0.0) / time_scale - time.monotonic()))
-            start_mission(client, autopilot_of(uav, link, mission))
+            start_mission(client, autopilot)
             out[uav] = None
         except MissionProtocolError as exc:
             out[uav] = str(exc)
