@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install run test test-slow bench lint typecheck clean chromium
+.PHONY: install run test test-sitl test-slow bench lint typecheck clean chromium
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,22 @@ typecheck: $(STAMP)
 
 test: $(STAMP) lint typecheck chromium
 	$(BIN)/pytest
+	@$(MAKE) --no-print-directory test-sitl
+
+# The tests against the real autopilots (tests/sitl, marker sitl; builds from ARDUPILOT_SITL / PX4_SITL,
+# skipped with one loud line where missing, a failure under REQUIRE_SITL=1). PX4 binds every interface,
+# so they run in a private network namespace of their own (loopback only); where none can be made the
+# ArduCopter tests still run and PX4's are skipped. pytest's exit 5 (nothing collected) passes unless
+# REQUIRE_SITL=1.
+SITL_PYTEST := $(BIN)/pytest -m sitl tests/sitl
+test-sitl: $(STAMP)
+	@if unshare --net true 2>/dev/null; then ns="unshare --net"; \
+	elif unshare --user --map-root-user --net true 2>/dev/null; then ns="unshare --user --map-root-user --net"; \
+	else ns=""; echo "WARNING: no private network namespace (unshare --net): the PX4 SITL tests will be SKIPPED"; fi; \
+	if [ -n "$$ns" ]; then $$ns sh -c 'ip link set lo up && exec $(SITL_PYTEST)'; else $(SITL_PYTEST); fi; rc=$$?; \
+	if [ $$rc -eq 5 ]; then \
+	  if [ "$${REQUIRE_SITL:-0}" != 0 ]; then echo "REQUIRE_SITL=1 but no sitl test was collected"; exit 1; fi; exit 0; \
+	fi; exit $$rc
 
 test-slow: $(STAMP) chromium
 	$(BIN)/pytest -m slow

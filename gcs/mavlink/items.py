@@ -140,13 +140,49 @@ _INT_TO_FLOAT_FRAME: dict[int, int] = {
 }
 
 
+def _u16(value: float) -> float:
+    """A float param stored in ArduPilot's uint16 ``p1`` (C conversion: truncated toward zero)."""
+    if not math.isfinite(value):
+        return 0.0
+    return float(math.trunc(value) % 65536)
+
+
+def _u8(value: float) -> float:
+    if not math.isfinite(value):
+        return 0.0
+    return float(math.trunc(value) % 256)
+
+
+def _ardupilot_params(command: int, p: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """The four params a real ArduCopter reports for ``command`` after storing ``p``.
+
+    AP_Mission::mavlink_int_to_mission_cmd / mission_cmd_to_mavlink_int (4.7.0-dev, seen on SITL git
+    2598e9d4b2e7): a mission command keeps only what fits its 15-byte record, so NAV_LAND's yaw
+    direction comes back as +1 / -1 (``is_negative(param4)``, NaN counting as +1), its abort altitude
+    and NAV_TAKEOFF's pitch as whole numbers, DO_CHANGE_SPEED's speed type as a byte.
+    """
+    p1, p2, p3, p4 = p
+    if command in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT, Cmd.NAV_TAKEOFF):
+        return (_u16(p1), 0.0, 0.0, 0.0)
+    if command == Cmd.NAV_LAND:
+        return (_u16(p1), 0.0, 0.0, -1.0 if p4 < 0 else 1.0)
+    if command == Cmd.NAV_LOITER_TIME:
+        return (_u16(p1), 0.0, -1.0 if p3 < 0 else 1.0, 1.0 if p4 > 0 else 0.0)
+    if command == Cmd.NAV_RETURN_TO_LAUNCH:
+        return (0.0, 0.0, 0.0, 0.0)
+    if command == Cmd.DO_CHANGE_SPEED:
+        return (_u8(p1), p2, p3, 0.0)
+    return p
+
+
 def normalise(item: MissionItem, autopilot: Autopilot) -> MissionItem:
     """The item as the autopilot stores and reports it back (idempotent), for comparison.
 
-    ArduPilot (seen on a real ArduCopter, facts sheet section 7): _INT frames come back as their
-    non-INT twins, items without a position come back in frame 0, fence items with autocontinue 0,
-    NAV_WAYPOINT keeps only its hold (whole seconds) and its altitude is stored in centimetres.
-    PX4 stores MISSION_ITEM_INT fields as sent (float32 on the wire); 'current' is not part of a plan.
+    ArduPilot (seen on a real ArduCopter, facts sheet section 7 and docs/mavlink.md): _INT frames come
+    back as their non-INT twins, items without a position in frame 0, fence items with autocontinue 0,
+    mission commands with only the parameters their storage keeps (``_ardupilot_params``) and the
+    altitude in centimetres. PX4 stores MISSION_ITEM_INT fields as sent (float32 on the wire);
+    'current' is not part of a plan.
     """
     item = replace(on_wire(item), current=0)
     if autopilot == "px4":
@@ -156,8 +192,8 @@ def normalise(item: MissionItem, autopilot: Autopilot) -> MissionItem:
         frame = Frame.GLOBAL
     autocontinue = 0 if item.command in FENCE_COMMANDS else item.autocontinue
     p1, p2, p3, p4 = item.params
-    if item.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT):
-        p1, p2, p3, p4 = float(max(0, min(65535, round(p1)))), 0.0, 0.0, 0.0
+    if item.mission_type == MissionType.MISSION:
+        p1, p2, p3, p4 = _ardupilot_params(item.command, item.params)
     z = round(item.z * 100.0) / 100.0
     return replace(item, frame=int(frame), autocontinue=autocontinue, param1=p1, param2=p2, param3=p3,
                    param4=p4, z=z)
