@@ -45,6 +45,7 @@ class BuildOptions:
     splines: bool = False  # ArduCopter only: NAV_SPLINE_WAYPOINT for the pass-through waypoints
     speed_step: float = 0.25  # m/s: a DO_CHANGE_SPEED only where the speed changes by more
     min_takeoff_altitude: float = 2.5  # metres above the depot
+    land_altitude: float = 1.0  # metres above the depot: the waypoints follow the trajectory down to here
     acceptance_radius: float = 2.0  # PX4 NAV_WAYPOINT param2, metres
     keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
 
@@ -64,7 +65,7 @@ class WaypointNav:
     """An autopilot's waypoint navigation as the builder predicts it (SI units).
 
     Built from the parameters ``navigation_parameters`` sets on the vehicle from the UAV's limits, so the
-    prediction and the vehicle use the same numbers. A leg between two stops is flown as ArduCopter's
+    prediction and the vehicle use the same numbers. A span between two stops is flown as ArduCopter's
     S-curve (``AP_Math/SCurve.cpp``) or PX4's jerk-limited line follower (``FlightTaskAuto``) fly it: every
     straight segment at ``min(v, kinematic limit)`` (the speed along the track at which neither the
     horizontal nor the vertical component exceeds its own limit, ``kinematic_limit`` in
@@ -82,6 +83,7 @@ class WaypointNav:
     settle: float
     takeoff: float
     land_speed: float
+    leg_reach: bool = False  # ArduCopter: a leg's S-curve is rest to rest over its own length (see below)
 
     def track_speed(self, d: NDArray[np.float64], v: float) -> NDArray[np.float64]:
         """The speed along each segment ``d`` [K, 3] (ENU deltas) when ``v`` is commanded horizontally."""
@@ -93,6 +95,13 @@ class WaypointNav:
             vz = np.where(z > 0, self.speed_up, self.speed_down)
             by_z = np.where(np.abs(z) > 1e-9, vz * n / np.maximum(np.abs(z), 1e-12), np.inf)
         out: NDArray[np.float64] = np.minimum(by_xy, by_z)
+        if self.leg_reach:
+            # SCurve plans each leg from rest to rest and overlaps the next leg's start with this one's stop,
+            # so a leg of length L never exceeds the v with v^2 / a + v a / j = L (its own accel + decel)
+            a, j = self.accel, self.jerk
+            b = a / j
+            reach = 0.5 * a * (-b + np.sqrt(b * b + 4.0 * n / a))
+            out = np.minimum(out, reach)
         return out
 
     def ramp(self, v: float) -> float:
@@ -144,16 +153,16 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot) -> dict[str, tuple[flo
             "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
             "WPNAV_JERK": (clamp(ARDUPILOT_JERK, 1, 20), PARAM_REAL32),
         }
-    return {
-        "MPC_XY_CRUISE": (clamp(uav.max_speed, 3, 20), PARAM_REAL32),
+    return {  # each maximum before the value it bounds: PX4 clamps MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP (etc.)
         "MPC_XY_VEL_MAX": (clamp(uav.max_speed, 0, 20), PARAM_REAL32),
-        "MPC_ACC_HOR": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
+        "MPC_XY_CRUISE": (clamp(uav.max_speed, 3, 20), PARAM_REAL32),
         "MPC_ACC_HOR_MAX": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
+        "MPC_ACC_HOR": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
         "MPC_JERK_AUTO": (clamp(PX4_JERK, 1, 80), PARAM_REAL32),
-        "MPC_Z_V_AUTO_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
         "MPC_Z_VEL_MAX_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
-        "MPC_Z_V_AUTO_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
+        "MPC_Z_V_AUTO_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
         "MPC_Z_VEL_MAX_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
+        "MPC_Z_V_AUTO_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
         "MPC_TKO_SPEED": (clamp(uav.max_climb_rate, 1, 5), PARAM_REAL32),
     }
 
@@ -168,7 +177,7 @@ def waypoint_nav(uav: UAV, autopilot: Autopilot) -> WaypointNav:
     if autopilot == "ardupilot":
         return WaypointNav(par["WPNAV_SPEED"] / 100, par["WPNAV_SPEED_UP"] / 100, par["WPNAV_SPEED_DN"] / 100,
                            par["WPNAV_ACCEL"] / 100, par["WPNAV_ACCEL_Z"] / 100, par["WPNAV_JERK"],
-                           settle=ARDUPILOT_SETTLE, takeoff=ARDUPILOT_TAKEOFF, land_speed=0.5)
+                           settle=ARDUPILOT_SETTLE, takeoff=ARDUPILOT_TAKEOFF, land_speed=0.5, leg_reach=True)
     return WaypointNav(par["MPC_XY_VEL_MAX"], par["MPC_Z_V_AUTO_UP"], par["MPC_Z_V_AUTO_DN"], par["MPC_ACC_HOR"],
                        par["MPC_ACC_HOR"], par["MPC_JERK_AUTO"], settle=PX4_SETTLE, takeoff=PX4_TAKEOFF,
                        land_speed=0.7)
@@ -400,7 +409,8 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
 
     # take-off: straight up over the depot to the height the trajectory has when it leaves the depot
     # (at least min_takeoff_altitude); the waypoints start where the trajectory is that high.
-    # Landing: the waypoints follow the trajectory down to min_takeoff_altitude, then NAV_LAND.
+    # Landing: the waypoints follow the trajectory down to land_altitude, then NAV_LAND (which first flies
+    # level to the depot from rest, then descends at the stack's landing speed: kept short and low).
     horiz0 = np.linalg.norm(p[:, :2] - p[0, :2], axis=1)
     i0 = max(int(np.argmax(horiz0 > tol)) - 1, 0) if np.any(horiz0 > tol) else len(p) - 1
     takeoff_alt = max(float(p[i0, 2]) - home_z, options.min_takeoff_altitude)
@@ -410,7 +420,7 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     last_departure = stops[-1].depart if stops else 0
     high = np.flatnonzero(p[:first_arrival + 1, 2] - home_z >= takeoff_alt - 0.05)
     j0 = int(high[0]) if len(high) else first_arrival
-    low = np.flatnonzero(p[last_departure:, 2] - home_z >= options.min_takeoff_altitude)
+    low = np.flatnonzero(p[last_departure:, 2] - home_z >= options.land_altitude)
     j1 = last_departure + int(low[-1]) if len(low) else last_departure
     j1 = max(j1, j0)
 
@@ -454,7 +464,8 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     speeds = [0.0] * len(waypoints)
     span_predicted: dict[int, float] = {}  # waypoint index of a stop -> predicted seconds of its span
     climb = nav.takeoff + takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
-    landing = max(float(p[j1, 2]) - home_z, 0.0) / nav.land_speed
+    landing = (max(float(p[j1, 2]) - home_z, 0.0) / nav.land_speed
+               + nav.span_time(np.array([[*(depot[:2] - p[j1, :2]), 0.0]]), nav.speed_xy))
     first = 0
     for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
         d = np.diff(pts[first:k_end + 2], axis=0)

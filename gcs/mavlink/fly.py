@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from gcs.mavlink.builder import navigation_parameters
 from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
-from gcs.mavlink.protocol import FailureKind, MissionClient, MissionProtocolError
+from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError, float32
 from gcs.mavlink.transport import Transport, mavlink2, open_transport
 from gcs.mavlink.upload import VehicleLink
 from planner.model import Mission, Plan, Trajectory
@@ -76,66 +76,122 @@ def start_mission(client: MissionClient, autopilot: Autopilot) -> None:
         if result != 0:
             raise _refused("start the mission", result)
     else:
-        client.set_current(0)
+        _set_current_px4(client, 0)
         arm(client)
         set_mode(client, autopilot, "mission")
 
 
+def _set_current_px4(client: MissionClient, seq: int) -> None:
+    """Current item ``seq`` on PX4: MAV_CMD_DO_SET_MISSION_CURRENT, or (v1.16.0 answers that command
+    MAV_RESULT_UNSUPPORTED) the mission protocol's MISSION_SET_CURRENT, confirmed by MISSION_CURRENT."""
+    try:
+        client.set_current(seq)
+        return
+    except MissionProtocolError as exc:
+        if exc.code != 3:  # MAV_RESULT_UNSUPPORTED
+            raise
+    for _ in range(1 + client.timing.retries):
+        client.transport.send(mavlink2.MAVLink_mission_set_current_message(
+            client.target_system, client.target_component, seq))
+        deadline = time.monotonic() + client.timing.timeout
+        while (msg := client.next_message(frozenset({"MISSION_CURRENT"}),
+                                          max(0.0, deadline - time.monotonic()))) is not None:
+            if msg.seq == seq:
+                return
+    raise MissionProtocolError(FailureKind.TIMEOUT, f"vehicle did not confirm current item {seq}")
+
+
 def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot: Autopilot) -> list[str]:
     """Set (and confirm by PARAM_VALUE) the waypoint-navigation parameters the mission's timing was built
-    for (``builder.navigation_parameters``); returns "NAME = value" of each. Raises when one is refused."""
+    for (``builder.navigation_parameters``); returns what was done, for the operator.
+
+    A vehicle that does not answer a read of the first one within a second has no such parameters (a
+    mock, another firmware): it is left as it is and said so. One that answers but keeps another value
+    raises (``FailureKind.REFUSED``): its flight would not keep the plan's clock.
+    """
     own = next((u for u in mission.fleet if u.id == uav), None)
     if own is None:
         return []
-    done = []
-    for name, (value, ptype) in navigation_parameters(own, autopilot).items():
-        got = client.set_param(name, value, ptype, bytewise=autopilot == "px4")
-        done.append(f"{name} = {got:g}")
+    wanted = navigation_parameters(own, autopilot)
+    probe = MissionClient(client.transport, client.target_system, client.target_component,
+                          LinkTiming(timeout=1.0, retries=1), client.cancel)
+    bytewise = autopilot == "px4"
+    try:
+        probe.read_param(next(iter(wanted)), bytewise)
+    except MissionProtocolError as exc:
+        if exc.kind is not FailureKind.TIMEOUT:
+            raise
+        return [f"navigation parameters not set: the vehicle does not answer for {next(iter(wanted))}"]
+    done = [f"{name} = {client.set_param(name, value, ptype, bytewise):g}" for name, (value, ptype) in wanted.items()]
+    # PX4 v1.16.0 confirms a value and may clamp it a moment later (MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP,
+    # "constrained by max speed"): read every one back once it is all set
+    for name, (value, ptype) in wanted.items():
+        got, _ = client.read_param(name, bytewise)
+        if got != float32(value):
+            raise MissionProtocolError(FailureKind.REFUSED, f"vehicle changed {name} to {got:g} after confirming "
+                                                            f"{float32(value):g}")
     return done
 
 
 def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, VehicleLink],
-                         time_scale: float = 1.0, timeout: float = 15.0, navigation: bool = True
-                         ) -> dict[str, str | None]:
+                         time_scale: float = 1.0, timeout: float = 15.0, navigation: bool = True,
+                         notes: dict[str, list[str]] | None = None) -> dict[str, str | None]:
     """Start every vehicle's uploaded mission on one clock, each after its planned departure delay.
 
-    ``navigation``: first set the waypoint-navigation parameters the mission's speeds were chosen for
-    (``set_navigation``; a vehicle that refuses one is not started).
-
     The delay is where the trajectory's clock starts (stage 3 staggers departures for separation);
-    returns UAV id -> None when started, or the reason it was not.
+    returns UAV id -> None when started, or the reason it was not. ``navigation``: first set on every
+    vehicle (in parallel, before the common clock starts) the waypoint-navigation parameters the
+    mission's speeds were chosen for (``set_navigation``; a vehicle that refuses one is not started);
+    what was set goes to ``notes[uav]``.
     """
     delays = {u.uav: (u.trajectory.t[0] if u.trajectory is not None else u.departure_delay) for u in plan.uavs}
     clients: dict[str, MissionClient] = {}
     out: dict[str, str | None] = {}
-    for uav, link in vehicles.items():
+    lock = threading.Lock()
+
+    def prepare(uav: str) -> None:
+        link = vehicles[uav]
         try:
-            clients[uav] = connect(link, timeout)
+            client = connect(link, timeout)
         except (MissionProtocolError, OSError) as exc:
             out[uav] = str(exc)
+            return
+        try:
+            done = set_navigation(client, mission, uav, autopilot_of(uav, link, mission)) if navigation else []
+        except MissionProtocolError as exc:
+            out[uav] = f"navigation parameters: {exc}"
+            client.transport.close()
+            return
+        with lock:
+            clients[uav] = client
+            if notes is not None:
+                notes.setdefault(uav, []).extend(done)
+
+    _in_threads(prepare, list(vehicles))
     t0 = time.monotonic() + 0.2
 
     def go(uav: str) -> None:
         client = clients[uav]
         link = vehicles[uav]
         try:
-            autopilot = autopilot_of(uav, link, mission)
-            if navigation:
-                set_navigation(client, mission, uav, autopilot)
             time.sleep(max(0.0, t0 + delays.get(uav, 0.0) / time_scale - time.monotonic()))
-            start_mission(client, autopilot)
+            start_mission(client, autopilot_of(uav, link, mission))
             out[uav] = None
         except MissionProtocolError as exc:
             out[uav] = str(exc)
         finally:
             client.transport.close()
 
-    threads = [threading.Thread(target=go, args=(uav,), daemon=True) for uav in clients]
+    _in_threads(go, list(clients))
+    return out
+
+
+def _in_threads(fn: Callable[[str], None], uavs: list[str]) -> None:
+    threads = [threading.Thread(target=fn, args=(uav,), daemon=True) for uav in uavs]
     for th in threads:
         th.start()
     for th in threads:
         th.join()
-    return out
 
 
 def autopilot_of(uav: str, link: VehicleLink, mission: Mission) -> Autopilot:

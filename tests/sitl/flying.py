@@ -9,20 +9,23 @@ log; they return what was measured so the tests and ``bench/sitl_flight.py`` rep
 from __future__ import annotations
 
 import os
-import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pymavlink import mavutil
 
-from gcs.mavlink.fly import sample
+from gcs.mavlink.builder import BuildOptions
+from gcs.mavlink.fly import sample, start_fleet_missions
 from gcs.mavlink.geodesy import LocalFrame
-from planner.model import Mission, Trajectory, UavPlan
+from gcs.mavlink.upload import UploadOptions, VehicleLink, upload_fleet
+from planner.model import Mission, Plan, Trajectory, UavPlan
+from planner.pipeline import plan_mission
+from planner.scenarios import generate
 from planner.world.world import World
+from sitl_mocks.sitl import Autopilot, SitlFleet, SitlVehicle
 
 AIRBORNE = 0.3  # m above home: higher counts as airborne (the PX4 estimate sits 0.4-0.8 m low on the ground)
 
@@ -34,68 +37,20 @@ class Sample:
     lon: float
     rel: float  # metres above home
     armed: bool
-    mode: int
 
 
-@dataclass
-class Recorder:
-    """A thread recording one vehicle's GLOBAL_POSITION_INT (asked at ``rate_hz`` of its own time)."""
-
-    url: str  # e.g. "udpin:127.0.0.1:14701"
-    system_id: int
-    rate_hz: float = 20.0
-    samples: list[Sample] = field(default_factory=list)
-    statustext: list[str] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        self._stop = threading.Event()
-        self._lock = threading.Lock()
-        self._armed = False
-        self._mode = 0
-        self.conn: Any = mavutil.mavlink_connection(self.url, source_system=250, source_component=190)
-        self.thread = threading.Thread(target=self._run, daemon=True, name=f"recorder-{self.system_id}")
-        self.thread.start()
-
-    def _ask(self) -> None:
-        self.conn.mav.command_long_send(self.system_id, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                        mavutil.mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                        1e6 / self.rate_hz, 0, 0, 0, 0, 0)
-
-    def _run(self) -> None:
-        last_ask = 0.0
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now - last_ask > 1.0:
-                self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
-                                             0, 0, 0)
-                if not self.samples or now - last_ask > 5.0:
-                    self._ask()
-                last_ask = now
-            msg = self.conn.recv_match(type=["GLOBAL_POSITION_INT", "HEARTBEAT", "STATUSTEXT"], blocking=True,
-                                       timeout=0.2)
-            if msg is None or msg.get_srcSystem() != self.system_id:
-                continue
-            kind = msg.get_type()
-            if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                self._armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                self._mode = int(msg.custom_mode)
-            elif kind == "STATUSTEXT":
-                self.statustext.append(str(msg.text))
-            elif kind == "GLOBAL_POSITION_INT":
-                s = Sample(msg.time_boot_ms / 1000.0, msg.lat * 1e-7, msg.lon * 1e-7, msg.relative_alt / 1000.0,
-                           self._armed, self._mode)
-                with self._lock:
-                    if not self.samples or s.t > self.samples[-1].t:
-                        self.samples.append(s)
-
-    def latest(self) -> Sample | None:
-        with self._lock:
-            return self.samples[-1] if self.samples else None
-
-    def close(self) -> None:
-        self._stop.set()
-        self.thread.join(timeout=2.0)
-        self.conn.close()
+def samples_of(vehicle: SitlVehicle) -> list[Sample]:
+    """The vehicle's own GLOBAL_POSITION_INT on the harness's link, each with the armed state of the last
+    HEARTBEAT before it."""
+    out: list[Sample] = []
+    armed = False
+    for r in vehicle.telemetry("GLOBAL_POSITION_INT", "HEARTBEAT"):
+        if r.type == "HEARTBEAT":
+            armed = bool(int(r.fields.get("base_mode", 0)) & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+        elif r.boot_ms is not None and (not out or r.boot_ms / 1000.0 > out[-1].t):
+            f = r.fields
+            out.append(Sample(r.boot_ms / 1000.0, f["lat"] * 1e-7, f["lon"] * 1e-7, f["relative_alt"] / 1000.0, armed))
+    return out
 
 
 @dataclass
@@ -125,19 +80,19 @@ class Flown:
         return int(air[0]), int(air[-1])
 
 
-def wait_landed(rec: Recorder, timeout: float, poll: float = 0.5) -> None:
-    """Wall-clock wait until the vehicle took off and is disarmed / on the ground again."""
+def wait_landed(vehicle: SitlVehicle, timeout: float, poll: float = 0.5) -> None:
+    """Wall-clock wait until the vehicle took off and is disarmed on the ground again."""
     deadline = time.monotonic() + timeout
     went_up = False
     while time.monotonic() < deadline:
-        s = rec.latest()
-        if s is not None:
+        got = samples_of(vehicle)
+        if got:
+            s = got[-1]
             went_up |= s.armed and s.rel > 1.0
-            if went_up and (not s.armed or s.rel < AIRBORNE * 0.5):
-                time.sleep(2 * poll)
+            if went_up and not s.armed:
                 return
         time.sleep(poll)
-    raise AssertionError(f"the vehicle did not land within {timeout:.0f} s (last {rec.latest()})")
+    raise AssertionError(f"the vehicle did not land within {timeout:.0f} s (last {got[-1] if got else None})")
 
 
 def _path_distance(points: NDArray[np.float64], path: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -205,3 +160,54 @@ def sitl_dirs() -> tuple[Path | None, Path | None]:
     """The builds from ARDUPILOT_SITL / PX4_SITL (None where unset)."""
     a, p = os.environ.get("ARDUPILOT_SITL"), os.environ.get("PX4_SITL")
     return (Path(a) if a else None), (Path(p) if p else None)
+
+
+def city_mission(autopilot: Autopilot) -> Mission:
+    """One UAV, three tasks over a 36-obstacle city (``paper-3-5`` seed 1) with short holds, so a flight
+    takes about 3.5 simulated minutes; the UAV has a mid-size class's limits (12 m/s, 3 m/s^2)."""
+    m = generate("paper-3-5", 1)
+    uav = m.fleet[0].model_copy(update={"autopilot": autopilot, "max_speed": 12.0, "max_accel": 3.0,
+                                        "max_climb_rate": 4.0, "max_descent_rate": 3.0, "max_curvature": 0.12})
+    tasks = [t.model_copy(update={"service_time": s}) for t, s in zip(m.tasks, (3.0, 5.0, 2.0), strict=True)]
+    return m.model_copy(update={"fleet": [uav], "tasks": tasks, "name": f"sitl-city-{autopilot}"})
+
+
+def link_of(fleet: SitlFleet, k: int, autopilot: Autopilot, base_port: int) -> VehicleLink:
+    """The GCS's link to vehicle ``k``. PX4 answers only the first address it heard from, so the GCS
+    sends from a fixed port of this branch's range (``base_port + 4 k``, which PX4 does not use)."""
+    v = fleet.vehicles[k]
+    url = f"{v.url}?local={base_port + 4 * k}" if autopilot == "px4" else v.url
+    return VehicleLink(url, autopilot=autopilot, system_id=v.system_id)
+
+
+def start_when_ready(plan: Plan, mission: Mission, links: dict[str, VehicleLink], speedup: float,
+                     timeout: float = 60.0, notes: dict[str, list[str]] | None = None) -> None:
+    """Start the missions; an arming refusal right after boot (EKF not yet using GPS) is retried."""
+    deadline = time.monotonic() + timeout
+    while True:
+        out = start_fleet_missions(plan, mission, links, time_scale=speedup, notes=notes)
+        bad = {u: e for u, e in out.items() if e is not None}
+        if not bad:
+            return
+        assert time.monotonic() < deadline and all("arm" in e for e in bad.values()), bad
+        links = {u: links[u] for u in bad}
+        time.sleep(1.0)
+
+
+def fly_mission(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedup: float, base_port: int,
+                build: BuildOptions | None = None) -> dict[str, Any]:
+    """Plan, upload (without the fence: see docs/mavlink.md), start and judge one UAV's mission flight."""
+    plan = plan_mission(mission)
+    up = plan.uavs[0]
+    assert up.trajectory is not None
+    links = {up.uav: link_of(fleet, 0, autopilot, base_port)}
+    res = upload_fleet(plan, mission, links, UploadOptions(build=build or BuildOptions(), fence=False, rally=False, ceiling=False))[up.uav]
+    assert res.ok, (res.state, res.error)
+    notes: dict[str, list[str]] = {}
+    start_when_ready(plan, mission, links, speedup, notes=notes)
+    wait_landed(fleet.vehicles[0], 1.6 * up.trajectory.t[-1] / speedup + 60)
+    flown = Flown.of(samples_of(fleet.vehicles[0]), mission)
+    out = judge_mission(mission, up, flown)
+    out["predicted_s"] = round(sum(leg.predicted for leg in res.legs), 2)
+    out["navigation"] = sorted(set(notes.get(up.uav, [])))
+    return out

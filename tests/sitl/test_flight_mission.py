@@ -1,0 +1,32 @@
+"""Mission mode on the real autopilots, judged from the vehicle's own telemetry (issue 12).
+
+Every task within 2 m, every airborne sample within 3 m of the planned trajectory's path, the flown
+track outside the margin-inflated obstacles and at least half the margin from the real ones, and
+take-off to touchdown within 10 % of the plan's duration.
+"""
+
+from __future__ import annotations
+
+import json
+
+from sitl_mocks.sitl import Autopilot
+from sitl_mocks.tracking import home_of
+from tests.sitl.conftest import ARTIFACTS, SPEEDUP, FleetFactory
+from tests.sitl.flying import city_mission, fly_mission
+
+FIRST_INSTANCE = 10  # this branch's SITL instances and ports (TEAM.md): 10-19, 14700-14799
+BASE_PORT = 14700
+
+
+def test_mission_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFactory) -> None:
+    mission = city_mission(autopilot)
+    home = home_of(mission)
+    fleet = sitl_fleet(autopilot, 1, home=home, first_instance=FIRST_INSTANCE, base_port=BASE_PORT)
+    got = fly_mission(fleet, mission, autopilot, SPEEDUP, BASE_PORT)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / f"flight_mission_{autopilot}.json").write_text(json.dumps(got, indent=2))
+    assert max(got["task_miss_m"].values()) <= 2.0, got
+    assert got["max_deviation_m"] <= 3.0, got
+    assert got["min_clearance_m"] >= mission.safety_margin, got  # outside the inflated obstacles
+    assert abs(got["duration_ratio"] - 1.0) <= 0.10, got
+
