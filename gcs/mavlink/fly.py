@@ -10,6 +10,7 @@ stalls; the autopilot's own offboard-loss failsafe is the second line.
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -24,7 +25,7 @@ from gcs.mavlink.builder import navigation_parameters
 from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError, float32
-from gcs.mavlink.transport import Transport, mavlink2, open_transport
+from gcs.mavlink.transport import Message, Transport, mavlink2, open_transport
 from gcs.mavlink.upload import VehicleLink
 from planner.model import Mission, Plan, Trajectory
 
@@ -125,7 +126,7 @@ def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot:
     done = [f"{name} = {client.set_param(name, value, ptype, bytewise):g}" for name, (value, ptype) in wanted.items()]
     # PX4 v1.16.0 confirms a value and may clamp it a moment later (MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP,
     # "constrained by max speed"): read every one back once it is all set
-    for name, (value, ptype) in wanted.items():
+    for name, (value, _ptype) in wanted.items():
         got, _ = client.read_param(name, bytewise)
         if got != float32(value):
             raise MissionProtocolError(FailureKind.REFUSED, f"vehicle changed {name} to {got:g} after confirming "
@@ -220,6 +221,11 @@ class TrajectoryOptions:
     start_timeout: float = 20.0  # wall seconds to connect, arm and switch mode
     land_timeout: float = 10.0  # trajectory seconds after the end to wait for touchdown before disarming
     touchdown_height: float = 0.05  # metres above home (and < 0.3 m/s) that count as landed
+    clock: Literal["vehicle", "wall"] = "vehicle"  # what trajectory time runs on (see VehicleClock)
+    takeoff_altitude: float = 1.0  # ArduPilot: NAV_TAKEOFF to this height (m) before the setpoints count
+    navigation: bool = True  # set the navigation parameters (limits of GUIDED / OFFBOARD shaping) first
+    telemetry_hz: float = 20.0  # GLOBAL_POSITION_INT asked for on the GCS's link (vehicle clock, touchdown)
+    arm_lead: float = 2.0  # trajectory seconds before a later departure that its vehicle arms (and takes off)
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
@@ -237,6 +243,7 @@ class TrajectoryResult:
     watchdog: list[str] = field(default_factory=list)
     landed: bool = False  # touchdown seen after the end (the last setpoint held until then), then disarmed
     start: float | None = None  # time.monotonic() at trajectory time 0 (the fleet's common start)
+    vehicle_start: float | None = None  # the vehicle's own clock (time_boot_ms, s) at trajectory time 0
     notes: list[str] = field(default_factory=list)
 
 
@@ -258,6 +265,68 @@ def sample(traj: Trajectory | tuple[NDArray[np.float64], NDArray[np.float64], ND
     return p[k] + w * (p[k + 1] - p[k]), v[k] + w * (v[k + 1] - v[k])
 
 
+class VehicleClock:
+    """A transport wrapper that reads the vehicle's own clock off its messages (``time_boot_ms``).
+
+    A SITL runs in lockstep at its speed-up, slower when the machine is loaded; the GCS's wall clock
+    times ``time_scale`` does not follow it, so on a loaded machine wall-clock setpoints run ahead of
+    the vehicle. A reader thread of its own takes every message off the link as it arrives (a consumer
+    that reads late would otherwise date a backlog by when it read it) and queues it for ``recv``.
+    ``now()`` is the newest ``time_boot_ms`` plus the wall time since it arrived times ``time_scale``
+    (at most ``max_extrapolation`` vehicle seconds): the vehicle's present to within a message interval.
+    None until a message with a boot time arrived.
+    """
+
+    def __init__(self, transport: Transport, system_id: int, time_scale: float, max_extrapolation: float = 2.0
+                 ) -> None:
+        self.transport, self.system_id, self.time_scale = transport, system_id, time_scale
+        self.max_extrapolation = max_extrapolation
+        self._boot: float | None = None
+        self._at = 0.0
+        self._lock = threading.Lock()
+        self._inbox: queue.Queue[Message] = queue.Queue()
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True, name=f"vehicle-clock-{system_id}")
+        self._reader.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.transport.recv(0.05)
+            except Exception:  # a closed link ends the reader; recv() then times out
+                return
+            if msg is None:
+                continue
+            boot = getattr(msg, "time_boot_ms", None)
+            if boot is not None and msg.get_srcSystem() == self.system_id:
+                now, t = time.monotonic(), boot / 1000.0
+                with self._lock:
+                    if self._boot is None or t > self._boot or t < self._boot - 10.0:  # newer (or a reboot)
+                        self._boot, self._at = t, now
+            self._inbox.put(msg)
+
+    def send(self, msg: Message) -> None:
+        self.transport.send(msg)
+
+    def recv(self, timeout: float) -> Message | None:
+        try:
+            return self._inbox.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._reader.join(timeout=1.0)
+        self.transport.close()
+
+    def now(self) -> float | None:
+        with self._lock:
+            if self._boot is None:
+                return None
+            ahead = (time.monotonic() - self._at) * self.time_scale
+            return self._boot + min(ahead, self.max_extrapolation)
+
+
 class _Stream:
     """The setpoint sender of one vehicle (its own thread, so commands can block meanwhile)."""
 
@@ -271,6 +340,7 @@ class _Stream:
         acc = (np.asarray(traj.acceleration) if traj.acceleration is not None
                else np.gradient(self.arrays[2], t, axis=0) if len(t) > 1 else np.zeros((len(t), 3)))
         self.accel = (t, acc, acc)
+        self.floor: tuple[float, float] | None = None  # (height above home, until trajectory time)
         self.stop = threading.Event()
         self.sent = 0
         self.last_sent = time.monotonic()
@@ -282,6 +352,9 @@ class _Stream:
         acc = sample(self.accel, tau)[0] if t[0] < tau < t[-1] else np.zeros(3)  # held: no feed-forward
         stamp = int(max(tau, 0.0) * 1000) & 0xFFFFFFFF
         rel = pos - self.home
+        if self.floor is not None and tau < self.floor[1] and rel[2] < self.floor[0]:
+            rel[2], vel[2], acc[2] = self.floor[0], 0.0, 0.0  # ArduPilot: hold the take-off height until
+            pos = rel + self.home  # the trajectory climbs through it
         if self.autopilot == "px4":  # local NED at home (the EKF origin)
             return mavlink2.MAVLink_set_position_target_local_ned_message(
                 stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_LOCAL_NED,
@@ -327,8 +400,8 @@ def fly_trajectories(
     start_wall: list[float] = []
     start_lock = threading.Lock()
 
-    def clock() -> float:
-        """Trajectory time: negative during the lead-in, shared by every vehicle."""
+    def wall_clock() -> float:
+        """Trajectory time on the GCS's wall clock: negative during the lead-in, shared by every vehicle."""
         if not start_wall:
             return -options.lead_in
         return (time.monotonic() - start_wall[0]) * options.time_scale
@@ -344,25 +417,55 @@ def fly_trajectories(
         autopilot = autopilot_of(uav, link, mission)
         client: MissionClient | None = None
         stream: _Stream | None = None
+        vclock: VehicleClock | None = None
+        own_start: list[float] = []  # the vehicle's clock at the fleet's trajectory time 0
+
+        def clock() -> float:
+            """This vehicle's trajectory time: its own clock since the fleet's start (or the wall clock)."""
+            if not start_wall:
+                return -options.lead_in
+            if own_start and vclock is not None and (now := vclock.now()) is not None:
+                return now - own_start[0]
+            return wall_clock()
+
         try:
-            client = connect(link, options.start_timeout)
+            vclock = VehicleClock(open_transport(link.url, signing_key=link.signing_key), link.system_id,
+                                  options.time_scale)
+            client = connect(link, options.start_timeout, transport=vclock)
+            _ask_position(client, options.telemetry_hz)
+            if options.navigation:
+                res.notes += set_navigation(client, mission, uav, autopilot)
             stream = _Stream(client.transport, link, autopilot, up.trajectory, frame, home, options, clock)
-            stream.thread.start()
-            lead_end = time.monotonic() + options.lead_in / options.time_scale  # stream before the switch
-            while time.monotonic() < lead_end:
-                client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
+            # a departure later than arm_lead arms only then: both stacks disarm a vehicle that idles on
+            # the ground (ArduCopter after 10 s, PX4 after COM_DISARM_PRFLT = 10 s)
+            departure = float(up.trajectory.t[0])
+            deferred = departure > options.arm_lead
             if autopilot == "ardupilot":
                 set_mode(client, autopilot, "guided")
-                arm(client)
             else:
-                arm(client)
-                set_mode(client, autopilot, "offboard")
+                stream.thread.start()
+                lead_end = time.monotonic() + options.lead_in / options.time_scale  # stream before the switch
+                while time.monotonic() < lead_end:
+                    client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
+            if not deferred:
+                _arm_and_go(client, autopilot, options, res, stream, home)
             if ready:
                 ready.wait(timeout=options.start_timeout)
             with start_lock:
                 if not start_wall:
                     start_wall.append(time.monotonic())
+            if options.clock == "vehicle" and (now := vclock.now()) is not None:
+                own_start.append(now - (time.monotonic() - start_wall[0]) * options.time_scale)
+            else:
+                res.notes.append("trajectory time on the GCS's wall clock (no vehicle time seen)")
+            if deferred:
+                while clock() < departure - options.arm_lead:
+                    if cancel.is_set():
+                        raise _Abort("cancelled by the operator")
+                    client.next_message(frozenset({"HEARTBEAT"}), 0.05)
+                _arm_and_go(client, autopilot, options, res, stream, home)
             res.start = start_wall[0]
+            res.vehicle_start = own_start[0] if own_start else None
             end = float(up.trajectory.t[-1])
             last_beat = awake_since = last_pass = time.monotonic()
             touchdown = False
@@ -389,10 +492,7 @@ def fly_trajectories(
             res.completed = True
             res.landed = touchdown
             if touchdown:
-                try:
-                    arm(client, False)
-                except MissionProtocolError as exc:
-                    res.notes.append(f"landed, but could not disarm: {exc}")
+                _disarm_when_landed(client, options, res)
             else:
                 res.notes.append(f"no touchdown {options.land_timeout:g} s after the end: left armed, holding")
         except _Abort as exc:
@@ -411,7 +511,8 @@ def fly_trajectories(
         finally:
             if stream is not None:
                 stream.stop.set()
-                stream.thread.join(timeout=2.0)
+                if stream.thread.ident is not None:  # started (ArduPilot: only after its take-off)
+                    stream.thread.join(timeout=2.0)
                 res.setpoints = stream.sent
             if client is not None:
                 client.transport.close()
@@ -420,6 +521,66 @@ def fly_trajectories(
         for f in [pool.submit(one, uav, link) for uav, link in vehicles.items()]:
             f.result()
     return results
+
+
+def _ask_position(client: MissionClient, rate_hz: float) -> None:
+    """Ask for GLOBAL_POSITION_INT on this link (ArduCopter streams it only when asked). Not waited for:
+    a vehicle that streams it anyway (or a mock) need not acknowledge."""
+    client.transport.send(mavlink2.MAVLink_command_long_message(
+        client.target_system, client.target_component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1e6 / rate_hz, 0, 0, 0, 0, 0))
+
+
+def _arm_and_go(client: MissionClient, autopilot: Autopilot, options: TrajectoryOptions, res: TrajectoryResult,
+               stream: _Stream, home: NDArray[np.float64]) -> None:
+    """ArduPilot (in GUIDED): arm, take off, then stream. PX4 (already streaming): arm, then OFFBOARD."""
+    arm(client)
+    if autopilot == "ardupilot":
+        _take_off(client, options, res, stream, home)
+        stream.thread.start()
+    else:
+        set_mode(client, autopilot, "offboard")
+
+
+def _take_off(client: MissionClient, options: TrajectoryOptions, res: TrajectoryResult, stream: _Stream,
+              home: NDArray[np.float64]) -> None:
+    """ArduCopter in GUIDED stays on the ground on position targets alone (4.7.0-dev): MAV_CMD_NAV_TAKEOFF
+    to ``takeoff_altitude`` first, wait until it is nearly there, and hold that height in the setpoints
+    until the trajectory climbs through it. A vehicle without the command (the mock) is told so in a note."""
+    h = options.takeoff_altitude
+    result = client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, h)
+    if result == 3:  # MAV_RESULT_UNSUPPORTED
+        res.notes.append("the vehicle does not take NAV_TAKEOFF: position targets from the ground")
+        return
+    if result != 0:
+        raise _refused("take off", result)
+    t, p = stream.arrays[0], stream.arrays[1]
+    above = np.flatnonzero(p[:, 2] - home[2] >= h)
+    stream.floor = (h, float(t[above[0]]) if len(above) else float(t[-1]))
+    deadline = time.monotonic() + options.start_timeout
+    while time.monotonic() < deadline:
+        msg = client.next_message(frozenset({"GLOBAL_POSITION_INT"}), 0.5)
+        if msg is not None and msg.relative_alt / 1000.0 >= 0.8 * h:
+            return
+    raise MissionProtocolError(FailureKind.TIMEOUT, f"did not reach the take-off height {h:g} m")
+
+
+def _disarm_when_landed(client: MissionClient, options: TrajectoryOptions, res: TrajectoryResult) -> None:
+    """Disarm after touchdown; a stack whose land detector has not yet said landed refuses (PX4: "Disarming
+    denied: not landed"), so retry for ``land_timeout``; a vehicle that disarmed itself is fine too."""
+    deadline = time.monotonic() + options.land_timeout / options.time_scale
+    while True:
+        beat = client.last_heartbeat
+        if beat is not None and not beat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED:
+            return
+        try:
+            arm(client, False)
+            return
+        except MissionProtocolError as exc:
+            if time.monotonic() > deadline:
+                res.notes.append(f"landed, but could not disarm: {exc}")
+                return
+        client.next_message(frozenset({"HEARTBEAT"}), 0.5)
 
 
 def _in_offboard(autopilot: Autopilot, custom_mode: int) -> bool:

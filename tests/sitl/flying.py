@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.builder import BuildOptions
-from gcs.mavlink.fly import sample, start_fleet_missions
+from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, sample, start_fleet_missions
 from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.upload import UploadOptions, VehicleLink, upload_fleet
 from planner.model import Mission, Plan, Trajectory, UavPlan
@@ -162,6 +162,10 @@ def sitl_dirs() -> tuple[Path | None, Path | None]:
     return (Path(a) if a else None), (Path(p) if p else None)
 
 
+# PX4's offboard-loss failsafe (COM_OF_LOSS_T, default 1 s) at the SITL speed-up: see fly_trajectory
+SITL_PARAMS: dict[str, dict[str, float]] = {"px4": {"COM_OF_LOSS_T": 3.0}, "ardupilot": {}}
+
+
 def city_mission(autopilot: Autopilot) -> Mission:
     """One UAV, three tasks over a 36-obstacle city (``paper-3-5`` seed 1) with short holds, so a flight
     takes about 3.5 simulated minutes; the UAV has a mid-size class's limits (12 m/s, 3 m/s^2)."""
@@ -210,4 +214,32 @@ def fly_mission(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedu
     out = judge_mission(mission, up, flown)
     out["predicted_s"] = round(sum(leg.predicted for leg in res.legs), 2)
     out["navigation"] = sorted(set(notes.get(up.uav, [])))
+    return out
+
+
+def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedup: float, base_port: int
+                   ) -> dict[str, Any]:
+    """Plan and fly one UAV's trajectory in trajectory mode (GUIDED / OFFBOARD setpoints); judge it on the
+    vehicle's own telemetry and clock (trajectory time 0 = ``TrajectoryResult.vehicle_start``)."""
+    plan = plan_mission(mission)
+    up = plan.uavs[0]
+    assert up.trajectory is not None
+    links = {up.uav: link_of(fleet, 0, autopilot, base_port)}
+    # at 5x a 0.2 s wall-clock stall of this shared machine is 1 s of vehicle time: the watchdog waits
+    # 3 vehicle seconds (ArduCopter's own GUID_TIMEOUT), PX4's offboard-loss timeout is raised to match
+    options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=8.0, stream_timeout=3.0,
+                                start_timeout=60.0)
+    deadline = time.monotonic() + 90.0
+    while True:  # arming is refused until the EKF uses GPS, some seconds after the harness saw a fix
+        res = fly_trajectories(plan, mission, links, options)[up.uav]
+        if res.completed or "arm" not in (res.error or "") or time.monotonic() > deadline:
+            break
+        time.sleep(1.0)
+    assert res.completed and res.vehicle_start is not None, (res.error, res.watchdog, res.notes)
+    if res.landed:
+        wait_landed(fleet.vehicles[0], 30.0)
+    flown = Flown.of(samples_of(fleet.vehicles[0]), mission)
+    out = judge_trajectory(up, flown, res.vehicle_start)
+    out["landed"] = res.landed
+    out["notes"] = res.notes
     return out
