@@ -14,6 +14,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +48,7 @@ class BuildOptions:
     min_takeoff_altitude: float = 2.5  # metres above the depot
     land_altitude: float = 1.0  # metres above the depot: the waypoints follow the trajectory down to here
     acceptance_radius: float = 2.0  # PX4 NAV_WAYPOINT param2, metres
+    speeds: Literal["model", "mean"] = "model"  # per span from the navigation model, or per leg the plan's mean
     keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
 
     def __post_init__(self) -> None:
@@ -133,16 +135,19 @@ class WaypointNav:
         return hi
 
 
-def navigation_parameters(uav: UAV, autopilot: Autopilot) -> dict[str, tuple[float, int]]:
+def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0) -> dict[str, tuple[float, int]]:
     """The autopilot parameters that make its waypoint navigation fly the UAV's limits (name -> value, type).
 
     The planner profiles every leg to ``max_speed`` / ``max_accel`` / climb and descent rates; the stacks'
     defaults are slower (ArduCopter WPNAV_ACCEL 2.5 m/s^2, WPNAV_SPEED_UP 2.5 m/s, WPNAV_JERK 1 m/s^3;
     PX4 MPC_ACC_HOR 3 m/s^2, MPC_Z_V_AUTO_UP 3 m/s, MPC_JERK_AUTO 4 m/s^3), so the GCS sets them and
     confirms each by PARAM_VALUE before the flight. Values are clamped to each parameter's documented range.
+    ``headroom`` scales the limits: trajectory mode shapes the motion on the GCS and the vehicle's
+    controller needs room above the plan to correct its errors (at the plan's own limits a vehicle that
+    fell behind never catches up: seen on both stacks, 150 m behind after two minutes).
     """
     def clamp(x: float, lo: float, hi: float) -> float:
-        return float(min(max(x, lo), hi))
+        return float(min(max(x * headroom, lo), hi))
 
     if autopilot == "ardupilot":  # centimetres (AC_WPNav.cpp parameter table)
         return {
@@ -151,14 +156,14 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot) -> dict[str, tuple[flo
             "WPNAV_ACCEL_Z": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
             "WPNAV_SPEED_UP": (clamp(100 * uav.max_climb_rate, 10, 1000), PARAM_REAL32),
             "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
-            "WPNAV_JERK": (clamp(ARDUPILOT_JERK, 1, 20), PARAM_REAL32),
+            "WPNAV_JERK": (min(max(ARDUPILOT_JERK, 1.0), 20.0), PARAM_REAL32),
         }
     return {  # each maximum before the value it bounds: PX4 clamps MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP (etc.)
         "MPC_XY_VEL_MAX": (clamp(uav.max_speed, 0, 20), PARAM_REAL32),
         "MPC_XY_CRUISE": (clamp(uav.max_speed, 3, 20), PARAM_REAL32),
         "MPC_ACC_HOR_MAX": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
         "MPC_ACC_HOR": (clamp(uav.max_accel, 2, 15), PARAM_REAL32),
-        "MPC_JERK_AUTO": (clamp(PX4_JERK, 1, 80), PARAM_REAL32),
+        "MPC_JERK_AUTO": (min(max(PX4_JERK, 1.0), 80.0), PARAM_REAL32),
         "MPC_Z_VEL_MAX_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
         "MPC_Z_V_AUTO_UP": (clamp(uav.max_climb_rate, 0.5, 8), PARAM_REAL32),
         "MPC_Z_VEL_MAX_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
@@ -479,7 +484,13 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
             planned_span -= landing - float(t[-1] - t[j1])
         planned_span = max(planned_span, 1e-3)
         v = nav.speed_for(d, planned_span, min(uav_speed, nav.speed_xy))
-        speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
+        if options.speeds == "model":
+            speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
+        else:  # the plan's mean speed between consecutive nav points
+            for k in range(first, k_end + 1):
+                dt = max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3)
+                speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / dt, 0.5), uav_speed)
+            v = max(speeds[first:k_end + 1])
         span_predicted[k_end] = nav.span_time(d, v) + nav.settle
         first = k_end + 1
 

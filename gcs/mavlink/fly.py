@@ -102,7 +102,8 @@ def _set_current_px4(client: MissionClient, seq: int) -> None:
     raise MissionProtocolError(FailureKind.TIMEOUT, f"vehicle did not confirm current item {seq}")
 
 
-def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot: Autopilot) -> list[str]:
+def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot: Autopilot,
+                   headroom: float = 1.0) -> list[str]:
     """Set (and confirm by PARAM_VALUE) the waypoint-navigation parameters the mission's timing was built
     for (``builder.navigation_parameters``); returns what was done, for the operator.
 
@@ -113,7 +114,7 @@ def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot:
     own = next((u for u in mission.fleet if u.id == uav), None)
     if own is None:
         return []
-    wanted = navigation_parameters(own, autopilot)
+    wanted = navigation_parameters(own, autopilot, headroom)
     probe = MissionClient(client.transport, client.target_system, client.target_component,
                           LinkTiming(timeout=1.0, retries=1), client.cancel)
     bytewise = autopilot == "px4"
@@ -225,6 +226,8 @@ class TrajectoryOptions:
     takeoff_altitude: float = 1.0  # ArduPilot: NAV_TAKEOFF to this height (m) before the setpoints count
     navigation: bool = True  # set the navigation parameters (limits of GUIDED / OFFBOARD shaping) first
     telemetry_hz: float = 20.0  # GLOBAL_POSITION_INT asked for on the GCS's link (vehicle clock, touchdown)
+    headroom: float = 1.3  # the vehicle's speed / acceleration limits set this far above the UAV's (see
+    # builder.navigation_parameters): room for the position controller to correct its errors
     arm_lead: float = 2.0  # trajectory seconds before a later departure that its vehicle arms (and takes off)
 
     def __post_init__(self) -> None:
@@ -263,6 +266,9 @@ def sample(traj: Trajectory | tuple[NDArray[np.float64], NDArray[np.float64], ND
     k = int(np.clip(np.searchsorted(t, tau) - 1, 0, len(t) - 2))
     w = (tau - t[k]) / max(t[k + 1] - t[k], 1e-9)
     return p[k] + w * (p[k + 1] - p[k]), v[k] + w * (v[k + 1] - v[k])
+
+
+_DEBUG: list[tuple[float, float]] | None = None
 
 
 class VehicleClock:
@@ -371,6 +377,8 @@ class _Stream:
         next_at = time.monotonic()
         while not self.stop.is_set():
             tau = self.clock()
+            if _DEBUG is not None:
+                _DEBUG.append((time.monotonic(), tau))
             self.transport.send(self.message(tau))
             self.sent += 1
             self.last_sent = time.monotonic()
@@ -434,7 +442,7 @@ def fly_trajectories(
             client = connect(link, options.start_timeout, transport=vclock)
             _ask_position(client, options.telemetry_hz)
             if options.navigation:
-                res.notes += set_navigation(client, mission, uav, autopilot)
+                res.notes += set_navigation(client, mission, uav, autopilot, options.headroom)
             stream = _Stream(client.transport, link, autopilot, up.trajectory, frame, home, options, clock)
             # a departure later than arm_lead arms only then: both stacks disarm a vehicle that idles on
             # the ground (ArduCopter after 10 s, PX4 after COM_DISARM_PRFLT = 10 s)
