@@ -466,14 +466,15 @@ class UploadRunner:
         )
 
 
-def default_upload_function(timeout: float, cancel: threading.Event | None = None, attempts: int = 2
-                            ) -> UploadFunction:
+def default_upload_function(timeout: float, cancel: threading.Event | None = None, attempts: int = 2,
+                            home_limit: float | None = 20.0) -> UploadFunction:
     """Uploads through ``gcs.mavlink.upload.upload_fleet`` (the GCS link): every vehicle verified by download.
 
     ``vehicles`` holds the API's per-vehicle request (url, autopilot, backend, system_id,
     signing_key_hex); per-vehicle progress is reported at most every 0.2 s and on each phase change.
     A vehicle whose transfer failed (a link that stalled past the protocol's retries) is tried again,
     up to ``attempts`` in all: the transfer is atomic and verified, so a retry cannot half-apply a plan.
+    ``home_limit``: metres between a vehicle's home and the depot beyond which it is refused (None: unchecked).
     """
 
     def upload(
@@ -503,7 +504,7 @@ def default_upload_function(timeout: float, cancel: threading.Event | None = Non
             on_vehicle(uav, {"state": state, "phase": p.phase, "done": p.done, "total": p.total,
                              "url": vehicles[uav]["url"]})
 
-        options = UploadOptions(connect_timeout=min(timeout, 15.0), cancel=cancel)
+        options = UploadOptions(connect_timeout=min(timeout, 15.0), cancel=cancel, home_limit=home_limit)
         results = upload_fleet(plan, mission, links, options, progress)
         tries = dict.fromkeys(results, 1)
         for _ in range(attempts - 1):

@@ -89,6 +89,11 @@ class ServiceSettings(BaseSettings):
         2, ge=1, le=5,
         description="Tries per vehicle when a transfer fails (uploads are atomic and verified, so a retry is safe).",
     )
+    upload_home_limit: float | None = Field(
+        20.0, gt=0, le=100_000,
+        description="Metres: a vehicle whose HOME_POSITION is farther than this from the plan's depot is refused "
+                    "before anything is written (null: not checked).",
+    )
     log_level: str = Field("info", pattern=r"^(critical|error|warning|info|debug)$")
 
     @field_validator("api_key_hashes")

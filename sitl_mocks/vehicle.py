@@ -646,6 +646,12 @@ class MockVehicle:
                 c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._command_ack(msg, accepted)
             self._send_autopilot_version()
+        elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mavlink2.MAVLINK_MSG_ID_HOME_POSITION) \
+                or c == mavlink2.MAV_CMD_GET_HOME_POSITION:
+            self._command_ack(msg, accepted)  # both real stacks answer with their home (the GCS checks it)
+            lat, lon, alt = self.home
+            self._send(mavlink2.MAVLink_home_position_message(
+                round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
         else:
             self._command_ack(msg, unsupported)
 

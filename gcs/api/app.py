@@ -111,7 +111,8 @@ def create_app(
     )
     shutdown = threading.Event()
     upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts),
+        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts,
+                                                     settings.upload_home_limit),
         workers=settings.upload_workers, observer=metrics, cancel=shutdown,
     )
     limits = Limits(

@@ -32,6 +32,9 @@ def register(sub: Any) -> None:
     p.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for a heartbeat")
     p.add_argument("--no-fence", action="store_true", help="do not upload the geofence")
     p.add_argument("--no-rally", action="store_true", help="do not upload the rally point")
+    p.add_argument("--home-limit", type=float, default=20.0, metavar="METRES",
+                   help="refuse a vehicle whose home (HOME_POSITION) is farther than this from the plan's depot, "
+                        "before writing anything (default 20; 0: do not check)")
     add_build_options(p)
     p.set_defaults(func=run)
 
@@ -90,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
         timing = LinkTiming(args.timeout, args.item_timeout, args.retries)
         vehicles = dict(parse_vehicle(spec, args.backend, timing, k + 1) for k, spec in enumerate(args.vehicle))
         options = UploadOptions(build=build_options(args), fence=not args.no_fence, rally=not args.no_rally,
-                                connect_timeout=args.connect_timeout, cancel=threading.Event())
+                                connect_timeout=args.connect_timeout, cancel=threading.Event(),
+                                home_limit=args.home_limit if args.home_limit > 0 else None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INVALID
@@ -131,6 +135,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"{uav}: obstacle {d.obstacle}: {'fenced' if d.fenced else 'not fenced'}: {d.reason}")
         for note in r.notes:
             print(f"{uav}: {note}")
+        for part, state in r.parts.items():
+            print(f"{uav}: {part}: {state}")
+        if r.home_distance is not None:
+            print(f"{uav}: vehicle home {r.home_distance:.1f} m from the plan's depot")
         if r.ceiling is not None:
             state = "written and confirmed" if r.ceiling_verified else (r.ceiling_error or "not written")
             print(f"{uav}: fence ceiling {r.ceiling[0]} = {r.ceiling[1]:g} m: {state}")

@@ -344,6 +344,32 @@ class MissionClient:
                     return result
         raise MissionProtocolError(FailureKind.TIMEOUT, f"no COMMAND_ACK for command {command}")
 
+    def read_home(self, timeout: float | None = None) -> tuple[float, float, float] | None:
+        """The vehicle's HOME_POSITION (lat, lon degrees, AMSL metres), asked for with MAV_CMD_REQUEST_MESSAGE
+        (then the older MAV_CMD_GET_HOME_POSITION); None when it reports none (no home set yet, or no answer)."""
+        wait = timeout or self.timing.timeout
+        for command, params in ((mavlink2.MAV_CMD_REQUEST_MESSAGE, (float(mavlink2.MAVLINK_MSG_ID_HOME_POSITION),)),
+                                (mavlink2.MAV_CMD_GET_HOME_POSITION, ())):
+            for _ in range(1 + self.timing.retries):
+                self._check_cancel()
+                self._send(mavlink2.MAVLink_command_long_message(
+                    self.target_system, self.target_component, command, 0, *[*params, 0, 0, 0, 0, 0, 0, 0][:7]))
+                deadline = time.monotonic() + wait
+                refused = False
+                while True:
+                    msg = self.next_message(frozenset({"HOME_POSITION", "COMMAND_ACK"}),
+                                            max(0.0, deadline - time.monotonic()))
+                    if msg is None:
+                        break
+                    if msg.get_type() == "HOME_POSITION":
+                        return msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0
+                    if msg.command == command and msg.result not in (MAV_RESULT_ACCEPTED, 5):  # 5: in progress
+                        refused = True  # unsupported / denied (no home yet): try the other command
+                        break
+                if refused:
+                    break
+        return None
+
     def set_current(self, seq: int) -> None:
         """Make ``seq`` the current mission item (MAV_CMD_DO_SET_MISSION_CURRENT)."""
         result = self.command(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq))

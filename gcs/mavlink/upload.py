@@ -8,6 +8,7 @@ it was given was read back from it and matched item by item under its autopilot'
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -15,6 +16,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Literal, Protocol
+
+import pymap3d
 
 from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
 from gcs.mavlink.fence import FenceDecision, FenceOptions, build_fence
@@ -69,6 +72,13 @@ class UploadOptions:
     connect_timeout: float = 15.0
     verify_attempts: int = 2  # read-backs before a mismatch is final (a stale reply can spoil one)
     cancel: threading.Event | None = None
+    # metres: the vehicle's HOME_POSITION must lie this close (horizontally) to the plan's depot, or nothing
+    # is written (the mission's relative altitudes and the fence are the depot's); None: not checked
+    home_limit: float | None = 20.0
+
+    def __post_init__(self) -> None:
+        if self.home_limit is not None and not self.home_limit > 0:
+            raise ValueError("home_limit must be > 0 metres (or None to skip the home check)")
 
 
 @dataclass(frozen=True)
@@ -97,6 +107,10 @@ class UploadResult:
     plan_ids: dict[str, int] = field(default_factory=dict)  # plan type -> the vehicle's id of the verified plan
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
+    # what the vehicle holds per plan type: 'verified', 'not uploaded (...)', 'refused by the vehicle (...)'
+    parts: dict[str, str] = field(default_factory=dict)
+    home: tuple[float, float, float] | None = None  # the vehicle's HOME_POSITION (lat, lon, AMSL m)
+    home_distance: float | None = None  # metres between that home and the plan's depot (horizontal)
 
     @property
     def ok(self) -> bool:
@@ -113,6 +127,12 @@ class MissionBackend(Protocol):
     def set_param(self, name: str, value: float, param_type: int) -> float: ...
     def plan_id(self, mission_type: int) -> int | None: ...
     def close(self) -> None: ...
+
+
+class HomeReader(Protocol):
+    """A backend that can read the vehicle's HOME_POSITION (optional for a MissionBackend)."""
+
+    def home(self) -> tuple[float, float, float] | None: ...
 
 
 class PymavlinkBackend:
@@ -161,6 +181,10 @@ class PymavlinkBackend:
                                  "back with the verified items (a stale acknowledgement?)")
         return read
 
+    def home(self) -> tuple[float, float, float] | None:
+        assert self.client is not None
+        return self.client.read_home()
+
     def _bytewise(self) -> bool:
         """PX4 bit-copies integer parameters into param_value; ArduPilot casts them (as MAVSDK tells them apart)."""
         assert self.client is not None
@@ -198,6 +222,8 @@ class VehiclePlans:
     rally: list[MissionItem]
     decisions: list[FenceDecision]
     ceiling: tuple[str, float] | None = None
+    notes: list[str] = field(default_factory=list)  # how the fence and rally were fitted to the vehicle
+    skipped: dict[str, str] = field(default_factory=dict)  # plan type -> why it is not uploaded
 
 
 def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
@@ -208,8 +234,24 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
         raise MissionBuildError(f"{uav}: not in the plan (plan has {', '.join(u.uav for u in plan.uavs)})")
     built = build_mission(uav_plan, mission, autopilot, options.build)
     fp = build_fence(plan, mission, built.autopilot, options.fence_options)
+    skipped: dict[str, str] = {}
+    if not options.fence:
+        skipped["fence"] = "not uploaded (no fence asked for)"
+    elif not fp.fence:
+        skipped["fence"] = "not uploaded (it does not fit the vehicle)"
+    if not options.rally:
+        skipped["rally"] = "not uploaded (no rally asked for)"
+    elif not fp.rally:
+        skipped["rally"] = "not uploaded (it does not fit the vehicle)"
     return VehiclePlans(built, fp.fence if options.fence else [], fp.rally if options.rally else [],
-                        fp.decisions, fp.ceiling if options.fence else None)
+                        fp.decisions, fp.ceiling if options.fence and fp.fence else None,
+                        fp.notes if options.fence else [], skipped)
+
+
+def home_distance(home: tuple[float, float, float], depot: tuple[float, float, float]) -> float:
+    """Horizontal metres between two geodetic positions (ellipsoidal ENU at ``depot``)."""
+    e, n, _ = pymap3d.geodetic2enu(home[0], home[1], depot[2], depot[0], depot[1], depot[2])
+    return float(math.hypot(e, n))
 
 
 def verify(backend: MissionBackend, items: list[MissionItem], mission_type: int, autopilot: Autopilot,
@@ -289,6 +331,49 @@ def write_ceiling(backend: MissionBackend, autopilot: Autopilot, ceiling: tuple[
     return notes
 
 
+def check_home(backend: MissionBackend, depot: tuple[float, float, float], limit: float | None,
+               result: UploadResult) -> str | None:
+    """Why the vehicle must not get this plan because of where its home is (None: it may).
+
+    The mission's altitudes are relative to home and the plan was made for the depot: a vehicle whose
+    HOME_POSITION is elsewhere would fly every waypoint offset. Read before anything is written.
+    """
+    if limit is None:
+        return None
+    reader = getattr(backend, "home", None)
+    if reader is None:
+        result.notes.append("home not checked: this backend does not read HOME_POSITION")
+        return None
+    home = reader()
+    if home is None:
+        return ("the vehicle reports no home position (HOME_POSITION): it cannot be checked against the plan's "
+                "depot (no GPS fix yet?); nothing was written")
+    result.home = home
+    result.home_distance = home_distance(home, depot)
+    if result.home_distance > limit:
+        return (f"the vehicle's home is {result.home_distance:.0f} m from the plan's depot (limit {limit:g} m): "
+                f"HOME_POSITION {home[0]:.7f}, {home[1]:.7f} vs depot {depot[0]:.7f}, {depot[1]:.7f}; "
+                "nothing was written")
+    return None
+
+
+def clear_part(backend: MissionBackend, mission_type: int, autopilot: Autopilot, name: str) -> str:
+    """Empty one plan type on the vehicle (an upload of no items) and read it back; says what it holds.
+
+    Raises MissionProtocolError when the vehicle cannot be shown to hold nothing of that type.
+    """
+    try:
+        backend.upload([], mission_type, None)
+        held = backend.download(mission_type, None)
+    except MissionProtocolError as exc:
+        raise MissionProtocolError(exc.kind, f"the vehicle refused the new {name} and its old {name} could not "
+                                   f"be cleared: {exc}", exc.code) from exc
+    if held:
+        raise MissionProtocolError(FailureKind.MISMATCH, f"the vehicle refused the new {name} and still holds "
+                                   f"{len(held)} old {name} items after a clear")
+    return f"the vehicle holds no {name} (cleared and read back empty)"
+
+
 def upload_vehicle(
     plans: VehiclePlans,
     backend: MissionBackend,
@@ -319,6 +404,8 @@ def upload_vehicle(
                 raise
             result.ceiling_error = f"fence ceiling {value[0]} = {float32(value[1]):g} m not confirmed: {exc}"
 
+    result.notes += plans.notes
+    result.parts.update(plans.skipped)
     try:
         report("connecting")(0, 0)
         try:
@@ -327,6 +414,11 @@ def upload_vehicle(
             result.state = UploadState.NO_LINK
             result.error = str(exc)
             return result
+        refusal = check_home(backend, plans.built.home, options.home_limit, result)
+        if refusal is not None:
+            result.state = UploadState.REFUSED
+            result.error = refusal
+            return result
         for mtype, items in ((MissionType.MISSION, plans.built.items), (MissionType.FENCE, plans.fence),
                              (MissionType.RALLY, plans.rally)):
             if mtype == MissionType.RALLY and plans.ceiling is not None and options.ceiling:
@@ -334,17 +426,31 @@ def upload_vehicle(
             if not items and mtype != MissionType.MISSION:
                 continue
             name = mtype.name.lower()
-            diff = upload_and_verify(backend, items, mtype, autopilot, options.verify_attempts,
-                                     report(f"{name} upload"), report(f"{name} verify"), name)
+            try:
+                diff = upload_and_verify(backend, items, mtype, autopilot, options.verify_attempts,
+                                         report(f"{name} upload"), report(f"{name} verify"), name)
+            except MissionProtocolError as exc:
+                if mtype == MissionType.MISSION or exc.kind not in (FailureKind.NACK, FailureKind.TOO_LARGE):
+                    raise
+                # an optional part the vehicle refused: it keeps its old one, which may contradict the new
+                # mission, so it is cleared (and the clearing read back) before the upload counts as done
+                result.items_sent += len(items)
+                result.parts[name] = f"refused by the vehicle ({exc}); {clear_part(backend, mtype, autopilot, name)}"
+                result.notes.append(f"{name}: {result.parts[name]}")
+                continue
             result.items_sent += len(items)
             if diff is not None:
                 result.state = UploadState.MISMATCH
                 result.error = f"{name} read back differs from the upload: {diff}"
+                result.parts[name] = "mismatch"
                 return result
             result.items_verified += len(items)
+            result.parts[name] = "verified"
             plan_id = backend.plan_id(mtype)
             if plan_id is not None:
                 result.plan_ids[name] = plan_id
+        if plans.ceiling is not None and options.ceiling:
+            result.parts["ceiling"] = "verified" if result.ceiling_verified else (result.ceiling_error or "")
         if result.ceiling_error is not None:
             result.state = UploadState.FAILED
             result.error = result.ceiling_error

@@ -167,13 +167,14 @@ def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int,
     """A link silent for longer than the protocol's retries fails the transfer; the retry verifies it."""
     from gcs.jobs import default_upload_function
     from sitl_mocks.faults import Faults
+    from sitl_mocks.tracking import home_of
     from sitl_mocks.fleet import MockFleet
     from sitl_mocks.plans import straight_plan
 
     mission = Mission.model_validate_json((Path(__file__).parents[2] / "configs/missions/example.json").read_text())
     plan = straight_plan(mission, {"uav1": ["t01", "t06"]}, cruise_altitude=30.0)
     upload = default_upload_function(30.0, attempts=attempts)
-    with MockFleet(1, "px4", faults=Faults(drop_at_item=3, drop_for=1.8)) as fleet:
+    with MockFleet(1, "px4", faults=Faults(drop_at_item=3, drop_for=1.8), home=home_of(mission)) as fleet:
         link = fleet.links(["uav1"])["uav1"]
         result = upload(plan, mission, {"uav1": {"url": link.url, "system_id": link.system_id}},
                         lambda uav, state: None)

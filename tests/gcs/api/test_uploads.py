@@ -81,7 +81,9 @@ def test_upload_before_plan_is_409(client: TestClient) -> None:
 def test_signed_upload_by_key_reference_through_the_real_link(tmp_path: Path) -> None:
     """Real GCS link and mock vehicles with MAVLink 2 signing: the key is named, never sent; the vehicle
     whose key does not match fails alone, the others verify."""
+    from planner.model import Mission
     from sitl_mocks.fleet import MockFleet
+    from sitl_mocks.tracking import home_of
 
     key_a, key_b = bytes(range(32)), bytes(range(1, 33))
     settings = make_settings(tmp_path, (f"sqlite:///{tmp_path / 'db.sqlite3'}", None),
@@ -89,7 +91,8 @@ def test_signed_upload_by_key_reference_through_the_real_link(tmp_path: Path) ->
     uavs = [u["id"] for u in demo_mission()["fleet"]]
     keys = [key_a] * (len(uavs) - 1) + [key_b]
     with TestClient(create_app(settings, plan_fn=quick_plan)) as client, \
-            MockFleet(len(uavs), "px4", signing_keys=keys) as fleet:
+            MockFleet(len(uavs), "px4", signing_keys=keys,
+                      home=home_of(Mission.model_validate(demo_mission()))) as fleet:
         mid = _planned(client)
         vehicles = {u: {"url": url, "system_id": sid, "autopilot": "px4", "signing_key": "fleet-a"}
                     for u, url, sid in zip(uavs, fleet.urls, fleet.system_ids, strict=True)}

@@ -219,9 +219,9 @@ def test_duplicate_and_out_of_sequence_requests_are_handled() -> None:
 
 
 def test_a_vehicle_that_corrupts_its_storage_is_never_reported_verified(
-        plan: Plan, mission: Mission) -> None:
+        plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
     gcs, veh = memory_pair()
-    vehicle = MockVehicle(veh, 1, boot_time=0.0)
+    vehicle = MockVehicle(veh, 1, boot_time=0.0, home=home)
     original = vehicle._store
 
     def corrupt(item: MissionItem, seq: int) -> MissionItem:
