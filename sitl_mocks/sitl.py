@@ -28,8 +28,12 @@ Links. ArduCopter runs as a UDP *client* of 127.0.0.1 only: ``--serial0`` sends 
 ``base_port + 4 i + 1``, ``--serial2`` to an unused ``+ 2``; its RC input (``+ 3``, the one socket
 ArduPilot's SITL always binds on all interfaces) is only reachable inside the namespace the tests run in.
 PX4 binds its UDP ports on all interfaces, so the harness refuses to start it unless this process is in a
-private network namespace (``unshare --net``; loopback is brought up here when it is down); the GCS uses
-its GCS link (``udpout://127.0.0.1:18570+N``) and the harness reads its onboard link (``14580+N``).
+private network namespace (``unshare --net``; loopback is brought up here when it is down). PX4 sends each
+UDP link to the first peer it hears from, for good (its "partner IP"), so a GCS that reconnects from a new
+port would never hear it again: the GCS therefore listens where PX4's API link sends
+(``udpin://127.0.0.1:14540+N``, MAVSDK's usual PX4 URL) and the harness, which never reconnects, talks to
+its GCS link (``18570+N``). The start-up scripts are copied into the working folder so that instances
+above 9 get their own API port too (stock PX4 sends them all to 14549).
 PX4 keeps ``/tmp/px4_lock-N`` / ``/tmp/px4-sock-N`` at fixed paths (it ignores TMPDIR), so each PX4 runs
 in a private mount namespace with a tmpfs of its own on ``/tmp``: runs with the same instance number
 never collide (without the privilege to do that the instance's lock is checked and a held one refused).
@@ -71,8 +75,8 @@ RECORDED = frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "ST
                       "GPS_RAW_INT", "EXTENDED_SYS_STATE"})
 HARNESS_SYSTEM_ID = 254
 HARNESS_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: not a GCS, so it never counts as one
-PX4_GCS_PORT = 18570  # + instance: PX4's GCS link (etc/init.d-posix/px4-rc.mavlink)
-PX4_ONBOARD_PORT = 14580  # + instance: its API / offboard link, read by the harness
+PX4_GCS_LINK = 18570  # + instance: PX4's "GCS" link (etc/init.d-posix/px4-rc.mavlink), read by the harness
+PX4_API_REMOTE = 14540  # + instance: where its API / offboard link sends: the GCS listens there
 # sim-time intervals the harness asks for on its link (µs); PX4's onboard link streams heavy messages
 # at hundreds of Hz that nothing here reads: they are switched off to spare the two CI cores
 STREAMS_US = {"GLOBAL_POSITION_INT": 50_000, "MISSION_CURRENT": 200_000, "GPS_RAW_INT": 500_000,
@@ -181,6 +185,21 @@ def _px4_lock_held(instance: int) -> bool:
     return False
 
 
+def _px4_etc(source: Path, dest: Path) -> Path:
+    """A private copy of PX4's start-up scripts in which every instance's API link sends to 14540 + N.
+
+    Stock ``px4-rc.mavlink`` sends instances above 9 to one shared port 14549; the GCS listens on the
+    instance's own port, so that one line is dropped (nothing else changes).
+    """
+    shutil.copytree(source, dest, symlinks=True)
+    rc = dest / "init.d-posix" / "px4-rc.mavlink"
+    if rc.exists():
+        text = rc.read_text()
+        rc.write_text("\n".join(line for line in text.splitlines()
+                                if "udp_offboard_port_remote=14549" not in line) + "\n")
+    return dest
+
+
 @dataclass
 class SitlVehicle:
     """One running SITL: its process, its links and what it reported on the harness's link."""
@@ -191,7 +210,7 @@ class SitlVehicle:
     home_requested: Home
     workdir: Path
     url: str  # the GCS's connection URL (MAVSDK form)
-    telemetry_port: int  # ArduCopter: the harness listens here; PX4: the vehicle's onboard port
+    telemetry_port: int  # ArduCopter: the harness listens here; PX4: the vehicle's GCS-link port
     process: subprocess.Popen[bytes] | None = None
     home: Home | None = None  # HOME_POSITION as the vehicle reported it (lat, lon, alt AMSL)
     gps_fix: int = 0
@@ -364,7 +383,7 @@ class SitlFleet:
             if autopilot == "ardupilot":
                 url, tport = f"udpin://127.0.0.1:{base_port + 4 * i}", base_port + 4 * i + 1
             else:
-                url, tport = f"udpout://127.0.0.1:{PX4_GCS_PORT + n}", PX4_ONBOARD_PORT + n
+                url, tport = f"udpin://127.0.0.1:{PX4_API_REMOTE + n}", PX4_GCS_LINK + n
             self.vehicles.append(SitlVehicle(autopilot, n, n + 1, (float(where[0]), float(where[1]),
                                              float(where[2])), work, url, tport))
         self._base_port = base_port
@@ -399,7 +418,8 @@ class SitlFleet:
                    PX4_SIM_SPEED_FACTOR=f"{self.speedup:g}")
         for k, val in self.params.items():
             env[f"PX4_PARAM_{k}"] = f"{val:g}"
-        px4 = [str(self.build / "bin" / "px4"), "-d", str(self.build / "etc"), "-i", str(v.instance)]
+        etc = _px4_etc(self.build / "etc", v.workdir / "px4-etc")
+        px4 = [str(self.build / "bin" / "px4"), "-d", str(etc), "-i", str(v.instance)]
         if _can_private_tmp():
             keep = os.pathsep.join((str(v.workdir.resolve()), str(self.build)))
             return [sys.executable, "-c", _PRIVATE_TMP_EXEC, str(v.workdir.resolve()), keep, *px4], env

@@ -1,0 +1,45 @@
+"""The upload refuses a vehicle whose home is not at the plan's depot, before writing anything (the mock
+reports its home like the real stacks; tests/sitl/test_upload.py does the same against ArduCopter and PX4)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from gcs.mavlink.items import MissionType
+from gcs.mavlink.upload import UploadOptions, UploadState, home_distance, upload_fleet
+from planner.model import Mission, Plan
+from sitl_mocks.fleet import MockFleet
+from sitl_mocks.tracking import home_of
+
+UAV = "uav1"
+
+
+def test_home_distance_is_horizontal_metres() -> None:
+    depot = (47.397742, 8.545594, 488.0)
+    assert home_distance((47.397742 + 500 / 111_195.0, 8.545594, 300.0), depot) == pytest.approx(500.0, abs=1.0)
+    assert home_distance(depot, depot) == 0.0
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_a_mock_whose_home_is_away_from_the_depot_is_refused_before_writing(
+        personality: Any, plan: Plan, mission: Mission) -> None:
+    home = home_of(mission)
+    away = (home[0] + 500 / 111_195.0, home[1], home[2])
+    with MockFleet(1, personality, home=away) as fleet:
+        link = fleet.links([UAV])[UAV]
+        r = upload_fleet(plan, mission, {UAV: link})[UAV]
+        assert r.state is UploadState.REFUSED and r.items_sent == 0
+        assert r.home_distance == pytest.approx(500.0, abs=1.0)
+        assert "500 m from the plan's depot (limit 20 m)" in (r.error or "")
+        assert fleet.vehicles[0].plans[MissionType.MISSION] == [] and fleet.vehicles[0].plans[MissionType.FENCE] == []
+        assert upload_fleet(plan, mission, {UAV: link}, UploadOptions(home_limit=600.0))[UAV].ok
+
+
+def test_without_the_check_the_far_vehicle_takes_the_plan(plan: Plan, mission: Mission) -> None:
+    home = home_of(mission)
+    with MockFleet(1, "px4", home=(home[0] + 0.01, home[1], home[2])) as fleet:
+        link = fleet.links([UAV])[UAV]
+        r = upload_fleet(plan, mission, {UAV: link}, UploadOptions(home_limit=None))[UAV]
+        assert r.ok and r.home is None and r.home_distance is None
