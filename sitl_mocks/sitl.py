@@ -33,7 +33,9 @@ UDP link to the first peer it hears from, for good (its "partner IP"), so a GCS 
 port would never hear it again: the GCS therefore listens where PX4's API link sends
 (``udpin://127.0.0.1:14540+N``, MAVSDK's usual PX4 URL) and the harness, which never reconnects, talks to
 its GCS link (``18570+N``). The start-up scripts are copied into the working folder so that instances
-above 9 get their own API port too (stock PX4 sends them all to 14549).
+above 9 get their own API port too (stock PX4 sends them all to 14549), and the API link's high-rate
+attitude / IMU streams (``PX4_API_QUIET``) are off; GLOBAL_POSITION_INT, HEARTBEAT, MISSION_CURRENT and the
+rest stream as stock.
 PX4 keeps ``/tmp/px4_lock-N`` / ``/tmp/px4-sock-N`` at fixed paths (it ignores TMPDIR), so each PX4 runs
 in a private mount namespace with a tmpfs of its own on ``/tmp``: runs with the same instance number
 never collide (without the privilege to do that the instance's lock is checked and a held one refused).
@@ -185,18 +187,29 @@ def _px4_lock_held(instance: int) -> bool:
     return False
 
 
+# High-rate streams of PX4's API link that no GCS function here reads; at a 5x speed-up they are about 70 %
+# of its ~1700 messages per wall second, which the GCS would decode on CI's two cores for nothing.
+PX4_API_QUIET = ("ATTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ODOMETRY", "ALTITUDE",
+                 "DISTANCE_SENSOR", "SERVO_OUTPUT_RAW", "VFR_HUD")
+
+
 def _px4_etc(source: Path, dest: Path) -> Path:
-    """A private copy of PX4's start-up scripts in which every instance's API link sends to 14540 + N.
+    """A private copy of PX4's start-up scripts: every instance's API link sends to 14540 + N, minus the
+    ``PX4_API_QUIET`` streams.
 
     Stock ``px4-rc.mavlink`` sends instances above 9 to one shared port 14549; the GCS listens on the
-    instance's own port, so that one line is dropped (nothing else changes).
+    instance's own port, so that one line is dropped. Mission, parameter and mode handling are untouched.
     """
     shutil.copytree(source, dest, symlinks=True)
     rc = dest / "init.d-posix" / "px4-rc.mavlink"
     if rc.exists():
-        text = rc.read_text()
-        rc.write_text("\n".join(line for line in text.splitlines()
-                                if "udp_offboard_port_remote=14549" not in line) + "\n")
+        lines = [line for line in rc.read_text().splitlines() if "udp_offboard_port_remote=14549" not in line]
+        out: list[str] = []
+        for line in lines:
+            out.append(line)
+            if line.startswith("mavlink start") and "$udp_offboard_port_local" in line:
+                out += [f"mavlink stream -u $udp_offboard_port_local -s {name} -r 0" for name in PX4_API_QUIET]
+        rc.write_text("\n".join(out) + "\n")
     return dest
 
 

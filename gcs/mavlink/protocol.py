@@ -23,6 +23,10 @@ Progress = Callable[[int, int], None]
 """``progress(done, total)`` items of the current transfer."""
 
 MAV_RESULT_ACCEPTED = 0
+MAV_MISSION_ERROR = 1
+MAV_MISSION_INVALID_SEQUENCE = 13
+MAV_MISSION_DENIED = 14
+MAV_MISSION_OPERATION_CANCELLED = 15
 
 # MAV_MISSION_RESULT -> a sentence an operator can act on.
 MISSION_RESULT_TEXT: dict[int, str] = {
@@ -115,9 +119,13 @@ class LinkTiming:
     timeout: float = 1.5
     item_timeout: float = 0.25
     retries: int = 5
+    # seconds to keep asking while the vehicle answers MAV_MISSION_DENIED: ArduPilot denies every
+    # download (and other GCSs' uploads) while an upload session is open, which a duplicated or
+    # abandoned MISSION_COUNT leaves open until its 8 s upload timeout
+    busy_timeout: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.timeout <= 0 or self.item_timeout <= 0:
+        if self.timeout <= 0 or self.item_timeout <= 0 or self.busy_timeout < 0:
             raise ValueError("timeouts must be positive seconds")
         if self.retries < 0:
             raise ValueError("retries must be >= 0")
@@ -235,6 +243,7 @@ class MissionClient:
         last_sent: Message = count_msg
         highest = -1  # highest seq sent so far
         retries = 0
+        busy: float | None = None  # when the vehicle first said DENIED: the end of the wait for it
         types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
         while True:
             self._check_cancel(mission_type)
@@ -259,6 +268,18 @@ class MissionClient:
                         self.last_opaque_id = opaque
                         return opaque
                     continue
+                if msg.type == MAV_MISSION_INVALID_SEQUENCE:
+                    # ArduPilot answers a duplicated or late item this way and keeps the transfer open,
+                    # asking again for the item it needs: a hint, not the end (PX4 aborts, and the
+                    # missing requests then end the transfer by timeout)
+                    continue
+                if msg.type in (MAV_MISSION_DENIED, MAV_MISSION_ERROR) and highest < 0 and self._busy(busy):
+                    # DENIED: ArduPilot busy with another session; ERROR before any request: PX4 busy (a
+                    # download still open, "IGN MISSION_COUNT: Busy"). Nothing was written: ask again.
+                    busy = busy or time.monotonic() + t.busy_timeout
+                    time.sleep(t.item_timeout)  # the vehicle is in another session: ask again shortly
+                    self._send(count_msg)
+                    continue
                 raise nack_error(msg.type, mission_type, "upload")
             seq = msg.seq
             if seq >= n or seq > highest + 1:
@@ -273,8 +294,23 @@ class MissionClient:
             self._send(last_sent)
 
     def download(self, mission_type: int = MissionType.MISSION,
-                 progress: Progress | None = None) -> list[MissionItem]:
-        """Read a whole plan of one type back from the vehicle."""
+                 progress: Progress | None = None, restarts: int = 2) -> list[MissionItem]:
+        """Read a whole plan of one type back from the vehicle.
+
+        A read changes nothing, so a failed one starts over from MISSION_REQUEST_LIST (up to ``restarts``
+        times): PX4 v1.16 aborts a download with MISSION_ACK ERROR when a request arrives out of order
+        (a duplicated or late one on a lossy link) and then ignores further requests until a new list
+        request; a late acknowledgement of an earlier transfer (they carry no id) can also end a read.
+        """
+        for attempt in range(restarts + 1):
+            try:
+                return self._download_once(mission_type, progress)
+            except MissionProtocolError as exc:
+                if exc.kind is FailureKind.CANCELLED or attempt == restarts:
+                    raise
+        raise AssertionError("unreachable")
+
+    def _download_once(self, mission_type: int, progress: Progress | None) -> list[MissionItem]:
         t = self.timing
         request = mavlink2.MAVLink_mission_request_list_message(
             self.target_system, self.target_component, mission_type)
@@ -291,15 +327,19 @@ class MissionClient:
             items.append(MissionItem.from_message(got))
             if progress:
                 progress(seq + 1, n)
-        self._send(mavlink2.MAVLink_mission_ack_message(
-            self.target_system, self.target_component, 0, mission_type))
+        for _ in range(2):  # twice: a lost final ACK keeps PX4 in its download state (busy) for 5 s
+            self._send(mavlink2.MAVLink_mission_ack_message(
+                self.target_system, self.target_component, 0, mission_type))
         return items
 
     def _await(self, request: Message, types: frozenset[str], mission_type: int, timeout: float,
                accept: Callable[[Message], bool], what: str) -> Message:
         """Send ``request`` and re-send it on each timeout until an acceptable answer arrives."""
         self._send(request)
-        for _ in range(self.timing.retries + 1):
+        busy: float | None = None
+        attempt = 0
+        while attempt <= self.timing.retries:
+            attempt += 1
             deadline = time.monotonic() + timeout
             while True:
                 self._check_cancel(mission_type)
@@ -309,6 +349,13 @@ class MissionClient:
                 if getattr(msg, "mission_type", 0) != mission_type:
                     continue
                 if msg.get_type() == "MISSION_ACK":
+                    if msg.type == MAV_MISSION_DENIED and "MISSION_ACK" not in types and self._busy(busy):
+                        busy = busy or time.monotonic() + self.timing.busy_timeout
+                        attempt -= 1  # a busy vehicle answered: not a loss (bounded by busy_timeout)
+                        time.sleep(self.timing.item_timeout)
+                        break
+                    if msg.type == MAV_MISSION_OPERATION_CANCELLED and "MISSION_ACK" not in types:
+                        continue  # ArduPilot closing an abandoned upload session (its 8 s timeout), not this
                     if msg.type != 0 and "MISSION_ACK" not in types:
                         raise nack_error(msg.type, mission_type, "download")
                     if "MISSION_ACK" not in types:
@@ -318,6 +365,10 @@ class MissionClient:
             self._check_cancel(mission_type)
             self._send(request)
         raise MissionProtocolError(FailureKind.TIMEOUT, f"no answer to {what} after {self.timing.retries} retries")
+
+    def _busy(self, since: float | None) -> bool:
+        """Whether a MAV_MISSION_DENIED still counts as 'busy, ask again' (within ``busy_timeout``)."""
+        return since is None or time.monotonic() < since
 
     def clear(self, mission_type: int = MissionType.MISSION) -> None:
         """Delete the vehicle's plan of one type (255 = all types)."""

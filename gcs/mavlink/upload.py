@@ -374,6 +374,40 @@ def clear_part(backend: MissionBackend, mission_type: int, autopilot: Autopilot,
     return f"the vehicle holds no {name} (cleared and read back empty)"
 
 
+def backup_mission(backend: MissionBackend, autopilot: Autopilot, result: UploadResult) -> list[MissionItem] | None:
+    """ArduPilot's mission as it is before an upload, to put back if the upload fails.
+
+    ArduPilot writes a mission upload into its storage as the items arrive (MISSION_COUNT truncates the
+    stored mission, each MISSION_ITEM replaces one), so a transfer that fails half way leaves half a new
+    mission; PX4 writes into its other dataman slot and switches only when the transfer completes.
+    """
+    if autopilot != "ardupilot":
+        return None
+    try:
+        return backend.download(MissionType.MISSION, None)
+    except MissionProtocolError as exc:
+        if exc.kind is FailureKind.CANCELLED:
+            raise
+        result.notes.append(f"the vehicle's mission could not be read before the upload ({exc}): a failed "
+                            "upload could not be undone")
+        return None
+
+
+def restore_mission(backend: MissionBackend, backup: list[MissionItem] | None, autopilot: Autopilot) -> str:
+    """Put the mission that was there before back after a failed ArduPilot upload; says what the vehicle holds."""
+    unsafe = ("the vehicle's mission may now be partly the new one (ArduPilot stores items as they arrive): "
+              "do not fly it")
+    if backup is None:
+        return unsafe
+    try:
+        diff = upload_and_verify(backend, backup, MissionType.MISSION, autopilot, 2, None, None, "previous mission")
+    except MissionProtocolError as exc:
+        return f"putting the previous mission back failed ({exc}): {unsafe}"
+    if diff is not None:
+        return f"the previous mission put back reads back differently ({diff}): {unsafe}"
+    return f"the previous mission ({len(backup)} items) was restored and verified"
+
+
 def upload_vehicle(
     plans: VehiclePlans,
     backend: MissionBackend,
@@ -426,10 +460,14 @@ def upload_vehicle(
             if not items and mtype != MissionType.MISSION:
                 continue
             name = mtype.name.lower()
+            backup = backup_mission(backend, autopilot, result) if mtype == MissionType.MISSION else None
             try:
                 diff = upload_and_verify(backend, items, mtype, autopilot, options.verify_attempts,
                                          report(f"{name} upload"), report(f"{name} verify"), name)
             except MissionProtocolError as exc:
+                if mtype == MissionType.MISSION and autopilot == "ardupilot" and exc.kind is not FailureKind.CANCELLED:
+                    raise MissionProtocolError(exc.kind, f"{exc}; {restore_mission(backend, backup, autopilot)}",
+                                               exc.code) from exc
                 if mtype == MissionType.MISSION or exc.kind not in (FailureKind.NACK, FailureKind.TOO_LARGE):
                     raise
                 # an optional part the vehicle refused: it keeps its old one, which may contradict the new
@@ -442,6 +480,8 @@ def upload_vehicle(
             if diff is not None:
                 result.state = UploadState.MISMATCH
                 result.error = f"{name} read back differs from the upload: {diff}"
+                if mtype == MissionType.MISSION and autopilot == "ardupilot":
+                    result.error += f"; {restore_mission(backend, backup, autopilot)}"
                 result.parts[name] = "mismatch"
                 return result
             result.items_verified += len(items)

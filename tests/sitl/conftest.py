@@ -17,6 +17,9 @@ from typing import Any
 
 import pytest
 
+from planner.model import Mission, Plan
+from planner.pipeline import plan_mission
+from planner.scenarios import generate
 from sitl_mocks.sitl import Autopilot, SitlFleet, SitlUnavailable, in_private_netns, sitl_build
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -108,3 +111,11 @@ def sitl_fleet(request: pytest.FixtureRequest) -> Iterator[FleetFactory]:
     for fleet in fleets:
         fleet.failed = fleet.failed or failed
         fleet.stop()
+
+
+@pytest.fixture(scope="session")
+def city() -> tuple[Mission, Plan]:
+    """One UAV, three tasks, 31 obstacles of a 1 km city (gcs scenario --preset paper-3-1 --seed 7)."""
+    mission = generate("paper-3-1", 7)
+    assert len(mission.obstacles) == 31 and len(mission.tasks) == 3 and len(mission.fleet) == 1
+    return mission, plan_mission(mission, mission.planner)

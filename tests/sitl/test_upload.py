@@ -20,8 +20,6 @@ from gcs.mavlink.upload import (
     upload_fleet,
 )
 from planner.model import Mission, Plan
-from planner.pipeline import plan_mission
-from planner.scenarios import generate
 from sitl_mocks.sitl import SitlFleet
 from sitl_mocks.tracking import home_of
 from tests.sitl.conftest import FleetFactory
@@ -31,14 +29,6 @@ pytestmark = pytest.mark.sitl
 UAV = "uav01"
 # the vehicles' true storage, seen on these builds (docs/mavlink.md "Vehicle capacity")
 MISSION_CAPACITY = {"ardupilot": 650, "px4": 10000}
-
-
-@pytest.fixture(scope="module")
-def city() -> tuple[Mission, Plan]:
-    """One UAV, three tasks, 31 obstacles of a 1 km city (gcs scenario --preset paper-3-1 --seed 7)."""
-    mission = generate("paper-3-1", 7)
-    assert len(mission.obstacles) == 31 and len(mission.tasks) == 3 and len(mission.fleet) == 1
-    return mission, plan_mission(mission, mission.planner)
 
 
 def links(fleet: SitlFleet) -> dict[str, VehicleLink]:
