@@ -67,7 +67,6 @@ class LinkURL:
     port: int
     device: str = ""
     baud: int = 57600
-    local_port: int | None = None  # udpout: send from this local port (``?local=P``), the same on every connect
 
     def mavutil_device(self) -> str:
         if self.scheme == "serial":
@@ -78,8 +77,7 @@ class LinkURL:
     def __str__(self) -> str:
         if self.scheme == "serial":
             return f"serial://{self.device}:{self.baud}"
-        local = f"?local={self.local_port}" if self.local_port is not None else ""
-        return f"{self.scheme}://{self.host}:{self.port}{local}"
+        return f"{self.scheme}://{self.host}:{self.port}"
 
 
 def parse_url(url: str) -> LinkURL:
@@ -103,17 +101,10 @@ def parse_url(url: str) -> LinkURL:
         raise ValueError(
             f"connection URL {url!r}: unknown scheme {scheme!r} (udpin, udpout, tcpout/tcp, tcpin, serial)"
         )
-    rest, _, query = rest.partition("?")
-    local: int | None = None
-    if query:
-        key, _, value = query.partition("=")
-        if scheme != "udpout" or key != "local" or not value.isdigit() or not 0 < int(value) <= 65535:
-            raise ValueError(f"connection URL {url!r}: the only option is udpout's ?local=PORT (1..65535)")
-        local = int(value)
     host, sep, port = rest.rpartition(":")
     if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ValueError(f"connection URL {url!r}: expected HOST:PORT with a port 0..65535")
-    return LinkURL(scheme, host or "0.0.0.0", int(port), local_port=local)
+    return LinkURL(scheme, host or "0.0.0.0", int(port))
 
 
 class MavutilTransport:
@@ -138,10 +129,6 @@ class MavutilTransport:
                     self.url.mavutil_device(), source_system=source_system,
                     source_component=source_component, autoreconnect=True, retries=1,
                 )
-            if self.url.local_port is not None:
-                # PX4 v1.16.0 keeps answering the first address a GCS link heard from: a GCS that
-                # reconnects (upload, then fly) must send from the same port every time
-                conn.port.bind((self.url.host, self.url.local_port))
         except OSError as exc:
             raise TransportError(f"cannot open {url}: {exc}") from exc
         self._conn: Any = conn

@@ -177,11 +177,9 @@ def city_mission(autopilot: Autopilot) -> Mission:
 
 
 def link_of(fleet: SitlFleet, k: int, autopilot: Autopilot, base_port: int) -> VehicleLink:
-    """The GCS's link to vehicle ``k``. PX4 answers only the first address it heard from, so the GCS
-    sends from a fixed port of this branch's range (``base_port + 4 k``, which PX4 does not use)."""
+    """The GCS's link to vehicle ``k`` (the harness's URL: the GCS listens, so it can reconnect)."""
     v = fleet.vehicles[k]
-    url = f"{v.url}?local={base_port + 4 * k}" if autopilot == "px4" else v.url
-    return VehicleLink(url, autopilot=autopilot, system_id=v.system_id)
+    return VehicleLink(v.url, autopilot=autopilot, system_id=v.system_id)
 
 
 def start_when_ready(plan: Plan, mission: Mission, links: dict[str, VehicleLink], speedup: float,
