@@ -203,7 +203,10 @@ def fly_mission(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedu
     up = plan.uavs[0]
     assert up.trajectory is not None
     links = {up.uav: link_of(fleet, 0, autopilot, base_port)}
-    res = upload_fleet(plan, mission, links, UploadOptions(build=build or BuildOptions(), fence=False, rally=False, ceiling=False))[up.uav]
+    # no fence: a stored PX4 geofence acts (GF_ACTION) when the cornering grazes an exclusion zone, and
+    # these flights measure the navigation, not the fence (tests/sitl/test_upload.py covers it)
+    options = UploadOptions(build=build or BuildOptions(), fence=False, rally=False, ceiling=False)
+    res = upload_fleet(plan, mission, links, options)[up.uav]
     assert res.ok, (res.state, res.error)
     notes: dict[str, list[str]] = {}
     start_when_ready(plan, mission, links, speedup, notes=notes)
