@@ -10,6 +10,7 @@ stalls; the autopilot's own offboard-loss failsafe is the second line.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 import time
@@ -223,7 +224,7 @@ class TrajectoryOptions:
     land_timeout: float = 10.0  # trajectory seconds after the end to wait for touchdown before disarming
     touchdown_height: float = 0.05  # metres above home (and < 0.3 m/s) that count as landed
     clock: Literal["vehicle", "wall"] = "vehicle"  # what trajectory time runs on (see VehicleClock)
-    takeoff_altitude: float = 1.0  # ArduPilot: NAV_TAKEOFF to this height (m) before the setpoints count
+    takeoff_altitude: float = 1.0  # m: both stacks climb here (ArduPilot by NAV_TAKEOFF) before the clock runs
     navigation: bool = True  # set the navigation parameters (limits of GUIDED / OFFBOARD shaping) first
     telemetry_hz: float = 20.0  # GLOBAL_POSITION_INT asked for on the GCS's link (vehicle clock, touchdown)
     headroom: float = 1.3  # the vehicle's speed / acceleration limits set this far above the UAV's (see
@@ -290,7 +291,10 @@ class VehicleClock:
         self._boot: float | None = None
         self._at = 0.0
         self._lock = threading.Lock()
-        self._inbox: queue.Queue[Message] = queue.Queue()
+        self._inbox: queue.Queue[Message] = queue.Queue(maxsize=1000)
+        self.last_heartbeat: Message | None = None  # the newest HEARTBEAT of the autopilot (component 1)
+        self.last_heartbeat_at = time.monotonic()  # when it arrived
+        self.last_position: Message | None = None  # the newest GLOBAL_POSITION_INT
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read, daemon=True, name=f"vehicle-clock-{system_id}")
         self._reader.start()
@@ -303,13 +307,25 @@ class VehicleClock:
                 return
             if msg is None:
                 continue
-            boot = getattr(msg, "time_boot_ms", None)
-            if boot is not None and msg.get_srcSystem() == self.system_id:
-                now, t = time.monotonic(), boot / 1000.0
-                with self._lock:
-                    if self._boot is None or t > self._boot or t < self._boot - 10.0:  # newer (or a reboot)
-                        self._boot, self._at = t, now
-            self._inbox.put(msg)
+            if msg.get_srcSystem() == self.system_id:
+                kind = msg.get_type()
+                if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                    self.last_heartbeat, self.last_heartbeat_at = msg, time.monotonic()
+                elif kind == "GLOBAL_POSITION_INT":
+                    self.last_position = msg
+                boot = getattr(msg, "time_boot_ms", None)
+                if boot is not None:
+                    now, t = time.monotonic(), boot / 1000.0
+                    with self._lock:
+                        if self._boot is None or t > self._boot or t < self._boot - 10.0:  # newer (or a reboot)
+                            self._boot, self._at = t, now
+            while True:  # a consumer that does not keep up loses the oldest messages, as a socket buffer would
+                try:
+                    self._inbox.put_nowait(msg)
+                    break
+                except queue.Full:
+                    with contextlib.suppress(queue.Empty):
+                        self._inbox.get_nowait()
 
     def send(self, msg: Message) -> None:
         self.transport.send(msg)
@@ -319,6 +335,12 @@ class VehicleClock:
             return self._inbox.get(timeout=max(timeout, 0.0))
         except queue.Empty:
             return None
+
+    def drain(self) -> None:
+        """Drop every queued message (their news is in last_heartbeat / last_position / now())."""
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._inbox.get_nowait()
 
     def close(self) -> None:
         self._stop.set()
@@ -444,6 +466,7 @@ def fly_trajectories(
             if options.navigation:
                 res.notes += set_navigation(client, mission, uav, autopilot, options.headroom)
             stream = _Stream(client.transport, link, autopilot, up.trajectory, frame, home, options, clock)
+            take_off_floor(stream, home, options.takeoff_altitude)
             # a departure later than arm_lead arms only then: both stacks disarm a vehicle that idles on
             # the ground (ArduCopter after 10 s, PX4 after COM_DISARM_PRFLT = 10 s)
             departure = float(up.trajectory.t[0])
@@ -475,32 +498,36 @@ def fly_trajectories(
             res.start = start_wall[0]
             res.vehicle_start = own_start[0] if own_start else None
             end = float(up.trajectory.t[-1])
-            last_beat = awake_since = last_pass = time.monotonic()
+            awake_since = last_pass = switched = time.monotonic()
             touchdown = False
+            seen_position: Message | None = None
             # past the end the last (landing) setpoint is held until the vehicle reports touchdown
             while not (touchdown and clock() >= end) and clock() < end + options.land_timeout:
                 if cancel.is_set():
                     raise _Abort("cancelled by the operator")
-                msg = client.next_message(frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT"}), 0.05)
+                vclock.drain()  # judged on the newest of each, dated on arrival: a backlog must not lag it
+                time.sleep(0.02)
                 now = time.monotonic()
                 if now - last_pass > 0.2:  # this thread was stalled itself (a loaded machine): so may the
                     awake_since = now  # others have been; judge them only on time it was awake to see them
                 last_pass = now
-                if msg is not None and msg.get_type() == "GLOBAL_POSITION_INT":
-                    speed = float(np.linalg.norm([msg.vx, msg.vy, msg.vz])) / 100.0
-                    touchdown = msg.relative_alt / 1000.0 <= options.touchdown_height and speed < 0.3
-                elif msg is not None:
-                    last_beat = now
-                    if not _in_offboard(autopilot, msg.custom_mode):
-                        raise _Abort("vehicle left offboard / guided mode (its own failsafe)")
-                if (now - max(last_beat, awake_since)) * options.time_scale > options.link_timeout:
+                pos_msg = vclock.last_position
+                if pos_msg is not None and pos_msg is not seen_position:
+                    seen_position = pos_msg
+                    speed = float(np.linalg.norm([pos_msg.vx, pos_msg.vy, pos_msg.vz])) / 100.0
+                    touchdown = pos_msg.relative_alt / 1000.0 <= options.touchdown_height and speed < 0.3
+                beat = vclock.last_heartbeat  # one sent after the switch (a stale one shows the mode before)
+                if beat is not None and vclock.last_heartbeat_at > switched + 1.0 / options.time_scale and \
+                        not _in_offboard(autopilot, beat.custom_mode):
+                    raise _Abort("vehicle left offboard / guided mode (its own failsafe)")
+                if (now - max(vclock.last_heartbeat_at, awake_since)) * options.time_scale > options.link_timeout:
                     raise _Abort(f"link stalled: no heartbeat for {options.link_timeout:g} s")
                 if (now - max(stream.last_sent, awake_since)) * options.time_scale > options.stream_timeout:
                     raise _Abort(f"setpoint stream stalled for {options.stream_timeout:g} s")
             res.completed = True
             res.landed = touchdown
             if touchdown:
-                _disarm_when_landed(client, options, res)
+                _disarm_when_landed(client, vclock, autopilot, options, res)
             else:
                 res.notes.append(f"no touchdown {options.land_timeout:g} s after the end: left armed, holding")
         except _Abort as exc:
@@ -548,6 +575,7 @@ def _arm_and_go(client: MissionClient, autopilot: Autopilot, options: Trajectory
         stream.thread.start()
     else:
         set_mode(client, autopilot, "offboard")
+        _climb_to(client, options, options.takeoff_altitude)  # PX4 ramps its take-off up (MPC_TKO_RAMP_T)
 
 
 def _take_off(client: MissionClient, options: TrajectoryOptions, res: TrajectoryResult, stream: _Stream,
@@ -562,9 +590,19 @@ def _take_off(client: MissionClient, options: TrajectoryOptions, res: Trajectory
         return
     if result != 0:
         raise _refused("take off", result)
+    _climb_to(client, options, h)
+
+
+def take_off_floor(stream: _Stream, home: NDArray[np.float64], h: float) -> None:
+    """Hold ``h`` metres above home in the setpoints until the trajectory climbs through it."""
     t, p = stream.arrays[0], stream.arrays[1]
     above = np.flatnonzero(p[:, 2] - home[2] >= h)
     stream.floor = (h, float(t[above[0]]) if len(above) else float(t[-1]))
+
+
+def _climb_to(client: MissionClient, options: TrajectoryOptions, h: float) -> None:
+    """Wait until the vehicle reports 80 % of ``h`` above home (it takes off before the trajectory's clock
+    runs: both stacks spend seconds leaving the ground that the plan does not have)."""
     deadline = time.monotonic() + options.start_timeout
     while time.monotonic() < deadline:
         msg = client.next_message(frozenset({"GLOBAL_POSITION_INT"}), 0.5)
@@ -573,12 +611,14 @@ def _take_off(client: MissionClient, options: TrajectoryOptions, res: Trajectory
     raise MissionProtocolError(FailureKind.TIMEOUT, f"did not reach the take-off height {h:g} m")
 
 
-def _disarm_when_landed(client: MissionClient, options: TrajectoryOptions, res: TrajectoryResult) -> None:
+def _disarm_when_landed(client: MissionClient, vclock: VehicleClock, autopilot: Autopilot,
+                        options: TrajectoryOptions, res: TrajectoryResult) -> None:
     """Disarm after touchdown; a stack whose land detector has not yet said landed refuses (PX4: "Disarming
     denied: not landed"), so retry for ``land_timeout``; a vehicle that disarmed itself is fine too."""
     deadline = time.monotonic() + options.land_timeout / options.time_scale
+    landing = False
     while True:
-        beat = client.last_heartbeat
+        beat = vclock.last_heartbeat
         if beat is not None and not beat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED:
             return
         try:
@@ -588,7 +628,13 @@ def _disarm_when_landed(client: MissionClient, options: TrajectoryOptions, res: 
             if time.monotonic() > deadline:
                 res.notes.append(f"landed, but could not disarm: {exc}")
                 return
-        client.next_message(frozenset({"HEARTBEAT"}), 0.5)
+            if autopilot == "ardupilot" and not landing:
+                # ArduCopter 4.7.0-dev in GUIDED on its ground target never declares itself landed (the
+                # position controller keeps working): LAND mode, on the ground already, disarms on its own
+                with contextlib.suppress(MissionProtocolError):
+                    set_mode(client, autopilot, "land")
+                    landing = True
+        time.sleep(0.5)
 
 
 def _in_offboard(autopilot: Autopilot, custom_mode: int) -> bool:

@@ -168,10 +168,11 @@ SITL_PARAMS: dict[str, dict[str, float]] = {"px4": {"COM_OF_LOSS_T": 3.0}, "ardu
 
 def city_mission(autopilot: Autopilot) -> Mission:
     """One UAV, three tasks over a 36-obstacle city (``paper-3-5`` seed 1) with short holds, so a flight
-    takes about 3.5 simulated minutes; the UAV has a mid-size class's limits (12 m/s, 3 m/s^2)."""
+    takes about 3 simulated minutes; the UAV flies 8 m/s, 2.5 m/s^2 (the SITL airframes top out near 12 m/s:
+    a plan at 12 m/s leaves the vehicle no speed to catch up with in trajectory mode)."""
     m = generate("paper-3-5", 1)
-    uav = m.fleet[0].model_copy(update={"autopilot": autopilot, "max_speed": 12.0, "max_accel": 3.0,
-                                        "max_climb_rate": 4.0, "max_descent_rate": 3.0, "max_curvature": 0.12})
+    uav = m.fleet[0].model_copy(update={"autopilot": autopilot, "max_speed": 8.0, "max_accel": 2.5,
+                                        "max_climb_rate": 3.0, "max_descent_rate": 2.0, "max_curvature": 0.12})
     tasks = [t.model_copy(update={"service_time": s}) for t, s in zip(m.tasks, (3.0, 5.0, 2.0), strict=True)]
     return m.model_copy(update={"fleet": [uav], "tasks": tasks, "name": f"sitl-city-{autopilot}"})
 
@@ -237,10 +238,49 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
             break
         time.sleep(1.0)
     assert res.completed and res.vehicle_start is not None, (res.error, res.watchdog, res.notes)
-    if res.landed:
-        wait_landed(fleet.vehicles[0], 30.0)
+    time.sleep(2.0)  # the last telemetry of the landing
     flown = Flown.of(samples_of(fleet.vehicles[0]), mission)
     out = judge_trajectory(up, flown, res.vehicle_start)
+    last = samples_of(fleet.vehicles[0])[-1]
     out["landed"] = res.landed
+    out["disarmed"] = not last.armed
     out["notes"] = res.notes
     return out
+
+
+def fleet_mission() -> Mission:
+    """Four UAVs (2 PX4, 2 ArduCopter: the scenario's alternating classes) and eight tasks over a
+    42-obstacle city (``paper-8-4`` seed 1), 8 m/s, 2 s services, the makespan weighted so all four fly;
+    stage 3 staggers their departures (0-15 s) to keep 15 m between them."""
+    m = generate("paper-8-4", 1)
+    fleet = [u.model_copy(update={"max_speed": 8.0, "max_accel": 2.5, "max_climb_rate": 3.0,
+                                  "max_descent_rate": 2.0, "max_curvature": 0.12}) for u in m.fleet]
+    tasks = [t.model_copy(update={"service_time": 2.0}) for t in m.tasks]
+    return m.model_copy(update={"fleet": fleet, "tasks": tasks, "name": "sitl-city-fleet",
+                                "objective": m.objective.model_copy(update={"beta": 20.0})})
+
+
+def closest_approach(tracks: dict[str, Flown], starts: dict[str, float], grid: float = 0.25
+                     ) -> tuple[float, float, str]:
+    """The closest approach of two airborne vehicles at the same trajectory time (each vehicle's own clock
+    minus its trajectory time 0): (metres, when, between whom)."""
+    span = [(f.t - starts[u]) for u, f in tracks.items()]
+    end = max(float(s[-1]) for s in span)
+    times = np.arange(0.0, end, grid)
+    pos: dict[str, NDArray[np.float64]] = {}
+    for (uav, f), tau in zip(tracks.items(), span, strict=True):
+        p = np.stack([np.interp(times, tau, f.p[:, k], left=np.nan, right=np.nan) for k in range(3)], axis=1)
+        air = np.interp(times, tau, f.airborne.astype(float), left=0.0, right=0.0) > 0.5
+        p[~air] = np.nan
+        pos[uav] = p
+    best = (float("inf"), 0.0, "")
+    names = list(pos)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            d = np.linalg.norm(pos[a] - pos[b], axis=1)
+            if np.all(np.isnan(d)):
+                continue
+            k = int(np.nanargmin(d))
+            if d[k] < best[0]:
+                best = (float(d[k]), float(times[k]), f"{a} / {b}")
+    return best
