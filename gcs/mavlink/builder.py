@@ -157,6 +157,9 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
             "WPNAV_SPEED_UP": (clamp(100 * uav.max_climb_rate, 10, 1000), PARAM_REAL32),
             "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
             "WPNAV_JERK": (min(max(ARDUPILOT_JERK, 1.0), 20.0), PARAM_REAL32),
+            # the position controller's own jerk shaping of GUIDED targets (default 5 m/s^3) lags a plan
+            # whose acceleration steps; with headroom (trajectory mode) the GCS's trajectory is the shape
+            **({"PSC_JERK_XY": (20.0, PARAM_REAL32), "PSC_JERK_Z": (20.0, PARAM_REAL32)} if headroom > 1 else {}),
         }
     return {  # each maximum before the value it bounds: PX4 clamps MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP (etc.)
         "MPC_XY_VEL_MAX": (clamp(uav.max_speed, 0, 20), PARAM_REAL32),

@@ -600,13 +600,19 @@ def take_off_floor(stream: _Stream, home: NDArray[np.float64], h: float) -> None
     stream.floor = (h, float(t[above[0]]) if len(above) else float(t[-1]))
 
 
-def _climb_to(client: MissionClient, options: TrajectoryOptions, h: float) -> None:
-    """Wait until the vehicle reports 80 % of ``h`` above home (it takes off before the trajectory's clock
-    runs: both stacks spend seconds leaving the ground that the plan does not have)."""
+def _climb_to(client: MissionClient, options: TrajectoryOptions, h: float, settle: float = 4.0) -> None:
+    """Wait until the vehicle reports 80 % of ``h`` above home, or ``settle`` seconds of its own time have
+    passed (it takes off before the trajectory's clock runs: both stacks spend seconds leaving the ground
+    that the plan does not have). PX4 v1.16.0's altitude estimate near the ground is off by up to 0.6 m
+    either way, so its climb is also taken as done after its 3 s take-off ramp (MPC_TKO_RAMP_T) and a second."""
     deadline = time.monotonic() + options.start_timeout
+    first: float | None = None
     while time.monotonic() < deadline:
         msg = client.next_message(frozenset({"GLOBAL_POSITION_INT"}), 0.5)
-        if msg is not None and msg.relative_alt / 1000.0 >= 0.8 * h:
+        if msg is None:
+            continue
+        first = msg.time_boot_ms / 1000.0 if first is None else first
+        if msg.relative_alt / 1000.0 >= 0.8 * h or msg.time_boot_ms / 1000.0 - first >= settle:
             return
     raise MissionProtocolError(FailureKind.TIMEOUT, f"did not reach the take-off height {h:g} m")
 
@@ -615,7 +621,7 @@ def _disarm_when_landed(client: MissionClient, vclock: VehicleClock, autopilot: 
                         options: TrajectoryOptions, res: TrajectoryResult) -> None:
     """Disarm after touchdown; a stack whose land detector has not yet said landed refuses (PX4: "Disarming
     denied: not landed"), so retry for ``land_timeout``; a vehicle that disarmed itself is fine too."""
-    deadline = time.monotonic() + options.land_timeout / options.time_scale
+    deadline = time.monotonic() + 2.0 * options.land_timeout / options.time_scale
     landing = False
     while True:
         beat = vclock.last_heartbeat
