@@ -6,8 +6,9 @@ docs/bench/sitl_flight.md: in mission mode the flown / planned duration (take-of
 largest distance of an airborne sample from the planned trajectory's path and the closest flown approach
 to the real obstacles (the plan keeps the safety margin, 5 m); in trajectory mode the largest distance from
 the planned position at the same trajectory time and the duration ratio. Everything is judged from the
-vehicle's own GLOBAL_POSITION_INT on its own clock. PX4 binds every interface, so its flights run in a
-private network namespace (this command re-runs itself under ``unshare --net`` for them).
+vehicle's own GLOBAL_POSITION_INT on its own clock. PX4 binds every interface and ArduCopter's SITL its RC
+input port, so the flights run in a private network namespace (this command re-runs itself under
+``unshare --net`` for them unless it already is in one).
 Builds: ARDUPILOT_SITL and PX4_SITL (see tests/sitl/conftest.py).
 """
 
@@ -59,7 +60,7 @@ def fly(autopilot: str, speedup: float) -> dict[str, Any]:
 
 
 def in_namespace(autopilot: str, speedup: float) -> dict[str, Any]:
-    """Run ``fly`` for PX4 in a private network namespace (a child process) and read its result."""
+    """Run ``fly`` in a private network namespace (a child process) and read its result."""
     with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
         target = Path(f.name)
     inner = f"ip link set lo up && exec {sys.executable} -m bench.sitl_flight --child {autopilot} " \
@@ -69,11 +70,11 @@ def in_namespace(autopilot: str, speedup: float) -> dict[str, Any]:
             subprocess.call([*prefix, "sh", "-c", inner], cwd=ROOT)
             break
     else:
-        return {m: {"error": "no private network namespace (unshare --net) for PX4"} for m in ("mission", "trajectory")}
+        return {m: {"error": "no private network namespace (unshare --net)"} for m in ("mission", "trajectory")}
     try:
         result: dict[str, Any] = json.loads(target.read_text())
     except (OSError, ValueError) as exc:
-        result = {m: {"error": f"the PX4 run left no result: {exc}"} for m in ("mission", "trajectory")}
+        result = {m: {"error": f"the {autopilot} run left no result: {exc}"} for m in ("mission", "trajectory")}
     target.unlink(missing_ok=True)
     return result
 
@@ -138,7 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         args.json.write_text(json.dumps(result))
         return 0
     started = time.monotonic()
-    results = {a: (in_namespace(a, args.speedup) if a == "px4" else fly(a, args.speedup)) for a in args.autopilot}
+    from sitl_mocks.sitl import in_private_netns
+
+    # PX4 binds every interface, ArduCopter's SITL its RC input: both fly in a private network namespace
+    results = {a: (fly(a, args.speedup) if in_private_netns() else in_namespace(a, args.speedup))
+               for a in args.autopilot}
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(report(results, args.speedup, time.monotonic() - started))
     print(OUT.read_text())

@@ -157,6 +157,7 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
             "WPNAV_SPEED_UP": (clamp(100 * uav.max_climb_rate, 10, 1000), PARAM_REAL32),
             "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
             "WPNAV_JERK": (min(max(ARDUPILOT_JERK, 1.0), 20.0), PARAM_REAL32),
+            "LAND_SPEED": (min(max(100 * LAND_SHARE * uav.max_descent_rate, 30.0), 100.0), PARAM_REAL32),
             # the position controller's own jerk shaping of GUIDED targets (default 5 m/s^3) lags a plan
             # whose acceleration steps; with headroom (trajectory mode) the GCS's trajectory is the shape
             **({"PSC_JERK_XY": (20.0, PARAM_REAL32), "PSC_JERK_Z": (20.0, PARAM_REAL32)} if headroom > 1 else {}),
@@ -172,9 +173,11 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
         "MPC_Z_VEL_MAX_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
         "MPC_Z_V_AUTO_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
         "MPC_TKO_SPEED": (clamp(uav.max_climb_rate, 1, 5), PARAM_REAL32),
+        "MPC_LAND_SPEED": (min(max(LAND_SHARE * uav.max_descent_rate, 0.6), 1.0), PARAM_REAL32),
     }
 
 
+LAND_SHARE = 0.5  # of the UAV's descent rate, at most 1 m/s: the final metre of NAV_LAND (0.5 / 0.7 m/s default)
 ARDUPILOT_JERK = 10.0  # m/s^3 set as WPNAV_JERK (default 1: a 10 m/s leg would spend 5 s more ramping)
 PX4_JERK = 10.0  # m/s^3 set as MPC_JERK_AUTO (default 4)
 
@@ -185,10 +188,11 @@ def waypoint_nav(uav: UAV, autopilot: Autopilot) -> WaypointNav:
     if autopilot == "ardupilot":
         return WaypointNav(par["WPNAV_SPEED"] / 100, par["WPNAV_SPEED_UP"] / 100, par["WPNAV_SPEED_DN"] / 100,
                            par["WPNAV_ACCEL"] / 100, par["WPNAV_ACCEL_Z"] / 100, par["WPNAV_JERK"],
-                           settle=ARDUPILOT_SETTLE, takeoff=ARDUPILOT_TAKEOFF, land_speed=0.5, leg_reach=True)
+                           settle=ARDUPILOT_SETTLE, takeoff=ARDUPILOT_TAKEOFF, land_speed=par["LAND_SPEED"] / 100,
+                           leg_reach=True)
     return WaypointNav(par["MPC_XY_VEL_MAX"], par["MPC_Z_V_AUTO_UP"], par["MPC_Z_V_AUTO_DN"], par["MPC_ACC_HOR"],
                        par["MPC_ACC_HOR"], par["MPC_JERK_AUTO"], settle=PX4_SETTLE, takeoff=PX4_TAKEOFF,
-                       land_speed=0.7)
+                       land_speed=par["MPC_LAND_SPEED"])
 
 
 ARDUPILOT_SETTLE = 1.0  # s a stop costs before the hold timer runs (measured on 4.7.0-dev SITL)

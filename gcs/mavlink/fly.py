@@ -108,28 +108,37 @@ def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot:
     """Set (and confirm by PARAM_VALUE) the waypoint-navigation parameters the mission's timing was built
     for (``builder.navigation_parameters``); returns what was done, for the operator.
 
-    A vehicle that does not answer a read of the first one within a second has no such parameters (a
-    mock, another firmware): it is left as it is and said so. One that answers but keeps another value
-    raises (``FailureKind.REFUSED``): its flight would not keep the plan's clock.
+    A parameter the vehicle does not answer for within a second (a mock, another firmware) is left as it
+    is and said so; one it answers for but keeps at another value raises (``FailureKind.REFUSED``): its
+    flight would not keep the plan's clock.
     """
     own = next((u for u in mission.fleet if u.id == uav), None)
     if own is None:
         return []
     wanted = navigation_parameters(own, autopilot, headroom)
     probe = MissionClient(client.transport, client.target_system, client.target_component,
-                          LinkTiming(timeout=1.0, retries=1), client.cancel)
+                          LinkTiming(timeout=0.5, retries=1), client.cancel)
     bytewise = autopilot == "px4"
-    try:
-        probe.read_param(next(iter(wanted)), bytewise)
-    except MissionProtocolError as exc:
-        if exc.kind is not FailureKind.TIMEOUT:
-            raise
-        return [f"navigation parameters not set: the vehicle does not answer for {next(iter(wanted))}"]
-    done = [f"{name} = {client.set_param(name, value, ptype, bytewise):g}" for name, (value, ptype) in wanted.items()]
+    done: list[str] = []
+    kept: dict[str, float] = {}
+    silent = 0
+    for name, (value, ptype) in wanted.items():
+        if silent >= 2:  # two unanswered in a row: a vehicle without these parameters, not a lost message
+            done.append(f"{name} not set: the vehicle has no navigation parameters of this stack")
+            continue
+        try:
+            done.append(f"{name} = {probe.set_param(name, value, ptype, bytewise):g}")
+            kept[name] = value
+            silent = 0
+        except MissionProtocolError as exc:
+            if exc.kind is not FailureKind.TIMEOUT:
+                raise
+            silent += 1
+            done.append(f"{name} not set: the vehicle does not answer for it")  # a mock, another firmware
     # PX4 v1.16.0 confirms a value and may clamp it a moment later (MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP,
     # "constrained by max speed"): read every one back once it is all set
-    for name, (value, _ptype) in wanted.items():
-        got, _ = client.read_param(name, bytewise)
+    for name, value in kept.items():
+        got, _ = probe.read_param(name, bytewise)
         if got != float32(value):
             raise MissionProtocolError(FailureKind.REFUSED, f"vehicle changed {name} to {got:g} after confirming "
                                                             f"{float32(value):g}")

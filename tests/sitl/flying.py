@@ -27,8 +27,6 @@ from planner.scenarios import generate
 from planner.world.world import World
 from sitl_mocks.sitl import Autopilot, SitlFleet, SitlVehicle
 
-AIRBORNE = 0.3  # m above home: higher counts as airborne (the PX4 estimate sits 0.4-0.8 m low on the ground)
-
 
 @dataclass
 class Sample:
@@ -36,20 +34,27 @@ class Sample:
     lat: float
     lon: float
     rel: float  # metres above home
-    armed: bool
+    airborne: bool  # by the vehicle's own judgement (see samples_of)
 
 
 def samples_of(vehicle: SitlVehicle) -> list[Sample]:
-    """The vehicle's own GLOBAL_POSITION_INT on the harness's link, each with the armed state of the last
-    HEARTBEAT before it."""
+    """The vehicle's own GLOBAL_POSITION_INT on the harness's link, each marked airborne by the vehicle's own
+    land detector (EXTENDED_SYS_STATE.landed_state in air / taking off / landing) where it reports one,
+    else by the armed flag of the last HEARTBEAT and the height (PX4 v1.16.0's height on the ground is off
+    by up to 0.6 m either way, so a height threshold alone calls it airborne on the pad)."""
     out: list[Sample] = []
     armed = False
-    for r in vehicle.telemetry("GLOBAL_POSITION_INT", "HEARTBEAT"):
+    landed_state: int | None = None
+    for r in vehicle.telemetry("GLOBAL_POSITION_INT", "HEARTBEAT", "EXTENDED_SYS_STATE"):
         if r.type == "HEARTBEAT":
             armed = bool(int(r.fields.get("base_mode", 0)) & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+        elif r.type == "EXTENDED_SYS_STATE":
+            landed_state = int(r.fields.get("landed_state", 0)) or None  # 0: the vehicle does not know
         elif r.boot_ms is not None and (not out or r.boot_ms / 1000.0 > out[-1].t):
             f = r.fields
-            out.append(Sample(r.boot_ms / 1000.0, f["lat"] * 1e-7, f["lon"] * 1e-7, f["relative_alt"] / 1000.0, armed))
+            air = armed and (landed_state in (2, 3, 4) if landed_state is not None else f["relative_alt"] > 300)
+            out.append(Sample(r.boot_ms / 1000.0, f["lat"] * 1e-7, f["lon"] * 1e-7, f["relative_alt"] / 1000.0,
+                              air))
     return out
 
 
@@ -70,8 +75,8 @@ class Flown:
         lla = np.array([[s.lat, s.lon, mission.origin.alt] for s in samples])
         p = frame.to_local(lla) if len(samples) else np.zeros((0, 3))
         p[:, 2] = np.array([s.rel for s in samples]) + depot_z
-        armed = np.array([s.armed for s in samples])
-        return cls(t, p, armed & (p[:, 2] - depot_z > AIRBORNE))
+        airborne = np.array([s.airborne for s in samples], dtype=bool)
+        return cls(t, p, airborne)
 
     def flight(self) -> tuple[int, int]:
         """Indices of the first and last airborne samples (take-off and touchdown)."""
@@ -88,8 +93,8 @@ def wait_landed(vehicle: SitlVehicle, timeout: float, poll: float = 0.5) -> None
         got = samples_of(vehicle)
         if got:
             s = got[-1]
-            went_up |= s.armed and s.rel > 1.0
-            if went_up and not s.armed:
+            went_up |= s.airborne and s.rel > 1.0
+            if went_up and not s.airborne:
                 return
         time.sleep(poll)
     raise AssertionError(f"the vehicle did not land within {timeout:.0f} s (last {got[-1] if got else None})")
@@ -147,12 +152,16 @@ def judge_trajectory(up: UavPlan, flown: Flown, start: float) -> dict[str, Any]:
     planned = float(traj.t[-1] - traj.t[0])
     flown_s = float(flown.t[i1] - flown.t[i0])
     worst = int(np.argmax(err))
+    near = range(max(i0, i0 + worst - 60), min(i1, i0 + worst + 60), 5)  # +- 3 s around the worst sample
+    around = [(round(float(flown.t[k] - start), 2),
+               [round(float(x), 2) for x in flown.p[k] - sample(arrays, flown.t[k] - start)[0]]) for k in near]
     return {
         "planned_s": round(planned, 2),
         "flown_s": round(flown_s, 2),
         "duration_ratio": round(flown_s / planned, 4),
         "max_error_m": round(err[worst], 2),
         "max_error_at_s": round(float(flown.t[i0 + worst] - start), 2),
+        "error_around_worst": around,  # (trajectory time, flown - planned ENU) every 0.25 s
     }
 
 
@@ -172,7 +181,8 @@ def city_mission(autopilot: Autopilot) -> Mission:
     a plan at 12 m/s leaves the vehicle no speed to catch up with in trajectory mode)."""
     m = generate("paper-3-5", 1)
     uav = m.fleet[0].model_copy(update={"autopilot": autopilot, "max_speed": 8.0, "max_accel": 2.5,
-                                        "max_climb_rate": 3.0, "max_descent_rate": 2.0, "max_curvature": 0.12})
+                                        "max_climb_rate": 3.0, "max_descent_rate": 2.0, "max_curvature": 0.12,
+                                        "endurance": 1800.0})  # all three tasks fit one sortie
     tasks = [t.model_copy(update={"service_time": s}) for t, s in zip(m.tasks, (3.0, 5.0, 2.0), strict=True)]
     return m.model_copy(update={"fleet": [uav], "tasks": tasks, "name": f"sitl-city-{autopilot}"})
 
@@ -243,7 +253,7 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     out = judge_trajectory(up, flown, res.vehicle_start)
     last = samples_of(fleet.vehicles[0])[-1]
     out["landed"] = res.landed
-    out["disarmed"] = not last.armed
+    out["on_ground"] = not last.airborne
     out["notes"] = res.notes
     return out
 
