@@ -278,9 +278,6 @@ def sample(traj: Trajectory | tuple[NDArray[np.float64], NDArray[np.float64], ND
     return p[k] + w * (p[k + 1] - p[k]), v[k] + w * (v[k + 1] - v[k])
 
 
-_DEBUG: list[tuple[float, float]] | None = None
-
-
 class VehicleClock:
     """A transport wrapper that reads the vehicle's own clock off its messages (``time_boot_ms``).
 
@@ -405,11 +402,13 @@ class _Stream:
 
     def _run(self) -> None:
         period = 1.0 / (self.options.rate_hz * self.options.time_scale)
-        next_at = time.monotonic()
+        next_at = beat_at = time.monotonic()
         while not self.stop.is_set():
             tau = self.clock()
-            if _DEBUG is not None:
-                _DEBUG.append((time.monotonic(), tau))
+            if next_at >= beat_at:  # the GCS's HEARTBEAT, 1 Hz of vehicle time (PX4 v1.16.0 reports the
+                beat_at = next_at + 1.0 / self.options.time_scale  # ground station lost without one)
+                self.transport.send(mavlink2.MAVLink_heartbeat_message(
+                    mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
             self.transport.send(self.message(tau))
             self.sent += 1
             self.last_sent = time.monotonic()
