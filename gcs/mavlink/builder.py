@@ -48,7 +48,7 @@ class BuildOptions:
     min_takeoff_altitude: float = 2.5  # metres above the depot
     land_altitude: float = 1.0  # metres above the depot: the waypoints follow the trajectory down to here
     acceptance_radius: float = 2.0  # PX4 NAV_WAYPOINT param2, metres
-    speeds: Literal["model", "mean"] = "model"  # per span from the navigation model, or per leg the plan's mean
+    speeds: Literal["model", "mean"] = "mean"  # per leg the plan's mean, or per span from the navigation model
     keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
 
     def __post_init__(self) -> None:

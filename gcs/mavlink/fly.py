@@ -509,6 +509,7 @@ def fly_trajectories(
             awake_since = last_pass = switched = time.monotonic()
             touchdown = False
             seen_position: Message | None = None
+            still_since: float | None = None
             # past the end the last (landing) setpoint is held until the vehicle reports touchdown
             while not (touchdown and clock() >= end) and clock() < end + options.land_timeout:
                 if cancel.is_set():
@@ -523,7 +524,14 @@ def fly_trajectories(
                 if pos_msg is not None and pos_msg is not seen_position:
                     seen_position = pos_msg
                     speed = float(np.linalg.norm([pos_msg.vx, pos_msg.vy, pos_msg.vz])) / 100.0
-                    touchdown = pos_msg.relative_alt / 1000.0 <= options.touchdown_height and speed < 0.3
+                    # down: at the touchdown height, or (PX4 v1.16.0, whose height on the pad reads up to
+                    # +0.6 m) at rest for 1.5 s of its own time after the trajectory ended on the ground
+                    still_since = still_since if speed < 0.2 else None
+                    if speed < 0.2 and still_since is None:
+                        still_since = pos_msg.time_boot_ms / 1000.0
+                    at_rest = (clock() >= end and still_since is not None
+                               and pos_msg.time_boot_ms / 1000.0 - still_since >= 1.5 and vclock.now() is not None)
+                    touchdown = (pos_msg.relative_alt / 1000.0 <= options.touchdown_height and speed < 0.3) or at_rest
                 beat = vclock.last_heartbeat  # one sent after the switch (a stale one shows the mode before)
                 if beat is not None and vclock.last_heartbeat_at > switched + 1.0 / options.time_scale and \
                         not _in_offboard(autopilot, beat.custom_mode):

@@ -216,7 +216,8 @@ def fly_mission(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedu
     links = {up.uav: link_of(fleet, 0, autopilot, base_port)}
     # no fence: a stored PX4 geofence acts (GF_ACTION) when the cornering grazes an exclusion zone, and
     # these flights measure the navigation, not the fence (tests/sitl/test_upload.py covers it)
-    options = UploadOptions(build=build or BuildOptions(), fence=False, rally=False, ceiling=False)
+    # speeds="model": the spans' speeds from the autopilot's own waypoint navigation (see docs/mavlink.md)
+    options = UploadOptions(build=build or BuildOptions(speeds="model"), fence=False, rally=False, ceiling=False)
     res = upload_fleet(plan, mission, links, options)[up.uav]
     assert res.ok, (res.state, res.error)
     notes: dict[str, list[str]] = {}

@@ -12,6 +12,7 @@ import json
 import time
 from pathlib import Path
 
+import pytest
 from fastapi.testclient import TestClient
 
 from gcs.api.app import create_app
@@ -27,6 +28,7 @@ FIRST_INSTANCE = 14  # this branch's SITL instances and ports (TEAM.md): 10-19, 
 BASE_PORT = 14740
 
 
+@pytest.mark.timeout(1500)
 def test_mixed_fleet_through_the_service_keeps_separation(sitl_fleet: FleetFactory, tmp_path: Path) -> None:
     need("ardupilot")
     need("px4")

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from sitl_mocks.sitl import Autopilot
 from sitl_mocks.tracking import home_of
 from tests.sitl.conftest import ARTIFACTS, SPEEDUP, FleetFactory
@@ -18,6 +20,7 @@ FIRST_INSTANCE = 10  # this branch's SITL instances and ports (TEAM.md): 10-19, 
 BASE_PORT = 14700
 
 
+@pytest.mark.timeout(900)
 def test_mission_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFactory) -> None:
     mission = city_mission(autopilot)
     home = home_of(mission)

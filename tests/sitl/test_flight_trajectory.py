@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from sitl_mocks.sitl import Autopilot
 from sitl_mocks.tracking import home_of
 from tests.sitl.conftest import ARTIFACTS, SPEEDUP, FleetFactory
@@ -16,6 +18,7 @@ FIRST_INSTANCE = 12  # this branch's SITL instances and ports (TEAM.md): 10-19, 
 BASE_PORT = 14720
 
 
+@pytest.mark.timeout(900)
 def test_trajectory_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFactory) -> None:
     mission = city_mission(autopilot)
     fleet = sitl_fleet(autopilot, 1, home=home_of(mission), first_instance=FIRST_INSTANCE, base_port=BASE_PORT)
