@@ -474,7 +474,7 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     nav = waypoint_nav(uav, ap)
     pts = np.asarray(pos)
     speeds = [0.0] * len(waypoints)
-    span_predicted: dict[int, float] = {}  # waypoint index of a stop -> predicted seconds of its span
+    span_predicted: dict[int, float] = {}  # waypoint index -> predicted seconds of the leg to it
     climb = nav.takeoff + takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
     landing = (max(float(p[j1, 2]) - home_z, 0.0) / nav.land_speed
                + nav.span_time(np.array([[*(depot[:2] - p[j1, :2]), 0.0]]), nav.speed_xy))
@@ -498,7 +498,12 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
                 dt = max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3)
                 speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / dt, 0.5), uav_speed)
             v = max(speeds[first:k_end + 1])
-        span_predicted[k_end] = nav.span_time(d, v) + nav.settle
+        # the span's predicted time shared among its waypoints as the plan shares its time (a task
+        # flown through without a hold ends a leg but not a span)
+        dts = [max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3) for k in range(first, k_end + 1)]
+        total = nav.span_time(d, v) + nav.settle
+        for k, dt_k in zip(range(first, k_end + 1), dts, strict=True):
+            span_predicted[k] = total * dt_k / sum(dts)
         first = k_end + 1
 
     lat_lon = frame.to_geodetic(np.asarray(pos))

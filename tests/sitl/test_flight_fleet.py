@@ -35,18 +35,10 @@ def test_mixed_fleet_through_the_service_keeps_separation(sitl_fleet: FleetFacto
     mission = fleet_mission()
     by_ap = {ap: [u.id for u in mission.fleet if u.autopilot == ap] for ap in ("ardupilot", "px4")}
     assert len(by_ap["ardupilot"]) == 2 and len(by_ap["px4"]) == 2, by_ap
-    home = home_of(mission)
-    fleets = {ap: sitl_fleet(ap, 2, home=home, first_instance=FIRST_INSTANCE + 2 * k, base_port=BASE_PORT + 20 * k,
-                             params=SITL_PARAMS[ap])
-              for k, ap in enumerate(("ardupilot", "px4"))}
-    links: dict[str, VehicleLink] = {}
-    vehicles = {}
-    for ap, uavs in by_ap.items():
-        for uav, v in zip(uavs, fleets[ap].vehicles, strict=True):
-            links[uav] = VehicleLink(v.url, autopilot=ap, system_id=v.system_id)  # type: ignore[arg-type]
-            vehicles[uav] = v
-
-    settings = ServiceSettings(database_url=f"sqlite:///{tmp_path / 'gcs.sqlite3'}", path_db_dir=tmp_path / "paths")
+    # plan before the SITLs start (their physics would slow stage 1), in the normal scheduling class: the
+    # default SCHED_IDLE planning starves on two cores busy with four simulators
+    settings = ServiceSettings(database_url=f"sqlite:///{tmp_path / 'gcs.sqlite3'}", path_db_dir=tmp_path / "paths",
+                               plan_idle_class=False)
     with TestClient(create_app(settings)) as client:
         r = client.post("/v1/missions", json=mission.model_dump(mode="json", by_alias=True))
         assert r.status_code == 202, r.text
@@ -57,6 +49,16 @@ def test_mixed_fleet_through_the_service_keeps_separation(sitl_fleet: FleetFacto
             time.sleep(0.5)
         assert status["status"] == "done", status
         plan = Plan.model_validate(client.get(f"/v1/missions/{mid}/plan").json())
+        home = home_of(mission)
+        fleets = {ap: sitl_fleet(ap, 2, home=home, first_instance=FIRST_INSTANCE + 2 * k,
+                                 base_port=BASE_PORT + 20 * k, params=SITL_PARAMS[ap])
+                  for k, ap in enumerate(("ardupilot", "px4"))}
+        links: dict[str, VehicleLink] = {}
+        vehicles = {}
+        for ap, uavs in by_ap.items():
+            for uav, v in zip(uavs, fleets[ap].vehicles, strict=True):
+                links[uav] = VehicleLink(v.url, autopilot=ap, system_id=v.system_id)  # type: ignore[arg-type]
+                vehicles[uav] = v
         flying = [u.uav for u in plan.uavs if u.tasks and u.trajectory is not None]
         assert sorted(flying) == sorted(links), flying
         body = {"vehicles": {u: {"url": lk.url, "system_id": lk.system_id, "autopilot": lk.autopilot}

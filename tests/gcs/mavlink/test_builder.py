@@ -120,9 +120,16 @@ def test_a_deconfliction_hold_in_the_plan_is_flown_as_a_longer_hold(plan: Plan, 
         assert holds == pytest.approx([w for w in want if w > 0])
 
 
+def test_mean_speeds_are_predicted_to_run_late_on_a_real_autopilot(plan: Plan, mission: Mission) -> None:
+    """The plan's mean speeds ignore the stacks' take-off, stops and jerk: the navigation model says late."""
+    for up in plan.uavs:
+        built = build_mission(up, mission, options=BuildOptions(speeds="mean"))
+        assert built.predicted_duration > built.planned_duration
+
+
 def test_speeds_keep_the_planned_timing(plan: Plan, mission: Mission) -> None:
     for up in plan.uavs:
-        built = build_mission(up, mission)
+        built = build_mission(up, mission, options=BuildOptions(speeds="model"))
         speeds = [it.param2 for it in built.items if it.command == Cmd.DO_CHANGE_SPEED]
         uav = next(u for u in mission.fleet if u.id == up.uav)
         assert speeds and max(speeds) <= uav.max_speed + 1e-9 and min(speeds) > 0
