@@ -3,6 +3,7 @@
 Built here (plotly in Python) so the page only renders: obstacles as one mesh, depot, tasks, per UAV
 its raw route (dashed) and smoothed trajectory (solid) in its own colour, a marker per UAV that the
 slider's frames move along the trajectory, and per UAV the legs and services on a time axis.
+Every id and name that plotly draws (its text is pseudo-HTML) is escaped with ``markup_escaped``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 from plotly.colors import qualitative
 from shapely.geometry import Polygon
 
+from gcs.api.text import markup_escaped
 from planner.model import (
     BoxObstacle,
     CylinderObstacle,
@@ -128,7 +130,8 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
                                meta={"kind": "depot"}))
     fig.add_trace(go.Scatter3d(
         x=[t.position[0] for t in mission.tasks], y=[t.position[1] for t in mission.tasks],
-        z=[t.position[2] for t in mission.tasks], mode="markers+text", text=[t.id for t in mission.tasks],
+        z=[t.position[2] for t in mission.tasks], mode="markers+text",
+        text=[markup_escaped(t.id) for t in mission.tasks],
         textposition="top center", marker={"size": 4, "color": "#d62728", "symbol": "circle"}, name="tasks",
         meta={"kind": "tasks"},
     ))
@@ -136,10 +139,11 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
     markers: list[int] = []
     for i, u in enumerate(plan.uavs):
         c = colour(i)
+        label = markup_escaped(u.uav)
         route = [pt for leg in u.legs for pt in leg.raw_path]
         if route:
             r = np.asarray(route, dtype=np.float64)
-            fig.add_trace(go.Scatter3d(x=r[:, 0], y=r[:, 1], z=r[:, 2], mode="lines", name=f"{u.uav} route",
+            fig.add_trace(go.Scatter3d(x=r[:, 0], y=r[:, 1], z=r[:, 2], mode="lines", name=f"{label} route",
                                        line={"color": c, "width": 2, "dash": "dash"}, legendgroup=u.uav,
                                        meta={"kind": "route", "uav": u.uav}, hoverinfo="name"))
         traj = _trajectory(u)
@@ -147,12 +151,12 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
             continue
         trajectories[i] = traj
         t, p = _thin(*traj)
-        fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=f"{u.uav} trajectory",
+        fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=f"{label} trajectory",
                                    line={"color": c, "width": 5}, legendgroup=u.uav, customdata=t,
-                                   hovertemplate=f"{u.uav} t=%{{customdata:.1f}} s<extra></extra>",
+                                   hovertemplate="t=%{customdata:.1f} s",  # the (escaped) name beside it
                                    meta={"kind": "trajectory", "uav": u.uav}))
         x, y, z = _position_at(traj, 0.0)
-        fig.add_trace(go.Scatter3d(x=[x], y=[y], z=[z], mode="markers", name=f"{u.uav} now",
+        fig.add_trace(go.Scatter3d(x=[x], y=[y], z=[z], mode="markers", name=f"{label} now",
                                    marker={"size": 6, "color": c, "line": {"color": "black", "width": 1}},
                                    legendgroup=u.uav, showlegend=False, meta={"kind": "marker", "uav": u.uav}))
         markers.append(len(fig.data) - 1)
@@ -172,7 +176,7 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
               "label": f"{when:.0f}", "method": "animate"} for k, when in enumerate(times)]
     lo, hi = mission.bounds.min, mission.bounds.max
     fig.update_layout(
-        title=f"{plan.mission}: F = {plan.objective.F:.1f} s, makespan {plan.objective.makespan:.1f} s",
+        title=f"{markup_escaped(plan.mission)}: F = {plan.objective.F:.1f} s, makespan {plan.objective.makespan:.1f} s",
         scene={"xaxis": {"title": {"text": "x east (m)"}, "range": [lo[0], hi[0]]},
                "yaxis": {"title": {"text": "y north (m)"}, "range": [lo[1], hi[1]]},
                "zaxis": {"title": {"text": "z up (m)"}, "range": [lo[2], hi[2]]},
@@ -228,9 +232,9 @@ def gantt_figure(plan: Plan, mission: Mission) -> go.Figure:
             if not sel:
                 continue
             fig.add_trace(go.Bar(
-                y=[uav] * len(sel), x=[b["duration"] for b in sel], base=[b["start"] for b in sel],
-                orientation="h", name=f"{uav} {names[kind]}",
-                text=[b["label"] for b in sel], textposition="none",
+                y=[markup_escaped(uav)] * len(sel), x=[b["duration"] for b in sel], base=[b["start"] for b in sel],
+                orientation="h", name=f"{markup_escaped(uav)} {names[kind]}",
+                text=[markup_escaped(b["label"]) for b in sel], textposition="none",
                 hovertemplate="%{text}: %{base:.1f} s + %{x:.1f} s<extra></extra>",
                 marker={"color": colours.get(kind, colour(i)), "pattern": {"shape": patterns[kind]},
                         "line": {"color": "white", "width": 1}},

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import re
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from gcs.api.text import bad_character
 
 MissionState = Literal["queued", "planning", "done", "failed", "cancelled"]
 UploadState = Literal["queued", "running", "done", "failed"]
 
 ID_PATTERN = r"^[0-9a-f]{32}$"
 _LINK_SCHEMES = ("udpin", "udpout", "tcpout", "tcp", "serial")
-_UAV_ID = re.compile(r"^[^\x00-\x1f]{1,64}$")
 
 
 class ProblemOut(BaseModel):
@@ -184,8 +184,10 @@ class UploadRequest(BaseModel):
     @classmethod
     def _ids(cls, v: dict[str, VehicleLink]) -> dict[str, VehicleLink]:
         for uid in v:
-            if not _UAV_ID.match(uid):
-                raise ValueError(f"UAV id {uid!r} must be 1 to 64 printable characters")
+            why = bad_character(uid)
+            if why or not 1 <= len(uid) <= 64:
+                raise ValueError(f"UAV id {uid!r} must be 1 to 64 characters of printable text"
+                                 + (f": {why}" if why else ""))
         return v
 
 

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
+import re
+import sys
 import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
@@ -24,6 +27,7 @@ from gcs.api.schemas import (
     ProblemOut,
     Progress,
 )
+from gcs.api.text import bad_character, content_disposition, download_name
 from gcs.jobs import NotRunning, QueueFull
 from gcs.store import IdempotencyConflict, JobRecord, MissionRecord, MissionSummary
 from planner.model import Mission, Plan
@@ -109,21 +113,9 @@ async def create_mission(
 ) -> MissionAccepted:
     """Validate the mission (every problem by JSON path) and queue it; 202 with its status URL."""
     raw = await request.body()
+    mission, body = await run_in_threadpool(_validated, raw, services)
     try:
-        report = await run_in_threadpool(parse_mission_text, raw, services.limits)
-    except Exception as exc:  # a validator defect must still answer 4xx naming the input, never 500
-        log.exception("validator raised on a mission body")
-        problem = ProblemOut(path="", kind="unreadable", message=f"mission could not be validated: {exc}")
-        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
-    if not report.ok or report.mission is None:
-        errors = report.errors or report.problems
-        problems = [ProblemOut(path=p.path, kind=p.kind, message=p.message) for p in errors]
-        n = len(problems)
-        raise ApiError(422, "invalid_mission", f"the mission has {n} problem{'s' * (n != 1)}", problems)
-    mission: Mission = report.mission
-    body = mission.model_dump(mode="json", by_alias=True)
-    try:
-        mission_rec, job, created = await run_in_threadpool(_accept, services, body, mission.name, idempotency_key)
+        mission_rec, _, created = await run_in_threadpool(_accept, services, body, mission.name, idempotency_key)
     except IdempotencyConflict:
         raise ApiError(
             409, "idempotency_conflict", "this Idempotency-Key was used before with a different mission"
@@ -138,7 +130,75 @@ async def create_mission(
         response.headers["Idempotent-Replayed"] = "true"
     url = links(mission_rec.id).self
     response.headers["Location"] = url
-    return MissionAccepted(id=mission_rec.id, status=job.state, status_url=url, links=links(mission_rec.id))
+    # a replay answers what the first request was answered (a new mission is always 'queued'), not the
+    # mission's state now: that is what GET status_url is for
+    return MissionAccepted(id=mission_rec.id, status="queued", status_url=url, links=links(mission_rec.id))
+
+
+_LONG_NUMBER = re.compile(rb"\d{%d,}" % (sys.get_int_max_str_digits() + 1))
+
+
+def _validated(raw: bytes, services: ServicesDep) -> tuple[Mission, dict[str, Any]]:
+    """The mission of a POST body, or ApiError 422 with every problem by JSON path (the validator's, and
+    ids or names outside the printable character set)."""
+    try:
+        report = parse_mission_text(raw, services.limits)
+    except ValueError as exc:
+        problem = _long_number(raw)
+        if problem is None:
+            log.exception("validator raised on a mission body")
+            problem = ProblemOut(path="", kind="unreadable",
+                                 message=f"mission could not be validated ({type(exc).__name__}); see the service log")
+        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
+    except Exception as exc:  # a validator defect must still answer 4xx naming the input, never 500
+        log.exception("validator raised on a mission body")
+        problem = ProblemOut(path="", kind="unreadable",
+                             message=f"mission could not be validated ({type(exc).__name__}); see the service log")
+        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
+    problems = [ProblemOut(path=p.path, kind=p.kind, message=p.message) for p in report.errors or report.problems] \
+        if not report.ok or report.mission is None else []
+    body = report.mission.model_dump(mode="json", by_alias=True) if report.mission is not None else _decoded(raw)
+    problems += text_problems(body)
+    if problems or report.mission is None:
+        n = len(problems)
+        raise ApiError(422, "invalid_mission", f"the mission has {n} problem{'s' * (n != 1)}", problems)
+    return report.mission, body
+
+
+def _long_number(raw: bytes) -> ProblemOut | None:
+    """Python refuses to read integers of more than ``sys.get_int_max_str_digits()`` digits; say so plainly."""
+    m = _LONG_NUMBER.search(raw)
+    if m is None:
+        return None
+    line = raw.count(b"\n", 0, m.start()) + 1
+    column = m.start() - (raw.rfind(b"\n", 0, m.start()) + 1) + 1
+    digits = len(m.group(0))
+    return ProblemOut(path="", kind="too_large", message=f"the number at line {line} column {column} has {digits} "
+                      f"digits; this service reads numbers of at most {sys.get_int_max_str_digits()} digits")
+
+
+def _decoded(raw: bytes) -> dict[str, Any]:
+    """The body as JSON, for the id and name checks of a mission the validator refused ({} if unreadable)."""
+    try:
+        data = json.loads(raw)
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def text_problems(mission: dict[str, Any]) -> list[ProblemOut]:
+    """Every id and name of a mission (as JSON) outside the printable character set, by JSON path."""
+    fields: list[tuple[str, object]] = [("name", mission.get("name"))]
+    for key in ("tasks", "fleet", "obstacles"):
+        items = mission.get(key)
+        if isinstance(items, list):
+            fields += [(f"{key}[{i}].id", item.get("id")) for i, item in enumerate(items) if isinstance(item, dict)]
+    problems = []
+    for path, value in fields:
+        why = bad_character(value) if isinstance(value, str) else None
+        if why:
+            problems.append(ProblemOut(path=path, kind="bad_character", message=why))
+    return problems
 
 
 def _accept(
@@ -293,20 +353,23 @@ def export_mission(
     ] = None,
 ) -> Response:
     plan = Plan.model_validate_json(_plan_text(services, mission_id))
-    from gcs.mavlink.export import export_plan
+    from gcs.mavlink.export import PER_VEHICLE, export_plan
 
     rec = services.store.get_mission(mission_id)
     assert rec is not None
     mission = Mission.model_validate_json(rec.body)
+    if uav is not None and uav not in {u.uav for u in plan.uavs}:
+        message = f"uav {uav!r} is not in the plan (have: {', '.join(u.uav for u in plan.uavs)})"
+        problem = ProblemOut(path="query:uav", kind="unknown_uav", message=message)
+        raise ApiError(422, "cannot_export", message, [problem])
     try:
         text = export_plan(plan, mission, format, uav=uav)
     except ValueError as exc:
-        path = "query:uav" if format in ("qgc-plan", "wpl") else "query:format"
+        path = "query:uav" if format in PER_VEHICLE else "query:format"
         problem = ProblemOut(path=path, kind="invalid", message=str(exc))
         raise ApiError(422, "cannot_export", str(exc), [problem]) from None
     media, ext = EXPORT_MEDIA[format]
-    stem = f"{mission.name}-{uav}" if uav else mission.name
-    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in stem)[:80] or "mission"
-    return Response(
-        text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}.{ext}"'}
-    )
+    # the file of a per-vehicle format is named after its vehicle; a fleet-wide file holds every vehicle
+    stem = f"{mission.name}-{uav}" if uav and format in PER_VEHICLE else mission.name
+    disposition = content_disposition(download_name(stem, ext))
+    return Response(text, media_type=media, headers={"Content-Disposition": disposition})

@@ -119,3 +119,25 @@ def test_unknown_ids_are_404_json(client: TestClient) -> None:
         assert r.status_code == 404 and r.json()["error"] == "not_found", (path, r.text)
     r = client.get("/v1/missions/not-an-id")
     assert r.status_code == 422 and r.json()["problems"][0]["path"] == "path:mission_id"
+
+
+def test_idempotent_replay_returns_the_original_202_body(client: TestClient) -> None:
+    """docs/service.md: a retry gets the original 202 body, even after the mission finished."""
+    h = {"Idempotency-Key": "replay-after-done"}
+    first = client.post("/v1/missions", json=demo_mission(), headers=h)
+    assert first.status_code == 202 and "idempotent-replayed" not in first.headers
+    wait_for(client, first.json()["id"], ("done",))
+    again = client.post("/v1/missions", json=demo_mission(), headers=h)
+    assert again.status_code == 202 and again.headers["idempotent-replayed"] == "true"
+    assert again.json() == first.json() and again.headers["location"] == first.headers["location"]
+
+
+def test_a_5000_digit_integer_is_refused_without_pythons_hint(client: TestClient) -> None:
+    text = json.dumps(demo_mission()).replace('"service_time": 8.0', '"service_time": ' + "9" * 5000, 1)
+    assert "9" * 5000 in text
+    r = client.post("/v1/missions", content=text, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert "set_int_max_str_digits" not in r.text and "sys." not in r.text, body
+    problem = body["problems"][0]
+    assert problem["kind"] == "too_large" and "5000 digits" in problem["message"], body
