@@ -10,10 +10,10 @@ import hashlib
 import ipaddress
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import platformdirs
-from pydantic import AliasChoices, Field, field_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, IPvAnyNetwork, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -37,6 +37,26 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+class ConfiguredVehicle(BaseModel):
+    """A vehicle the operator made known to the service: requests name it, the link is the operator's."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    url: str = Field(description="Any link gcs.mavlink opens (udpin://0.0.0.0:14550 too: the operator chose it).")
+    autopilot: Literal["px4", "ardupilot"] | None = None
+    backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    system_id: int = Field(1, ge=1, le=255)
+    signing_key: str | None = Field(None, description="Name of a key in signing_keys.")
+
+    @field_validator("url")
+    @classmethod
+    def _parses(cls, v: str) -> str:
+        from gcs.mavlink.transport import parse_url  # the link layer's own parser: what it opens, it accepts
+
+        parse_url(v)
+        return v
 
 
 class ServiceSettings(BaseSettings):
@@ -84,6 +104,21 @@ class ServiceSettings(BaseSettings):
     allowed_serial_devices: list[str] = Field(
         default_factory=list, description="serial:// devices a request may name (none by default)."
     )
+    vehicles: dict[str, ConfiguredVehicle] = Field(
+        default_factory=dict,
+        description="Vehicles by name that upload requests may name ({'vehicle': NAME}); their links may be "
+        "anything the link layer opens (the service's vehicle registry; API registration plugs in beside it).",
+    )
+    vehicle_networks: list[IPvAnyNetwork] = Field(
+        default_factory=lambda: [ipaddress.ip_network("127.0.0.0/8")],
+        description="IPv4 networks a request's vehicle URL may point into (default: loopback only).",
+    )
+    body_timeout: float = Field(
+        20.0, gt=0, le=3600, description="Seconds a client has to send a request's whole body (then 408)."
+    )
+    max_streams_per_client: int = Field(
+        32, ge=1, le=100_000, description="Event streams open at once per client (API key, else address); then 429."
+    )
     upload_timeout: float = Field(60.0, gt=0, le=3600, description="Seconds per vehicle upload + verify.")
     upload_attempts: int = Field(
         2, ge=1, le=5,
@@ -110,6 +145,32 @@ class ServiceSettings(BaseSettings):
             if not ok:
                 raise ValueError(f"signing key {name!r} must be 64 hex digits (32 bytes)")
         return v
+
+    @field_validator("vehicle_networks", mode="before")
+    @classmethod
+    def _networks(cls, v: Any) -> Any:
+        for net in v if isinstance(v, list) else []:
+            try:
+                ipaddress.ip_network(str(net))
+            except ValueError as exc:
+                raise ValueError(f"vehicle_networks: {net!r} is not a network ({exc})") from None
+        return v
+
+    @field_validator("vehicles")
+    @classmethod
+    def _vehicle_names(cls, v: dict[str, ConfiguredVehicle]) -> dict[str, ConfiguredVehicle]:
+        for name in v:
+            if not (1 <= len(name) <= 64 and name.isprintable()):
+                raise ValueError(f"vehicle name {name!r} must be 1 to 64 printable characters")
+        return v
+
+    @model_validator(mode="after")
+    def _vehicle_keys(self) -> ServiceSettings:
+        for name, vehicle in self.vehicles.items():
+            if vehicle.signing_key is not None and vehicle.signing_key not in self.signing_keys:
+                raise ValueError(f"vehicle {name!r} names signing key {vehicle.signing_key!r}, which is not in "
+                                 "signing_keys")
+        return self
 
     @classmethod
     def settings_customise_sources(

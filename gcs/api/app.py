@@ -17,6 +17,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from gcs.api import errors
 from gcs.api.deps import Services, require_api_key
+from gcs.api.links import ConfiguredVehicles, LinkPolicy
 from gcs.api.metrics import ServiceMetrics
 from gcs.api.routes import health, missions, uploads, viewer
 from gcs.jobs import PlanFunction, PlanRunner, UploadFunction, UploadRunner, default_upload_function
@@ -118,7 +119,9 @@ def create_app(
         max_tasks=settings.max_tasks, max_uavs=settings.max_uavs, max_obstacles=settings.max_obstacles,
         max_mesh_faces=settings.max_mesh_faces, max_request_bytes=settings.max_body_bytes,
     )
-    services = Services(settings, store, runner, upload_runner, metrics, limits)
+    vehicles = ConfiguredVehicles(settings.vehicles)
+    services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
+                        LinkPolicy.from_settings(settings, vehicles))
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:

@@ -10,6 +10,7 @@ from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from gcs.api.errors import ApiError
+from gcs.api.links import LinkPolicy, VehicleRegistry
 from gcs.api.metrics import ServiceMetrics
 from gcs.jobs import PlanRunner, UploadRunner
 from gcs.settings import ServiceSettings, hash_api_key
@@ -27,6 +28,8 @@ class Services:
     uploads: UploadRunner
     metrics: ServiceMetrics
     limits: Limits
+    vehicles: VehicleRegistry
+    link_policy: LinkPolicy
 
 
 def get_services(request: Request) -> Services:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from gcs.api.text import bad_character
 
@@ -134,18 +134,26 @@ class MissionList(BaseModel):
 
 
 class VehicleLink(BaseModel):
-    """How to reach one UAV: a MAVSDK-style connection URL and the autopilot behind it."""
+    """How to reach one UAV: a configured vehicle by name, or a MAVSDK-style connection URL (the service
+    opens only links its deployment allows: see the security section of docs/service.md)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    url: str = Field(
+    vehicle: str | None = Field(
+        None, max_length=64,
+        description="Name of a vehicle configured on the server (its link and settings are the operator's).",
+        examples=["copter-7"],
+    )
+    url: str | None = Field(
+        None,
         max_length=200,
-        description="udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/X:BAUD "
+        description="udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT (IPv4 inside the server's "
+        "vehicle_networks, loopback by default; port 1-65535; never 0.0.0.0) or serial:///dev/X:BAUD "
         "(serial devices only where the operator allowed them).",
         examples=["udpout://127.0.0.1:14540"],
     )
     autopilot: Literal["px4", "ardupilot"] | None = Field(
-        None, description="Autopilot personality (default: the mission's UAV setting)."
+        None, description="Autopilot personality (default: the configured vehicle's, else the mission's UAV setting)."
     )
     backend: Literal["pymavlink", "mavsdk"] = Field("pymavlink", description="Protocol client to use.")
     signing_key: str | None = Field(
@@ -156,11 +164,27 @@ class VehicleLink(BaseModel):
 
     @field_validator("url")
     @classmethod
-    def _scheme(cls, v: str) -> str:
+    def _scheme(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
         scheme, sep, _ = v.partition("://")
         if not sep or scheme not in _LINK_SCHEMES:
             raise ValueError(f"connection URL must start with one of {', '.join(s + '://' for s in _LINK_SCHEMES)}")
         return v
+
+    @field_validator("vehicle")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        why = bad_character(v) if v is not None else None
+        if why:
+            raise ValueError(f"vehicle name {v!r}: {why}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_way(self) -> VehicleLink:
+        if (self.vehicle is None) == (self.url is None):
+            raise ValueError("give either 'vehicle' (a configured vehicle's name) or 'url', not both or neither")
+        return self
 
 
 class UploadRequest(BaseModel):

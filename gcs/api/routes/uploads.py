@@ -17,6 +17,7 @@ from gcs.api.schemas import (
     UploadList,
     UploadRequest,
     UploadStatus,
+    VehicleLink,
     VehicleUpload,
 )
 from gcs.store import UploadRecord
@@ -35,6 +36,22 @@ def upload_status(rec: UploadRecord) -> UploadStatus:
     )
 
 
+def _resolved(services: ServicesDep, link: VehicleLink) -> dict[str, Any] | None:
+    """The link to open for one UAV: the request's, completed by the configured vehicle it names (by name
+    or by URL) where the request leaves a field unset; None for an unknown vehicle name."""
+    if link.vehicle is not None:
+        entry = services.vehicles.get(link.vehicle)
+        if entry is None:
+            return None
+    else:
+        entry = services.vehicles.by_url(str(link.url))
+    spec = link.model_dump(exclude={"vehicle"})
+    if entry is not None:
+        spec.update({k: v for k, v in entry.model_dump().items() if k not in link.model_fields_set})
+        spec["url"] = entry.url
+    return spec
+
+
 def _problems(services: ServicesDep, req: UploadRequest, plan: Plan) -> list[ProblemOut]:
     """Everything wrong with the vehicle list, by JSON path (checked before anything is sent)."""
     problems: list[ProblemOut] = []
@@ -45,15 +62,20 @@ def _problems(services: ServicesDep, req: UploadRequest, plan: Plan) -> list[Pro
         if uid not in planned:
             problems.append(ProblemOut(path=path, kind="unknown_uav",
                                        message=f"UAV {uid!r} is not in the plan ({', '.join(sorted(planned))})"))
-        if link.signing_key is not None and link.signing_key not in services.settings.signing_keys:
+        spec = _resolved(services, link)
+        if spec is None:
+            known = ", ".join(services.vehicles.names()) or "none are configured"
+            problems.append(ProblemOut(path=f"{path}.vehicle", kind="unknown",
+                                       message=f"no vehicle named {link.vehicle!r} ({known})"))
+            continue
+        key = spec.get("signing_key")
+        if key is not None and key not in services.settings.signing_keys:
             problems.append(ProblemOut(path=f"{path}.signing_key", kind="unknown_key",
-                                       message=f"no signing key named {link.signing_key!r} is configured"))
-        if link.url.startswith("serial://"):
-            device = link.url[len("serial://"):].rsplit(":", 1)[0]
-            if device not in services.settings.allowed_serial_devices:
-                problems.append(ProblemOut(path=f"{path}.url", kind="not_allowed",
-                                           message="serial devices are not accepted unless the operator "
-                                           "allowed them (allowed_serial_devices)"))
+                                       message=f"no signing key named {key!r} is configured"))
+        if link.url is not None:
+            refusal = services.link_policy.check(link.url)
+            if refusal is not None:
+                problems.append(ProblemOut(path=f"{path}.url", kind=refusal.kind, message=refusal.message))
     for uid in sorted(flying - set(req.vehicles)):
         problems.append(ProblemOut(path=f"vehicles.{uid}", kind="missing",
                                    message=f"UAV {uid!r} has tasks in the plan but no vehicle was given"))
@@ -80,15 +102,15 @@ def start_upload(
     mission = Mission.model_validate_json(rec.body)
     flying = {u.uav for u in plan.uavs if u.tasks}
     vehicles: dict[str, dict[str, Any]] = {}
-    for uid, link in body.vehicles.items():
+    specs = {uid: _resolved(services, link) or {} for uid, link in body.vehicles.items()}
+    for uid, spec in specs.items():
         if uid not in flying:
             continue  # an idle UAV has nothing to fly: it is reported 'idle', not uploaded
-        spec = link.model_dump()
         if spec["signing_key"] is not None:
             spec["signing_key_hex"] = services.settings.signing_keys[spec["signing_key"]]
         vehicles[uid] = spec
     initial = {uid: {"state": "pending" if uid in flying else "idle", "items_sent": 0, "items_verified": 0,
-                     "items_total": 0, "error": None, "url": link.url} for uid, link in body.vehicles.items()}
+                     "items_total": 0, "error": None, "url": specs[uid].get("url")} for uid in body.vehicles}
     up = services.store.add_upload(mission_id, body.model_dump(mode="json"), initial)
     services.uploads.submit(up.id, plan, mission, vehicles)
     url = f"/v1/missions/{mission_id}/uploads/{up.id}"
