@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -12,14 +11,13 @@ from typing import Any
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
-from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from gcs.api import errors
+from gcs.api import errors, guards
 from gcs.api.deps import Services, require_api_key
 from gcs.api.links import ConfiguredVehicles, LinkPolicy
 from gcs.api.metrics import ServiceMetrics
 from gcs.api.routes import health, missions, uploads, viewer
+from gcs.api.streams import StatusFeed, StreamSlots
 from gcs.jobs import PlanFunction, PlanRunner, UploadFunction, UploadRunner, default_upload_function
 from gcs.settings import ServiceSettings
 from gcs.store import Store
@@ -33,64 +31,6 @@ Multi-UAV mission planning as a service: POST a mission, follow its planning pro
 the method), fetch or export the plan, view it in 3D, and upload it to the vehicles with verification.
 Every error is a JSON `ErrorBody` naming each problem by JSON path.
 """
-
-
-class _Timing:
-    """Pure-ASGI request timing into ``gcs_http_request_duration_seconds`` (route template as label)."""
-
-    def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
-        self.app, self.metrics = app, metrics
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        start = time.perf_counter()
-        status = {"code": 500}
-
-        async def send_wrapper(message: Message) -> None:
-            if message["type"] == "http.response.start":
-                status["code"] = message["status"]
-            await send(message)
-
-        try:
-            await self.app(scope, receive, send_wrapper)
-        finally:
-            route = scope.get("route")
-            path = getattr(route, "path", None) or "unmatched"
-            self.metrics.http_seconds.labels(scope["method"], path, str(status["code"])).observe(
-                time.perf_counter() - start
-            )
-
-
-class _BodyLimit:
-    """413 as an ErrorBody: at once for a declared Content-Length over the limit, and while reading for
-    a body without one (the HTTPException raised from ``receive`` reaches the app's error handlers)."""
-
-    def __init__(self, app: ASGIApp, limit: int) -> None:
-        self.app, self.limit = app, limit
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        declared = dict(scope.get("headers") or []).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.limit:
-            message = f"the request body is {int(declared)} bytes; the limit is {self.limit}"
-            await errors.error_response(413, "too_large", message)(scope, receive, send)
-            return
-        seen = 0
-
-        async def counted() -> Message:
-            nonlocal seen
-            message = await receive()
-            if message["type"] == "http.request":
-                seen += len(message.get("body", b""))
-                if seen > self.limit:
-                    raise StarletteHTTPException(413, f"the request body exceeds the limit of {self.limit} bytes")
-            return message
-
-        await self.app(scope, counted, send)
 
 
 def create_app(
@@ -121,7 +61,9 @@ def create_app(
     )
     vehicles = ConfiguredVehicles(settings.vehicles)
     services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
-                        LinkPolicy.from_settings(settings, vehicles))
+                        LinkPolicy.from_settings(settings, vehicles),
+                        StatusFeed(lambda mission_id: missions.snapshot(services, mission_id)),
+                        StreamSlots(settings.max_streams_per_client))
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -132,6 +74,7 @@ def create_app(
         try:
             yield
         finally:
+            services.feed.close()
             runner.stop()
             upload_runner.stop()
             store.close()
@@ -155,8 +98,12 @@ def create_app(
             CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"],
             allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
         )
-    app.add_middleware(_BodyLimit, limit=settings.max_body_bytes)
-    app.add_middleware(_Timing, metrics=metrics)
+    # outermost last: timing sees every answer; origin before content type before the body is read
+    app.add_middleware(guards.BodyLimit, limit=settings.max_body_bytes)
+    app.add_middleware(guards.BodyDeadline, timeout=settings.body_timeout)
+    app.add_middleware(guards.JsonOnly)
+    app.add_middleware(guards.SameOrigin, settings=settings)
+    app.add_middleware(guards.Observed, metrics=metrics)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
 

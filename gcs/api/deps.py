@@ -12,6 +12,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from gcs.api.errors import ApiError
 from gcs.api.links import LinkPolicy, VehicleRegistry
 from gcs.api.metrics import ServiceMetrics
+from gcs.api.streams import StatusFeed, StreamSlots
 from gcs.jobs import PlanRunner, UploadRunner
 from gcs.settings import ServiceSettings, hash_api_key
 from gcs.store import Store
@@ -30,6 +31,8 @@ class Services:
     limits: Limits
     vehicles: VehicleRegistry
     link_policy: LinkPolicy
+    feed: StatusFeed
+    streams: StreamSlots
 
 
 def get_services(request: Request) -> Services:

@@ -44,6 +44,11 @@ class ServiceMetrics:
             "gcs_vehicle_uploads_total", "Vehicle uploads by result (verified, failed, ...).", ["result"],
             registry=self.registry,
         )
+        self.client_disconnects = Counter(
+            "gcs_http_client_disconnects_total",
+            "Requests whose client went away before the answer (status label 499; not server errors).",
+            ["method", "route"], registry=self.registry,
+        )
         self.http_seconds = Histogram(
             "gcs_http_request_duration_seconds", "Request handling time by route.", ["method", "route", "status"],
             buckets=_HTTP_BUCKETS, registry=self.registry,

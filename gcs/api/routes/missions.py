@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import logging
 import re
 import sys
-import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
@@ -15,8 +13,9 @@ from fastapi import APIRouter, Depends, Header, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from gcs.api.deps import ServicesDep
+from gcs.api.deps import Services, ServicesDep
 from gcs.api.errors import ApiError, not_found
+from gcs.api.guards import BODY_RESPONSES, ORIGIN_RESPONSES
 from gcs.api.schemas import (
     ID_PATTERN,
     ErrorBody,
@@ -27,8 +26,10 @@ from gcs.api.schemas import (
     ProblemOut,
     Progress,
 )
+from gcs.api.streams import Snapshot, StreamSlot
 from gcs.api.text import bad_character, content_disposition, download_name
 from gcs.jobs import NotRunning, QueueFull
+from gcs.settings import hash_api_key
 from gcs.store import IdempotencyConflict, JobRecord, MissionRecord, MissionSummary
 from planner.model import Mission, Plan
 from planner.validation import parse_mission_text
@@ -87,8 +88,8 @@ def _mission_example() -> dict[str, Any]:
     summary="Accept a mission for planning",
     responses={
         **_ERRORS,
+        **BODY_RESPONSES,
         409: {"model": ErrorBody, "description": "Idempotency-Key reused with a different mission."},
-        413: {"model": ErrorBody, "description": "Request body too large."},
         429: {"model": ErrorBody, "description": "Planning queue full; retry after Retry-After seconds."},
         503: {"model": ErrorBody, "description": "Planner not running."},
     },
@@ -238,7 +239,7 @@ async def get_mission(mission_id: MissionId, services: ServicesDep) -> MissionSt
     status_code=202,
     response_model=MissionStatus,
     summary="Cancel planning",
-    responses={**_ERRORS, 409: {"model": ErrorBody, "description": "The plan already ended."}},
+    responses={**_ERRORS, **ORIGIN_RESPONSES, 409: {"model": ErrorBody, "description": "The plan already ended."}},
 )
 def cancel_mission(mission_id: MissionId, services: ServicesDep) -> MissionStatus:
     """A queued mission is cancelled at once; a running plan stops at its next progress report."""
@@ -289,10 +290,37 @@ def get_mission_body(mission_id: MissionId, services: ServicesDep) -> Response:
 
 
 def _existing(mission_id: MissionId, services: ServicesDep) -> str:
-    """Checked before a stream starts, so an unknown id is a plain 404."""
-    if services.store.get_mission(mission_id) is None:
+    """Checked before a stream starts, so an unknown id is a plain 404 (a light query: no mission body)."""
+    if services.store.mission_status(mission_id) is None:
         raise not_found("mission", mission_id)
     return mission_id
+
+
+def stream_client(request: Request, services: ServicesDep) -> str:
+    """Who holds a stream, for the per-client cap: the API key when keys are in use, else the address."""
+    auth = request.headers.get("authorization", "")
+    if services.settings.auth_required and auth[:7].lower() == "bearer ":
+        return hash_api_key(auth[7:].strip())
+    return request.client.host if request.client else "unknown"
+
+
+async def _stream_slot(request: Request, services: ServicesDep) -> AsyncIterator[StreamSlot]:
+    """A slot of the client's stream cap, held until the stream ends (the dependency exits after the
+    response)."""
+    slot = services.streams.acquire(stream_client(request, services))
+    try:
+        yield slot
+    finally:
+        slot.release()
+
+
+def snapshot(services: Services, mission_id: str) -> Snapshot | None:
+    """A mission's status as its event streams send it (read by the shared StatusFeed, off the loop)."""
+    found = services.store.mission_status(mission_id)
+    if found is None:
+        return None
+    status = status_of(*found)
+    return Snapshot(status.model_dump_json(), status.status in _TERMINAL)
 
 
 @router.get(
@@ -303,34 +331,27 @@ def _existing(mission_id: MissionId, services: ServicesDep) -> str:
         **_ERRORS,
         200: {"description": "'status' events carrying MissionStatus JSON, until the plan ends.",
               "content": {"text/event-stream": {"schema": {"type": "string"}}}},
+        429: {"model": ErrorBody, "description": "This client has max_streams_per_client streams open."},
     },
 )
 async def mission_events(
     mission_id: Annotated[str, Depends(_existing)],
+    slot: Annotated[StreamSlot, Depends(_stream_slot)],
     services: ServicesDep,
     max_seconds: Annotated[float, Query(gt=0, le=3600, description="End the stream after this long.")] = 900,
 ) -> AsyncIterator[ServerSentEvent]:
-    """One 'status' event per change of state, stage or progress; the stream ends when the plan ends."""
-    found = await run_in_threadpool(services.store.mission_status, mission_id)
-    if found is None:
-        raise not_found("mission", mission_id)
-    deadline = time.monotonic() + max_seconds
-    last: str | None = None
-    seq = 0
-    while True:
-        status = status_of(*found)
-        text = status.model_dump_json()
-        if text != last:
+    """One 'status' event per change of state, stage or progress; the stream ends when the plan ends.
+
+    Every stream of a mission is fed by one shared reader (``gcs.api.streams.StatusFeed``), so open
+    streams cost the database and the event loop one read per watched mission per tick, not one each.
+    """
+    try:
+        seq = 0
+        async for snap in services.feed.follow(mission_id, max_seconds):
             seq += 1
-            last = text
-            yield ServerSentEvent(event="status", id=str(seq), data=status.model_dump(mode="json"))
-        if status.status in _TERMINAL or time.monotonic() > deadline:
-            return
-        await asyncio.sleep(0.2)
-        nxt = await run_in_threadpool(services.store.mission_status, mission_id)
-        if nxt is None:
-            return
-        found = nxt
+            yield ServerSentEvent(event="status", id=str(seq), raw_data=snap.text)
+    finally:
+        slot.release()
 
 
 @router.get(

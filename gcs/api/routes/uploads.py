@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Response
 
 from gcs.api.deps import ServicesDep
 from gcs.api.errors import ApiError, not_found
+from gcs.api.guards import BODY_RESPONSES
 from gcs.api.routes.missions import _ERRORS, MissionId, _plan_text
 from gcs.api.schemas import (
     ID_PATTERN,
@@ -87,7 +88,7 @@ def _problems(services: ServicesDep, req: UploadRequest, plan: Plan) -> list[Pro
     status_code=202,
     response_model=UploadAccepted,
     summary="Upload the plan to the vehicles (and verify it by download)",
-    responses={**_ERRORS, 409: {"model": ErrorBody, "description": "The mission has no plan yet."}},
+    responses={**_ERRORS, **BODY_RESPONSES, 409: {"model": ErrorBody, "description": "The mission has no plan yet."}},
 )
 def start_upload(
     mission_id: MissionId, body: UploadRequest, services: ServicesDep, response: Response
