@@ -159,6 +159,7 @@ _SUMMARY_SELECT = (
     .select_from(MissionRow).join(JobRow, JobRow.id == _LATEST_JOB_ID)
 )
 _STATUS = _SUMMARY_SELECT.where(MissionRow.id == bindparam("mid"))
+_STATUSES = _SUMMARY_SELECT.where(MissionRow.id.in_(bindparam("mids", expanding=True)))
 _LIST = (
     _SUMMARY_SELECT.order_by(MissionRow.created_at.desc(), MissionRow.id)
     .limit(bindparam("limit")).offset(bindparam("offset"))
@@ -367,6 +368,16 @@ class Store:
         with self.engine.connect() as conn:
             r = conn.execute(_STATUS, {"mid": mission_id}).first()
         return None if r is None else _summary_and_job(r)
+
+    def mission_statuses(self, mission_ids: Sequence[str]) -> dict[str, tuple[MissionSummary, JobRecord]]:
+        """``mission_status`` of many missions in one query per 500 (the event streams' shared reader)."""
+        out: dict[str, tuple[MissionSummary, JobRecord]] = {}
+        ids = list(mission_ids)
+        with self.engine.connect() as conn:
+            for k in range(0, len(ids), 500):
+                for r in conn.execute(_STATUSES, {"mids": ids[k : k + 500]}):
+                    out[r[0]] = _summary_and_job(r)
+        return out
 
     def count_jobs(self, states: Sequence[str]) -> int:
         with self.session() as s:

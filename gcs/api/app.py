@@ -62,7 +62,7 @@ def create_app(
     vehicles = ConfiguredVehicles(settings.vehicles)
     services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
                         LinkPolicy.from_settings(settings, vehicles),
-                        StatusFeed(lambda mission_id: missions.snapshot(services, mission_id)),
+                        StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
                         StreamSlots(settings.max_streams_per_client))
 
     @asynccontextmanager

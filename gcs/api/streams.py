@@ -2,8 +2,8 @@
 
 Each stream used to poll the database on its own (a thread hop and a query every 0.2 s per stream),
 so 200 open streams meant 1,000 hops a second competing with every other request for the event
-loop and the thread pool. Now one reader, in a thread of its own, reads each *watched mission* once
-per tick and wakes the streams of the missions that changed; a stream only sends what it is given.
+loop and the thread pool. Now one reader, in a thread of its own, reads every *watched mission* in one
+query per tick and wakes the streams of the missions that changed; a stream only sends what it is given.
 """
 
 from __future__ import annotations
@@ -38,9 +38,12 @@ class _Watch:
 
 
 class StatusFeed:
-    """Reads the status of every mission some stream watches, once per ``interval``, off the event loop."""
+    """Reads the status of every mission some stream watches, once per ``interval``, off the event loop.
 
-    def __init__(self, read: Callable[[str], Snapshot | None], interval: float = 0.2) -> None:
+    ``read(ids)`` returns the snapshots of the missions that exist (one query for all of them).
+    """
+
+    def __init__(self, read: Callable[[list[str]], dict[str, Snapshot]], interval: float = 0.2) -> None:
         self._read = read
         self.interval = interval
         self._watches: dict[str, _Watch] = {}
@@ -117,7 +120,8 @@ class StatusFeed:
                 await asyncio.wait_for(wake.wait(), max(0.0, next_tick - loop.time()))
 
     def _read_all(self, ids: list[str]) -> dict[str, Snapshot | None]:
-        return {mission_id: self._read(mission_id) for mission_id in ids}
+        found = self._read(ids)
+        return {mission_id: found.get(mission_id) for mission_id in ids}  # absent: the mission is gone
 
     def close(self) -> None:
         if self._task is not None:

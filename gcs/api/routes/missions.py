@@ -314,13 +314,13 @@ async def _stream_slot(request: Request, services: ServicesDep) -> AsyncIterator
         slot.release()
 
 
-def snapshot(services: Services, mission_id: str) -> Snapshot | None:
-    """A mission's status as its event streams send it (read by the shared StatusFeed, off the loop)."""
-    found = services.store.mission_status(mission_id)
-    if found is None:
-        return None
-    status = status_of(*found)
-    return Snapshot(status.model_dump_json(), status.status in _TERMINAL)
+def snapshots(services: Services, mission_ids: list[str]) -> dict[str, Snapshot]:
+    """Missions' statuses as their event streams send them (read by the shared StatusFeed, off the loop)."""
+    out = {}
+    for mission_id, found in services.store.mission_statuses(mission_ids).items():
+        status = status_of(*found)
+        out[mission_id] = Snapshot(status.model_dump_json(), status.status in _TERMINAL)
+    return out
 
 
 @router.get(

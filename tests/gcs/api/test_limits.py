@@ -19,8 +19,8 @@ from tests.gcs.api.helpers import demo_mission
 from tests.gcs.api.standin import quick_plan, quick_upload
 from tests.gcs.api.support import LiveServer, make_settings
 
-HEAD = ("POST /v1/missions HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-        "Content-Length: 1000\r\n\r\n").encode()
+HEAD = (b"POST /v1/missions HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        b"Content-Length: 1000\r\n\r\n")
 
 
 @pytest.fixture
@@ -111,19 +111,21 @@ def test_event_streams_per_client_are_capped(server: LiveServer) -> None:
 
 
 def test_many_streams_of_a_mission_share_one_database_poll(tmp_path: Path) -> None:
-    """Twenty streams watching one planning mission read its status from the database once per tick,
-    not twenty times (the reads that starved status requests under many streams)."""
+    """Twenty streams watching one planning mission read the database once per tick, not twenty times
+    (the per-stream reads that starved status requests under many streams)."""
     settings = make_settings(tmp_path, (f"sqlite:///{tmp_path / 'db.sqlite3'}", None), max_streams_per_client=50)
     app = create_app(settings, plan_fn=quick_plan, upload_fn=quick_upload)
     store = app.state.services.store
     calls = {"n": 0}
-    original = store.mission_status
 
-    def counted(mission_id: str) -> Any:
-        calls["n"] += 1
-        return original(mission_id)
+    def counted(method: Any) -> Any:
+        def call(*args: Any) -> Any:
+            calls["n"] += 1
+            return method(*args)
+        return call
 
-    store.mission_status = counted
+    store.mission_status = counted(store.mission_status)
+    store.mission_statuses = counted(store.mission_statuses)
     live = LiveServer(app)
     try:
         mid = httpx.post(f"{live.url}/v1/missions", json=demo_mission("slow:60")).json()["id"]

@@ -1,5 +1,7 @@
-"""Property-based API testing from the OpenAPI schema (schemathesis): no 5xx, and every error is a JSON
-ErrorBody that names the problem. The default run sends a few hundred requests; the slow one >= 1,000.
+"""Property-based API testing from the OpenAPI schema (schemathesis): no 5xx, no status the schema does not
+document, and every error is a JSON ErrorBody that names the problem. The default run is a short
+deterministic pass (derandomized, 10 cases per operation); the slow one sends >= 3,000 requests with a
+seed that changes per run (printed; ``SCHEMATHESIS_SEED=N`` repeats a run).
 
 Driven through hypothesis directly (one test per operation) rather than schemathesis' pytest plugin,
 whose lazy-fixture loader does not work with the pytest release pinned here.
@@ -8,14 +10,17 @@ whose lazy-fixture loader does not work with the pytest release pinned here.
 from __future__ import annotations
 
 import json
+import os
+import random
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from schemathesis.checks import not_a_server_error
+from schemathesis.specs.openapi.checks import status_code_conformance
 
 from gcs.api.app import create_app
 from gcs.settings import ServiceSettings
@@ -23,6 +28,8 @@ from tests.gcs.api.standin import quick_plan, quick_upload
 from tests.gcs.api.support import LiveServer, make_settings
 
 SENT: dict[str, int] = {"default": 0, "slow": 0}
+SLOW_SEED = int(os.environ.get("SCHEMATHESIS_SEED") or random.SystemRandom().randrange(2**32))
+SLOW_TARGET = 3000
 
 
 def _operations() -> list[Any]:
@@ -48,7 +55,7 @@ def _check(case: Any, base_url: str, run: str) -> None:
     params = {"max_seconds": 1} if case.path.endswith("/events") else None
     response = case.call(base_url=base_url, params=params, timeout=30)
     SENT[run] += 1
-    case.validate_response(response, checks=[not_a_server_error])
+    case.validate_response(response, checks=[not_a_server_error, status_code_conformance])
     assert response.status_code < 500, response.text
     if response.status_code >= 400:
         content_type = response.headers.get("content-type", [""])
@@ -60,14 +67,14 @@ def _check(case: Any, base_url: str, run: str) -> None:
             assert body.get("problems"), body  # which field, and why
 
 
-def _run(op: Any, base_url: str, examples: int, run: str) -> None:
+def _run(op: Any, base_url: str, examples: int, run: str, run_seed: int | None = None) -> None:
     @given(case=op.as_strategy())
-    @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True,
-              database=None)
+    @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck),
+              derandomize=run_seed is None, database=None)
     def each(case: Any) -> None:
         _check(case, base_url, run)
 
-    each()
+    (each if run_seed is None else seed(run_seed)(each))()
 
 
 @pytest.mark.parametrize("op", OPERATIONS, ids=lambda op: op.label)
@@ -75,14 +82,27 @@ def test_api_contract(op: Any, server: LiveServer) -> None:
     _run(op, server.url, 10, "default")
 
 
+@pytest.fixture(scope="module")
+def slow_seed(request: pytest.FixtureRequest) -> int:
+    """The slow run's seed, printed at once (visible without -s; a failure's report repeats it)."""
+    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
+    line = f"schemathesis slow run: seed {SLOW_SEED} (repeat with SCHEMATHESIS_SEED={SLOW_SEED})"
+    if reporter is not None:
+        reporter.write_line(line)
+    print(line)
+    return SLOW_SEED
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("op", OPERATIONS, ids=lambda op: op.label)
-def test_api_contract_1000(op: Any, server: LiveServer) -> None:
-    _run(op, server.url, 110, "slow")
+def test_api_contract_3000(op: Any, server: LiveServer, slow_seed: int) -> None:
+    """Operations without parameters have one case; the others share the 3,000 (and some more)."""
+    with_params = sum(1 for o in OPERATIONS if o.path_parameters or o.query or o.body)
+    _run(op, server.url, 1 + (SLOW_TARGET * 6 // 5) // with_params, "slow", run_seed=slow_seed + OPERATIONS.index(op))
 
 
 @pytest.mark.slow
-def test_at_least_1000_generated_requests() -> None:
+def test_at_least_3000_generated_requests(slow_seed: int) -> None:
     """Runs after the slow contract tests of this module (file order)."""
-    print(f"schemathesis: {SENT['slow']} generated requests, no 5xx")
-    assert SENT["slow"] >= 1000, SENT
+    print(f"schemathesis: {SENT['slow']} generated requests with seed {slow_seed}, no 5xx, no undocumented status")
+    assert SENT["slow"] >= SLOW_TARGET, SENT
