@@ -6,15 +6,21 @@ Runs ``gcs serve`` as its own process (SQLite, 2 planning workers, the real pipe
 2. two plans running: the same status reads while exactly two plans are in their worker processes
    (the target: p99 of GET /v1/missions/{id} under 50 ms);
 3. 20 ``demo`` missions POSTed at once: every one must finish; planning throughput, and the read
-   endpoints' latency measured by wrk while the 20 are queued and planning.
+   endpoints' latency measured by wrk while the 20 are queued and planning;
+4. 200 event streams: the 20 Hz status-read probe with 200 SSE streams open (watching missions that
+   are queued, in a separate client process) against the same run's probe idle and with the same
+   plans running but no streams.
 
-``--quick`` sends 6 missions and runs wrk for 3 s per measurement. Every request goes to loopback only;
-each wrk run is bounded in time. Writes docs/bench/service_load.md and .json.
+``--quick`` sends 6 missions and runs wrk for 3 s per measurement; ``--only streams`` runs phase 4 alone
+(no wrk needed; ``--service-root DIR`` serves another checkout, e.g. the code before a change). Every
+request goes to loopback only; each run is bounded in time. Writes docs/bench/service_load.md and .json.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
 import datetime as dt
 import json
 import os
@@ -38,10 +44,8 @@ from bench.latency_probe import collect, spawn
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "bench"
 PROBE_HZ = 20.0  # an operator UI polling a mission's status
+STREAMS = 200  # event streams held open in phase 4
 _UNIT = {"us": 1e-3, "ms": 1.0, "s": 1e3, "m": 60e3}
-
-
-
 
 def _free_port() -> int:
     with socket.socket() as s:
@@ -81,15 +85,18 @@ def wrk(url: str, seconds: float, connections: int, threads: int = 2) -> dict[st
 class Service:
     """``gcs serve`` in its own process over a fresh SQLite file."""
 
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, root: Path = ROOT) -> None:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         env = {**os.environ, "DATABASE_URL": f"sqlite:///{tmp / 'gcs.sqlite3'}", "GCS_PATH_DB_DIR": str(tmp / "pathdb"),
-               "GCS_PLAN_WORKERS": "2", "GCS_QUEUE_LIMIT": "64", "GCS_LOG_LEVEL": "warning"}
+               "GCS_PLAN_WORKERS": "2", "GCS_QUEUE_LIMIT": "128", "GCS_LOG_LEVEL": "warning",
+               "GCS_MAX_STREAMS_PER_CLIENT": str(STREAMS + 20),  # every stream comes from this one client
+               "PYTHONPATH": str(root)}
         self.log = (tmp / "service.log").open("w")
         self.proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "serve", "--port", str(self.port)],
-                                     env=env, stdout=self.log, stderr=subprocess.STDOUT, cwd=ROOT)
+                                     env=env, stdout=self.log, stderr=subprocess.STDOUT, cwd=root)
         self.http = httpx.Client(base_url=self.url, timeout=30)
+        self.probe_target = ""
         deadline = time.monotonic() + 60
         while True:
             try:
@@ -160,15 +167,97 @@ def _mission(seed: int, name: str) -> dict[str, Any]:
     return body
 
 
-def run(quick: bool) -> dict[str, Any]:
+async def _hold(base: str, ids: list[str], n: int, seconds: float) -> dict[str, Any]:
+    """Open ``n`` event streams over ``ids`` (round robin), say 'ready' on stdout, hold them ``seconds``."""
+    import httpx
+
+    count = {"opened": 0, "refused": 0, "open": 0, "events": 0, "ended": 0}
+    ready = asyncio.Event()
+    limits = httpx.Limits(max_connections=n + 8, max_keepalive_connections=0)
+
+    async def one(client: httpx.AsyncClient, k: int) -> None:
+        url = f"/v1/missions/{ids[k % len(ids)]}/events"
+        async with client.stream("GET", url, params={"max_seconds": seconds + 60}) as r:
+            if r.status_code != 200:
+                count["refused"] += 1
+                await r.aread()
+                return
+            count["opened"] += 1
+            count["open"] += 1
+            if count["opened"] + count["refused"] >= n:
+                ready.set()
+            try:
+                async for line in r.aiter_lines():
+                    count["events"] += line.startswith("data:")
+            finally:
+                count["open"] -= 1
+                count["ended"] += 1
+
+    async with httpx.AsyncClient(base_url=base, timeout=httpx.Timeout(30.0, read=None), limits=limits) as client:
+        tasks = [asyncio.create_task(one(client, k)) for k in range(n)]
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(ready.wait(), 120)
+        print(json.dumps({"ready": count["opened"], "refused": count["refused"]}), flush=True)
+        await asyncio.sleep(seconds)
+        held = dict(count)
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    return {"streams": n, "missions": len(ids), "opened": held["opened"], "refused": held["refused"],
+            "open_at_end": held["open"], "ended_early": held["ended"], "events": held["events"]}
+
+
+def _window(svc: Service, seconds: float) -> dict[str, Any]:
+    """The 20 Hz probes for ``seconds``, and the service's own histogram of the status read over them."""
+    route = "/v1/missions/{mission_id}"
+    h0 = svc.server_histogram(route)
+    probes = _probes(svc.url, svc.probe_target, seconds)
+    h1 = svc.server_histogram(route)
+    delta = {le: h1.get(le, 0.0) - h0.get(le, 0.0) for le in h1}
+    total = delta.get(float("inf"), 0.0)
+    within = {f"{le * 1e3:g}": round(n / total, 4) for le, n in sorted(delta.items()) if le != float("inf") and total}
+    return {"probes": probes, "server_side": {"requests": int(total), "within_ms": within}, **svc.counts()}
+
+
+def streams_phase(svc: Service, quick: bool) -> dict[str, Any]:
+    """Status reads idle, with plans running and queued missions (no streams), and with 200 streams open
+    on the queued missions, all in this run: p99s compared as ratios."""
+    seconds = 5.0 if quick else 20.0
+    out: dict[str, Any] = {"seconds": seconds, "idle": _window(svc, seconds)}
+    n = 30 if quick else 70
+    posted = [svc.post(_mission(500 + k, f"streamed-{k}"))[0] for k in range(n)]
+    targets = posted[-(n * 2 // 5):]  # the last ones wait in the queue through both windows
+    deadline = time.monotonic() + 60
+    while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    out["plans_no_streams"] = _window(svc, seconds)
+    holder = subprocess.Popen(
+        [sys.executable, "-m", "bench.service_load", "--hold-streams", str(STREAMS), "--seconds", str(seconds + 15),
+         "--base", svc.url, *targets], stdout=subprocess.PIPE, text=True, cwd=ROOT,
+    )
+    assert holder.stdout is not None
+    out["ready"] = json.loads(holder.stdout.readline() or "{}")
+    out["plans_and_streams"] = _window(svc, seconds)
+    held, _ = holder.communicate(timeout=seconds + 180)
+    out["holder"] = json.loads(held.strip().splitlines()[-1]) if held.strip() else {}
+    for mid in posted:  # nothing of this phase is left to plan
+        svc.http.delete(f"/v1/missions/{mid}")
+    return out
+
+
+def run(quick: bool, only: str | None = None, root: Path = ROOT) -> dict[str, Any]:
     secs = 3.0 if quick else 8.0
     n_missions = 6 if quick else 20
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="service_load_") as tmpdir:
-        svc = Service(Path(tmpdir))
+        svc = Service(Path(tmpdir), root)
         try:
             warm, _ = svc.post(_mission(100, "warm-up"))
             svc.wait_all([warm], 300)
+            svc.probe_target = warm
+            if only == "streams":
+                results["streams"] = streams_phase(svc, quick)
+                return results
             reads = {
                 "GET /v1/missions/{id}": f"{svc.url}/v1/missions/{warm}",
                 "GET /v1/missions": f"{svc.url}/v1/missions?limit=20",
@@ -217,6 +306,7 @@ def run(quick: bool) -> dict[str, Any]:
                 "accept_ms_p50": round(accept_ms[len(accept_ms) // 2], 1), "accept_ms_max": round(accept_ms[-1], 1),
                 "reads_under_load": under_load,
             }
+            results["streams"] = streams_phase(svc, quick)
         finally:
             svc.stop()
     return results
@@ -228,7 +318,46 @@ def _row(name: str, r: dict[str, float], base: dict[str, float] | None = None) -
             f"| {r['non_2xx']} |")
 
 
+def streams_report(st: dict[str, Any]) -> list[str]:
+    idle = st["idle"]["probes"]["status"]["p99_ms"]
+    rows = []
+    for key, label in (("idle", "idle (no plans, no streams)"), ("plans_no_streams", "plans running, no streams"),
+                       ("plans_and_streams", f"plans running, {STREAMS} streams open")):
+        w = st[key]
+        p = w["probes"]["status"]
+        within = w["server_side"]["within_ms"]
+        rows.append(f"| {label} | {w['planning']} / {w['queued']} | {p['p50_ms']} | {p['p99_ms']} | {p['max_ms']} "
+                    f"| {p['p99_ms'] / idle:.1f}x | {w['probes']['baseline']['p99_ms']} "
+                    f"| {within.get('10', 0) * 100:.1f} % | {p['server_errors']} |")
+    h = st["holder"]
+    return [
+        f"## GET /v1/missions/{{id}} with {STREAMS} event streams open",
+        "",
+        f"{STREAMS} SSE streams (`GET /v1/missions/{{id}}/events`) over {h.get('missions')} queued missions, held by a "
+        f"separate client process; a 20 Hz polling client on the status read ({st['seconds']:g} s per row, latency "
+        "from the intended send time), all in one run. Streams opened: "
+        f"{st['ready'].get('ready')} (refused {st['ready'].get('refused')}), still open at the end: "
+        f"{h.get('open_at_end')}, events received: {h.get('events')}.",
+        "",
+        "| situation | planning / queued | p50 ms | p99 ms | max ms | p99 vs idle | framework-only p99 ms "
+        "| server-side within 10 ms | 5xx |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def report(results: dict[str, Any], quick: bool, command: str) -> str:
+    if "baseline" not in results:
+        return "\n".join([
+            "# Service load: event streams",
+            "",
+            f"- command: `{command}`" + (" (quick)" if quick else ""),
+            f"- machine: {machine()}",
+            f"- date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
+            "",
+            *streams_report(results["streams"]),
+        ])
     base = results["baseline"]
     head = "| endpoint | req/s | p50 ms | p90 ms | p99 ms | p99 vs idle | non-2xx |\n|---|---|---|---|---|---|---|"
     two = results["two_plans"]
@@ -298,6 +427,7 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
         head,
         *(_row(k, v, base[k]) for k, v in burst["reads_under_load"].items()),
         "",
+        *streams_report(results["streams"]),
     ]
     return "\n".join(lines)
 
@@ -305,15 +435,29 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="6 missions, 3 s per wrk run")
+    parser.add_argument("--only", choices=["streams"], help="run one phase alone (no wrk needed)")
+    parser.add_argument("--service-root", type=Path, default=ROOT, help="the checkout to serve (default: this one)")
+    parser.add_argument("--out", type=Path, default=OUT, help="report folder (default docs/bench)")
+    parser.add_argument("--hold-streams", type=int, help=argparse.SUPPRESS)  # phase 4's client process
+    parser.add_argument("--seconds", type=float, default=20.0, help=argparse.SUPPRESS)
+    parser.add_argument("--base", help=argparse.SUPPRESS)
+    parser.add_argument("ids", nargs="*", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    command = "python -m bench.service_load" + (" --quick" if args.quick else "")
-    results = run(args.quick)
-    OUT.mkdir(parents=True, exist_ok=True)
-    stem = "service_load_quick" if args.quick else "service_load"
+    if args.hold_streams:
+        print(json.dumps(asyncio.run(_hold(args.base, args.ids, args.hold_streams, args.seconds))), flush=True)
+        return 0
+    command = "python -m bench.service_load" + (" --quick" if args.quick else "") + \
+        (f" --only {args.only}" if args.only else "") + \
+        (f" --service-root {args.service_root}" if args.service_root != ROOT else "")
+    results = run(args.quick, args.only, args.service_root.resolve())
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = "service_load" + (f"_{args.only}" if args.only else "") + ("_quick" if args.quick else "")
     text = report(results, args.quick, command)
-    (OUT / f"{stem}.md").write_text(text)
-    (OUT / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine(), **results}, indent=2))
+    (args.out / f"{stem}.md").write_text(text)
+    (args.out / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine(), **results}, indent=2))
     print(text)
+    if "burst" not in results:
+        return 0 if results["streams"]["ready"].get("ready") == STREAMS else 1
     return 0 if results["burst"]["done"] == results["burst"]["missions"] else 1
 
 

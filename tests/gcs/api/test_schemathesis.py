@@ -9,6 +9,7 @@ whose lazy-fixture loader does not work with the pytest release pinned here.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -85,11 +86,13 @@ def test_api_contract(op: Any, server: LiveServer) -> None:
 @pytest.fixture(scope="module")
 def slow_seed(request: pytest.FixtureRequest) -> int:
     """The slow run's seed, printed at once (visible without -s; a failure's report repeats it)."""
-    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
     line = f"schemathesis slow run: seed {SLOW_SEED} (repeat with SCHEMATHESIS_SEED={SLOW_SEED})"
-    if reporter is not None:
-        reporter.write_line(line)
-    print(line)
+    capture = request.config.pluginmanager.getplugin("capturemanager")
+    if capture is not None:
+        with capture.global_and_fixture_disabled():
+            print(f"\n{line}", flush=True)
+    else:
+        print(line)
     return SLOW_SEED
 
 
@@ -102,7 +105,10 @@ def test_api_contract_3000(op: Any, server: LiveServer, slow_seed: int) -> None:
 
 
 @pytest.mark.slow
-def test_at_least_3000_generated_requests(slow_seed: int) -> None:
+def test_at_least_3000_generated_requests(slow_seed: int, request: pytest.FixtureRequest) -> None:
     """Runs after the slow contract tests of this module (file order)."""
-    print(f"schemathesis: {SENT['slow']} generated requests with seed {slow_seed}, no 5xx, no undocumented status")
+    line = f"schemathesis: {SENT['slow']} generated requests with seed {slow_seed}, no 5xx, no undocumented status"
+    capture = request.config.pluginmanager.getplugin("capturemanager")
+    with capture.global_and_fixture_disabled() if capture is not None else contextlib.nullcontext():
+        print(f"\n{line}", flush=True)
     assert SENT["slow"] >= SLOW_TARGET, SENT
