@@ -224,9 +224,9 @@ def streams_phase(svc: Service, quick: bool) -> dict[str, Any]:
     on the queued missions, all in this run: p99s compared as ratios."""
     seconds = 5.0 if quick else 20.0
     out: dict[str, Any] = {"seconds": seconds, "idle": _window(svc, seconds)}
-    n = 30 if quick else 70
+    n = 30 if quick else 110
     posted = [svc.post(_mission(500 + k, f"streamed-{k}"))[0] for k in range(n)]
-    targets = posted[-(n * 2 // 5):]  # the last ones wait in the queue through both windows
+    targets = posted[-30:]  # the last ones wait in the queue through both windows (~1 plan a second)
     deadline = time.monotonic() + 60
     while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
