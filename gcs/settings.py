@@ -113,6 +113,9 @@ class ServiceSettings(BaseSettings):
         default_factory=lambda: [ipaddress.ip_network("127.0.0.0/8")],
         description="IPv4 networks a request's vehicle URL may point into (default: loopback only).",
     )
+    header_timeout: float = Field(
+        10.0, gt=0, le=3600, description="Seconds a connection may take to send a request's headers (then closed)."
+    )
     body_timeout: float = Field(
         20.0, gt=0, le=3600, description="Seconds a client has to send a request's whole body (then 408)."
     )

@@ -47,10 +47,12 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from gcs.api.app import create_app
+    from gcs.api.server import header_deadline_protocol
 
     app = create_app(settings)
     print(f"serving on {settings.base_url()} (database {_redact(settings.database_url)})", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, access_log=False)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, access_log=False,
+                http=header_deadline_protocol(settings.header_timeout))
     return 0
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import uvicorn
 
+from gcs.api.server import header_deadline_protocol
 from gcs.settings import ServiceSettings
 
 PG_URL = os.environ.get("DATABASE_URL_TEST", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
@@ -50,7 +51,10 @@ class LiveServer:
             s.bind(("127.0.0.1", 0))
             self.port = int(s.getsockname()[1])
         self.url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")  # type: ignore[arg-type]
+        settings = getattr(getattr(getattr(app, "state", None), "services", None), "settings", None)
+        timeout = settings.header_timeout if settings is not None else 10.0
+        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",  # type: ignore[arg-type]
+                                http=header_deadline_protocol(timeout))  # as `gcs serve` runs it
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()

@@ -26,7 +26,7 @@ HEAD = (b"POST /v1/missions HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: applica
 @pytest.fixture
 def server(tmp_path: Path) -> Iterator[LiveServer]:
     settings = make_settings(tmp_path, (f"sqlite:///{tmp_path / 'db.sqlite3'}", None), body_timeout=1.0,
-                             max_streams_per_client=3, plan_workers=1)
+                             header_timeout=1.0, max_streams_per_client=3, plan_workers=1)
     live = LiveServer(create_app(settings, plan_fn=quick_plan, upload_fn=quick_upload))
     yield live
     live.stop()
@@ -53,6 +53,17 @@ def test_a_body_that_never_arrives_is_answered_408_within_the_deadline(server: L
     assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
     assert b'"error":"request_timeout"' in answer, answer
     assert _metric(server, "gcs_http_request_duration_seconds_count", route="/v1/missions", status="408") == 1
+
+
+@pytest.mark.parametrize("sent", [b"", b"GET /healthz HT", b"POST /v1/missions HTTP/1.1\r\nHost: 127.0.0.1\r\nCont"])
+def test_a_request_whose_headers_never_end_is_closed_within_the_deadline(server: LiveServer, sent: bytes) -> None:
+    """uvicorn alone holds a connection that never finishes its headers for ever; header_timeout (1 s) closes it."""
+    with socket.create_connection(("127.0.0.1", server.port), timeout=15) as s:
+        s.sendall(sent)
+        assert s.recv(4096) == b""  # closed (the socket's 15 s timeout fails the test when it is held)
+    with socket.create_connection(("127.0.0.1", server.port), timeout=15) as s:  # a whole request still works
+        s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        assert s.recv(4096).startswith(b"HTTP/1.1 200")
 
 
 def test_a_client_that_disconnects_mid_body_is_not_a_server_error(
