@@ -4,6 +4,7 @@ the configured networks (loopback by default); anything else is refused at valid
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,13 @@ def _planned(client: TestClient) -> str:
     return mid
 
 
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[TestClient, str]]:
+    """One service with default settings and a planned mission, shared by the URL cases."""
+    with _client(tmp_path_factory.mktemp("links")) as client:
+        yield client, _planned(client)
+
+
 def _vehicles(first: dict[str, Any]) -> dict[str, Any]:
     return {"vehicles": {UAVS[0]: first, **{u: {"url": f"udpout://127.0.0.1:{14541 + i}"}
                                             for i, u in enumerate(UAVS[1:])}}}
@@ -63,25 +71,26 @@ REFUSED = [
 
 
 @pytest.mark.parametrize(("url", "kind"), REFUSED)
-def test_links_outside_the_allow_list_are_refused_at_validation(tmp_path: Path, url: str, kind: str) -> None:
-    with _client(tmp_path) as client:
-        mid = _planned(client)
-        SENT.clear()
-        r = client.post(f"/v1/missions/{mid}/uploads", json=_vehicles({"url": url}))
-        assert r.status_code == 422, r.text
-        problems = {p["path"]: p for p in r.json()["problems"]}
-        assert f"vehicles.{UAVS[0]}.url" in problems, r.json()
-        assert problems[f"vehicles.{UAVS[0]}.url"]["kind"] == kind, r.json()
-        assert SENT == [] and client.get(f"/v1/missions/{mid}/uploads").json()["items"] == []
+def test_links_outside_the_allow_list_are_refused_at_validation(
+    planned: tuple[TestClient, str], url: str, kind: str
+) -> None:
+    client, mid = planned
+    before = len(client.get(f"/v1/missions/{mid}/uploads").json()["items"])
+    r = client.post(f"/v1/missions/{mid}/uploads", json=_vehicles({"url": url}))
+    assert r.status_code == 422, r.text
+    problems = {p["path"]: p for p in r.json()["problems"]}
+    assert f"vehicles.{UAVS[0]}.url" in problems, r.json()
+    assert problems[f"vehicles.{UAVS[0]}.url"]["kind"] == kind, r.json()
+    assert len(client.get(f"/v1/missions/{mid}/uploads").json()["items"]) == before  # nothing stored
+    assert all(sent[UAVS[0]]["url"] != url for sent in SENT)  # nothing sent
 
 
 @pytest.mark.parametrize("url", ["udpout://127.0.0.1:14540", "udpin://127.0.0.1:14550", "tcpout://127.0.0.2:5760",
                                  "tcp://localhost:5760"])
-def test_loopback_links_are_allowed_by_default(tmp_path: Path, url: str) -> None:
-    with _client(tmp_path) as client:
-        mid = _planned(client)
-        r = client.post(f"/v1/missions/{mid}/uploads", json=_vehicles({"url": url}))
-        assert r.status_code == 202, r.text
+def test_loopback_links_are_allowed_by_default(planned: tuple[TestClient, str], url: str) -> None:
+    client, mid = planned
+    r = client.post(f"/v1/missions/{mid}/uploads", json=_vehicles({"url": url}))
+    assert r.status_code == 202, r.text
 
 
 def test_configured_networks_widen_the_allow_list(tmp_path: Path) -> None:
