@@ -1,4 +1,11 @@
-"""``gcs mock-fleet --count N --autopilot px4|ardupilot``: mock vehicles to upload to and fly, until Ctrl-C."""
+"""``gcs mock-fleet --count N --autopilot px4|ardupilot``: mock vehicles to upload to and fly, until Ctrl-C.
+
+``gcs mock-fleet --sitl ardupilot|px4 --count N``: the real autopilots instead (SITL builds from
+``ARDUPILOT_SITL`` / ``PX4_SITL``, through ``sitl_mocks.sitl``), each at the given home with its own
+system id and working folder; it prints their connection URLs and stops every process on Ctrl-C.
+PX4 binds all interfaces, so it only starts inside a private network namespace (``unshare --net``)
+that the GCS shares.
+"""
 
 from __future__ import annotations
 
@@ -28,11 +35,20 @@ def register(sub: Any) -> None:
     p.add_argument("--home", type=float, nargs=3, metavar=("LAT", "LON", "ALT"),
                    default=(47.397742, 8.545594, 488.0), help="home position (default: the example origin)")
     p.add_argument("--duration", type=float, help="stop after this many wall seconds (default: until Ctrl-C)")
+    p.add_argument("--sitl", choices=("ardupilot", "px4"),
+                   help="real SITL vehicles instead of mocks (ARDUPILOT_SITL / PX4_SITL builds); --speedup applies")
+    p.add_argument("--first-instance", type=int, default=1, help="--sitl: SITL instance of the first vehicle "
+                   "(system id = instance + 1; default 1)")
+    p.add_argument("--sitl-port", type=int, default=14600,
+                   help="--sitl ardupilot: vehicle i sends to 127.0.0.1:PORT+4i (default 14600)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import sys
+
+    if args.sitl:
+        return run_sitl(args)
 
     from sitl_mocks.faults import Faults
     from sitl_mocks.fleet import MockFleet
@@ -57,3 +73,46 @@ def run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def run_sitl(args: argparse.Namespace) -> int:
+    """Real SITL vehicles until Ctrl-C / SIGTERM (or ``--duration``); every process stopped by its PID."""
+    import signal
+    import sys
+
+    from sitl_mocks.sitl import SitlError, SitlFleet, SitlUnavailable
+
+    def interrupted(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupted)
+    speedup = args.speedup if args.speedup > 0 else 1.0
+    try:
+        fleet = SitlFleet(args.count, args.sitl, home=tuple(args.home), first_instance=args.first_instance,
+                          base_port=args.sitl_port, speedup=speedup)
+        print(f"starting {args.count} {args.sitl} SITL vehicle(s) at {speedup:g}x ...", file=sys.stderr, flush=True)
+        with fleet:
+            for v in fleet.vehicles:
+                print(f"vehicle sysid={v.system_id} {args.sitl} SITL instance {v.instance} (pid {v.pid}): "
+                      f"connect the GCS with {v.url}", flush=True)
+            started = time.monotonic()
+            try:
+                while args.duration is None or time.monotonic() - started < args.duration:
+                    dead = [v for v in fleet.vehicles if v.process is not None and v.process.poll() is not None]
+                    if dead:
+                        print(f"error: SITL instance {dead[0].instance} exited (see {dead[0].workdir})",
+                              file=sys.stderr)
+                        fleet.failed = True
+                        return 1
+                    time.sleep(0.2)
+            except KeyboardInterrupt:
+                pass
+        print("stopped", file=sys.stderr)
+        return 0
+    except (SitlUnavailable, SitlError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)
