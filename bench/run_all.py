@@ -28,6 +28,7 @@ BENCHMARKS = [
     ("table2_smoothing", "Stage 3: smoothing methods (paper Table 2)"),
     ("deconfliction", "Stage 3: deconfliction"),
     ("upload", "GCS link: upload and verify timings"),
+    ("sitl_upload", "GCS link on the real autopilots (ArduCopter / PX4 SITL): upload and verify timings"),
     ("service_load", "Service: load figures"),
     ("pipeline", "Whole pipeline: plan times, memory and the scaling curve"),
 ]
