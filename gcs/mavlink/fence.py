@@ -51,7 +51,7 @@ class FenceCapacity:
             raise ValueError("storage_bytes must be >= 0")
 
 
-# What the real SITL vehicles hold (docs/mavlink.md, "Vehicle capacity"): ArduCopter 4.7.0-dev SITL: 70
+# What the real SITL vehicles hold (docs/mavlink.md, "Real autopilots (SITL)"): ArduCopter 4.7.0-dev SITL: 70
 # fence items (StorageFence 48 + 256 + 256 = 560 bytes, max_items = 560 / 8), 46 rally points
 # ("Only 46 items are supported"); PX4 v1.16.0 SITL: 64 fence items (DM_KEY_FENCE_POINTS_MAX), 32 rally
 # points (MISSION_COUNT probed). Real boards differ: the capacity is a per-vehicle setting.

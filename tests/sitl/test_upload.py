@@ -27,7 +27,7 @@ from tests.sitl.conftest import FleetFactory
 pytestmark = pytest.mark.sitl
 
 UAV = "uav01"
-# the vehicles' true storage, seen on these builds (docs/mavlink.md "Vehicle capacity")
+# the vehicles' true storage, seen on these builds (docs/mavlink.md "Real autopilots (SITL)")
 MISSION_CAPACITY = {"ardupilot": 650, "px4": 10000}
 
 
