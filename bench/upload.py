@@ -28,6 +28,7 @@ from planner.model import Mission
 from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.plans import straight_plan
+from sitl_mocks.tracking import home_of
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench"
 SPEC = LinkTiming()  # 1.5 s / 0.25 s / 5 retries, the mission protocol's recommendation
@@ -97,7 +98,7 @@ def fleet_upload(count: int, mission: Mission) -> dict[str, Any]:
     )
     routes = {f"uav{k + 1}": [mission.tasks[k % len(mission.tasks)].id] for k in range(count)}
     plan = straight_plan(many, routes, cruise_altitude=30.0)
-    with MockFleet(count, "px4") as fleet:
+    with MockFleet(count, "px4", home=home_of(many)) as fleet:  # at the depot: the upload checks the home
         links = fleet.links(list(routes), timing=SPEC)
         t0 = time.perf_counter()
         results = upload_fleet(plan, many, links, UploadOptions(connect_timeout=20.0))

@@ -42,7 +42,8 @@ def test_demo_mission_planned_and_uploaded_verified(settings: ServiceSettings) -
 
     mission = generate("demo", 1)
     body = mission.model_dump(mode="json", by_alias=True)
-    with TestClient(create_app(settings)) as client, MockFleet(len(mission.fleet), "px4", home=home_of(mission)) as fleet:
+    with TestClient(create_app(settings)) as client, \
+            MockFleet(len(mission.fleet), "px4", home=home_of(mission)) as fleet:
         r = client.post("/v1/missions", json=body, headers={"Idempotency-Key": "e2e-demo"})
         assert r.status_code == 202, r.text
         mid = r.json()["id"]

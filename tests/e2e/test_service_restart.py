@@ -142,8 +142,10 @@ def test_kill9_without_resume_marks_interrupted(tmp_path: Path, services: list[S
 
 @pytest.mark.slow
 def test_kill9_during_upload(tmp_path: Path, services: list[Service]) -> None:
+    from planner.model import Mission
     from sitl_mocks.faults import Faults
     from sitl_mocks.fleet import MockFleet
+    from sitl_mocks.tracking import home_of
 
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)
@@ -152,7 +154,8 @@ def test_kill9_during_upload(tmp_path: Path, services: list[Service]) -> None:
     mid = first.http.post("/v1/missions", json=mission).json()["id"]
     first.wait(mid, ("done",))
     uavs = [u["id"] for u in mission["fleet"]]
-    with MockFleet(len(uavs), "px4", faults=Faults(delay=0.05)) as fleet:  # slow links: ~10 s per upload
+    home = home_of(Mission.model_validate(mission))  # the vehicles stand at the depot (the upload checks it)
+    with MockFleet(len(uavs), "px4", faults=Faults(delay=0.05), home=home) as fleet:  # slow links: ~10 s per upload
         vehicles = {u: {"url": url, "system_id": sid, "autopilot": "px4"}
                     for u, url, sid in zip(uavs, fleet.urls, fleet.system_ids, strict=True)}
         up = first.http.post(f"/v1/missions/{mid}/uploads", json={"vehicles": vehicles}).json()

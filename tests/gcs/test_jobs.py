@@ -167,9 +167,9 @@ def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int,
     """A link silent for longer than the protocol's retries fails the transfer; the retry verifies it."""
     from gcs.jobs import default_upload_function
     from sitl_mocks.faults import Faults
-    from sitl_mocks.tracking import home_of
     from sitl_mocks.fleet import MockFleet
     from sitl_mocks.plans import straight_plan
+    from sitl_mocks.tracking import home_of
 
     mission = Mission.model_validate_json((Path(__file__).parents[2] / "configs/missions/example.json").read_text())
     plan = straight_plan(mission, {"uav1": ["t01", "t06"]}, cruise_altitude=30.0)
