@@ -244,12 +244,18 @@ class MissionClient:
         highest = -1  # highest seq sent so far
         retries = 0
         busy: float | None = None  # when the vehicle first said DENIED: the end of the wait for it
+        pending: int | None = None  # a refusal received mid-transfer, not yet confirmed by silence
+        pending_waits = 0
         types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
         while True:
             self._check_cancel(mission_type)
             msg = self.next_message(types, t.timeout if highest < 0 else t.item_timeout)
             if msg is None:
                 self._check_cancel(mission_type)
+                if pending is not None:
+                    pending_waits += 1
+                    if pending_waits > 2:  # the refusal was meant: the vehicle asks for nothing more
+                        raise nack_error(pending, mission_type, "upload")
                 retries += 1
                 if retries > t.retries:
                     what = "MISSION_COUNT" if highest < 0 else f"item {highest}"
@@ -280,7 +286,14 @@ class MissionClient:
                     time.sleep(t.item_timeout)  # the vehicle is in another session: ask again shortly
                     self._send(count_msg)
                     continue
+                if highest >= 0 and pending is None:
+                    # MISSION_ACKs carry no transfer id: ArduPilot answers a stray request of an earlier
+                    # download (one the link delayed or duplicated) with MISSION_ACK ERROR while this
+                    # upload goes on. The refusal stands only if the vehicle then asks for nothing more.
+                    pending, pending_waits = msg.type, 0
+                    continue
                 raise nack_error(msg.type, mission_type, "upload")
+            pending = None
             seq = msg.seq
             if seq >= n or seq > highest + 1:
                 continue  # out of sequence: the vehicle will ask again for what it needs

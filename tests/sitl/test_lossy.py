@@ -18,7 +18,7 @@ from gcs.mavlink.upload import UploadOptions, UploadState, VehicleLink, plans_fo
 from planner.model import Mission, Plan
 from sitl_mocks.tracking import home_of
 from sitl_mocks.udp_proxy import LinkFaults, UdpProxy
-from tests.sitl.conftest import FleetFactory
+from tests.sitl.conftest import ARTIFACTS, FleetFactory
 
 pytestmark = pytest.mark.sitl
 UAV = "uav01"
@@ -75,7 +75,10 @@ def test_twenty_uploads_over_a_lossy_link_are_verified_or_honestly_failed(
                     assert compare_plans(held, now, autopilot) is None, f"upload {k}: failed, the old mission is gone"
             held = now
         stats = (proxy.up.stats, proxy.down.stats)
-    print(f"\n{autopilot}: {outcomes.count('verified')}/{UPLOADS} verified over 10 % loss/dup/reorder; "
-          f"GCS->vehicle {stats[0]}, vehicle->GCS {stats[1]}")
+    summary = (f"{autopilot}: {outcomes.count('verified')}/{UPLOADS} verified over 10 % loss/dup/reorder; "
+               f"GCS->vehicle {stats[0]}, vehicle->GCS {stats[1]}; outcomes {outcomes}")
+    print("\n" + summary)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / f"lossy-{autopilot}.txt").write_text(summary + "\n")  # what CI ran, kept either way
     assert stats[0].lost > 0 and stats[0].duplicated > 0 and stats[0].reordered > 0  # the faults really ran
     assert outcomes.count("verified") >= UPLOADS // 2, outcomes
