@@ -34,7 +34,7 @@ test-sitl: $(STAMP)
 	@if unshare --net true 2>/dev/null; then ns="unshare --net"; \
 	elif unshare --user --map-root-user --net true 2>/dev/null; then ns="unshare --user --map-root-user --net"; \
 	else ns=""; echo "WARNING: no private network namespace (unshare --net): the PX4 SITL tests will be SKIPPED"; fi; \
-	if [ -n "$$ns" ]; then $$ns sh -c 'ip link set lo up && exec $(SITL_PYTEST)'; else $(SITL_PYTEST); fi; rc=$$?; \
+	if [ -n "$$ns" ]; then $$ns sh -c 'ip link set lo up 2>/dev/null; exec $(SITL_PYTEST)'; else $(SITL_PYTEST); fi; rc=$$?; \
 	if [ $$rc -eq 5 ]; then \
 	  if [ "$${REQUIRE_SITL:-0}" != 0 ]; then echo "REQUIRE_SITL=1 but no sitl test was collected"; exit 1; fi; exit 0; \
 	fi; exit $$rc

@@ -55,6 +55,7 @@ import os
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -137,9 +138,14 @@ def in_private_netns() -> bool:
 
 
 def _loopback_up() -> None:
-    """A fresh ``unshare --net`` has its loopback down: bring it up (idempotent; /sys shows the host's view)."""
-    with contextlib.suppress(OSError):
-        subprocess.run(["ip", "link", "set", "lo", "up"], check=False, capture_output=True, timeout=10)
+    """A fresh ``unshare --net`` has its loopback down: bring it up (idempotent; SIOCSIFFLAGS, as ``ip link
+    set lo up`` does, since /sys shows the host's view of the interfaces)."""
+    siocgifflags, siocsifflags, iff_up = 0x8913, 0x8914, 0x1
+    with contextlib.suppress(OSError), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        req = struct.pack("16sH14x", b"lo", 0)
+        flags = struct.unpack("16sH14x", fcntl.ioctl(sock.fileno(), siocgifflags, req))[1]
+        if not flags & iff_up:
+            fcntl.ioctl(sock.fileno(), siocsifflags, struct.pack("16sH14x", b"lo", flags | iff_up))
 
 
 # Runs as ``python -c`` in front of PX4: a private mount namespace with its own tmpfs on /tmp (PX4's lock
@@ -442,7 +448,7 @@ class SitlFleet:
         return px4, env
 
     def start(self) -> SitlFleet:
-        if self.autopilot == "px4":
+        if in_private_netns():
             _loopback_up()
         try:
             for i, v in enumerate(self.vehicles):
