@@ -122,7 +122,8 @@ def report(results: dict[str, dict[str, Any]], speedup: float, wall: float) -> s
                 f"| <= 2 m: {verdict(ok_e)}; duration <= 3 %: {verdict(ok_r)}; landed: {tr.get('landed')} |")
     lines += ["", "Before this work (issue 12, mission mode): "
               + "; ".join(f"{ap}: {TODAY[ap]}" for ap in results if ap in TODAY) + ".", "",
-              "Raw results:", "", "```json", json.dumps(results, indent=1), "```", ""]
+              "Raw results (the error profile around each worst sample too): "
+              "`artifacts/sitl/bench_sitl_flight.json`.", ""]
     return "\n".join(lines)
 
 
@@ -146,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
                for a in args.autopilot}
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(report(results, args.speedup, time.monotonic() - started))
+    raw = ROOT / "artifacts" / "sitl" / "bench_sitl_flight.json"
+    raw.parent.mkdir(parents=True, exist_ok=True)
+    raw.write_text(json.dumps(results, indent=1))
     print(OUT.read_text())
     return 0
 
