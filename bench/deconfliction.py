@@ -69,6 +69,7 @@ def congested_depot(m: int = 8, seed: int = 4) -> list[TimedRoute | None]:
         tasks.append({"id": f"t{k}", "position": [200 + r * math.cos(ang), 200 + r * math.sin(ang), 30],
                       "service_time": 5.0})
     mission = Mission.model_validate({
+        "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
         "bounds": {"min": [0, 0, 0], "max": [400, 400, 150]}, "safety_margin": 5.0,
         "depot": {"position": [200, 200, 0]}, "tasks": tasks, "obstacles": [],
         "fleet": [{"id": f"u{k}", "max_speed": 10, "max_accel": 3, "max_climb_rate": 3, "max_descent_rate": 2,

@@ -1,14 +1,16 @@
 """The contract types: the mission JSON, the stage files (fleet instance, routes) and the plan.
 
 Units everywhere: metres, seconds, m/s, m/s^2, 1/m. Positions are local ENU metres (x east, y north,
-z up) relative to ``Mission.origin``. These models are the public contract of
+z up) relative to ``Mission.origin`` (``planner.geo`` defines the frame exactly). A mission may give
+its positions in WGS84 instead; they are converted once, when the mission is read (``planner.geo``),
+and the given form is kept in ``geo``. These models are the public contract of
 ``shared/design/ARCHITECTURE.md``: extend them, never rename a field.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -34,11 +36,30 @@ class _Strict(BaseModel):
 
 
 class Origin(_Strict):
-    """The geodetic anchor of the local frame: z = 0 is ``alt`` metres above mean sea level."""
+    """The geodetic anchor of the local frame: z = 0 is ``alt`` metres above mean sea level.
 
-    lat: float = Field(47.397742, ge=-90, le=90, description="Latitude of the local origin, degrees WGS84.")
-    lon: float = Field(8.545594, ge=-180, le=180, description="Longitude of the local origin, degrees WGS84.")
-    alt: float = Field(488.0, ge=-500, le=9000, description="AMSL altitude of z = 0, metres (flat ground).")
+    Required, with no default: a mission never silently lands somewhere on Earth. A mission whose
+    depot is geographic (with an AMSL altitude) may leave it out; the depot then is the origin.
+    """
+
+    lat: float = Field(ge=-90, le=90, description="Latitude of the local origin, degrees WGS84.")
+    lon: float = Field(ge=-180, le=180, description="Longitude of the local origin, degrees WGS84.")
+    alt: float = Field(ge=-500, le=9000, description="AMSL altitude of z = 0, metres (flat ground).")
+
+
+AltitudeReference = Literal["amsl", "agl", "relative"]
+
+
+class GeoPoint(_Strict):
+    """A position as given in WGS84: degrees, and an altitude with what it is measured from."""
+
+    lat: float = Field(ge=-90, le=90, description="Latitude, degrees WGS84.")
+    lon: float = Field(ge=-180, le=180, description="Longitude, degrees WGS84.")
+    alt: float = Field(ge=-1000, le=20000, description="Altitude, metres, measured from alt_ref.")
+    alt_ref: AltitudeReference | None = Field(
+        None, description="amsl (mean sea level), agl (the ground below), relative (the depot); "
+        "default: the mission's altitude_reference."
+    )
 
 
 class Bounds(_Strict):
@@ -60,6 +81,7 @@ class Depot(_Strict):
     """The common depot (node 0): every UAV takes off and lands here."""
 
     position: Vec3 = Field(description="Depot position [x, y, z], metres; z is usually 0 (ground).")
+    geo: GeoPoint | None = Field(None, description="The position as given in WGS84, when it was (kept).")
 
 
 class Task(_Strict):
@@ -68,6 +90,7 @@ class Task(_Strict):
     id: str = Field(min_length=1, max_length=64, description="Unique task id, used in plans and reports.")
     position: Vec3 = Field(description="Task position [x, y, z], metres.")
     service_time: float = Field(0.0, ge=0, le=86400, description="Hold time at the task, seconds.")
+    geo: GeoPoint | None = Field(None, description="The position as given in WGS84, when it was (kept).")
 
 
 class BoxObstacle(_Strict):
@@ -161,7 +184,17 @@ class Mission(_Strict):
     """A complete mission: what an operator sends to plan."""
 
     name: str = Field("mission", max_length=200, description="Free-form mission name.")
-    origin: Origin = Field(default_factory=Origin, description="Geodetic anchor of the local frame.")
+    origin: Origin = Field(description="Geodetic anchor of the local frame (required; derived from a geographic depot).")
+    altitude_reference: AltitudeReference | None = Field(
+        None, description="Default alt_ref of the geographic positions that do not state their own."
+    )
+    geojson: dict[str, Any] | None = Field(
+        None, description="A GeoJSON FeatureCollection of footprints and no-fly zones; turned into obstacles "
+        "when the mission is read (then null). See docs/mission-format.md."
+    )
+    geojson_settings: dict[str, Any] | None = Field(
+        None, description="How the GeoJSON block is read (storey_height, default_height, ...)."
+    )
     bounds: Bounds
     safety_margin: float = Field(5.0, ge=0, le=100, description="Minimum obstacle clearance, metres.")
     depot: Depot
@@ -172,6 +205,25 @@ class Mission(_Strict):
     planner: PlannerSettings = Field(
         default_factory=PlannerSettings, description="Overrides of the planner's settings."
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _resolve_geographic(cls, data: Any) -> Any:
+        """Geographic positions and GeoJSON become local metres here, once (``planner.geo``)."""
+        if not isinstance(data, dict):
+            return data
+        from pydantic_core import PydanticCustomError
+
+        from planner.geo import has_geographic, resolve
+
+        if not has_geographic(data):
+            return data  # a missing origin is then pydantic's own ``missing`` at ``origin``
+        resolved, issues = resolve(data)
+        errors = [i for i in issues if i.severity == "error"]
+        if errors:
+            text = "; ".join(f"{i.path}: {i.message} [{i.kind}]" for i in errors)
+            raise PydanticCustomError("geographic", "{text}", {"text": text})
+        return resolved
 
     def ceiling_of(self, uav: UAV) -> float:
         """The altitude limit a UAV plans under: its own ceiling, capped by the region."""

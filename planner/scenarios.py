@@ -23,6 +23,7 @@ from planner.model import (
     Mission,
     Objective,
     Obstacle,
+    Origin,
     PrismObstacle,
     Task,
 )
@@ -69,6 +70,9 @@ CLASSES = (
     UavClass("long-range", 12.0, 3.0, 4.0, 3.0, 0.12, 2.2, "ardupilot"),
 )
 
+SCENARIO_ORIGIN = Origin(lat=47.397742, lon=8.545594, alt=488.0)
+"""Where the synthetic city is placed unless the caller says otherwise; written into every mission."""
+
 SIZE = 1000.0
 HEIGHT = 300.0
 MARGIN = 5.0
@@ -87,8 +91,11 @@ def preset_of(name: str) -> Preset:
     raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)} or paper-N-M")
 
 
-def generate(preset: str, seed: int) -> Mission:
-    """The mission of ``preset`` for ``seed``: identical for identical arguments."""
+def generate(preset: str, seed: int, origin: Origin = SCENARIO_ORIGIN) -> Mission:
+    """The mission of ``preset`` for ``seed`` at ``origin``: identical for identical arguments.
+
+    The origin is part of the generated mission (explicit in its JSON), never a silent default.
+    """
     p = preset_of(preset)
     rng = np.random.default_rng([seed, p.n_tasks, p.n_uavs])
     obstacles = _city(rng, p.blocks)
@@ -98,6 +105,7 @@ def generate(preset: str, seed: int) -> Mission:
     fleet = _fleet(rng, p.n_uavs, tasks, depot)
     return Mission(
         name=f"{preset}-seed{seed}",
+        origin=origin,
         bounds=Bounds(min=(0.0, 0.0, 0.0), max=(SIZE, SIZE, HEIGHT)),
         safety_margin=MARGIN,
         depot=Depot(position=depot),

@@ -102,6 +102,9 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
     problems = list(_size_problems(data, limits))
     if problems:
         return ValidationReport(None, problems)
+    data, geo_problems = _resolve_geographic(data)
+    problems.extend(geo_problems)
+    failed = [p.path for p in geo_problems if p.severity == "error"]
     mission: Mission | None = None
     try:
         mission = Mission.model_validate(data)
@@ -111,7 +114,78 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
         problems.append(Problem("", "invalid", f"mission could not be read: {exc}"))
     parts = _Parts.from_data(data) if mission is None else _Parts.from_mission(mission)
     problems.extend(_semantic_problems(parts))
+    problems = _dedupe(problems, failed)
     return ValidationReport(mission if not any(p.severity == "error" for p in problems) else None, problems)
+
+
+def _resolve_geographic(data: dict[str, Any]) -> tuple[dict[str, Any], list[Problem]]:
+    """Geographic positions and GeoJSON into local metres, with precise paths for what fails.
+
+    A position that cannot be converted is replaced by a placeholder so the rest of the mission is
+    still checked in the same pass; problems at or under a failed path are dropped afterwards.
+    """
+    from planner.geo import has_geographic, is_geo, resolve
+
+    if not has_geographic(data):
+        return data, []
+    resolved, issues = resolve(data)
+    problems = [Problem(i.path, i.kind, i.message, i.severity) for i in issues]
+    if any(i.severity == "error" for i in issues):
+        resolved = _placeholders(resolved, is_geo)
+    return resolved, problems
+
+
+def _placeholders(data: dict[str, Any], is_geo: Any) -> dict[str, Any]:
+    """Unconverted geographic values -> [0, 0, 0] / [0, 0] so that the schema check can go on."""
+    out = dict(data)
+    if out.get("origin") is None:
+        out["origin"] = {"lat": 0.0, "lon": 0.0, "alt": 0.0}
+    if out.get("geojson") is not None:
+        out["geojson"] = None
+    depot = out.get("depot")
+    if isinstance(depot, dict) and is_geo(depot.get("position")):
+        out["depot"] = {**depot, "position": [0.0, 0.0, 0.0]}
+    if isinstance(out.get("tasks"), list):
+        out["tasks"] = [
+            {**t, "position": [0.0, 0.0, 0.0]} if isinstance(t, dict) and is_geo(t.get("position")) else t
+            for t in out["tasks"]
+        ]
+    if isinstance(out.get("obstacles"), list):
+        obstacles = []
+        for o in out["obstacles"]:
+            if isinstance(o, dict):
+                o = dict(o)
+                for key in ("min", "max"):
+                    if is_geo(o.get(key)):
+                        o[key] = [0.0, 0.0, 0.0] if key == "min" else [1.0, 1.0, 1.0]
+                if is_geo(o.get("center")):
+                    o["center"] = [0.0, 0.0]
+                for key, width in (("polygon", 2), ("vertices", 3)):
+                    if isinstance(o.get(key), list) and any(is_geo(v) for v in o[key]):
+                        o[key] = [[float(j), float(j * j % 7)] + [0.0] * (width - 2) for j in range(len(o[key]))]
+            obstacles.append(o)
+        out["obstacles"] = obstacles
+    return out
+
+
+def _under(path: str, parent: str) -> bool:
+    return path == parent or path.startswith(parent + ".") or path.startswith(parent + "[")
+
+
+def _dedupe(problems: list[Problem], failed: list[str]) -> list[Problem]:
+    """One problem per (path, kind), and none caused by a placeholder under a failed geographic path."""
+    out: list[Problem] = []
+    seen: set[tuple[str, str]] = set()
+    geo_paths = set(failed)
+    for p in problems:
+        key = (p.path, p.kind)
+        if key in seen:
+            continue
+        if p.path not in geo_paths and any(_under(p.path, f) or (p.path and _under(f, p.path)) for f in geo_paths):
+            continue
+        seen.add(key)
+        out.append(p)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -155,8 +229,13 @@ _KIND_OF_ERROR = {
 def _schema_problems(exc: ValidationError) -> Iterable[Problem]:
     for err in exc.errors(include_url=False):
         loc = [p for p in err["loc"] if not (isinstance(p, str) and p in {"box", "prism", "cylinder", "mesh"})]
+        if err["type"] == "geographic":
+            continue  # reported with its exact path by _resolve_geographic
         kind = _KIND_OF_ERROR.get(err["type"], "wrong_type")
         message = str(err["msg"])
+        if loc == ["origin"] and kind == "missing":
+            message = ("a mission must say where on Earth it is: give origin {lat, lon, alt} or the depot as "
+                       "{lat, lon, alt, alt_ref} (local metres mean nothing without it)")
         if message.startswith("Value error, "):
             message = message[len("Value error, ") :]
         if kind == "not_finite":

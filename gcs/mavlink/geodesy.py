@@ -1,7 +1,7 @@
 """Local ENU metres at the mission origin <-> WGS84, and the altitude frame of mission items.
 
-Exact ellipsoidal ENU (pymap3d), not a flat-earth approximation: the round trip stays far below
-1 mm over a mission area of kilometres. MAVLink carries degrees * 1e7 as integers (about 1.1 cm of
+Exact ellipsoidal ENU (pymap3d, through ``planner.geo``), not a flat-earth approximation: the round
+trip stays far below 1 mm over a mission area of tens of kilometres. MAVLink carries degrees * 1e7 as integers (about 1.1 cm of
 latitude), so the mission builder, not this module, decides how positions are quantised.
 """
 
@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-import pymap3d
 from numpy.typing import NDArray
 
+from planner.geo import GeoFrame
 from planner.model import Origin
 
 
@@ -30,7 +30,11 @@ class AltitudeFrame(Enum):
 
 @dataclass(frozen=True)
 class LocalFrame:
-    """The mission's local ENU frame: z = 0 is ``origin.alt`` metres AMSL (flat ground)."""
+    """The mission's local frame (``planner.geo.GeoFrame``): z = 0 is ``origin.alt`` metres AMSL.
+
+    x, y are the ENU east / north of the point's foot at the origin's altitude and z the altitude
+    above ``origin.alt``, so the geographic input the planner resolved maps back exactly here.
+    """
 
     lat0: float
     lon0: float
@@ -40,17 +44,18 @@ class LocalFrame:
     def of(cls, origin: Origin) -> LocalFrame:
         return cls(origin.lat, origin.lon, origin.alt)
 
+    @property
+    def geo(self) -> GeoFrame:
+        return GeoFrame(self.lat0, self.lon0, self.alt0)
+
     def to_geodetic(self, enu: NDArray[np.float64]) -> NDArray[np.float64]:
-        """[..., 3] ENU metres -> [..., 3] (lat deg, lon deg, alt m AMSL)."""
-        p = np.asarray(enu, dtype=np.float64)
-        lat, lon, alt = pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2], self.lat0, self.lon0, self.alt0)
-        return np.stack([np.asarray(lat), np.asarray(lon), np.asarray(alt)], axis=-1)
+        """[..., 3] local metres -> [..., 3] (lat deg, lon deg, alt m AMSL)."""
+        return self.geo.to_geodetic(enu)
 
     def to_local(self, lla: NDArray[np.float64]) -> NDArray[np.float64]:
-        """[..., 3] (lat deg, lon deg, alt m AMSL) -> [..., 3] ENU metres."""
+        """[..., 3] (lat deg, lon deg, alt m AMSL) -> [..., 3] local metres."""
         g = np.asarray(lla, dtype=np.float64)
-        e, n, u = pymap3d.geodetic2enu(g[..., 0], g[..., 1], g[..., 2], self.lat0, self.lon0, self.alt0)
-        return np.stack([np.asarray(e), np.asarray(n), np.asarray(u)], axis=-1)
+        return self.geo.to_local(g[..., 0], g[..., 1], g[..., 2])
 
     def altitude(self, z_local: float, home_z: float, frame: AltitudeFrame) -> float:
         """The altitude field of an item at local height ``z_local`` when home is at ``home_z``.

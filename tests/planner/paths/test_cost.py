@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.model import UAV, BoxObstacle, Depot, Mission, Task
+from planner.model import UAV, BoxObstacle, Depot, Mission, Origin, Task
 from planner.model import Bounds as B
 from planner.paths.cost import DESCENT_EFFORT, PathCost
 from planner.paths.metaheuristics import optimise
@@ -24,6 +24,7 @@ ONLY = {"length": 0.0, "smoothness": 0.0, "risk": 0.0, "energy": 0.0, "altitude"
 def world_with_box() -> World:
     """One 20 m cube tower at x, y in [90, 110], up to 60 m."""
     mission = Mission(
+        origin=Origin(lat=47.397742, lon=8.545594, alt=488.0),
         bounds=BOUNDS, safety_margin=MARGIN, depot=Depot(position=(10, 100, 0)),
         tasks=[Task(id="t", position=(190, 100, 20))],
         obstacles=[BoxObstacle(min=(90, 90, 0), max=(110, 110, 60))],

@@ -35,6 +35,7 @@ def small_mission(tasks: list[list[float]], obstacles: list[dict[str, Any]], **e
     }
     return Mission.model_validate(
         {
+            "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
             "bounds": {"min": [0, 0, 0], "max": [400, 400, 100]},
             "safety_margin": 5.0,
             "depot": {"position": [20, 20, 0]},

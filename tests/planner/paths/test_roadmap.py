@@ -17,6 +17,7 @@ from planner.world import World
 def mission(obstacles: list[dict[str, Any]], tasks: list[list[float]]) -> Mission:
     return Mission.model_validate(
         {
+            "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
             "bounds": {"min": [0, 0, 0], "max": [400, 400, 100]},
             "safety_margin": 5.0,
             "depot": {"position": tasks[0]},

@@ -12,6 +12,7 @@ from planner.world.world import World
 FloatArray = NDArray[np.float64]
 
 MISSION = {
+    "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
     "bounds": {"min": [0, 0, 0], "max": [400, 400, 150]},
     "safety_margin": 5.0,
     "depot": {"position": [20, 20, 0]},

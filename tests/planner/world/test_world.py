@@ -20,6 +20,7 @@ L_SHAPE_CW = [[0, 0], [0, 60], [20, 60], [20, 20], [60, 20], [60, 0]]  # non-con
 def mission(obstacles: list[dict[str, Any]]) -> Mission:
     return Mission.model_validate(
         {
+            "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0},
             "bounds": {"min": [-200, -200, 0], "max": [400, 400, 300]},
             "safety_margin": 5.0,
             "depot": {"position": [-150, -150, 0]},

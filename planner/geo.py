@@ -1,0 +1,354 @@
+"""WGS84 <-> the mission's local frame, and the geographic forms of a mission resolved at the edge.
+
+The local frame (the contract's ENU metres at ``origin``): x east and y north are the ENU
+coordinates (pymap3d, the WGS84 ellipsoid) of the point's foot at the origin's altitude, and z is
+the altitude above ``origin.alt`` along the local vertical. So a constant z is a constant AMSL
+altitude (the flat ground of the contract stays level far from the origin, instead of rising with
+the tangent plane: 31 m at 20 km) and the conversion is an exact bijection; the inverse is a
+fixed-point iteration that converges to far below a micrometre in three steps.
+
+``resolve`` turns every geographic position of a decoded mission ({"lat", "lon", "alt", "alt_ref"}
+for 3D positions, {"lat", "lon"} for footprint vertices and cylinder centres) into local metres, once,
+before the planner sees it; the given form is kept next to the local one (``Depot.geo``,
+``Task.geo``). Pure: no I/O. The terrain, when a mission has one, comes in as a ``Ground`` function.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import pymap3d
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+Ground = Callable[[FloatArray, FloatArray], FloatArray]
+"""Ground height (local z, metres) at local (x, y) arrays; flat ground is z = 0 everywhere."""
+
+ALTITUDE_REFERENCES = ("amsl", "agl", "relative")
+_ITERATIONS = 6
+
+
+@dataclass(frozen=True)
+class GeoFrame:
+    """The mission's local frame anchored at (lat0, lon0) with z = 0 at ``alt0`` metres AMSL."""
+
+    lat0: float
+    lon0: float
+    alt0: float
+
+    def to_local(self, lat: Any, lon: Any, alt: Any) -> FloatArray:
+        """Geodetic (degrees, degrees, metres AMSL) arrays -> (..., 3) local x, y, z metres."""
+        la, lo, al = (np.asarray(v, dtype=np.float64) for v in (lat, lon, alt))
+        e, n, _ = pymap3d.geodetic2enu(la, lo, np.full_like(la, self.alt0), self.lat0, self.lon0, self.alt0)
+        return np.stack(np.broadcast_arrays(np.asarray(e), np.asarray(n), al - self.alt0), axis=-1)
+
+    def to_geodetic(self, local: Any) -> FloatArray:
+        """(..., 3) local metres -> (..., 3) (lat degrees, lon degrees, alt metres AMSL)."""
+        p = np.asarray(local, dtype=np.float64)
+        x, y = p[..., 0], p[..., 1]
+        # Start from the tangent-plane point, then correct the foot's (e, n) onto (x, y): the first
+        # guess is off by about d^3 / 2R^2 (0.1 m at 20 km), each step divides that by ~100.
+        lat, lon, _h = pymap3d.enu2geodetic(x, y, np.zeros_like(x), self.lat0, self.lon0, self.alt0)
+        lat, lon = np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+        for _ in range(_ITERATIONS):
+            e, n, _u = pymap3d.geodetic2enu(lat, lon, np.full_like(lat, self.alt0), self.lat0, self.lon0, self.alt0)
+            m_lat = 111_132.954 - 559.822 * np.cos(2.0 * np.radians(lat))  # metres per degree at the foot
+            m_lon = np.maximum(111_412.84 * np.cos(np.radians(lat)), 1e-6)
+            lat = lat + (y - np.asarray(n)) / m_lat
+            lon = lon + (x - np.asarray(e)) / m_lon
+        lon = (lon + 180.0) % 360.0 - 180.0
+        return np.stack([lat, lon, p[..., 2] + self.alt0], axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Resolving the geographic forms of a decoded mission
+
+
+@dataclass(frozen=True)
+class Issue:
+    """A problem found while resolving geographic input: JSON path, kind, sentence, severity."""
+
+    path: str
+    kind: str
+    message: str
+    severity: Literal["error", "warning"] = "error"
+
+
+def is_geo(value: object) -> bool:
+    """Whether a JSON value is a geographic position (an object with lat / lon), not local metres."""
+    return isinstance(value, dict) and ("lat" in value or "lon" in value)
+
+
+def has_geographic(data: dict[str, Any]) -> bool:
+    """Whether a decoded mission uses any geographic form (positions or a GeoJSON block)."""
+    if data.get("geojson") is not None:
+        return True
+    depot = data.get("depot")
+    if isinstance(depot, dict) and is_geo(depot.get("position")):
+        return True
+    for t in data.get("tasks") or [] if isinstance(data.get("tasks"), list) else []:
+        if isinstance(t, dict) and is_geo(t.get("position")):
+            return True
+    for o in data.get("obstacles") or [] if isinstance(data.get("obstacles"), list) else []:
+        if isinstance(o, dict) and any(_holds_geo(o.get(k)) for k in ("min", "max", "center", "polygon", "vertices")):
+            return True
+    return False
+
+
+def _holds_geo(value: object) -> bool:
+    return is_geo(value) or (isinstance(value, list) and any(is_geo(v) for v in value))
+
+
+class _Resolver:
+    def __init__(self, data: dict[str, Any], ground: Ground | None) -> None:
+        self.data = data
+        self.ground = ground
+        self.issues: list[Issue] = []
+        self.frame: GeoFrame | None = None
+        self.depot_z: float | None = None
+        self.default_ref = data.get("altitude_reference")
+        self.refs: list[tuple[str, str]] = []  # (path, alt_ref) of 3D points other than the depot
+
+    def error(self, path: str, kind: str, message: str) -> None:
+        self.issues.append(Issue(path, kind, message))
+
+    # -- one geographic value --------------------------------------------------------------------
+
+    def latlon(self, path: str, value: dict[str, Any], allowed: set[str]) -> tuple[float, float] | None:
+        ok = True
+        for key in value:
+            if key not in allowed:
+                self.error(f"{path}.{key}", "unknown_field", f"unknown field {key!r} (expected {', '.join(sorted(allowed))})")
+                ok = False
+        out: list[float] = []
+        for key, lim in (("lat", 90.0), ("lon", 180.0)):
+            v = value.get(key)
+            if v is None:
+                self.error(f"{path}.{key}", "missing", f"a geographic position needs {key!r} (degrees WGS84)")
+                ok = False
+            elif isinstance(v, bool) or not isinstance(v, int | float):
+                self.error(f"{path}.{key}", "wrong_type", f"{key} must be a number of degrees")
+                ok = False
+            elif not math.isfinite(v):
+                self.error(f"{path}.{key}", "not_finite", "must be a finite number (NaN and infinity are not allowed)")
+                ok = False
+            elif not -lim <= v <= lim:
+                self.error(f"{path}.{key}", "out_of_range", f"{key} {v} is outside -{lim:g}..{lim:g} degrees")
+                ok = False
+            else:
+                out.append(float(v))
+        return (out[0], out[1]) if ok else None
+
+    def altitude(self, path: str, value: dict[str, Any], depot: bool) -> tuple[float, str] | None:
+        alt = value.get("alt")
+        ref = value.get("alt_ref", self.default_ref)
+        ok = True
+        if alt is None:
+            self.error(f"{path}.alt", "missing", "a 3D geographic position needs 'alt' (metres)")
+            ok = False
+        elif isinstance(alt, bool) or not isinstance(alt, int | float) or not math.isfinite(alt):
+            self.error(f"{path}.alt", "wrong_type" if not isinstance(alt, float) else "not_finite",
+                       "alt must be a finite number of metres")
+            ok = False
+        elif not -1000.0 <= alt <= 20000.0:
+            self.error(f"{path}.alt", "out_of_range", f"alt {alt} m is outside -1000..20000 m")
+            ok = False
+        if ref is None:
+            self.error(f"{path}.alt_ref", "missing",
+                       "say what alt is measured from: alt_ref 'amsl', 'agl' or 'relative' (to the depot), "
+                       "or the mission's altitude_reference")
+            return None
+        if ref not in ALTITUDE_REFERENCES:
+            self.error(f"{path}.alt_ref", "unknown_altitude_reference",
+                       f"unknown altitude reference {ref!r}; one of amsl, agl, relative")
+            return None
+        if depot and ref == "relative":
+            self.error(f"{path}.alt_ref", "invalid_choice",
+                       "the depot cannot be relative to itself: give its altitude as amsl or agl")
+            return None
+        if not ok:
+            return None
+        assert isinstance(alt, int | float)
+        return float(alt), str(ref)
+
+    def point3(self, path: str, value: object, depot: bool = False) -> list[float] | None:
+        """A 3D position: local [x, y, z] passes through; a geographic one is converted."""
+        if not is_geo(value):
+            return None
+        assert isinstance(value, dict)
+        ll = self.latlon(path, value, {"lat", "lon", "alt", "alt_ref"})
+        az = self.altitude(path, value, depot)
+        if ll is None or az is None or self.frame is None:
+            return None
+        alt, ref = az
+        if not depot:
+            self.refs.append((path, ref))
+        x, y, z = (float(c) for c in self.frame.to_local(ll[0], ll[1], self.frame.alt0))
+        if ref == "amsl":
+            z = alt - self.frame.alt0
+        elif ref == "agl":
+            z = self.ground_at(x, y) + alt
+        else:
+            if self.depot_z is None:
+                self.error(f"{path}.alt_ref", "invalid_value", "relative altitudes need a valid depot position")
+                return None
+            z = self.depot_z + alt
+        return [x, y, z]
+
+    def point2(self, path: str, value: object) -> list[float] | None:
+        if not is_geo(value):
+            return None
+        assert isinstance(value, dict)
+        ll = self.latlon(path, value, {"lat", "lon"})
+        if ll is None or self.frame is None:
+            return None
+        x, y, _ = (float(c) for c in self.frame.to_local(ll[0], ll[1], self.frame.alt0))
+        return [x, y]
+
+    def ground_at(self, x: float, y: float) -> float:
+        if self.ground is None:
+            return 0.0
+        return float(self.ground(np.array([x]), np.array([y]))[0])
+
+    # -- the mission ------------------------------------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        data = self.data
+        depot = data.get("depot")
+        depot_pos = depot.get("position") if isinstance(depot, dict) else None
+        if self.default_ref is not None and self.default_ref not in ALTITUDE_REFERENCES:
+            self.error("altitude_reference", "unknown_altitude_reference",
+                       f"unknown altitude reference {self.default_ref!r}; one of amsl, agl, relative")
+            self.default_ref = None
+        origin = data.get("origin")
+        if origin is None:
+            self._derive_origin(depot_pos)
+        elif isinstance(origin, dict) and all(
+            isinstance(origin.get(k), int | float) and not isinstance(origin.get(k), bool) for k in ("lat", "lon", "alt")
+        ):
+            lat, lon, alt = (float(origin[k]) for k in ("lat", "lon", "alt"))
+            if -90 <= lat <= 90 and -180 <= lon <= 180 and all(map(math.isfinite, (lat, lon, alt))):
+                self.frame = GeoFrame(lat, lon, alt)
+        if self.frame is None and "origin" in data:
+            if has_geographic(data):
+                self.issues.append(Issue("origin", "invalid_value",
+                                         "geographic positions need a valid origin to be placed", "warning"))
+            return data
+        if self.frame is None:
+            return data
+        # The depot first: relative altitudes are measured from it.
+        if isinstance(depot, dict):
+            if is_geo(depot_pos):
+                local = self.point3("depot.position", depot_pos, depot=True)
+                if local is not None:
+                    depot["geo"] = depot_pos
+                    depot["position"] = local
+                    self.depot_z = local[2]
+            elif isinstance(depot_pos, list) and len(depot_pos) == 3 and isinstance(depot_pos[2], int | float):
+                self.depot_z = float(depot_pos[2])
+        tasks = data.get("tasks")
+        if isinstance(tasks, list):
+            for i, t in enumerate(tasks):
+                if isinstance(t, dict) and is_geo(t.get("position")):
+                    given = t["position"]
+                    local = self.point3(f"tasks[{i}].position", given)
+                    if local is not None:
+                        t["geo"] = given
+                        t["position"] = local
+        obstacles = data.get("obstacles")
+        if isinstance(obstacles, list):
+            for k, o in enumerate(obstacles):
+                if isinstance(o, dict):
+                    self._obstacle(f"obstacles[{k}]", o)
+        self._mixed()
+        return data
+
+    def _derive_origin(self, depot_pos: object) -> None:
+        if not is_geo(depot_pos):
+            where = "the depot is in local metres, so the geographic positions cannot be placed" if (
+                has_geographic(self.data)) else "local metres mean nothing without it"
+            self.error("origin", "missing",
+                       f"a mission must say where on Earth it is: give origin {{lat, lon, alt}} or the depot as "
+                       f"{{lat, lon, alt, alt_ref}} ({where})")
+            return
+        assert isinstance(depot_pos, dict)
+        ll = self.latlon("depot.position", depot_pos, {"lat", "lon", "alt", "alt_ref"})
+        az = self.altitude("depot.position", depot_pos, depot=True)
+        if ll is None or az is None:
+            return
+        alt, ref = az
+        if ref == "agl" and self.ground is None:
+            self.error("origin", "missing",
+                       "the depot's altitude is above ground, and without terrain or origin nothing says where "
+                       "the ground is: give origin.alt, the depot's AMSL altitude, or a terrain model")
+            return
+        if ref == "amsl":
+            ground_alt = alt
+        else:
+            # With terrain the caller's ground function is in a frame anchored at this very point, so
+            # its height there is 0 and the terrain's AMSL height comes from ``origin_alt``.
+            ground_alt = alt  # pragma: no cover - terrain-derived origins are set by the caller
+        self.data["origin"] = {"lat": ll[0], "lon": ll[1], "alt": ground_alt}
+        self.frame = GeoFrame(ll[0], ll[1], ground_alt)
+        self.issues.append(Issue("origin", "derived", f"origin derived from the depot ({ll[0]:.7f}, {ll[1]:.7f}, "
+                                 f"{ground_alt:g} m AMSL)", "warning"))
+
+    def _obstacle(self, path: str, o: dict[str, Any]) -> None:
+        for key in ("min", "max"):
+            if is_geo(o.get(key)):
+                local = self.point3(f"{path}.{key}", o[key])
+                if local is not None:
+                    o[key] = local
+        if is_geo(o.get("center")):
+            local2 = self.point2(f"{path}.center", o["center"])
+            if local2 is not None:
+                o["center"] = local2
+        for key, conv in (("polygon", self.point2), ("vertices", self.point3)):
+            seq = o.get(key)
+            if isinstance(seq, list):
+                for j, v in enumerate(seq):
+                    if is_geo(v):
+                        local = conv(f"{path}.{key}[{j}]", v)
+                        if local is not None:
+                            seq[j] = local
+
+    def _mixed(self) -> None:
+        if not self.refs:
+            return
+        first_path, first = self.refs[0]
+        for path, ref in self.refs[1:]:
+            if ref != first:
+                self.error(f"{path}.alt_ref", "mixed_altitude_reference",
+                           f"alt_ref {ref!r} differs from {first!r} of {first_path}: one mission uses one altitude "
+                           "reference for its tasks and obstacles (the depot may differ)")
+                return
+
+
+def resolve(data: dict[str, Any], ground: Ground | None = None) -> tuple[dict[str, Any], list[Issue]]:
+    """A copy of the decoded mission with every geographic position in local metres, and the issues.
+
+    A mission without ``origin`` gets the depot's position as origin when the depot is geographic
+    with an AMSL altitude; otherwise ``origin`` is reported missing. A GeoJSON block is turned into
+    obstacles by ``planner.geojson`` (called from here, so both forms resolve in one place).
+    """
+    out = copy.deepcopy(data)
+    resolver = _Resolver(out, ground)
+    resolved = resolver.run()
+    issues = resolver.issues
+    if resolved.get("geojson") is not None and resolver.frame is not None:
+        from planner.geojson import GeoJsonSettings, obstacles_from_geojson
+
+        settings_raw = resolved.get("geojson_settings") or {}
+        settings = GeoJsonSettings.model_validate(settings_raw) if isinstance(settings_raw, dict) else GeoJsonSettings()
+        obstacles, gj_issues = obstacles_from_geojson(resolved["geojson"], resolver.frame, settings, path="geojson")
+        issues += gj_issues
+        if not any(i.severity == "error" for i in gj_issues):
+            existing = resolved.get("obstacles")
+            resolved["obstacles"] = [*(existing if isinstance(existing, list) else []), *obstacles]
+            resolved["geojson"] = None
+    return resolved, issues

@@ -1,0 +1,283 @@
+"""GeoJSON footprints and no-fly zones -> mission obstacles (prisms and cylinders in local metres).
+
+A FeatureCollection as OpenStreetMap exports and city datasets have it: Polygon / MultiPolygon
+building footprints with ``height`` / ``min_height`` (metres) or ``building:levels`` /
+``building:min_level`` (storeys, times ``storey_height``), and no-fly zones (``"kind":
+"no_fly_zone"`` or ``"no_fly": true``): polygons, or a Point with ``radius``, each with an optional
+``floor`` / ``ceiling``. Coordinates are [lon, lat] as GeoJSON says. Invalid rings are repaired with
+shapely's ``make_valid`` and reported (a warning at the feature's path); holes (courtyards) are cut
+out by splitting the footprint into hole-free simple polygons whose union is the footprint, so the
+planner's prisms stay simple polygons. Pure: the caller reads the file (``gcs import``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import shapely
+from pydantic import BaseModel, ConfigDict, Field
+from shapely.geometry import LineString, MultiPolygon, Polygon
+from shapely.ops import split
+from shapely.validation import explain_validity
+
+if TYPE_CHECKING:
+    from planner.geo import GeoFrame, Issue
+
+NO_FLY_KINDS = {"no_fly_zone", "no-fly-zone", "nofly", "no_fly", "restricted"}
+
+
+class GeoJsonSettings(BaseModel):
+    """How footprints are read: storey height, what to do with a footprint that has no height."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    storey_height: float = Field(3.0, gt=0, le=20, description="Metres per building:levels storey.")
+    default_height: float | None = Field(
+        None, gt=0, le=1000, description="Height of a footprint with no height tag (none: such a footprint is an error)."
+    )
+    no_fly_ceiling: float = Field(10_000.0, gt=0, description="Top of a no-fly zone without a ceiling, metres.")
+    min_area: float = Field(0.01, ge=0, description="Footprint pieces smaller than this (m^2) are dropped, reported.")
+
+
+_NUMBER = re.compile(r"^\s*([-+]?\d+(?:\.\d+)?)\s*(m|meters|metres)?\s*$")
+
+
+def _number(value: object) -> float | None:
+    """A height tag: a JSON number or an OSM-style string ("12", "12.5 m")."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, str):
+        m = _NUMBER.match(value)
+        return float(m.group(1)) if m else None
+    return None
+
+
+def _rings_of(geometry: dict[str, Any]) -> list[list[Any]] | None:
+    """The polygons (each a list of rings) of a Polygon / MultiPolygon geometry, or None."""
+    kind = geometry.get("type")
+    coords = geometry.get("coordinates")
+    if not isinstance(coords, list):
+        return None
+    if kind == "Polygon":
+        return [coords]
+    if kind == "MultiPolygon":
+        return [p for p in coords if isinstance(p, list)]
+    return None
+
+
+def _ring_ok(ring: object) -> bool:
+    return isinstance(ring, list) and len(ring) >= 3 and all(
+        isinstance(c, list) and len(c) >= 2 and all(_number(v) is not None and not isinstance(v, str) for v in c[:2])
+        for c in ring
+    )
+
+
+def _without_holes(poly: Polygon) -> list[Polygon]:
+    """Hole-free simple polygons whose union is ``poly``: cut through each hole by a vertical line."""
+    if not poly.interiors:
+        return [poly]
+    hole = poly.interiors[0]
+    x0, _, x1, _ = hole.bounds
+    _, y0, _, y1 = poly.bounds
+    cx = (x0 + x1) / 2.0
+    pieces = split(poly, LineString([(cx, y0 - 1.0), (cx, y1 + 1.0)]))
+    out: list[Polygon] = []
+    for piece in shapely.get_parts(pieces):
+        if isinstance(piece, Polygon) and piece.area > 0:
+            out.extend(_without_holes(piece))
+    return out
+
+
+def _polygons(geom: object) -> list[Polygon]:
+    return [g for g in shapely.get_parts(geom) if isinstance(g, Polygon) and not g.is_empty]
+
+
+def obstacles_from_geojson(
+    collection: object, frame: GeoFrame, settings: GeoJsonSettings | None = None, path: str = "geojson"
+) -> tuple[list[dict[str, Any]], list[Issue]]:
+    """The obstacles (mission JSON dicts, local metres) of a FeatureCollection, and every issue found."""
+    from planner.geo import Issue
+
+    s = settings or GeoJsonSettings()
+    issues: list[Issue] = []
+    if not isinstance(collection, dict) or collection.get("type") != "FeatureCollection":
+        return [], [Issue(path, "wrong_type", "a GeoJSON FeatureCollection is expected ({\"type\": \"FeatureCollection\"})")]
+    features = collection.get("features")
+    if not isinstance(features, list):
+        return [], [Issue(f"{path}.features", "wrong_type", "features must be a list")]
+
+    # Pass 1: check every feature, gather every vertex (lon, lat) for one vectorised conversion.
+    lon: list[float] = []
+    lat: list[float] = []
+    parsed: list[tuple[int, str, dict[str, Any], list[list[tuple[int, int]]] | None, list[float] | None]] = []
+    for k, f in enumerate(features):
+        where = f"{path}.features[{k}]"
+        if not isinstance(f, dict) or f.get("type") != "Feature":
+            issues.append(Issue(where, "wrong_type", "each entry must be a GeoJSON Feature"))
+            continue
+        props = f.get("properties") or {}
+        geometry = f.get("geometry")
+        if not isinstance(props, dict) or not isinstance(geometry, dict):
+            issues.append(Issue(where, "wrong_type", "a feature needs a geometry object and properties"))
+            continue
+        kind = str(props.get("kind", "")).lower()
+        no_fly = kind in NO_FLY_KINDS or props.get("no_fly") is True
+        if geometry.get("type") == "Point" and no_fly:
+            c = geometry.get("coordinates")
+            if not (isinstance(c, list) and len(c) >= 2 and _ring_ok([c, c, c])):
+                issues.append(Issue(f"{where}.geometry.coordinates", "wrong_type", "a Point is [lon, lat]"))
+                continue
+            parsed.append((k, "circle", props, None, [float(c[0]), float(c[1])]))
+            continue
+        if geometry.get("type") == "Point" and kind in {"depot", "task"}:
+            continue  # nodes: read by the importer, not obstacles
+        polys = _rings_of(geometry)
+        if polys is None:
+            issues.append(Issue(f"{where}.geometry.type", "unknown_kind",
+                                f"geometry {geometry.get('type')!r} is not a footprint: use Polygon or MultiPolygon "
+                                "(or a Point with a radius for a no-fly circle)"))
+            continue
+        index: list[list[tuple[int, int]]] = []
+        bad = False
+        for pj, rings in enumerate(polys):
+            for rj, ring in enumerate(rings):
+                if not _ring_ok(ring):
+                    issues.append(Issue(f"{where}.geometry.coordinates[{pj}][{rj}]" if geometry.get("type") ==
+                                        "MultiPolygon" else f"{where}.geometry.coordinates[{rj}]", "wrong_type",
+                                        "a ring is a list of at least 3 [lon, lat] positions"))
+                    bad = True
+                    break
+                for c in ring:
+                    if not (-180 <= c[0] <= 180 and -90 <= c[1] <= 90):
+                        issues.append(Issue(f"{where}.geometry.coordinates", "out_of_range",
+                                            f"position {c[:2]} is not [lon, lat] in degrees (GeoJSON order is lon, lat)"))
+                        bad = True
+                        break
+                if bad:
+                    break
+            if bad:
+                break
+            start = len(lon)
+            idx: list[tuple[int, int]] = []
+            for ring in rings:
+                r0 = len(lon)
+                lon.extend(float(c[0]) for c in ring)
+                lat.extend(float(c[1]) for c in ring)
+                idx.append((r0, len(lon)))
+            del start
+            index.append(idx)
+        if bad:
+            continue
+        parsed.append((k, "no_fly" if no_fly else "building", props, index, None))
+    if any(i.severity == "error" for i in issues):
+        return [], issues
+
+    xy = frame.to_local(np.asarray(lat), np.asarray(lon), np.full(len(lat), frame.alt0))[..., :2] if lon else \
+        np.zeros((0, 2))
+    obstacles: list[dict[str, Any]] = []
+    used_ids: set[str] = set()
+    for k, what, props, index, point in parsed:
+        where = f"{path}.features[{k}]"
+        fid = props.get("id", props.get("@id", None))
+        base = str(fid) if fid is not None else f"geojson[{k}]"
+        if base in used_ids:
+            base = f"{base}@{k}"
+        used_ids.add(base)
+        z = _heights(where, what, props, s, issues)
+        if z is None:
+            continue
+        z_min, z_max = z
+        if what == "circle":
+            assert point is not None
+            radius = _number(props.get("radius"))
+            if radius is None or radius <= 0:
+                issues.append(Issue(f"{where}.properties.radius", "missing" if "radius" not in props else "out_of_range",
+                                    "a no-fly circle needs a radius > 0 (metres)"))
+                continue
+            cx, cy = (float(v) for v in frame.to_local(point[1], point[0], frame.alt0)[:2])
+            obstacles.append({"kind": "cylinder", "id": base, "center": [cx, cy], "radius": radius,
+                              "z_min": z_min, "z_max": z_max})
+            continue
+        assert index is not None
+        polys: list[Polygon] = []
+        for idx in index:
+            rings = [xy[a:b] for a, b in idx]
+            polys.append(Polygon(rings[0], rings[1:]))
+        geom: Polygon | MultiPolygon = polys[0] if len(polys) == 1 else MultiPolygon(polys)
+        if not geom.is_valid:
+            reason = explain_validity(geom)
+            geom_parts = _polygons(shapely.make_valid(geom))
+            issues.append(Issue(f"{where}.geometry", "repaired",
+                                f"invalid footprint ({reason}) repaired with make_valid into {len(geom_parts)} polygon(s)",
+                                "warning"))
+        else:
+            geom_parts = _polygons(geom)
+        pieces: list[Polygon] = []
+        for part in geom_parts:
+            part = shapely.remove_repeated_points(part, 1e-6)
+            pieces.extend(p for p in _without_holes(part) if p.area >= s.min_area)
+        if not pieces:
+            issues.append(Issue(f"{where}.geometry", "degenerate_polygon",
+                                f"the footprint has no area (below {s.min_area} m^2) and was not added", "warning"))
+            continue
+        for j, piece in enumerate(pieces):
+            ring = np.asarray(piece.exterior.coords)[:-1]
+            obstacles.append({"kind": "prism", "id": base if len(pieces) == 1 else f"{base}#{j}",
+                              "polygon": [[round(float(x), 4), round(float(y), 4)] for x, y in ring],
+                              "z_min": z_min, "z_max": z_max})
+    return obstacles, issues
+
+
+def _heights(where: str, what: str, props: dict[str, Any], s: GeoJsonSettings,
+             issues: list[Issue]) -> tuple[float, float] | None:
+    """(bottom, top) above the ground of a footprint or a no-fly zone, or None after an error."""
+    from planner.geo import Issue
+
+    def tag(name: str) -> float | None:
+        if name not in props or props[name] is None:
+            return None
+        v = _number(props[name])
+        if v is None or v < 0:
+            issues.append(Issue(f"{where}.properties.{name}", "invalid_value",
+                                f"{name} {props[name]!r} is not a non-negative number of metres / storeys"))
+            raise _Bad
+        return v
+
+    try:
+        if what in ("no_fly", "circle"):
+            floor = tag("floor")
+            ceiling = tag("ceiling")
+            lo = 0.0 if floor is None else floor
+            hi = s.no_fly_ceiling if ceiling is None else ceiling
+        else:
+            height, levels = tag("height"), tag("building:levels")
+            lo_h, lo_levels = tag("min_height"), tag("building:min_level")
+            if height is not None:
+                hi = height
+            elif levels is not None:
+                hi = levels * s.storey_height
+            elif s.default_height is not None:
+                hi = s.default_height
+                issues.append(Issue(f"{where}.properties", "default_height",
+                                    f"no height tag: the default height {s.default_height:g} m was used", "warning"))
+            else:
+                issues.append(Issue(f"{where}.properties.height", "missing",
+                                    "a footprint needs height, building:levels (or a default_height setting)"))
+                return None
+            lo = lo_h if lo_h is not None else (lo_levels * s.storey_height if lo_levels is not None else 0.0)
+    except _Bad:
+        return None
+    if not hi > lo:
+        issues.append(Issue(f"{where}.properties", "invalid_value",
+                            f"the top {hi:g} m is not above the bottom {lo:g} m"))
+        return None
+    return lo, hi
+
+
+class _Bad(Exception):
+    pass
