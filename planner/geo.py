@@ -123,7 +123,8 @@ class _Resolver:
         ok = True
         for key in value:
             if key not in allowed:
-                self.error(f"{path}.{key}", "unknown_field", f"unknown field {key!r} (expected {', '.join(sorted(allowed))})")
+                expected = ", ".join(sorted(allowed))
+                self.error(f"{path}.{key}", "unknown_field", f"unknown field {key!r} (expected {expected})")
                 ok = False
         out: list[float] = []
         for key, lim in (("lat", 90.0), ("lon", 180.0)):
@@ -229,7 +230,8 @@ class _Resolver:
         if origin is None:
             self._derive_origin(depot_pos)
         elif isinstance(origin, dict) and all(
-            isinstance(origin.get(k), int | float) and not isinstance(origin.get(k), bool) for k in ("lat", "lon", "alt")
+            isinstance(origin.get(k), int | float) and not isinstance(origin.get(k), bool)
+            for k in ("lat", "lon", "alt")
         ):
             lat, lon, alt = (float(origin[k]) for k in ("lat", "lon", "alt"))
             if -90 <= lat <= 90 and -180 <= lon <= 180 and all(map(math.isfinite, (lat, lon, alt))):
@@ -282,17 +284,12 @@ class _Resolver:
         if ll is None or az is None:
             return
         alt, ref = az
-        if ref == "agl" and self.ground is None:
+        if ref == "agl":
             self.error("origin", "missing",
-                       "the depot's altitude is above ground, and without terrain or origin nothing says where "
-                       "the ground is: give origin.alt, the depot's AMSL altitude, or a terrain model")
+                       "the depot's altitude is above ground, and without an origin nothing says where the "
+                       "ground is: give origin (its alt is the ground's AMSL altitude) or the depot's AMSL altitude")
             return
-        if ref == "amsl":
-            ground_alt = alt
-        else:
-            # With terrain the caller's ground function is in a frame anchored at this very point, so
-            # its height there is 0 and the terrain's AMSL height comes from ``origin_alt``.
-            ground_alt = alt  # pragma: no cover - terrain-derived origins are set by the caller
+        ground_alt = alt
         self.data["origin"] = {"lat": ll[0], "lon": ll[1], "alt": ground_alt}
         self.frame = GeoFrame(ll[0], ll[1], ground_alt)
         self.issues.append(Issue("origin", "derived", f"origin derived from the depot ({ll[0]:.7f}, {ll[1]:.7f}, "

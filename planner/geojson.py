@@ -36,7 +36,8 @@ class GeoJsonSettings(BaseModel):
 
     storey_height: float = Field(3.0, gt=0, le=20, description="Metres per building:levels storey.")
     default_height: float | None = Field(
-        None, gt=0, le=1000, description="Height of a footprint with no height tag (none: such a footprint is an error)."
+        None, gt=0, le=1000,
+        description="Height of a footprint with no height tag (none: such a footprint is an error).",
     )
     no_fly_ceiling: float = Field(10_000.0, gt=0, description="Top of a no-fly zone without a ceiling, metres.")
     min_area: float = Field(0.01, ge=0, description="Footprint pieces smaller than this (m^2) are dropped, reported.")
@@ -106,7 +107,8 @@ def obstacles_from_geojson(
     s = settings or GeoJsonSettings()
     issues: list[Issue] = []
     if not isinstance(collection, dict) or collection.get("type") != "FeatureCollection":
-        return [], [Issue(path, "wrong_type", "a GeoJSON FeatureCollection is expected ({\"type\": \"FeatureCollection\"})")]
+        why = 'a GeoJSON FeatureCollection is expected ({"type": "FeatureCollection", "features": [...]})'
+        return [], [Issue(path, "wrong_type", why)]
     features = collection.get("features")
     if not isinstance(features, list):
         return [], [Issue(f"{path}.features", "wrong_type", "features must be a list")]
@@ -155,7 +157,8 @@ def obstacles_from_geojson(
                 for c in ring:
                     if not (-180 <= c[0] <= 180 and -90 <= c[1] <= 90):
                         issues.append(Issue(f"{where}.geometry.coordinates", "out_of_range",
-                                            f"position {c[:2]} is not [lon, lat] in degrees (GeoJSON order is lon, lat)"))
+                                            f"position {c[:2]} is not [lon, lat] in degrees "
+                                            "(GeoJSON order is lon, lat)"))
                         bad = True
                         break
                 if bad:
@@ -181,7 +184,7 @@ def obstacles_from_geojson(
         np.zeros((0, 2))
     obstacles: list[dict[str, Any]] = []
     used_ids: set[str] = set()
-    for k, what, props, index, point in parsed:
+    for k, what, props, rings_index, point in parsed:
         where = f"{path}.features[{k}]"
         fid = props.get("id", props.get("@id", None))
         base = str(fid) if fid is not None else f"geojson[{k}]"
@@ -196,25 +199,26 @@ def obstacles_from_geojson(
             assert point is not None
             radius = _number(props.get("radius"))
             if radius is None or radius <= 0:
-                issues.append(Issue(f"{where}.properties.radius", "missing" if "radius" not in props else "out_of_range",
+                kind_r = "missing" if "radius" not in props else "out_of_range"
+                issues.append(Issue(f"{where}.properties.radius", kind_r,
                                     "a no-fly circle needs a radius > 0 (metres)"))
                 continue
             cx, cy = (float(v) for v in frame.to_local(point[1], point[0], frame.alt0)[:2])
             obstacles.append({"kind": "cylinder", "id": base, "center": [cx, cy], "radius": radius,
                               "z_min": z_min, "z_max": z_max})
             continue
-        assert index is not None
-        polys: list[Polygon] = []
-        for idx in index:
+        assert rings_index is not None
+        shapes: list[Polygon] = []
+        for idx in rings_index:
             rings = [xy[a:b] for a, b in idx]
-            polys.append(Polygon(rings[0], rings[1:]))
-        geom: Polygon | MultiPolygon = polys[0] if len(polys) == 1 else MultiPolygon(polys)
+            shapes.append(Polygon(rings[0], rings[1:]))
+        geom: Polygon | MultiPolygon = shapes[0] if len(shapes) == 1 else MultiPolygon(shapes)
         if not geom.is_valid:
             reason = explain_validity(geom)
             geom_parts = _polygons(shapely.make_valid(geom))
             issues.append(Issue(f"{where}.geometry", "repaired",
-                                f"invalid footprint ({reason}) repaired with make_valid into {len(geom_parts)} polygon(s)",
-                                "warning"))
+                                f"invalid footprint ({reason}) repaired with make_valid into "
+                                f"{len(geom_parts)} polygon(s)", "warning"))
         else:
             geom_parts = _polygons(geom)
         pieces: list[Polygon] = []

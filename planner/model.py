@@ -184,7 +184,9 @@ class Mission(_Strict):
     """A complete mission: what an operator sends to plan."""
 
     name: str = Field("mission", max_length=200, description="Free-form mission name.")
-    origin: Origin = Field(description="Geodetic anchor of the local frame (required; derived from a geographic depot).")
+    origin: Origin = Field(
+        description="Geodetic anchor of the local frame (required; derived from a geographic AMSL depot)."
+    )
     altitude_reference: AltitudeReference | None = Field(
         None, description="Default alt_ref of the geographic positions that do not state their own."
     )
@@ -373,10 +375,23 @@ class UavPlan(_Strict):
     trajectory: Trajectory | None = None
 
 
+class PlanNode(_Strict):
+    """A node of the plan in both forms: local metres and WGS84 (alt AMSL)."""
+
+    id: str
+    position: Vec3 = Field(description="Local [x, y, z], metres.")
+    lat: float
+    lon: float
+    alt: float = Field(description="Altitude, metres AMSL.")
+    geo: GeoPoint | None = Field(None, description="The position as the mission gave it, when geographic.")
+
+
 class Plan(_Strict):
     """The whole result of ``plan_mission``."""
 
     mission: str
+    origin: Origin | None = Field(None, description="The mission's origin: the local frame of every position.")
+    nodes: list[PlanNode] = Field(default_factory=list, description="Depot and tasks, local and WGS84.")
     objective: ObjectiveValue
     uavs: list[UavPlan]
     unassigned: list[Unassigned] = Field(default_factory=list)

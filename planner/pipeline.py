@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
-from planner.model import FleetInstance, Mission, Plan, Routes, Unassigned
+from planner.model import FleetInstance, Mission, Plan, PlanNode, Routes, Unassigned
 from planner.parallel import Executor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import PathStore
@@ -103,6 +105,8 @@ def _assemble(
         warnings.append(f"still over budget after {REPAIR_ROUNDS} repair rounds: {', '.join(over)}")
     return Plan(
         mission=mission.name,
+        origin=mission.origin,
+        nodes=plan_nodes(mission),
         objective=evaluate_routes(instance, routes.routes),
         uavs=smoothed.uav_plans,
         unassigned=unassigned,
@@ -112,3 +116,17 @@ def _assemble(
         min_separation=smoothed.min_separation,
         warnings=[*warnings, *smoothed.warnings],
     )
+
+
+def plan_nodes(mission: Mission) -> list[PlanNode]:
+    """Depot and tasks in both forms (local metres, WGS84), so a plan reads without its mission."""
+    from planner.geo import GeoFrame
+
+    frame = GeoFrame(mission.origin.lat, mission.origin.lon, mission.origin.alt)
+    local = np.asarray(mission.node_positions(), dtype=np.float64)
+    g = frame.to_geodetic(local)
+    given = [mission.depot.geo, *(t.geo for t in mission.tasks)]
+    return [
+        PlanNode(id=i, position=tuple(p), lat=float(q[0]), lon=float(q[1]), alt=float(q[2]), geo=geo)
+        for i, p, q, geo in zip(mission.node_ids(), local.tolist(), g, given, strict=True)
+    ]

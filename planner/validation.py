@@ -19,7 +19,7 @@ from pydantic import BaseModel, Field, TypeAdapter, ValidationError
 from shapely.geometry import LinearRing, Polygon
 from shapely.validation import explain_validity
 
-from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, PrismObstacle, Task
+from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, Origin, PrismObstacle, Task
 
 Severity = Literal["error", "warning"]
 
@@ -102,9 +102,8 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
     problems = list(_size_problems(data, limits))
     if problems:
         return ValidationReport(None, problems)
-    data, geo_problems = _resolve_geographic(data)
+    data, geo_problems, placeholders = _resolve_geographic(data)
     problems.extend(geo_problems)
-    failed = [p.path for p in geo_problems if p.severity == "error"]
     mission: Mission | None = None
     try:
         mission = Mission.model_validate(data)
@@ -114,28 +113,30 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
         problems.append(Problem("", "invalid", f"mission could not be read: {exc}"))
     parts = _Parts.from_data(data) if mission is None else _Parts.from_mission(mission)
     problems.extend(_semantic_problems(parts))
-    problems = _dedupe(problems, failed)
+    problems = _dedupe(problems, geo_problems, placeholders)
     return ValidationReport(mission if not any(p.severity == "error" for p in problems) else None, problems)
 
 
-def _resolve_geographic(data: dict[str, Any]) -> tuple[dict[str, Any], list[Problem]]:
+def _resolve_geographic(data: dict[str, Any]) -> tuple[dict[str, Any], list[Problem], list[str]]:
     """Geographic positions and GeoJSON into local metres, with precise paths for what fails.
 
-    A position that cannot be converted is replaced by a placeholder so the rest of the mission is
-    still checked in the same pass; problems at or under a failed path are dropped afterwards.
+    A value that cannot be converted is replaced by a placeholder so the rest of the mission is still
+    checked in the same pass; the paths of the placeholders come back so that no problem is reported
+    about them (only the conversion's own problems are).
     """
     from planner.geo import has_geographic, is_geo, resolve
 
     if not has_geographic(data):
-        return data, []
+        return data, [], []
     resolved, issues = resolve(data)
     problems = [Problem(i.path, i.kind, i.message, i.severity) for i in issues]
+    placeholders: list[str] = []
     if any(i.severity == "error" for i in issues):
-        resolved = _placeholders(resolved, is_geo)
-    return resolved, problems
+        resolved = _placeholders(resolved, is_geo, placeholders)
+    return resolved, problems, placeholders
 
 
-def _placeholders(data: dict[str, Any], is_geo: Any) -> dict[str, Any]:
+def _placeholders(data: dict[str, Any], is_geo: Any, paths: list[str]) -> dict[str, Any]:
     """Unconverted geographic values -> [0, 0, 0] / [0, 0] so that the schema check can go on."""
     out = dict(data)
     if out.get("origin") is None:
@@ -145,24 +146,32 @@ def _placeholders(data: dict[str, Any], is_geo: Any) -> dict[str, Any]:
     depot = out.get("depot")
     if isinstance(depot, dict) and is_geo(depot.get("position")):
         out["depot"] = {**depot, "position": [0.0, 0.0, 0.0]}
+        paths.append("depot")
     if isinstance(out.get("tasks"), list):
-        out["tasks"] = [
-            {**t, "position": [0.0, 0.0, 0.0]} if isinstance(t, dict) and is_geo(t.get("position")) else t
-            for t in out["tasks"]
-        ]
+        tasks = []
+        for i, t in enumerate(out["tasks"]):
+            if isinstance(t, dict) and is_geo(t.get("position")):
+                t = {**t, "position": [0.0, 0.0, 0.0]}
+                paths.append(f"tasks[{i}]")
+            tasks.append(t)
+        out["tasks"] = tasks
     if isinstance(out.get("obstacles"), list):
         obstacles = []
-        for o in out["obstacles"]:
+        for k, o in enumerate(out["obstacles"]):
             if isinstance(o, dict):
                 o = dict(o)
+                before = dict(o)
+                far = 9e6  # placeholders far from everything, so they block nothing
                 for key in ("min", "max"):
                     if is_geo(o.get(key)):
-                        o[key] = [0.0, 0.0, 0.0] if key == "min" else [1.0, 1.0, 1.0]
+                        o[key] = [far, far, 0.0] if key == "min" else [far + 1, far + 1, 1.0]
                 if is_geo(o.get("center")):
-                    o["center"] = [0.0, 0.0]
+                    o["center"] = [far, far]
                 for key, width in (("polygon", 2), ("vertices", 3)):
                     if isinstance(o.get(key), list) and any(is_geo(v) for v in o[key]):
-                        o[key] = [[float(j), float(j * j % 7)] + [0.0] * (width - 2) for j in range(len(o[key]))]
+                        o[key] = [[far + j, far + j * j % 7] + [0.0] * (width - 2) for j in range(len(o[key]))]
+                if o != before:
+                    paths.append(f"obstacles[{k}]")
             obstacles.append(o)
         out["obstacles"] = obstacles
     return out
@@ -172,16 +181,16 @@ def _under(path: str, parent: str) -> bool:
     return path == parent or path.startswith(parent + ".") or path.startswith(parent + "[")
 
 
-def _dedupe(problems: list[Problem], failed: list[str]) -> list[Problem]:
-    """One problem per (path, kind), and none caused by a placeholder under a failed geographic path."""
+def _dedupe(problems: list[Problem], geo: list[Problem], placeholders: list[str]) -> list[Problem]:
+    """One problem per (path, kind), and none about a placeholder (a value that failed conversion)."""
     out: list[Problem] = []
     seen: set[tuple[str, str]] = set()
-    geo_paths = set(failed)
+    own = {id(p) for p in geo}
     for p in problems:
         key = (p.path, p.kind)
         if key in seen:
             continue
-        if p.path not in geo_paths and any(_under(p.path, f) or (p.path and _under(f, p.path)) for f in geo_paths):
+        if id(p) not in own and any(_under(p.path, f) or (p.path and _under(f, p.path)) for f in placeholders):
             continue
         seen.add(key)
         out.append(p)
@@ -410,7 +419,8 @@ def _obstacle_problems(
     far = 1e9
     bounds = parts.bounds or Bounds.model_construct(min=(-far, -far, -far), max=(far, far, far))
     shell = Mission.model_construct(
-        bounds=bounds, obstacles=obstacles, depot=Depot(position=(0.0, 0.0, 0.0)), tasks=[], fleet=[]
+        origin=Origin(lat=0.0, lon=0.0, alt=0.0), bounds=bounds, obstacles=obstacles,
+        depot=Depot(position=(0.0, 0.0, 0.0)), tasks=[], fleet=[],
     )
     world = World.from_mission(shell)
     xyz = np.asarray([p for _, p in points], dtype=float)

@@ -1,8 +1,9 @@
 """Local ENU metres at the mission origin <-> WGS84, and the altitude frame of mission items.
 
-Exact ellipsoidal ENU (pymap3d, through ``planner.geo``), not a flat-earth approximation: the round
-trip stays far below 1 mm over a mission area of tens of kilometres. MAVLink carries degrees * 1e7 as integers (about 1.1 cm of
-latitude), so the mission builder, not this module, decides how positions are quantised.
+Exact ellipsoidal ENU (pymap3d, through ``planner.geo``), not a flat-earth approximation: the
+round trip stays far below 1 mm over a mission area of tens of kilometres. MAVLink carries
+degrees * 1e7 as integers (about 1.1 cm of latitude), so the mission builder, not this module,
+decides how positions are quantised.
 """
 
 from __future__ import annotations
