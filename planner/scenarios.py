@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from shapely.geometry import Point, Polygon
 
 from planner.model import (
@@ -276,3 +278,160 @@ def _fleet(
             )
         )
     return fleet
+
+
+# ----------------------------------------------------------------------------------------------
+# A city district as GeoJSON (what an OpenStreetMap export of building footprints looks like)
+
+
+def _district_side(n_buildings: int) -> int:
+    """Blocks per side of a district of ``n_buildings`` (about 4.5 buildings a block)."""
+    return math.ceil(math.sqrt(n_buildings / 4.5))
+
+
+def district_geojson(
+    seed: int, n_buildings: int = 5000, origin: Origin = SCENARIO_ORIGIN, pitch: float = 70.0
+) -> dict[str, Any]:
+    """A FeatureCollection of ``n_buildings`` footprints around ``origin``, [lon, lat] as GeoJSON says.
+
+    Square blocks of ``pitch`` metres with 16 m streets, the origin at a street crossing in the
+    middle. Each block holds 4 to 12 buildings (rectangles, L shapes; big ones with a courtyard hole);
+    heights as ``height`` (6 - 60 m), ``building:levels`` only, or both; some ``min_height`` bridges
+    over the ground; about 1 % of the rings are self-intersecting (bow ties, as dirty exports have) and
+    some buildings are MultiPolygons. Plus two no-fly polygons and a no-fly circle with floor / ceiling.
+    Deterministic for ``seed``.
+    """
+    from planner.geo import GeoFrame
+
+    rng = np.random.default_rng([seed, n_buildings, 15])
+    frame = GeoFrame(origin.lat, origin.lon, origin.alt)
+    street = 16.0
+    side = _district_side(n_buildings)
+    half = side // 2
+    feats: list[dict[str, Any]] = []
+    rings_xy: list[list[list[NDArray[np.float64]]]] = []
+    props_all: list[dict[str, Any]] = []
+    count = 0
+    order = sorted(((i, j) for i in range(-half, side - half) for j in range(-half, side - half)),
+                   key=lambda ij: (abs(ij[0] + 0.5) + abs(ij[1] + 0.5), ij))
+    for bi, bj in order:
+        if count >= n_buildings:
+            break
+        x0, y0 = bi * pitch + street / 2, bj * pitch + street / 2
+        w = pitch - street
+        per_side = int(rng.integers(2, 4))
+        cell = w / per_side
+        for ci in range(per_side):
+            for cj in range(per_side):
+                if count >= n_buildings:
+                    break
+                if rng.uniform() < 0.12:
+                    continue  # a yard
+                cx0, cy0 = x0 + ci * cell, y0 + cj * cell
+                inset = rng.uniform(0.5, 2.5, 4)
+                xa, ya = cx0 + inset[0], cy0 + inset[1]
+                xb, yb = cx0 + cell - inset[2], cy0 + cell - inset[3]
+                shape = rng.uniform()
+                polys: list[list[NDArray[np.float64]]]
+                if shape < 0.15 and min(xb - xa, yb - ya) > 14:
+                    # a courtyard building: an outer ring with a hole
+                    hx, hy = (xa + xb) / 2, (ya + yb) / 2
+                    r = min(xb - xa, yb - ya) * rng.uniform(0.15, 0.3)
+                    outer = np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])
+                    hole = np.array([[hx - r, hy - r], [hx - r, hy + r], [hx + r, hy + r], [hx + r, hy - r]])
+                    polys = [[outer, hole]]
+                elif shape < 0.35:
+                    a, b = xa + (xb - xa) * rng.uniform(0.4, 0.7), ya + (yb - ya) * rng.uniform(0.4, 0.7)
+                    polys = [[np.array([[xa, ya], [xb, ya], [xb, b], [a, b], [a, yb], [xa, yb]])]]
+                elif shape < 0.40:
+                    # two wings as one MultiPolygon
+                    mid = (xa + xb) / 2
+                    polys = [[np.array([[xa, ya], [mid - 1, ya], [mid - 1, yb], [xa, yb]])],
+                             [np.array([[mid + 1, ya], [xb, ya], [xb, yb], [mid + 1, yb]])]]
+                elif shape < 0.41:
+                    polys = [[np.array([[xa, ya], [xb, yb], [xb, ya], [xa, yb]])]]  # a bow tie (invalid)
+                else:
+                    polys = [[np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])]]
+                tag = rng.uniform()
+                levels = int(rng.integers(2, 16))
+                props: dict[str, Any] = {"id": f"way/{100000 + count}", "building": "yes"}
+                if tag < 0.5:
+                    props["height"] = _r(rng.uniform(6, 60))
+                elif tag < 0.8:
+                    props["building:levels"] = levels
+                else:
+                    props["height"] = f"{levels * 3.2:.1f}"  # OSM strings
+                    props["building:levels"] = str(levels)
+                if rng.uniform() < 0.01:
+                    props["min_height"] = 5.0
+                    props["height"] = max(float(props.get("height", 0) or 0), 12.0)
+                rings_xy.append(polys)
+                props_all.append(props)
+                count += 1
+    # All vertices converted at once.
+    flat = np.vstack([r for polys in rings_xy for rings in polys for r in rings])
+    g = frame.to_geodetic(np.column_stack([flat, np.zeros(len(flat))]))
+    k = 0
+    for polys, props in zip(rings_xy, props_all, strict=True):
+        coords: list[list[list[list[float]]]] = []
+        for rings in polys:
+            out_rings = []
+            for r in rings:
+                ll = g[k : k + len(r)]
+                k += len(r)
+                ring = [[round(float(q[1]), 8), round(float(q[0]), 8)] for q in ll]
+                out_rings.append([*ring, ring[0]])  # GeoJSON rings are closed
+            coords.append(out_rings)
+        geom = {"type": "Polygon", "coordinates": coords[0]} if len(coords) == 1 else {
+            "type": "MultiPolygon", "coordinates": coords}
+        feats.append({"type": "Feature", "geometry": geom, "properties": props})
+    extent = (side // 2) * pitch
+    for name, (cx, cy, rad) in {"nfz-a": (0.6, 0.6, 40.0), "nfz-b": (-0.6, 0.5, 30.0)}.items():
+        pts = [[extent * cx + rad * math.cos(a), extent * cy + rad * math.sin(a), 0.0]
+               for a in np.linspace(0, 2 * math.pi, 9)[:-1]]
+        ll = frame.to_geodetic(np.asarray(pts))
+        ring = [[round(float(q[1]), 8), round(float(q[0]), 8)] for q in ll]
+        feats.append({"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]},
+                      "properties": {"kind": "no_fly_zone", "id": name, "floor": 0, "ceiling": 150}})
+    c = frame.to_geodetic(np.array([-extent * 0.5, -extent * 0.55, 0.0]))
+    feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [float(c[1]), float(c[0])]},
+                  "properties": {"kind": "no_fly_zone", "id": "nfz-heliport", "radius": 60.0, "floor": 0}})
+    return {"type": "FeatureCollection", "features": feats}
+
+
+def district_mission(
+    seed: int, n_buildings: int = 5000, n_tasks: int = 12, n_uavs: int = 3, spread: float = 300.0,
+    origin: Origin = SCENARIO_ORIGIN,
+) -> dict[str, Any]:
+    """A mission over ``district_geojson``: depot at the origin's street crossing, tasks in the streets
+    within ``spread`` metres of it (geographic, relative altitudes), the whole district as GeoJSON."""
+    from planner.geo import GeoFrame
+
+    rng = np.random.default_rng([seed, n_tasks, 16])
+    frame = GeoFrame(origin.lat, origin.lon, origin.alt)
+    pitch = 70.0
+    crossings = [(i * pitch, j * pitch) for i in range(-6, 7) for j in range(-6, 7)
+                 if 0 < math.hypot(i * pitch, j * pitch) <= spread]
+    pick = rng.choice(len(crossings), size=min(n_tasks, len(crossings)), replace=False)
+    tasks = []
+    for k, idx in enumerate(sorted(int(i) for i in pick)):
+        x, y = crossings[idx]
+        g = frame.to_geodetic(np.array([x, y, 0.0]))
+        tasks.append({"id": f"t{k:02d}", "service_time": float(rng.choice([0.0, 5.0, 10.0])),
+                      "position": {"lat": float(g[0]), "lon": float(g[1]), "alt": _r(rng.uniform(8, 40)),
+                                   "alt_ref": "relative"}})
+    fleet = [{"id": f"uav{u + 1}", "max_speed": 10.0 + 2 * u, "max_accel": 3.0, "max_climb_rate": 4.0,
+              "max_descent_rate": 3.0, "max_curvature": 0.15, "endurance": 1800.0,
+              "autopilot": "ardupilot" if u % 2 else "px4"} for u in range(n_uavs)]
+    extent = _district_side(n_buildings) / 2 * pitch + pitch
+    return {
+        "name": f"district-{n_buildings}-seed{seed}",
+        "depot": {"position": {"lat": origin.lat, "lon": origin.lon, "alt": origin.alt, "alt_ref": "amsl"}},
+        "bounds": {"min": [-extent, -extent, 0.0], "max": [extent, extent, 120.0]},
+        "safety_margin": 4.0,
+        "tasks": tasks,
+        "fleet": fleet,
+        "geojson": district_geojson(seed, n_buildings, origin, pitch),
+        "objective": {"beta": 1.0},
+        "planner": {"seed": seed},
+    }

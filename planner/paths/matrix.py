@@ -256,8 +256,13 @@ def build_pairwise_paths(
     classes = geometry_classes(mission)
     unique = list(dict.fromkeys(classes))
     digest = settings_digest(s, seed)
-    mission_json = mission.model_dump_json(by_alias=True)
     node_clear = world.clearance(points)
+    corridor = Corridor.around(mission, world, points)
+    # Planning sees the corridor's obstacles only; every path is then certified against all of them.
+    planning_world = world if corridor is None else corridor.world
+    mission_json = (mission if corridor is None else corridor.mission).model_dump_json(by_alias=True)
+    if corridor is not None:
+        timings["corridor_obstacles"] = float(len(corridor.kept))
     iu, ju = np.triu_indices(n, 1)
 
     paths: dict[PairKey, FloatArray] = {}
@@ -296,7 +301,7 @@ def build_pairwise_paths(
         uavs = {motion[u]: mission.fleet[u] for u in members}
         if len(todo):
             planned = _plan_pairs(
-                world,
+                planning_world,
                 mission_json,
                 points,
                 node_clear,
@@ -314,6 +319,10 @@ def build_pairwise_paths(
                 uavs,
             )
             done_units += len(todo)
+            if corridor is not None:
+                t = time.perf_counter()
+                planned = corridor.certify(planned, gc)
+                timings["certification"] += time.perf_counter() - t
             for k, sp in planned.items():
                 resolved[k] = sp.reversed() if flip[k] else sp
             changed.update(planned)
@@ -360,6 +369,64 @@ def build_pairwise_paths(
     )
     timings["total"] = time.perf_counter() - t_start
     return PairwisePaths(instance, [c.name for c in classes], paths, reasons, timings)
+
+
+CORRIDOR_MIN_OBSTACLES = 400  # worlds with fewer obstacles are planned whole (every preset is)
+CORRIDOR_WIDTH = 150.0  # metres around the convex hull of the mission's nodes
+
+
+@dataclass
+class Corridor:
+    """The obstacles near the mission, for worlds too big to plan in whole (a city's footprints).
+
+    ``kept`` are the obstacles whose footprint comes within ``width`` of the convex hull of the
+    depot and tasks; planning (roadmap, refinement, the workers' certification) sees only them.
+    Exactness is kept by ``certify``: a path whose vertices all lie within ``width - margin`` of
+    the hull (a convex region, so its segments do too) is farther than the margin from every
+    obstacle left out; any other path is certified against the whole world.
+    """
+
+    full: World
+    mission: Mission
+    world: World
+    kept: list[int]
+    hull: object  # shapely geometry: the convex hull of the nodes
+    width: float
+
+    @classmethod
+    def around(cls, mission: Mission, world: World, points: FloatArray) -> Corridor | None:
+        if world.n_obstacles < CORRIDOR_MIN_OBSTACLES:
+            return None
+        import shapely
+
+        hull = shapely.MultiPoint(points[:, :2]).convex_hull
+        tree = shapely.STRtree([sd.footprint for sd in world.solids])
+        kept = sorted(int(k) for k in tree.query(hull, predicate="dwithin", distance=CORRIDOR_WIDTH))
+        if len(kept) >= 0.8 * world.n_obstacles:
+            return None  # the corridor would be the world
+        sub = mission.model_copy(update={"obstacles": [mission.obstacles[k] for k in kept]})
+        return cls(world, sub, World.from_mission(sub), kept, hull, CORRIDOR_WIDTH)
+
+    def certify(self, planned: dict[int, StoredPath], gc: GeometryClass) -> dict[int, StoredPath]:
+        """Paths planned in the corridor, certified against the whole world (failures get a reason)."""
+        import shapely
+
+        inner = shapely.buffer(self.hull, self.width - gc.margin - 1e-3)
+        shapely.prepare(inner)
+        outside: list[int] = []
+        for k, sp in planned.items():
+            if sp.waypoints is not None and not bool(np.all(shapely.contains_xy(inner, sp.waypoints[:, 0],
+                                                                                 sp.waypoints[:, 1]))):
+                outside.append(k)
+        if not outside:
+            return planned
+        lines = [planned[k].waypoints for k in outside]
+        certs = self.full.certify_many([w for w in lines if w is not None], gc.margin, gc.ceiling, exact=False)
+        out = dict(planned)
+        for k, cert in zip(outside, certs, strict=True):
+            if not cert.ok:
+                out[k] = StoredPath(None, f"left the planning corridor and failed certification: {cert.reason}")
+        return out
 
 
 def _reason_map(reasons: dict[PairKey, str], ids: list[str]) -> dict[str, str]:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
@@ -29,6 +29,7 @@ from planner.world import World
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+ALL_PAIRS_MAX = 3000  # corners up to which every corner-to-corner shortest path is precomputed (V x V)
 RESOLUTION = 0.01  # metres: a move or edge within 1 cm of its clearance is refused (conservative, cheap)
 
 
@@ -51,9 +52,10 @@ class Roadmap:
     clearance: float
     ceiling: float
     settings: RoadmapSettings
-    distance: FloatArray  # (V, V)
+    distance: FloatArray  # (V, V); (0, 0) for a big roadmap, searched from the mission's nodes instead
     predecessor: NDArray[np.int32]  # (V, V), -9999 where unreachable
     n_edges: int
+    graph: csr_matrix | None = None  # the corner graph, kept where all pairs are not precomputed
 
     def chain(self, c1: int, c2: int) -> list[int]:
         """Corner indices of the shortest corner path c1 -> c2 (both included)."""
@@ -135,6 +137,11 @@ def build_roadmap(
     edges = cand[ok]
     length = np.maximum(np.linalg.norm(corners[edges[:, 0]] - corners[edges[:, 1]], axis=1), 1e-9)
     graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(v, v)).tocsr()
+    if v > ALL_PAIRS_MAX:
+        # A city district: V x V would not fit; seed_paths searches from the mission's nodes instead.
+        empty = np.zeros((0, 0))
+        return Roadmap(corners, clearance, ceiling, settings, empty, np.zeros((0, 0), dtype=np.int32),
+                       len(edges), graph)
     dist, pred = dijkstra(graph, directed=False, return_predecessors=True)
     return Roadmap(
         corners,
@@ -179,6 +186,8 @@ def seed_paths(
     out: list[FloatArray | None] = [None] * len(pairs)
     if att.corner.shape[1] == 0 or len(pairs) == 0:
         return out
+    if roadmap.graph is not None:
+        return _seed_paths_from_nodes(roadmap, points, att, pairs)
     for p in np.unique(pairs[:, 0]):
         rows = np.flatnonzero(pairs[:, 0] == p)
         via_dist = att.weight[p][:, None] + roadmap.distance[att.corner[p]]  # (K, V)
@@ -195,6 +204,46 @@ def seed_paths(
             c1 = int(att.corner[p, via[c2]])
             chain = roadmap.chain(c1, c2)
             out[row] = np.vstack([points[p], roadmap.corners[chain], points[q[r]]])
+    return out
+
+
+def _seed_paths_from_nodes(roadmap: Roadmap, points: FloatArray, att: Attachment, pairs: IntArray) -> list[
+    FloatArray | None
+]:
+    """``seed_paths`` on a big roadmap: one Dijkstra search from each source node instead of all pairs.
+
+    The graph gets every mission node twice, as a source (edges out to its attachments only) and as a
+    sink (edges in only), so a chain never passes through another node: the same best
+    p -> corner -> ... -> corner -> q chain as the all-pairs form.
+    """
+    assert roadmap.graph is not None
+    v, n = len(roadmap.corners), len(points)
+    g = roadmap.graph.tocoo()
+    rows, cols, w = [g.row, g.col], [g.col, g.row], [g.data, g.data]
+    ok = np.isfinite(att.weight)
+    node, slot = np.nonzero(ok)
+    corner = att.corner[node, slot]
+    weight = np.maximum(att.weight[node, slot], 1e-9)
+    rows += [v + node, corner]
+    cols += [corner, v + n + node]
+    w += [weight, weight]
+    size = v + 2 * n
+    graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
+    sources = np.unique(pairs[:, 0])
+    dist, pred = dijkstra(graph.tocsr(), directed=True, indices=v + sources, return_predecessors=True)
+    row_of = {int(p): r for r, p in enumerate(sources)}
+    out: list[FloatArray | None] = [None] * len(pairs)
+    for k, (p, q) in enumerate(pairs.tolist()):
+        r = row_of[p]
+        sink = v + n + q
+        if not math.isfinite(dist[r, sink]):
+            continue
+        chain: list[int] = []
+        cur = int(pred[r, sink])
+        while cur != v + p:
+            chain.append(cur)
+            cur = int(pred[r, cur])
+        out[k] = np.vstack([points[p], roadmap.corners[chain[::-1]], points[q]])
     return out
 
 

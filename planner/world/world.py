@@ -32,6 +32,7 @@ IntArray = NDArray[np.int64]
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _CHUNK = 4_000_000  # elements per dense numpy block, to bound memory
+INDEXED_POINT_QUERIES = 64  # obstacles from which point queries go through the 2D index (exact either way)
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,7 @@ class World:
         self._c_owner = cyl[:, 5].astype(np.int64)
         self._build_pieces(prism_rings, prism_z, prism_owner)
         self._fcl: object | None = None
+        self._index_obstacles()
 
     # ------------------------------------------------------------------------------------------
     # Construction
@@ -246,9 +248,26 @@ class World:
         """Exact signed distance (n,) from each point (n, 3) to the nearest obstacle (negative inside)."""
         return self.clearance_with_owner(points)[0]
 
+    def _index_obstacles(self) -> None:
+        """A 2D index of whole obstacles for point queries in big worlds (city districts)."""
+        n = len(self.solids)
+        self._obs_kind = np.full(n, -1, dtype=np.int64)
+        self._obs_local = np.full(n, -1, dtype=np.int64)
+        self._obs_kind[self._p_owner] = 0
+        self._obs_local[self._p_owner] = np.arange(len(self._p_owner))
+        self._obs_kind[self._c_owner] = 1
+        self._obs_local[self._c_owner] = np.arange(len(self._c_owner))
+        for m, (_, k) in enumerate(self._meshes):
+            self._obs_kind[k] = 2
+            self._obs_local[k] = m
+        indexed = n >= INDEXED_POINT_QUERIES and bool(np.all(self._obs_kind >= 0))
+        self._obs_tree = shapely.STRtree([sd.footprint for sd in self.solids]) if indexed else None
+
     def clearance_with_owner(self, points: FloatArray) -> tuple[FloatArray, IntArray]:
         """Clearance (n,) and the index in ``mission.obstacles`` of the nearest obstacle (-1: none)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self._obs_tree is not None and len(p):
+            return self._clearance_indexed(p)
         best = np.full(len(p), np.inf)
         who = np.full(len(p), -1, dtype=np.int64)
         if len(self._pa):
@@ -269,6 +288,52 @@ class World:
             best[closer] = d[closer]
             who[closer] = k
         return best, who
+
+    def _clearance_indexed(self, p: FloatArray) -> tuple[FloatArray, IntArray]:
+        """``clearance_with_owner`` through the 2D index, exactly: a footprint's 2D distance is a lower
+        bound of the obstacle's 3D distance (footprints of cylinders and meshes contain their
+        shadows), so once the nearest footprint's exact distance U is known only footprints within
+        max(U, 0) can come closer."""
+        assert self._obs_tree is not None
+        geoms = shapely.points(p[:, :2])
+        best = np.full(len(p), np.inf)
+        who = np.full(len(p), -1, dtype=np.int64)
+        si, oj = self._obs_tree.query_nearest(geoms)
+        self._pair_min(p, si, oj, best, who)
+        radius = np.maximum(best, 0.0) + 1e-9
+        si, oj = self._obs_tree.query(geoms, predicate="dwithin", distance=radius)
+        self._pair_min(p, si, oj, best, who)
+        return best, who
+
+    def _pair_min(self, p: FloatArray, si: IntArray, oj: IntArray, best: FloatArray, who: IntArray) -> None:
+        """best[i] = min(best[i], sdf(p[i], obstacle j)) over the (point i, obstacle j) pairs given."""
+        if len(si) == 0:
+            return
+        d = np.empty(len(si))
+        kind, loc = self._obs_kind[oj], self._obs_local[oj]
+        rows_all = np.flatnonzero(kind == 0)
+        step = max(1, _CHUNK // (self._pa.shape[1] * 8))
+        for s in range(0, len(rows_all), step):
+            rows = rows_all[s : s + step]
+            j = loc[rows]
+            d[rows] = kernels.prism_sdf(p[si[rows]], self._pa[j], self._pb[j], self._p_mid[j], self._p_half[j])
+        m = kind == 1
+        if np.any(m):
+            j = loc[m]
+            d[m] = kernels.cylinder_sdf(
+                p[si[m]], self._c_center[j], self._c_radius[j], self._c_mid[j], self._c_half[j]
+            )
+        m = kind == 2
+        for mesh in np.unique(loc[m]) if np.any(m) else []:
+            rows = np.flatnonzero(m & (loc == mesh))
+            d[rows] = self._mesh_sdf(p[si[rows]], self._meshes[int(mesh)][0])
+        order = np.lexsort((d, si))
+        si_o, d_o, oj_o = si[order], d[order], oj[order]
+        first = np.unique(si_o, return_index=True)[1]
+        rows_i, vals, owners = si_o[first], d_o[first], oj_o[first]
+        better = vals < best[rows_i]
+        best[rows_i[better]] = vals[better]
+        who[rows_i[better]] = owners[better]
 
     @staticmethod
     def _keep_min(best: FloatArray, who: IntArray, start: int, d: FloatArray, owner: IntArray) -> None:
