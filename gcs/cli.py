@@ -20,6 +20,7 @@ COMMANDS = (
     "matrices",
     "route",
     "export",
+    "import_",
     "upload",
     "mock_fleet",
     "serve",

@@ -30,6 +30,7 @@ class Limits(BaseModel):
     max_tasks: int = Field(2000, ge=1)
     max_uavs: int = Field(200, ge=1)
     max_obstacles: int = Field(5000, ge=0)
+    max_features: int = Field(20_000, ge=0, description="GeoJSON features of a mission (footprints, zones).")
     max_mesh_faces: int = Field(200_000, ge=0, description="Faces over all meshes of a mission.")
     max_request_bytes: int = Field(32 * 1024 * 1024, ge=1)
 
@@ -206,6 +207,11 @@ def _size_problems(data: dict[str, Any], limits: Limits) -> Iterable[Problem]:
         value = data.get(key)
         if isinstance(value, list) and len(value) > cap:
             yield Problem(key, "too_many", f"{len(value)} entries; this service accepts at most {cap}")
+    geojson = data.get("geojson")
+    features = geojson.get("features") if isinstance(geojson, dict) else None
+    if isinstance(features, list) and len(features) > limits.max_features:
+        yield Problem("geojson.features", "too_many",
+                      f"{len(features)} features; this service accepts at most {limits.max_features}")
     faces = 0
     for obstacle in data.get("obstacles") or [] if isinstance(data.get("obstacles"), list) else []:
         if isinstance(obstacle, dict) and isinstance(obstacle.get("faces"), list):

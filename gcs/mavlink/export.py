@@ -16,9 +16,10 @@ from typing import Any, Literal
 
 import numpy as np
 
+from gcs.imports import planner_block
 from gcs.mavlink.builder import BuildOptions, build_mission
 from gcs.mavlink.fence import FenceOptions, build_fence, footprint, obstacle_name
-from gcs.mavlink.geodesy import LocalFrame
+from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Cmd, Frame, MissionItem
 from planner.model import Mission, Plan
 
@@ -112,8 +113,28 @@ def _qgc_plan(plan: Plan, mission: Mission, uav: str, options: BuildOptions | No
         },
         "geoFence": {"version": 2, "circles": circles, "polygons": polygons},
         "rallyPoints": {"version": 2, "points": [[_deg(r.x), _deg(r.y), r.z] for r in fp.rally]},
+        # Not QGC's (it ignores the key): what a .plan cannot hold, so `gcs import` reads it back exactly.
+        "planner": planner_block(mission, _task_items(up.tasks, mission, items)),
     }
     return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+
+
+def _task_items(tasks: list[str], mission: Mission, items: list[MissionItem]) -> dict[str, int]:
+    """Task id -> doJumpId of the NAV_WAYPOINT that serves it (the builder puts it at the task exactly)."""
+    frame = LocalFrame.of(mission.origin)
+    where = {t.id: t.position for t in mission.tasks}
+    out: dict[str, int] = {}
+    start = 0
+    for tid in tasks:
+        g = frame.to_geodetic(np.asarray(where[tid], dtype=np.float64))
+        e7 = (to_e7(float(g[0])), to_e7(float(g[1])))
+        for j in range(start, len(items)):
+            it = items[j]
+            if it.command == Cmd.NAV_WAYPOINT and (it.x, it.y) == e7:
+                out[tid] = j + 1
+                start = j + 1
+                break
+    return out
 
 
 def _wpl(plan: Plan, mission: Mission, uav: str, options: BuildOptions | None) -> str:
