@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -148,6 +149,15 @@ def from_qgc_plan(doc: object, base: dict[str, Any] | None = None) -> Imported:
                       "service_time": float(t_meta.get("service_time", hold))})
     if skipped:
         notes.append("not tasks: " + ", ".join(f"{n} x command {c}" for c, n in sorted(skipped.items())))
+    refs = {t["position"]["alt_ref"] for t in tasks}
+    if len(refs) > 1 and "agl" not in refs:
+        # A mission's tasks share one altitude reference: relative-to-home becomes AMSL by the home's altitude.
+        for t in tasks:
+            if t["position"]["alt_ref"] == "relative":
+                t["position"]["alt"] = float(home[2]) + t["position"]["alt"]
+                t["position"]["alt_ref"] = "amsl"
+        notes.append("waypoints mix relative and AMSL frames: all written as AMSL (home at "
+                     f"{float(home[2]):g} m AMSL)")
     depot = {"position": {"lat": float(home[0]), "lon": float(home[1]), "alt": float(home[2]), "alt_ref": "amsl"}}
     parts: dict[str, Any] = {"depot": depot, "tasks": tasks}
     if meta is not None:
@@ -229,6 +239,7 @@ def planner_block(mission: Any, task_items: dict[str, int]) -> dict[str, Any]:
         "version": 1,
         "name": mission.name,
         "origin": mission.origin.model_dump(mode="json"),
+        "bounds": mission.bounds.model_dump(mode="json"),
         "safety_margin": mission.safety_margin,
         "tasks": [{"id": tid, "item": item, "service_time": by_id[tid].service_time}
                   for tid, item in task_items.items() if tid in by_id],
@@ -246,7 +257,8 @@ def from_kml(text: str, base: dict[str, Any] | None = None, storey_height: float
     from fastkml.utils import find_all
 
     try:
-        doc = kml.KML.from_string(text)
+        # lxml refuses a str that declares its encoding: the text is already decoded.
+        doc = kml.KML.from_string(re.sub(r"^\s*<\?xml[^>]*\?>", "", text))
     except Exception as exc:  # fastkml / lxml raise several types for broken XML
         raise ImportError_(f"not readable KML: {exc}") from None
     from fastkml.features import Placemark

@@ -187,7 +187,7 @@ class _Resolver:
         if ll is None or az is None or self.frame is None:
             return None
         alt, ref = az
-        if not depot:
+        if path.startswith("tasks["):
             self.refs.append((path, ref))
         x, y, z = (float(c) for c in self.frame.to_local(ll[0], ll[1], self.frame.alt0))
         if ref == "amsl":
@@ -321,8 +321,8 @@ class _Resolver:
         for path, ref in self.refs[1:]:
             if ref != first:
                 self.error(f"{path}.alt_ref", "mixed_altitude_reference",
-                           f"alt_ref {ref!r} differs from {first!r} of {first_path}: one mission uses one altitude "
-                           "reference for its tasks and obstacles (the depot may differ)")
+                           f"alt_ref {ref!r} differs from {first!r} of {first_path}: the tasks of one mission "
+                           "share one altitude reference (the depot and obstacles may differ)")
                 return
 
 
