@@ -8,6 +8,7 @@ of the footprint's 2D distance and the vertical gap.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -67,7 +68,7 @@ def worst_clearance(points: np.ndarray, solids: list[tuple[Any, float, float]], 
 
 def densify(line: np.ndarray, step: float) -> np.ndarray:
     out = [line[:1]]
-    for a, b in zip(line[:-1], line[1:], strict=True):
+    for a, b in itertools.pairwise(line):
         k = max(1, math.ceil(float(np.linalg.norm(b - a)) / step))
         out.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
     return np.vstack(out)
