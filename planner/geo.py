@@ -85,8 +85,11 @@ def is_geo(value: object) -> bool:
 
 
 def has_geographic(data: dict[str, Any]) -> bool:
-    """Whether a decoded mission uses any geographic form (positions or a GeoJSON block)."""
+    """Whether a decoded mission uses any geographic form (positions, a GeoJSON block, a DEM)."""
     if data.get("geojson") is not None:
+        return True
+    terrain = data.get("terrain")
+    if isinstance(terrain, dict) and terrain.get("kind") == "dem":
         return True
     depot = data.get("depot")
     if isinstance(depot, dict) and is_geo(depot.get("position")):
@@ -194,6 +197,10 @@ class _Resolver:
             z = alt - self.frame.alt0
         elif ref == "agl":
             z = self.ground_at(x, y) + alt
+            if not math.isfinite(z):
+                self.error(f"{path}", "outside_terrain", "the terrain model has no ground here (outside the DEM "
+                           "grid, which covers the mission's bounds)")
+                return None
         else:
             if self.depot_z is None:
                 self.error(f"{path}.alt_ref", "invalid_value", "relative altitudes need a valid depot position")
@@ -326,6 +333,74 @@ class _Resolver:
                 return
 
 
+def _terrain(data: dict[str, Any], issues: list[Issue]) -> tuple[Any, Ground | None]:
+    """The mission's heightfield (None: flat ground) and its ground function, or issues."""
+    terrain = data.get("terrain")
+    if not isinstance(terrain, dict) or terrain.get("kind") != "dem":
+        return None, None
+    from pydantic import ValidationError
+
+    from planner.model import TerrainGrid
+    from planner.world.terrain import Heightfield
+
+    grid = terrain.get("grid")
+    if grid is None:
+        issues.append(Issue("terrain.grid", "missing", "the DEM has not been read: gcs validate / plan / import read "
+                            "terrain.path (a GeoTIFF) into terrain.grid; the service does not read files"))
+        return None, None
+    try:
+        hf = Heightfield.from_grid(TerrainGrid.model_validate(grid))
+    except ValidationError as exc:
+        issues.append(Issue("terrain.grid", "invalid_value", str(exc.errors()[0]["msg"])))
+        return None, None
+    return hf, hf.ground
+
+
+def _terrain_checks(data: dict[str, Any], hf: Any, issues: list[Issue]) -> None:
+    """The DEM covers the flight region; depot and tasks are not below the ground; the staircase added."""
+    from planner.world.terrain import terrain_layers
+
+    bounds = data.get("bounds")
+    try:
+        lo, hi = bounds["min"], bounds["max"]  # type: ignore[index]
+        covered = hf.covers(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    except (TypeError, KeyError, IndexError, ValueError):
+        return  # the schema check reports the bounds
+    if not covered:
+        issues.append(Issue("terrain.path", "not_covering",
+                            f"the DEM covers x {hf.x0:.1f}..{hf.x1:.1f}, y {hf.y0:.1f}..{hf.y1:.1f} m, not the "
+                            f"mission's bounds x {lo[0]}..{hi[0]}, y {lo[1]}..{hi[1]} m"))
+        return
+    points: list[tuple[str, Any]] = []
+    depot = data.get("depot")
+    if isinstance(depot, dict) and isinstance(depot.get("position"), list):
+        points.append(("depot.position", depot["position"]))
+    for i, t in enumerate(data.get("tasks") or []):
+        if isinstance(t, dict) and isinstance(t.get("position"), list):
+            points.append((f"tasks[{i}].position", t["position"]))
+    for path, p in points:
+        try:
+            x, y, z = (float(v) for v in p)
+        except (TypeError, ValueError):
+            continue
+        g = float(hf.ground(x, y))
+        if math.isfinite(g) and z < g - 1e-6:
+            issues.append(Issue(path, "below_terrain", f"position {p} is {g - z:.2f} m below the ground "
+                                f"(ground at z = {g:.2f} m)"))
+    obstacles = data.get("obstacles")
+    obstacles = obstacles if isinstance(obstacles, list) else []
+    if any(isinstance(o, dict) and str(o.get("id", "")).startswith("terrain:") for o in obstacles):
+        return  # already added (a resolved mission read again)
+    terrain = data["terrain"]
+    margin = data.get("safety_margin", 5.0)
+    margin = float(margin) if isinstance(margin, int | float) else 5.0
+    pad = None
+    if points and points[0][0] == "depot.position":
+        radius = terrain.get("pad_radius") or margin + 2.0
+        pad = (float(points[0][1][0]), float(points[0][1][1]), float(radius))
+    data["obstacles"] = [*obstacles, *terrain_layers(hf, float(terrain.get("step", 2.0)), pad, margin)]
+
+
 def resolve(data: dict[str, Any], ground: Ground | None = None) -> tuple[dict[str, Any], list[Issue]]:
     """A copy of the decoded mission with every geographic position in local metres, and the issues.
 
@@ -334,9 +409,13 @@ def resolve(data: dict[str, Any], ground: Ground | None = None) -> tuple[dict[st
     obstacles by ``planner.geojson`` (called from here, so both forms resolve in one place).
     """
     out = copy.deepcopy(data)
-    resolver = _Resolver(out, ground)
+    terrain_issues: list[Issue] = []
+    hf, dem_ground = _terrain(out, terrain_issues)
+    resolver = _Resolver(out, ground or dem_ground)
     resolved = resolver.run()
-    issues = resolver.issues
+    issues = [*terrain_issues, *resolver.issues]
+    if hf is not None and not any(i.severity == "error" for i in issues):
+        _terrain_checks(resolved, hf, issues)
     if resolved.get("geojson") is not None and resolver.frame is not None:
         from planner.geojson import GeoJsonSettings, obstacles_from_geojson
 

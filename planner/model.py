@@ -62,6 +62,46 @@ class GeoPoint(_Strict):
     )
 
 
+class TerrainGrid(_Strict):
+    """A DEM sampled on the local frame: ``heights[j][i]`` is the ground (local z) at
+    (x0 + i * spacing, y0 + j * spacing); filled by ``gcs`` when it reads the DEM file."""
+
+    x0: float
+    y0: float
+    spacing: float = Field(gt=0, le=1000, description="Metres between grid nodes.")
+    heights: list[list[float]] = Field(min_length=2, description="Rows south to north, columns west to east.")
+    cell_max: list[list[float]] | None = Field(
+        None, description="Per cell, an upper bound of the DEM's surface over it (default: its highest corner)."
+    )
+
+    @model_validator(mode="after")
+    def _rectangular(self) -> TerrainGrid:
+        widths = {len(r) for r in self.heights}
+        if len(widths) != 1 or min(widths) < 2:
+            raise ValueError("heights must be a rectangular grid of at least 2 x 2 nodes")
+        for r in self.heights:
+            _finite(r)
+        if self.cell_max is not None:
+            nx = min(widths)
+            if len(self.cell_max) != len(self.heights) - 1 or any(len(r) != nx - 1 for r in self.cell_max):
+                raise ValueError("cell_max must have one row fewer and one column fewer than heights")
+            for r in self.cell_max:
+                _finite(r)
+        return self
+
+
+class Terrain(_Strict):
+    """The ground: flat at the origin's altitude (the default), or a DEM (GeoTIFF)."""
+
+    kind: Literal["flat", "dem"] = Field("flat", description="flat: z = 0 is the ground; dem: a GeoTIFF.")
+    path: str | None = Field(None, description="The DEM's GeoTIFF file (relative to the mission file).")
+    step: float = Field(2.0, gt=0, le=50, description="Height of the ground's staircase layers, metres.")
+    pad_radius: float | None = Field(
+        None, gt=0, le=500, description="Take-off pad around the depot, metres (default: margin + 2)."
+    )
+    grid: TerrainGrid | None = Field(None, description="The DEM on the local frame (filled when the file is read).")
+
+
 class Bounds(_Strict):
     """The flight region Omega of eq. 1, an axis-aligned box in local metres."""
 
@@ -197,6 +237,7 @@ class Mission(_Strict):
     geojson_settings: dict[str, Any] | None = Field(
         None, description="How the GeoJSON block is read (storey_height, default_height, ...)."
     )
+    terrain: Terrain | None = Field(None, description="The ground model (default: flat at origin.alt).")
     bounds: Bounds
     safety_margin: float = Field(5.0, ge=0, le=100, description="Minimum obstacle clearance, metres.")
     depot: Depot

@@ -54,6 +54,7 @@ class ValidationReport:
 
     mission: Mission | None
     problems: list[Problem] = field(default_factory=list)
+    resolved: dict[str, Any] | None = None  # the decoded mission with files read in (a DEM), when any were
 
     @property
     def errors(self) -> list[Problem]:

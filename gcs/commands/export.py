@@ -44,8 +44,8 @@ def load_plan_and_mission(plan_path: Path, mission_path: Path) -> tuple[Any, Any
     """Read and validate both files; prints the problems and returns None when either is bad."""
     from pydantic import ValidationError
 
+    from gcs.terrain import parse_mission_file
     from planner.model import Plan
-    from planner.validation import parse_mission_text
 
     plan_text, mission_text = read_text(plan_path), read_text(mission_path)
     if plan_text is None or mission_text is None:
@@ -57,7 +57,7 @@ def load_plan_and_mission(plan_path: Path, mission_path: Path) -> tuple[Any, Any
             where = ".".join(str(p) for p in err["loc"]) or "(root)"
             print(f"error: {plan_path}: {where}: {err['msg']}", file=sys.stderr)
         return None
-    report = parse_mission_text(mission_text)
+    report = parse_mission_file(mission_text, mission_path)
     if not report.ok or report.mission is None:
         for problem in report.errors:
             print(f"error: {mission_path}: {problem}", file=sys.stderr)

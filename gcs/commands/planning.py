@@ -36,14 +36,14 @@ def prepare(args: argparse.Namespace) -> Planning | None:
     """The inputs of a planning command, or None after printing one clear line per problem."""
     from gcs.pathdb import open_path_store
     from gcs.planner_config import ConfigError, load_planner_settings
+    from gcs.terrain import parse_mission_file
     from planner.parallel import make_executor
     from planner.settings import merged
-    from planner.validation import parse_mission_text
 
     text = read_text(args.mission)
     if text is None:
         return None
-    report = parse_mission_text(text)
+    report = parse_mission_file(text, args.mission)
     if not report.ok or report.mission is None:
         for problem in report.errors:
             print(f"error: {problem}", file=sys.stderr)

@@ -1,0 +1,120 @@
+"""City districts from GeoJSON: import + validation time, and stage 1 with the planning corridor.
+
+1. A 5,000-footprint district (``planner.scenarios.district_mission``: courtyards, multipolygons,
+   bow-tie rings to repair, three no-fly zones) as a GeoJSON file: ``gcs import`` (decode, convert,
+   validate), the median of ``--repeats`` runs. Target: <= 5 s.
+2. Stage 1 (``build_pairwise_paths``, a 2-worker pool) on that district with 12 tasks within 300 m of
+   the depot: the corridor keeps the footprints near the mission out of the hot loop; split and the
+   corridor size reported. Target: within stage 1's target (paper-240-24: <= 60 s).
+3. Baseline in the same process: stage 1 on a 1,500-footprint district with and without the corridor
+   (the whole world in the roadmap); the ratio is the corridor's gain. (5,000 footprints without the
+   corridor take minutes and gigabytes on this machine: not run.)
+
+    .venv/bin/python -m bench.world_import [--repeats 3] [--skip-baseline]
+
+Writes docs/bench/world_import.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.common import machine
+from gcs.commands.import_ import read
+from planner.model import Mission
+from planner.parallel import ProcessPool
+from planner.paths import matrix
+from planner.scenarios import district_mission
+from planner.validation import validate_mission
+
+OUT = Path(__file__).resolve().parent.parent / "docs" / "bench"
+
+
+def _stage1(mission: Mission, corridor: bool) -> dict[str, float]:
+    saved = matrix.CORRIDOR_MIN_OBSTACLES
+    if not corridor:
+        matrix.CORRIDOR_MIN_OBSTACLES = 10**9
+    try:
+        pool = ProcessPool(2)
+        t = time.perf_counter()
+        pw = matrix.build_pairwise_paths(mission, executor=pool)
+        wall = time.perf_counter() - t
+    finally:
+        matrix.CORRIDOR_MIN_OBSTACLES = saved
+    out = {"wall_s": round(wall, 2), "forbidden_pairs": float(len(pw.reasons))}
+    out.update({k: round(v, 2) for k, v in pw.timings.items()})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-baseline", action="store_true")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args()
+
+    data = district_mission(1, n_buildings=5000, n_tasks=12, n_uavs=3)
+    fc = data.pop("geojson")
+    base = {k: v for k, v in data.items() if k not in ("depot", "tasks")}
+    nodes = [{"type": "Feature", "geometry": {"type": "Point", "coordinates": [d["position"]["lon"],
+                                                                               d["position"]["lat"]]},
+              "properties": {"kind": kind, "alt": d["position"]["alt"], "alt_ref": d["position"]["alt_ref"],
+                             **({"id": d["id"], "service_time": d["service_time"]} if kind == "task" else {})}}
+             for kind, d in [("depot", data["depot"]), *(("task", t) for t in data["tasks"])]]
+    raw = json.dumps({"type": "FeatureCollection", "features": [*nodes, *fc["features"]]}).encode()
+    times: list[float] = []
+    report = None
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        imported = read("geojson", raw, base)
+        report = validate_mission(imported.mission)
+        times.append(time.perf_counter() - t)
+    assert report is not None and report.ok and report.mission is not None, report
+    mission = report.mission
+    repaired = sum(1 for p in report.problems if p.kind == "repaired")
+    rows: dict[str, Any] = {
+        "import_validate": {"footprints": 5000, "features": len(fc["features"]), "obstacles": len(mission.obstacles),
+                            "repaired": repaired, "file_mb": round(len(raw) / 1e6, 2),
+                            "median_s": round(statistics.median(times), 3), "runs_s": [round(x, 3) for x in times],
+                            "target_s": 5.0},
+        "stage1_5000": _stage1(mission, corridor=True),
+    }
+    if not args.skip_baseline:
+        small = Mission.model_validate(district_mission(1, n_buildings=1500, n_tasks=12, n_uavs=3))
+        with_c = _stage1(small, corridor=True)
+        without = _stage1(small, corridor=False)
+        rows["stage1_1500"] = {"corridor": with_c, "whole_world": without,
+                               "ratio_whole_over_corridor": round(without["wall_s"] / with_c["wall_s"], 2)}
+    meta = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+            "command": ".venv/bin/python -m bench.world_import"}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "world_import.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    iv, s1 = rows["import_validate"], rows["stage1_5000"]
+    lines = [
+        "# City districts from GeoJSON", "",
+        f"{meta['date']}, {meta['machine']}; `{meta['command']}`", "",
+        "| measure | value | target |", "| --- | --- | --- |",
+        f"| import + validate, {iv['footprints']} footprints ({iv['features']} features, {iv['file_mb']} MB, "
+        f"{iv['obstacles']} obstacles, {iv['repaired']} rings repaired) | median {iv['median_s']} s of "
+        f"{iv['runs_s']} | <= 5 s: {'met' if iv['median_s'] <= 5 else 'NOT met'} |",
+        f"| stage 1, 12 tasks, 3 UAVs, {int(s1['corridor_obstacles'])} of {iv['obstacles']} obstacles in the "
+        f"corridor | {s1['wall_s']} s (roadmap {s1['roadmap']}, search {s1['search']}, refinement "
+        f"{s1['refinement']}, certification {s1['certification']}) | <= 60 s: "
+        f"{'met' if s1['wall_s'] <= 60 else 'NOT met'} |",
+    ]
+    if "stage1_1500" in rows:
+        b = rows["stage1_1500"]
+        lines.append(f"| stage 1, 1,500 footprints: corridor / whole world | {b['corridor']['wall_s']} s / "
+                     f"{b['whole_world']['wall_s']} s (x{b['ratio_whole_over_corridor']}) | |")
+    (args.out / "world_import.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""Terrain: a DEM sampled on the mission's local frame, and the ground as obstacles.
+
+``Heightfield`` is the DEM on a regular local grid (node heights in local z, i.e. metres AMSL
+minus ``origin.alt``), interpolated bilinearly between nodes (so a cell's highest point is one of
+its corners). The ground enters the world as a staircase of stacked prisms: layer k covers every
+cell whose highest corner rises above ``base + k * step`` and reaches that height, so the
+staircase contains the interpolated surface and exceeds it by less than ``step``; clearance from
+the staircase >= margin therefore proves clearance from the ground >= margin, with the exact
+prism queries and certification every obstacle has. A take-off pad of ``pad_radius`` around the
+depot is cut out of the layers above the depot's ground minus the margin: the vehicle takes off
+and lands vertically there, as over flat ground.
+
+Pure: the GeoTIFF is read by ``gcs.terrain``, which fills ``Terrain.grid``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import Point, Polygon
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Heightfield:
+    """Ground heights (local z) at nodes (x0 + i * spacing, y0 + j * spacing): ``heights[j, i]``."""
+
+    x0: float
+    y0: float
+    spacing: float
+    heights: FloatArray
+    upper: FloatArray | None = None  # (ny - 1, nx - 1) upper bounds of the source DEM per cell, if known
+
+    @classmethod
+    def from_grid(cls, grid: Any) -> Heightfield:
+        upper = None if grid.cell_max is None else np.asarray(grid.cell_max, dtype=np.float64)
+        return cls(float(grid.x0), float(grid.y0), float(grid.spacing), np.asarray(grid.heights, dtype=np.float64),
+                   upper)
+
+    @property
+    def x1(self) -> float:
+        return float(self.x0 + (self.heights.shape[1] - 1) * self.spacing)
+
+    @property
+    def y1(self) -> float:
+        return float(self.y0 + (self.heights.shape[0] - 1) * self.spacing)
+
+    def covers(self, x_min: float, y_min: float, x_max: float, y_max: float) -> bool:
+        eps = 1e-6
+        return (self.x0 <= x_min + eps and self.y0 <= y_min + eps and self.x1 >= x_max - eps
+                and self.y1 >= y_max - eps)
+
+    def ground(self, x: Any, y: Any) -> FloatArray:
+        """Bilinear ground height at local (x, y); NaN outside the grid."""
+        xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        ny, nx = self.heights.shape
+        u = (xa - self.x0) / self.spacing
+        v = (ya - self.y0) / self.spacing
+        inside = (u >= -1e-9) & (u <= nx - 1 + 1e-9) & (v >= -1e-9) & (v <= ny - 1 + 1e-9)
+        i = np.clip(np.floor(u), 0, nx - 2).astype(np.int64)
+        j = np.clip(np.floor(v), 0, ny - 2).astype(np.int64)
+        fu, fv = np.clip(u - i, 0.0, 1.0), np.clip(v - j, 0.0, 1.0)
+        h = self.heights
+        z = (h[j, i] * (1 - fu) * (1 - fv) + h[j, i + 1] * fu * (1 - fv) + h[j + 1, i] * (1 - fu) * fv
+             + h[j + 1, i + 1] * fu * fv)
+        out: FloatArray = np.where(inside, z, np.nan)
+        return out
+
+    def cell_max(self) -> FloatArray:
+        """(ny - 1, nx - 1): the highest point of each cell (a corner, for bilinear interpolation), and at
+        least the source DEM's bound over the cell where the reader gave one."""
+        h = self.heights
+        out: FloatArray = np.maximum(np.maximum(h[:-1, :-1], h[:-1, 1:]), np.maximum(h[1:, :-1], h[1:, 1:]))
+        if self.upper is not None:
+            out = np.maximum(out, self.upper)  # the source DEM's own surface, which the grid resamples
+        return out
+
+
+def terrain_layers(
+    hf: Heightfield, step: float, pad: tuple[float, float, float] | None, margin: float
+) -> list[dict[str, Any]]:
+    """The staircase of prisms (mission obstacle dicts, ids ``terrain:k.j``) containing the ground.
+
+    ``pad`` is (x, y, radius) around the depot; the layers above ``ground(depot) - margin`` get a
+    hole of that radius.
+    """
+    from planner.geojson import _without_holes
+
+    top = hf.cell_max()
+    base = float(np.floor(hf.heights.min())) - step
+    levels = base + step * np.ceil((top - base) / step)  # each cell's staircase height
+    n_layers = round((float(levels.max()) - base) / step)
+    pad_disc: Polygon | None = None
+    pad_floor = math.inf
+    if pad is not None:
+        x, y, r = pad
+        pad_disc = Point(x, y).buffer(r, quad_segs=16)
+        pad_floor = float(hf.ground(x, y)) - margin
+    out: list[dict[str, Any]] = []
+    ny, nx = top.shape
+    for k in range(1, n_layers + 1):
+        z_top = base + k * step
+        cells = np.argwhere(levels >= z_top - 1e-9)
+        if len(cells) == 0:
+            continue
+        boxes = shapely.box(hf.x0 + cells[:, 1] * hf.spacing, hf.y0 + cells[:, 0] * hf.spacing,
+                            hf.x0 + (cells[:, 1] + 1) * hf.spacing, hf.y0 + (cells[:, 0] + 1) * hf.spacing)
+        region = shapely.union_all(boxes)
+        if pad_disc is not None and z_top > pad_floor:
+            region = region.difference(pad_disc)
+        region = shapely.simplify(region, 0.0)  # collinear stair vertices only: the region is unchanged
+        pieces: list[Polygon] = []
+        for part in shapely.get_parts(region):
+            if isinstance(part, Polygon) and part.area > 1e-6:
+                pieces.extend(p for p in _without_holes(part) if p.area > 1e-6)
+        for j, piece in enumerate(pieces):
+            ring = np.asarray(shapely.simplify(piece, 0.0).exterior.coords)[:-1]
+            out.append({"kind": "prism", "id": f"terrain:{k}.{j}",
+                        "polygon": [[float(a), float(b)] for a, b in ring],
+                        "z_min": base - step, "z_max": z_top})
+    del ny, nx
+    return out
