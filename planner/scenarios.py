@@ -284,6 +284,13 @@ def _fleet(
 # A city district as GeoJSON (what an OpenStreetMap export of building footprints looks like)
 
 
+def _no_fly_zones(n_buildings: int, pitch: float) -> dict[str, tuple[float, float, float]]:
+    """Centre (local x, y) and radius of the district's no-fly zones (two polygons, a circle)."""
+    extent = (_district_side(n_buildings) // 2) * pitch
+    return {"nfz-a": (0.6 * extent, 0.6 * extent, 40.0), "nfz-b": (-0.6 * extent, 0.5 * extent, 30.0),
+            "nfz-heliport": (-0.5 * extent, -0.55 * extent, 60.0)}
+
+
 def _district_side(n_buildings: int) -> int:
     """Blocks per side of a district of ``n_buildings`` (about 4.5 buildings a block)."""
     return math.ceil(math.sqrt(n_buildings / 4.5))
@@ -385,15 +392,15 @@ def district_geojson(
         geom = {"type": "Polygon", "coordinates": coords[0]} if len(coords) == 1 else {
             "type": "MultiPolygon", "coordinates": coords}
         feats.append({"type": "Feature", "geometry": geom, "properties": props})
-    extent = (side // 2) * pitch
-    for name, (cx, cy, rad) in {"nfz-a": (0.6, 0.6, 40.0), "nfz-b": (-0.6, 0.5, 30.0)}.items():
-        pts = [[extent * cx + rad * math.cos(a), extent * cy + rad * math.sin(a), 0.0]
-               for a in np.linspace(0, 2 * math.pi, 9)[:-1]]
+    zones = _no_fly_zones(n_buildings, pitch)
+    for name, (zx, zy, rad) in list(zones.items())[:2]:
+        pts = [[zx + rad * math.cos(a), zy + rad * math.sin(a), 0.0] for a in np.linspace(0, 2 * math.pi, 9)[:-1]]
         ll = frame.to_geodetic(np.asarray(pts))
         ring = [[round(float(q[1]), 8), round(float(q[0]), 8)] for q in ll]
         feats.append({"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]},
                       "properties": {"kind": "no_fly_zone", "id": name, "floor": 0, "ceiling": 150}})
-    c = frame.to_geodetic(np.array([-extent * 0.5, -extent * 0.55, 0.0]))
+    hx, hy, _ = zones["nfz-heliport"]
+    c = frame.to_geodetic(np.array([hx, hy, 0.0]))
     feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [float(c[1]), float(c[0])]},
                   "properties": {"kind": "no_fly_zone", "id": "nfz-heliport", "radius": 60.0, "floor": 0}})
     return {"type": "FeatureCollection", "features": feats}
@@ -410,8 +417,10 @@ def district_mission(
     rng = np.random.default_rng([seed, n_tasks, 16])
     frame = GeoFrame(origin.lat, origin.lon, origin.alt)
     pitch = 70.0
+    zones = _no_fly_zones(n_buildings, pitch).values()
     crossings = [(i * pitch, j * pitch) for i in range(-6, 7) for j in range(-6, 7)
-                 if 0 < math.hypot(i * pitch, j * pitch) <= spread]
+                 if 0 < math.hypot(i * pitch, j * pitch) <= spread
+                 and all(math.hypot(i * pitch - zx, j * pitch - zy) > r + 15.0 for zx, zy, r in zones)]
     pick = rng.choice(len(crossings), size=min(n_tasks, len(crossings)), replace=False)
     tasks = []
     for k, idx in enumerate(sorted(int(i) for i in pick)):

@@ -111,18 +111,19 @@ def terrain_layers(
             continue
         boxes = shapely.box(hf.x0 + cells[:, 1] * hf.spacing, hf.y0 + cells[:, 0] * hf.spacing,
                             hf.x0 + (cells[:, 1] + 1) * hf.spacing, hf.y0 + (cells[:, 0] + 1) * hf.spacing)
-        region = shapely.union_all(boxes)
+        region = shapely.simplify(shapely.union_all(boxes), 0.0)  # drops collinear stair vertices only
         if pad_disc is not None and z_top > pad_floor:
             region = region.difference(pad_disc)
-        region = shapely.simplify(region, 0.0)  # collinear stair vertices only: the region is unchanged
         pieces: list[Polygon] = []
         for part in shapely.get_parts(region):
             if isinstance(part, Polygon) and part.area > 1e-6:
                 pieces.extend(p for p in _without_holes(part) if p.area > 1e-6)
         for j, piece in enumerate(pieces):
             ring = np.asarray(shapely.simplify(piece, 0.0).exterior.coords)[:-1]
+            # Stacked slabs: slab k sits on slab k - 1, which covers a superset, so their union is the
+            # staircase (and no slab reaches far underground, where roadmap corners would be wasted).
             out.append({"kind": "prism", "id": f"terrain:{k}.{j}",
                         "polygon": [[float(a), float(b)] for a, b in ring],
-                        "z_min": base - step, "z_max": z_top})
+                        "z_min": z_top - step - (step if k == 1 else 0.0), "z_max": z_top})
     del ny, nx
     return out
