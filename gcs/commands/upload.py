@@ -123,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
                       str(r.rally_items), str(r.items_sent), str(r.items_verified), f"{planned:.1f}",
                       f"{predicted:.1f}", f"{r.seconds:.2f}", r.error or "")
     Console(width=None if sys.stdout.isatty() else 200).print(table)
+    print(options.build.altitude_frame.describe(mission.origin.alt + mission.depot.position[2]))
     for uav, r in results.items():
         for leg in r.legs:
             print(f"{uav}: leg {leg.from_} -> {leg.to}: planned {leg.planned:.1f} s, predicted {leg.predicted:.1f} s"

@@ -170,10 +170,10 @@ def _geojson(plan: Plan, mission: Mission) -> str:
 
     positions = {t.id: t.position for t in mission.tasks}
     feature({"type": "Point", "coordinates": _lonlatalt(frame, np.array(mission.depot.position))[0]},
-            kind="depot")
+            kind="depot", position=list(mission.depot.position))  # both forms: WGS84 and local metres
     for t in mission.tasks:
         feature({"type": "Point", "coordinates": _lonlatalt(frame, np.array(t.position))[0]},
-                kind="task", id=t.id, service_time=t.service_time)
+                kind="task", id=t.id, service_time=t.service_time, position=list(t.position))
     for up in plan.uavs:
         route = [mission.depot.position, *(positions[t] for t in up.tasks if t in positions), mission.depot.position]
         feature({"type": "LineString", "coordinates": _lonlatalt(frame, np.array(route))},

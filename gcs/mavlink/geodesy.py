@@ -28,6 +28,13 @@ class AltitudeFrame(Enum):
     def mav_frame(self) -> int:
         return 6 if self is AltitudeFrame.RELATIVE else 5
 
+    def describe(self, home_amsl: float) -> str:
+        """Which altitude reference the items carry, for the operator (the depot's AMSL altitude given)."""
+        if self is AltitudeFrame.AMSL:
+            return "altitudes written AMSL (MAV_FRAME_GLOBAL_INT)"
+        return (f"altitudes written relative to home (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT), home taken at the depot, "
+                f"{home_amsl:.2f} m AMSL: right only if the vehicle's home is there")
+
 
 @dataclass(frozen=True)
 class LocalFrame:

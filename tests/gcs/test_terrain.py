@@ -188,3 +188,11 @@ def test_validate_writes_the_resolved_mission(tmp_path: Path) -> None:
 
     expected = float(hills_and_valley(250, 250) + 20.0 - hills_and_valley(0, 0))
     assert Mission.model_validate(resolved).tasks[0].position[2] == pytest.approx(expected, abs=1.0)
+
+
+def test_the_upload_says_which_altitude_reference_it_wrote() -> None:
+    from gcs.mavlink.geodesy import AltitudeFrame
+
+    assert "GLOBAL_INT" in AltitudeFrame.AMSL.describe(1500.0)
+    relative = AltitudeFrame.RELATIVE.describe(1498.95)
+    assert "RELATIVE_ALT" in relative and "1498.95 m AMSL" in relative
