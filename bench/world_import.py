@@ -69,12 +69,14 @@ def main() -> None:
              for kind, d in [("depot", data["depot"]), *(("task", t) for t in data["tasks"])]]
     raw = json.dumps({"type": "FeatureCollection", "features": [*nodes, *fc["features"]]}).encode()
     times: list[float] = []
+    cpu: list[float] = []
     report = None
     for _ in range(args.repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         imported = read("geojson", raw, base)
         report = validate_mission(imported.mission)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     assert report is not None and report.ok and report.mission is not None, report
     mission = report.mission
     repaired = sum(1 for p in report.problems if p.kind == "repaired")
@@ -82,6 +84,7 @@ def main() -> None:
         "import_validate": {"footprints": 5000, "features": len(fc["features"]), "obstacles": len(mission.obstacles),
                             "repaired": repaired, "file_mb": round(len(raw) / 1e6, 2),
                             "median_s": round(statistics.median(times), 3), "runs_s": [round(x, 3) for x in times],
+                            "median_cpu_s": round(statistics.median(cpu), 3),
                             "target_s": 5.0},
         "stage1_5000": _stage1(mission, corridor=True),
     }
@@ -91,18 +94,23 @@ def main() -> None:
         without = _stage1(small, corridor=False)
         rows["stage1_1500"] = {"corridor": with_c, "whole_world": without,
                                "ratio_whole_over_corridor": round(without["wall_s"] / with_c["wall_s"], 2)}
+    import os
+
     meta = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+            "load_average": [round(v, 2) for v in os.getloadavg()],
             "command": ".venv/bin/python -m bench.world_import"}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "world_import.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     iv, s1 = rows["import_validate"], rows["stage1_5000"]
     lines = [
         "# City districts from GeoJSON", "",
-        f"{meta['date']}, {meta['machine']}; `{meta['command']}`", "",
+        f"{meta['date']}, {meta['machine']}, load average {meta['load_average']} at the end "
+        "(the 2 cores are shared: wall times are several times the CPU cost); "
+        f"`{meta['command']}`", "",
         "| measure | value | target |", "| --- | --- | --- |",
         f"| import + validate, {iv['footprints']} footprints ({iv['features']} features, {iv['file_mb']} MB, "
-        f"{iv['obstacles']} obstacles, {iv['repaired']} rings repaired) | median {iv['median_s']} s of "
-        f"{iv['runs_s']} | <= 5 s: {'met' if iv['median_s'] <= 5 else 'NOT met'} |",
+        f"{iv['obstacles']} obstacles, {iv['repaired']} rings repaired) | median {iv['median_s']} s wall of "
+        f"{iv['runs_s']}, {iv['median_cpu_s']} s CPU | <= 5 s: {'met' if iv['median_s'] <= 5 else 'NOT met'} |",
         f"| stage 1, 12 tasks, 3 UAVs, {int(s1['corridor_obstacles'])} of {iv['obstacles']} obstacles in the "
         f"corridor | {s1['wall_s']} s (roadmap {s1['roadmap']}, search {s1['search']}, refinement "
         f"{s1['refinement']}, certification {s1['certification']}) | <= 60 s: "

@@ -15,7 +15,6 @@ before the planner sees it; the given form is kept next to the local one (``Depo
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -401,6 +400,26 @@ def _terrain_checks(data: dict[str, Any], hf: Any, issues: list[Issue]) -> None:
     data["obstacles"] = [*obstacles, *terrain_layers(hf, float(terrain.get("step", 2.0)), pad, margin)]
 
 
+def _copy_for_resolving(data: dict[str, Any]) -> dict[str, Any]:
+    """A copy of exactly what resolving changes (depot, tasks, obstacles and their coordinate lists);
+    the rest, a GeoJSON block of thousands of features included, is shared read-only."""
+    out = dict(data)
+    if isinstance(out.get("depot"), dict):
+        out["depot"] = dict(out["depot"])
+    for key in ("tasks", "obstacles"):
+        items = out.get(key)
+        if isinstance(items, list):
+            copied = []
+            for item in items:
+                if isinstance(item, dict):
+                    item = {k: list(v) if isinstance(v, list) else v for k, v in item.items()}
+                copied.append(item)
+            out[key] = copied
+    if isinstance(out.get("terrain"), dict):
+        out["terrain"] = dict(out["terrain"])
+    return out
+
+
 def resolve(data: dict[str, Any], ground: Ground | None = None) -> tuple[dict[str, Any], list[Issue]]:
     """A copy of the decoded mission with every geographic position in local metres, and the issues.
 
@@ -408,7 +427,7 @@ def resolve(data: dict[str, Any], ground: Ground | None = None) -> tuple[dict[st
     with an AMSL altitude; otherwise ``origin`` is reported missing. A GeoJSON block is turned into
     obstacles by ``planner.geojson`` (called from here, so both forms resolve in one place).
     """
-    out = copy.deepcopy(data)
+    out = _copy_for_resolving(data)
     terrain_issues: list[Issue] = []
     hf, dem_ground = _terrain(out, terrain_issues)
     resolver = _Resolver(out, ground or dem_ground)

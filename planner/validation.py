@@ -365,11 +365,12 @@ def _shape_problems(i: int, o: Obstacle) -> Iterable[Problem]:
     path = f"obstacles[{i}]"
     if isinstance(o, PrismObstacle):
         pts = np.asarray(o.polygon, dtype=float)
-        flat = len(np.unique(pts, axis=0)) < 3 or Polygon(pts).convex_hull.area < 1e-6
+        poly = Polygon(pts)
+        flat = len(set(o.polygon)) < 3 or poly.convex_hull.area < 1e-6
         if not flat and not LinearRing(pts).is_simple:
-            why = explain_validity(Polygon(pts))
+            why = explain_validity(poly)
             yield Problem(f"{path}.polygon", "self_intersecting", f"the footprint crosses itself ({why})")
-        elif flat or Polygon(pts).area < 1e-6:
+        elif flat or poly.area < 1e-6:
             yield Problem(f"{path}.polygon", "degenerate_polygon", "the footprint has no area")
     elif isinstance(o, MeshObstacle):
         yield from _mesh_problems(path, o)

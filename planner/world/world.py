@@ -114,9 +114,19 @@ class World:
         self._c_center, self._c_radius = cyl[:, :2], cyl[:, 2]
         self._c_mid, self._c_half = (cyl[:, 3] + cyl[:, 4]) / 2.0, (cyl[:, 4] - cyl[:, 3]) / 2.0
         self._c_owner = cyl[:, 5].astype(np.int64)
-        self._build_pieces(prism_rings, prism_z, prism_owner)
+        # Convex pieces and their index serve segment queries only: built on the first one (a validator
+        # asking about points in a 5,000-footprint city never pays for them).
+        self._pending_pieces: tuple[list[FloatArray], list[tuple[float, float]], list[int]] | None = (
+            prism_rings, prism_z, prism_owner)
+        self._tri = np.concatenate([t for t, _ in meshes]) if meshes else np.zeros((0, 3, 3))
         self._fcl: object | None = None
         self._index_obstacles()
+
+    def _ensure_pieces(self) -> None:
+        if self._pending_pieces is not None:
+            rings, pz, owner = self._pending_pieces
+            self._pending_pieces = None
+            self._build_pieces(rings, pz, owner)
 
     # ------------------------------------------------------------------------------------------
     # Construction
@@ -406,6 +416,7 @@ class World:
         tolerance: float,
         threshold: FloatArray | None,
     ) -> tuple[FloatArray, IntArray]:
+        self._ensure_pieces()
         a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
         b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
         n = len(a)
@@ -456,6 +467,7 @@ class World:
 
     def _piece_sdf(self, piece: IntArray, p: FloatArray) -> FloatArray:
         """Signed distance of points p (m, 3) to pieces (m,) (convex prism, cylinder or triangle)."""
+        self._ensure_pieces()
         out = np.empty(len(piece))
         kind = self._piece_kind[piece]
         loc = self._piece_local[piece]

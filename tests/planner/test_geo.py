@@ -219,3 +219,14 @@ def test_mission_model_refuses_broken_geographic_input_directly() -> None:
     m["tasks"][0]["position"]["lat"] = 95.0
     with pytest.raises(ValidationError, match=r"tasks\[0\]\.position\.lat"):
         Mission.model_validate(m)
+
+
+def test_resolving_leaves_the_input_untouched() -> None:
+    from planner.geo import resolve
+
+    m = geo_mission()
+    m["geojson"] = {"type": "FeatureCollection", "features": []}
+    before = copy.deepcopy(m)
+    resolved, _ = resolve(m)
+    assert m == before
+    assert resolved["depot"]["position"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-9) and "origin" not in m
