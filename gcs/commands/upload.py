@@ -36,6 +36,9 @@ def register(sub: Any) -> None:
                    help="refuse a vehicle whose home (HOME_POSITION) is farther than this from the plan's depot, "
                         "before writing anything (default 20; 0: do not check)")
     add_build_options(p)
+    p.add_argument("--home-alt-limit", type=float, default=10.0, metavar="METRES",
+                   help="with relative altitudes, refuse a vehicle whose home altitude differs from the depot's by "
+                        "more (default 10; 0 = unchecked)")
     p.set_defaults(func=run)
 
 
@@ -94,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         vehicles = dict(parse_vehicle(spec, args.backend, timing, k + 1) for k, spec in enumerate(args.vehicle))
         options = UploadOptions(build=build_options(args), fence=not args.no_fence, rally=not args.no_rally,
                                 connect_timeout=args.connect_timeout, cancel=threading.Event(),
-                                home_limit=args.home_limit if args.home_limit > 0 else None)
+                                home_limit=args.home_limit if args.home_limit > 0 else None,
+                                home_alt_limit=args.home_alt_limit if args.home_alt_limit > 0 else None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INVALID

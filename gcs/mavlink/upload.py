@@ -21,6 +21,7 @@ import pymap3d
 
 from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
 from gcs.mavlink.fence import FenceDecision, FenceOptions, build_fence
+from gcs.mavlink.geodesy import AltitudeFrame
 from gcs.mavlink.items import Autopilot, MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import (
     PARAM_TYPE_INT8,
@@ -75,6 +76,9 @@ class UploadOptions:
     # metres: the vehicle's HOME_POSITION must lie this close (horizontally) to the plan's depot, or nothing
     # is written (the mission's relative altitudes and the fence are the depot's); None: not checked
     home_limit: float | None = 20.0
+    # metres: with altitudes relative to home, the home's AMSL altitude must be this close to the depot's
+    # (else every waypoint flies that much off); None: not checked. AMSL uploads do not depend on it.
+    home_alt_limit: float | None = 10.0
 
     def __post_init__(self) -> None:
         if self.home_limit is not None and not self.home_limit > 0:
@@ -357,6 +361,26 @@ def check_home(backend: MissionBackend, depot: tuple[float, float, float], limit
     return None
 
 
+def check_home_altitude(result: UploadResult, depot: tuple[float, float, float], frame: AltitudeFrame,
+                        limit: float | None) -> str | None:
+    """With relative altitudes, why the vehicle's home altitude rules the plan out (None: it does not).
+
+    Relative altitudes are written as heights above the depot, so they fly right only if the home the
+    vehicle measures from is at the depot's AMSL altitude; AMSL items do not depend on the home.
+    """
+    if result.home is None or limit is None:
+        return None
+    dz = result.home[2] - depot[2]
+    if frame is AltitudeFrame.AMSL:
+        result.notes.append(f"home {dz:+.1f} m from the depot's altitude; altitudes are AMSL, so it does not matter")
+        return None
+    if abs(dz) > limit:
+        return (f"the vehicle's home is at {result.home[2]:.1f} m AMSL, the plan's depot at {depot[2]:.1f} m "
+                f"({dz:+.1f} m, limit {limit:g} m): altitudes relative to home would fly {dz:+.1f} m off; "
+                "upload AMSL altitudes (--amsl) or set the vehicle's home; nothing was written")
+    return None
+
+
 def clear_part(backend: MissionBackend, mission_type: int, autopilot: Autopilot, name: str) -> str:
     """Empty one plan type on the vehicle (an upload of no items) and read it back; says what it holds.
 
@@ -449,6 +473,9 @@ def upload_vehicle(
             result.error = str(exc)
             return result
         refusal = check_home(backend, plans.built.home, options.home_limit, result)
+        if refusal is None:
+            refusal = check_home_altitude(result, plans.built.home, options.build.altitude_frame,
+                                          options.home_alt_limit)
         if refusal is not None:
             result.state = UploadState.REFUSED
             result.error = refusal

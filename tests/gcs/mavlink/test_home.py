@@ -43,3 +43,24 @@ def test_without_the_check_the_far_vehicle_takes_the_plan(plan: Plan, mission: M
         link = fleet.links([UAV])[UAV]
         r = upload_fleet(plan, mission, {UAV: link}, UploadOptions(home_limit=None))[UAV]
         assert r.ok and r.home is None and r.home_distance is None
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_relative_altitudes_need_the_home_at_the_depots_altitude(
+        personality: Any, plan: Plan, mission: Mission) -> None:
+    """A home 40 m above the depot (a rooftop launch, a wrong baro) would shift every relative waypoint by
+    40 m: refused before writing; AMSL altitudes do not depend on the home and go through."""
+    from gcs.mavlink.builder import BuildOptions
+    from gcs.mavlink.geodesy import AltitudeFrame
+
+    home = home_of(mission)
+    with MockFleet(1, personality, home=(home[0], home[1], home[2] + 40.0)) as fleet:
+        link = fleet.links([UAV])[UAV]
+        r = upload_fleet(plan, mission, {UAV: link})[UAV]
+        assert r.state is UploadState.REFUSED and r.items_sent == 0
+        assert "(+40.0 m, limit 10 m)" in (r.error or "") and "--amsl" in (r.error or "")
+        assert fleet.vehicles[0].plans[MissionType.MISSION] == []
+        amsl = UploadOptions(build=BuildOptions(altitude_frame=AltitudeFrame.AMSL))
+        ok = upload_fleet(plan, mission, {UAV: link}, amsl)[UAV]
+        assert ok.ok and any("altitudes are AMSL" in n for n in ok.notes)
+        assert upload_fleet(plan, mission, {UAV: link}, UploadOptions(home_alt_limit=50.0))[UAV].ok
