@@ -19,7 +19,7 @@ from pydantic import BaseModel, Field, TypeAdapter, ValidationError
 from shapely.geometry import LinearRing, Polygon
 from shapely.validation import explain_validity
 
-from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, PrismObstacle, Task
+from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, Origin, PrismObstacle, Task
 
 Severity = Literal["error", "warning"]
 
@@ -30,6 +30,7 @@ class Limits(BaseModel):
     max_tasks: int = Field(2000, ge=1)
     max_uavs: int = Field(200, ge=1)
     max_obstacles: int = Field(5000, ge=0)
+    max_features: int = Field(20_000, ge=0, description="GeoJSON features of a mission (footprints, zones).")
     max_mesh_faces: int = Field(200_000, ge=0, description="Faces over all meshes of a mission.")
     max_request_bytes: int = Field(32 * 1024 * 1024, ge=1)
 
@@ -53,6 +54,7 @@ class ValidationReport:
 
     mission: Mission | None
     problems: list[Problem] = field(default_factory=list)
+    resolved: dict[str, Any] | None = None  # the decoded mission with files read in (a DEM), when any were
 
     @property
     def errors(self) -> list[Problem]:
@@ -102,6 +104,8 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
     problems = list(_size_problems(data, limits))
     if problems:
         return ValidationReport(None, problems)
+    data, geo_problems, placeholders = _resolve_geographic(data)
+    problems.extend(geo_problems)
     mission: Mission | None = None
     try:
         mission = Mission.model_validate(data)
@@ -111,7 +115,88 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
         problems.append(Problem("", "invalid", f"mission could not be read: {exc}"))
     parts = _Parts.from_data(data) if mission is None else _Parts.from_mission(mission)
     problems.extend(_semantic_problems(parts))
+    problems = _dedupe(problems, geo_problems, placeholders)
     return ValidationReport(mission if not any(p.severity == "error" for p in problems) else None, problems)
+
+
+def _resolve_geographic(data: dict[str, Any]) -> tuple[dict[str, Any], list[Problem], list[str]]:
+    """Geographic positions and GeoJSON into local metres, with precise paths for what fails.
+
+    A value that cannot be converted is replaced by a placeholder so the rest of the mission is still
+    checked in the same pass; the paths of the placeholders come back so that no problem is reported
+    about them (only the conversion's own problems are).
+    """
+    from planner.geo import has_geographic, is_geo, resolve
+
+    if not has_geographic(data):
+        return data, [], []
+    resolved, issues = resolve(data)
+    problems = [Problem(i.path, i.kind, i.message, i.severity) for i in issues]
+    placeholders: list[str] = []
+    if any(i.severity == "error" for i in issues):
+        resolved = _placeholders(resolved, is_geo, placeholders)
+    return resolved, problems, placeholders
+
+
+def _placeholders(data: dict[str, Any], is_geo: Any, paths: list[str]) -> dict[str, Any]:
+    """Unconverted geographic values -> [0, 0, 0] / [0, 0] so that the schema check can go on."""
+    out = dict(data)
+    if out.get("origin") is None:
+        out["origin"] = {"lat": 0.0, "lon": 0.0, "alt": 0.0}
+    if out.get("geojson") is not None:
+        out["geojson"] = None
+    depot = out.get("depot")
+    if isinstance(depot, dict) and is_geo(depot.get("position")):
+        out["depot"] = {**depot, "position": [0.0, 0.0, 0.0]}
+        paths.append("depot")
+    if isinstance(out.get("tasks"), list):
+        tasks = []
+        for i, t in enumerate(out["tasks"]):
+            if isinstance(t, dict) and is_geo(t.get("position")):
+                t = {**t, "position": [0.0, 0.0, 0.0]}
+                paths.append(f"tasks[{i}]")
+            tasks.append(t)
+        out["tasks"] = tasks
+    if isinstance(out.get("obstacles"), list):
+        obstacles = []
+        for k, o in enumerate(out["obstacles"]):
+            if isinstance(o, dict):
+                o = dict(o)
+                before = dict(o)
+                far = 9e6  # placeholders far from everything, so they block nothing
+                for key in ("min", "max"):
+                    if is_geo(o.get(key)):
+                        o[key] = [far, far, 0.0] if key == "min" else [far + 1, far + 1, 1.0]
+                if is_geo(o.get("center")):
+                    o["center"] = [far, far]
+                for key, width in (("polygon", 2), ("vertices", 3)):
+                    if isinstance(o.get(key), list) and any(is_geo(v) for v in o[key]):
+                        o[key] = [[far + j, far + j * j % 7] + [0.0] * (width - 2) for j in range(len(o[key]))]
+                if o != before:
+                    paths.append(f"obstacles[{k}]")
+            obstacles.append(o)
+        out["obstacles"] = obstacles
+    return out
+
+
+def _under(path: str, parent: str) -> bool:
+    return path == parent or path.startswith(parent + ".") or path.startswith(parent + "[")
+
+
+def _dedupe(problems: list[Problem], geo: list[Problem], placeholders: list[str]) -> list[Problem]:
+    """One problem per (path, kind), and none about a placeholder (a value that failed conversion)."""
+    out: list[Problem] = []
+    seen: set[tuple[str, str]] = set()
+    own = {id(p) for p in geo}
+    for p in problems:
+        key = (p.path, p.kind)
+        if key in seen:
+            continue
+        if id(p) not in own and any(_under(p.path, f) or (p.path and _under(f, p.path)) for f in placeholders):
+            continue
+        seen.add(key)
+        out.append(p)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -123,6 +208,11 @@ def _size_problems(data: dict[str, Any], limits: Limits) -> Iterable[Problem]:
         value = data.get(key)
         if isinstance(value, list) and len(value) > cap:
             yield Problem(key, "too_many", f"{len(value)} entries; this service accepts at most {cap}")
+    geojson = data.get("geojson")
+    features = geojson.get("features") if isinstance(geojson, dict) else None
+    if isinstance(features, list) and len(features) > limits.max_features:
+        yield Problem("geojson.features", "too_many",
+                      f"{len(features)} features; this service accepts at most {limits.max_features}")
     faces = 0
     for obstacle in data.get("obstacles") or [] if isinstance(data.get("obstacles"), list) else []:
         if isinstance(obstacle, dict) and isinstance(obstacle.get("faces"), list):
@@ -155,8 +245,13 @@ _KIND_OF_ERROR = {
 def _schema_problems(exc: ValidationError) -> Iterable[Problem]:
     for err in exc.errors(include_url=False):
         loc = [p for p in err["loc"] if not (isinstance(p, str) and p in {"box", "prism", "cylinder", "mesh"})]
+        if err["type"] == "geographic":
+            continue  # reported with its exact path by _resolve_geographic
         kind = _KIND_OF_ERROR.get(err["type"], "wrong_type")
         message = str(err["msg"])
+        if loc == ["origin"] and kind == "missing":
+            message = ("a mission must say where on Earth it is: give origin {lat, lon, alt} or the depot as "
+                       "{lat, lon, alt, alt_ref} (local metres mean nothing without it)")
         if message.startswith("Value error, "):
             message = message[len("Value error, ") :]
         if kind == "not_finite":
@@ -270,11 +365,12 @@ def _shape_problems(i: int, o: Obstacle) -> Iterable[Problem]:
     path = f"obstacles[{i}]"
     if isinstance(o, PrismObstacle):
         pts = np.asarray(o.polygon, dtype=float)
-        flat = len(np.unique(pts, axis=0)) < 3 or Polygon(pts).convex_hull.area < 1e-6
+        poly = Polygon(pts)
+        flat = len(set(o.polygon)) < 3 or poly.convex_hull.area < 1e-6
         if not flat and not LinearRing(pts).is_simple:
-            why = explain_validity(Polygon(pts))
+            why = explain_validity(poly)
             yield Problem(f"{path}.polygon", "self_intersecting", f"the footprint crosses itself ({why})")
-        elif flat or Polygon(pts).area < 1e-6:
+        elif flat or poly.area < 1e-6:
             yield Problem(f"{path}.polygon", "degenerate_polygon", "the footprint has no area")
     elif isinstance(o, MeshObstacle):
         yield from _mesh_problems(path, o)
@@ -331,7 +427,8 @@ def _obstacle_problems(
     far = 1e9
     bounds = parts.bounds or Bounds.model_construct(min=(-far, -far, -far), max=(far, far, far))
     shell = Mission.model_construct(
-        bounds=bounds, obstacles=obstacles, depot=Depot(position=(0.0, 0.0, 0.0)), tasks=[], fleet=[]
+        origin=Origin(lat=0.0, lon=0.0, alt=0.0), bounds=bounds, obstacles=obstacles,
+        depot=Depot(position=(0.0, 0.0, 0.0)), tasks=[], fleet=[],
     )
     world = World.from_mission(shell)
     xyz = np.asarray([p for _, p in points], dtype=float)
