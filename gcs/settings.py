@@ -129,6 +129,20 @@ class ServiceSettings(BaseSettings):
     )
     log_level: str = Field("info", pattern=r"^(critical|error|warning|info|debug)$")
 
+    # -- several replicas on one database (issue 17; docs/service.md "Replicas") --
+    lease_seconds: float = Field(
+        30.0, ge=1, le=3600,
+        description="How long a replica's hold on a running plan or upload lasts without a heartbeat; after it "
+        "another replica takes the work over.",
+    )
+    heartbeat_seconds: float = Field(
+        5.0, gt=0, le=1200, description="How often a replica renews its leases (well under lease_seconds)."
+    )
+    dask_scheduler: str | None = Field(
+        None, pattern=r"^(tcp|tls)://\S+$",
+        description="Dask scheduler address (tcp://HOST:PORT): each whole plan job runs on that cluster.",
+    )
+
     @field_validator("api_key_hashes")
     @classmethod
     def _hashed(cls, v: list[str]) -> list[str]:
@@ -166,6 +180,13 @@ class ServiceSettings(BaseSettings):
             if not (1 <= len(name) <= 64 and name.isprintable()):
                 raise ValueError(f"vehicle name {name!r} must be 1 to 64 printable characters")
         return v
+
+    @model_validator(mode="after")
+    def _heartbeat_inside_lease(self) -> ServiceSettings:
+        if self.heartbeat_seconds * 2 > self.lease_seconds:
+            raise ValueError(f"heartbeat_seconds ({self.heartbeat_seconds}) must be at most half of lease_seconds "
+                             f"({self.lease_seconds}): one late heartbeat must not lose the lease")
+        return self
 
     @model_validator(mode="after")
     def _vehicle_keys(self) -> ServiceSettings:

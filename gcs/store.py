@@ -1,7 +1,9 @@
 """Persistence of missions, plans, planning jobs and uploads (SQLAlchemy 2; SQLite or PostgreSQL).
 
 The database is the source of truth for every state the API shows: the job runner reads queued work
-from it and writes progress to it, so a restart finds everything that was accepted.
+from it and writes progress to it, so a restart finds everything that was accepted. Several replicas
+may share one database: a running job or upload carries a lease (owner id + expiry) that its replica
+renews; every write of a running job is fenced by the owner, and an expired lease is taken over.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from sqlalchemy import (
     Boolean,
     Float,
     ForeignKey,
+    Index,
     Integer,
     String,
     Text,
@@ -30,6 +33,7 @@ from sqlalchemy import (
     create_engine,
     event,
     func,
+    or_,
     select,
     text,
     update,
@@ -77,6 +81,24 @@ class JobRow(Base):
     started_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     updated_at: Mapped[float] = mapped_column(Float)
+    lease_owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
+    lease_expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+    __table_args__ = (Index("ix_jobs_state_created_at", "state", "created_at"),)
+
+
+class JobRunRow(Base):
+    """One start of a planning job: which replica ran which attempt, and how that run ended."""
+
+    __tablename__ = "job_runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    attempt: Mapped[int] = mapped_column(Integer)
+    owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
+    started_at: Mapped[float] = mapped_column(Float)
+    ended_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
 
 
 class PlanRow(Base):
@@ -99,6 +121,8 @@ class UploadRow(Base):
     created_at: Mapped[float] = mapped_column(Float)
     finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     updated_at: Mapped[float] = mapped_column(Float)
+    lease_owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
+    lease_expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
 @dataclass(frozen=True)
@@ -133,6 +157,20 @@ class JobRecord:
     started_at: float | None
     finished_at: float | None
     updated_at: float
+    lease_owner: str | None = None
+    lease_expires_at: float | None = None
+
+
+@dataclass(frozen=True)
+class JobRun:
+    """A row of ``job_runs``."""
+
+    job_id: str
+    attempt: int
+    owner: str | None
+    started_at: float
+    ended_at: float | None
+    outcome: str | None
 
 
 @dataclass(frozen=True)
@@ -146,6 +184,7 @@ class UploadRecord:
     created_at: float
     finished_at: float | None
     updated_at: float
+    lease_owner: str | None = None
 
 
 _JOB_COLUMNS = [c for c in JobRow.__table__.columns]
@@ -173,7 +212,7 @@ def _summary_and_job(r: Any) -> tuple[MissionSummary, JobRecord]:
     return m, JobRecord(
         j["id"], j["mission_id"], j["state"], j["stage"], j["stage_index"], j["done"], j["total"], j["reason"],
         j["attempts"], bool(j["cancel_requested"]), dict(j["stage_seconds"] or {}), j["created_at"],
-        j["started_at"], j["finished_at"], j["updated_at"],
+        j["started_at"], j["finished_at"], j["updated_at"], j["lease_owner"], j["lease_expires_at"],
     )
 
 
@@ -185,14 +224,14 @@ def _job(r: JobRow) -> JobRecord:
     return JobRecord(
         r.id, r.mission_id, r.state, r.stage, r.stage_index, r.done, r.total, r.reason, r.attempts,
         r.cancel_requested, dict(r.stage_seconds or {}), r.created_at, r.started_at, r.finished_at,
-        r.updated_at,
+        r.updated_at, r.lease_owner, r.lease_expires_at,
     )
 
 
 def _upload(r: UploadRow) -> UploadRecord:
     return UploadRecord(
         r.id, r.mission_id, r.state, dict(r.request), dict(r.vehicles or {}), r.reason, r.created_at,
-        r.finished_at, r.updated_at,
+        r.finished_at, r.updated_at, r.lease_owner,
     )
 
 
@@ -247,6 +286,7 @@ class Store:
         self.engine = make_engine(url, schema)
         self._session = sessionmaker(self.engine, expire_on_commit=False)
         is_sqlite = self.engine.dialect.name == "sqlite"
+        self._row_locks = not is_sqlite  # SELECT ... FOR UPDATE SKIP LOCKED (PostgreSQL)
         self._write_lock: contextlib.AbstractContextManager[Any] = (
             threading.RLock() if is_sqlite else contextlib.nullcontext()
         )
@@ -267,6 +307,8 @@ class Store:
         cfg = Config(str(here / "alembic.ini"))
         cfg.set_main_option("script_location", str(here / "migrations"))
         with self.engine.begin() as conn:
+            if conn.dialect.name == "postgresql":  # replicas starting together migrate one after the other
+                conn.execute(text("SELECT pg_advisory_xact_lock(1701700002)"))
             if self.schema and conn.dialect.name == "postgresql":
                 conn.execute(text(f'CREATE SCHEMA IF NOT EXISTS "{self.schema}"'))
                 conn.execute(text(f'SET search_path TO "{self.schema}"'))
@@ -390,50 +432,82 @@ class Store:
         counts.update({state: int(n) for state, n in rows})
         return counts
 
-    def claim_next_job(self) -> JobRecord | None:
-        """Move the oldest queued job to 'planning' (attempts + 1) and return it."""
+    def claim_next_job(self, owner: str | None = None, lease_s: float | None = None) -> JobRecord | None:
+        """Move the oldest queued job to 'planning' (attempts + 1) under ``owner``'s lease and return it.
+
+        Replicas claiming at once never get the same job: on PostgreSQL the candidate row is locked with
+        ``FOR UPDATE SKIP LOCKED`` (a locked row is skipped, not waited for); on SQLite, one writer at a
+        time, the ``UPDATE ... WHERE state = 'queued'`` is the atomic test-and-set. Each claim is a
+        ``job_runs`` row.
+        """
+        for _ in range(3):  # on SQLite another process may win the row between the read and the update
+            with self.session() as s:
+                q = select(JobRow).where(JobRow.state == "queued").order_by(JobRow.created_at, JobRow.id).limit(1)
+                if self._row_locks:
+                    q = q.with_for_update(skip_locked=True)
+                row = s.scalars(q).first()
+                if row is None:
+                    return None
+                now = time.time()
+                claimed = s.execute(
+                    update(JobRow)
+                    .where(JobRow.id == row.id, JobRow.state == "queued")
+                    .values(state="planning", attempts=JobRow.attempts + 1, started_at=now, updated_at=now,
+                            lease_owner=owner, lease_expires_at=None if lease_s is None else now + lease_s)
+                )
+                if claimed.rowcount != 1:  # type: ignore[attr-defined]
+                    continue
+                s.refresh(row)
+                s.add(JobRunRow(job_id=row.id, attempt=row.attempts, owner=owner, started_at=now))
+                return _job(row)
+        return None
+
+    def renew_job_leases(self, owner: str, job_ids: Sequence[str], lease_s: float) -> set[str]:
+        """Extend ``owner``'s leases on ``job_ids`` by ``lease_s`` from now; returns the ids it still holds."""
+        if not job_ids:
+            return set()
+        ids = list(job_ids)
+        mine = (JobRow.id.in_(ids), JobRow.lease_owner == owner, JobRow.state == "planning")
         with self.session() as s:
-            row = s.scalars(
-                select(JobRow).where(JobRow.state == "queued").order_by(JobRow.created_at, JobRow.id).limit(1)
-            ).first()
-            if row is None:
-                return None
-            now = time.time()
-            claimed = s.execute(
-                update(JobRow)
-                .where(JobRow.id == row.id, JobRow.state == "queued")
-                .values(state="planning", attempts=JobRow.attempts + 1, started_at=now, updated_at=now)
-            )
-            if claimed.rowcount != 1:  # type: ignore[attr-defined]
-                return None
-            s.refresh(row)
-            return _job(row)
+            s.execute(update(JobRow).where(*mine).values(lease_expires_at=time.time() + lease_s))
+            return set(s.scalars(select(JobRow.id).where(*mine)).all())
 
     def update_progress(
-        self, job_id: str, stage: str, stage_index: int, done: int, total: int, stage_seconds: dict[str, float]
-    ) -> None:
+        self, job_id: str, stage: str, stage_index: int, done: int, total: int, stage_seconds: dict[str, float],
+        owner: str | None = None,
+    ) -> bool:
+        """Write a running job's progress; False when the job is no longer 'planning' under ``owner``."""
+        fence = [] if owner is None else [JobRow.lease_owner == owner]
         with self.session() as s:
-            s.execute(
+            res = s.execute(
                 update(JobRow)
-                .where(JobRow.id == job_id, JobRow.state == "planning")
+                .where(JobRow.id == job_id, JobRow.state == "planning", *fence)
                 .values(
                     stage=stage, stage_index=stage_index, done=done, total=total,
                     stage_seconds=stage_seconds, updated_at=time.time(),
                 )
             )
+            return int(res.rowcount) == 1  # type: ignore[attr-defined]
 
     def finish_job(
         self, job_id: str, state: str, reason: str | None = None, plan_body: str | None = None,
-        stage_seconds: dict[str, float] | None = None,
+        stage_seconds: dict[str, float] | None = None, owner: str | None = None,
     ) -> bool:
-        """End a job (done / failed / cancelled); stores the plan with 'done'. False if already ended."""
+        """End a job (done / failed / cancelled); stores the plan with 'done'.
+
+        False if it already ended, or (given ``owner``) if that replica's lease was taken over: a
+        replica that lost its lease cannot overwrite the run that replaced it.
+        """
         assert state in ("done", "failed", "cancelled")
         now = time.time()
         with self.session() as s:
-            row = s.get(JobRow, job_id)
+            row = s.get(JobRow, job_id, with_for_update=self._row_locks)
             if row is None or row.state not in ACTIVE_JOB_STATES:
                 return False
+            if owner is not None and row.lease_owner != owner:
+                return False
             row.state, row.reason, row.finished_at, row.updated_at = state, reason, now, now
+            row.lease_expires_at = None
             if stage_seconds is not None:
                 row.stage_seconds = stage_seconds
             if state == "done" and plan_body is not None:
@@ -442,7 +516,24 @@ class Store:
                     s.add(PlanRow(mission_id=row.mission_id, body=plan_body, created_at=now))
                 else:
                     plan.body, plan.created_at = plan_body, now
+            self._end_runs(s, [job_id], state, now)
             return True
+
+    @staticmethod
+    def _end_runs(s: Session, job_ids: Sequence[str], outcome: str, now: float) -> None:
+        s.execute(
+            update(JobRunRow).where(JobRunRow.job_id.in_(list(job_ids)), JobRunRow.ended_at.is_(None))
+            .values(ended_at=now, outcome=outcome)
+        )
+
+    def job_runs(self, job_id: str | None = None) -> list[JobRun]:
+        """Every start of ``job_id`` (or of every job), oldest first."""
+        q = select(JobRunRow).order_by(JobRunRow.started_at, JobRunRow.id)
+        if job_id is not None:
+            q = q.where(JobRunRow.job_id == job_id)
+        with self.session() as s:
+            return [JobRun(r.job_id, r.attempt, r.owner, r.started_at, r.ended_at, r.outcome)
+                    for r in s.scalars(q).all()]
 
     def request_cancel(self, mission_id: str) -> JobRecord | None:
         """Cancel a queued job at once, flag a running one; returns the job as it now is."""
@@ -461,28 +552,73 @@ class Store:
         with self.session() as s:
             return bool(s.scalar(select(JobRow.cancel_requested).where(JobRow.id == job_id)))
 
-    def requeue(self, job_ids: Sequence[str]) -> int:
+    def requeue(self, job_ids: Sequence[str], owner: str | None = None) -> int:
         """Put running jobs back in the queue without counting the start (a graceful shutdown)."""
         if not job_ids:
             return 0
+        fence = [] if owner is None else [JobRow.lease_owner == owner]
+        now = time.time()
         with self.session() as s:
+            ids = list(s.scalars(
+                select(JobRow.id).where(JobRow.id.in_(list(job_ids)), JobRow.state == "planning",
+                                        JobRow.cancel_requested.is_(False), *fence)
+            ).all())
+            if not ids:
+                return 0
             res = s.execute(
                 update(JobRow)
-                .where(JobRow.id.in_(list(job_ids)), JobRow.state == "planning", JobRow.cancel_requested.is_(False))
+                .where(JobRow.id.in_(ids), JobRow.state == "planning")
                 .values(state="queued", stage=None, stage_index=0, done=0, total=0,
-                        attempts=JobRow.attempts - 1, updated_at=time.time())
+                        attempts=JobRow.attempts - 1, updated_at=now, lease_owner=None, lease_expires_at=None)
             )
+            self._end_runs(s, ids, "requeued", now)
             return int(res.rowcount)  # type: ignore[attr-defined]
 
     def recover_interrupted(self, resume: bool, max_attempts: int) -> tuple[int, int]:
-        """After a crash: re-queue (or fail 'interrupted') every job left 'planning'; fail running uploads.
+        """On start: take back every job and upload whose holder is gone (see ``reclaim_expired``), and
+        those without a holder at all (written by a single-process service before leases, or by tests).
 
+        A holder is gone when its lease expired or when it ran on this host and its process no longer
+        exists (``gcs.replica.gone_here``: a service restarted after kill -9 resumes at once).
         Returns (resumed, failed) planning-job counts.
         """
+        return self._reclaim(at_start=True, resume=resume, max_attempts=max_attempts)
+
+    def reclaim_expired(self, resume: bool, max_attempts: int) -> tuple[int, int]:
+        """Take over work whose lease ran out (its replica died or lost the database).
+
+        A job is re-queued (or, when ``resume`` is off or it was started ``max_attempts`` times, failed
+        'interrupted'); an upload is failed 'interrupted' and never resumed (a vehicle may hold a partial
+        transfer; re-posting is safe). Returns (resumed, failed) planning-job counts.
+        """
+        return self._reclaim(at_start=False, resume=resume, max_attempts=max_attempts)
+
+    def _gone(self, s: Session, table: Any, states: Sequence[str], at_start: bool, now: float) -> Any:
+        from gcs.replica import gone_here
+
+        cond = [table.lease_expires_at < now]
+        if at_start:
+            owners = s.scalars(
+                select(table.lease_owner).where(table.state.in_(list(states)), table.lease_owner.is_not(None))
+                .distinct()
+            ).all()
+            dead = [o for o in owners if o is not None and gone_here(o)]
+            cond.append(table.lease_owner.is_(None))
+            if dead:
+                cond.append(table.lease_owner.in_(dead))
+        return or_(*cond)
+
+    def _reclaim(self, at_start: bool, resume: bool, max_attempts: int) -> tuple[int, int]:
         now = time.time()
         resumed = failed = 0
         with self.session() as s:
-            for row in s.scalars(select(JobRow).where(JobRow.state == "planning")).all():
+            q = select(JobRow).where(JobRow.state == "planning", self._gone(s, JobRow, ["planning"], at_start, now))
+            if self._row_locks:
+                q = q.with_for_update(skip_locked=True)  # two replicas sweeping at once take disjoint rows
+            rows = s.scalars(q).all()
+            if rows:
+                self._end_runs(s, [r.id for r in rows], "lost", now)
+            for row in rows:
                 if resume and not row.cancel_requested and row.attempts < max_attempts:
                     row.state, row.stage, row.stage_index, row.done, row.total = "queued", None, 0, 0, 0
                     resumed += 1
@@ -490,9 +626,14 @@ class Store:
                     row.state, row.finished_at = ("cancelled", now) if row.cancel_requested else ("failed", now)
                     row.reason = "cancelled by request" if row.cancel_requested else "interrupted"
                     failed += 1
-                row.updated_at = now
-            for up in s.scalars(select(UploadRow).where(UploadRow.state.in_(("queued", "running")))).all():
+                row.lease_owner, row.lease_expires_at, row.updated_at = None, None, now
+            active = ("queued", "running")
+            uq = select(UploadRow).where(UploadRow.state.in_(active), self._gone(s, UploadRow, active, at_start, now))
+            if self._row_locks:
+                uq = uq.with_for_update(skip_locked=True)
+            for up in s.scalars(uq).all():
                 up.state, up.reason, up.finished_at, up.updated_at = "failed", "interrupted", now, now
+                up.lease_expires_at = None
                 vehicles = dict(up.vehicles or {})
                 for uid, v in vehicles.items():
                     if v.get("state") not in ("verified", "failed"):
@@ -508,11 +649,16 @@ class Store:
 
     # -- uploads -------------------------------------------------------------------------------
 
-    def add_upload(self, mission_id: str, request: dict[str, Any], vehicles: dict[str, Any]) -> UploadRecord:
+    def add_upload(
+        self, mission_id: str, request: dict[str, Any], vehicles: dict[str, Any], owner: str | None = None,
+        lease_s: float | None = None,
+    ) -> UploadRecord:
+        """Store an upload, held from the start by ``owner`` (the replica that will run it) under a lease."""
         now = time.time()
         row = UploadRow(
             id=new_id(), mission_id=mission_id, state="queued", request=request, vehicles=vehicles,
-            created_at=now, updated_at=now,
+            created_at=now, updated_at=now, lease_owner=owner,
+            lease_expires_at=None if lease_s is None else now + lease_s,
         )
         with self.session() as s:
             s.add(row)
@@ -532,13 +678,16 @@ class Store:
 
     def update_upload(
         self, upload_id: str, state: str | None = None, vehicles: dict[str, Any] | None = None,
-        reason: str | None = None,
-    ) -> None:
+        reason: str | None = None, owner: str | None = None,
+    ) -> bool:
+        """Change an upload; False (nothing written) if it is gone or, given ``owner``, held by another."""
         now = time.time()
         with self.session() as s:
-            row = s.get(UploadRow, upload_id)
-            if row is None:
-                return
+            row = s.get(UploadRow, upload_id, with_for_update=self._row_locks)
+            if row is None or (owner is not None and row.lease_owner != owner):
+                return False
+            if owner is not None and row.state in ("done", "failed"):
+                return False  # ended, e.g. failed 'interrupted' by a replica that took over an expired lease
             if vehicles is not None:
                 row.vehicles = {**(row.vehicles or {}), **vehicles}
             if state is not None:
@@ -549,6 +698,17 @@ class Store:
             if reason is not None:
                 row.reason = reason
             row.updated_at = now
+            return True
+
+    def renew_upload_leases(self, owner: str, upload_ids: Sequence[str], lease_s: float) -> set[str]:
+        """Extend ``owner``'s leases on unfinished uploads; returns the ids it still holds."""
+        if not upload_ids:
+            return set()
+        mine = (UploadRow.id.in_(list(upload_ids)), UploadRow.lease_owner == owner,
+                UploadRow.state.in_(("queued", "running")))
+        with self.session() as s:
+            s.execute(update(UploadRow).where(*mine).values(lease_expires_at=time.time() + lease_s))
+            return set(s.scalars(select(UploadRow.id).where(*mine)).all())
 
     def ping(self) -> bool:
         with self.engine.connect() as conn:
