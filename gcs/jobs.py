@@ -2,9 +2,12 @@
 
 Planning is CPU-bound, so each plan runs in its own process (a forkserver child: the event loop and
 its threads are never forked) and at most ``plan_workers`` run at once. The database is the queue:
-the runner claims the oldest queued job, streams the child's progress into the job row, stores the
-plan, and after a crash finds the jobs left 'planning' and resumes them (or fails them 'interrupted').
-Uploads are I/O-bound and run in a thread pool; each vehicle's state is written as it changes.
+the runner claims the oldest queued job under a lease (several replicas may share the database: each
+job is claimed by one), renews its leases on a heartbeat, streams the child's progress into the job row,
+stores the plan, and takes over jobs whose lease ran out (a replica that died) or, on start, whose
+holder on this host is gone (a crash): they are resumed or failed 'interrupted'. With a Dask scheduler
+configured the whole plan runs on that cluster (``gcs.dask_jobs``). Uploads are I/O-bound and run in a
+thread pool, each held under a lease too; each vehicle's state is written as it changes.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any, Protocol
 
+from gcs.replica import new_owner_id
 from gcs.store import Store
 from planner.model import Mission, Plan
 from planner.parallel import Executor, make_executor
@@ -124,6 +128,7 @@ def _plan_in_child(
     parent_pid: int,
     nice: int = 0,
     idle_class: bool = False,
+    dask_scheduler: str | None = None,
 ) -> None:
     """Entry point of a planning process: plan, then send ('done', plan_json) or why it did not."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the service's; it cancels us
@@ -135,7 +140,7 @@ def _plan_in_child(
         os.nice(nice)  # planning yields the CPU to the API process, which must stay responsive
     last: dict[str, Any] = {"stage": None, "at": 0.0, "alive_at": 0.0}
 
-    def progress(stage: str, done: int, total: int) -> None:
+    def check() -> None:
         now = time.monotonic()
         if now - last["alive_at"] > 0.5:
             last["alive_at"] = now
@@ -143,11 +148,21 @@ def _plan_in_child(
                 raise Cancelled("the service that started this plan is gone")
         if conn.poll() and conn.recv() == "cancel":
             raise Cancelled("cancelled by request")
+
+    def progress(stage: str, done: int, total: int) -> None:
+        check()
+        now = time.monotonic()
         if stage != last["stage"] or done >= total or now - last["at"] >= _PROGRESS_EVERY_S / 2:
             last["stage"], last["at"] = stage, now
             conn.send(("progress", stage, int(done), int(total)))
 
     try:
+        if dask_scheduler:
+            from gcs.dask_jobs import plan_on_dask
+
+            conn.send(("done", plan_on_dask(dask_scheduler, mission_json, plan_fn, progress, check, path_db_dir,
+                                            stage1_workers)))
+            return
         mission = Mission.model_validate_json(mission_json)
         store = open_path_store(Path(path_db_dir) if path_db_dir else None)
         executor = make_executor(stage1_workers)
@@ -202,8 +217,17 @@ class PlanRunner:
         observer: Observer | None = None,
         nice: int = 10,
         idle_class: bool = False,
+        lease_seconds: float = 30.0,
+        heartbeat_seconds: float = 5.0,
+        dask_scheduler: str | None = None,
+        owner: str | None = None,
     ) -> None:
         self.store = store
+        self.owner = owner or new_owner_id()  # written into the lease of every job this runner claims
+        self.lease_seconds = lease_seconds
+        self.heartbeat_seconds = heartbeat_seconds
+        self.dask_scheduler = dask_scheduler
+        self._next_beat = 0.0
         self.nice = nice
         self.idle_class = idle_class
         self.plan_fn = plan_fn  # None: planner.pipeline.plan_mission, imported in the child
@@ -248,7 +272,7 @@ class PlanRunner:
             if r.process.is_alive():
                 r.process.kill()
         try:
-            self.store.requeue([r.job_id for r in running])
+            self.store.requeue([r.job_id for r in running], owner=self.owner)
         except Exception:  # the next start recovers them anyway
             log.exception("could not re-queue running plans at shutdown")
 
@@ -286,6 +310,7 @@ class PlanRunner:
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
+                self._heartbeat()
                 self._dispatch()
                 self._pump(timeout=0.1)
                 self._check_cancels()
@@ -296,9 +321,39 @@ class PlanRunner:
                 self._wake.wait(0.25)
                 self._wake.clear()
 
+    def _heartbeat(self) -> None:
+        """Renew the leases of running plans; drop those another replica took over; take over expired ones."""
+        now = time.monotonic()
+        if now < self._next_beat:
+            return
+        self._next_beat = now + self.heartbeat_seconds
+        with self._lock:
+            runs = list(self._running.values())
+        if runs:
+            held = self.store.renew_job_leases(self.owner, [r.job_id for r in runs], self.lease_seconds)
+            for run in runs:
+                if run.job_id not in held and run.result is None:
+                    self._lose(run)
+        resumed, failed = self.store.reclaim_expired(self.resume_interrupted, self.max_attempts)
+        if resumed or failed:
+            log.warning("took over expired leases: %d plans re-queued, %d failed 'interrupted'", resumed, failed)
+            self._wake.set()
+
+    def _lose(self, run: _Running) -> None:
+        """Our lease on this job ended (we were cut off from the database too long): stop, write nothing."""
+        log.warning("lost the lease on job %s (mission %s): another replica took it over", run.job_id,
+                    run.mission_id)
+        run.process.terminate()
+        run.process.join(2.0)
+        if run.process.is_alive():
+            run.process.kill()
+        run.conn.close()
+        with self._lock:
+            self._running.pop(run.job_id, None)
+
     def _dispatch(self) -> None:
         while len(self._running) < self.workers and not self._stop.is_set():
-            job = self.store.claim_next_job()
+            job = self.store.claim_next_job(self.owner, self.lease_seconds)
             if job is None:
                 return
             mission = self.store.get_mission(job.mission_id)
@@ -310,14 +365,15 @@ class PlanRunner:
                 args=(
                     child, mission.body, self.plan_fn,
                     str(self.path_db_dir) if self.path_db_dir else None, self.stage1_workers, os.getpid(),
-                    self.nice, self.idle_class,
+                    self.nice, self.idle_class, self.dask_scheduler,
                 ),
                 name=f"plan-{job.mission_id[:8]}",
             )
             try:
                 proc.start()
             except Exception as exc:
-                self.store.finish_job(job.id, "failed", f"could not start a planning process: {exc}")
+                self.store.finish_job(job.id, "failed", f"could not start a planning process: {exc}",
+                                      owner=self.owner)
                 self.observer.job_finished("failed")
                 continue
             finally:
@@ -373,7 +429,8 @@ class PlanRunner:
         run.done, run.total = done, total
         if changed or done >= total or now - run.written_at >= _PROGRESS_EVERY_S:
             run.written_at = now
-            self.store.update_progress(run.job_id, stage, run.stage_index, done, total, run.stage_seconds)
+            self.store.update_progress(run.job_id, stage, run.stage_index, done, total, run.stage_seconds,
+                                       owner=self.owner)
 
     def _close_stage(self, run: _Running, now: float) -> None:
         assert run.stage is not None
@@ -393,7 +450,7 @@ class PlanRunner:
             state, reason, body = "done", None, str(result[1])
         else:
             state, reason, body = str(result[0]), str(result[1]), None
-        if self.store.finish_job(run.job_id, state, reason, body, run.stage_seconds):
+        if self.store.finish_job(run.job_id, state, reason, body, run.stage_seconds, owner=self.owner):
             self.observer.job_finished(state)
         run.conn.close()
         with self._lock:
@@ -426,34 +483,73 @@ class UploadRunner:
     """Runs uploads in a thread pool; ``upload_fn`` uploads every vehicle and verifies it by download."""
 
     def __init__(self, store: Store, upload_fn: UploadFunction, *, workers: int = 4,
-                 observer: Observer | None = None, cancel: threading.Event | None = None) -> None:
+                 observer: Observer | None = None, cancel: threading.Event | None = None,
+                 lease_seconds: float = 30.0, heartbeat_seconds: float = 5.0, owner: str | None = None) -> None:
         self.store = store
         self.upload_fn = upload_fn
         self.observer: Observer = observer or _NoObserver()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="upload")
         self.cancel = cancel or threading.Event()
+        self.owner = owner or new_owner_id()  # uploads are stored held by it (Store.add_upload's owner)
+        self.lease_seconds = lease_seconds
+        self.heartbeat_seconds = heartbeat_seconds
+        self._active: set[str] = set()
+        self._active_lock = threading.Lock()
+        self._halt = threading.Event()
+        self._beat = threading.Thread(target=self._renew_loop, name="upload-leases", daemon=True)
+        self._beat.start()
 
     def submit(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+        """Run a stored upload (added with ``owner=self.owner``) in the pool; its lease is renewed until it ends."""
+        with self._active_lock:
+            self._active.add(upload_id)
         self._pool.submit(self._run, upload_id, plan, mission, vehicles)
 
     def stop(self) -> None:
         """Stop taking uploads; running ones are cancelled through ``cancel`` (given to the upload function)."""
         self.cancel.set()
+        self._halt.set()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
+    def _renew_loop(self) -> None:
+        while not self._halt.wait(self.heartbeat_seconds):
+            with self._active_lock:
+                ids = list(self._active)
+            if not ids:
+                continue
+            try:
+                held = self.store.renew_upload_leases(self.owner, ids, self.lease_seconds)
+            except Exception:
+                log.exception("could not renew upload leases")
+                continue
+            for uid in set(ids) - held:
+                log.warning("upload %s is no longer held by this replica (lease taken over); its writes stop", uid)
+                with self._active_lock:
+                    self._active.discard(uid)
+
     def _run(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
-        self.store.update_upload(upload_id, state="running")
+        try:
+            self._upload(upload_id, plan, mission, vehicles)
+        finally:
+            with self._active_lock:
+                self._active.discard(upload_id)
+
+    def _upload(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+        if not self.store.update_upload(upload_id, state="running", owner=self.owner):
+            log.warning("upload %s is not held by this replica: not started", upload_id)
+            return
         lock = threading.Lock()
 
         def on_vehicle(uav: str, state: VehicleState) -> None:
             with lock:
-                self.store.update_upload(upload_id, vehicles={uav: state})
+                self.store.update_upload(upload_id, vehicles={uav: state}, owner=self.owner)
 
         try:
             results = dict(self.upload_fn(plan, mission, vehicles, on_vehicle))
         except Exception as exc:
             log.exception("upload %s failed", upload_id)
-            self.store.update_upload(upload_id, state="failed", reason=f"{type(exc).__name__}: {exc}")
+            self.store.update_upload(upload_id, state="failed", reason=f"{type(exc).__name__}: {exc}",
+                                     owner=self.owner)
             self.observer.upload_finished("error")
             return
         for v in results.values():
@@ -462,7 +558,7 @@ class UploadRunner:
         failed = sorted(uid for uid, v in results.items() if v.get("state") != "verified")
         self.store.update_upload(
             upload_id, state="done" if ok else "failed", vehicles=results,
-            reason=None if ok else f"not verified: {', '.join(failed)}",
+            reason=None if ok else f"not verified: {', '.join(failed)}", owner=self.owner,
         )
 
 

@@ -48,12 +48,14 @@ def create_app(
         store, plan_fn, workers=settings.plan_workers, queue_limit=settings.queue_limit,
         path_db_dir=settings.path_db_dir, stage1_workers=settings.stage1_workers,
         resume_interrupted=settings.resume_interrupted, max_attempts=settings.max_attempts, observer=metrics,
-        nice=settings.plan_nice, idle_class=settings.plan_idle_class,
+        nice=settings.plan_nice, idle_class=settings.plan_idle_class, lease_seconds=settings.lease_seconds,
+        heartbeat_seconds=settings.heartbeat_seconds, dask_scheduler=settings.dask_scheduler,
     )
     shutdown = threading.Event()
     upload_runner = UploadRunner(
         store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts),
-        workers=settings.upload_workers, observer=metrics, cancel=shutdown,
+        workers=settings.upload_workers, observer=metrics, cancel=shutdown, lease_seconds=settings.lease_seconds,
+        heartbeat_seconds=settings.heartbeat_seconds, owner=runner.owner,
     )
     limits = Limits(
         max_tasks=settings.max_tasks, max_uavs=settings.max_uavs, max_obstacles=settings.max_obstacles,

@@ -112,7 +112,8 @@ def start_upload(
         vehicles[uid] = spec
     initial = {uid: {"state": "pending" if uid in flying else "idle", "items_sent": 0, "items_verified": 0,
                      "items_total": 0, "error": None, "url": specs[uid].get("url")} for uid in body.vehicles}
-    up = services.store.add_upload(mission_id, body.model_dump(mode="json"), initial)
+    up = services.store.add_upload(mission_id, body.model_dump(mode="json"), initial,  # held by this replica
+                                   owner=services.uploads.owner, lease_s=services.uploads.lease_seconds)
     services.uploads.submit(up.id, plan, mission, vehicles)
     url = f"/v1/missions/{mission_id}/uploads/{up.id}"
     response.headers["Location"] = url
