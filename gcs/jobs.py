@@ -227,7 +227,8 @@ class PlanRunner:
         self.lease_seconds = lease_seconds
         self.heartbeat_seconds = heartbeat_seconds
         self.dask_scheduler = dask_scheduler
-        self._next_beat = 0.0
+        self._held: set[str] = set()  # jobs claimed and not yet ended: the heartbeat renews their leases
+        self._lost: set[str] = set()  # jobs whose lease another replica took over: the loop stops them
         self.nice = nice
         self.idle_class = idle_class
         self.plan_fn = plan_fn  # None: planner.pipeline.plan_mission, imported in the child
@@ -245,6 +246,7 @@ class PlanRunner:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._beat: threading.Thread | None = None
 
     # -- life cycle -------------------------------------------------------------------------------
 
@@ -254,6 +256,10 @@ class PlanRunner:
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="plan-runner", daemon=True)
         self._thread.start()
+        # its own thread: starting a planning process (the forkserver's first start loads numpy and the
+        # planner) or a slow query in the loop must not let a lease run out
+        self._beat = threading.Thread(target=self._beat_loop, name="plan-leases", daemon=True)
+        self._beat.start()
         return recovered
 
     def stop(self, timeout: float = 10.0) -> None:
@@ -262,9 +268,12 @@ class PlanRunner:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout)
+        if self._beat is not None:
+            self._beat.join(timeout)
         with self._lock:
             running = list(self._running.values())
             self._running.clear()
+            self._held.clear()
         for r in running:
             if r.process.is_alive():
                 r.process.terminate()
@@ -310,7 +319,7 @@ class PlanRunner:
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
-                self._heartbeat()
+                self._drop_lost()
                 self._dispatch()
                 self._pump(timeout=0.1)
                 self._check_cancels()
@@ -321,23 +330,49 @@ class PlanRunner:
                 self._wake.wait(0.25)
                 self._wake.clear()
 
+    def _beat_loop(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.heartbeat_seconds):
+            started = time.monotonic()
+            try:
+                self._heartbeat()
+            except Exception:  # the next beat tries again; the lease outlasts a few misses
+                log.exception("lease heartbeat failed")
+            took = time.monotonic() - started
+            if started - last > 2 * self.heartbeat_seconds or took > self.heartbeat_seconds:
+                log.warning("lease heartbeat late: %.2f s since the last one, this one took %.2f s (lease %.1f s)",
+                            started - last, took, self.lease_seconds)
+            last = started
+
     def _heartbeat(self) -> None:
-        """Renew the leases of running plans; drop those another replica took over; take over expired ones."""
-        now = time.monotonic()
-        if now < self._next_beat:
-            return
-        self._next_beat = now + self.heartbeat_seconds
+        """Renew the leases of our running plans, note those another replica took over, take over expired ones."""
         with self._lock:
-            runs = list(self._running.values())
-        if runs:
-            held = self.store.renew_job_leases(self.owner, [r.job_id for r in runs], self.lease_seconds)
-            for run in runs:
-                if run.job_id not in held and run.result is None:
-                    self._lose(run)
+            held = list(self._held)
+        if held:
+            kept = self.store.renew_job_leases(self.owner, held, self.lease_seconds)
+            with self._lock:
+                gone = (set(held) - kept) & self._held
+                self._lost |= gone
+                self._held -= gone
+            if gone:
+                self._wake.set()
         resumed, failed = self.store.reclaim_expired(self.resume_interrupted, self.max_attempts)
         if resumed or failed:
             log.warning("took over expired leases: %d plans re-queued, %d failed 'interrupted'", resumed, failed)
             self._wake.set()
+
+    def _drop_lost(self) -> None:
+        with self._lock:
+            lost = [self._running[j] for j in self._lost if j in self._running]
+            self._lost -= {r.job_id for r in lost}  # one claimed but not yet started is dropped once it is
+        for run in lost:
+            if run.result is None:
+                self._lose(run)
+
+    def _release(self, job_id: str) -> None:
+        with self._lock:
+            self._held.discard(job_id)
+            self._lost.discard(job_id)
 
     def _lose(self, run: _Running) -> None:
         """Our lease on this job ended (we were cut off from the database too long): stop, write nothing."""
@@ -350,14 +385,18 @@ class PlanRunner:
         run.conn.close()
         with self._lock:
             self._running.pop(run.job_id, None)
+        self._release(run.job_id)
 
     def _dispatch(self) -> None:
         while len(self._running) < self.workers and not self._stop.is_set():
             job = self.store.claim_next_job(self.owner, self.lease_seconds)
             if job is None:
                 return
+            with self._lock:
+                self._held.add(job.id)
             mission = self.store.get_mission(job.mission_id)
             if mission is None:  # deleted under us
+                self._release(job.id)
                 continue
             parent, child = self._ctx.Pipe(duplex=True)
             proc = self._ctx.Process(
@@ -375,6 +414,7 @@ class PlanRunner:
                 self.store.finish_job(job.id, "failed", f"could not start a planning process: {exc}",
                                       owner=self.owner)
                 self.observer.job_finished("failed")
+                self._release(job.id)
                 continue
             finally:
                 child.close()
@@ -455,6 +495,7 @@ class PlanRunner:
         run.conn.close()
         with self._lock:
             self._running.pop(run.job_id, None)
+        self._release(run.job_id)
         log.info("mission %s: %s%s", run.mission_id, state, f" ({reason})" if reason else "")
 
     def _check_cancels(self) -> None:
