@@ -229,6 +229,7 @@ class PlanRunner:
         self.dask_scheduler = dask_scheduler
         self._held: set[str] = set()  # jobs claimed and not yet ended: the heartbeat renews their leases
         self._lost: set[str] = set()  # jobs whose lease another replica took over: the loop stops them
+        self._cancels_read_at = 0.0
         self.nice = nice
         self.idle_class = idle_class
         self.plan_fn = plan_fn  # None: planner.pipeline.plan_mission, imported in the child
@@ -499,10 +500,18 @@ class PlanRunner:
         log.info("mission %s: %s%s", run.mission_id, state, f" ({reason})" if reason else "")
 
     def _check_cancels(self) -> None:
+        """Look for cancel flags (set by whichever replica took the DELETE): one query, at most every 0.2 s."""
+        now = time.monotonic()
+        if now - self._cancels_read_at < _PROGRESS_EVERY_S:
+            return
+        self._cancels_read_at = now
         with self._lock:
             runs = [r for r in self._running.values() if r.cancel_sent_at is None]
+        if not runs:
+            return
+        flagged = self.store.cancels_requested([r.job_id for r in runs])
         for r in runs:
-            if self.store.cancel_requested(r.job_id):
+            if r.job_id in flagged:
                 self._send_cancel(r)
 
     def _send_cancel(self, run: _Running) -> None:

@@ -468,9 +468,10 @@ class Store:
             return set()
         ids = list(job_ids)
         mine = (JobRow.id.in_(ids), JobRow.lease_owner == owner, JobRow.state == "planning")
-        with self.session() as s:
-            s.execute(update(JobRow).where(*mine).values(lease_expires_at=time.time() + lease_s))
-            return set(s.scalars(select(JobRow.id).where(*mine)).all())
+        with self.session() as s:  # one statement: the heartbeat must stay cheap on a loaded database
+            res = s.execute(update(JobRow).where(*mine).values(lease_expires_at=time.time() + lease_s)
+                            .returning(JobRow.id))
+            return {str(r[0]) for r in res}
 
     def update_progress(
         self, job_id: str, stage: str, stage_index: int, done: int, total: int, stage_seconds: dict[str, float],
@@ -548,6 +549,12 @@ class Store:
                 row.cancel_requested, row.updated_at = True, now
             return _job(row)
 
+    def cancels_requested(self, job_ids: Sequence[str]) -> set[str]:
+        """Which of ``job_ids`` have a cancel request."""
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(JobRow.id).where(JobRow.id.in_(list(job_ids)), JobRow.cancel_requested))
+            return {str(r[0]) for r in rows}
+
     def cancel_requested(self, job_id: str) -> bool:
         with self.session() as s:
             return bool(s.scalar(select(JobRow.cancel_requested).where(JobRow.id == job_id)))
@@ -611,6 +618,16 @@ class Store:
     def _reclaim(self, at_start: bool, resume: bool, max_attempts: int) -> tuple[int, int]:
         now = time.time()
         resumed = failed = 0
+        if not at_start:  # the every-heartbeat sweep: one read, no lock and no write unless a lease ran out
+            with self.engine.connect() as conn:
+                expired = conn.execute(
+                    select(JobRow.id).where(JobRow.state == "planning", JobRow.lease_expires_at < now).limit(1)
+                ).first() or conn.execute(
+                    select(UploadRow.id).where(UploadRow.state.in_(("queued", "running")),
+                                               UploadRow.lease_expires_at < now).limit(1)
+                ).first()
+            if expired is None:
+                return 0, 0
         with self.session() as s:
             q = select(JobRow).where(JobRow.state == "planning", self._gone(s, JobRow, ["planning"], at_start, now))
             if self._row_locks:
@@ -707,8 +724,9 @@ class Store:
         mine = (UploadRow.id.in_(list(upload_ids)), UploadRow.lease_owner == owner,
                 UploadRow.state.in_(("queued", "running")))
         with self.session() as s:
-            s.execute(update(UploadRow).where(*mine).values(lease_expires_at=time.time() + lease_s))
-            return set(s.scalars(select(UploadRow.id).where(*mine)).all())
+            res = s.execute(update(UploadRow).where(*mine).values(lease_expires_at=time.time() + lease_s)
+                            .returning(UploadRow.id))
+            return {str(r[0]) for r in res}
 
     def ping(self) -> bool:
         with self.engine.connect() as conn:

@@ -31,7 +31,7 @@ from tests.gcs.api.support import postgres_or_skip
 pytestmark = pytest.mark.postgres
 
 ROOT = Path(__file__).resolve().parents[2]
-LEASE_S, HEARTBEAT_S = 8.0, 1.0  # generous: on the shared 2-core machine one renewal took 2.5 s once
+LEASE_S, HEARTBEAT_S = 10.0, 1.0  # generous: at load 27 on the 2 shared cores one renewal waited 12 s
 
 LAUNCHER = """
 import uvicorn
