@@ -28,7 +28,7 @@ from gcs.store import Store
 from planner.scenarios import generate
 from tests.gcs.api.support import postgres_or_skip
 
-pytestmark = pytest.mark.postgres
+pytestmark = [pytest.mark.postgres, pytest.mark.timeout(600)]  # two service processes on 2 shared cores
 
 ROOT = Path(__file__).resolve().parents[2]
 LEASE_S, HEARTBEAT_S = 10.0, 1.0  # generous: at load 27 on the 2 shared cores one renewal waited 12 s
@@ -69,7 +69,7 @@ class Replica:
         self.proc = subprocess.Popen([sys.executable, "-c", LAUNCHER.format(port=self.port)], env=env,
                                      stdout=self.log, stderr=subprocess.STDOUT, cwd=ROOT)
         self.http = httpx.Client(base_url=self.url, timeout=10)
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # the shared machine has been seen at load 29: imports take long
         while True:
             try:
                 if self.http.get("/healthz").status_code == 200:
