@@ -340,7 +340,7 @@ class PlanRunner:
             except Exception:  # the next beat tries again; the lease outlasts a few misses
                 log.exception("lease heartbeat failed")
             took = time.monotonic() - started
-            if max(started - last - self.heartbeat_seconds, took) > self.lease_seconds / 4:  # a quarter of the lease gone
+            if max(started - last - self.heartbeat_seconds, took) > self.lease_seconds / 4:  # a quarter gone
                 log.warning("lease heartbeat late: %.2f s since the last one, this one took %.2f s (lease %.1f s)",
                             started - last, took, self.lease_seconds)
             last = started
