@@ -53,7 +53,8 @@ def create_app(
     )
     shutdown = threading.Event()
     upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts),
+        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts,
+                                                     settings.upload_home_limit),
         workers=settings.upload_workers, observer=metrics, cancel=shutdown, lease_seconds=settings.lease_seconds,
         heartbeat_seconds=settings.heartbeat_seconds, owner=runner.owner,
     )
