@@ -10,6 +10,7 @@ stalls; the autopilot's own offboard-loss failsafe is the second line.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -128,6 +129,10 @@ def connect(link: VehicleLink, timeout: float = 15.0, transport: Transport | Non
     tr = transport or open_transport(link.url, signing_key=link.signing_key)
     client = MissionClient(tr, link.system_id, link.component_id, link.timing)
     client.wait_heartbeat(timeout)
+    # ArduCopter streams GLOBAL_POSITION_INT / MISSION_CURRENT only when asked (../shared/sitl/README.md)
+    for msg_id, interval_us in ((33, 100_000), (42, 1_000_000)):
+        with contextlib.suppress(MissionProtocolError):
+            client.command(511, float(msg_id), float(interval_us), timeout=1.0, retries=2)
     return client
 
 

@@ -149,7 +149,13 @@ def normalise(item: MissionItem, autopilot: Autopilot) -> MissionItem:
     PX4 stores MISSION_ITEM_INT fields as sent (float32 on the wire); 'current' is not part of a plan.
     """
     item = replace(on_wire(item), current=0)
-    if autopilot == "px4":
+    if autopilot == "px4":  # PX4 v1.16.0 (recorded, tests/data/conformance/px4.json): yaw in [0, 360), no param3
+        if item.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_LAND, Cmd.NAV_TAKEOFF) and not math.isnan(item.param4):
+            item = replace(item, param4=f32(item.param4 % 360.0))
+        if item.command == Cmd.NAV_WAYPOINT:
+            item = replace(item, param3=0.0)
+        if item.mission_type == MissionType.FENCE:
+            item = replace(item, autocontinue=0)
         return item
     frame = int(_INT_TO_FLOAT_FRAME.get(item.frame, item.frame))
     if item.command not in POSITIONAL:
@@ -158,6 +164,10 @@ def normalise(item: MissionItem, autopilot: Autopilot) -> MissionItem:
     p1, p2, p3, p4 = item.params
     if item.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT):
         p1, p2, p3, p4 = float(max(0, min(65535, round(p1)))), 0.0, 0.0, 0.0
+    elif item.command == Cmd.NAV_LAND:  # ArduCopter 4.7.0-dev keeps only the sign of the yaw (+1 / -1)
+        p4 = -1.0 if p4 < 0 else 1.0
+    elif item.command == Cmd.NAV_LOITER_TIME:  # whole seconds (truncated), param3 only its sign
+        p1, p2, p3, p4 = float(max(0, min(65535, int(p1)))), 0.0, -1.0 if p3 < 0 else 1.0, 0.0
     z = round(item.z * 100.0) / 100.0
     return replace(item, frame=int(frame), autocontinue=autocontinue, param1=p1, param2=p2, param3=p3,
                    param4=p4, z=z)

@@ -23,6 +23,7 @@ Progress = Callable[[int, int], None]
 """``progress(done, total)`` items of the current transfer."""
 
 MAV_RESULT_ACCEPTED = 0
+MAV_MISSION_INVALID_SEQUENCE = 13
 
 # MAV_MISSION_RESULT -> a sentence an operator can act on.
 MISSION_RESULT_TEXT: dict[int, str] = {
@@ -259,6 +260,10 @@ class MissionClient:
                         self.last_opaque_id = opaque
                         return opaque
                     continue
+                if msg.type == MAV_MISSION_INVALID_SEQUENCE and highest >= 0:
+                    # ArduCopter 4.7.0-dev (recorded, tests/data/conformance/ardupilot.json) answers a duplicated
+                    # item with INVALID_SEQUENCE and carries on asking for the one it needs: not a refusal
+                    continue
                 raise nack_error(msg.type, mission_type, "upload")
             seq = msg.seq
             if seq >= n or seq > highest + 1:
@@ -345,8 +350,21 @@ class MissionClient:
         raise MissionProtocolError(FailureKind.TIMEOUT, f"no COMMAND_ACK for command {command}")
 
     def set_current(self, seq: int) -> None:
-        """Make ``seq`` the current mission item (MAV_CMD_DO_SET_MISSION_CURRENT)."""
+        """Make ``seq`` the current mission item (MAV_CMD_DO_SET_MISSION_CURRENT).
+
+        PX4 v1.16.0 SITL answers that command UNSUPPORTED (recorded, tests/data/conformance/px4.json) but
+        takes the MISSION_SET_CURRENT message, confirmed by a MISSION_CURRENT with the new seq.
+        """
         result = self.command(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq))
+        if result == 3:  # MAV_RESULT_UNSUPPORTED
+            for _ in range(self.timing.retries + 1):
+                self._send(mavlink2.MAVLink_mission_set_current_message(self.target_system, self.target_component,
+                                                                        seq))
+                deadline = time.monotonic() + self.timing.timeout
+                while (left := deadline - time.monotonic()) > 0:
+                    cur = self.next_message(frozenset({"MISSION_CURRENT"}), left)
+                    if cur is not None and cur.seq == seq:
+                        return
         if result != MAV_RESULT_ACCEPTED:
             raise MissionProtocolError(FailureKind.NACK, f"vehicle refused to set the current item to {seq}"
                                        f" (MAV_RESULT {result})", result)
