@@ -27,7 +27,8 @@ from gcs.mavlink.upload import PymavlinkBackend, UploadOptions, upload_fleet, ve
 from planner.model import Mission
 from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
-from sitl_mocks.plans import straight_plan
+from tests.support.links import vehicle_links
+from tests.support.plans import straight_plan
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench"
 SPEC = LinkTiming()  # 1.5 s / 0.25 s / 5 retries, the mission protocol's recommendation
@@ -50,7 +51,7 @@ def one_upload(n: int, loss: float, timing: LinkTiming, repeats: int) -> dict[st
     ver_s: list[float] = []
     failed: list[str] = []
     with MockFleet(1, "px4", faults=faults, item_timeout=timing.item_timeout, item_retries=timing.retries) as fleet:
-        link = fleet.links(["v"], timing=timing)["v"]
+        link = vehicle_links(fleet, ["v"], timing=timing)["v"]
         backend = PymavlinkBackend(link, threading.Event())
         backend.connect(10.0)
         try:
@@ -98,7 +99,7 @@ def fleet_upload(count: int, mission: Mission) -> dict[str, Any]:
     routes = {f"uav{k + 1}": [mission.tasks[k % len(mission.tasks)].id] for k in range(count)}
     plan = straight_plan(many, routes, cruise_altitude=30.0)
     with MockFleet(count, "px4") as fleet:
-        links = fleet.links(list(routes), timing=SPEC)
+        links = vehicle_links(fleet, list(routes), timing=SPEC)
         t0 = time.perf_counter()
         results = upload_fleet(plan, many, links, UploadOptions(connect_timeout=20.0))
         wall = time.perf_counter() - t0

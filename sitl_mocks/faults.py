@@ -1,9 +1,11 @@
 """Fault injection for one mock vehicle's link: loss, duplication, reordering, delay / jitter.
 
-``FaultyTransport`` wraps any transport at the message level, in both directions, so the GCS sees
-exactly what a bad radio link would do to whole MAVLink frames. The vehicle-level faults (a drop of
-the connection mid-transfer, a reboot, NACKs on chosen items, a small item limit) are read by the
-mock vehicle itself from the same ``Faults`` value.
+``FaultyPort`` wraps the vehicle's byte port, chunk by chunk (a UDP datagram or one queued frame is one
+MAVLink frame), in both directions, so the GCS sees what a bad radio link does to whole frames. The
+vehicle-level faults (a drop of the connection mid-transfer, a reboot, NACKs on chosen items, a small
+item limit, refused or swallowed parameters, a stall) are read by the mock vehicle itself from the same
+``Faults`` value. For a real SITL the same link faults come from the datagram proxy
+``sitl_mocks.udp_proxy``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from gcs.mavlink.transport import Message, Transport
+from sitl_mocks.wire import Port
 
 
 @dataclass
@@ -34,6 +36,8 @@ class Faults:
     item_limit: int | None = None  # refuse larger plans with NO_SPACE
     param_refuse: frozenset[str] = frozenset()  # parameters whose PARAM_SET is answered with the old value
     param_value_drop: int = 0  # swallow this many PARAM_VALUE answers (then answer normally)
+    stall_at_item: int | None = None  # stop answering (but keep the link) when this upload item arrives ...
+    stall_for: float = 2.0  # ... for this many wall seconds, then carry on where it was
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -49,18 +53,18 @@ class Faults:
         return bool(self.loss or self.duplicate or self.reorder or self.delay or self.jitter)
 
 
-class FaultyTransport:
-    """A transport that loses, duplicates, reorders and delays messages in both directions."""
+class FaultyPort:
+    """A port that loses, duplicates, reorders and delays chunks in both directions."""
 
-    def __init__(self, inner: Transport, faults: Faults) -> None:
+    def __init__(self, inner: Port, faults: Faults) -> None:
         self.inner = inner
         self.faults = faults
         self._rng = random.Random(faults.seed)
         self._lock = threading.Lock()
-        self._outgoing: list[tuple[float, int, Message]] = []  # (due, tie, msg) heap
-        self._incoming: list[tuple[float, int, Message]] = []
-        self._held_out: Message | None = None
-        self._held_in: Message | None = None
+        self._outgoing: list[tuple[float, int, bytes]] = []  # (due, tie, msg) heap
+        self._incoming: list[tuple[float, int, bytes]] = []
+        self._held_out: bytes | None = None
+        self._held_in: bytes | None = None
         self._tie = itertools.count()
         self.silent_until = 0.0  # a dropped connection: nothing in or out until then
 
@@ -68,7 +72,7 @@ class FaultyTransport:
         f = self.faults
         return f.delay + (self._rng.uniform(0.0, f.jitter) if f.jitter else 0.0)
 
-    def _schedule(self, heap: list[tuple[float, int, Message]], msg: Message, now: float) -> None:
+    def _schedule(self, heap: list[tuple[float, int, bytes]], msg: bytes, now: float) -> None:
         """Apply loss, duplication and reordering to one message and queue what survives."""
         f = self.faults
         if self._rng.random() < f.loss:
@@ -77,7 +81,7 @@ class FaultyTransport:
         for _ in range(copies):
             heapq.heappush(heap, (now + self._delay(), next(self._tie), msg))
 
-    def _reordered(self, msg: Message, outgoing: bool) -> list[Message]:
+    def _reordered(self, msg: bytes, outgoing: bool) -> list[bytes]:
         """With probability ``reorder`` hold this message back until the next one has gone."""
         held = self._held_out if outgoing else self._held_in
         if held is not None:
@@ -97,9 +101,9 @@ class FaultyTransport:
     def _flush(self, now: float) -> None:
         while self._outgoing and self._outgoing[0][0] <= now:
             _, _, msg = heapq.heappop(self._outgoing)
-            self.inner.send(msg)
+            self.inner.write(msg)
 
-    def send(self, msg: Message) -> None:
+    def write(self, msg: bytes) -> None:
         with self._lock:
             now = time.monotonic()
             if now < self.silent_until:
@@ -108,7 +112,7 @@ class FaultyTransport:
                 self._schedule(self._outgoing, m, now)
             self._flush(now)
 
-    def recv(self, timeout: float) -> Message | None:
+    def read(self, timeout: float) -> bytes | None:
         deadline = time.monotonic() + timeout
         while True:
             with self._lock:
@@ -117,7 +121,7 @@ class FaultyTransport:
                 if self._incoming and self._incoming[0][0] <= now:
                     return heapq.heappop(self._incoming)[2]
             remaining = deadline - time.monotonic()
-            msg = self.inner.recv(max(0.0, min(remaining, 0.005)))
+            msg = self.inner.read(max(0.0, min(remaining, 0.005)))
             if msg is None:
                 if remaining <= 0:
                     return None

@@ -1,8 +1,9 @@
 """A fleet of mock vehicles, each on its own UDP (or TCP) port with its own system id.
 
 ``with MockFleet(3, "px4", speedup=10) as fleet:`` starts them in threads; ``fleet.urls`` are the
-GCS-side connection URLs, ``fleet.links()`` ready ``VehicleLink`` values, and every vehicle's flown
-telemetry log stays available after the flight for tests that check visits, separation and timing.
+ground-station-side connection URLs (MAVSDK's forms), ``fleet.system_ids`` their system ids, and every
+vehicle's flown telemetry log stays available after the flight for tests that check visits,
+separation and timing. Building the GCS's links from the URLs is the GCS's business, not the mock's.
 """
 
 from __future__ import annotations
@@ -11,11 +12,9 @@ from collections.abc import Sequence
 from dataclasses import replace
 from typing import Literal
 
-from gcs.mavlink.protocol import LinkTiming
-from gcs.mavlink.transport import MavutilTransport
-from gcs.mavlink.upload import VehicleLink
 from sitl_mocks.faults import Faults
 from sitl_mocks.vehicle import FlightParams, MockVehicle, Personality, TelemetrySample
+from sitl_mocks.wire import Port, TcpServerPort, UdpPort
 
 
 class MockFleet:
@@ -41,6 +40,7 @@ class MockFleet:
         item_timeout: float = 0.25,
         item_retries: int = 5,
         signing_keys: Sequence[bytes | None] | None = None,
+        ready_time: float = 0.0,
     ) -> None:
         if count < 1:
             raise ValueError("count must be >= 1")
@@ -58,22 +58,21 @@ class MockFleet:
         self.system_ids = [first_system_id + i for i in range(count)]
         keys = list(signing_keys) if signing_keys is not None else [None] * count
         for i in range(count):
-            port = base_port + i if base_port else 0
+            number = base_port + i if base_port else 0
+            port: Port
             if gcs_listens:
-                own, gcs = f"udpout://127.0.0.1:{port}", f"udpin://127.0.0.1:{port}"
+                port, url = UdpPort(listen=0, target=("127.0.0.1", number)), f"udpin://127.0.0.1:{number}"
             elif link == "tcp":
-                own, gcs = f"tcpin://127.0.0.1:{port}", ""
+                server = TcpServerPort(number)
+                port, url = server, f"tcpout://127.0.0.1:{server.local_port}"
             else:
-                own, gcs = f"udpin://127.0.0.1:{port}", ""
-            transport = MavutilTransport(own, source_system=self.system_ids[i], source_component=1,
-                                         signing_key=keys[i])
-            if not gcs:
-                scheme = "tcpout" if link == "tcp" else "udpout"
-                gcs = f"{scheme}://127.0.0.1:{transport.local_port}"
-            self.urls.append(gcs)
+                udp = UdpPort(listen=number)
+                port, url = udp, f"udpout://127.0.0.1:{udp.local_port}"
+            self.urls.append(url)
             self.vehicles.append(MockVehicle(
-                transport, self.system_ids[i], autopilot, home=home, speedup=speedup, faults=per[i],
-                flight=flight, item_timeout=item_timeout, item_retries=item_retries))
+                port, self.system_ids[i], autopilot, home=home, speedup=speedup, faults=per[i],
+                flight=flight, item_timeout=item_timeout, item_retries=item_retries, signing_key=keys[i],
+                ready_time=ready_time))
 
     def start(self) -> MockFleet:
         for v in self.vehicles:
@@ -89,18 +88,6 @@ class MockFleet:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-    def links(self, uavs: Sequence[str] | None = None, timing: LinkTiming | None = None,
-              backend: Literal["pymavlink", "mavsdk"] = "pymavlink",
-              signing_keys: Sequence[bytes | None] | None = None) -> dict[str, VehicleLink]:
-        """UAV id -> VehicleLink for every vehicle (ids default to uav1, uav2, ...)."""
-        names = list(uavs) if uavs is not None else [f"uav{i + 1}" for i in range(len(self.vehicles))]
-        keys = list(signing_keys) if signing_keys is not None else [None] * len(names)
-        return {
-            name: VehicleLink(url, self.autopilot, backend, sysid, signing_key=key,
-                              timing=timing or LinkTiming())
-            for name, url, sysid, key in zip(names, self.urls, self.system_ids, keys, strict=False)
-        }
 
     def telemetry(self, index: int) -> list[TelemetrySample]:
         """The flown log of vehicle ``index`` (a copy)."""

@@ -13,13 +13,11 @@ import multiprocessing as mp
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
-from typing import Any, Literal
+from typing import Any
 
-from gcs.mavlink.protocol import LinkTiming
-from gcs.mavlink.transport import MavutilTransport
-from gcs.mavlink.upload import VehicleLink
 from sitl_mocks.faults import Faults
 from sitl_mocks.vehicle import FlightParams, MockVehicle, Personality, TelemetrySample
+from sitl_mocks.wire import UdpPort
 
 START_TIMEOUT_S = 60.0
 REPLY_TIMEOUT_S = 120.0
@@ -62,9 +60,9 @@ def _serve(specs: Sequence[VehicleSpec], conn: Connection) -> None:
     vehicles: list[MockVehicle] = []
     urls: list[str] = []
     for s in specs:
-        transport = MavutilTransport("udpin://127.0.0.1:0", source_system=s.system_id, source_component=1)
-        urls.append(f"udpout://127.0.0.1:{transport.local_port}")
-        vehicles.append(MockVehicle(transport, s.system_id, s.autopilot, home=s.home, speedup=s.speedup,
+        port = UdpPort(listen=0)
+        urls.append(f"udpout://127.0.0.1:{port.local_port}")
+        vehicles.append(MockVehicle(port, s.system_id, s.autopilot, home=s.home, speedup=s.speedup,
                                     faults=s.faults, flight=s.flight).start())
     conn.send(urls)
     try:
@@ -90,7 +88,7 @@ def _serve(specs: Sequence[VehicleSpec], conn: Connection) -> None:
 class ProcessMockFleet:
     """Mock vehicles of ``specs`` spread round-robin over ``processes`` child processes.
 
-    Same surface as ``MockFleet`` where tests need it: ``urls`` and ``links()`` in spec order, plus
+    Same surface as ``MockFleet`` where tests need it: ``urls`` and ``system_ids`` in spec order, plus
     ``states()`` (cheap, for polling a flight) and ``logs()`` (every vehicle's flown log).
     """
 
@@ -140,15 +138,13 @@ class ProcessMockFleet:
     def logs(self) -> list[FlownLog]:
         return self._ask("logs")
 
-    def links(self, uavs: Sequence[str], timing: LinkTiming | None = None,
-              backend: Literal["pymavlink", "mavsdk"] = "pymavlink") -> dict[str, VehicleLink]:
-        """UAV id -> VehicleLink, ``uavs`` in spec order."""
-        if len(uavs) != len(self.specs):
-            raise ValueError(f"{len(uavs)} UAV ids for {len(self.specs)} vehicles")
-        return {
-            name: VehicleLink(url, s.autopilot, backend, s.system_id, timing=timing or LinkTiming())
-            for name, url, s in zip(uavs, self.urls, self.specs, strict=True)
-        }
+    @property
+    def system_ids(self) -> list[int]:
+        return [s.system_id for s in self.specs]
+
+    @property
+    def autopilots(self) -> list[Personality]:
+        return [s.autopilot for s in self.specs]
 
     def stop(self) -> None:
         for conn, proc in zip(self._conns, self._procs, strict=True):

@@ -19,17 +19,18 @@ import struct
 import threading
 import time
 import zlib
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from gcs.mavlink.geodesy import LocalFrame
-from gcs.mavlink.items import Cmd, MissionItem, MissionType
-from gcs.mavlink.transport import PLAN_IDS, Message, Transport, mavlink2
-from sitl_mocks.faults import Faults, FaultyTransport
+from sitl_mocks import items as cmd
+from sitl_mocks.faults import Faults, FaultyPort
+from sitl_mocks.geodesy import HomeFrame
+from sitl_mocks.items import Item, home_item, stored
+from sitl_mocks.items import Personality as Personality
+from sitl_mocks.wire import Codec, Message, MissionAck, MissionCount, MissionCurrent, Port, mavlink
 
-Personality = Literal["px4", "ardupilot"]
+mavlink2 = mavlink  # the shipped pymavlink dialect (ardupilotmega, a superset of common)
 
 # Flight modes of the mock, and how each autopilot encodes them in HEARTBEAT.custom_mode.
 HOLD, MISSION, OFFBOARD, RTL, LAND = "hold", "mission", "offboard", "rtl", "land"
@@ -37,20 +38,26 @@ _PX4_MODES = {  # (main mode, sub mode); custom_mode = main << 16 | sub << 24
     HOLD: (4, 3), MISSION: (4, 4), OFFBOARD: (6, 0), RTL: (4, 5), LAND: (4, 6),
 }
 _APM_MODES = {HOLD: 5, MISSION: 3, OFFBOARD: 4, RTL: 6, LAND: 9}  # LOITER, AUTO, GUIDED, RTL, LAND
+# other modes the stacks accept and report, flown here as a hold: ArduCopter STABILIZE, ALT_HOLD, POSHOLD,
+# BRAKE; PX4 AUTO.TAKEOFF, POSCTL, ALTCTL, MANUAL
+_APM_OTHER_MODES = {0, 2, 16, 17}
+_PX4_OTHER_MODES = {(4, 2), (3, 0), (2, 0), (1, 0)}
 
 _REAL32, _INT8, _INT32 = 9, 2, 6  # MAV_PARAM_TYPE
 # A few parameters per personality: name -> (MAV_PARAM_TYPE, default), the stacks' own defaults.
 PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
     "px4": {"GF_MAX_VER_DIST": (_REAL32, 0.0), "GF_MAX_HOR_DIST": (_REAL32, 0.0), "GF_ACTION": (_INT32, 2.0),
-            "COM_OF_LOSS_T": (_REAL32, 1.0), "MIS_TAKEOFF_ALT": (_REAL32, 2.5)},
+            "COM_OF_LOSS_T": (_REAL32, 5.0), "MIS_TAKEOFF_ALT": (_REAL32, 2.5)},
     "ardupilot": {"FENCE_ENABLE": (_INT8, 0.0), "FENCE_TYPE": (_INT8, 7.0), "FENCE_ACTION": (_INT8, 1.0),
                   "FENCE_ALT_MAX": (_REAL32, 100.0), "FENCE_MARGIN": (_REAL32, 2.0),
                   "WPNAV_SPEED": (_REAL32, 1000.0)},
 }
-def _ids(*ids: int) -> tuple[int, ...]:
-    """Plan-id extension fields, when the dialect has them (gcs.mavlink.dialect)."""
-    return ids if PLAN_IDS else ()
-
+# The largest MISSION_COUNT each stack starts a transfer for, per mission type (recorded, see
+# tests/data/conformance: ArduCopter 4.7.0-dev SITL, PX4 v1.16.0 SITL); more is answered NO_SPACE.
+CAPACITY: dict[str, dict[int, int]] = {
+    "ardupilot": {0: 650, 1: 70, 2: 46},
+    "px4": {0: 10000, 1: 64, 2: 32},
+}
 
 _INT_RANGE = {_INT8: (-128, 127), _INT32: (-(2**31), 2**31 - 1)}
 
@@ -65,7 +72,7 @@ class FlightParams:
     acceptance_radius: float = 2.0
     climb_rate: float = 3.0
     land_speed: float = 1.5
-    offboard_timeout: float = 1.0  # PX4 COM_OF_LOSS_T (default 1 s): seconds (sim) without setpoints
+    offboard_timeout: float = 1.0  # sim s without setpoints before the failsafe (PX4 COM_OF_LOSS_T; SIH reports 5)
     offboard_gain: float = 1.5  # position error -> velocity correction, 1/s
 
 
@@ -87,7 +94,7 @@ class _Transfer:
     count: int
     partner: tuple[int, int]
     expected: int = 0
-    items: list[MissionItem] = field(default_factory=list)
+    items: list[Item] = field(default_factory=list)
     last_activity: float = 0.0
     retries: int = 0
 
@@ -97,7 +104,7 @@ class MockVehicle:
 
     def __init__(
         self,
-        transport: Transport,
+        port: Port,
         system_id: int = 1,
         personality: Personality = "px4",
         home: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
@@ -107,19 +114,29 @@ class MockVehicle:
         item_timeout: float = 0.25,
         item_retries: int = 5,
         boot_time: float | None = None,
+        signing_key: bytes | None = None,
+        ready_time: float = 0.0,
     ) -> None:
         self.faults = faults or Faults()
-        self.link = FaultyTransport(transport, self.faults)
+        self.port = FaultyPort(port, self.faults)
+        self.link = Codec(self.port, system_id, 1, signing_key)
         self.system_id = system_id
         self.personality: Personality = personality
         self.home = home
-        self.frame = LocalFrame(*home)
+        self.frame = HomeFrame(*home)
         self.speedup = speedup
         self.params = flight or FlightParams()
         self.item_timeout = item_timeout
         self.item_retries = item_retries
         self.boot_time = boot_time if boot_time is not None else (2.5 if personality == "ardupilot" else 0.5)
-        self.plans: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
+        self.ready_time = max(ready_time, self.boot_time)
+        # a fresh ArduPilot holds its home as a one-item mission (count 1); after a clear it holds nothing
+        self.plans: dict[int, list[Item]] = {0: [home_item(*home)] if personality == "ardupilot" else [], 1: [], 2: []}
+        self._reading: dict[int, bool] = {}
+        # streamed messages: id -> interval (sim s). PX4 streams position and mission progress unasked;
+        # ArduCopter (README, recorded) only what MAV_CMD_SET_MESSAGE_INTERVAL asked for
+        self.streams: dict[int, float] = {33: 0.1, 42: 1.0} if personality == "px4" else {}
+        self._int_mode = False  # PX4: MISSION_*_INT seen last from the GCS (else legacy MISSION_REQUEST / ITEM)
         self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
         self.param_types = {name: t for name, (t, _) in PARAMETERS[personality].items()}
         self.param_values = {name: v for name, (_, v) in PARAMETERS[personality].items()}
@@ -163,6 +180,7 @@ class MockVehicle:
         self.velocity = np.zeros(3)
         self.armed = False
         self.mode = HOLD
+        self.custom_mode: int | None = None
         self.current = 1 if self.personality == "ardupilot" else 0
         self.cruise_speed = self.params.default_speed
         self.hold_until: float | None = None
@@ -194,7 +212,7 @@ class MockVehicle:
     def time_boot_ms(self) -> int:
         return int((self.sim_time - self._boot_sim) * 1000) & 0xFFFFFFFF
 
-    def stored(self, mission_type: int = 0) -> list[MissionItem]:
+    def stored(self, mission_type: int = 0) -> list[Item]:
         """The plan of one type as the vehicle holds it (a copy)."""
         with self._lock:
             return list(self.plans[mission_type])
@@ -230,12 +248,14 @@ class MockVehicle:
                 if self.sim_time >= next_hb:
                     next_hb = self.sim_time + 1.0
                     self._send_heartbeat()
-                if self.sim_time >= next_pos and now - last_pos_wall >= 0.02:
-                    next_pos = self.sim_time + 0.1
+                pos_every = self.streams.get(33)
+                if pos_every is not None and self.sim_time >= next_pos and now - last_pos_wall >= 0.02:
+                    next_pos = self.sim_time + pos_every
                     last_pos_wall = now
                     self._send_position()
-                if self.sim_time >= next_cur:
-                    next_cur = self.sim_time + 1.0
+                cur_every = self.streams.get(42)
+                if cur_every is not None and self.sim_time >= next_cur:
+                    next_cur = self.sim_time + cur_every
                     self._send_mission_current()
 
     def _advance(self, dt: float) -> None:
@@ -257,6 +277,8 @@ class MockVehicle:
     # telemetry
 
     def _custom_mode(self) -> int:
+        if self.custom_mode is not None:
+            return self.custom_mode
         if self.personality == "px4":
             main, sub = _PX4_MODES[self.mode]
             return (main << 16) | (sub << 24)
@@ -273,8 +295,8 @@ class MockVehicle:
             mavlink2.MAV_TYPE_QUADROTOR, autopilot, base, self._custom_mode(), status, 3))
 
     def lla(self) -> tuple[float, float, float]:
-        g = self.frame.to_geodetic(self.position)
-        return float(g[0]), float(g[1]), self.home[2] + float(self.position[2])
+        lat, lon, _ = self.frame.to_geodetic(self.position)
+        return lat, lon, self.home[2] + float(self.position[2])
 
     def _send_position(self) -> None:
         lat, lon, alt = self.lla()
@@ -287,9 +309,8 @@ class MockVehicle:
         n = len(self.plans[0])
         total = n - 1 if self.personality == "ardupilot" and n else n
         state = 1 if n == 0 else (5 if self.mission_finished else (3 if self.mode == MISSION else 2))
-        self._send(mavlink2.MAVLink_mission_current_message(
-            self.current, total if n else 65535, state, 1 if self.mode == MISSION else 0,
-            *_ids(self.plan_id(0), self.plan_id(1), self.plan_id(2))))
+        self._send(MissionCurrent(self.current, total if n else 65535, state, 1 if self.mode == MISSION else 0,
+                                  self.plan_id(0), self.plan_id(1), self.plan_id(2)))
 
     # ---------------------------------------------------------------------------------------
     # protocol
@@ -302,6 +323,8 @@ class MockVehicle:
         if not self._addressed(msg):
             return
         kind = msg.get_type()
+        if kind in ("MISSION_ITEM_INT", "MISSION_REQUEST_INT", "MISSION_ITEM", "MISSION_REQUEST"):
+            self._int_mode = kind.endswith("_INT")
         handler = {
             "MISSION_COUNT": self._on_count,
             "MISSION_ITEM_INT": self._on_item,
@@ -310,6 +333,7 @@ class MockVehicle:
             "MISSION_REQUEST_INT": self._on_request,
             "MISSION_REQUEST": self._on_request,
             "MISSION_CLEAR_ALL": self._on_clear,
+            "MISSION_ACK": self._on_mission_ack,
             "MISSION_SET_CURRENT": self._on_set_current,
             "COMMAND_LONG": self._on_command,
             "PARAM_SET": self._on_param_set,
@@ -328,17 +352,19 @@ class MockVehicle:
     def _ack(self, partner: tuple[int, int], code: int, mission_type: int) -> None:
         # an accepted upload carries the new plan's id (MISSION_ACK.opaque_id, MAVLink 2 extension)
         opaque = self.plan_id(mission_type) if code == 0 and mission_type in (0, 1, 2) else 0
-        self._send(mavlink2.MAVLink_mission_ack_message(partner[0], partner[1], code, mission_type, *_ids(opaque)))
+        self._send(MissionAck(partner[0], partner[1], code, mission_type, opaque))
 
     def _request(self, t: _Transfer) -> None:
         t.last_activity = time.monotonic()
-        cls = (mavlink2.MAVLink_mission_request_message if self.personality == "ardupilot"
-               else mavlink2.MAVLink_mission_request_int_message)
+        # ArduCopter always asks with the legacy MISSION_REQUEST; PX4 with the kind the GCS used last (recorded)
+        legacy = self.personality == "ardupilot" or not self._int_mode
+        cls = mavlink2.MAVLink_mission_request_message if legacy else mavlink2.MAVLink_mission_request_int_message
         self._send(cls(t.partner[0], t.partner[1], t.expected, t.mission_type))
 
-    def _item_limit(self) -> int:
-        return self.faults.item_limit if self.faults.item_limit is not None else (
-            650 if self.personality == "ardupilot" else 65534)
+    def _item_limit(self, mission_type: int) -> int:
+        if self.faults.item_limit is not None:
+            return self.faults.item_limit
+        return CAPACITY[self.personality][mission_type]
 
     def _on_count(self, msg: Message) -> None:
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -357,9 +383,13 @@ class MockVehicle:
         if t is not None and t.partner != partner:
             self._ack(partner, 1, mtype)  # busy with another GCS
             return
-        if msg.count > self._item_limit():
+        if msg.count > self._item_limit(mtype):
             self.transfer = None
             self._ack(partner, 4, mtype)
+            return
+        if msg.count == 0 and t is not None and t.mission_type == mtype and self.personality == "px4":
+            self.transfer = None  # PX4 (recorded): a COUNT of 0 during an upload ends it, the old plan stays
+            self._ack(partner, 0, mtype)
             return
         if msg.count == 0:
             self.transfer = None
@@ -380,6 +410,8 @@ class MockVehicle:
                 self._ack(partner, 0, mtype)  # the GCS lost our final ACK and re-sent the last item
             return
         if msg.seq < t.expected:
+            if self.personality == "ardupilot":
+                self._ack(partner, 13, mtype)  # ArduCopter (recorded): INVALID_SEQUENCE, the upload goes on
             return  # a duplicate
         if msg.seq > t.expected:
             self._request(t)  # out of sequence: ask for the one we need
@@ -387,14 +419,14 @@ class MockVehicle:
         f = self.faults
         if f.drop_at_item is not None and msg.seq == f.drop_at_item:
             f.drop_at_item = None
-            self.link.silent_until = time.monotonic() + f.drop_for
+            self.port.silent_until = time.monotonic() + f.drop_for
             self.events.append((self.sim_time, f"connection dropped at item {msg.seq}"))
             return
         if f.reboot_at_item is not None and msg.seq == f.reboot_at_item:
             f.reboot_at_item = None
             self.reboot()
             return
-        item = MissionItem.from_message(msg)
+        item = Item.decode(msg)
         code = f.nack_items.get(msg.seq)
         if code is None:
             code = self._validate(item)
@@ -413,13 +445,13 @@ class MockVehicle:
         self._last_done[mtype] = (t.count, partner)
         self._ack(partner, 0, mtype)
 
-    def _validate(self, item: MissionItem) -> int:
+    def _validate(self, item: Item) -> int:
         """0 when the vehicle accepts the item, else the MAV_MISSION_RESULT it answers."""
         if item.frame not in (0, 2, 3, 5, 6, 10, 11):
             return 2  # UNSUPPORTED_FRAME: both stacks fly global frames only
-        if self.personality == "px4" and item.command == Cmd.NAV_SPLINE_WAYPOINT:
+        if self.personality == "px4" and item.command == cmd.NAV_SPLINE_WAYPOINT:
             return 3  # PX4 has no spline waypoints
-        polygon = (Cmd.NAV_FENCE_POLYGON_VERTEX_INCLUSION, Cmd.NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+        polygon = (cmd.FENCE_POLY_IN, cmd.FENCE_POLY_OUT)
         if item.command in polygon and item.param1 < 3:
             return 6  # INVALID_PARAM1: a polygon needs >= 3 vertices
         if item.frame in (0, 3, 5, 6, 10, 11) and item.command in (16, 21, 22, 82, 5000, 5001, 5002, 5003,
@@ -430,69 +462,79 @@ class MockVehicle:
                 return 11
         return 0
 
-    def _store(self, item: MissionItem, seq: int) -> MissionItem:
-        """The item as this autopilot stores it (what a download returns)."""
-        item = MissionItem(seq=seq, frame=item.frame, command=item.command, current=0,
-                           autocontinue=item.autocontinue, param1=item.param1, param2=item.param2,
-                           param3=item.param3, param4=item.param4, x=item.x, y=item.y, z=item.z,
-                           mission_type=item.mission_type)
+    def _store(self, item: Item, seq: int) -> Item:
+        """The item as this autopilot stores it at ``seq`` (what a download returns)."""
+        return stored(item, self.personality, seq)
+
+    def _commit(self, mtype: int, items: list[Item]) -> None:
+        kept = [self._store(it, k) for k, it in enumerate(items)]
+        if self.personality == "ardupilot" and mtype == cmd.MISSION and kept:
+            kept[0] = home_item(*self.home)  # seq 0 is home, whatever was sent
         if self.personality == "px4":
-            return item
-        positional = item.command in (16, 17, 18, 19, 21, 22, 82, 5000, 5001, 5002, 5003, 5004, 5100)
-        frame = {5: 0, 6: 3, 11: 10}.get(item.frame, item.frame) if positional else 0
-        p1, p2, p3, p4 = item.param1, item.param2, item.param3, item.param4
-        if item.command in (16, 82):
-            p1, p2, p3, p4 = float(int(max(0.0, min(65535.0, p1)))), 0.0, 0.0, 0.0
-        autocontinue = 0 if 5000 <= item.command <= 5004 else item.autocontinue
-        z = round(item.z * 100) / 100  # altitude stored in centimetres
-        return MissionItem(seq=seq, frame=frame, command=item.command, current=0, autocontinue=autocontinue,
-                           param1=p1, param2=p2, param3=p3, param4=p4, x=item.x, y=item.y, z=z,
-                           mission_type=item.mission_type)
-
-    def _home_item(self) -> MissionItem:
-        lat, lon, alt = self.home
-        return MissionItem(seq=0, frame=0, command=16, autocontinue=1, x=round(lat * 1e7), y=round(lon * 1e7),
-                           z=alt)
-
-    def _commit(self, mtype: int, items: list[MissionItem]) -> None:
-        stored = [self._store(it, k) for k, it in enumerate(items)]
-        if self.personality == "ardupilot" and mtype == MissionType.MISSION and stored:
-            stored[0] = self._home_item()
-        self.plans[mtype] = stored
+            # PX4 v1.16 (recorded): NAV_WAYPOINT's param3 is not kept, fence items come back with autocontinue 0
+            kept = [replace(it, param3=0.0) if it.command == cmd.NAV_WAYPOINT else it for it in kept]
+            if mtype == cmd.FENCE:
+                kept = [replace(it, autocontinue=0) for it in kept]
+        self.plans[mtype] = kept
         crc = 0
-        for it in stored:
+        for it in kept:
             crc = zlib.crc32(repr((it.command, it.frame, it.params, it.x, it.y, it.z)).encode(), crc)
-        self.plan_ids[mtype] = crc if stored else 0
-        if mtype == MissionType.MISSION:
+        self.plan_ids[mtype] = crc if kept else 0
+        if mtype == cmd.MISSION:
             self.current = 1 if self.personality == "ardupilot" else 0
             self.mission_finished = False
-        self.events.append((self.sim_time, f"stored {len(stored)} items of type {mtype}"))
+        self.events.append((self.sim_time, f"stored {len(kept)} items of type {mtype}"))
 
     def _on_request_list(self, msg: Message) -> None:
         mtype = getattr(msg, "mission_type", 0)
         if mtype not in (0, 1, 2):
             return
         n = len(self.plans[mtype])
-        self._send(mavlink2.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype,
-                                                          *_ids(self.plan_id(mtype))))
+        self._reading[mtype] = n > 0
+        self._send(MissionCount(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype, self.plan_id(mtype)))
 
     def _on_request(self, msg: Message) -> None:
         mtype = getattr(msg, "mission_type", 0)
         if self.transfer is not None and self.transfer.mission_type == mtype:
             return  # a vehicle being uploaded to does not serve downloads of that type
+        if self.personality == "px4" and not self._reading.get(mtype):
+            return  # PX4 (recorded): an item request outside a download (no MISSION_REQUEST_LIST) goes unanswered
         plan = self.plans.get(mtype, [])
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
         if not 0 <= msg.seq < len(plan):
-            self._ack((msg.get_srcSystem(), msg.get_srcComponent()), 13, mtype)
+            self._ack(partner, 13, mtype)
             return
-        self._send(plan[msg.seq].to_message(msg.get_srcSystem(), msg.get_srcComponent()))
+        legacy = msg.get_type() == "MISSION_REQUEST"
+        item = plan[msg.seq]
+        if self.personality == "px4":
+            # PX4 (recorded): the item whose seq is the mission's current one is marked current, in every plan
+            # type; the float message carries the float frames
+            item = replace(item, current=1 if msg.seq == self.current else 0)
+            if legacy:
+                item = replace(item, frame={5: 0, 6: 3, 11: 10}.get(item.frame, item.frame))
+        self._send(item.encode(partner, legacy, float32_degrees=self.personality == "ardupilot"))
+
+    def _on_mission_ack(self, msg: Message) -> None:
+        mtype = getattr(msg, "mission_type", 0)
+        self._reading[mtype] = False
+        t = self.transfer
+        if (self.personality == "px4" and msg.type == 3 and t is not None and t.mission_type == mtype
+                and t.partner == (msg.get_srcSystem(), msg.get_srcComponent())):
+            # a GCS that speaks only MISSION_ITEM_INT (MAVSDK) answers the legacy request UNSUPPORTED; PX4 then
+            # asks again with MISSION_REQUEST_INT (inferred: MAVSDK uploads to PX4; not in the recording)
+            self._int_mode = True
+            self._request(t)
 
     def _on_clear(self, msg: Message) -> None:
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = getattr(msg, "mission_type", 0)
-        if self.personality == "ardupilot" and self.mode == MISSION and self.armed and mtype in (0, 255):
+        if self.personality == "ardupilot" and mtype == cmd.ALL:
+            self._ack(partner, 3, mtype)  # ArduCopter 4.7 (recorded): MAV_MISSION_TYPE_ALL is UNSUPPORTED
+            return
+        if self.personality == "ardupilot" and self.mode == MISSION and self.armed and mtype == 0:
             self._ack(partner, 1, mtype)  # ArduPilot cannot clear a mission while flying it
             return
-        for t in (0, 1, 2) if mtype == 255 else (mtype,):
+        for t in (0, 1, 2) if mtype == cmd.ALL else (mtype,):
             if t in self.plans:
                 self._commit(t, [])
         self._ack(partner, 0, mtype)
@@ -525,9 +567,9 @@ class MockVehicle:
         if name not in self.param_values:
             return  # both stacks ignore unknown parameters (the GCS times out)
         ptype = self.param_types[name]
-        if msg.param_type != ptype:
-            self._send_param(name)  # a type mismatch is refused: the current value is the answer
-            return
+        if msg.param_type != ptype and self.personality == "px4":
+            self._send_param(name)  # PX4 (recorded): a type mismatch is refused, the current value is the answer
+            return  # ArduCopter (recorded) takes the value in the parameter's own type
         if name not in self.faults.param_refuse:
             if ptype == _REAL32:
                 value = float(struct.unpack("<f", struct.pack("<f", msg.param_value))[0])
@@ -556,8 +598,12 @@ class MockVehicle:
         self._set_current(msg.seq)
 
     def _set_current(self, seq: int) -> bool:
-        if not 0 <= seq < max(1, len(self.plans[0])):
+        plan = self.plans[0]
+        if not 0 <= seq < max(1, len(plan)):
             return False
+        if self.personality == "ardupilot":  # ArduCopter (recorded): a DO item makes the next nav item current
+            while seq < len(plan) - 1 and plan[seq].command not in cmd.NAV_COMMANDS:
+                seq += 1
         self.current = seq
         self.mission_finished = False
         self.hold_until = None
@@ -583,24 +629,59 @@ class MockVehicle:
         self._send(mavlink2.MAVLink_command_ack_message(
             msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
-    def _mode_from(self, p1: float, p2: float, p3: float) -> str | None:
+    def _mode_from(self, p1: float, p2: float, p3: float) -> tuple[str, int] | None:
+        """(flight behaviour, custom_mode reported) of a DO_SET_MODE, None for a mode the stack lacks."""
         if self.personality == "px4":
-            for name, (main, sub) in _PX4_MODES.items():
-                if int(p2) == main and (main == 6 or int(p3) == sub):
-                    return name
+            main, sub = int(p2), int(p3)
+            if main == 6:
+                return OFFBOARD, 6 << 16
+            for name, (m, s) in _PX4_MODES.items():
+                if main == m and sub == s:
+                    return name, (m << 16) | (s << 24)
+            if (main, sub) in _PX4_OTHER_MODES:
+                return HOLD, (main << 16) | (sub << 24)
             return None
-        for name, number in _APM_MODES.items():
-            if int(p2) == number:
-                return name
+        number = int(p2)
+        for name, n in _APM_MODES.items():
+            if number == n:
+                return name, n
+        if number in _APM_OTHER_MODES:
+            return HOLD, number
         return None
+
+    def _arming_refusal(self) -> tuple[int, str] | None:
+        """(MAV_RESULT, STATUSTEXT) when arming is refused now, as each stack answers (recorded)."""
+        if self.personality == "ardupilot":
+            if not self.booted:
+                return 4, "Arm: System not initialised"
+            if not self.ready:
+                return 4, "Arm: Need Position Estimate"
+            if self.mode in (RTL, LAND):
+                return 4, f"Arm: {self.mode.upper()} mode not armable"
+            return None
+        if not self.ready or self.mode in (RTL, LAND):
+            return 1, ""  # PX4 v1.16: TEMPORARILY_REJECTED
+        return None
+
+    def _statustext(self, text: str, severity: int = 2) -> None:
+        self._send(mavlink2.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0))
+
+    @property
+    def ready(self) -> bool:
+        """It has a position estimate (GPS fix and EKF) and a home: ``ready_time`` simulated seconds after boot."""
+        return self.booted and self.sim_time - self._boot_sim >= self.ready_time
 
     def _on_command(self, msg: Message) -> None:
         c = msg.command
         accepted, denied, unsupported = 0, 2, 3
         if c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 >= 0.5:
-                if not self.booted:
-                    self._command_ack(msg, denied)
+                refusal = self._arming_refusal()
+                if refusal is not None:
+                    code, text = refusal
+                    self._command_ack(msg, code)
+                    if text:
+                        self._statustext(text)
                     return
                 self.armed = True
                 self.events.append((self.sim_time, "armed"))
@@ -614,14 +695,18 @@ class MockVehicle:
                 self.events.append((self.sim_time, "disarmed"))
             self._command_ack(msg, accepted)
         elif c == mavlink2.MAV_CMD_DO_SET_MODE:
-            mode = self._mode_from(msg.param1, msg.param2, msg.param3)
-            if mode is None:
-                self._command_ack(msg, denied)
+            found = self._mode_from(msg.param1, msg.param2, msg.param3)
+            if found is None:
+                # recorded: ArduCopter answers an unknown mode FAILED; PX4 accepts it and stays where it is
+                self._command_ack(msg, 4 if self.personality == "ardupilot" else accepted)
                 return
-            if mode == OFFBOARD and self.personality == "px4" and not self._setpoint_stream_ok(need=1.0):
-                self._command_ack(msg, denied)  # PX4: the setpoint stream must run before the switch
+            mode, custom = found
+            if mode == OFFBOARD and self.personality == "px4" and self.armed \
+                    and not self._setpoint_stream_ok(need=1.0):
+                self._command_ack(msg, denied)  # PX4: in the air the setpoint stream must run before the switch
                 return
             self._enter_mode(mode)
+            self.custom_mode = custom
             self._command_ack(msg, accepted)
         elif c == mavlink2.MAV_CMD_MISSION_START:
             if not self.armed or not self.plans[0]:
@@ -635,13 +720,34 @@ class MockVehicle:
             self._enter_mode(MISSION)
             self._command_ack(msg, accepted)
         elif c == mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT:
-            self._command_ack(msg, accepted if self._set_current(int(msg.param1)) else denied)
+            if self.personality == "px4":
+                self._command_ack(msg, unsupported)  # PX4 v1.16 (recorded): UNSUPPORTED; MISSION_SET_CURRENT works
+                return
+            seq = int(msg.param1)
+            if not 0 <= seq < max(1, len(self.plans[0])):
+                self._command_ack(msg, denied)
+                return
+            self._command_ack(msg, accepted)  # the answer first, then the MISSION_CURRENT (recorded)
+            self._set_current(seq)
         elif c == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._enter_mode(RTL)
             self._command_ack(msg, accepted)
         elif c == mavlink2.MAV_CMD_NAV_LAND:
             self._enter_mode(LAND)
             self._command_ack(msg, accepted)
+        elif c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), msg.param2
+            if interval_us < 0:
+                self.streams.pop(msg_id, None)
+            else:
+                self.streams[msg_id] = max(interval_us / 1e6, 0.02) if interval_us > 0 else {33: 0.1}.get(msg_id, 1.0)
+            self._command_ack(msg, accepted)
+        elif c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 242:
+            self._command_ack(msg, accepted)
+            if self.ready:
+                lat, lon, alt = self.home
+                self._send(mavlink2.MAVLink_home_position_message(
+                    round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
         elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 148) or \
                 c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._command_ack(msg, accepted)
@@ -658,6 +764,7 @@ class MockVehicle:
             caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.system_id, [0] * 18))
 
     def _enter_mode(self, mode: str) -> None:
+        self.custom_mode = None
         if mode != self.mode:
             self.events.append((self.sim_time, f"mode {mode}"))
         self.mode = mode
@@ -747,7 +854,7 @@ class MockVehicle:
     def _on_setpoint_global(self, msg: Message) -> None:
         if msg.coordinate_frame not in (mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 6):
             return
-        e, n, _ = self.frame.to_local(np.array([msg.lat_int / 1e7, msg.lon_int / 1e7, self.home[2] + msg.alt]))
+        e, n, _ = self.frame.to_local(msg.lat_int / 1e7, msg.lon_int / 1e7, self.home[2] + msg.alt)
         pos = np.array([e, n, msg.alt])
         self._note_setpoint(pos, *self._feed_forward(msg), msg.time_boot_ms)
 
@@ -798,9 +905,9 @@ class MockVehicle:
             else:
                 self._move_towards(self.hold_position, self.params.default_speed, True, h)
 
-    def _local_of(self, item: MissionItem) -> np.ndarray:
+    def _local_of(self, item: Item) -> np.ndarray:
         z = item.z - self.home[2] if item.frame in (0, 5) else item.z
-        e, n, _ = self.frame.to_local(np.array([item.x / 1e7, item.y / 1e7, self.home[2] + z]))
+        e, n, _ = self.frame.to_local(item.x / 1e7, item.y / 1e7, self.home[2] + z)
         return np.array([e, n, z])
 
     def _reached(self, seq: int) -> None:
@@ -818,9 +925,9 @@ class MockVehicle:
         """Whether the vehicle must stop at the current waypoint (hold, or the next nav item lands)."""
         plan = self.plans[0]
         for it in plan[self.current + 1:]:
-            if it.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT):
+            if it.command in (cmd.NAV_WAYPOINT, cmd.NAV_SPLINE_WAYPOINT):
                 return False
-            if it.command in (Cmd.NAV_LAND, Cmd.NAV_RETURN_TO_LAUNCH, Cmd.NAV_LOITER_TIME):
+            if it.command in (cmd.NAV_LAND, cmd.NAV_RETURN_TO_LAUNCH, cmd.NAV_LOITER_TIME):
                 return True
         return True
 
@@ -840,18 +947,18 @@ class MockVehicle:
         if self.personality == "ardupilot" and self.current == 0:
             self.current = 1
             return
-        if c == Cmd.DO_CHANGE_SPEED:
+        if c == cmd.DO_CHANGE_SPEED:
             if item.param2 > 0:
                 self.cruise_speed = float(item.param2)
             self._advance_item()
-        elif c == Cmd.NAV_TAKEOFF:
+        elif c == cmd.NAV_TAKEOFF:
             self.landed = False
             target = self.position.copy()
             target[2] = item.z
             left = self._move_towards(target, self.params.climb_rate, True, h)
             if left < 0.1:
                 self._advance_item()
-        elif c in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT):
+        elif c in (cmd.NAV_WAYPOINT, cmd.NAV_SPLINE_WAYPOINT):
             target = self._local_of(item)
             hold = float(item.param1)
             if self.hold_until is not None:
@@ -870,11 +977,11 @@ class MockVehicle:
                         self._advance_item()
             elif left <= radius:
                 self._advance_item()
-        elif c == Cmd.NAV_LAND:
+        elif c == cmd.NAV_LAND:
             self._land_at(self._local_of(item), h, advance=True)
-        elif c == Cmd.NAV_RETURN_TO_LAUNCH:
+        elif c == cmd.NAV_RETURN_TO_LAUNCH:
             self._land_at(np.zeros(3), h, advance=True)
-        elif c == Cmd.NAV_LOITER_TIME:
+        elif c == cmd.NAV_LOITER_TIME:
             if self.hold_until is None:
                 self.hold_until = self.sim_time + float(item.param1)
             self.velocity = np.zeros(3)
@@ -894,10 +1001,25 @@ class MockVehicle:
             self.velocity = np.zeros(3)
             self.landed = True
             if advance and self.mode == MISSION:
-                self._advance_item()
+                self._touchdown_in_mission()
             else:
                 self.armed = False
                 self._enter_mode(HOLD)
+
+    def _touchdown_in_mission(self) -> None:
+        """Landed by the mission's NAV_LAND / RTL: disarmed, still in the mission mode (both stacks, recorded).
+
+        PX4 reports the landing item reached and keeps it current; ArduCopter reports nothing for it and
+        resets its mission (item 1 current again).
+        """
+        if self.personality == "px4":
+            self._reached(self.current)
+        else:
+            self.current = 1
+        self.mission_finished = True
+        self.armed = False
+        self.events.append((self.sim_time, "landed: disarmed"))
+        self._send_mission_current()
 
     def _step_return(self, h: float) -> None:
         self._land_at(np.zeros(3), h, advance=False)

@@ -29,8 +29,9 @@ from planner.scenarios import generate
 from planner.world.world import World
 from sitl_mocks.faults import Faults
 from sitl_mocks.process_fleet import FlownLog, ProcessMockFleet, VehicleSpec
-from sitl_mocks.tracking import home_of
 from sitl_mocks.vehicle import FlightParams
+from tests.support.links import vehicle_links
+from tests.support.plans import home_of
 
 HOLD_RADIUS = 3.0  # m: a vehicle holding at a task stays this close (acceptance radius 2 m + tracking)
 GRID = 0.5  # s: common time grid for the separation check
@@ -126,7 +127,7 @@ def fly_and_check(
         with TestClient(create_app(settings)) as client:
             mid, plan = _plan_via_service(client, mission, plan_timeout)
             flying = [u for u in plan.uavs if u.tasks and u.trajectory is not None]
-            every = fleet.links([u.id for u in mission.fleet])
+            every = vehicle_links(fleet, [u.id for u in mission.fleet])
             links = {u.uav: every[u.uav] for u in flying}
             _upload_via_service(client, mid, links, timeout=300)
         planned_end = max(u.trajectory.t[-1] for u in flying if u.trajectory is not None)

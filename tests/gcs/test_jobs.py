@@ -14,6 +14,7 @@ from gcs.jobs import PlanRunner, stage_number
 from gcs.store import JobRecord, Store
 from planner.model import Mission, Plan
 from planner.scenarios import generate
+from tests.support.links import vehicle_links
 
 
 def dies(mission: Mission, **_: Any) -> Plan:
@@ -168,13 +169,13 @@ def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int,
     from gcs.jobs import default_upload_function
     from sitl_mocks.faults import Faults
     from sitl_mocks.fleet import MockFleet
-    from sitl_mocks.plans import straight_plan
+    from tests.support.plans import straight_plan
 
     mission = Mission.model_validate_json((Path(__file__).parents[2] / "configs/missions/example.json").read_text())
     plan = straight_plan(mission, {"uav1": ["t01", "t06"]}, cruise_altitude=30.0)
     upload = default_upload_function(30.0, attempts=attempts)
     with MockFleet(1, "px4", faults=Faults(drop_at_item=3, drop_for=1.8)) as fleet:
-        link = fleet.links(["uav1"])["uav1"]
+        link = vehicle_links(fleet, ["uav1"])["uav1"]
         result = upload(plan, mission, {"uav1": {"url": link.url, "system_id": link.system_id}},
                         lambda uav, state: None)
     assert result["uav1"]["state"] == expected, result

@@ -7,8 +7,7 @@ from pathlib import Path
 import pytest
 
 from planner.model import Mission, Plan
-from sitl_mocks.plans import straight_plan
-from sitl_mocks.tracking import home_of
+from tests.support.plans import home_of, straight_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 

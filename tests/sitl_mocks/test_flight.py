@@ -13,9 +13,10 @@ from gcs.mavlink.upload import UploadState, upload_fleet
 from planner.model import Mission, Plan
 from planner.world.world import World
 from sitl_mocks.fleet import MockFleet
-from sitl_mocks.plans import straight_plan
-from sitl_mocks.tracking import home_of, short_plan, tracking_errors
-from sitl_mocks.vehicle import FlightParams, MockVehicle, TelemetrySample
+from sitl_mocks.vehicle import FlightParams, TelemetrySample
+from tests.support.links import memory_vehicle, vehicle_links
+from tests.support.plans import home_of, straight_plan
+from tests.support.tracking import short_plan, tracking_errors
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +63,7 @@ def test_demo_plan_flown_in_mission_mode(demo: tuple[Mission, Plan], autopilot: 
     depot = np.asarray(mission.depot.position)
     world = World.from_mission(mission)
     with MockFleet(len(flying), autopilot, speedup=speedup, home=home_of(mission)) as fleet:  # type: ignore[arg-type]
-        links = fleet.links([u.uav for u in flying])
+        links = vehicle_links(fleet, [u.uav for u in flying])
         results = upload_fleet(plan, mission, links)
         assert all(r.state is UploadState.VERIFIED for r in results.values()), results
         started = start_fleet_missions(plan, mission, links, time_scale=speedup)
@@ -103,7 +104,7 @@ def test_trajectory_mode_tracks_within_two_metres(mission: Mission, autopilot: s
     speedup = 3.0
     depot = np.asarray(mission.depot.position)
     with MockFleet(2, autopilot, speedup=speedup, home=home_of(mission)) as fleet:  # type: ignore[arg-type]
-        results = fly_trajectories(plan, short, fleet.links(["uav1", "uav2"]),
+        results = fly_trajectories(plan, short, vehicle_links(fleet, ["uav1", "uav2"]),
                                    TrajectoryOptions(time_scale=speedup))
         assert all(r.completed and r.landed for r in results.values()), results
         for i, up in enumerate(plan.uavs):
@@ -135,7 +136,7 @@ def test_demo_plan_flown_in_trajectory_mode(demo: tuple[Mission, Plan], autopilo
     world = World.from_mission(mission)
     with MockFleet(len(flying.uavs), autopilot, speedup=speedup, home=home_of(mission),  # type: ignore[arg-type]
                    flight=flight) as fleet:
-        results = fly_trajectories(flying, mission, fleet.links([u.uav for u in flying.uavs]), options)
+        results = fly_trajectories(flying, mission, vehicle_links(fleet, [u.uav for u in flying.uavs]), options)
         assert all(r.completed for r in results.values()), results
         for i, up in enumerate(flying.uavs):
             taus: list[float] = []
@@ -165,10 +166,10 @@ def test_watchdog_stops_a_vehicle_whose_link_stalls(mission: Mission) -> None:
             while not vehicle.armed:
                 time.sleep(0.05)
             time.sleep(8.0 / speedup)
-            vehicle.link.silent_until = time.monotonic() + 30.0  # the radio link goes quiet
+            vehicle.port.silent_until = time.monotonic() + 30.0  # the radio link goes quiet
 
         threading.Thread(target=cut, daemon=True).start()
-        results = fly_trajectories(plan, short, fleet.links(["uav1"]), TrajectoryOptions(time_scale=speedup))
+        results = fly_trajectories(plan, short, vehicle_links(fleet, ["uav1"]), TrajectoryOptions(time_scale=speedup))
         r = results["uav1"]
         assert not r.completed and r.watchdog, r
         assert "stalled" in r.watchdog[0] or "left offboard" in r.watchdog[0]
@@ -181,10 +182,7 @@ def test_watchdog_stops_a_vehicle_whose_link_stalls(mission: Mission) -> None:
 
 def test_mock_places_setpoints_on_the_senders_clock() -> None:
     """Setpoints handled late (a stalled vehicle thread) still act at the moment their stamps say."""
-    from gcs.mavlink.transport import memory_pair
-
-    _, end = memory_pair()
-    vehicle = MockVehicle(end, 1, "px4")  # not started: its clock is set by hand
+    _, vehicle = memory_vehicle("px4", 1)  # not started: its clock is set by hand
     speed = np.array([4.0, 0.0, 0.0])
 
     def feed(stamp: float, received: float) -> None:

@@ -11,6 +11,7 @@ from gcs.mavlink.fly import start_fleet_missions
 from gcs.mavlink.upload import UploadState, upload_fleet
 from planner.model import Mission, Plan
 from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
+from tests.support.links import vehicle_links
 
 
 def test_vehicles_in_two_processes_verify_fly_and_return_their_logs(
@@ -21,7 +22,7 @@ def test_vehicles_in_two_processes_verify_fly_and_return_their_logs(
     specs = [VehicleSpec(k + 1, "ardupilot" if k % 2 else "px4", home, speedup) for k in range(len(flying))]
     with ProcessMockFleet(specs, processes=2) as fleet:
         assert len(set(fleet.urls)) == len(specs)
-        links = fleet.links([u.uav for u in flying])
+        links = vehicle_links(fleet, [u.uav for u in flying])
         results = upload_fleet(plan, mission, links)
         assert all(r.state is UploadState.VERIFIED for r in results.values()), results
         assert start_fleet_missions(plan, mission, links, time_scale=speedup) == {u.uav: None for u in flying}

@@ -1,7 +1,9 @@
-"""Hand-made plans for tests and benchmarks: straight legs with a trapezoidal speed profile, sampled at 0.1 s.
+"""The suite's fixture plans: straight legs with a trapezoidal speed profile, sampled at 0.1 s.
 
 A stand-in for stage 3's time-scaled splines with the same shape of data (legs, a trajectory with
-the holds at the tasks in it), so the MAVLink side can be exercised without running the planner.
+the holds at the tasks in it), so the MAVLink side can be exercised without running the planner;
+``quick_plan`` / ``quick_upload`` stand in for the pipeline and the upload in the service's tests
+(re-exported by ``tests/gcs/api/standin.py``), and ``home_of`` gives the vehicles' home at the depot.
 """
 
 from __future__ import annotations
@@ -13,7 +15,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.mavlink.geodesy import LocalFrame
 from planner.model import UAV, Leg, Mission, ObjectiveValue, Plan, Trajectory, UavPlan
+
+
+def home_of(mission: Mission) -> tuple[float, float, float]:
+    """The depot as the vehicles' geodetic home (lat, lon, alt AMSL)."""
+    g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position))
+    return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
 
 
 def _leg_profile(a: NDArray[np.float64], b: NDArray[np.float64], uav: UAV

@@ -1,6 +1,6 @@
 """Trajectory-mode tracking error of the mock fleet: the measure the tests use, and a command that repeats it.
 
-``python -m sitl_mocks.tracking --autopilot px4 --speedup 4 --runs 5`` flies the two-UAV short plan of
+``python -m tests.support.tracking --autopilot px4 --speedup 4 --runs 5`` flies the two-UAV short plan of
 ``tests/sitl_mocks/test_flight.py`` (the example mission's depot, two nearby tasks, straight legs at
 8 m) in trajectory mode and prints, per run, each UAV's worst distance from the planned position over
 every physics step, and where it came down. The truth is the wall clock, not the messages: the mock's
@@ -17,13 +17,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, sample
-from gcs.mavlink.geodesy import LocalFrame
 from planner.model import Mission, Plan, Trajectory
 from sitl_mocks.fleet import MockFleet
-from sitl_mocks.plans import straight_plan
 from sitl_mocks.vehicle import MockVehicle, Personality
+from tests.support.links import vehicle_links
+from tests.support.plans import home_of, straight_plan
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "configs" / "missions" / "example.json"
+EXAMPLE = Path(__file__).resolve().parents[2] / "configs" / "missions" / "example.json"
 
 
 def tracking_errors(vehicle: MockVehicle, trajectory: Trajectory, start: float | None,
@@ -58,18 +58,12 @@ def short_plan(mission: Mission) -> tuple[Mission, Plan]:
     return short, straight_plan(short, {"uav1": ["near-east"], "uav2": ["near-north"]}, cruise_altitude=8.0)
 
 
-def home_of(mission: Mission) -> tuple[float, float, float]:
-    """The depot as the vehicles' geodetic home."""
-    g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position))
-    return float(g[0]), float(g[1]), mission.origin.alt + mission.depot.position[2]
-
-
 def fly_once(mission: Mission, autopilot: Personality, speedup: float) -> list[tuple[str, float, float, bool]]:
     """One flight of the short plan: per UAV (id, worst error m, distance from the pad at the end m, landed)."""
     short, plan = short_plan(mission)
     depot = np.asarray(mission.depot.position)
     with MockFleet(len(plan.uavs), autopilot, speedup=speedup, home=home_of(mission)) as fleet:
-        results = fly_trajectories(plan, short, fleet.links([u.uav for u in plan.uavs]),
+        results = fly_trajectories(plan, short, vehicle_links(fleet, [u.uav for u in plan.uavs]),
                                    TrajectoryOptions(time_scale=speedup))
         out = []
         for i, up in enumerate(plan.uavs):

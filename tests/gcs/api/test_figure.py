@@ -8,7 +8,7 @@ import pytest
 
 from gcs.api.figure import gantt_figure, timeline
 from planner.model import Mission
-from sitl_mocks.plans import straight_plan
+from tests.support.plans import straight_plan
 
 ROOT = Path(__file__).resolve().parents[3]
 

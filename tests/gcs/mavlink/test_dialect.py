@@ -15,6 +15,7 @@ from gcs.mavlink.transport import PLAN_IDS, mavlink2, open_transport
 from gcs.mavlink.upload import PymavlinkBackend, UploadState, VehicleLink, upload_fleet
 from planner.model import Mission, Plan
 from sitl_mocks.fleet import MockFleet
+from tests.support.links import vehicle_links
 
 
 def test_the_link_speaks_the_generated_dialect() -> None:
@@ -65,7 +66,7 @@ def test_plan_ids_interoperate_with_the_shipped_dialect() -> None:
 def test_px4_mock_sends_its_plan_ids(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
     with MockFleet(1, "px4", home=home) as fleet:
         vehicle = fleet.vehicles[0]
-        r = upload_fleet(plan, mission, fleet.links(["uav1"]))["uav1"]
+        r = upload_fleet(plan, mission, vehicle_links(fleet, ["uav1"]))["uav1"]
         assert r.state is UploadState.VERIFIED, r.error
         want = {"mission": vehicle.plan_id(0), "fence": vehicle.plan_id(1), "rally": vehicle.plan_id(2)}
         assert r.plan_ids == want and all(want.values()) and len(set(want.values())) == 3
@@ -83,7 +84,7 @@ def test_px4_mock_sends_its_plan_ids(plan: Plan, mission: Mission, home: tuple[f
 
 def test_ardupilot_mock_has_no_plan_ids(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
     with MockFleet(1, "ardupilot", home=home) as fleet:
-        r = upload_fleet(plan, mission, fleet.links(["uav1"]))["uav1"]
+        r = upload_fleet(plan, mission, vehicle_links(fleet, ["uav1"]))["uav1"]
         assert r.state is UploadState.VERIFIED, r.error
         assert r.plan_ids == {}
 

@@ -10,7 +10,7 @@ from gcs.mavlink.fence import build_fence
 from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.items import Cmd
 from planner.model import Mission
-from sitl_mocks.plans import straight_plan
+from tests.support.plans import straight_plan
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,9 @@ import pytest
 
 from gcs.mavlink.items import MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
-from gcs.mavlink.transport import memory_pair
 from gcs.mavlink.upload import PymavlinkBackend, VehicleLink, upload_and_verify
 from sitl_mocks.faults import Faults
-from sitl_mocks.vehicle import MockVehicle
+from tests.support.links import memory_vehicle
 
 BAD = Faults(loss=0.20, duplicate=0.10, reorder=0.10)
 TIMING = LinkTiming(timeout=0.05, item_timeout=0.008, retries=14)
@@ -29,13 +28,13 @@ def mission_of(n: int, k: int) -> list[MissionItem]:
 
 def run_uploads(autopilot: str, uploads: int, items: int, seed: int) -> tuple[int, list[str]]:
     faults = Faults(loss=BAD.loss, duplicate=BAD.duplicate, reorder=BAD.reorder, seed=seed)
-    gcs, veh = memory_pair()
-    vehicle = MockVehicle(veh, 1, autopilot, faults=faults, boot_time=0.0, item_timeout=0.008,  # type: ignore[arg-type]
-                          item_retries=14).start()
+    gcs, vehicle = memory_vehicle(autopilot, 1, faults=faults, boot_time=0.0, item_timeout=0.008,  # type: ignore[arg-type]
+                                  item_retries=14)
+    vehicle.start()
     backend = PymavlinkBackend(VehicleLink("udpout://127.0.0.1:9", autopilot, timing=TIMING),  # type: ignore[arg-type]
                                threading.Event(), gcs)
     verified, failures = 0, []
-    previous: list[MissionItem] = []
+    previous: list[MissionItem] = vehicle.stored()  # type: ignore[assignment]  # a fresh ArduPilot holds its home
     try:
         backend.connect(10.0)
         for k in range(uploads):

@@ -19,6 +19,7 @@ from gcs.mavlink.transport import open_transport
 from gcs.mavlink.upload import UploadOptions, UploadState, plans_for, upload_fleet
 from planner.model import Mission, Plan
 from sitl_mocks.fleet import MockFleet
+from tests.support.links import vehicle_links
 
 mavsdk = pytest.importorskip("mavsdk")
 
@@ -71,7 +72,7 @@ def test_round_trip_against_mavsdk_as_the_vehicle(mavsdk_vehicle: int, plan: Pla
 def test_mavsdk_backend_uploads_to_the_mock(plan: Plan, mission: Mission, home: tuple[float, float, float],
                                             autopilot: str) -> None:
     with MockFleet(2, autopilot, home=home) as fleet:  # type: ignore[arg-type]
-        links = fleet.links(["uav1", "uav2"], backend="mavsdk")
+        links = vehicle_links(fleet, ["uav1", "uav2"], backend="mavsdk")
         results = upload_fleet(plan, mission, links)
         for k, (uav, r) in enumerate(results.items()):
             assert r.state is UploadState.VERIFIED, r.error

@@ -16,20 +16,20 @@ from gcs.mavlink.protocol import (
     encode_param,
     float32,
 )
-from gcs.mavlink.transport import memory_pair
 from gcs.mavlink.upload import UploadOptions, UploadState, VehicleProgress, upload_fleet
 from planner.model import Mission, Plan
 from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.vehicle import MockVehicle, Personality
+from tests.support.links import memory_vehicle, vehicle_links
 
 FAST = LinkTiming(timeout=0.3, item_timeout=0.05, retries=5)
 
 
 def _client(personality: Personality, faults: Faults | None = None,
             timing: LinkTiming = FAST) -> tuple[MissionClient, MockVehicle]:
-    gcs, veh = memory_pair()
-    vehicle = MockVehicle(veh, 1, personality, boot_time=0.0, faults=faults).start()
+    gcs, vehicle = memory_vehicle(personality, 1, boot_time=0.0, faults=faults)
+    vehicle.start()
     client = MissionClient(gcs, 1, timing=timing)
     client.wait_heartbeat(5.0)
     return client, vehicle
@@ -115,7 +115,7 @@ def test_upload_writes_and_confirms_the_ceiling(plan: Plan, mission: Mission, ho
         vehicle = fleet.vehicles[0]
         if autopilot == "ardupilot":
             vehicle.param_values["FENCE_TYPE"] = 4.0  # polygon only: the altitude bit must be turned on
-        r = upload_fleet(plan, mission, fleet.links(["uav1"]), progress=lambda _, p: phases.append(p))["uav1"]
+        r = upload_fleet(plan, mission, vehicle_links(fleet, ["uav1"]), progress=lambda _, p: phases.append(p))["uav1"]
         assert r.state is UploadState.VERIFIED, r.error
         assert r.ceiling_verified and r.ceiling_error is None
         name = "GF_MAX_VER_DIST" if autopilot == "px4" else "FENCE_ALT_MAX"
@@ -135,7 +135,7 @@ def test_refused_ceiling_is_not_verified(plan: Plan, mission: Mission, home: tup
         pytest.importorskip("mavsdk")
     faults = Faults(param_refuse=frozenset({"GF_MAX_VER_DIST"}))
     with MockFleet(1, "px4", home=home, faults=faults) as fleet:
-        links = fleet.links(["uav1"], timing=FAST, backend=backend)  # type: ignore[arg-type]
+        links = vehicle_links(fleet, ["uav1"], timing=FAST, backend=backend)  # type: ignore[arg-type]
         r = upload_fleet(plan, mission, links)["uav1"]
         assert r.state is UploadState.FAILED and not r.ok
         assert not r.ceiling_verified and r.ceiling_error is not None and "GF_MAX_VER_DIST" in r.ceiling_error
@@ -153,7 +153,7 @@ def test_mavsdk_backend_writes_the_ceiling(plan: Plan, mission: Mission, home: t
         vehicle = fleet.vehicles[0]
         if autopilot == "ardupilot":
             vehicle.param_values["FENCE_TYPE"] = 2.0
-        r = upload_fleet(plan, mission, fleet.links(["uav1"], backend="mavsdk"))["uav1"]
+        r = upload_fleet(plan, mission, vehicle_links(fleet, ["uav1"], backend="mavsdk"))["uav1"]
         assert r.state is UploadState.VERIFIED, r.error
         assert r.ceiling_verified and r.ceiling is not None
         assert vehicle.param(r.ceiling[0]) == float32(r.ceiling[1])
@@ -163,6 +163,6 @@ def test_mavsdk_backend_writes_the_ceiling(plan: Plan, mission: Mission, home: t
 
 def test_ceiling_can_be_left_out(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
     with MockFleet(1, "px4", home=home) as fleet:
-        r = upload_fleet(plan, mission, fleet.links(["uav1"]), UploadOptions(ceiling=False))["uav1"]
+        r = upload_fleet(plan, mission, vehicle_links(fleet, ["uav1"]), UploadOptions(ceiling=False))["uav1"]
         assert r.ok and not r.ceiling_verified and r.ceiling_error is None
         assert fleet.vehicles[0].param("GF_MAX_VER_DIST") == 0.0

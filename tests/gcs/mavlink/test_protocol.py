@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 
@@ -26,7 +27,9 @@ from gcs.mavlink.upload import (
 from planner.model import Mission, Plan
 from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
+from sitl_mocks.items import Item
 from sitl_mocks.vehicle import MockVehicle
+from tests.support.links import memory_vehicle, vehicle_links
 
 FAST = LinkTiming(timeout=0.3, item_timeout=0.05, retries=5)
 
@@ -40,7 +43,7 @@ def waypoints(n: int, z0: float = 10.0) -> list[MissionItem]:
 def test_fleet_round_trip_mission_fence_rally_over_udp(plan: Plan, mission: Mission, home: tuple[float, float, float],
                                                         autopilot: str) -> None:
     with MockFleet(2, autopilot, home=home) as fleet:  # type: ignore[arg-type]
-        links = fleet.links(["uav1", "uav2"])
+        links = vehicle_links(fleet, ["uav1", "uav2"])
         results = upload_fleet(plan, mission, links)
         for k, (uav, r) in enumerate(results.items()):
             assert r.state is UploadState.VERIFIED, r.error
@@ -59,14 +62,14 @@ def test_fleet_round_trip_mission_fence_rally_over_udp(plan: Plan, mission: Miss
 def test_tcp_links(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
     with MockFleet(2, "px4", home=home, link="tcp") as fleet:
         assert all(url.startswith("tcpout://") for url in fleet.urls)
-        results = upload_fleet(plan, mission, fleet.links(["uav1", "uav2"]))
+        results = upload_fleet(plan, mission, vehicle_links(fleet, ["uav1", "uav2"]))
     assert all(r.ok for r in results.values()), {k: r.error for k, r in results.items()}
     assert results["uav1"].ceiling == ("GF_MAX_VER_DIST", 300.0)
 
 
 def _client(vehicle_kwargs: dict[str, object], timing: LinkTiming = FAST) -> tuple[MissionClient, MockVehicle]:
-    gcs, veh = memory_pair()
-    vehicle = MockVehicle(veh, 1, boot_time=0.0, item_timeout=0.05, **vehicle_kwargs).start()  # type: ignore[arg-type]
+    gcs, vehicle = memory_vehicle(system_id=1, boot_time=0.0, item_timeout=0.05, **vehicle_kwargs)
+    vehicle.start()
     client = MissionClient(gcs, 1, timing=timing)
     client.wait_heartbeat(5.0)
     return client, vehicle
@@ -220,13 +223,12 @@ def test_duplicate_and_out_of_sequence_requests_are_handled() -> None:
 
 def test_a_vehicle_that_corrupts_its_storage_is_never_reported_verified(
         plan: Plan, mission: Mission) -> None:
-    gcs, veh = memory_pair()
-    vehicle = MockVehicle(veh, 1, boot_time=0.0)
+    gcs, vehicle = memory_vehicle("px4", 1, boot_time=0.0)
     original = vehicle._store
 
-    def corrupt(item: MissionItem, seq: int) -> MissionItem:
+    def corrupt(item: Item, seq: int) -> Item:
         stored = original(item, seq)
-        return MissionItem(**{**stored.__dict__, "z": stored.z + 0.5}) if seq == 3 else stored
+        return dataclasses.replace(stored, z=stored.z + 0.5) if seq == 3 else stored
 
     vehicle._store = corrupt  # type: ignore[method-assign]
     vehicle.start()
@@ -254,7 +256,7 @@ def test_one_failing_vehicle_never_spoils_the_others(plan: Plan, mission: Missio
         seen.setdefault(uav, set()).add(p.phase)
 
     with MockFleet(3, "px4", faults=faults, home=home) as fleet:
-        links = fleet.links(["uav1", "uav2", "uav3"], timing=FAST)
+        links = vehicle_links(fleet, ["uav1", "uav2", "uav3"], timing=FAST)
         links["uav4"] = VehicleLink("udpout://127.0.0.1:9", "px4", system_id=9, timing=FAST)
         fleet_plan.uavs.append(fleet_plan.uavs[0].model_copy(update={"uav": "uav4"}))
         fleet_mission.fleet.append(fleet_mission.fleet[0].model_copy(update={"id": "uav4"}))
@@ -268,7 +270,7 @@ def test_one_failing_vehicle_never_spoils_the_others(plan: Plan, mission: Missio
 def test_signing_accepts_only_the_right_key(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
     key = os.urandom(32)
     with MockFleet(2, "px4", home=home, signing_keys=[key, key]) as fleet:
-        links = fleet.links(["uav1", "uav2"], timing=FAST, signing_keys=[key, os.urandom(32)])
+        links = vehicle_links(fleet, ["uav1", "uav2"], timing=FAST, signing_keys=[key, os.urandom(32)])
         results = upload_fleet(plan, mission, links, UploadOptions(connect_timeout=1.5))
     assert results["uav1"].ok, results["uav1"].error
     assert results["uav2"].state is UploadState.NO_LINK
@@ -313,10 +315,10 @@ def test_mock_transport_scripted_vehicle() -> None:
        autopilot=st.sampled_from(["px4", "ardupilot"]))
 def test_any_link_any_size_verified_or_old_plan_intact(n: int, loss: float, dup: float, seed: int,
                                                        autopilot: str) -> None:
-    gcs, veh = memory_pair()
     faults = Faults(loss=loss, duplicate=dup, reorder=dup, seed=seed)
-    vehicle = MockVehicle(veh, 1, autopilot, faults=faults, boot_time=0.0, item_timeout=0.01,  # type: ignore[arg-type]
-                          item_retries=8).start()
+    gcs, vehicle = memory_vehicle(autopilot, 1, faults=faults, boot_time=0.0, item_timeout=0.01,  # type: ignore[arg-type]
+                                  item_retries=8)
+    vehicle.start()
     client = MissionClient(gcs, 1, timing=LinkTiming(0.05, 0.01, 8))
     try:
         client.wait_heartbeat(5.0)

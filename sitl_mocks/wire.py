@@ -1,0 +1,284 @@
+"""The mock vehicles' side of the wire: byte ports (UDP, TCP, in-process queues) and a stock pymavlink codec.
+
+Nothing here comes from the GCS: frames are encoded and decoded with pymavlink's own shipped
+``ardupilotmega`` dialect (a superset of ``common``), each vehicle with its own ``MAVLink`` object, on
+sockets the mock opens itself. The three PX4 plan-id extension fields the shipped dialect lacks
+(``MISSION_ACK.opaque_id``, ``MISSION_COUNT.opaque_id``, ``MISSION_CURRENT.mission_id / fence_id /
+rally_points_id``, MAVLink 2 extensions, CRC_EXTRA unchanged) are packed by the message classes below.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import select
+import socket
+import struct
+import threading
+import time
+from typing import Any, Protocol, runtime_checkable
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+__all__ = ["Codec", "Message", "Port", "QueuePort", "TcpServerPort", "UdpPort", "mavlink", "open_port"]
+
+Message = Any
+"""A decoded pymavlink message (the shipped dialect's classes carry no usable types)."""
+
+
+@runtime_checkable
+class Port(Protocol):
+    """A link that moves whole chunks of bytes (a UDP datagram, a TCP read, one queued frame)."""
+
+    def write(self, data: bytes) -> None:
+        """Send one chunk (never blocks for long; a chunk that cannot go is lost, like on a radio)."""
+
+    def read(self, timeout: float) -> bytes | None:
+        """The next chunk, or None after ``timeout`` seconds."""
+
+    def close(self) -> None:
+        """Release the link."""
+
+
+class UdpPort:
+    """A UDP socket on 127.0.0.1: ``listen`` binds and answers whoever wrote last; else it sends to ``target``."""
+
+    def __init__(self, listen: int | None = 0, target: tuple[str, int] | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if listen is not None:
+            self.sock.bind(("127.0.0.1", listen))
+        self.sock.setblocking(False)
+        self.peer = target
+
+    @property
+    def local_port(self) -> int:
+        port: int = self.sock.getsockname()[1]
+        return port
+
+    def write(self, data: bytes) -> None:
+        if self.peer is not None:
+            with contextlib.suppress(OSError):
+                self.sock.sendto(data, self.peer)
+
+    def read(self, timeout: float) -> bytes | None:
+        try:
+            r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
+            if not r:
+                return None
+            data, addr = self.sock.recvfrom(65535)
+        except (BlockingIOError, OSError, ValueError):
+            return None
+        self.peer = addr
+        return data
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class TcpServerPort:
+    """A TCP server on 127.0.0.1 for one ground station at a time (like ArduCopter SITL's serial port)."""
+
+    def __init__(self, listen: int = 0) -> None:
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", listen))
+        self.server.listen(1)
+        self.server.setblocking(False)
+        self.conn: socket.socket | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def local_port(self) -> int:
+        port: int = self.server.getsockname()[1]
+        return port
+
+    def write(self, data: bytes) -> None:
+        with self._lock:
+            conn = self.conn
+        if conn is not None:
+            try:
+                conn.sendall(data)
+            except OSError:
+                self._drop()
+
+    def _drop(self) -> None:
+        with self._lock:
+            if self.conn is not None:
+                self.conn.close()
+            self.conn = None
+
+    def read(self, timeout: float) -> bytes | None:
+        with self._lock:
+            conn = self.conn
+        sock = conn if conn is not None else self.server
+        try:
+            r, _, _ = select.select([sock], [], [], max(0.0, timeout))
+        except (OSError, ValueError):
+            return None
+        if not r:
+            return None
+        if conn is None:
+            try:
+                new, _ = self.server.accept()
+            except OSError:
+                return None
+            new.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self._lock:
+                self.conn = new
+            return None
+        try:
+            data = conn.recv(65535)
+        except OSError:
+            data = b""
+        if not data:
+            self._drop()
+            return None
+        return data
+
+    def close(self) -> None:
+        self._drop()
+        self.server.close()
+
+
+class QueuePort:
+    """An in-process link: chunks written go to ``outbox``, chunks read come from ``inbox``."""
+
+    def __init__(self, inbox: queue.Queue[bytes], outbox: queue.Queue[bytes]) -> None:
+        self.inbox = inbox
+        self.outbox = outbox
+
+    def write(self, data: bytes) -> None:
+        self.outbox.put(bytes(data))
+
+    def read(self, timeout: float) -> bytes | None:
+        try:
+            return self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait()
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        pass
+
+
+def open_port(kind: str, port: int = 0, target: tuple[str, int] | None = None) -> UdpPort | TcpServerPort:
+    """``udpin`` (listen on ``port``), ``udpout`` (send to ``target``) or ``tcpin`` (serve on ``port``)."""
+    if kind == "udpin":
+        return UdpPort(listen=port)
+    if kind == "udpout":
+        if target is None:
+            raise ValueError("udpout needs a target (host, port)")
+        return UdpPort(listen=0, target=target)
+    if kind == "tcpin":
+        return TcpServerPort(port)
+    raise ValueError(f"unknown port kind {kind!r} (udpin, udpout, tcpin)")
+
+
+class _Sink:
+    def __init__(self, port: Port) -> None:
+        self.port = port
+
+    def write(self, data: bytes) -> None:
+        self.port.write(bytes(data))
+
+
+class Codec:
+    """MAVLink 2 frames over one port with a vehicle's own system / component id (and optional signing)."""
+
+    def __init__(self, port: Port, system_id: int, component_id: int = 1, signing_key: bytes | None = None) -> None:
+        self.port = port
+        self.mav: Any = mavlink.MAVLink(_Sink(port), srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self._pending: list[Message] = []
+        self._lock = threading.Lock()
+        if signing_key is not None:
+            sign(self.mav, signing_key)
+
+    def send(self, msg: Message) -> None:
+        with self._lock:
+            self.mav.send(msg)
+
+    def recv(self, timeout: float) -> Message | None:
+        deadline = time.monotonic() + timeout
+        while not self._pending:
+            data = self.port.read(max(0.0, deadline - time.monotonic()))
+            if data is None:
+                if time.monotonic() >= deadline:
+                    return None
+                continue
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except mavlink.MAVError:
+                msgs = []
+            self._pending.extend(m for m in msgs if m.get_type() != "BAD_DATA")
+        return self._pending.pop(0)
+
+    def close(self) -> None:
+        self.port.close()
+
+
+def sign(mav: Any, key: bytes) -> None:
+    """MAVLink 2 signing: sign what goes out, accept only frames signed with ``key``."""
+    if len(key) != 32:
+        raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
+    epoch_2015 = 1420070400
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.allow_unsigned_callback = None
+    mav.signing.link_id = 0
+    mav.signing.timestamp = int((max(time.time(), epoch_2015) - epoch_2015) * 100_000)
+
+
+# --------------------------------------------------------------------------------------------------
+# PX4's plan ids: MAVLink 2 extension fields of the current common.xml that pymavlink 2.4.50 lacks
+
+
+class MissionAck(mavlink.MAVLink_mission_ack_message):  # type: ignore[misc]
+    """MISSION_ACK with ``opaque_id`` (uint32 extension): the id of the plan just accepted."""
+
+    def __init__(self, target_system: int, target_component: int, type: int, mission_type: int,
+                 opaque_id: int) -> None:
+        super().__init__(target_system, target_component, type, mission_type)
+        self.opaque_id = opaque_id
+        self._fieldnames = [*mavlink.MAVLink_mission_ack_message.fieldnames, "opaque_id"]
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = struct.pack("<BBBBI", self.target_system, self.target_component, self.type, self.mission_type,
+                              self.opaque_id)
+        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+        return data
+
+
+class MissionCount(mavlink.MAVLink_mission_count_message):  # type: ignore[misc]
+    """MISSION_COUNT with ``opaque_id`` (uint32 extension): the id of the plan being downloaded."""
+
+    def __init__(self, target_system: int, target_component: int, count: int, mission_type: int,
+                 opaque_id: int) -> None:
+        super().__init__(target_system, target_component, count, mission_type)
+        self.opaque_id = opaque_id
+        self._fieldnames = [*mavlink.MAVLink_mission_count_message.fieldnames, "opaque_id"]
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = struct.pack("<HBBBI", self.count, self.target_system, self.target_component, self.mission_type,
+                              self.opaque_id)
+        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+        return data
+
+
+class MissionCurrent(mavlink.MAVLink_mission_current_message):  # type: ignore[misc]
+    """MISSION_CURRENT with ``mission_id`` / ``fence_id`` / ``rally_points_id`` (uint32 extensions)."""
+
+    def __init__(self, seq: int, total: int, mission_state: int, mission_mode: int, mission_id: int,
+                 fence_id: int, rally_points_id: int) -> None:
+        super().__init__(seq, total, mission_state, mission_mode)
+        self.mission_id, self.fence_id, self.rally_points_id = mission_id, fence_id, rally_points_id
+        self._fieldnames = [*mavlink.MAVLink_mission_current_message.fieldnames, "mission_id", "fence_id",
+                            "rally_points_id"]
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = struct.pack("<HHBBIII", self.seq, self.total, self.mission_state, self.mission_mode,
+                              self.mission_id, self.fence_id, self.rally_points_id)
+        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+        return data
