@@ -742,8 +742,9 @@ class MockVehicle:
             else:
                 self.streams[msg_id] = max(interval_us / 1e6, 0.02) if interval_us > 0 else {33: 0.1}.get(msg_id, 1.0)
             self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 242:
-            self._command_ack(msg, accepted)
+        elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mavlink2.MAVLINK_MSG_ID_HOME_POSITION) \
+                or c == mavlink2.MAV_CMD_GET_HOME_POSITION:
+            self._command_ack(msg, accepted)  # both real stacks answer with their home once they have one
             if self.ready:
                 lat, lon, alt = self.home
                 self._send(mavlink2.MAVLink_home_position_message(

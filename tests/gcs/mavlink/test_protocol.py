@@ -222,8 +222,8 @@ def test_duplicate_and_out_of_sequence_requests_are_handled() -> None:
 
 
 def test_a_vehicle_that_corrupts_its_storage_is_never_reported_verified(
-        plan: Plan, mission: Mission) -> None:
-    gcs, vehicle = memory_vehicle("px4", 1, boot_time=0.0)
+        plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
+    gcs, vehicle = memory_vehicle("px4", 1, boot_time=0.0, home=home)
     original = vehicle._store
 
     def corrupt(item: Item, seq: int) -> Item:
