@@ -5,11 +5,13 @@ section 7, ``../shared/sitl/README.md``), written here without any help from the
 
 - ArduCopter 4.7.0-dev: seq 0 of the mission is home (frame GLOBAL, AMSL); _INT frames come back as
   their float twins, items without a position in frame 0; fence and rally items with autocontinue 0;
-  NAV_WAYPOINT / SPLINE keep only their hold, in whole seconds; NAV_LOITER_TIME reports param3 1 (a
-  clockwise loiter, -1 when param3 was negative); NAV_LAND reports param4 +1 / -1 (only the sign of
-  its yaw is kept); altitudes in centimetres.
+  a mission command keeps what its 15-byte record holds: NAV_WAYPOINT / SPLINE / TAKEOFF their
+  param1 as a whole number (hold, pitch) and nothing else; NAV_LOITER_TIME whole seconds, param3 as
+  +1 / -1, param4 as 1 / 0; NAV_LAND its abort altitude (whole m) and param4 +1 / -1 (the sign of the
+  yaw); DO_CHANGE_SPEED its speed type as a byte and no param4; altitudes in centimetres.
 - PX4 v1.16: items stored as sent (float32 fields), but the yaw (param4) of NAV_WAYPOINT / LAND /
-  TAKEOFF in [0, 360) and NAV_WAYPOINT's param3 dropped; fence items with autocontinue 0.
+  TAKEOFF in [0, 360), NAV_WAYPOINT's param3 and NAV_LAND / TAKEOFF's param1 dropped; fence items
+  with autocontinue 0.
 """
 
 from __future__ import annotations
@@ -95,16 +97,28 @@ class Item:
             *self.params, self.x, self.y, self.z, self.mission_type)
 
 
+def _uint(value: float, bits: int) -> float:
+    """A float param kept in an unsigned integer field of ArduPilot's 15-byte command record (C cast)."""
+    if not math.isfinite(value):
+        return 0.0
+    return float(math.trunc(value) % (1 << bits))
+
+
 def _ardupilot(item: Item) -> Item:
     positional = item.command in POSITIONAL
     frame = {5: 0, 6: 3, 11: 10}.get(item.frame, item.frame) if positional else 0
     p1, p2, p3, p4 = item.params
-    if item.command in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT):
-        p1, p2, p3, p4 = float(int(max(0.0, min(65535.0, p1)))), 0.0, 0.0, 0.0
-    elif item.command == NAV_LOITER_TIME:  # whole seconds; only the direction of param3 is kept (+1 / -1)
-        p1, p2, p3, p4 = float(int(max(0.0, min(65535.0, p1)))), 0.0, -1.0 if p3 < 0 else 1.0, 0.0
-    elif item.command == NAV_LAND:
-        p4 = -1.0 if p4 < 0 else 1.0  # ArduCopter 4.7.0-dev: only the sign of the yaw is kept (+1 / -1)
+    mission = item.mission_type == MISSION
+    if mission and item.command in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_TAKEOFF):
+        p1, p2, p3, p4 = _uint(p1, 16), 0.0, 0.0, 0.0  # hold (whole s) / takeoff pitch; nothing else kept
+    elif mission and item.command == NAV_LOITER_TIME:  # whole seconds, the direction of param3, param4 > 0
+        p1, p2, p3, p4 = _uint(p1, 16), 0.0, -1.0 if p3 < 0 else 1.0, 1.0 if p4 > 0 else 0.0
+    elif mission and item.command == NAV_LAND:  # abort altitude (whole m) and only the sign of the yaw
+        p1, p2, p3, p4 = _uint(p1, 16), 0.0, 0.0, -1.0 if p4 < 0 else 1.0
+    elif mission and item.command == NAV_RETURN_TO_LAUNCH:
+        p1, p2, p3, p4 = 0.0, 0.0, 0.0, 0.0
+    elif mission and item.command == DO_CHANGE_SPEED:  # speed type as a byte, no param4
+        p1, p4 = _uint(p1, 8), 0.0
     autocontinue = 0 if item.mission_type in (FENCE, RALLY) else item.autocontinue
     x, y = (item.x, item.y) if positional else (0, 0)
     z = round(item.z * 100) / 100 if positional else 0.0
@@ -118,6 +132,8 @@ def stored(item: Item, personality: Personality, seq: int) -> Item:
     if personality == "px4":
         if item.command in (NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF) and not math.isnan(item.param4):
             item = replace(item, param4=f32(item.param4 % 360.0))  # yaw kept in [0, 360): -45 comes back 315
+        if item.command in (NAV_LAND, NAV_TAKEOFF):
+            item = replace(item, param1=0.0)  # neither the abort altitude nor the takeoff pitch is kept
         return item
     return _ardupilot(item)
 

@@ -149,6 +149,8 @@ class MockVehicle:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._rebooted = False
+        self.stalled_until = 0.0  # time.monotonic() until which the vehicle handles nothing (Faults.stall_at_item)
+        self._deferred: list[Message] = []
         self._reset_flight()
         self.sim_time = 0.0
         self._boot_sim = 0.0
@@ -225,7 +227,11 @@ class MockVehicle:
         next_hb = next_pos = next_cur = 0.0
         last_pos_wall = 0.0
         while not self._stop.is_set():
-            msg = self.link.recv(0.004)
+            if time.monotonic() < self.stalled_until:  # a busy autopilot: what arrives waits, the clock runs
+                time.sleep(0.004)
+                msg = None
+            else:
+                msg = self._deferred.pop(0) if self._deferred else self.link.recv(0.004)
             with self._lock:
                 self._sim_wall = last  # the wall instant of sim_time (see sim_now)
                 # everything that arrived is handled before physics runs (like an autopilot's loop),
@@ -422,6 +428,12 @@ class MockVehicle:
             self.port.silent_until = time.monotonic() + f.drop_for
             self.events.append((self.sim_time, f"connection dropped at item {msg.seq}"))
             return
+        if f.stall_at_item is not None and msg.seq == f.stall_at_item:
+            f.stall_at_item = None
+            self.stalled_until = time.monotonic() + f.stall_for
+            self._deferred.append(msg)  # handled when the stall is over, like a queued frame
+            self.events.append((self.sim_time, f"stalled at item {msg.seq}"))
+            return
         if f.reboot_at_item is not None and msg.seq == f.reboot_at_item:
             f.reboot_at_item = None
             self.reboot()
@@ -441,6 +453,10 @@ class MockVehicle:
             self._request(t)
             return
         self.transfer = None
+        if self.personality == "ardupilot" and mtype == cmd.FENCE and any(
+                it.command in (cmd.FENCE_POLY_IN, cmd.FENCE_POLY_OUT) and it.param1 >= 70 for it in t.items):
+            self._ack(partner, 1, mtype)  # ArduCopter (recorded): a 70-vertex polygon is an ERROR after the transfer
+            return
         self._commit(mtype, t.items)
         self._last_done[mtype] = (t.count, partner)
         self._ack(partner, 0, mtype)

@@ -190,6 +190,8 @@ def normalise(item: MissionItem, autopilot: Autopilot) -> MissionItem:
             item = replace(item, param4=f32(item.param4 % 360.0))
         if item.command == Cmd.NAV_WAYPOINT:
             item = replace(item, param3=0.0)
+        if item.command in (Cmd.NAV_LAND, Cmd.NAV_TAKEOFF):  # abort altitude / pitch not kept
+            item = replace(item, param1=0.0)
         if item.mission_type == MissionType.FENCE:
             item = replace(item, autocontinue=0)
         return item

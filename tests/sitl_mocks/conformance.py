@@ -277,15 +277,18 @@ class Script:
         ax, ay = self.at(30, 0)
         bx, by = self.at(30, 30)
         cx, cy = self.at(0, 30)
-        items = [Item(6, 22, (0, 0, 0, 0), hx, hy, 10.0),
+        items = [Item(6, 22, (15.7, 0, 0, 0), hx, hy, 10.0),
                  Item(6, 16, (2.7, 3.0, 1.0, 45.0), ax, ay, 12.345),
                  Item(2, 178, (1, 4.5, -1, 0)),
+                 Item(2, 178, (2.6, 3.0, 40, 7.0)),
                  Item(6, 16, (0, 0, 0, float("nan")), bx, by, 10.0),
                  Item(6, 19, (3, 0, 0, 0), bx, by, 10.0),
                  Item(6, 21, (0, 0, 0, 0), cx, cy, 0.0),
                  Item(6, 21, (0, 0, 0, 90.0), cx, cy, 0.0),
                  Item(6, 21, (0, 0, 0, -45.0), cx, cy, 0.0),
+                 Item(6, 21, (12.5, 1.0, 0, 0), cx, cy, 0.0),
                  Item(6, 19, (2.4, 0, -5.0, 0), bx, by, 10.0),
+                 Item(6, 19, (1.0, 0, 5.0, 1.0), bx, by, 10.0),
                  Item(2, 20)]
         if self.ap:
             items.insert(0, Item(0, 16, (0, 0, 0, 0), hx, hy, self.home[2]))
@@ -297,6 +300,10 @@ class Script:
         ex, ey = self.at(15, 15)
         items.append(Item(5, 5004, (5.0, 0, 0, 0), ex, ey, 0.0))
         return items
+
+    def polygon(self, n: int) -> list[Item]:
+        pts = [self.at(60 * math.cos(2 * math.pi * k / n), 60 * math.sin(2 * math.pi * k / n)) for k in range(n)]
+        return [Item(5, 5001, (n, 0, 0, 0), x, y, 0.0) for x, y in pts]
 
     def rally(self) -> list[Item]:
         return [Item(6, 5100, (0, 0, 0, 0), *self.at(-20, 0), 15.0),
@@ -346,6 +353,9 @@ class Script:
         yield "request_item_2_twice", lambda: [self.request_item(2), self.request_item(2)]
         yield "request_past_end", lambda: self.request_item(len(mission) + 3)
         yield "upload_mission_duplicate_item", lambda: self.upload(mission, dup_first=True)
+        if ap:  # the fence storage: one polygon of n vertices (the README: 69 taken, 70 refused after the transfer)
+            for n in (69, 70):
+                yield f"fence_polygon_{n}", lambda n=n: self.upload(self.polygon(n), 1)
         yield "upload_fence", lambda: self.upload(fence, 1)
         yield "download_fence", lambda: self.download(1)
         yield "upload_rally", lambda: self.upload(rally, 2)
