@@ -584,8 +584,7 @@ class MockVehicle:
             return  # both stacks ignore unknown parameters (the GCS times out)
         ptype = self.param_types[name]
         if msg.param_type != ptype and self.personality == "px4":
-            self._send_param(name)  # PX4 (recorded): a type mismatch is refused, the current value is the answer
-            return  # ArduCopter (recorded) takes the value in the parameter's own type
+            return  # PX4 (recorded): a type mismatch is refused without an answer; ArduCopter takes the value
         if name not in self.faults.param_refuse:
             if ptype == _REAL32:
                 value = float(struct.unpack("<f", struct.pack("<f", msg.param_value))[0])

@@ -210,7 +210,9 @@ class Script:
 
     def download(self, mission_type: int = 0, legacy: bool = False) -> Record:
         st = self.st
-        st.drain()
+        # PX4 marks its current item (``current`` 1) only once its navigator has taken a new mission, a few
+        # hundred ms after the upload's ACK: wait so that the answer does not depend on the race
+        st.drain(0.6)
         st.send(st.mav.mission_request_list_encode(*st.target, mission_type))
         count = st.recv({"MISSION_COUNT"}, 3.0 * self.wall, where=lambda m: m.mission_type == mission_type)
         if count is None:
@@ -242,7 +244,7 @@ class Script:
 
     def param_set(self, name: str, value: float, ptype: int, bytewise: bool) -> Record:
         st = self.st
-        st.drain()
+        st.drain(1.0)  # PX4 also broadcasts a changed parameter later, on every link: not this set's answer
         wire = struct.unpack("<f", struct.pack("<i", int(value)))[0] if bytewise else value
         st.send(st.mav.param_set_encode(*st.target, name.encode(), wire, ptype))
         m = st.recv({"PARAM_VALUE"}, 2.0 * self.wall, where=lambda m: m.param_id == name)

@@ -3,15 +3,14 @@
 ``tests/data/conformance/<autopilot>.json`` holds what a real SITL answered (recorded by
 ``python -m tests.sitl_mocks.record ardupilot|px4``, with the autopilot's version). The default run
 plays the script against the mock personality and compares it with the recording; under the ``sitl``
-marker the same script runs live against the real SITL as well (``SITL_CONFORMANCE=1`` and the builds
-in ``ARDUPILOT_SITL`` / ``PX4_SITL``), so a recording that went stale is caught too.
+marker (``make test-sitl``, ``tests/sitl/test_conformance.py``) the same script runs live against the
+real SITLs and is compared with the same recordings, so a recording that went stale is caught too.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -47,26 +46,26 @@ def differences(want: Any, got: Any, path: str = "") -> Iterator[str]:
             if key.startswith("_"):
                 continue
             if key not in got:
-                yield f"{path}.{key}: missing (real: {want[key]!r})"
+                yield f"{path}.{key}: missing (recorded: {want[key]!r})"
             elif key not in want:
-                yield f"{path}.{key}: not in the recording (mock: {got[key]!r})"
+                yield f"{path}.{key}: not in the recording (got: {got[key]!r})"
             else:
                 yield from differences(want[key], got[key], f"{path}.{key}")
     elif isinstance(want, list) and isinstance(got, list):
         if len(want) != len(got):
-            yield f"{path}: {len(got)} entries, real {len(want)}: mock {got!r} real {want!r}"
+            yield f"{path}: {len(got)} entries, recorded {len(want)}: got {got!r}, recorded {want!r}"
             return
         for k, (a, b) in enumerate(zip(want, got, strict=True)):
             yield from differences(a, b, f"{path}[{k}]")
     elif isinstance(want, float) or isinstance(got, float):
         if not isinstance(want, int | float) or not isinstance(got, int | float):
-            yield f"{path}: mock {got!r}, real {want!r}"
+            yield f"{path}: got {got!r}, recorded {want!r}"
             return
         tol = TOLERANCES.get(path.rsplit(".", 1)[-1], 0.0)
         if not math.isclose(float(want), float(got), rel_tol=1e-6, abs_tol=max(tol, 1e-6)):
-            yield f"{path}: mock {got!r}, real {want!r}"
+            yield f"{path}: got {got!r}, recorded {want!r}"
     elif want != got:
-        yield f"{path}: mock {got!r}, real {want!r}"
+        yield f"{path}: got {got!r}, recorded {want!r}"
 
 
 def play(autopilot: Personality, vehicle_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -124,20 +123,7 @@ def test_a_mock_with_the_old_nav_land_read_back_fails(monkeypatch: pytest.Monkey
 
 
 def test_differences_names_the_field() -> None:
-    assert list(differences({"a": [{"x": 1}]}, {"a": [{"x": 2}]})) == [".a[0].x: mock 2, real 1"]
+    assert list(differences({"a": [{"x": 1}]}, {"a": [{"x": 2}]})) == [".a[0].x: got 2, recorded 1"]
     assert list(differences({"a": 1.0, "_note": 3}, {"a": 1.0})) == []
     assert list(differences({"z": 488.1}, {"z": 488.0})) == []  # the home altitude tolerance
     assert list(differences({"x": 488.1}, {"x": 488.0})) != []
-
-
-@pytest.mark.skipif(os.environ.get("SITL_CONFORMANCE") != "1", reason="live SITL run: SITL_CONFORMANCE=1")
-@pytest.mark.parametrize("autopilot", ["ardupilot"])
-def test_live_sitl_still_answers_like_the_recording(autopilot: Personality, tmp_path: Path) -> None:
-    """Re-record against the live SITL and compare with the stored transcript (PX4: see tests.sitl_mocks.record)."""
-    from tests.sitl_mocks.record import record
-
-    live = record(autopilot, 5.0, tmp_path / f"{autopilot}.json", keep=False)
-    real = transcript(autopilot)
-    diffs = [d for s in ("boot", "protocol", "params", "modes", "flight")
-             for d in differences(real[s], live[s], s)]
-    assert not diffs, "\n".join(diffs)
