@@ -169,9 +169,9 @@ def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int,
     from gcs.jobs import default_upload_function
     from sitl_mocks.faults import Faults
     from sitl_mocks.fleet import MockFleet
-    from tests.support.plans import home_of, straight_plan
+    from tests.support.plans import example_mission, home_of, straight_plan
 
-    mission = Mission.model_validate_json((Path(__file__).parents[2] / "configs/missions/example.json").read_text())
+    mission = example_mission()
     plan = straight_plan(mission, {"uav1": ["t01", "t06"]}, cruise_altitude=30.0)
     upload = default_upload_function(30.0, attempts=attempts)
     with MockFleet(1, "px4", faults=Faults(drop_at_item=3, drop_for=1.8), home=home_of(mission)) as fleet:

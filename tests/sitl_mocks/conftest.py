@@ -1,26 +1,21 @@
-"""Shared fixtures: the example mission, a hand-made straight-leg plan, the depot's geodetic home."""
+"""Shared fixtures: the example mission, its straight-leg plan, the depot's geodetic home (tests.support.plans)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import pytest
 
 from planner.model import Mission, Plan
-from tests.support.plans import home_of, straight_plan
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support.plans import example_mission, example_plan, home_of
 
 
 @pytest.fixture(scope="session")
 def mission() -> Mission:
-    return Mission.model_validate_json((ROOT / "configs/missions/example.json").read_text())
+    return example_mission()
 
 
 @pytest.fixture(scope="session")
 def plan(mission: Mission) -> Plan:
-    return straight_plan(mission, {"uav1": ["t01", "t06", "t04"], "uav2": ["t03", "t05", "t02"]},
-                         cruise_altitude=30.0)
+    return example_plan(mission)
 
 
 @pytest.fixture(scope="session")

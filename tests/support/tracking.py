@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,9 +20,7 @@ from planner.model import Mission, Plan, Trajectory
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.vehicle import MockVehicle, Personality
 from tests.support.links import vehicle_links
-from tests.support.plans import home_of, straight_plan
-
-EXAMPLE = Path(__file__).resolve().parents[2] / "configs" / "missions" / "example.json"
+from tests.support.plans import example_mission, home_of, straight_plan
 
 
 def tracking_errors(vehicle: MockVehicle, trajectory: Trajectory, start: float | None,
@@ -82,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--runs", type=int, default=5)
     args = ap.parse_args(argv)
-    mission = Mission.model_validate_json(EXAMPLE.read_text())
+    mission = example_mission()
     worst = 0.0
     for k in range(args.runs):
         t0 = time.monotonic()
