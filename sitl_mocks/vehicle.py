@@ -59,6 +59,27 @@ CAPACITY: dict[str, dict[int, int]] = {
     "px4": {0: 10000, 1: 64, 2: 32},
 }
 
+# ArduCopter's fence storage (StorageManager copter areas; AC_PolyFence_loader: a 4-byte header, 2 + 8 n
+# bytes per polygon of n vertices, 13 per circle, 9 for the return point): one polygon of 69 vertices fits,
+# 70 do not (recorded: MAV_MISSION_ERROR after the whole transfer, the old fence kept)
+AP_FENCE_STORAGE = 560
+
+
+def fence_bytes(items: list[Item]) -> int:
+    """The bytes a fence takes in ArduCopter's storage."""
+    total, k = 4, 0
+    while k < len(items):
+        c = items[k].command
+        if c in (cmd.FENCE_POLY_IN, cmd.FENCE_POLY_OUT):
+            n = max(1, int(items[k].param1))
+            total += 2 + 8 * n
+            k += n
+            continue
+        total += 13 if c in (cmd.FENCE_CIRCLE_IN, cmd.FENCE_CIRCLE_OUT) else 9
+        k += 1
+    return total
+
+
 _INT_RANGE = {_INT8: (-128, 127), _INT32: (-(2**31), 2**31 - 1)}
 
 
@@ -132,7 +153,9 @@ class MockVehicle:
         self.ready_time = max(ready_time, self.boot_time)
         # a fresh ArduPilot holds its home as a one-item mission (count 1); after a clear it holds nothing
         self.plans: dict[int, list[Item]] = {0: [home_item(*home)] if personality == "ardupilot" else [], 1: [], 2: []}
-        self._reading: dict[int, bool] = {}
+        self._reading: dict[int, bool] = {}  # PX4: a download session is open for that plan type
+        self._read_next: dict[int, int] = {}
+        self._read_since: dict[int, float] = {}
         # streamed messages: id -> interval (sim s). PX4 streams position and mission progress unasked;
         # ArduCopter (README, recorded) only what MAV_CMD_SET_MESSAGE_INTERVAL asked for
         self.streams: dict[int, float] = {33: 0.1, 42: 1.0} if personality == "px4" else {}
@@ -381,6 +404,10 @@ class MockVehicle:
         if not self.booted:
             self._ack(partner, 4, mtype)  # ArduCopter at boot: "Only 0 items are supported"
             return
+        if self.personality == "px4" and any(
+                self._reading.get(k) and time.monotonic() - self._read_since.get(k, 0.0) < 5.0 for k in (0, 1, 2)):
+            self._ack(partner, 1, mtype)  # PX4: "IGN MISSION_COUNT: Busy" while a download is still open (5 s)
+            return
         t = self.transfer
         if t is not None and t.partner == partner and t.mission_type == mtype and t.count == msg.count:
             if t.expected == 0:
@@ -404,6 +431,10 @@ class MockVehicle:
             return
         self._last_done.pop(mtype, None)
         self.transfer = _Transfer(mtype, msg.count, partner)
+        if self.personality == "ardupilot" and mtype == cmd.MISSION:
+            # ArduCopter writes a mission upload into storage as it arrives: truncated at MISSION_COUNT, each
+            # item replaced when it comes; a transfer that fails half way leaves half a new mission
+            del self.plans[0][max(1, msg.count):]
         self._request(self.transfer)
 
     def _on_item(self, msg: Message) -> None:
@@ -447,15 +478,23 @@ class MockVehicle:
             self._ack(partner, code, mtype)
             return
         t.items.append(item)
+        if self.personality == "ardupilot" and mtype == cmd.MISSION and msg.seq > 0:
+            kept = self._store(item, msg.seq)
+            plan = self.plans[0]
+            if not plan:
+                plan.append(home_item(*self.home))
+            if msg.seq < len(plan):
+                plan[msg.seq] = kept
+            else:
+                plan.append(kept)
         t.expected += 1
         t.retries = 0
         if t.expected < t.count:
             self._request(t)
             return
         self.transfer = None
-        if self.personality == "ardupilot" and mtype == cmd.FENCE and any(
-                it.command in (cmd.FENCE_POLY_IN, cmd.FENCE_POLY_OUT) and it.param1 >= 70 for it in t.items):
-            self._ack(partner, 1, mtype)  # ArduCopter (recorded): a 70-vertex polygon is an ERROR after the transfer
+        if self.personality == "ardupilot" and mtype == cmd.FENCE and fence_bytes(t.items) > AP_FENCE_STORAGE:
+            self._ack(partner, 1, mtype)  # ArduCopter (recorded): "Fence exceeds storage size", after the transfer
             return
         self._commit(mtype, t.items)
         self._last_done[mtype] = (t.count, partner)
@@ -505,18 +544,36 @@ class MockVehicle:
         mtype = getattr(msg, "mission_type", 0)
         if mtype not in (0, 1, 2):
             return
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.personality == "ardupilot" and self.transfer is not None and self.transfer.mission_type == mtype:
+            self._ack(partner, 14, mtype)  # ArduCopter: DENIED while an upload session of that type is open
+            return
         n = len(self.plans[mtype])
         self._reading[mtype] = n > 0
+        self._read_next[mtype] = 0
+        self._read_since[mtype] = time.monotonic()
         self._send(MissionCount(msg.get_srcSystem(), msg.get_srcComponent(), n, mtype, self.plan_id(mtype)))
 
     def _on_request(self, msg: Message) -> None:
         mtype = getattr(msg, "mission_type", 0)
         if self.transfer is not None and self.transfer.mission_type == mtype:
+            if self.personality == "ardupilot":  # DENIED while its upload session is open
+                self._ack((msg.get_srcSystem(), msg.get_srcComponent()), 14, mtype)
             return  # a vehicle being uploaded to does not serve downloads of that type
         if self.personality == "px4" and not self._reading.get(mtype):
             return  # PX4 (recorded): an item request outside a download (no MISSION_REQUEST_LIST) goes unanswered
         plan = self.plans.get(mtype, [])
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.personality == "px4":
+            # PX4: a request out of order (a duplicated one) aborts the download with ERROR; then it ignores
+            # requests until a new MISSION_REQUEST_LIST
+            expected = self._read_next.get(mtype, 0)
+            if msg.seq not in (expected, expected - 1):  # the next one, or the last one again
+                self._reading[mtype] = False
+                self._ack(partner, 1, mtype)
+                return
+            self._read_next[mtype] = max(expected, msg.seq + 1)
+            self._read_since[mtype] = time.monotonic()
         if not 0 <= msg.seq < len(plan):
             self._ack(partner, 13, mtype)
             return
@@ -632,8 +689,10 @@ class MockVehicle:
             return
         t.retries += 1
         if t.retries > self.item_retries:
-            self.transfer = None  # give up; the old plan stays
+            self.transfer = None  # give up; the old plan stays (ArduPilot's mission: what was written so far)
             self.events.append((self.sim_time, f"upload of type {t.mission_type} timed out at item {t.expected}"))
+            if self.personality == "ardupilot":
+                self._ack(t.partner, 15, t.mission_type)  # ArduCopter: an unsolicited CANCELLED at its timeout
             return
         self._request(t)
 
