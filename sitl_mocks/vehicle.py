@@ -210,6 +210,7 @@ class MockVehicle:
         self.cruise_speed = self.params.default_speed
         self.hold_until: float | None = None
         self.landed = True
+        self._started = False  # ArduCopter: MISSION_START received since the vehicle was last on the ground
         self.mission_finished = False
         self._nav_phase = ""
         self.setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -787,8 +788,12 @@ class MockVehicle:
                 self._command_ack(msg, denied)
                 return
             if self.personality == "ardupilot" and self.mode == MISSION and not self.mission_finished:
+                if not self._started:  # in AUTO on the ground: this starts the mission it holds
+                    self._started = True
+                    self._set_current(1)
                 self._command_ack(msg, accepted)  # ArduCopter: start_or_resume only when not running
                 return
+            self._started = True
             first = int(msg.param1) if msg.param1 >= 1 or self.personality == "px4" else 1
             self._set_current(max(first, 1 if self.personality == "ardupilot" else 0))
             self._enter_mode(MISSION)
@@ -1022,6 +1027,8 @@ class MockVehicle:
         if self.personality == "ardupilot" and self.current == 0:
             self.current = 1
             return
+        if self.personality == "ardupilot" and self.landed and not self._started:
+            return  # ArduCopter in AUTO on the ground waits for MAV_CMD_MISSION_START
         if c == cmd.DO_CHANGE_SPEED:
             if item.param2 > 0:
                 self.cruise_speed = float(item.param2)
@@ -1093,6 +1100,7 @@ class MockVehicle:
             self.current = 1
         self.mission_finished = True
         self.armed = False
+        self._started = False
         self.events.append((self.sim_time, "landed: disarmed"))
         self._send_mission_current()
 

@@ -474,6 +474,8 @@ class Script:
             self.command(511, 33, 100_000)
             self.command(511, 42, 200_000)
         rec["mode"] = self.mode(1, 4) if self.ap else self.mode(1, 4, 3)
+        st.keep_seen = True  # the track from before the arming; the progress records from the start on
+        st.seen.clear()
         arm = self.command(400, 1)
         rec["arm"] = arm["result"]
         if self.ap:
@@ -481,7 +483,7 @@ class Script:
         else:
             rec["auto"] = self.mode(1, 4, 4)
         rec["start"] = self.command(300, 0, 0)["result"]
-        st.keep_seen = True
+        before = [m for m in st.seen if m.get_type() == "GLOBAL_POSITION_INT"]
         st.seen.clear()
         current: list[int] = []
         reached: list[int] = []
@@ -493,7 +495,7 @@ class Script:
         deadline = time.monotonic() + timeout_sim / max(st.speedup, 1.0) * 1.5 * self.wall + 20.0
         while time.monotonic() < deadline:
             st.recv(set(), 0.1)
-            for m in st.seen:
+            for m in [*before, *st.seen]:
                 kind = m.get_type()
                 if kind == "MISSION_CURRENT" and (not current or current[-1] != m.seq):
                     current.append(m.seq)
@@ -513,6 +515,7 @@ class Script:
                     if t_start is not None and m.relative_alt < 300 and t_end is None:
                         t_end = t
             st.seen.clear()
+            before = []
             if not armed_seen:
                 break
         st.keep_seen = False
