@@ -145,7 +145,7 @@ def test_kill9_during_upload(tmp_path: Path, services: list[Service]) -> None:
     from planner.model import Mission
     from sitl_mocks.faults import Faults
     from sitl_mocks.fleet import MockFleet
-    from sitl_mocks.tracking import home_of
+    from tests.support.plans import home_of
 
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)

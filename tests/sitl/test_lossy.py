@@ -16,9 +16,9 @@ from gcs.mavlink.protocol import LinkTiming, MissionClient
 from gcs.mavlink.transport import open_transport
 from gcs.mavlink.upload import UploadOptions, UploadState, VehicleLink, plans_for, upload_fleet
 from planner.model import Mission, Plan
-from sitl_mocks.tracking import home_of
 from sitl_mocks.udp_proxy import LinkFaults, UdpProxy
 from tests.sitl.conftest import ARTIFACTS, FleetFactory
+from tests.support.plans import home_of
 
 pytestmark = pytest.mark.sitl
 UAV = "uav01"

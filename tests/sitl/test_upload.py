@@ -21,8 +21,8 @@ from gcs.mavlink.upload import (
 )
 from planner.model import Mission, Plan
 from sitl_mocks.sitl import SitlFleet
-from sitl_mocks.tracking import home_of
 from tests.sitl.conftest import FleetFactory
+from tests.support.plans import home_of
 
 pytestmark = pytest.mark.sitl
 
