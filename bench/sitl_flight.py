@@ -40,8 +40,8 @@ TODAY = {  # the issue's figures before this work (mission mode, fence left out)
 def fly(autopilot: str, speedup: float) -> dict[str, Any]:
     """Both modes on one autopilot, each on a fresh SITL; returns what was measured (or the error)."""
     from sitl_mocks.sitl import SitlFleet
-    from sitl_mocks.tracking import home_of
     from tests.sitl.flying import SITL_PARAMS, city_mission, fly_mission, fly_trajectory
+    from tests.support.plans import home_of
 
     mission = city_mission(autopilot)  # type: ignore[arg-type]
     out: dict[str, Any] = {}

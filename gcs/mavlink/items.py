@@ -185,7 +185,15 @@ def normalise(item: MissionItem, autopilot: Autopilot) -> MissionItem:
     'current' is not part of a plan.
     """
     item = replace(on_wire(item), current=0)
-    if autopilot == "px4":
+    if autopilot == "px4":  # PX4 v1.16.0 (recorded, tests/data/conformance/px4.json): yaw in [0, 360), no param3
+        if item.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_LAND, Cmd.NAV_TAKEOFF) and not math.isnan(item.param4):
+            item = replace(item, param4=f32(item.param4 % 360.0))
+        if item.command == Cmd.NAV_WAYPOINT:
+            item = replace(item, param3=0.0)
+        if item.command in (Cmd.NAV_LAND, Cmd.NAV_TAKEOFF):  # abort altitude / pitch not kept
+            item = replace(item, param1=0.0)
+        if item.mission_type == MissionType.FENCE:
+            item = replace(item, autocontinue=0)
         return item
     frame = int(_INT_TO_FLOAT_FRAME.get(item.frame, item.frame))
     if item.command not in POSITIONAL:

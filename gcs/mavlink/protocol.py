@@ -435,8 +435,21 @@ class MissionClient:
         return None
 
     def set_current(self, seq: int) -> None:
-        """Make ``seq`` the current mission item (MAV_CMD_DO_SET_MISSION_CURRENT)."""
+        """Make ``seq`` the current mission item (MAV_CMD_DO_SET_MISSION_CURRENT).
+
+        PX4 v1.16.0 SITL answers that command UNSUPPORTED (recorded, tests/data/conformance/px4.json) but
+        takes the MISSION_SET_CURRENT message, confirmed by a MISSION_CURRENT with the new seq.
+        """
         result = self.command(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, float(seq))
+        if result == 3:  # MAV_RESULT_UNSUPPORTED
+            for _ in range(self.timing.retries + 1):
+                self._send(mavlink2.MAVLink_mission_set_current_message(self.target_system, self.target_component,
+                                                                        seq))
+                deadline = time.monotonic() + self.timing.timeout
+                while (left := deadline - time.monotonic()) > 0:
+                    cur = self.next_message(frozenset({"MISSION_CURRENT"}), left)
+                    if cur is not None and cur.seq == seq:
+                        return
         if result != MAV_RESULT_ACCEPTED:
             raise MissionProtocolError(FailureKind.NACK, f"vehicle refused to set the current item to {seq}"
                                        f" (MAV_RESULT {result})", result)

@@ -38,7 +38,7 @@ def settings(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Service
 
 def test_demo_mission_planned_and_uploaded_verified(settings: ServiceSettings) -> None:
     from sitl_mocks.fleet import MockFleet
-    from sitl_mocks.tracking import home_of
+    from tests.support.plans import home_of
 
     mission = generate("demo", 1)
     body = mission.model_dump(mode="json", by_alias=True)

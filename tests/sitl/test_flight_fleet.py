@@ -20,9 +20,9 @@ from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories
 from gcs.mavlink.upload import VehicleLink
 from gcs.settings import ServiceSettings
 from planner.model import Plan
-from sitl_mocks.tracking import home_of
 from tests.sitl.conftest import ARTIFACTS, SPEEDUP, FleetFactory, need
 from tests.sitl.flying import SITL_PARAMS, Flown, closest_approach, fleet_mission, judge_trajectory, samples_of
+from tests.support.plans import home_of
 
 FIRST_INSTANCE = 14  # this branch's SITL instances and ports (TEAM.md): 10-19, 14700-14799
 BASE_PORT = 14740

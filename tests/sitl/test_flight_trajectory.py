@@ -10,9 +10,9 @@ import json
 import pytest
 
 from sitl_mocks.sitl import Autopilot
-from sitl_mocks.tracking import home_of
 from tests.sitl.conftest import ARTIFACTS, SPEEDUP, FleetFactory
 from tests.sitl.flying import city_mission, fly_trajectory
+from tests.support.plans import home_of
 
 FIRST_INSTANCE = 12  # this branch's SITL instances and ports (TEAM.md): 10-19, 14700-14799
 BASE_PORT = 14720

@@ -83,7 +83,7 @@ def test_signed_upload_by_key_reference_through_the_real_link(tmp_path: Path) ->
     whose key does not match fails alone, the others verify."""
     from planner.model import Mission
     from sitl_mocks.fleet import MockFleet
-    from sitl_mocks.tracking import home_of
+    from tests.support.plans import home_of
 
     key_a, key_b = bytes(range(32)), bytes(range(1, 33))
     settings = make_settings(tmp_path, (f"sqlite:///{tmp_path / 'db.sqlite3'}", None),
