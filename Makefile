@@ -28,8 +28,10 @@ test: $(STAMP) lint typecheck chromium
 # skipped with one loud line where missing, a failure under REQUIRE_SITL=1). PX4 binds every interface,
 # so they run in a private network namespace of their own (loopback only); where none can be made the
 # ArduCopter tests still run and PX4's are skipped. pytest's exit 5 (nothing collected) passes unless
-# REQUIRE_SITL=1.
-SITL_PYTEST := $(BIN)/pytest -m sitl tests/sitl
+# REQUIRE_SITL=1. The long SITL runs (marker slow: the 4-vehicle fleet flight, about 10 min) are left out
+# unless asked for: make test-sitl SITL_MARK=sitl.
+SITL_MARK ?= sitl and not slow
+SITL_PYTEST := $(BIN)/pytest -m "$(SITL_MARK)" tests/sitl
 test-sitl: $(STAMP)
 	@if unshare --net true 2>/dev/null; then ns="unshare --net"; \
 	elif unshare --user --map-root-user --net true 2>/dev/null; then ns="unshare --user --map-root-user --net"; \

@@ -28,6 +28,7 @@ FIRST_INSTANCE = 14  # this branch's SITL instances and ports (TEAM.md): 10-19, 
 BASE_PORT = 14740
 
 
+@pytest.mark.slow  # about 10 min of four simulators: make test-sitl SITL_MARK=sitl
 @pytest.mark.timeout(1500)
 @pytest.mark.xfail(reason="NOT met yet (issue 12): last run 3.6 m closest approach; one PX4 vehicle of four fell "
                           "117 m behind its trajectory on the loaded 2-core machine (see docs/mavlink.md)",
