@@ -18,7 +18,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check planner gcs sitl_mocks tests bench
 
 typecheck: $(STAMP)
-	$(BIN)/mypy --strict planner gcs
+	$(BIN)/mypy --strict planner gcs sitl_mocks
 
 test: $(STAMP) lint typecheck chromium
 	$(BIN)/pytest
