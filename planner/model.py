@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_serializer, field_validator, model_validator
 
 from planner.settings import PlannerSettings
 
@@ -302,6 +302,12 @@ class FleetInstance(_Strict):
     reasons: dict[str, str] | None = Field(
         None, description="Why a transition is forbidden, keyed 'p->q' by node id (extension)."
     )
+
+    @field_serializer("cost")
+    def _cost_out(self, cost: Any) -> list[list[list[float | None]]]:
+        """Stage 1 builds ``cost`` shared per kind of UAV (planner.paths.travel); JSON gets the full list."""
+        to_nested = getattr(cost, "to_nested", None)
+        return to_nested() if callable(to_nested) else cost  # type: ignore[no-any-return]
 
     @model_validator(mode="after")
     def _shapes(self) -> FleetInstance:

@@ -12,6 +12,7 @@ from planner.model import FleetInstance, Mission, Plan, PlanNode, Routes, Unassi
 from planner.parallel import Executor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import PathStore
+from planner.paths.travel import SharedTravelTimes
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PlannerSettings, merged
@@ -80,6 +81,8 @@ def plan_mission(
 
 def with_realised_times(instance: FleetInstance, smoothed: SmoothingResult) -> FleetInstance:
     """The instance with every flown leg's matrix entry replaced by its time after smoothing."""
+    if isinstance(instance.cost, SharedTravelTimes):  # stage 1's: patched per kind, never expanded
+        return instance.model_copy(update={"cost": instance.cost.with_legs(smoothed.realised_leg_times)})
     cost = [[list(row) for row in mat] for mat in instance.cost]
     for (u, p, q), seconds in smoothed.realised_leg_times.items():
         cost[u][p][q] = max(seconds, cost[u][p][q] or 0.0)

@@ -17,8 +17,13 @@ from planner.model import FleetInstance
 
 def symmetric_times(fa: FleetArrays) -> NDArray[np.float64]:
     """(N+1, N+1) symmetrised fleet-mean travel time, forbidden pairs completed by shortest paths."""
-    t = np.where(fa.allowed, fa.travel, 0.0).sum(axis=0) / np.maximum(fa.allowed.sum(axis=0), 1)
-    t = np.where(fa.allowed.any(axis=0), t, np.inf)
+    # Sums over UAVs as sums over kinds weighted by their UAV counts (the matrices are stored per kind).
+    count = np.bincount(fa.allowed.kind, minlength=len(fa.allowed.data)).astype(np.float64)
+    allowed = fa.allowed.data
+    total = np.tensordot(count, np.where(allowed, fa.travel.data, 0.0), axes=1)
+    n_allowed = np.tensordot(count, allowed.astype(np.float64), axes=1)
+    t = total / np.maximum(n_allowed, 1)
+    t = np.where(n_allowed > 0, t, np.inf)
     sym = np.minimum(t, t.T)
     sym = np.where(np.isfinite(t) & np.isfinite(t.T), 0.5 * (t + t.T), sym)
     np.fill_diagonal(sym, 0.0)

@@ -10,7 +10,7 @@ from planner.fleet.instance import FleetArrays
 
 def sortie_cost(fa: FleetArrays) -> NDArray[np.float64]:
     """(M, N+1) cost of the isolated sortie 0 -> i -> 0: c_u(0, i) + s_i + c_u(i, 0); column 0 is 0."""
-    out = fa.arc[:, 0, :] + fa.arc[:, :, 0]
+    out: NDArray[np.float64] = fa.arc[:, 0, :] + fa.arc[:, :, 0]
     out[:, 0] = 0.0
     return out
 
@@ -24,7 +24,7 @@ def feasibility_mask(fa: FleetArrays) -> NDArray[np.bool_]:
 
 def surrogate_weights(fa: FleetArrays, lam: float) -> NDArray[np.float64]:
     """w_ui = s_i + lambda (c_u(0, i) + c_u(i, 0)) of eq. 13, shape (M, N+1); column 0 is 0."""
-    w = fa.service[None, :] + lam * (fa.travel[:, 0, :] + fa.travel[:, :, 0])
+    w: NDArray[np.float64] = fa.service[None, :] + lam * (fa.travel[:, 0, :] + fa.travel[:, :, 0])
     w[:, 0] = 0.0
     return w
 

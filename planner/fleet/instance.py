@@ -5,6 +5,9 @@ cost C_u of eq. 4 is the plain sum of its arcs (s_0 = 0 at the depot). A forbidd
 (``None`` in the contract) becomes the large finite value ``FORBIDDEN`` rather than infinity, so that
 prefix-sum differences stay finite; every budget is capped far below it, hence a route that uses a
 forbidden arc can never be budget-feasible.
+
+The matrices are stored once per kind of UAV (``planner.fleet.kinds``): an instance from stage 1
+arrives shared (``SharedTravelTimes``), one read from JSON has its identical matrices shared here.
 """
 
 from __future__ import annotations
@@ -14,7 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.fleet.kinds import PerUav
 from planner.model import FleetInstance
+from planner.paths.travel import SharedTravelTimes
 
 FORBIDDEN = 1.0e9
 """Stand-in cost of a forbidden transition, seconds (about 31 years)."""
@@ -34,11 +39,11 @@ class FleetArrays:
     n_tasks: int
     n_uavs: int
     beta: float
-    travel: NDArray[np.float64]  # (M, N+1, N+1) c_u(p, q), FORBIDDEN where not allowed
-    arc: NDArray[np.float64]  # (M, N+1, N+1) c_u(p, q) + s_q, FORBIDDEN where not allowed
+    travel: PerUav  # (M, N+1, N+1) c_u(p, q), FORBIDDEN where not allowed (stored per kind)
+    arc: PerUav  # (M, N+1, N+1) c_u(p, q) + s_q, FORBIDDEN where not allowed (stored per kind)
     service: NDArray[np.float64]  # (N+1,) s_i, 0 at the depot
     budget: NDArray[np.float64]  # (M,) B_u, capped at BUDGET_CAP
-    allowed: NDArray[np.bool_]  # (M, N+1, N+1) transition allowed
+    allowed: PerUav  # (M, N+1, N+1) transition allowed (stored per kind)
 
     @property
     def tasks(self) -> range:
@@ -58,12 +63,19 @@ def to_arrays(instance: FleetInstance) -> FleetArrays:
     if np.any(budget < 0):
         u = int(np.argmax(budget < 0))
         raise InstanceError(f"budget[{u}]: must be >= 0 (got {budget[u]})")
-    travel = np.array(instance.cost, dtype=np.float64)  # null -> NaN (the model forbids real NaN)
+    if isinstance(instance.cost, SharedTravelTimes):
+        shared = instance.cost
+        travel = shared.times.copy()
+    else:
+        shared = SharedTravelTimes.from_dense(np.array(instance.cost, dtype=np.float64))  # null -> NaN
+        travel = shared.times
+    kind = shared.kind
     allowed = ~np.isnan(travel)
     bad = allowed & ~(travel >= 0)
     if np.any(bad):
-        u, p, q = (int(v) for v in np.argwhere(bad)[0])
-        raise InstanceError(f"cost[{u}][{p}][{q}]: must be a number >= 0 or null (got {travel[u, p, q]})")
+        k, p, q = (int(v) for v in np.argwhere(bad)[0])
+        u = int(np.argmax(kind == k))  # the first UAV of that kind
+        raise InstanceError(f"cost[{u}][{p}][{q}]: must be a number >= 0 or null (got {travel[k, p, q]})")
     travel[~allowed] = FORBIDDEN
     # The diagonal is never flown; the idle route [0, 0] costs nothing.
     idx = np.arange(n1)
@@ -76,9 +88,9 @@ def to_arrays(instance: FleetInstance) -> FleetArrays:
         n_tasks=instance.n_tasks,
         n_uavs=m,
         beta=float(instance.beta),
-        travel=travel,
-        arc=arc,
+        travel=PerUav(travel, kind),
+        arc=PerUav(arc, kind),
         service=service,
         budget=np.minimum(budget, BUDGET_CAP),
-        allowed=allowed,
+        allowed=PerUav(allowed, kind),
     )

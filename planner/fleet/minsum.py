@@ -37,10 +37,10 @@ def minsum_pyvrp(
     """Min-sum routes by PyVRP within the budgets (and ``makespan_cap`` if given)."""
     servable = [int(i) for i in np.nonzero(mask.any(axis=0))[0]]
     n1 = fa.n_tasks + 1
-    scaled = np.rint(fa.arc * MS).astype(np.int64)
     locations = [0, *servable]  # PyVRP location k is our node locations[k]
     sub = np.ix_(locations, locations)
-    matrices: list[Any] = [np.ascontiguousarray(scaled[u][sub]) for u in range(fa.n_uavs)]
+    # One routing profile per kind of UAV (they share their matrix), not one per UAV.
+    matrices: list[Any] = [np.ascontiguousarray(np.rint(a[sub] * MS).astype(np.int64)) for a in fa.arc.data]
     prize = int(min(np.iinfo(np.int64).max // (4 * max(n1, 1)), 1e3 * MS * (1 + float(fa.budget.max()))))
     data = pyvrp.ProblemData(
         locations=[pyvrp.Location(x=0, y=0) for _ in locations],
@@ -53,7 +53,7 @@ def minsum_pyvrp(
             pyvrp.VehicleType(
                 num_available=1,
                 shift_duration=max(0, int(np.floor(cap * MS)) - n1),  # margin for per-arc rounding
-                profile=u,
+                profile=int(fa.arc.kind[u]),
                 unit_distance_cost=1,
             )
             for u, cap in enumerate(

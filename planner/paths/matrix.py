@@ -25,6 +25,7 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +34,7 @@ from planner.model import UAV, FleetInstance, Mission, PathRecord, PathsFile
 from planner.parallel import Executor, ProcessPool
 from planner.paths.pathdb import PathStore, StoredPath, pair_keys
 from planner.paths.roadmap import RoadmapSettings, attach, build_roadmap, refine, seed_paths
+from planner.paths.travel import SharedTravelTimes
 from planner.paths.types import PairKey, PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PathSettings
@@ -267,8 +269,11 @@ def build_pairwise_paths(
 
     paths: dict[PairKey, FloatArray] = {}
     reasons: dict[PairKey, str] = {}
-    cost = np.full((len(mission.fleet), n, n), np.nan)
     motion = [motion_key(u) for u in mission.fleet]
+    # One matrix per kind (geometry class, motion profile), shared by every UAV of that kind.
+    kinds = list(dict.fromkeys(zip(classes, motion, strict=True)))
+    kind_of = np.array([kinds.index(km) for km in zip(classes, motion, strict=True)], dtype=np.intp)
+    cost = np.full((len(kinds), n, n), np.nan)
     total_units = len(unique) * len(iu)
     done_units = 0
     progress("stage1", 0, total_units)
@@ -347,21 +352,22 @@ def build_pairwise_paths(
             w = sp.waypoints
             paths[(name, i, j)], paths[(name, j, i)] = (w[::-1], w) if flip[k] else (w, w[::-1])
         if ok:
-            _fill_costs(cost, resolved, ok, iu, ju, np.asarray(flip), members, motion)
+            targets = [(k, mk) for k, (c, mk) in enumerate(kinds) if c == gc]
+            _fill_costs(cost, resolved, ok, iu, ju, np.asarray(flip), targets)
         timings["travel_time"] += time.perf_counter() - t
     progress("stage1", total_units, total_units)
     cost[:, np.arange(n), np.arange(n)] = 0.0
-    matrices: list[list[list[float | None]]] = cost.tolist()
-    for u, p, q in np.argwhere(~np.isfinite(cost)):
-        matrices[u][p][q] = None
-    # Built from checked parts (shapes by construction), so pydantic's per-float validation is skipped.
+    cost[~np.isfinite(cost)] = np.nan
+    # Built from checked parts (shapes by construction), so pydantic's per-float validation is skipped;
+    # ``cost`` reads as the contract's [M][N+1][N+1] list but holds one matrix per kind.
     instance = FleetInstance.model_construct(
         n_tasks=len(mission.tasks),
         n_uavs=len(mission.fleet),
         beta=mission.objective.beta,
         service_time=[0.0, *(task.service_time for task in mission.tasks)],
         budget=[u.endurance for u in mission.fleet],
-        cost=matrices,
+        # The contract's [M][N+1][N+1] read API (cost[u][p][q], None forbidden), shared per kind.
+        cost=cast("list[list[list[float | None]]]", SharedTravelTimes(cost, kind_of)),
         nodes=ids,
         uavs=[u.id for u in mission.fleet],
         positions=[tuple(p) for p in points.tolist()],
@@ -556,10 +562,9 @@ def _fill_costs(
     iu: NDArray[np.int64],
     ju: NDArray[np.int64],
     flip: NDArray[np.bool_],
-    members: list[int],
-    motion: list[str],
+    targets: list[tuple[int, str]],
 ) -> None:
-    """cost[u, p, q] for the UAVs of one class from the cached times (one gather per motion layout)."""
+    """cost[kind, p, q] for the kinds (index, motion key) of one class from the cached times."""
     by_layout: dict[tuple[str, ...], list[int]] = {}
     for k in ok:
         by_layout.setdefault(resolved[k].motions, []).append(k)
@@ -567,12 +572,12 @@ def _fill_costs(
         tau = np.stack([resolved[k].times for k in ks])  # type: ignore[misc]  # (K, len(layout), 2)
         kk = np.asarray(ks)
         p, q, f = iu[kk], ju[kk], flip[kk]
-        for u in members:
-            m = layout.index(motion[u])
+        for kind, mk in targets:
+            m = layout.index(mk)
             fwd = np.where(f, tau[:, m, 1], tau[:, m, 0])  # stored orientation runs q -> p where flipped
             bwd = np.where(f, tau[:, m, 0], tau[:, m, 1])
-            cost[u, p, q] = fwd
-            cost[u, q, p] = bwd
+            cost[kind, p, q] = fwd
+            cost[kind, q, p] = bwd
 
 
 def to_paths_file(pairwise: PairwisePaths, mission: Mission) -> PathsFile:

@@ -1,0 +1,167 @@
+"""Travel times stored once per kind: every UAV of a geometry class and motion profile shares one matrix.
+
+Eq. 9's time on a certified path depends only on the path (the geometry class) and the UAV's motion
+limits (``motion_key``), so a fleet of M UAVs in K kinds needs K matrices, not M. ``SharedTravelTimes``
+holds the (K, N+1, N+1) float64 times (NaN marks a forbidden pair) and ``kind[u]``, the matrix of
+UAV u. It reads like the contract's ``cost[u][p][q]`` (``None`` for forbidden) without ever
+building the M x (N+1)^2 nested list of Python floats (at N = 960, M = 96 that list alone is ~3 GB).
+
+float64, not float32: float32 keeps 7 digits, so a 2,000 s route summed from float32 legs differs
+from the float64 sum by up to ~1e-4 s; the search compares F to 1e-9 and would take other branches,
+and the paper-size results would no longer be identical. With K <= 4 kinds the memory is already
+independent of M; the halving float32 would buy is not worth different plans.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import overload
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class _Row(Sequence[float | None]):
+    """One row c_u(p, .) of a shared matrix, read-only."""
+
+    __slots__ = ("_row",)
+
+    def __init__(self, row: NDArray[np.float64]) -> None:
+        self._row = row
+
+    def __len__(self) -> int:
+        return len(self._row)
+
+    @overload
+    def __getitem__(self, q: int) -> float | None: ...
+    @overload
+    def __getitem__(self, q: slice) -> list[float | None]: ...
+    def __getitem__(self, q: int | slice) -> float | list[float | None] | None:
+        if isinstance(q, slice):
+            return [None if v != v else v for v in self._row[q].tolist()]
+        v = float(self._row[q])
+        return None if v != v else v
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, _Row):
+            return bool(np.array_equal(self._row, other._row, equal_nan=True))
+        return isinstance(other, Sequence) and list(self) == list(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+class _Matrix(Sequence[Sequence[float | None]]):
+    """One UAV's matrix c_u, a view of its kind's matrix."""
+
+    __slots__ = ("_m",)
+
+    def __init__(self, m: NDArray[np.float64]) -> None:
+        self._m = m
+
+    def __len__(self) -> int:
+        return len(self._m)
+
+    @overload
+    def __getitem__(self, p: int) -> _Row: ...
+    @overload
+    def __getitem__(self, p: slice) -> list[_Row]: ...
+    def __getitem__(self, p: int | slice) -> _Row | list[_Row]:
+        if isinstance(p, slice):
+            return [_Row(r) for r in self._m[p]]
+        return _Row(self._m[p])
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, _Matrix):
+            return bool(np.array_equal(self._m, other._m, equal_nan=True))
+        return isinstance(other, Sequence) and len(self) == len(other) and all(
+            a == b for a, b in zip(self, other, strict=True)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+class SharedTravelTimes(Sequence[Sequence[Sequence[float | None]]]):
+    """Per-UAV travel-time matrices (eq. 9) stored once per kind; ``times[kind[u]]`` is UAV u's."""
+
+    __slots__ = ("kind", "times")
+
+    def __init__(self, times: NDArray[np.float64], kind: NDArray[np.intp]) -> None:
+        if times.ndim != 3 or times.shape[1] != times.shape[2]:
+            raise ValueError(f"times: expected (kinds, N+1, N+1), got shape {times.shape}")
+        if kind.ndim != 1 or (len(kind) and (kind.min() < 0 or kind.max() >= len(times))):
+            raise ValueError("kind: one index into times per UAV")
+        self.times = times
+        self.kind = kind
+
+    @classmethod
+    def from_dense(cls, cost: NDArray[np.float64]) -> SharedTravelTimes:
+        """Share the identical matrices of a dense (M, N+1, N+1) array (NaN forbidden)."""
+        seen: dict[bytes, int] = {}
+        kind = np.empty(len(cost), dtype=np.intp)
+        keep: list[int] = []
+        for u in range(len(cost)):
+            key = np.ascontiguousarray(cost[u]).tobytes()
+            if key not in seen:
+                seen[key] = len(keep)
+                keep.append(u)
+            kind[u] = seen[key]
+        return cls(np.ascontiguousarray(cost[keep]), kind)
+
+    @property
+    def n_kinds(self) -> int:
+        return len(self.times)
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+    @overload
+    def __getitem__(self, u: int) -> _Matrix: ...
+    @overload
+    def __getitem__(self, u: slice) -> list[_Matrix]: ...
+    def __getitem__(self, u: int | slice) -> _Matrix | list[_Matrix]:
+        if isinstance(u, slice):
+            return [_Matrix(self.times[k]) for k in self.kind[u]]
+        return _Matrix(self.times[self.kind[u]])
+
+    def __iter__(self) -> Iterator[_Matrix]:
+        return (_Matrix(self.times[k]) for k in self.kind)
+
+    def __eq__(self, other: object) -> bool:
+        """Equal per UAV (NaN = NaN), whatever the kind numbering; a nested list compares by value."""
+        if isinstance(other, SharedTravelTimes):
+            return len(self) == len(other) and all(
+                np.array_equal(self.times[a], other.times[b], equal_nan=True)
+                for a, b in zip(self.kind.tolist(), other.kind.tolist(), strict=True)
+            )
+        return isinstance(other, Sequence) and self.to_nested() == list(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def matrix(self, u: int) -> NDArray[np.float64]:
+        """UAV u's matrix as a read-only view (NaN forbidden)."""
+        view: NDArray[np.float64] = self.times[int(self.kind[u])]
+        view.flags.writeable = False
+        return view
+
+    def to_nested(self) -> list[list[list[float | None]]]:
+        """The contract's nested list (for JSON output only: M x (N+1)^2 Python floats)."""
+        per_kind: list[list[list[float | None]]] = []
+        for k in range(self.n_kinds):
+            rows: list[list[float | None]] = self.times[k].tolist()
+            for p, q in np.argwhere(np.isnan(self.times[k])):
+                rows[p][q] = None
+            per_kind.append(rows)
+        return [[list(r) for r in per_kind[k]] for k in self.kind]
+
+    def with_legs(self, legs: dict[tuple[int, int, int], float]) -> SharedTravelTimes:
+        """A copy where each flown leg (u, p, q) is at least ``seconds``: applied to u's kind.
+
+        A directed leg is flown by one UAV at most, and its realised time is a property of the path
+        and the motion profile, so the kind's matrix carries it for every UAV of that kind.
+        """
+        times = self.times.copy()
+        for (u, p, q), seconds in legs.items():
+            k = self.kind[u]
+            old = times[k, p, q]
+            times[k, p, q] = max(seconds, 0.0 if old != old else old)
+        return SharedTravelTimes(times, self.kind.copy())
