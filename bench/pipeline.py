@@ -6,6 +6,10 @@ docs/bench/pipeline.{md,json} and docs/bench/pipeline_scaling.png.
 
     .venv/bin/python -m bench.pipeline            # targets + scaling curve up to 960 tasks
     .venv/bin/python -m bench.pipeline --quick    # targets at 60 and 240 tasks only
+    .venv/bin/python -m bench.pipeline --preset paper-1000-100 --warm   # one preset, cold then warm
+
+Peak RSS is reported per stage (the main process's high-water mark when the stage ended, from
+/proc/self/status) and for the stage-1 workers (the largest child's ``ru_maxrss``).
 """
 
 from __future__ import annotations
@@ -29,6 +33,10 @@ TARGETS = {  # seconds, from issue 8
     "paper-60-6": {"total": 10.0},
     "paper-240-24": {"total": 90.0, "stage1": 60.0, "stage2": 3.5, "stage3": 20.0},
 }
+BIG_TARGETS = {  # issue 17: seconds and MB (peak RSS, main + workers)
+    "paper-1000-100": {"cold": 60.0, "warm": 10.0, "rss": 2048.0},
+    "paper-2000-200": {"cold": 300.0, "rss": 4096.0},
+}
 WARM_TARGET = ("paper-240-24", 15.0)
 
 
@@ -46,9 +54,21 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
 
         cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
         address = cluster.scheduler_address
+    stage_peak: dict[str, float] = {}
+    current = ["start"]
+
+    def progress(stage: str, done: int, total: int) -> None:
+        name = stage.split(".")[0]
+        if name != current[0]:
+            stage_peak[current[0]] = _hwm_mb()
+            current[0] = name
+
     started = time.perf_counter()
-    plan = plan_mission(mission, None, path_store=open_path_store(Path(db)), executor=make_executor(0, address))
+    plan = plan_mission(
+        mission, None, progress, path_store=open_path_store(Path(db)), executor=make_executor(0, address)
+    )
     wall = time.perf_counter() - started
+    stage_peak[current[0]] = _hwm_mb()
     if cluster is not None:
         cluster.close()
     self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -60,12 +80,21 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
             "timings": plan.timings,
             "peak_rss_mb": round(self_rss, 1),
             "peak_worker_rss_mb": round(child_rss, 1),
+            "peak_rss_mb_at_end_of": {k: round(v, 1) for k, v in stage_peak.items()},
             "F": plan.objective.F,
             "makespan": plan.objective.makespan,
             "min_separation": plan.min_separation,
             "unassigned": len(plan.unassigned),
         }
     )
+
+
+def _hwm_mb() -> float:
+    """This process's peak RSS so far, MB (VmHWM)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return float(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def measure(preset: str, db: Path, seed: int = 1, dask: bool = False) -> dict[str, Any]:
@@ -92,7 +121,11 @@ def _fit_exponent(ns: list[int], ts: list[float]) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--preset", action="append", help="only these presets, one fresh process each (repeatable)")
+    ap.add_argument("--warm", action="store_true", help="with --preset: a warm run after each cold one")
     args = ap.parse_args(argv)
+    if args.preset:
+        return run_presets(args.preset, args.warm)
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for preset in TARGETS:
@@ -120,6 +153,42 @@ def main(argv: list[str] | None = None) -> int:
                 dask_runs.append(r)
                 print(json.dumps(r), flush=True)
     write_report(runs, scaling, dask_runs, " ".join(["python -m bench.pipeline", *(argv or sys.argv[1:])]))
+    return 0
+
+
+def run_presets(presets: list[str], warm: bool) -> int:
+    """Cold (and warm) runs of the given presets, one fresh process each; JSON lines and a table."""
+    import os
+
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for preset in presets:
+            db = Path(tmp) / preset
+            for case in ("cold", "warm") if warm else ("cold",):
+                r = measure(preset, db)
+                r["case"] = case
+                r["load_average"] = os.getloadavg()
+                rows.append(r)
+                print(json.dumps(r), flush=True)
+    print("\n| mission | case | stage 1 s | stage 2 s | stage 3 s | total s | peak RSS MB main (end of stage 1 / 2 / 3)"
+          " / workers | F | load avg 1 min | targets |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        t, at = r["timings"], r["peak_rss_mb_at_end_of"]
+        want = BIG_TARGETS.get(r["preset"], {})
+        verdict = []
+        if r["case"] in want:
+            ok = t["total"] <= want[r["case"]]
+            verdict.append(f"{r['case']} <= {want[r['case']]:g} s: {'met' if ok else 'NOT met'}")
+        if "rss" in want:
+            rss = r["peak_rss_mb"] + r["peak_worker_rss_mb"]
+            verdict.append(f"RSS <= {want['rss']:g} MB: {'met' if rss <= want['rss'] else 'NOT met'}")
+        print(
+            f"| {r['preset']} | {r['case']} | {t.get('stage1', 0):.2f} | {t.get('stage2', 0):.2f} | "
+            f"{t.get('stage3', 0):.2f} | {t.get('total', 0):.2f} | {at.get('stage1', 0):.0f} / "
+            f"{at.get('stage2', 0):.0f} / {at.get('stage3', 0):.0f} / {r['peak_worker_rss_mb']:.0f} | {r['F']:.1f} | "
+            f"{r['load_average'][0]:.2f} | {'; '.join(verdict)} |"
+        )
     return 0
 
 

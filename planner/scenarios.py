@@ -2,7 +2,9 @@
 
 A 1000 x 1000 x 300 m city: a grid of blocks separated by corridors, each block holding a
 building-like box, an extruded polygon, a vertical cylinder ('protected volume') or nothing (a
-park). A ground depot in a corridor, N tasks in free space at varied heights with service times,
+park). The presets past the paper's sizes (1,000 and 2,000 tasks) keep the paper's block pitch and
+task density on a larger square (2.0 km and 2.86 km a side), so the city reads the same.
+A ground depot in a corridor, N tasks in free space at varied heights with service times,
 and M heterogeneous UAVs in 2 to 4 classes whose endurance budgets bind for the slower classes.
 """
 
@@ -40,6 +42,7 @@ class Preset:
     n_uavs: int
     blocks: int = 7  # blocks per side of the city grid
     beta: float = 0.6  # eq. 6; the paper's value
+    size: float = 1000.0  # metres a side of the square city
 
 
 PRESETS: dict[str, Preset] = {
@@ -48,6 +51,9 @@ PRESETS: dict[str, Preset] = {
     "paper-60-6": Preset(60, 6),
     "paper-120-12": Preset(120, 12),
     "paper-240-24": Preset(240, 24),
+    # Past the paper: the same pitch (1000/7 m) and about the same tasks per km^2 as paper-240-24.
+    "paper-1000-100": Preset(1000, 100, blocks=14, size=2000.0),
+    "paper-2000-200": Preset(2000, 200, blocks=20, size=20 * 1000.0 / 7),
 }
 
 
@@ -100,15 +106,15 @@ def generate(preset: str, seed: int, origin: Origin = SCENARIO_ORIGIN) -> Missio
     """
     p = preset_of(preset)
     rng = np.random.default_rng([seed, p.n_tasks, p.n_uavs])
-    obstacles = _city(rng, p.blocks)
+    obstacles = _city(rng, p.blocks, p.size)
     footprints = [_footprint(o) for o in obstacles]
-    depot = _depot(obstacles, footprints, p.blocks)
-    tasks = _tasks(rng, p.n_tasks, obstacles, footprints, depot)
-    fleet = _fleet(rng, p.n_uavs, tasks, depot)
+    depot = _depot(obstacles, footprints, p.blocks, p.size)
+    tasks = _tasks(rng, p.n_tasks, obstacles, footprints, depot, p.size)
+    fleet = _fleet(rng, p.n_uavs, tasks, depot, p.size)
     return Mission(
         name=f"{preset}-seed{seed}",
         origin=origin,
-        bounds=Bounds(min=(0.0, 0.0, 0.0), max=(SIZE, SIZE, HEIGHT)),
+        bounds=Bounds(min=(0.0, 0.0, 0.0), max=(_r(p.size), _r(p.size), HEIGHT)),
         safety_margin=MARGIN,
         depot=Depot(position=depot),
         tasks=tasks,
@@ -123,9 +129,9 @@ def _r(x: float) -> float:
     return round(float(x), 1)
 
 
-def _city(rng: np.random.Generator, blocks: int) -> list[Obstacle]:
+def _city(rng: np.random.Generator, blocks: int, size: float = SIZE) -> list[Obstacle]:
     """One obstacle (or a park) per block of a ``blocks`` x ``blocks`` grid with corridors."""
-    pitch = SIZE / blocks
+    pitch = size / blocks
     street = pitch * 0.3
     obstacles: list[Obstacle] = []
     centre_block = blocks // 2
@@ -215,9 +221,9 @@ def _clearance(
 
 
 def _depot(
-    obstacles: list[Obstacle], footprints: list[Polygon | Point], blocks: int
+    obstacles: list[Obstacle], footprints: list[Polygon | Point], blocks: int, size: float = SIZE
 ) -> tuple[float, float, float]:
-    pitch = SIZE / blocks
+    pitch = size / blocks
     c = (blocks // 2 + 0.5) * pitch
     depot = (_r(c), _r(c), 0.0)
     if _clearance(depot, obstacles, footprints) < TASK_CLEARANCE:
@@ -231,11 +237,12 @@ def _tasks(
     obstacles: list[Obstacle],
     footprints: list[Polygon | Point],
     depot: tuple[float, float, float],
+    size: float = SIZE,
 ) -> list[Task]:
     tasks: list[Task] = []
     edge = 20.0
     while len(tasks) < n:
-        x, y = rng.uniform(edge, SIZE - edge, 2)
+        x, y = rng.uniform(edge, size - edge, 2)
         z = rng.uniform(15.0, 150.0)
         p = (_r(x), _r(y), _r(z))
         if math.dist(p[:2], depot[:2]) < 30.0:
@@ -248,7 +255,7 @@ def _tasks(
 
 
 def _fleet(
-    rng: np.random.Generator, m: int, tasks: list[Task], depot: tuple[float, float, float]
+    rng: np.random.Generator, m: int, tasks: list[Task], depot: tuple[float, float, float], size: float = SIZE
 ) -> list[UAV]:
     """M UAVs over 2-4 classes; budgets from a per-UAV workload estimate times the class slack."""
     n_classes = min(4, max(2, m // 3))
@@ -256,7 +263,7 @@ def _fleet(
     pos = np.array([t.position for t in tasks])
     service = sum(t.service_time for t in tasks)
     # Beardwood-Halton-Hammersley tour estimate, plus one depot round trip per UAV, plus detours.
-    travel = (0.7124 * math.sqrt(len(tasks) * SIZE * SIZE) + m * 2 * 350.0) * 1.25
+    travel = (0.7124 * math.sqrt(len(tasks) * size * size) + m * 2 * 0.35 * size) * 1.25
     mean_speed = float(np.mean([c.max_speed for c in classes]))
     per_uav = (service + travel / mean_speed) / m
     far = float(np.max(np.linalg.norm(pos - np.array(depot), axis=1)))

@@ -1,0 +1,92 @@
+"""Where the pipeline's memory goes: RSS at every stage boundary and tracemalloc's top entries.
+
+One cold plan of a preset in this process (a fresh path database), run under ``tracemalloc``
+(Python allocations, numpy's buffers included). A snapshot is taken at each stage boundary the
+progress protocol reports (stage 1 done, stage 2 after the partition, after the exchange, stage 3
+start); the one with the most traced memory is the profile's peak and its top entries are printed.
+
+    .venv/bin/python -m bench.memory_profile paper-480-48          # ~2x slower than a plain run
+    .venv/bin/python -m bench.memory_profile paper-480-48 --no-trace  # RSS per stage only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+from typing import Any
+
+
+def _rss_mb() -> tuple[float, float]:
+    """(current RSS, peak RSS) of this process, MB, from /proc/self/status."""
+    fields = {}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        k, _, v = line.partition(":")
+        if k in ("VmRSS", "VmHWM"):
+            fields[k] = float(v.split()[0]) / 1024
+    return fields.get("VmRSS", 0.0), fields.get("VmHWM", 0.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("preset")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--top", type=int, default=12)
+    ap.add_argument("--no-trace", action="store_true")
+    args = ap.parse_args(argv)
+
+    from gcs.pathdb import open_path_store
+    from planner.parallel import make_executor
+    from planner.pipeline import plan_mission
+    from planner.scenarios import generate
+
+    mission = generate(args.preset, args.seed)
+    trace = not args.no_trace
+    if trace:
+        tracemalloc.start(4)
+    events: list[dict[str, Any]] = []
+    best: dict[str, Any] = {"traced": -1.0}
+    last: tuple[str, int] = ("", -1)
+    started = time.perf_counter()
+
+    def mark(label: str) -> None:
+        rss, hwm = _rss_mb()
+        ev: dict[str, Any] = {"at": label, "t": round(time.perf_counter() - started, 2), "rss_mb": round(rss, 1),
+                              "peak_rss_mb": round(hwm, 1)}
+        if trace:
+            cur, peak = tracemalloc.get_traced_memory()
+            ev |= {"traced_mb": round(cur / 2**20, 1), "traced_peak_mb": round(peak / 2**20, 1)}
+            if cur > best["traced"]:
+                best.update(traced=cur, at=label, snap=tracemalloc.take_snapshot())
+        events.append(ev)
+        print(json.dumps(ev), flush=True)
+
+    def progress(stage: str, done: int, total: int) -> None:
+        nonlocal last
+        if stage == "stage1" and done == total and last != ("stage1", total):
+            mark("stage1 done")
+        elif stage == "stage2" and done in (1, 3) and last != (stage, done):
+            mark(f"stage2 step {done}/4")
+        elif stage.startswith("stage3") and not last[0].startswith("stage3"):
+            mark("stage3 start")
+        last = (stage, done)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = plan_mission(mission, None, progress, open_path_store(Path(tmp) / "db"), make_executor(0, None))
+    mark("end")
+    print(json.dumps({"preset": args.preset, "F": plan.objective.F, "timings": plan.timings.get("total")}))
+    if trace and "snap" in best:
+        print(f"\ntracemalloc top {args.top} at '{best['at']}' ({best['traced'] / 2**20:.0f} MB traced):")
+        for stat in best["snap"].statistics("lineno")[: args.top]:
+            frame = stat.traceback[0]
+            print(f"  {stat.size / 2**20:8.1f} MB  {stat.count:>9} blocks  {frame.filename.split('/work/')[-1]}:"
+                  f"{frame.lineno}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
