@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             ev |= {"traced_mb": round(cur / 2**20, 1), "traced_peak_mb": round(peak / 2**20, 1)}
             if cur > best["traced"]:
                 best.update(traced=cur, at=label, snap=tracemalloc.take_snapshot())
+                _print_top(best, args.top)  # printed as it happens: a long run can be read before it ends
         events.append(ev)
         print(json.dumps(ev), flush=True)
 
@@ -80,12 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     mark("end")
     print(json.dumps({"preset": args.preset, "F": plan.objective.F, "timings": plan.timings.get("total")}))
     if trace and "snap" in best:
-        print(f"\ntracemalloc top {args.top} at '{best['at']}' ({best['traced'] / 2**20:.0f} MB traced):")
-        for stat in best["snap"].statistics("lineno")[: args.top]:
-            frame = stat.traceback[0]
-            print(f"  {stat.size / 2**20:8.1f} MB  {stat.count:>9} blocks  {frame.filename.split('/work/')[-1]}:"
-                  f"{frame.lineno}")
+        _print_top(best, args.top)
     return 0
+
+
+def _print_top(best: dict[str, Any], top: int) -> None:
+    print(f"\ntracemalloc top {top} at '{best['at']}' ({best['traced'] / 2**20:.0f} MB traced):")
+    for stat in best["snap"].statistics("lineno")[:top]:
+        frame = stat.traceback[0]
+        print(f"  {stat.size / 2**20:8.1f} MB  {stat.count:>9} blocks  {frame.filename.split('/work/')[-1]}:"
+              f"{frame.lineno}", flush=True)
 
 
 if __name__ == "__main__":
