@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import asyncio
+import json
 import logging
-import time
+import re
+import sys
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
@@ -12,8 +13,9 @@ from fastapi import APIRouter, Depends, Header, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from gcs.api.deps import ServicesDep
+from gcs.api.deps import Services, ServicesDep
 from gcs.api.errors import ApiError, not_found
+from gcs.api.guards import BODY_RESPONSES, ORIGIN_RESPONSES
 from gcs.api.schemas import (
     ID_PATTERN,
     ErrorBody,
@@ -24,7 +26,10 @@ from gcs.api.schemas import (
     ProblemOut,
     Progress,
 )
+from gcs.api.streams import Snapshot, StreamSlot
+from gcs.api.text import bad_character, content_disposition, download_name
 from gcs.jobs import NotRunning, QueueFull
+from gcs.settings import hash_api_key
 from gcs.store import IdempotencyConflict, JobRecord, MissionRecord, MissionSummary
 from planner.model import Mission, Plan
 from planner.validation import parse_mission_text
@@ -83,8 +88,8 @@ def _mission_example() -> dict[str, Any]:
     summary="Accept a mission for planning",
     responses={
         **_ERRORS,
+        **BODY_RESPONSES,
         409: {"model": ErrorBody, "description": "Idempotency-Key reused with a different mission."},
-        413: {"model": ErrorBody, "description": "Request body too large."},
         429: {"model": ErrorBody, "description": "Planning queue full; retry after Retry-After seconds."},
         503: {"model": ErrorBody, "description": "Planner not running."},
     },
@@ -109,21 +114,9 @@ async def create_mission(
 ) -> MissionAccepted:
     """Validate the mission (every problem by JSON path) and queue it; 202 with its status URL."""
     raw = await request.body()
+    mission, body = await run_in_threadpool(_validated, raw, services)
     try:
-        report = await run_in_threadpool(parse_mission_text, raw, services.limits)
-    except Exception as exc:  # a validator defect must still answer 4xx naming the input, never 500
-        log.exception("validator raised on a mission body")
-        problem = ProblemOut(path="", kind="unreadable", message=f"mission could not be validated: {exc}")
-        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
-    if not report.ok or report.mission is None:
-        errors = report.errors or report.problems
-        problems = [ProblemOut(path=p.path, kind=p.kind, message=p.message) for p in errors]
-        n = len(problems)
-        raise ApiError(422, "invalid_mission", f"the mission has {n} problem{'s' * (n != 1)}", problems)
-    mission: Mission = report.mission
-    body = mission.model_dump(mode="json", by_alias=True)
-    try:
-        mission_rec, job, created = await run_in_threadpool(_accept, services, body, mission.name, idempotency_key)
+        mission_rec, _, created = await run_in_threadpool(_accept, services, body, mission.name, idempotency_key)
     except IdempotencyConflict:
         raise ApiError(
             409, "idempotency_conflict", "this Idempotency-Key was used before with a different mission"
@@ -138,7 +131,75 @@ async def create_mission(
         response.headers["Idempotent-Replayed"] = "true"
     url = links(mission_rec.id).self
     response.headers["Location"] = url
-    return MissionAccepted(id=mission_rec.id, status=job.state, status_url=url, links=links(mission_rec.id))
+    # a replay answers what the first request was answered (a new mission is always 'queued'), not the
+    # mission's state now: that is what GET status_url is for
+    return MissionAccepted(id=mission_rec.id, status="queued", status_url=url, links=links(mission_rec.id))
+
+
+_LONG_NUMBER = re.compile(rb"\d{%d,}" % (sys.get_int_max_str_digits() + 1))
+
+
+def _validated(raw: bytes, services: ServicesDep) -> tuple[Mission, dict[str, Any]]:
+    """The mission of a POST body, or ApiError 422 with every problem by JSON path (the validator's, and
+    ids or names outside the printable character set)."""
+    try:
+        report = parse_mission_text(raw, services.limits)
+    except ValueError as exc:
+        problem = _long_number(raw)
+        if problem is None:
+            log.exception("validator raised on a mission body")
+            problem = ProblemOut(path="", kind="unreadable",
+                                 message=f"mission could not be validated ({type(exc).__name__}); see the service log")
+        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
+    except Exception as exc:  # a validator defect must still answer 4xx naming the input, never 500
+        log.exception("validator raised on a mission body")
+        problem = ProblemOut(path="", kind="unreadable",
+                             message=f"mission could not be validated ({type(exc).__name__}); see the service log")
+        raise ApiError(422, "invalid_mission", "the mission could not be validated", [problem]) from None
+    problems = [ProblemOut(path=p.path, kind=p.kind, message=p.message) for p in report.errors or report.problems] \
+        if not report.ok or report.mission is None else []
+    body = report.mission.model_dump(mode="json", by_alias=True) if report.mission is not None else _decoded(raw)
+    problems += text_problems(body)
+    if problems or report.mission is None:
+        n = len(problems)
+        raise ApiError(422, "invalid_mission", f"the mission has {n} problem{'s' * (n != 1)}", problems)
+    return report.mission, body
+
+
+def _long_number(raw: bytes) -> ProblemOut | None:
+    """Python refuses to read integers of more than ``sys.get_int_max_str_digits()`` digits; say so plainly."""
+    m = _LONG_NUMBER.search(raw)
+    if m is None:
+        return None
+    line = raw.count(b"\n", 0, m.start()) + 1
+    column = m.start() - (raw.rfind(b"\n", 0, m.start()) + 1) + 1
+    digits = len(m.group(0))
+    return ProblemOut(path="", kind="too_large", message=f"the number at line {line} column {column} has {digits} "
+                      f"digits; this service reads numbers of at most {sys.get_int_max_str_digits()} digits")
+
+
+def _decoded(raw: bytes) -> dict[str, Any]:
+    """The body as JSON, for the id and name checks of a mission the validator refused ({} if unreadable)."""
+    try:
+        data = json.loads(raw)
+    except ValueError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def text_problems(mission: dict[str, Any]) -> list[ProblemOut]:
+    """Every id and name of a mission (as JSON) outside the printable character set, by JSON path."""
+    fields: list[tuple[str, object]] = [("name", mission.get("name"))]
+    for key in ("tasks", "fleet", "obstacles"):
+        items = mission.get(key)
+        if isinstance(items, list):
+            fields += [(f"{key}[{i}].id", item.get("id")) for i, item in enumerate(items) if isinstance(item, dict)]
+    problems = []
+    for path, value in fields:
+        why = bad_character(value) if isinstance(value, str) else None
+        if why:
+            problems.append(ProblemOut(path=path, kind="bad_character", message=why))
+    return problems
 
 
 def _accept(
@@ -178,7 +239,7 @@ async def get_mission(mission_id: MissionId, services: ServicesDep) -> MissionSt
     status_code=202,
     response_model=MissionStatus,
     summary="Cancel planning",
-    responses={**_ERRORS, 409: {"model": ErrorBody, "description": "The plan already ended."}},
+    responses={**_ERRORS, **ORIGIN_RESPONSES, 409: {"model": ErrorBody, "description": "The plan already ended."}},
 )
 def cancel_mission(mission_id: MissionId, services: ServicesDep) -> MissionStatus:
     """A queued mission is cancelled at once; a running plan stops at its next progress report."""
@@ -229,10 +290,37 @@ def get_mission_body(mission_id: MissionId, services: ServicesDep) -> Response:
 
 
 def _existing(mission_id: MissionId, services: ServicesDep) -> str:
-    """Checked before a stream starts, so an unknown id is a plain 404."""
-    if services.store.get_mission(mission_id) is None:
+    """Checked before a stream starts, so an unknown id is a plain 404 (a light query: no mission body)."""
+    if services.store.mission_status(mission_id) is None:
         raise not_found("mission", mission_id)
     return mission_id
+
+
+def stream_client(request: Request, services: ServicesDep) -> str:
+    """Who holds a stream, for the per-client cap: the API key when keys are in use, else the address."""
+    auth = request.headers.get("authorization", "")
+    if services.settings.auth_required and auth[:7].lower() == "bearer ":
+        return hash_api_key(auth[7:].strip())
+    return request.client.host if request.client else "unknown"
+
+
+async def _stream_slot(request: Request, services: ServicesDep) -> AsyncIterator[StreamSlot]:
+    """A slot of the client's stream cap, held until the stream ends (the dependency exits after the
+    response)."""
+    slot = services.streams.acquire(stream_client(request, services))
+    try:
+        yield slot
+    finally:
+        slot.release()
+
+
+def snapshots(services: Services, mission_ids: list[str]) -> dict[str, Snapshot]:
+    """Missions' statuses as their event streams send them (read by the shared StatusFeed, off the loop)."""
+    out = {}
+    for mission_id, found in services.store.mission_statuses(mission_ids).items():
+        status = status_of(*found)
+        out[mission_id] = Snapshot(status.model_dump_json(), status.status in _TERMINAL)
+    return out
 
 
 @router.get(
@@ -243,34 +331,27 @@ def _existing(mission_id: MissionId, services: ServicesDep) -> str:
         **_ERRORS,
         200: {"description": "'status' events carrying MissionStatus JSON, until the plan ends.",
               "content": {"text/event-stream": {"schema": {"type": "string"}}}},
+        429: {"model": ErrorBody, "description": "This client has max_streams_per_client streams open."},
     },
 )
 async def mission_events(
     mission_id: Annotated[str, Depends(_existing)],
+    slot: Annotated[StreamSlot, Depends(_stream_slot)],
     services: ServicesDep,
     max_seconds: Annotated[float, Query(gt=0, le=3600, description="End the stream after this long.")] = 900,
 ) -> AsyncIterator[ServerSentEvent]:
-    """One 'status' event per change of state, stage or progress; the stream ends when the plan ends."""
-    found = await run_in_threadpool(services.store.mission_status, mission_id)
-    if found is None:
-        raise not_found("mission", mission_id)
-    deadline = time.monotonic() + max_seconds
-    last: str | None = None
-    seq = 0
-    while True:
-        status = status_of(*found)
-        text = status.model_dump_json()
-        if text != last:
+    """One 'status' event per change of state, stage or progress; the stream ends when the plan ends.
+
+    Every stream of a mission is fed by one shared reader (``gcs.api.streams.StatusFeed``), so open
+    streams cost the database and the event loop one read per watched mission per tick, not one each.
+    """
+    try:
+        seq = 0
+        async for snap in services.feed.follow(mission_id, max_seconds):
             seq += 1
-            last = text
-            yield ServerSentEvent(event="status", id=str(seq), data=status.model_dump(mode="json"))
-        if status.status in _TERMINAL or time.monotonic() > deadline:
-            return
-        await asyncio.sleep(0.2)
-        nxt = await run_in_threadpool(services.store.mission_status, mission_id)
-        if nxt is None:
-            return
-        found = nxt
+            yield ServerSentEvent(event="status", id=str(seq), raw_data=snap.text)
+    finally:
+        slot.release()
 
 
 @router.get(
@@ -293,20 +374,23 @@ def export_mission(
     ] = None,
 ) -> Response:
     plan = Plan.model_validate_json(_plan_text(services, mission_id))
-    from gcs.mavlink.export import export_plan
+    from gcs.mavlink.export import PER_VEHICLE, export_plan
 
     rec = services.store.get_mission(mission_id)
     assert rec is not None
     mission = Mission.model_validate_json(rec.body)
+    if uav is not None and uav not in {u.uav for u in plan.uavs}:
+        message = f"uav {uav!r} is not in the plan (have: {', '.join(u.uav for u in plan.uavs)})"
+        problem = ProblemOut(path="query:uav", kind="unknown_uav", message=message)
+        raise ApiError(422, "cannot_export", message, [problem])
     try:
         text = export_plan(plan, mission, format, uav=uav)
     except ValueError as exc:
-        path = "query:uav" if format in ("qgc-plan", "wpl") else "query:format"
+        path = "query:uav" if format in PER_VEHICLE else "query:format"
         problem = ProblemOut(path=path, kind="invalid", message=str(exc))
         raise ApiError(422, "cannot_export", str(exc), [problem]) from None
     media, ext = EXPORT_MEDIA[format]
-    stem = f"{mission.name}-{uav}" if uav else mission.name
-    name = "".join(c if c.isalnum() or c in "-_" else "_" for c in stem)[:80] or "mission"
-    return Response(
-        text, media_type=media, headers={"Content-Disposition": f'attachment; filename="{name}.{ext}"'}
-    )
+    # the file of a per-vehicle format is named after its vehicle; a fleet-wide file holds every vehicle
+    stem = f"{mission.name}-{uav}" if uav and format in PER_VEHICLE else mission.name
+    disposition = content_disposition(download_name(stem, ext))
+    return Response(text, media_type=media, headers={"Content-Disposition": disposition})
