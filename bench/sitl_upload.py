@@ -16,20 +16,19 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
 import threading
-import time
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from bench.common import machine
-from gcs.mavlink.items import MissionItem, MissionType
-from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
-from gcs.mavlink.upload import PymavlinkBackend, VehicleLink, verify
+from bench.upload import timed_uploads
+from gcs.mavlink.items import MissionItem
+from gcs.mavlink.protocol import LinkTiming
+from gcs.mavlink.upload import PymavlinkBackend, VehicleLink
 from sitl_mocks.sitl import DEFAULT_HOME, SitlFleet, SitlUnavailable, in_private_netns, sitl_build
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,30 +54,8 @@ def measure(autopilot: Any, speedup: float, repeats: int) -> dict[str, Any]:
         backend.connect(30.0)
         try:
             for n in SIZES:
-                up_s: list[float] = []
-                ver_s: list[float] = []
-                failed: list[str] = []
-                for k in range(repeats):
-                    items = items_of(n, k % 2, v.home or DEFAULT_HOME)
-                    t0 = time.perf_counter()
-                    try:
-                        backend.upload(items, MissionType.MISSION, None)
-                        t1 = time.perf_counter()
-                        diff = verify(backend, items, MissionType.MISSION, autopilot)
-                    except MissionProtocolError as exc:
-                        failed.append(str(exc))
-                        continue
-                    t2 = time.perf_counter()
-                    if diff is not None:
-                        failed.append(diff)
-                        continue
-                    up_s.append(t1 - t0)
-                    ver_s.append(t2 - t1)
-                total = [a + b for a, b in zip(up_s, ver_s, strict=True)]
-                rows.append({"items": n, "repeats": repeats, "verified": len(total), "failed": failed,
-                             "upload_s": statistics.median(up_s) if up_s else None,
-                             "verify_s": statistics.median(ver_s) if ver_s else None,
-                             "total_s": statistics.median(total) if total else None})
+                lists = (items_of(n, k % 2, v.home or DEFAULT_HOME) for k in range(repeats))
+                rows.append({"items": n, "repeats": repeats, **timed_uploads(backend, lists, autopilot)})
                 print(f"{autopilot} {n} items: {rows[-1]}", flush=True)
         finally:
             backend.close()

@@ -16,12 +16,13 @@ import statistics
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from bench.common import machine
-from gcs.mavlink.items import MissionItem, MissionType
+from gcs.mavlink.items import Autopilot, MissionItem, MissionType
 from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
 from gcs.mavlink.upload import PymavlinkBackend, UploadOptions, upload_fleet, verify
 from planner.model import Mission
@@ -44,47 +45,49 @@ def items_of(n: int, k: int = 0) -> list[MissionItem]:
     ]
 
 
-def one_upload(n: int, loss: float, timing: LinkTiming, repeats: int) -> dict[str, Any]:
-    """Median upload / verify seconds of ``repeats`` verified uploads of ``n`` items to one vehicle."""
-    faults = Faults(loss=loss, seed=n)
+def timed_uploads(backend: PymavlinkBackend, item_lists: Iterable[list[MissionItem]], autopilot: Autopilot
+                  ) -> dict[str, Any]:
+    """Median upload / verify / total seconds of the verified uploads of each item list, the failures named."""
     up_s: list[float] = []
     ver_s: list[float] = []
     failed: list[str] = []
-    with MockFleet(1, "px4", faults=faults, item_timeout=timing.item_timeout, item_retries=timing.retries) as fleet:
-        link = vehicle_links(fleet, ["v"], timing=timing)["v"]
-        backend = PymavlinkBackend(link, threading.Event())
-        backend.connect(10.0)
+    for items in item_lists:
+        t0 = time.perf_counter()
         try:
-            for k in range(repeats):
-                items = items_of(n, k)
-                t0 = time.perf_counter()
-                try:
-                    backend.upload(items, MissionType.MISSION, None)
-                    t1 = time.perf_counter()
-                    diff = verify(backend, items, MissionType.MISSION, "px4")
-                except MissionProtocolError as exc:
-                    failed.append(str(exc))
-                    continue
-                t2 = time.perf_counter()
-                if diff is not None:
-                    failed.append(diff)
-                    continue
-                up_s.append(t1 - t0)
-                ver_s.append(t2 - t1)
-        finally:
-            backend.close()
+            backend.upload(items, MissionType.MISSION, None)
+            t1 = time.perf_counter()
+            diff = verify(backend, items, MissionType.MISSION, autopilot)
+        except MissionProtocolError as exc:
+            failed.append(str(exc))
+            continue
+        t2 = time.perf_counter()
+        if diff is not None:
+            failed.append(diff)
+            continue
+        up_s.append(t1 - t0)
+        ver_s.append(t2 - t1)
     total = [a + b for a, b in zip(up_s, ver_s, strict=True)]
     return {
-        "items": n,
-        "loss": loss,
-        "timing": timing.__dict__,
-        "repeats": repeats,
         "verified": len(total),
         "failed": failed,
         "upload_s": statistics.median(up_s) if up_s else None,
         "verify_s": statistics.median(ver_s) if ver_s else None,
         "total_s": statistics.median(total) if total else None,
     }
+
+
+def one_upload(n: int, loss: float, timing: LinkTiming, repeats: int) -> dict[str, Any]:
+    """Median upload / verify seconds of ``repeats`` verified uploads of ``n`` items to one vehicle."""
+    faults = Faults(loss=loss, seed=n)
+    with MockFleet(1, "px4", faults=faults, item_timeout=timing.item_timeout, item_retries=timing.retries) as fleet:
+        link = vehicle_links(fleet, ["v"], timing=timing)["v"]
+        backend = PymavlinkBackend(link, threading.Event())
+        backend.connect(10.0)
+        try:
+            stats = timed_uploads(backend, (items_of(n, k) for k in range(repeats)), "px4")
+        finally:
+            backend.close()
+    return {"items": n, "loss": loss, "timing": timing.__dict__, "repeats": repeats, **stats}
 
 
 def fleet_upload(count: int, mission: Mission) -> dict[str, Any]:

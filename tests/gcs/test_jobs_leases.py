@@ -8,37 +8,11 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
-from collections.abc import Iterator
-from pathlib import Path
-
-import pytest
 
 from gcs.replica import gone_here, new_owner_id
 from gcs.store import Store
-from tests.gcs.api.support import postgres_or_skip
 
 MISSION = {"name": "m", "bounds": {"min": [0, 0, 0], "max": [10, 10, 10]}, "obstacles": [], "tasks": [1]}
-
-
-@pytest.fixture(params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
-def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Store]:
-    if request.param == "sqlite":
-        s = Store(f"sqlite:///{tmp_path / 'gcs.sqlite3'}")
-        s.migrate()
-        yield s
-        s.close()
-        return
-    url = postgres_or_skip()
-    schema = f"lease_{uuid.uuid4().hex[:12]}"
-    s = Store(url, schema)
-    s.migrate()
-    yield s
-    s.close()
-    import psycopg
-
-    with psycopg.connect(url.replace("+psycopg", ""), autocommit=True) as conn:
-        conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
 
 
 def _add(store: Store, n: int) -> list[tuple[str, str]]:

@@ -2,36 +2,10 @@
 
 from __future__ import annotations
 
-import uuid
-from collections.abc import Iterator
-from pathlib import Path
-
 import pytest
 from sqlalchemy import inspect
 
 from gcs.store import IdempotencyConflict, Store, world_key
-from tests.gcs.api.support import postgres_or_skip
-
-
-@pytest.fixture(params=["sqlite", "postgres"])
-def store(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Store]:
-    if request.param == "sqlite":
-        s = Store(f"sqlite:///{tmp_path / 'gcs.sqlite3'}")
-        s.migrate()
-        yield s
-        s.close()
-        return
-    url = postgres_or_skip()
-    schema = f"t_{uuid.uuid4().hex[:12]}"  # one schema per test: parallel runs never collide
-    s = Store(url, schema)
-    s.migrate()
-    yield s
-    s.close()
-    import psycopg
-
-    with psycopg.connect(url.replace("+psycopg", ""), autocommit=True) as conn:
-        conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
-
 
 MISSION = {"name": "m", "bounds": {"min": [0, 0, 0], "max": [10, 10, 10]}, "obstacles": [], "tasks": [1]}
 
