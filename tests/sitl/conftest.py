@@ -61,7 +61,9 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[Any]) -> 
     outcome = yield
     report = outcome.get_result()
     setattr(item, f"rep_{report.when}", report)
-    if REQUIRED and report.skipped and item.get_closest_marker("sitl") is not None:
+    # an expected failure (a target recorded as not met yet) is reported as skipped too: it did run
+    ran = hasattr(report, "wasxfail")
+    if REQUIRED and report.skipped and not ran and item.get_closest_marker("sitl") is not None:
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
         report.outcome = "failed"
         report.longrepr = f"REQUIRE_SITL=1 but this SITL test was skipped: {reason}"

@@ -19,16 +19,16 @@ BASE_PORT = 14720
 
 
 @pytest.mark.timeout(900)
-def test_trajectory_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFactory,
-                                       request: pytest.FixtureRequest) -> None:
-    if autopilot == "px4":  # the 2 m target is not met on PX4 yet: the test measures and records it
-        request.applymarker(pytest.mark.xfail(reason="NOT met yet (issue 12): PX4 OFFBOARD lagged up to 7.3 m "
-                                                     "behind the plan in the last run", strict=False))
+def test_trajectory_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFactory) -> None:
     mission = city_mission(autopilot)
     fleet = sitl_fleet(autopilot, 1, home=home_of(mission), first_instance=FIRST_INSTANCE, base_port=BASE_PORT)
     got = fly_trajectory(fleet, mission, autopilot, SPEEDUP, BASE_PORT)
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / f"flight_trajectory_{autopilot}.json").write_text(json.dumps(got, indent=2))
-    assert got["max_error_m"] <= 2.0, got
-    assert abs(got["duration_ratio"] - 1.0) <= 0.03, got
     assert got["landed"], got
+    misses = [f"max error {got['max_error_m']} m > 2 m"] if got["max_error_m"] > 2.0 else []
+    if abs(got["duration_ratio"] - 1.0) > 0.03:
+        misses.append(f"duration ratio {got['duration_ratio']} outside 1 +- 0.03")
+    if autopilot == "px4" and misses:  # flown and landed, but PX4 OFFBOARD still lags the plan: recorded, not met
+        pytest.xfail(f"NOT met yet (issue 12) on PX4: {'; '.join(misses)}")
+    assert not misses, got
