@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -25,8 +23,9 @@ import httpx
 import pytest
 
 from gcs.store import Store
-from planner.scenarios import generate
 from tests.gcs.api.support import postgres_or_skip
+from tests.support.plans import stand_in_mission
+from tests.support.ports import free_loopback_ports
 
 pytestmark = [pytest.mark.postgres, pytest.mark.timeout(600)]  # two service processes on 2 shared cores
 
@@ -42,24 +41,11 @@ uvicorn.run(create_app(ServiceSettings(), plan_fn=quick_plan), host="127.0.0.1",
 """
 
 
-def loopback_port() -> int:
-    """A free port in this suite's range for replicas (30000-30999)."""
-    for _ in range(200):
-        port = random.randint(30000, 30999)
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return port
-    raise RuntimeError("no free port in 30000-30999")
-
-
 class Replica:
     """One `gcs serve`-like service process over the shared database."""
 
     def __init__(self, tmp: Path, url: str, name: str) -> None:
-        self.port = loopback_port()
+        self.port = free_loopback_ports(1)[0]
         self.url = f"http://127.0.0.1:{self.port}"
         env = {**os.environ, "DATABASE_URL": url, "GCS_PATH_DB_DIR": str(tmp / "pathdb"), "GCS_PLAN_WORKERS": "2",
                "GCS_LEASE_SECONDS": str(LEASE_S), "GCS_HEARTBEAT_SECONDS": str(HEARTBEAT_S),
@@ -141,12 +127,6 @@ def replicas(tmp_path: Path, database: str) -> Iterator[tuple[Replica, Replica, 
             r.stop()
 
 
-def _mission(name: str, seed: int) -> dict[str, Any]:
-    body = generate("demo", seed).model_dump(mode="json", by_alias=True)
-    body["name"] = name
-    return body
-
-
 def _wait_all(replica: Replica, ids: list[str], timeout: float) -> list[dict[str, Any]]:
     deadline = time.monotonic() + timeout
     for mid in ids:
@@ -167,7 +147,7 @@ def _plans_in_store(store: Store) -> int:
 
 def test_twenty_missions_on_two_replicas_are_each_planned_once(replicas: tuple[Replica, Replica, Store]) -> None:
     a, b, store = replicas
-    ids = [(a if k % 2 == 0 else b).post(_mission("slow:0.6", k + 1)) for k in range(20)]
+    ids = [(a if k % 2 == 0 else b).post(stand_in_mission("slow:0.6", k + 1)) for k in range(20)]
     # the event stream of a mission posted to A, read from B: events come from the store, not from A's memory
     events: list[dict[str, Any]] = []
     with b.http.stream("GET", f"/v1/missions/{ids[0]}/events", timeout=60) as stream:
@@ -193,8 +173,8 @@ def test_a_replica_killed_mid_plan_has_its_job_finished_by_the_other(
     replicas: tuple[Replica, Replica, Store],
 ) -> None:
     a, b, store = replicas
-    ids = [a.post(_mission("slow:4", k + 1)) for k in range(4)]
-    ids += [b.post(_mission("slow:0.5", k + 11)) for k in range(6)]
+    ids = [a.post(stand_in_mission("slow:4", k + 1)) for k in range(4)]
+    ids += [b.post(stand_in_mission("slow:0.5", k + 11)) for k in range(6)]
     deadline = time.monotonic() + 30
     while True:  # a plan of A's in flight (its progress written), with the lease as A last renewed it
         mine = [j for j in (store.job_of(mid) for mid in ids)

@@ -20,7 +20,7 @@ from typing import Any
 import httpx
 import pytest
 
-from planner.scenarios import generate
+from tests.support.plans import stand_in_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -100,17 +100,11 @@ def services(tmp_path: Path) -> Iterator[list[Service]]:
         s.stop()
 
 
-def _mission(name: str, seed: int) -> dict[str, Any]:
-    body = generate("demo", seed).model_dump(mode="json", by_alias=True)
-    body["name"] = name
-    return body
-
-
 def test_kill9_during_plans_then_resume(tmp_path: Path, services: list[Service]) -> None:
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)
     services.append(first)
-    ids = [first.http.post("/v1/missions", json=_mission("slow:2", s)).json()["id"] for s in (1, 2, 3)]
+    ids = [first.http.post("/v1/missions", json=stand_in_mission("slow:2", s)).json()["id"] for s in (1, 2, 3)]
     first.wait(ids[0], ("planning",))
     while first.status(ids[0])["progress"] is None:
         time.sleep(0.05)
@@ -131,7 +125,7 @@ def test_kill9_without_resume_marks_interrupted(tmp_path: Path, services: list[S
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)
     services.append(first)
-    mid = first.http.post("/v1/missions", json=_mission("slow:20", 1)).json()["id"]
+    mid = first.http.post("/v1/missions", json=stand_in_mission("slow:20", 1)).json()["id"]
     first.wait(mid, ("planning",))
     first.kill9()
     second = Service(tmp_path, db, env={"GCS_RESUME_INTERRUPTED": "false"})
@@ -150,7 +144,7 @@ def test_kill9_during_upload(tmp_path: Path, services: list[Service]) -> None:
     db = tmp_path / "gcs.sqlite3"
     first = Service(tmp_path, db)
     services.append(first)
-    mission = _mission("upload-kill", 1)
+    mission = stand_in_mission("upload-kill", 1)
     mid = first.http.post("/v1/missions", json=mission).json()["id"]
     first.wait(mid, ("done",))
     uavs = [u["id"] for u in mission["fleet"]]

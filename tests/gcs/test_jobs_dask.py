@@ -3,8 +3,6 @@ same seed, progress still written to the job row, and a cancel honoured at the n
 
 from __future__ import annotations
 
-import random
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +14,7 @@ from gcs.jobs import PlanRunner
 from gcs.store import JobRecord, Store
 from planner.model import Mission, Plan
 from planner.scenarios import generate
+from tests.support.ports import free_loopback_ports
 
 
 def reports_for_ever(mission: Mission, progress: Any = None, **_: Any) -> Plan:
@@ -27,28 +26,13 @@ def reports_for_ever(mission: Mission, progress: Any = None, **_: Any) -> Plan:
         time.sleep(0.05)
 
 
-def _ports(n: int) -> list[int]:
-    """``n`` free loopback ports in this suite's range (30000-30999)."""
-    found: list[int] = []
-    while len(found) < n:
-        port = random.randint(30000, 30999)
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        if port not in found:
-            found.append(port)
-    return found
-
-
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[Any]:
     """One in-process Dask worker thread behind a TCP scheduler; every listener on 127.0.0.1 and our ports
     (the scheduler's and the worker's dashboards would otherwise take 8787 and a random port)."""
     from distributed import LocalCluster
 
-    scheduler, worker, dashboard, worker_dashboard = _ports(4)
+    scheduler, worker, dashboard, worker_dashboard = free_loopback_ports(4)
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
                       scheduler_port=scheduler, port=worker, dashboard_address=f"127.0.0.1:{dashboard}",
                       worker_dashboard_address=f"127.0.0.1:{worker_dashboard}") as lc:

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from gcs.mavlink.geodesy import LocalFrame
 from planner.model import UAV, Leg, Mission, ObjectiveValue, Plan, Trajectory, UavPlan
 from planner.progress import Progress, no_progress
+from planner.scenarios import generate
 from planner.settings import PlannerSettings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -138,6 +139,13 @@ def straight_plan(mission: Mission, routes: Mapping[str, Sequence[str]], dt: flo
 # ``quick_plan`` reports progress through stages 1-3 like the real pipeline and returns a valid contract
 # Plan: tasks dealt round-robin, straight legs flown at the UAV's speed. The mission name steers it:
 # ``slow:S`` sleeps S seconds spread over the stages, ``crash`` raises, ``ignore-cancel`` never reports.
+
+
+def stand_in_mission(name: str, seed: int) -> dict[str, Any]:
+    """The demo scenario as a request body, named for the stand-in planner ("slow:2" plans for 2 s)."""
+    body: dict[str, Any] = generate("demo", seed).model_dump(mode="json", by_alias=True)
+    body["name"] = name
+    return body
 
 
 def _delay(mission: Mission) -> float:
