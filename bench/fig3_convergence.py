@@ -32,6 +32,7 @@ from planner.paths.metaheuristics import optimise
 from planner.scenarios import generate
 from planner.settings import PathSettings
 from planner.world import World
+from planner.world.certify import certify
 
 ORDER = ["de_ewoa", "woa", "pso", "de", "sos", "gwo"]
 LABEL = {"de_ewoa": "DE + E-WOA", "woa": "WOA", "pso": "PSO", "de": "DE", "sos": "SOS", "gwo": "GWO"}
@@ -59,7 +60,7 @@ def blocked_pairs(mission: Mission, world: World, count: int, rng: np.random.Gen
         if (i, j) in tried:
             continue
         tried.add((i, j))
-        if not world.certify(pos[[i, j]], mission.safety_margin, ceiling).ok:
+        if not certify(world, pos[[i, j]], mission.safety_margin, ceiling).ok:
             out.append(Pair(mission.name, i, j, float(np.linalg.norm(pos[j] - pos[i]))))
     return out
 
@@ -120,7 +121,7 @@ def run(
                 line = cost.decode(res.best_x)
                 ok = (
                     bool(res.best_cost < cost.penalty_base)
-                    and world.certify(line, mission.safety_margin, mission.bounds.max[2]).ok
+                    and certify(world, line, mission.safety_margin, mission.bounds.max[2]).ok
                 )
                 records.append(
                     {

@@ -38,6 +38,7 @@ from planner.paths.metaheuristics import optimise
 from planner.scenarios import generate
 from planner.settings import PathSettings
 from planner.world import World
+from planner.world.certify import certify_many
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "bench"
 PRESETS = ["paper-60-6", "paper-120-12", "paper-240-24"]
@@ -76,7 +77,7 @@ def build(preset: str, seed: int) -> dict[str, Any]:
     n_ok = n_all = 0
     for name, gc in classes.items():
         lines = [p for (c, i, j), p in cold.paths.items() if c == name and i < j]
-        certs = world.certify_many(lines, gc.margin, gc.ceiling, exact=False)
+        certs = certify_many(world, lines, gc.margin, gc.ceiling, exact=False)
         n_ok += sum(c.ok for c in certs)
         n_all += len(certs)
     t_cert = time.perf_counter() - t

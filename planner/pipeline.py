@@ -34,18 +34,21 @@ def plan_mission(
     progress: Progress = no_progress,
     path_store: PathStore | None = None,
     executor: Executor | None = None,
+    world: World | None = None,
 ) -> Plan:
     """Plan a validated mission: who flies where, in what order, along which trajectory.
 
-    ``settings`` are the deployment's defaults; the mission's own ``planner`` block overrides them.
+    ``settings`` are the deployment's defaults; the mission's own ``planner`` block overrides them
+    (merged here, once). ``world`` is the mission's (``World.from_mission``), built here when not
+    given, and passed to every stage.
     """
     s = merged(settings or PlannerSettings(), mission.planner)
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    world = World.from_mission(mission)
+    world = world or World.from_mission(mission)
     pairwise = build_pairwise_paths(
-        mission, s.paths, progress=progress, store=path_store, executor=executor, seed=s.seed
+        mission, s.paths, progress=progress, store=path_store, executor=executor, seed=s.seed, world=world
     )
     timings["stage1"] = time.perf_counter() - t0
 

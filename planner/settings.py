@@ -2,17 +2,55 @@
 
 The defaults live here (and are mirrored, with comments, in ``configs/planner.toml``); a mission's
 ``planner`` block overrides any of them. Where the paper gives a value it is used and noted.
+Every model is frozen: ``merged`` (once per plan, in ``plan_mission``) and ``updated`` make new ones.
+The stage-2 and stage-3 method names are the registries' (``planner.fleet.routing_method_names``,
+``planner.smoothing.smoothing_method_names``): validated against them and listed in the JSON schema.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Callable, Mapping
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+def _routing_names() -> tuple[str, ...]:
+    from planner.fleet.methods import routing_method_names  # the registry imports these settings
+
+    return routing_method_names()
+
+
+def _smoothing_names() -> tuple[str, ...]:
+    from planner.smoothing.methods import smoothing_method_names  # the registry imports these settings
+
+    return smoothing_method_names()
+
+
+def _registered(
+    names: Callable[[], tuple[str, ...]],
+) -> tuple[Callable[[str], str], Callable[[dict[str, Any]], None]]:
+    """The check of a method name against a registry, and the JSON schema hook listing its names."""
+
+    def check(value: str) -> str:
+        if value not in names():
+            raise ValueError(f"unknown method {value!r}; choose one of {', '.join(names())}")
+        return value
+
+    def schema(js: dict[str, Any]) -> None:
+        js["enum"] = list(names())
+
+    return check, schema
+
+
+_check_routing, _routing_schema = _registered(_routing_names)
+_check_smoothing, _smoothing_schema = _registered(_smoothing_names)
+RoutingMethodName = Annotated[str, AfterValidator(_check_routing), Field(json_schema_extra=_routing_schema)]
+SmoothingMethodName = Annotated[str, AfterValidator(_check_smoothing), Field(json_schema_extra=_smoothing_schema)]
 
 
 class CostWeights(_Section):
@@ -52,7 +90,7 @@ class PathSettings(_Section):
 class FleetSettings(_Section):
     """Stage 2: task distribution and routing (section 3.3)."""
 
-    method: Literal["default", "paper-full", "partition-only", "cost-greedy", "greedy-balance"] = "default"
+    method: RoutingMethodName = "default"
     lambda_: float = Field(0.5, gt=0, alias="lambda", description="lambda of eq. 13.")
     eta0: float = Field(0.5, gt=0, description="Initial offset step eta_0 of eq. 18.")
     gamma: float = Field(0.1, ge=0, description="Step damping gamma of eq. 18.")
@@ -62,13 +100,13 @@ class FleetSettings(_Section):
         None, gt=0, description="Seconds for 'default' (None: ~1 s per 60 tasks, see docs)."
     )
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, populate_by_name=True, frozen=True)
 
 
 class SmoothingSettings(_Section):
     """Stage 3: B-spline smoothing and time scaling (section 3.4)."""
 
-    method: Literal["adaptive", "adaptive-paper", "fixed-knot", "uniform", "raw"] = "adaptive"
+    method: SmoothingMethodName = "adaptive"
     fit_weight: float = Field(1.0, ge=0, description="eta_1 of eq. 24 (fit).")
     curvature_weight: float = Field(50.0, ge=0, description="eta_2 of eq. 24 (curvature).")
     length_weight: float = Field(0.5, ge=0, description="eta_3 of eq. 24 (length).")
@@ -85,16 +123,19 @@ class PlannerSettings(_Section):
     fleet: FleetSettings = Field(default_factory=FleetSettings)
     smoothing: SmoothingSettings = Field(default_factory=SmoothingSettings)
 
+    def updated(self, patch: Mapping[str, Any]) -> PlannerSettings:
+        """New settings with the nested ``patch`` applied (e.g. ``{"paths": {"workers": 1}}``), validated."""
+        data = self.model_dump(by_alias=True)
+        _deep_update(data, dict(patch))
+        return PlannerSettings.model_validate(data)
+
 
 def merged(base: PlannerSettings, overrides: PlannerSettings) -> PlannerSettings:
     """``base`` with every field that ``overrides`` sets explicitly (a mission's planner block) applied."""
-    patch = overrides.model_dump(exclude_unset=True, by_alias=True)
-    data = base.model_dump(by_alias=True)
-    _deep_update(data, patch)
-    return PlannerSettings.model_validate(data)
+    return base.updated(overrides.model_dump(exclude_unset=True, by_alias=True))
 
 
-def _deep_update(into: dict[str, object], patch: dict[str, object]) -> None:
+def _deep_update(into: dict[str, Any], patch: dict[str, Any]) -> None:
     for key, value in patch.items():
         current = into.get(key)
         if isinstance(value, dict) and isinstance(current, dict):

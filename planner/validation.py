@@ -19,7 +19,7 @@ from pydantic import BaseModel, Field, TypeAdapter, ValidationError
 from shapely.geometry import LinearRing, Polygon
 from shapely.validation import explain_validity
 
-from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, Origin, PrismObstacle, Task
+from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, PrismObstacle, Task
 
 Severity = Literal["error", "warning"]
 
@@ -426,11 +426,7 @@ def _obstacle_problems(
 
     far = 1e9
     bounds = parts.bounds or Bounds.model_construct(min=(-far, -far, -far), max=(far, far, far))
-    shell = Mission.model_construct(
-        origin=Origin(lat=0.0, lon=0.0, alt=0.0), bounds=bounds, obstacles=obstacles,
-        depot=Depot(position=(0.0, 0.0, 0.0)), tasks=[], fleet=[],
-    )
-    world = World.from_mission(shell)
+    world = World.from_geometry(bounds, parts.margin, obstacles)
     xyz = np.asarray([p for _, p in points], dtype=float)
     clearance = world.clearance(xyz)
     for (path, p), c in zip(points, clearance, strict=True):

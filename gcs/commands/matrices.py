@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_INVALID
     mission, settings = ready.mission, ready.settings
     if args.engine:
-        settings.paths.engine = args.engine
+        settings = settings.updated({"paths": {"engine": args.engine}})
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:
         pairwise = build_pairwise_paths(

@@ -58,7 +58,7 @@ def prepare(args: argparse.Namespace) -> Planning | None:
         if args.workers < 0:
             print("error: --workers must be 0 (one per core) or more", file=sys.stderr)
             return None
-        settings.paths.workers = args.workers
+        settings = settings.updated({"paths": {"workers": args.workers}})
     try:
         store = open_path_store(args.path_db)
     except OSError as exc:

@@ -1,13 +1,6 @@
 """Stage 2 entry point: ``solve_routes(instance, method, ...) -> Routes``.
 
-Methods (the paper's Table 1 plus ours):
-
-* ``cost-greedy``, ``greedy-balance``: the baseline assignments of ``baselines``;
-* ``partition-only``: the weighted spatial partition of eq. 16-19;
-* ``paper-full`` (alias ``full``): partition, then exchange refinement of eq. 20-21;
-* ``default``: the better of paper-full and PyVRP's min-sum routes, then ruin-and-recreate on F,
-  within a deterministic work budget.
-
+The methods are registered by name in ``planner.fleet.methods`` (``routing_method_names()``).
 Every method routes each UAV's tasks by cheapest insertion and the directed local search on its exact
 matrix, repairs budgets (eq. 5), and lists every task it could not place with the reason.
 """
@@ -18,31 +11,22 @@ import time
 
 import numpy as np
 
-from planner.fleet.baselines import cost_greedy_owner, greedy_balance_owner
-from planner.fleet.embedding import horizontal_positions
-from planner.fleet.exchange import exchange_refinement
 from planner.fleet.feasibility import feasibility_mask, sortie_cost, surrogate_weights
 from planner.fleet.instance import FORBIDDEN, FleetArrays, to_arrays
-from planner.fleet.minsum import minsum_pyvrp
+from planner.fleet.methods import ROUTING_METHODS, SolveContext, routing_method, routing_method_names
 from planner.fleet.objective import budget_violations, evaluate_routes
-from planner.fleet.partition import weighted_partition
 from planner.fleet.routing import build_route
-from planner.fleet.search import default_time_limit, ruin_and_recreate, work_budget
 from planner.fleet.solution import Solution, repair_budgets
 from planner.model import FleetInstance, Routes, Unassigned
 from planner.progress import Progress, no_progress
 from planner.settings import FleetSettings
 
-METHODS = ("cost-greedy", "greedy-balance", "partition-only", "paper-full", "default")
-ALIASES = {"full": "paper-full", "greedy_balance": "greedy-balance", "cost_greedy": "cost-greedy"}
+METHODS = routing_method_names()
 
 
 def canonical_method(method: str) -> str:
     """The method's canonical name; raises ``ValueError`` naming the choices for an unknown one."""
-    name = ALIASES.get(method, method)
-    if name not in METHODS:
-        raise ValueError(f"method: unknown method {method!r} (choose from {', '.join(METHODS)}, full)")
-    return name
+    return routing_method(method).name
 
 
 def _impossible_reason(fa: FleetArrays, sortie: np.ndarray, i: int, names: list[str]) -> str:
@@ -69,62 +53,43 @@ def solve_routes(
     a fixed work budget once (``search.work_budget``), the clock never steers a decision.
     """
     started = time.perf_counter()
-    method = canonical_method(method)
+    chosen = routing_method(method)
+    ctx = _context(instance, settings, seed, time_limit, progress)
+    progress("stage2", 0, 4)
+    owner = chosen.assign(ctx)
+    progress("stage2", 1, 4)
+    fa = ctx.fa
+    routes = [build_route(fa.arc[u], np.nonzero(owner == u)[0].tolist()) for u in range(fa.n_uavs)]
+    sol = Solution.from_routes(fa, routes)
+    repair_budgets(fa, sol, fa.beta, ctx.mask)
+    progress("stage2", 2, 4)
+    sol = chosen.refine(ctx, sol)
+    progress("stage2", 3, 4)
+    sol = chosen.search(ctx, sol)
+    progress("stage2", 4, 4)
+    return _routes(ctx, sol, chosen.name, time.perf_counter() - started)
+
+
+def _context(
+    instance: FleetInstance, settings: FleetSettings | None, seed: int, time_limit: float | None, progress: Progress
+) -> SolveContext:
+    """The checked inputs of one solve, with the mask, eq. 13 weights and the seeded random stream."""
     if seed < 0:
         raise ValueError(f"seed: must be >= 0 (got {seed})")
     if time_limit is not None and not time_limit > 0:
         raise ValueError(f"time_limit: must be a positive number of seconds (got {time_limit})")
     settings = settings or FleetSettings()
     fa = to_arrays(instance)
-    rng = np.random.default_rng(seed)
     mask = feasibility_mask(fa)
+    rng = np.random.default_rng(seed)
     weights = surrogate_weights(fa, settings.lambda_)
+    return SolveContext(instance, fa, mask, weights, settings, seed, time_limit, progress, rng)
+
+
+def _routes(ctx: SolveContext, sol: Solution, method: str, runtime: float) -> Routes:
+    """The contract's ``Routes``: every unplaced task with its reason, the objective, a budget check."""
+    fa, mask, instance = ctx.fa, ctx.mask, ctx.instance
     names = instance.uavs or [f"uav[{u}]" for u in range(fa.n_uavs)]
-    progress("stage2", 0, 4)
-
-    y = horizontal_positions(instance, fa) if method not in ("cost-greedy", "greedy-balance") else None
-    if method == "cost-greedy":
-        owner = cost_greedy_owner(weights, mask)
-    elif method == "greedy-balance":
-        owner = greedy_balance_owner(weights, mask)
-    else:
-        assert y is not None
-        owner = weighted_partition(
-            fa,
-            y,
-            weights,
-            mask,
-            eta0=settings.eta0,
-            gamma=settings.gamma,
-            max_iterations=settings.partition_iterations,
-            tolerance=settings.imbalance_tolerance,
-            rng=rng,
-        ).owner
-    progress("stage2", 1, 4)
-
-    routes = [build_route(fa.arc[u], np.nonzero(owner == u)[0].tolist()) for u in range(fa.n_uavs)]
-    sol = Solution.from_routes(fa, routes)
-    repair_budgets(fa, sol, fa.beta, mask)
-    progress("stage2", 2, 4)
-
-    if method in ("paper-full", "default"):
-        assert y is not None
-        exchange_refinement(fa, sol, y, mask)
-    progress("stage2", 3, 4)
-
-    if method == "default":
-        limit = time_limit if time_limit is not None else settings.time_limit
-        limit = limit if limit is not None else default_time_limit(fa.n_tasks)
-        budget = work_budget(fa, limit)
-        if budget.pyvrp_iterations > 0 and fa.n_tasks > 1:
-            core = minsum_pyvrp(fa, mask, budget.pyvrp_iterations, seed, optional=bool(sol.unassigned))
-            repair_budgets(fa, core, fa.beta, mask)
-            if core.key(fa.beta) < sol.key(fa.beta):
-                sol = core
-        assert y is not None
-        sol = ruin_and_recreate(fa, sol, y, mask, rng, budget.search_iterations, progress)
-    progress("stage2", 4, 4)
-
     sortie = sortie_cost(fa)
     unassigned = [Unassigned(task=i, reason=sol.unassigned[i]) for i in sorted(sol.unassigned)]
     for i in fa.tasks:
@@ -135,10 +100,7 @@ def solve_routes(
     problems = budget_violations(instance, sol.routes)
     if problems:  # a defect of this module, never an input error
         raise AssertionError("stage 2 produced over-budget routes: " + "; ".join(problems))
-    return Routes(
-        routes=sol.routes,
-        objective=objective,
-        unassigned=unassigned,
-        method=method,
-        runtime_s=time.perf_counter() - started,
-    )
+    return Routes(routes=sol.routes, objective=objective, unassigned=unassigned, method=method, runtime_s=runtime)
+
+
+__all__ = ["METHODS", "ROUTING_METHODS", "canonical_method", "routing_method_names", "solve_routes"]

@@ -25,24 +25,17 @@ still rank by how far from feasible they are. All clearances of a population com
 from __future__ import annotations
 
 import math
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.model import Bounds
 from planner.settings import CostWeights
+from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 DESCENT_EFFORT = 0.5  # a metre of descent costs half a metre of climb (E)
 _EPS = 1e-12
-
-
-class ClearanceWorld(Protocol):
-    """What the cost needs of the world: exact minimum clearance along segments, batched."""
-
-    def segment_clearance(self, a: FloatArray, b: FloatArray, cap: float = ..., tolerance: float = ...) -> FloatArray:
-        ...
 
 
 class PathCost:

@@ -39,6 +39,7 @@ from planner.paths.types import PairKey, PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PathSettings
 from planner.world import World
+from planner.world.certify import certify_many
 
 FloatArray = NDArray[np.float64]
 
@@ -87,7 +88,7 @@ class _Item:
 
 @dataclass(frozen=True)
 class _Chunk:
-    mission_json: str
+    world: World  # pickles as its geometry: a worker process builds it once (``World.__reduce__``)
     margin: float
     ceiling: float
     settings: PathSettings
@@ -110,21 +111,10 @@ class _ChunkResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-_WORLDS: dict[str, World] = {}
-
-
-def _world_of(mission_json: str) -> World:
-    key = hashlib.sha256(mission_json.encode()).hexdigest()
-    if key not in _WORLDS:
-        _WORLDS.clear()  # one world per worker at a time is plenty
-        _WORLDS[key] = World.from_mission(Mission.model_validate_json(mission_json))
-    return _WORLDS[key]
-
-
 def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
     """Refine (or search) and certify every pair of one chunk."""
     cpu0 = time.process_time()
-    world = _world_of(chunk.mission_json)
+    world = chunk.world
     t0 = time.perf_counter()
     seeded = [it for it in chunk.items if it.seed is not None and not it.straight]
     refined = refine(
@@ -150,7 +140,7 @@ def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
     t2 = time.perf_counter()
     order = [it for it in chunk.items if candidates[it.pair] is not None]
     lines = [candidates[it.pair] for it in order]
-    certs = world.certify_many([p for p in lines if p is not None], chunk.margin, chunk.ceiling, exact=False)
+    certs = certify_many(world, [p for p in lines if p is not None], chunk.margin, chunk.ceiling, exact=False)
     done: list[_Done] = []
     failed: list[_Item] = []
     for it, line, cert in zip(order, lines, certs, strict=True):
@@ -161,7 +151,7 @@ def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
         else:
             done.append(_Done(it.pair, None, f"path failed certification: {cert.reason}"))
     if failed:
-        raw = world.certify_many([it.seed for it in failed if it.seed is not None], chunk.margin, chunk.ceiling)
+        raw = certify_many(world, [it.seed for it in failed if it.seed is not None], chunk.margin, chunk.ceiling)
         for it, cert in zip(failed, raw, strict=True):
             ok = cert.ok and it.seed is not None
             done.append(_Done(it.pair, it.seed if ok else None, None if ok else f"not certified: {cert.reason}"))
@@ -225,11 +215,13 @@ def build_pairwise_paths(
     store: PathStore | None = None,
     executor: Executor | None = None,
     seed: int | None = None,
+    world: World | None = None,
 ) -> PairwisePaths:
     """Certified paths for all ordered pairs of depot and tasks, and the per-UAV matrices (eq. 9).
 
     ``store`` reuses and keeps paths across runs; ``executor`` fans the per-pair work out (a local
-    process pool by default). ``seed`` defaults to the mission's planner seed.
+    process pool by default). ``seed`` defaults to the mission's planner seed; ``world`` is the
+    mission's (built here when not given).
     """
     s = settings or mission.planner.paths
     seed = mission.planner.seed if seed is None else seed
@@ -251,7 +243,7 @@ def build_pairwise_paths(
             "store_write",
         )
     }
-    world = World.from_mission(mission)
+    world = world or World.from_mission(mission)
     points = np.asarray(mission.node_positions(), dtype=np.float64)
     ids = mission.node_ids()
     n = len(points)
@@ -259,10 +251,9 @@ def build_pairwise_paths(
     unique = list(dict.fromkeys(classes))
     digest = settings_digest(s, seed)
     node_clear = world.clearance(points)
-    corridor = Corridor.around(mission, world, points)
+    corridor = Corridor.around(world, points)
     # Planning sees the corridor's obstacles only; every path is then certified against all of them.
     planning_world = world if corridor is None else corridor.world
-    mission_json = (mission if corridor is None else corridor.mission).model_dump_json(by_alias=True)
     if corridor is not None:
         timings["corridor_obstacles"] = float(len(corridor.kept))
     iu, ju = np.triu_indices(n, 1)
@@ -307,7 +298,6 @@ def build_pairwise_paths(
         if len(todo):
             planned = _plan_pairs(
                 planning_world,
-                mission_json,
                 points,
                 node_clear,
                 iu[todo],
@@ -393,14 +383,13 @@ class Corridor:
     """
 
     full: World
-    mission: Mission
     world: World
     kept: list[int]
     hull: object  # shapely geometry: the convex hull of the nodes
     width: float
 
     @classmethod
-    def around(cls, mission: Mission, world: World, points: FloatArray) -> Corridor | None:
+    def around(cls, world: World, points: FloatArray) -> Corridor | None:
         if world.n_obstacles < CORRIDOR_MIN_OBSTACLES:
             return None
         import shapely
@@ -410,8 +399,7 @@ class Corridor:
         kept = sorted(int(k) for k in tree.query(hull, predicate="dwithin", distance=CORRIDOR_WIDTH))
         if len(kept) >= 0.8 * world.n_obstacles:
             return None  # the corridor would be the world
-        sub = mission.model_copy(update={"obstacles": [mission.obstacles[k] for k in kept]})
-        return cls(world, sub, World.from_mission(sub), kept, hull, CORRIDOR_WIDTH)
+        return cls(world, world.restricted_to(kept), kept, hull, CORRIDOR_WIDTH)
 
     def certify(self, planned: dict[int, StoredPath], gc: GeometryClass) -> dict[int, StoredPath]:
         """Paths planned in the corridor, certified against the whole world (failures get a reason)."""
@@ -427,7 +415,7 @@ class Corridor:
         if not outside:
             return planned
         lines = [planned[k].waypoints for k in outside]
-        certs = self.full.certify_many([w for w in lines if w is not None], gc.margin, gc.ceiling, exact=False)
+        certs = certify_many(self.full, [w for w in lines if w is not None], gc.margin, gc.ceiling, exact=False)
         out = dict(planned)
         for k, cert in zip(outside, certs, strict=True):
             if not cert.ok:
@@ -461,7 +449,6 @@ def _node_problems(
 
 def _plan_pairs(
     world: World,
-    mission_json: str,
     points: FloatArray,
     node_clear: FloatArray,
     pi: NDArray[np.int64],
@@ -512,7 +499,7 @@ def _plan_pairs(
     items.sort(key=lambda it: (it.straight, it.seed is not None, -(0 if it.seed is None else len(it.seed))))
     motions = tuple(uavs)
     chunks = [
-        _Chunk(mission_json, gc.margin, gc.ceiling, s, seed, items[c : c + CHUNK], tuple(uavs.items()))
+        _Chunk(world, gc.margin, gc.ceiling, s, seed, items[c : c + CHUNK], tuple(uavs.items()))
         for c in range(0, len(items), CHUNK)
     ]
     out: dict[int, StoredPath] = {}

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from planner.smoothing.curve import Curve
 from planner.smoothing.leg import smooth_leg
-from planner.smoothing.methods import METHODS, Smoother, make_smoother
+from planner.smoothing.methods import METHODS, Smoother, make_smoother, smoothing_method_names
 from planner.smoothing.stage import SmoothingResult, smooth_routes
 from planner.smoothing.timescale import LegProfile, time_scale
 from planner.smoothing.trajectory import TimedRoute
@@ -22,5 +22,6 @@ __all__ = [
     "make_smoother",
     "smooth_leg",
     "smooth_routes",
+    "smoothing_method_names",
     "time_scale",
 ]

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from planner.settings import SmoothingSettings
 from planner.smoothing.fit import Constraints, basis, lift, normal_equations, solve_normal
-from planner.smoothing.types import ClearanceWorld
+from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 

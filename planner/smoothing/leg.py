@@ -26,7 +26,8 @@ from planner.smoothing.repair import (
     repair,
     rounded_corners,
 )
-from planner.smoothing.types import ClearanceWorld, LegProblem, SmoothedLeg
+from planner.smoothing.types import LegProblem, SmoothedLeg
+from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 

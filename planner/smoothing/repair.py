@@ -19,6 +19,7 @@ from scipy.interpolate import BSpline
 from planner.smoothing.curve import Curve, dedupe
 from planner.smoothing.methods.base import Smoother
 from planner.smoothing.types import LegProblem
+from planner.world.certify import certify_many
 
 FloatArray = NDArray[np.float64]
 
@@ -56,11 +57,7 @@ def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[
     for (_, margin, ceiling), idx in groups.items():
         world = problems[idx[0]].world
         need = margin + max(polys[i][2] for i in idx)
-        many = getattr(world, "certify_many", None)
-        if many is not None and len(idx) > 1:
-            certs = list(many([polys[i][0] for i in idx], need, ceiling))
-        else:
-            certs = [world.certify(polys[i][0], need, ceiling) for i in idx]
+        certs = certify_many(world, [polys[i][0] for i in idx], need, ceiling)
         for i, cert in zip(idx, certs, strict=True):
             xi = polys[i][1]
             at = None

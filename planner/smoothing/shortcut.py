@@ -9,31 +9,23 @@ it tends to the taut string of the raw path's corridor: the shortest path that k
 certified by that query, and the region check is free: the flight region is a box under a ceiling
 (convex), so a segment between two of the raw path's points stays in it.
 
-The world is typed structurally: anything with ``segment_is_clear(a, b, clearance, resolution)``.
+The world is the planner's ``ClearanceWorld`` (its ``segment_is_clear`` query).
 """
 
 from __future__ import annotations
 
 import itertools
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.smoothing.curve import dedupe
+from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 RESOLUTION = 0.01  # metres: segments this close to the threshold count as blocked (conservative)
-
-
-@runtime_checkable
-class SegmentWorld(Protocol):
-    """The one query of ``planner.world.World`` string pulling uses."""
-
-    def segment_is_clear(self, a: FloatArray, b: FloatArray, clearance: float | FloatArray,
-                         resolution: float = 1e-7) -> BoolArray: ...
 
 
 def length(poly: FloatArray) -> float:
@@ -51,7 +43,7 @@ def densify(poly: FloatArray, step: float) -> FloatArray:
     return np.vstack(out)
 
 
-def pull(points: FloatArray, world: SegmentWorld, clearance: float) -> FloatArray:
+def pull(points: FloatArray, world: ClearanceWorld, clearance: float) -> FloatArray:
     """One greedy pass: from each kept point jump to the farthest later point in clear sight.
 
     The next point itself is always allowed (it is a piece of the input, certified before): so the
@@ -73,7 +65,7 @@ def pull(points: FloatArray, world: SegmentWorld, clearance: float) -> FloatArra
     return points[keep]
 
 
-def slide(poly: FloatArray, world: SegmentWorld, clearance: float, rounds: int = 12) -> FloatArray:
+def slide(poly: FloatArray, world: ClearanceWorld, clearance: float, rounds: int = 12) -> FloatArray:
     """Tighten the corners: each interior vertex moves towards the chord of its neighbours.
 
     Greedy pulling keeps its vertices on the input, so a corner wrapped around an obstacle stays on
@@ -108,7 +100,7 @@ def slide(poly: FloatArray, world: SegmentWorld, clearance: float, rounds: int =
     return dedupe(p)
 
 
-def shortcut(raw: FloatArray, world: SegmentWorld, clearance: float, step: float = 4.0,
+def shortcut(raw: FloatArray, world: ClearanceWorld, clearance: float, step: float = 4.0,
              passes: int = 3) -> FloatArray:
     """The raw polyline string-pulled inside ``clearance`` (``passes`` rounds on ``step`` m samples).
 

@@ -18,7 +18,8 @@ from planner.smoothing.deconflict import Deconfliction, deconflict
 from planner.smoothing.leg import leg_problem, smooth_legs
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
-from planner.smoothing.types import ClearanceWorld, SmoothedLeg
+from planner.smoothing.types import SmoothedLeg
+from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 

@@ -1,44 +1,20 @@
-"""What stage 3 needs from the world, and what one smoothed leg is.
+"""What one leg to smooth is (``LegProblem``) and what one smoothed leg is.
 
-The world is typed structurally (``ClearanceWorld``) so this stage depends on two queries only:
-the exact signed clearance of points and stage 1's exact certification of a polyline.
+The world is typed structurally (``planner.world.ClearanceWorld``, the planner's one world protocol):
+the exact signed clearance of points and, through ``planner.world.certify``, the exact certification.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.smoothing.curve import Curve
+from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
-
-
-class CertificationLike(Protocol):
-    """Stage 1's verdict on a polyline: ok, its minimum clearance, why not and where (segment)."""
-
-    @property
-    def ok(self) -> bool: ...
-
-    @property
-    def min_clearance(self) -> float: ...
-
-    @property
-    def reason(self) -> str | None: ...
-
-    @property
-    def index(self) -> int | None: ...
-
-
-class ClearanceWorld(Protocol):
-    """The two queries of ``planner.world.World`` this stage uses."""
-
-    def clearance(self, points: FloatArray) -> FloatArray: ...
-
-    def certify(self, polyline: FloatArray, margin: float, ceiling: float | None = None) -> CertificationLike: ...
 
 
 @dataclass(frozen=True)

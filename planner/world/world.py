@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,9 +24,9 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Polygon
 
-from planner.model import BoxObstacle, CylinderObstacle, MeshObstacle, Mission, Obstacle, PrismObstacle
+from planner.model import Bounds, BoxObstacle, CylinderObstacle, MeshObstacle, Mission, Obstacle, PrismObstacle
 from planner.world import kernels
-from planner.world.certify import Certification, certify_polylines
+from planner.world.scene import FclScene
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -81,12 +82,17 @@ def _footprint(vertices: list[tuple[float, float]], where: str) -> Polygon:
 
 
 class World:
-    """Static obstacles and the flight region of one mission; immutable once built."""
+    """Static obstacles, the flight region and the safety margin of one mission; immutable once built.
+
+    Build it once per plan with ``from_geometry`` (or ``from_mission``) and pass it down: validation,
+    stage 1 and its workers (a world pickles as its geometry and is rebuilt once per process), stage 3
+    and the mission builder all query the same one.
+    """
 
     def __init__(
         self,
-        bounds_min: tuple[float, float, float],
-        bounds_max: tuple[float, float, float],
+        bounds: Bounds,
+        margin: float,
         solids: list[Solid],
         prism_rings: list[FloatArray],
         prism_z: list[tuple[float, float]],
@@ -94,13 +100,15 @@ class World:
         cylinders: list[tuple[float, float, float, float, float, int]],
         meshes: list[tuple[FloatArray, int]],
         fingerprint: str,
-        obstacles: list[Obstacle] | None = None,
+        obstacles: Sequence[Obstacle] = (),
     ) -> None:
-        self.bounds_min = np.asarray(bounds_min, dtype=np.float64)
-        self.bounds_max = np.asarray(bounds_max, dtype=np.float64)
+        self.bounds = bounds
+        self.margin = float(margin)
+        self.bounds_min = np.asarray(bounds.min, dtype=np.float64)
+        self.bounds_max = np.asarray(bounds.max, dtype=np.float64)
         self.solids = solids
         self.fingerprint = fingerprint
-        self.obstacles: list[Obstacle] = list(obstacles or [])
+        self.obstacles: tuple[Obstacle, ...] = tuple(obstacles)
         self._meshes = meshes
         # Exact point queries, one entry per prism / box obstacle.
         if prism_rings:
@@ -119,7 +127,7 @@ class World:
         self._pending_pieces: tuple[list[FloatArray], list[tuple[float, float]], list[int]] | None = (
             prism_rings, prism_z, prism_owner)
         self._tri = np.concatenate([t for t, _ in meshes]) if meshes else np.zeros((0, 3, 3))
-        self._fcl: object | None = None
+        self._scene: FclScene | None = None
         self._index_obstacles()
 
     def _ensure_pieces(self) -> None:
@@ -133,14 +141,19 @@ class World:
 
     @classmethod
     def from_mission(cls, mission: Mission) -> World:
-        """The world of a mission: its bounds and obstacles (the margin is applied by the queries)."""
+        """The world of a mission: its bounds, safety margin and obstacles."""
+        return cls.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
+
+    @classmethod
+    def from_geometry(cls, bounds: Bounds, margin: float, obstacles: Sequence[Obstacle]) -> World:
+        """The world of a flight region, a safety margin and obstacles (``ValueError`` naming a bad one)."""
         solids: list[Solid] = []
         rings: list[FloatArray] = []
         pz: list[tuple[float, float]] = []
         owner: list[int] = []
         cylinders: list[tuple[float, float, float, float, float, int]] = []
         meshes: list[tuple[FloatArray, int]] = []
-        for k, ob in enumerate(mission.obstacles):
+        for k, ob in enumerate(obstacles):
             where = f"obstacles[{k}]"
             name = ob.id or where
             if isinstance(ob, BoxObstacle):
@@ -172,24 +185,21 @@ class World:
                 solids.append(Solid(name, "mesh", hull, float(tri[..., 2].min()), float(tri[..., 2].max())))
         payload = json.dumps(
             {
-                "bounds": mission.bounds.model_dump(mode="json"),
-                "obstacles": [o.model_dump(mode="json", exclude={"id"}) for o in mission.obstacles],
+                "bounds": bounds.model_dump(mode="json"),
+                "obstacles": [o.model_dump(mode="json", exclude={"id"}) for o in obstacles],
             },
             sort_keys=True,
         )
         fingerprint = hashlib.sha256(payload.encode()).hexdigest()[:32]
-        return cls(
-            mission.bounds.min,
-            mission.bounds.max,
-            solids,
-            rings,
-            pz,
-            owner,
-            cylinders,
-            meshes,
-            fingerprint,
-            list(mission.obstacles),
-        )
+        return cls(bounds, margin, solids, rings, pz, owner, cylinders, meshes, fingerprint, obstacles)
+
+    def restricted_to(self, kept: Sequence[int]) -> World:
+        """The world of the obstacles ``kept`` only (same region and margin): a planning corridor."""
+        return World.from_geometry(self.bounds, self.margin, [self.obstacles[k] for k in kept])
+
+    def __reduce__(self) -> tuple[object, tuple[Bounds, float, tuple[Obstacle, ...], str]]:
+        """A world travels to a worker as its geometry and is rebuilt there once per process."""
+        return _rebuilt, (self.bounds, self.margin, self.obstacles, self.fingerprint)
 
     def _build_pieces(self, rings: list[FloatArray], pz: list[tuple[float, float]], owner: list[int]) -> None:
         """Convex pieces for segment queries and their 2D index (axis-aligned boxes in an STRtree)."""
@@ -536,20 +546,14 @@ class World:
         return best
 
     # ------------------------------------------------------------------------------------------
-    # Certification (the exact check every output path must pass)
+    # The fcl scene (certification's second opinion, ``planner.world.certify``)
 
-    def certify(self, polyline: FloatArray, margin: float, ceiling: float | None = None) -> Certification:
-        """Exact check that the polyline keeps ``margin``, stays in bounds and under ``ceiling``."""
-        return certify_polylines(self, [np.asarray(polyline, dtype=np.float64)], margin, ceiling)[0]
-
-    def certify_many(
-        self, polylines: list[FloatArray], margin: float, ceiling: float | None = None, exact: bool = True
-    ) -> list[Certification]:
-        """``certify`` for many polylines at once (one vectorised pass, then fcl per segment).
-
-        ``exact=False``: same verdicts, but a passing polyline reports ``min_clearance = margin``.
-        """
-        return certify_polylines(self, polylines, margin, ceiling, exact)
+    @property
+    def scene(self) -> FclScene:
+        """The obstacles as one python-fcl scene, built on first use and owned by this world."""
+        if self._scene is None:
+            self._scene = FclScene(self.obstacles)
+        return self._scene
 
     def obstacle_name(self, index: int) -> str:
         return self.solids[index].name if 0 <= index < len(self.solids) else "none"
@@ -557,6 +561,18 @@ class World:
     @property
     def meshes(self) -> list[tuple[FloatArray, int]]:
         return self._meshes
+
+
+_REBUILT: dict[tuple[str, float, tuple[str | None, ...]], World] = {}
+
+
+def _rebuilt(bounds: Bounds, margin: float, obstacles: tuple[Obstacle, ...], fingerprint: str) -> World:
+    """The world of an unpickled geometry, built once per process (one world at a time is kept)."""
+    key = (fingerprint, margin, tuple(ob.id for ob in obstacles))  # names appear in certification reasons
+    if key not in _REBUILT:
+        _REBUILT.clear()
+        _REBUILT[key] = World.from_geometry(bounds, margin, obstacles)
+    return _REBUILT[key]
 
 
 def _convex_lower_bound(

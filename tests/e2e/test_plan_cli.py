@@ -12,6 +12,7 @@ import pytest
 
 from gcs.commands.scenario import mission_json
 from planner.model import Mission, Plan
+from planner.world.certify import certify
 from planner.world.world import World
 
 
@@ -52,7 +53,7 @@ def test_trajectories_are_depot_to_depot_and_certified(planned: tuple[Mission, P
         assert u.trajectory is not None
         pos = np.asarray(u.trajectory.position)
         assert np.linalg.norm(pos[0] - depot) < 1e-6 and np.linalg.norm(pos[-1] - depot) < 1e-6
-        cert = world.certify(pos, mission.safety_margin)
+        cert = certify(world, pos, mission.safety_margin)
         assert cert.ok, f"{u.uav}: {cert.reason}"
         assert u.realised_duration <= budgets[u.uav] + 1e-6
         assert np.all(np.diff(u.trajectory.t) > 0)

@@ -16,6 +16,7 @@ from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import StoredPath
 from planner.settings import PathSettings
 from planner.world import World
+from planner.world.certify import certify
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "configs" / "missions" / "example.json"
 
@@ -79,7 +80,7 @@ def test_gcs_matrices_writes_instance_and_paths(tmp_path: Path, capsys: pytest.C
     pf = PathsFile.model_validate_json(paths.read_text())
     world = World.from_mission(mission)
     assert len(pf.paths) == (len(mission.tasks) + 1) * len(mission.tasks)
-    assert all(world.certify(np.array(r.waypoints), mission.safety_margin).ok for r in pf.paths)
+    assert all(certify(world, np.array(r.waypoints), mission.safety_margin).ok for r in pf.paths)
     assert "certified paths" in capsys.readouterr().out
 
 

@@ -32,7 +32,7 @@ from planner.smoothing.fit import (
     spread_knots,
     turning_parameters,
 )
-from planner.smoothing.shortcut import SegmentWorld, shortcut
+from planner.smoothing.shortcut import shortcut
 from planner.smoothing.types import LegProblem
 
 FloatArray = NDArray[np.float64]
@@ -57,11 +57,10 @@ class AdaptiveBSpline:
     def target(self, problem: LegProblem) -> LegProblem:
         """The leg with the polyline the spline is fitted to: the raw one, or its string-pulled one.
 
-        The world must offer ``segment_is_clear`` (``planner.world.World`` does); otherwise, and for
-        ``adaptive-paper``, the raw polyline is fitted as the paper does.
+        For ``adaptive-paper`` the raw polyline is fitted as the paper does.
         """
         world = problem.world
-        if not self.pull or len(problem.raw) < 3 or not isinstance(world, SegmentWorld):
+        if not self.pull or len(problem.raw) < 3:
             return problem
         key = problem.raw.tobytes() + np.float64(problem.margin).tobytes()
         if key not in self._pulled:

@@ -15,6 +15,7 @@ from planner.paths.cost import DESCENT_EFFORT, PathCost
 from planner.paths.metaheuristics import optimise
 from planner.settings import CostWeights
 from planner.world import World
+from planner.world.certify import certify
 
 BOUNDS = B(min=(0, 0, 0), max=(200, 200, 100))
 MARGIN = 5.0
@@ -161,7 +162,7 @@ def test_optimiser_finds_a_feasible_detour_from_random_init() -> None:
     res = optimise("de_ewoa", c, 30, 30, np.random.default_rng(4))
     assert c.is_feasible(res.best_x)
     assert res.best_cost < c.penalty_base
-    assert WORLD.certify(c.decode(res.best_x), MARGIN, 100.0).ok
+    assert certify(WORLD, c.decode(res.best_x), MARGIN, 100.0).ok
 
 
 def test_bad_arguments() -> None:

@@ -15,6 +15,7 @@ from planner.paths.pathdb import MemoryPathStore
 from planner.scenarios import generate
 from planner.settings import PathSettings
 from planner.world import World
+from planner.world.certify import certify, certify_many
 
 COURTYARD = [  # four walls to the ceiling around (200, 200): nothing gets in or out
     {"kind": "box", "min": [150, 150, 0], "max": [250, 160, 100]},
@@ -66,7 +67,7 @@ def test_every_path_is_certified_and_every_ordered_pair_present(demo: tuple[Miss
                 line = pw.paths[(name, p, q)]
                 assert np.allclose(line[0], m.node_positions()[p]) and np.allclose(line[-1], m.node_positions()[q])
                 assert np.array_equal(line, pw.paths[(name, q, p)][::-1])
-        certs = world.certify_many(
+        certs = certify_many(world,
             [pw.paths[(name, p, q)] for p in range(n) for q in range(n) if p != q], gc.margin, gc.ceiling
         )
         assert all(c.ok for c in certs)
@@ -145,7 +146,7 @@ def test_paper_engine_runs_the_metaheuristic_and_is_certified() -> None:
         assert "found no feasible path" in pw.reasons[(cls, 0, 1)]
     else:
         assert len(line) == s.waypoints + 2
-        assert World.from_mission(m).certify(line, 5.0, 100.0).ok
+        assert certify(World.from_mission(m), line, 5.0, 100.0).ok
 
 
 def test_paths_file_of_the_contract(demo: tuple[Mission, Any]) -> None:

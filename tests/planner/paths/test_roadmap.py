@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from planner.model import Mission
 from planner.paths.roadmap import attach, build_roadmap, path_length, refine, seed_paths
 from planner.world import World
+from planner.world.certify import certify
 
 
 def mission(obstacles: list[dict[str, Any]], tasks: list[list[float]]) -> Mission:
@@ -59,7 +60,7 @@ def test_around_a_tower_is_within_1_percent_of_the_geodesic() -> None:
     geodesic = 2 * math.sqrt(d * d - r * r) + r * (math.pi - 2 * math.acos(r / d))
     assert path_length(taut) <= path_length(seed) + 1e-9
     assert geodesic - 1e-6 <= path_length(taut) <= 1.01 * geodesic
-    assert w.certify(taut, clearance).ok
+    assert certify(w, taut, clearance).ok
     assert np.allclose(taut[0], pts[0]) and np.allclose(taut[-1], pts[1])
 
 
@@ -74,7 +75,7 @@ def test_over_a_low_roof_beats_around() -> None:
     (taut,) = refine(w, [seed], np.array([6.0]), 100.0)
     assert taut[:, 2].max() >= 20 + 6.0 - 1e-6
     assert path_length(taut) < 230  # around the wall's end would be > 2 * sqrt(100^2 + 186^2) = 422
-    assert w.certify(taut, 6.0).ok
+    assert certify(w, taut, 6.0).ok
 
 
 def test_enclosed_goal_has_no_seed() -> None:

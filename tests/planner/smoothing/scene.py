@@ -7,6 +7,7 @@ import itertools
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.world.certify import certify
 from planner.world.world import World
 
 FloatArray = NDArray[np.float64]
@@ -51,19 +52,19 @@ def mission_dict() -> dict[str, object]:
 
 def certified_path(world: World, a: FloatArray, b: FloatArray, margin: float) -> FloatArray:
     """A certified polyline a -> b: straight if clear, else through one or two detour waypoints."""
-    if world.certify(np.array([a, b]), margin + 1.0).ok:
+    if certify(world, np.array([a, b]), margin + 1.0).ok:
         return np.array([a, b])
     ring = [np.array([x, y, z]) for x in (60, 100, 200, 215, 290, 340) for y in (60, 75, 225, 300, 340)
             for z in (40.0,)]
     best: FloatArray | None = None
     for w in ring:
         cand = np.array([a, w, b])
-        if world.certify(cand, margin + 1.0).ok and (best is None or path_length(cand) < path_length(best)):
+        if certify(world, cand, margin + 1.0).ok and (best is None or path_length(cand) < path_length(best)):
             best = cand
     if best is None:
         for w1, w2 in itertools.permutations(ring, 2):
             cand = np.array([a, w1, w2, b])
-            if world.certify(cand, margin + 1.0).ok and (best is None or path_length(cand) < path_length(best)):
+            if certify(world, cand, margin + 1.0).ok and (best is None or path_length(cand) < path_length(best)):
                 best = cand
     assert best is not None, f"no test path {a} -> {b}"
     return best

@@ -11,6 +11,7 @@ from planner.smoothing import METHODS, smooth_leg
 from planner.smoothing import repair as repair_module
 from planner.smoothing.metrics import estimated_max_curvature
 from planner.smoothing.shortcut import shortcut
+from planner.world.certify import certify
 from planner.world.world import World
 from tests.planner.smoothing.scene import ZIGZAG, path_length
 
@@ -79,7 +80,7 @@ def test_fly_through_tangents_are_kept(world: World) -> None:
 def test_unrepairable_leg_falls_back_to_a_certified_shape(world: World, monkeypatch: pytest.MonkeyPatch) -> None:
     # A corner whose segments pass the box at the margin: the uniform spline's corner cut enters it.
     tight = np.array([[100.0, 60.0, 40.0], [185.0, 85.0, 40.0], [200.0, 260.0, 40.0]])
-    margin = world.certify(tight, 0.0).min_clearance - 0.01
+    margin = certify(world, tight, 0.0).min_clearance - 0.01
     monkeypatch.setattr(repair_module, "REPAIR_ATTEMPTS", 0)  # no repair: straight to the fallback
     leg = smooth_leg(tight, world, margin, 150.0, "uniform", SmoothingSettings(), bounds=BOUNDS)
     assert leg.fallback is not None and "raw path" in leg.fallback
@@ -89,7 +90,7 @@ def test_unrepairable_leg_falls_back_to_a_certified_shape(world: World, monkeypa
 
 def test_repair_fixes_a_corner_cut(world: World) -> None:
     tight = np.array([[100.0, 60.0, 40.0], [185.0, 85.0, 40.0], [200.0, 260.0, 40.0]])
-    margin = world.certify(tight, 0.0).min_clearance - 0.01
+    margin = certify(world, tight, 0.0).min_clearance - 0.01
     leg = smooth_leg(tight, world, margin, 150.0, "uniform", SmoothingSettings(), bounds=BOUNDS)
     assert leg.repairs >= 1  # the plain uniform spline did not certify
     assert world.clearance(_dense(leg.curve)).min() >= margin

@@ -13,6 +13,7 @@ from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
 from planner.smoothing import SmoothingResult, smooth_routes
 from planner.smoothing.curve import Curve
+from planner.world.certify import certify
 from planner.world.world import World
 
 DT = 0.05
@@ -82,7 +83,7 @@ def test_every_leg_is_certified(mission: Mission, world: World, result: Smoothin
             pts = leg.curve.at_s(np.linspace(0.0, leg.curve.length, 5000))
             assert world.clearance(pts).min() >= mission.safety_margin
             pts_cert, _, bound = leg.curve.certification_polyline()
-            assert world.certify(pts_cert, mission.safety_margin + bound).ok
+            assert certify(world, pts_cert, mission.safety_margin + bound).ok
 
 
 def test_spline_in_the_plan_is_the_flown_curve(result: SmoothingResult) -> None:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from planner.model import Mission
 from planner.world import World
+from planner.world.certify import certify
 
 L_SHAPE_CW = [[0, 0], [0, 60], [20, 60], [20, 20], [60, 20], [60, 0]]  # non-convex, clockwise
 
@@ -84,7 +85,7 @@ def _surface_samples(w: World, n: int = 400) -> np.ndarray:
     """Dense points on every obstacle surface (from fcl-independent meshes) for a brute-force check."""
     import trimesh
 
-    from planner.world.certify import prism_mesh
+    from planner.world.scene import prism_mesh
 
     meshes = []
     for ob in w.obstacles:
@@ -121,9 +122,7 @@ def test_clearance_agrees_with_fcl_and_dense_sampling(world: World, pts: list[tu
     np.testing.assert_allclose(np.abs(c), brute, atol=2.5)
     assert np.all(np.abs(c) <= brute + 1e-6)  # the exact distance never exceeds a sampled one
     outside = c > 0.5
-    from planner.world.certify import _fcl_manager
-
-    manager = _fcl_manager(world)
+    manager = world.scene.manager
     for q, ci in zip(p[outside], c[outside], strict=True):
         obj = fcl.CollisionObject(fcl.Sphere(1e-6), fcl.Transform(q))
         data = fcl.DistanceData()
@@ -182,31 +181,30 @@ def test_grazing_an_inflated_corner_by_1cm(obstacle: str, offset: float) -> None
         u = np.array([1, -1, 0]) / math.sqrt(2)
         c = np.array([20, 60, 50]) + r * np.array([1, 1, 0]) / math.sqrt(2)
     line = np.array([c - 15 * u, c, c + 15 * u])
-    cert = w.certify(line, margin)
+    cert = certify(w, line, margin)
     assert cert.min_clearance == pytest.approx(r, abs=1e-6)
     assert cert.ok is (offset > 0), cert
 
 
 def test_certify_bounds_and_ceiling(world: World) -> None:
     free = np.array([[-150, -150, 0], [-150, -150, 250], [-100, 350, 250]])
-    assert world.certify(free, 5.0).ok
-    high = world.certify(free, 5.0, ceiling=200.0)
+    assert certify(world, free, 5.0).ok
+    high = certify(world, free, 5.0, ceiling=200.0)
     assert not high.ok and high.index == 1 and "ceiling" in (high.reason or "")
-    out = world.certify(np.array([[-150, -150, 0], [-250, -150, 10]]), 5.0)
+    out = certify(world, np.array([[-150, -150, 0], [-250, -150, 10]]), 5.0)
     assert not out.ok and "bounds" in (out.reason or "")
-    through = world.certify(np.array([[0, 140, 60], [300, 140, 60]]), 5.0)
+    through = certify(world, np.array([[0, 140, 60], [300, 140, 60]]), 5.0)
     assert not through.ok and through.min_clearance < 0
 
 
 def test_fcl_is_a_second_opinion(world: World) -> None:
     """A path fcl finds colliding is rejected even if the analytic check were fooled."""
-    from planner.world.certify import _fcl_collisions
 
     rng = np.random.default_rng(0)
     a = rng.uniform(-150, 380, (400, 3)) * [1, 1, 0.5]
     b = rng.uniform(-150, 380, (400, 3)) * [1, 1, 0.5]
     exact = world.segment_clearance(a, b)
-    hits = _fcl_collisions(world, a, b, 5.0)
+    hits = world.scene.capsule_hits(a, b, 5.0)
     decided = np.abs(exact - 5.0) > 1e-2
     assert np.array_equal(hits[decided], exact[decided] < 5.0)
     assert 0 < hits.sum() < len(a)
