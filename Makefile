@@ -18,7 +18,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check planner gcs sitl_mocks tests bench
 
 typecheck: $(STAMP)
-	$(BIN)/mypy --strict planner gcs sitl_mocks
+	$(BIN)/mypy --strict planner gcs sitl_mocks bench
 
 test: $(STAMP) lint typecheck chromium
 	$(BIN)/pytest

@@ -58,6 +58,7 @@ def congested_depot(m: int = 8, seed: int = 4) -> list[TimedRoute | None]:
     import itertools
 
     from planner.model import FleetInstance, Mission
+    from planner.paths.travel import FleetProblem
     from planner.paths.types import PairwisePaths
     from planner.settings import SmoothingSettings
     from planner.smoothing.stage import smooth_uav
@@ -82,7 +83,7 @@ def congested_depot(m: int = 8, seed: int = 4) -> list[TimedRoute | None]:
             for _ in range(m)]
     inst = FleetInstance(n_tasks=n - 1, n_uavs=m, service_time=[0.0] + [5.0] * (n - 1), budget=[2000.0] * m,
                          cost=cost)
-    pw = PairwisePaths(instance=inst, geometry_class=["c0"] * m, paths=paths)
+    pw = PairwisePaths(problem=FleetProblem.from_instance(inst), geometry_class=["c0"] * m, paths=paths)
     routes = [[0, 2 * u + 1, 2 * u + 2, 0] if rng.random() < 0.6 else [0, 2 * u + 1, 0] for u in range(m)]
     return [smooth_uav(mission, world, pw, u, routes[u], SmoothingSettings())[1] for u in range(m)]
 

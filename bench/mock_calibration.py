@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         home = tuple(rec["home"])
         for name, params in (("default", FlightParams()), ("fitted", fitted(real, FlightParams()))):
             t0 = time.monotonic()
-            got = compare(real, fly_mock(autopilot, home, params))  # type: ignore[arg-type]
+            got = compare(real, fly_mock(autopilot, home, params))
             rows.append({"autopilot": autopilot, "version": rec["version"], "mode": "mission", "model": name,
                          "climb": params.climb_rate, "cruise": params.default_speed, "descent": params.land_speed,
                          **got, "wall_s": time.monotonic() - t0})

@@ -41,10 +41,10 @@ def solve_ortools(instance: FleetInstance, time_limit: float) -> Routes:
         ]
 
         def transit(i: int, j: int, mat: list[list[int]] = matrix) -> int:
-            return mat[manager.IndexToNode(i)][manager.IndexToNode(j)]
+            return int(mat[manager.IndexToNode(i)][manager.IndexToNode(j)])
 
         def arc(i: int, j: int, mat: list[list[int]] = matrix) -> int:
-            return arc_scale * mat[manager.IndexToNode(i)][manager.IndexToNode(j)]
+            return int(arc_scale * mat[manager.IndexToNode(i)][manager.IndexToNode(j)])
 
         t_idx = routing.RegisterTransitCallback(transit)
         a_idx = routing.RegisterTransitCallback(arc)

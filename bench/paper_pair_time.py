@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.fig3_convergence import machine
+from bench.common import machine
 from planner.paths.cost import PathCost
 from planner.paths.metaheuristics import optimise
 from planner.scenarios import generate

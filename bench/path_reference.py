@@ -195,7 +195,8 @@ def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> 
     rows: list[dict[str, Any]] = []
     for k, (i, j) in enumerate(blocked):
         mine = path_length(product.paths[(cls, i, j)])
-        best = path_length(ref[k]) if ref[k] is not None else float("inf")
+        found = ref[k]
+        best = path_length(found) if found is not None else float("inf")
         rows.append({"pair": [i, j], "roadmap": mine, "reference": min(mine, best)})
 
     # Cross-check of the reference with a sampling planner (1 s a pair) on the first few blocked pairs.
@@ -219,16 +220,16 @@ def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> 
     for (c, i, j), line in paper.paths.items():
         if c != cls or i >= j or len(line) <= 2:
             continue
-        k = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
-        if k is not None:
-            i0, j0 = rows[k]["pair"]
+        hit = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
+        if hit is not None:
+            i0, j0 = rows[hit]["pair"]
             seeded = seeded_de_ewoa(world, product.paths[(cls, i0, j0)], clearance, ceiling, sub, settings, seed)
             paper_rows.append(
                 {
-                    "pair": rows[k]["pair"],
+                    "pair": rows[hit]["pair"],
                     "paper": path_length(line),
                     "seeded": path_length(seeded) if seeded is not None else float("nan"),
-                    "reference": rows[k]["reference"],
+                    "reference": rows[hit]["reference"],
                 }
             )
     n_paper_blocked = sum(1 for (c, i, j), line in paper.paths.items() if c == cls and i < j and len(line) > 2)

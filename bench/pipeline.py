@@ -52,7 +52,9 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
     if dask:
         from distributed import LocalCluster
 
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed ships no annotations here
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        )
         address = cluster.scheduler_address
     stage_peak: dict[str, float] = {}
     current = ["start"]

@@ -69,7 +69,7 @@ def raw_routes(preset: str, seed: int, engine: str, base: tuple[Mission, Pairwis
         t0 = time.perf_counter()
         pairwise = build_pairwise_paths(mission, mission.planner.paths)
         t1 = time.perf_counter()
-        routes = solve_routes(pairwise.instance, "default", mission.planner.fleet, seed=seed)
+        routes = solve_routes(pairwise.problem, "default", mission.planner.fleet, seed=seed)
         t2 = time.perf_counter()
         stage_t = {"stage1_roadmap_s": t1 - t0, "stage2_s": t2 - t1}
     else:
@@ -91,7 +91,7 @@ def raw_routes(preset: str, seed: int, engine: str, base: tuple[Mission, Pairwis
                 local = {0: 0, **{i: k + 1 for k, i in enumerate(nodes)}}
                 sub_cls = built.geometry_class[u]
                 paths[(cls, p, q)] = built.paths[(sub_cls, local[p], local[q])]
-        pairwise = PairwisePaths(pairwise.instance, pairwise.geometry_class, paths)
+        pairwise = PairwisePaths(pairwise.problem, pairwise.geometry_class, paths)
     t3 = time.perf_counter()
     return mission, World.from_mission(mission), pairwise, routes, {**stage_t, "stage1_paper_legs_s": t3 - t2}
 

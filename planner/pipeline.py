@@ -8,11 +8,11 @@ import numpy as np
 
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
-from planner.model import FleetInstance, Mission, Plan, PlanNode, Routes, Unassigned
+from planner.model import Mission, Plan, PlanNode, Routes, Unassigned
 from planner.parallel import Executor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import PathStore
-from planner.paths.travel import SharedTravelTimes
+from planner.paths.travel import FleetProblem
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PlannerSettings, merged
@@ -52,13 +52,13 @@ def plan_mission(
     )
     timings["stage1"] = time.perf_counter() - t0
 
-    instance = pairwise.instance
+    problem = pairwise.problem
     warnings: list[str] = []
-    limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(instance.n_tasks)
+    limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
     for attempt in range(REPAIR_ROUNDS + 1):
         t1 = time.perf_counter()
         routes = solve_routes(
-            instance,
+            problem,
             s.fleet.method,
             s.fleet,
             seed=s.seed,
@@ -77,25 +77,15 @@ def plan_mission(
             f"routes of {', '.join(over)} broke their budgets after smoothing; re-routing with the realised "
             f"leg times (repair round {attempt + 1})"
         )
-        instance = with_realised_times(instance, smoothed)
+        problem = problem.with_legs(smoothed.realised_leg_times)  # re-route with the realised leg times
     timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
-    return _assemble(mission, pairwise, instance, routes, smoothed, timings, warnings)
-
-
-def with_realised_times(instance: FleetInstance, smoothed: SmoothingResult) -> FleetInstance:
-    """The instance with every flown leg's matrix entry replaced by its time after smoothing."""
-    if isinstance(instance.cost, SharedTravelTimes):  # stage 1's: patched per kind, never expanded
-        return instance.model_copy(update={"cost": instance.cost.with_legs(smoothed.realised_leg_times)})
-    cost = [[list(row) for row in mat] for mat in instance.cost]
-    for (u, p, q), seconds in smoothed.realised_leg_times.items():
-        cost[u][p][q] = max(seconds, cost[u][p][q] or 0.0)
-    return instance.model_copy(update={"cost": cost})
+    return _assemble(mission, pairwise, problem, routes, smoothed, timings, warnings)
 
 
 def _assemble(
     mission: Mission,
     pairwise: PairwisePaths,
-    instance: FleetInstance,
+    problem: FleetProblem,
     routes: Routes,
     smoothed: SmoothingResult,
     timings: dict[str, float],
@@ -113,7 +103,7 @@ def _assemble(
         mission=mission.name,
         origin=mission.origin,
         nodes=plan_nodes(mission),
-        objective=evaluate_routes(instance, routes.routes),
+        objective=evaluate_routes(problem, routes.routes),
         uavs=smoothed.uav_plans,
         unassigned=unassigned,
         timings={

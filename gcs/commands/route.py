@@ -12,8 +12,9 @@ from pydantic import ValidationError
 
 from gcs.commands.validate import EXIT_INVALID
 from gcs.console import progress_bar
-from planner.fleet import METHODS, InstanceError, solve_routes
+from planner.fleet import InstanceError, routing_method_names, solve_routes
 from planner.model import FleetInstance
+from planner.paths.travel import FleetProblem
 from planner.validation import format_path
 
 
@@ -25,7 +26,7 @@ def register(sub: Any) -> None:
     p.add_argument("-o", "--output", type=Path, help="routes JSON to write (default: standard output)")
     p.add_argument(
         "--method",
-        choices=[*METHODS, "full"],
+        choices=[*routing_method_names(), "full"],
         default="default",
         help="'default' (anytime search), the paper's 'paper-full' (alias 'full'), or a Table 1 baseline",
     )
@@ -69,9 +70,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_INVALID
     try:
         with progress_bar() as progress:
-            routes = solve_routes(
-                instance, args.method, seed=args.seed, time_limit=args.time_limit, progress=progress
-            )
+            problem = FleetProblem.from_instance(instance)  # the file's instance as stage 2's arrays, once
+            routes = solve_routes(problem, args.method, seed=args.seed, time_limit=args.time_limit, progress=progress)
     except InstanceError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INVALID

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from scipy.sparse.csgraph import shortest_path
 
 from planner.fleet.instance import FleetArrays
-from planner.model import FleetInstance
+from planner.paths.travel import FleetProblem
 
 
 def symmetric_times(fa: FleetArrays) -> NDArray[np.float64]:
@@ -54,7 +54,7 @@ def classical_mds(dist: NDArray[np.float64], dim: int = 2) -> NDArray[np.float64
     return np.asarray(coords, dtype=np.float64)
 
 
-def horizontal_positions(instance: FleetInstance, fa: FleetArrays) -> NDArray[np.float64]:
+def horizontal_positions(instance: FleetProblem, fa: FleetArrays) -> NDArray[np.float64]:
     """y_i in R^2 for every node (row 0 the depot): the instance's x, y when given, else MDS."""
     if instance.positions is not None:
         return np.asarray(instance.positions, dtype=np.float64)[:, :2].copy()

@@ -6,8 +6,9 @@ cost C_u of eq. 4 is the plain sum of its arcs (s_0 = 0 at the depot). A forbidd
 prefix-sum differences stay finite; every budget is capped far below it, hence a route that uses a
 forbidden arc can never be budget-feasible.
 
-The matrices are stored once per kind of UAV (``planner.fleet.kinds``): an instance from stage 1
-arrives shared (``SharedTravelTimes``), one read from JSON has its identical matrices shared here.
+The matrices are stored once per kind of UAV (``planner.fleet.kinds``): stage 1's ``FleetProblem``
+arrives shared (``SharedTravelTimes``); a ``FleetInstance`` read from JSON becomes one through
+``FleetProblem.from_instance`` (``as_problem``), which shares its identical matrices.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from numpy.typing import NDArray
 
 from planner.fleet.kinds import PerUav
 from planner.model import FleetInstance
-from planner.paths.travel import SharedTravelTimes
+from planner.paths.travel import FleetProblem
 
 FORBIDDEN = 1.0e9
 """Stand-in cost of a forbidden transition, seconds (about 31 years)."""
@@ -50,25 +51,27 @@ class FleetArrays:
         return range(1, self.n_tasks + 1)
 
 
-def to_arrays(instance: FleetInstance) -> FleetArrays:
+def as_problem(instance: FleetProblem | FleetInstance) -> FleetProblem:
+    """Stage 2's input: stage 1's ``FleetProblem`` as it is, a contract ``FleetInstance`` converted."""
+    return instance if isinstance(instance, FleetProblem) else FleetProblem.from_instance(instance)
+
+
+def to_arrays(instance: FleetProblem | FleetInstance) -> FleetArrays:
     """Validate the numbers of an instance (shapes are checked by the model) and build the arrays."""
-    m, n1 = instance.n_uavs, instance.n_tasks + 1
-    service = np.asarray(instance.service_time, dtype=np.float64)
+    problem = as_problem(instance)
+    m, n1 = problem.n_uavs, problem.n_tasks + 1
+    service = problem.service
     if np.any(service < 0):
         i = int(np.argmax(service < 0))
         raise InstanceError(f"service_time[{i}]: must be >= 0 (got {service[i]})")
     if service[0] != 0:
         raise InstanceError(f"service_time[0]: the depot's service time must be 0 (got {service[0]})")
-    budget = np.asarray(instance.budget, dtype=np.float64)
+    budget = problem.budget
     if np.any(budget < 0):
         u = int(np.argmax(budget < 0))
         raise InstanceError(f"budget[{u}]: must be >= 0 (got {budget[u]})")
-    if isinstance(instance.cost, SharedTravelTimes):
-        shared = instance.cost
-        travel = shared.times.copy()
-    else:
-        shared = SharedTravelTimes.from_dense(np.array(instance.cost, dtype=np.float64))  # null -> NaN
-        travel = shared.times
+    shared = problem.times
+    travel = shared.times.copy()
     kind = shared.kind
     allowed = ~np.isnan(travel)
     bad = allowed & ~(travel >= 0)
@@ -85,9 +88,9 @@ def to_arrays(instance: FleetInstance) -> FleetArrays:
     arc[~allowed] = FORBIDDEN
     arc[:, idx, idx] = 0.0
     return FleetArrays(
-        n_tasks=instance.n_tasks,
+        n_tasks=problem.n_tasks,
         n_uavs=m,
-        beta=float(instance.beta),
+        beta=problem.beta,
         travel=PerUav(travel, kind),
         arc=PerUav(arc, kind),
         service=service,

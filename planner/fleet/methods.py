@@ -31,7 +31,7 @@ from planner.progress import Progress
 
 if TYPE_CHECKING:
     from planner.fleet.instance import FleetArrays
-    from planner.model import FleetInstance
+    from planner.paths.travel import FleetProblem
     from planner.settings import FleetSettings
 
 FloatArray = NDArray[np.float64]
@@ -42,7 +42,7 @@ class SolveContext:
     """What every method reads: the instance's arrays, the feasibility mask, eq. 13 weights, the
     settings and the one random stream of the solve (``rng``, seeded once)."""
 
-    instance: FleetInstance
+    instance: FleetProblem
     fa: FleetArrays
     mask: NDArray[np.bool_]
     weights: FloatArray

@@ -12,12 +12,13 @@ import time
 import numpy as np
 
 from planner.fleet.feasibility import feasibility_mask, sortie_cost, surrogate_weights
-from planner.fleet.instance import FORBIDDEN, FleetArrays, to_arrays
+from planner.fleet.instance import FORBIDDEN, FleetArrays, as_problem, to_arrays
 from planner.fleet.methods import ROUTING_METHODS, SolveContext, routing_method, routing_method_names
 from planner.fleet.objective import budget_violations, evaluate_routes
 from planner.fleet.routing import build_route
 from planner.fleet.solution import Solution, repair_budgets
 from planner.model import FleetInstance, Routes, Unassigned
+from planner.paths.travel import FleetProblem
 from planner.progress import Progress, no_progress
 from planner.settings import FleetSettings
 
@@ -40,7 +41,7 @@ def _impossible_reason(fa: FleetArrays, sortie: np.ndarray, i: int, names: list[
 
 
 def solve_routes(
-    instance: FleetInstance,
+    instance: FleetProblem | FleetInstance,
     method: str = "default",
     settings: FleetSettings | None = None,
     seed: int = 1,
@@ -50,11 +51,12 @@ def solve_routes(
     """Assign and route every task of a fleet instance; one depot-to-depot route per UAV.
 
     Deterministic for (instance, method, settings, seed, time_limit): the time limit is turned into
-    a fixed work budget once (``search.work_budget``), the clock never steers a decision.
+    a fixed work budget once (``search.work_budget``), the clock never steers a decision. Stage 1's
+    ``FleetProblem`` is used as it is; a contract ``FleetInstance`` (a file) is converted once.
     """
     started = time.perf_counter()
     chosen = routing_method(method)
-    ctx = _context(instance, settings, seed, time_limit, progress)
+    ctx = _context(as_problem(instance), settings, seed, time_limit, progress)
     progress("stage2", 0, 4)
     owner = chosen.assign(ctx)
     progress("stage2", 1, 4)
@@ -71,7 +73,7 @@ def solve_routes(
 
 
 def _context(
-    instance: FleetInstance, settings: FleetSettings | None, seed: int, time_limit: float | None, progress: Progress
+    instance: FleetProblem, settings: FleetSettings | None, seed: int, time_limit: float | None, progress: Progress
 ) -> SolveContext:
     """The checked inputs of one solve, with the mask, eq. 13 weights and the seeded random stream."""
     if seed < 0:
@@ -89,7 +91,7 @@ def _context(
 def _routes(ctx: SolveContext, sol: Solution, method: str, runtime: float) -> Routes:
     """The contract's ``Routes``: every unplaced task with its reason, the objective, a budget check."""
     fa, mask, instance = ctx.fa, ctx.mask, ctx.instance
-    names = instance.uavs or [f"uav[{u}]" for u in range(fa.n_uavs)]
+    names = list(instance.uavs or [f"uav[{u}]" for u in range(fa.n_uavs)])
     sortie = sortie_cost(fa)
     unassigned = [Unassigned(task=i, reason=sol.unassigned[i]) for i in sorted(sol.unassigned)]
     for i in fa.tasks:

@@ -25,16 +25,15 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.model import UAV, FleetInstance, Mission, PathRecord, PathsFile
+from planner.model import UAV, Mission, PathRecord, PathsFile
 from planner.parallel import Executor, ProcessPool
 from planner.paths.pathdb import PathStore, StoredPath, pair_keys
 from planner.paths.roadmap import RoadmapSettings, attach, build_roadmap, refine, seed_paths
-from planner.paths.travel import SharedTravelTimes
+from planner.paths.travel import FleetProblem, SharedTravelTimes
 from planner.paths.types import PairKey, PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PathSettings
@@ -208,6 +207,65 @@ def _metaheuristic(world: World, it: _Item, chunk: _Chunk) -> tuple[FloatArray |
 # The builder
 
 
+TIMING_KEYS = (
+    "store_read",
+    "roadmap",
+    "search",
+    "refinement",
+    "metaheuristic",
+    "certification",
+    "parallel_wall",
+    "travel_time",
+    "travel_time_workers",
+    "worker_cpu",
+    "store_write",
+)
+
+
+class _Units:
+    """Stage 1's progress in pair units (one per unordered pair and geometry class)."""
+
+    def __init__(self, progress: Progress, total: int) -> None:
+        self.progress, self.done, self.total = progress, 0, total
+        progress("stage1", 0, total)
+
+    def add(self, n: int) -> None:
+        self.done += n
+        self.progress("stage1", self.done, self.total)
+
+
+@dataclass(frozen=True)
+class _Build:
+    """What every step of one stage-1 build reads: the world (and the one planning sees), the nodes,
+    the settings, where the work runs, and the timings / progress it reports into."""
+
+    mission: Mission
+    world: World
+    planning_world: World
+    corridor: Corridor | None
+    points: FloatArray
+    ids: list[str]
+    node_clear: FloatArray
+    iu: NDArray[np.int64]
+    ju: NDArray[np.int64]
+    settings: PathSettings
+    seed: int
+    digest: str
+    store: PathStore | None
+    executor: Executor
+    timings: dict[str, float]
+    units: _Units
+
+
+@dataclass
+class _Collected:
+    """The build's output so far: certified paths, reasons and the per-kind cost matrices."""
+
+    paths: dict[PairKey, FloatArray]
+    reasons: dict[PairKey, str]
+    cost: FloatArray  # (kinds, N+1, N+1), NaN until filled
+
+
 def build_pairwise_paths(
     mission: Mission,
     settings: PathSettings | None = None,
@@ -223,148 +281,142 @@ def build_pairwise_paths(
     process pool by default). ``seed`` defaults to the mission's planner seed; ``world`` is the
     mission's (built here when not given).
     """
-    s = settings or mission.planner.paths
-    seed = mission.planner.seed if seed is None else seed
-    executor = executor or ProcessPool(s.workers)
     t_start = time.perf_counter()
-    timings: dict[str, float] = {
-        k: 0.0
-        for k in (
-            "store_read",
-            "roadmap",
-            "search",
-            "refinement",
-            "metaheuristic",
-            "certification",
-            "parallel_wall",
-            "travel_time",
-            "travel_time_workers",
-            "worker_cpu",
-            "store_write",
-        )
-    }
-    world = world or World.from_mission(mission)
-    points = np.asarray(mission.node_positions(), dtype=np.float64)
-    ids = mission.node_ids()
-    n = len(points)
+    s = settings or mission.planner.paths
+    build = _start(mission, s, progress, store, executor, mission.planner.seed if seed is None else seed, world)
     classes = geometry_classes(mission)
-    unique = list(dict.fromkeys(classes))
-    digest = settings_digest(s, seed)
-    node_clear = world.clearance(points)
-    corridor = Corridor.around(world, points)
-    # Planning sees the corridor's obstacles only; every path is then certified against all of them.
-    planning_world = world if corridor is None else corridor.world
-    if corridor is not None:
-        timings["corridor_obstacles"] = float(len(corridor.kept))
-    iu, ju = np.triu_indices(n, 1)
-
-    paths: dict[PairKey, FloatArray] = {}
-    reasons: dict[PairKey, str] = {}
     motion = [motion_key(u) for u in mission.fleet]
     # One matrix per kind (geometry class, motion profile), shared by every UAV of that kind.
     kinds = list(dict.fromkeys(zip(classes, motion, strict=True)))
     kind_of = np.array([kinds.index(km) for km in zip(classes, motion, strict=True)], dtype=np.intp)
-    cost = np.full((len(kinds), n, n), np.nan)
-    total_units = len(unique) * len(iu)
-    done_units = 0
-    progress("stage1", 0, total_units)
-    for gc in unique:
-        name = gc.name
-        scope = f"{world.fingerprint}|{name}|{digest}"
-        keys = pair_keys(scope, points, iu, ju)
-        flip = [f for _, f in keys]
-        # Entries in the store's orientation (from the endpoint that sorts first): reversed on use only.
-        resolved: dict[int, StoredPath] = {}
-        blocked_node = _node_problems(world, points, ids, node_clear, gc)
-        if blocked_node:
-            for k, (i, j) in enumerate(zip(iu.tolist(), ju.tolist(), strict=True)):
-                why = blocked_node.get(i) or blocked_node.get(j)
-                if why:
-                    resolved[k] = StoredPath(None, why)
-        t = time.perf_counter()
-        if store is not None:
-            stored = store.get_many([keys[k][0] for k in range(len(keys)) if k not in resolved])
-            for k, (key, _) in enumerate(keys):
-                if k not in resolved and key in stored:
-                    resolved[k] = stored[key]
-        timings["store_read"] += time.perf_counter() - t
-        done_units += len(resolved)
-        progress("stage1", done_units, total_units)
-
-        todo = np.array([k for k in range(len(keys)) if k not in resolved], dtype=np.int64)
-        changed: set[int] = set()
+    n = len(build.points)
+    out = _Collected({}, {}, np.full((len(kinds), n, n), np.nan))
+    for gc in dict.fromkeys(classes):
         members = [u for u, c in enumerate(classes) if c == gc]
         uavs = {motion[u]: mission.fleet[u] for u in members}
-        if len(todo):
-            planned = _plan_pairs(
-                planning_world,
-                points,
-                node_clear,
-                iu[todo],
-                ju[todo],
-                todo,
-                gc,
-                s,
-                seed,
-                executor,
-                timings,
-                progress,
-                done_units,
-                total_units,
-                uavs,
-            )
-            done_units += len(todo)
-            if corridor is not None:
-                t = time.perf_counter()
-                planned = corridor.certify(planned, gc)
-                timings["certification"] += time.perf_counter() - t
-            for k, sp in planned.items():
-                resolved[k] = sp.reversed() if flip[k] else sp
-            changed.update(planned)
+        resolved, flip = _resolve_class(build, gc, uavs)
         t = time.perf_counter()
-        changed |= _fill_times(resolved, uavs)
-        timings["travel_time"] += time.perf_counter() - t
-        if store is not None and changed:
-            t = time.perf_counter()
-            store.put_many({keys[k][0]: resolved[k] for k in changed})
-            timings["store_write"] += time.perf_counter() - t
-        t = time.perf_counter()
-        ok: list[int] = []
-        for k in range(len(keys)):
-            sp = resolved[k]
-            i, j = int(iu[k]), int(ju[k])
-            if sp.waypoints is None:
-                why = sp.reason or "no feasible path"
-                reasons[(name, i, j)] = why
-                reasons[(name, j, i)] = why
-                continue
-            ok.append(k)
-            w = sp.waypoints
-            paths[(name, i, j)], paths[(name, j, i)] = (w[::-1], w) if flip[k] else (w, w[::-1])
-        if ok:
-            targets = [(k, mk) for k, (c, mk) in enumerate(kinds) if c == gc]
-            _fill_costs(cost, resolved, ok, iu, ju, np.asarray(flip), targets)
-        timings["travel_time"] += time.perf_counter() - t
-    progress("stage1", total_units, total_units)
-    cost[:, np.arange(n), np.arange(n)] = 0.0
-    cost[~np.isfinite(cost)] = np.nan
-    # Built from checked parts (shapes by construction), so pydantic's per-float validation is skipped;
-    # ``cost`` reads as the contract's [M][N+1][N+1] list but holds one matrix per kind.
-    instance = FleetInstance.model_construct(
-        n_tasks=len(mission.tasks),
-        n_uavs=len(mission.fleet),
+        _collect(build, gc, resolved, flip, [(k, mk) for k, (c, mk) in enumerate(kinds) if c == gc], out)
+        build.timings["travel_time"] += time.perf_counter() - t
+    build.units.add(build.units.total - build.units.done)
+    out.cost[:, np.arange(n), np.arange(n)] = 0.0
+    out.cost[~np.isfinite(out.cost)] = np.nan
+    problem = FleetProblem(
+        times=SharedTravelTimes(out.cost, kind_of),
+        service=np.asarray([0.0, *(task.service_time for task in mission.tasks)], dtype=np.float64),
+        budget=np.asarray([u.endurance for u in mission.fleet], dtype=np.float64),
         beta=mission.objective.beta,
-        service_time=[0.0, *(task.service_time for task in mission.tasks)],
-        budget=[u.endurance for u in mission.fleet],
-        # The contract's [M][N+1][N+1] read API (cost[u][p][q], None forbidden), shared per kind.
-        cost=cast("list[list[list[float | None]]]", SharedTravelTimes(cost, kind_of)),
-        nodes=ids,
-        uavs=[u.id for u in mission.fleet],
-        positions=[tuple(p) for p in points.tolist()],
-        reasons=_reason_map(reasons, ids) or None,
+        nodes=tuple(build.ids),
+        uavs=tuple(u.id for u in mission.fleet),
+        positions=build.points,
+        reasons=_reason_map(out.reasons, build.ids) or None,
     )
-    timings["total"] = time.perf_counter() - t_start
-    return PairwisePaths(instance, [c.name for c in classes], paths, reasons, timings)
+    build.timings["total"] = time.perf_counter() - t_start
+    return PairwisePaths(problem, [c.name for c in classes], out.paths, out.reasons, build.timings)
+
+
+def _start(
+    mission: Mission,
+    s: PathSettings,
+    progress: Progress,
+    store: PathStore | None,
+    executor: Executor | None,
+    seed: int,
+    world: World | None,
+) -> _Build:
+    """The build's context: the world, its planning corridor, the nodes and their clearance."""
+    timings = dict.fromkeys(TIMING_KEYS, 0.0)
+    world = world or World.from_mission(mission)
+    points = np.asarray(mission.node_positions(), dtype=np.float64)
+    corridor = Corridor.around(world, points)
+    # Planning sees the corridor's obstacles only; every path is then certified against all of them.
+    if corridor is not None:
+        timings["corridor_obstacles"] = float(len(corridor.kept))
+    iu, ju = np.triu_indices(len(points), 1)
+    n_classes = len(dict.fromkeys(geometry_classes(mission)))
+    return _Build(
+        mission, world, world if corridor is None else corridor.world, corridor, points, mission.node_ids(),
+        world.clearance(points), iu, ju, s, seed, settings_digest(s, seed), store,
+        executor or ProcessPool(s.workers), timings, _Units(progress, n_classes * len(iu)),
+    )
+
+
+def _resolve_class(
+    build: _Build, gc: GeometryClass, uavs: dict[str, UAV]
+) -> tuple[dict[int, StoredPath], list[bool]]:
+    """Every unordered pair's path for one class: blocked nodes, the store, then planning; with times.
+
+    Entries are in the store's orientation (from the endpoint that sorts first), ``flip[k]`` telling
+    where that is q -> p: reversed on use only.
+    """
+    keys = pair_keys(f"{build.world.fingerprint}|{gc.name}|{build.digest}", build.points, build.iu, build.ju)
+    flip = [f for _, f in keys]
+    resolved = _blocked_pairs(build, gc)
+    t = time.perf_counter()
+    if build.store is not None:
+        stored = build.store.get_many([keys[k][0] for k in range(len(keys)) if k not in resolved])
+        for k, (key, _) in enumerate(keys):
+            if k not in resolved and key in stored:
+                resolved[k] = stored[key]
+    build.timings["store_read"] += time.perf_counter() - t
+    build.units.add(len(resolved))
+    todo = np.array([k for k in range(len(keys)) if k not in resolved], dtype=np.int64)
+    changed: set[int] = set()
+    if len(todo):
+        planned = _plan_pairs(_Pairs(build, gc, todo, uavs))
+        if build.corridor is not None:
+            t = time.perf_counter()
+            planned = build.corridor.certify(planned, gc)
+            build.timings["certification"] += time.perf_counter() - t
+        for k, sp in planned.items():
+            resolved[k] = sp.reversed() if flip[k] else sp
+        changed.update(planned)
+    t = time.perf_counter()
+    changed |= _fill_times(resolved, uavs)
+    build.timings["travel_time"] += time.perf_counter() - t
+    if build.store is not None and changed:
+        t = time.perf_counter()
+        build.store.put_many({keys[k][0]: resolved[k] for k in changed})
+        build.timings["store_write"] += time.perf_counter() - t
+    return resolved, flip
+
+
+def _blocked_pairs(build: _Build, gc: GeometryClass) -> dict[int, StoredPath]:
+    """The pairs touching a node no path of this class can start or end at, with the reason."""
+    blocked_node = _node_problems(build.world, build.points, build.ids, build.node_clear, gc)
+    out: dict[int, StoredPath] = {}
+    if blocked_node:
+        for k, (i, j) in enumerate(zip(build.iu.tolist(), build.ju.tolist(), strict=True)):
+            why = blocked_node.get(i) or blocked_node.get(j)
+            if why:
+                out[k] = StoredPath(None, why)
+    return out
+
+
+def _collect(
+    build: _Build,
+    gc: GeometryClass,
+    resolved: dict[int, StoredPath],
+    flip: list[bool],
+    targets: list[tuple[int, str]],
+    out: _Collected,
+) -> None:
+    """One class's paths (both directions) and reasons into ``out``, its kinds' times into the cost."""
+    name = gc.name
+    ok: list[int] = []
+    for k in range(len(build.iu)):
+        sp = resolved[k]
+        i, j = int(build.iu[k]), int(build.ju[k])
+        if sp.waypoints is None:
+            why = sp.reason or "no feasible path"
+            out.reasons[(name, i, j)] = why
+            out.reasons[(name, j, i)] = why
+            continue
+        ok.append(k)
+        w = sp.waypoints
+        out.paths[(name, i, j)], out.paths[(name, j, i)] = (w[::-1], w) if flip[k] else (w, w[::-1])
+    if ok:
+        _fill_costs(out.cost, resolved, ok, build.iu, build.ju, np.asarray(flip), targets)
 
 
 CORRIDOR_MIN_OBSTACLES = 400  # worlds with fewer obstacles are planned whole (every preset is)
@@ -447,72 +499,82 @@ def _node_problems(
     return out
 
 
-def _plan_pairs(
-    world: World,
-    points: FloatArray,
-    node_clear: FloatArray,
-    pi: NDArray[np.int64],
-    pj: NDArray[np.int64],
-    keys: NDArray[np.int64],
-    gc: GeometryClass,
-    s: PathSettings,
-    seed: int,
-    executor: Executor,
-    timings: dict[str, float],
-    progress: Progress,
-    done_before: int,
-    total_units: int,
-    uavs: dict[str, UAV],
-) -> dict[int, StoredPath]:
+@dataclass(frozen=True)
+class _Pairs:
+    """The unordered pairs ``todo`` (indices into the build's pair list) of one class to plan."""
+
+    build: _Build
+    gc: GeometryClass
+    todo: NDArray[np.int64]
+    uavs: dict[str, UAV]  # one UAV per motion key of the class: its eq. 9 times are computed too
+
+    @property
+    def pi(self) -> NDArray[np.int64]:
+        return self.build.iu[self.todo]
+
+    @property
+    def pj(self) -> NDArray[np.int64]:
+        return self.build.ju[self.todo]
+
+
+def _plan_pairs(job: _Pairs) -> dict[int, StoredPath]:
     """Plan the given unordered pairs of one class: line of sight, roadmap seeds, then parallel work."""
+    b, gc, s = job.build, job.gc, job.build.settings
+    pi, pj, points = job.pi, job.pj, b.points
     planning = gc.margin + s.extra_clearance
-    need = np.maximum(np.minimum(np.minimum(node_clear[pi], node_clear[pj]), planning), gc.margin)
+    need = np.maximum(np.minimum(np.minimum(b.node_clear[pi], b.node_clear[pj]), planning), gc.margin)
     t = time.perf_counter()
-    straight = world.segment_is_clear(points[pi], points[pj], need)
-    timings["search"] += time.perf_counter() - t
-    seeds: list[FloatArray | None] = [None] * len(pi)
-    if s.engine == "roadmap" and not np.all(straight):
-        t = time.perf_counter()
-        rm = build_roadmap(world, planning, gc.ceiling, RoadmapSettings(altitudes=s.roadmap_altitudes))
-        att = attach(world, rm, points, np.minimum(node_clear, planning))
-        timings["roadmap"] += time.perf_counter() - t
-        t = time.perf_counter()
-        blocked = np.flatnonzero(~straight)
-        for b, sp in zip(
-            blocked, seed_paths(rm, points, att, np.column_stack([pi[blocked], pj[blocked]])), strict=True
-        ):
-            seeds[b] = sp
-        timings["search"] += time.perf_counter() - t
+    straight = b.planning_world.segment_is_clear(points[pi], points[pj], need)
+    b.timings["search"] += time.perf_counter() - t
+    seeds = _roadmap_seeds(job, straight, planning)
     items = [
-        _Item(
-            int(k),
-            points[pi[x]],
-            points[pj[x]],
-            float(need[x]),
-            seeds[x],
-            bool(straight[x]),
-            _stable_int(points[pi[x]], points[pj[x]]),
-        )
-        for x, k in enumerate(keys)
+        _Item(int(k), points[pi[x]], points[pj[x]], float(need[x]), seeds[x], bool(straight[x]),
+              _stable_int(points[pi[x]], points[pj[x]]))
+        for x, k in enumerate(job.todo)
     ]
     # Expensive items first (metaheuristic runs, then long seeds) so the pool's tail is short.
     items.sort(key=lambda it: (it.straight, it.seed is not None, -(0 if it.seed is None else len(it.seed))))
-    motions = tuple(uavs)
+    return _run_chunks(job, items)
+
+
+def _roadmap_seeds(job: _Pairs, straight: NDArray[np.bool_], planning: float) -> list[FloatArray | None]:
+    """Per pair not in line of sight, the roadmap's shortest path as the refinement's seed."""
+    b, gc = job.build, job.gc
+    seeds: list[FloatArray | None] = [None] * len(job.todo)
+    if b.settings.engine != "roadmap" or np.all(straight):
+        return seeds
+    t = time.perf_counter()
+    world = b.planning_world
+    rm = build_roadmap(world, planning, gc.ceiling, RoadmapSettings(altitudes=b.settings.roadmap_altitudes))
+    att = attach(world, rm, b.points, np.minimum(b.node_clear, planning))
+    b.timings["roadmap"] += time.perf_counter() - t
+    t = time.perf_counter()
+    blocked = np.flatnonzero(~straight)
+    ends = np.column_stack([job.pi[blocked], job.pj[blocked]])
+    for x, sp in zip(blocked, seed_paths(rm, b.points, att, ends), strict=True):
+        seeds[x] = sp
+    b.timings["search"] += time.perf_counter() - t
+    return seeds
+
+
+def _run_chunks(job: _Pairs, items: list[_Item]) -> dict[int, StoredPath]:
+    """The items in chunks on the executor (the world travels as its geometry), results by pair."""
+    b, gc = job.build, job.gc
+    motions = tuple(job.uavs)
     chunks = [
-        _Chunk(world, gc.margin, gc.ceiling, s, seed, items[c : c + CHUNK], tuple(uavs.items()))
+        _Chunk(b.planning_world, gc.margin, gc.ceiling, b.settings, b.seed, items[c : c + CHUNK],
+               tuple(job.uavs.items()))
         for c in range(0, len(items), CHUNK)
     ]
     out: dict[int, StoredPath] = {}
     t = time.perf_counter()
-    done = done_before
-    for res in executor.map(_plan_chunk, chunks):
+    for res in b.executor.map(_plan_chunk, chunks):
         for d in res.done:
             out[d.pair] = StoredPath(d.path, d.reason, motions if d.times is not None else (), d.times)
         for name, v in res.timings.items():
-            timings[name] += v
-        done += len(res.done)
-        progress("stage1", done, total_units)
-    timings["parallel_wall"] += time.perf_counter() - t
+            b.timings[name] += v
+        b.units.add(len(res.done))
+    b.timings["parallel_wall"] += time.perf_counter() - t
     return out
 
 

@@ -14,11 +14,15 @@ independent of M; the halving float32 would buy is not worth different plans.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from typing import overload
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, cast, overload
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from planner.model import FleetInstance
 
 
 class _Row(Sequence[float | None]):
@@ -165,3 +169,84 @@ class SharedTravelTimes(Sequence[Sequence[Sequence[float | None]]]):
             old = times[k, p, q]
             times[k, p, q] = max(seconds, 0.0 if old != old else old)
         return SharedTravelTimes(times, self.kind.copy())
+
+
+@dataclass(frozen=True)
+class FleetProblem:
+    """Stage 2's input, the typed value stage 1 returns: eq. 9 times per kind as numpy and the rest.
+
+    ``times`` holds the (K, N+1, N+1) float64 matrices (NaN: forbidden, ``allowed`` is the mask) and
+    the kind of each UAV; ``service`` (N+1,) with 0 at the depot, ``budget`` (M,), ``positions``
+    (N+1, 3) when known. Immutable: a repair round makes a new one (``with_legs``). The contract's
+    file form is ``FleetInstance`` (``gcs matrices`` / ``gcs route``); ``from_instance`` and
+    ``to_instance`` are the one conversion between the two.
+    """
+
+    times: SharedTravelTimes
+    service: NDArray[np.float64]
+    budget: NDArray[np.float64]
+    beta: float
+    nodes: tuple[str, ...] | None = None
+    uavs: tuple[str, ...] | None = None
+    positions: NDArray[np.float64] | None = None
+    reasons: Mapping[str, str] | None = None
+
+    @property
+    def n_tasks(self) -> int:
+        return len(self.service) - 1
+
+    @property
+    def n_uavs(self) -> int:
+        return len(self.times)
+
+    @property
+    def allowed(self) -> NDArray[np.bool_]:
+        """(K, N+1, N+1): the transitions stage 1 found a certified path for."""
+        mask: NDArray[np.bool_] = ~np.isnan(self.times.times)
+        return mask
+
+    def travel(self, u: int, p: int, q: int) -> float | None:
+        """c_u(p, q) in seconds, None where forbidden."""
+        v = float(self.times.times[self.times.kind[u], p, q])
+        return None if v != v else v
+
+    def with_legs(self, legs: dict[tuple[int, int, int], float]) -> FleetProblem:
+        """The problem with every flown leg (u, p, q) at least its realised (smoothed) time."""
+        return replace(self, times=self.times.with_legs(legs))
+
+    @classmethod
+    def from_instance(cls, instance: FleetInstance) -> FleetProblem:
+        """The contract's instance as arrays (its identical matrices shared per kind; null -> NaN)."""
+        cost = instance.cost
+        times = cost if isinstance(cost, SharedTravelTimes) else SharedTravelTimes.from_dense(
+            np.array(cost, dtype=np.float64)
+        )
+        return cls(
+            times=times,
+            service=np.asarray(instance.service_time, dtype=np.float64),
+            budget=np.asarray(instance.budget, dtype=np.float64),
+            beta=float(instance.beta),
+            nodes=tuple(instance.nodes) if instance.nodes is not None else None,
+            uavs=tuple(instance.uavs) if instance.uavs is not None else None,
+            positions=np.asarray(instance.positions, dtype=np.float64) if instance.positions is not None else None,
+            reasons=instance.reasons,
+        )
+
+    def to_instance(self) -> FleetInstance:
+        """The contract's ``FleetInstance`` (for files); its ``cost`` reads as [M][N+1][N+1] but stays
+        shared per kind (``SharedTravelTimes``; serialised in full only when written as JSON)."""
+        from planner.model import FleetInstance
+
+        # Built from checked parts (shapes by construction), so pydantic's per-float validation is skipped.
+        return FleetInstance.model_construct(
+            n_tasks=self.n_tasks,
+            n_uavs=self.n_uavs,
+            beta=self.beta,
+            service_time=self.service.tolist(),
+            budget=self.budget.tolist(),
+            cost=cast("list[list[list[float | None]]]", self.times),
+            nodes=list(self.nodes) if self.nodes is not None else None,
+            uavs=list(self.uavs) if self.uavs is not None else None,
+            positions=[tuple(p) for p in self.positions.tolist()] if self.positions is not None else None,
+            reasons=dict(self.reasons) if self.reasons is not None else None,
+        )

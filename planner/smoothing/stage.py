@@ -101,7 +101,7 @@ def smooth_uav(
     uav: UAV = mission.fleet[u]
     if all(i == 0 for i in route):
         return [], None, []
-    service = pairwise.instance.service_time
+    service = pairwise.problem.service
     paths = route_paths(pairwise, u, route)
     stops = [k == 0 or k == len(route) - 1 or service[route[k]] > 0 for k in range(len(route))]
     tangents = _fly_through_tangents(paths, stops)
@@ -144,7 +144,7 @@ def smooth_routes(
 ) -> SmoothingResult:
     """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route."""
     _validate(mission, pairwise, routes)
-    inst = pairwise.instance
+    problem = pairwise.problem
     ids = mission.node_ids()
     all_legs: list[list[SmoothedLeg]] = []
     timed: list[TimedRoute | None] = []
@@ -168,8 +168,8 @@ def smooth_routes(
     for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True)):
         uav = mission.fleet[u]
         tasks = [ids[i] for i in route if i != 0]
-        cost = sum(float(inst.cost[u][p][q] or 0.0) for p, q in itertools.pairwise(route))
-        cost += sum(inst.service_time[i] for i in route if i != 0)
+        cost = sum(problem.travel(u, p, q) or 0.0 for p, q in itertools.pairwise(route))
+        cost += sum(float(problem.service[i]) for i in route if i != 0)
         if tr is None:
             plans.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost))
             continue
@@ -187,7 +187,7 @@ def smooth_routes(
                 "from": ids[p], "to": ids[q],
                 "raw_path": [tuple(map(float, w)) for w in leg.raw],
                 "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
-                "length": leg.length, "planned_time": float(inst.cost[u][p][q] or 0.0),
+                "length": leg.length, "planned_time": problem.travel(u, p, q) or 0.0,
                 "duration": prof.duration, "max_curvature": leg.max_curvature,
                 "min_clearance": leg.min_clearance, "fallback": leg.fallback, "hold": float(tr.holds[k]),
             }))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from planner.model import FleetInstance, Mission, ObjectiveValue, Routes
+from planner.paths.travel import FleetProblem
 from planner.paths.types import PairwisePaths
 from planner.world.world import World
 from tests.planner.smoothing.scene import MISSION, certified_path, path_length
@@ -35,7 +36,8 @@ def pairwise(mission: Mission, world: World) -> PairwisePaths:
     service = [0.0, *(t.service_time for t in mission.tasks)]
     inst = FleetInstance(n_tasks=n1 - 1, n_uavs=len(mission.fleet), service_time=service,
                          budget=[u.endurance for u in mission.fleet], cost=cost)
-    return PairwisePaths(instance=inst, geometry_class=["c0"] * len(mission.fleet), paths=paths)
+    problem = FleetProblem.from_instance(inst)
+    return PairwisePaths(problem=problem, geometry_class=["c0"] * len(mission.fleet), paths=paths)
 
 
 @pytest.fixture(scope="session")

@@ -132,7 +132,7 @@ def test_bad_routes_are_clear_errors(mission: Mission, world: World, pairwise: P
     bad = routes.model_copy(update={"routes": [[1, 2, 0], [0, 0], [0, 0]]})
     with pytest.raises(ValueError, match=r"routes\[0\]"):
         smooth_routes(mission, world, pairwise, bad, SmoothingSettings())
-    missing = PairwisePaths(pairwise.instance, pairwise.geometry_class, {})
+    missing = PairwisePaths(pairwise.problem, pairwise.geometry_class, {})
     with pytest.raises(ValueError, match="no raw path"):
         smooth_routes(mission, world, missing, routes, SmoothingSettings())
 
