@@ -12,7 +12,7 @@ import json
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, TypeAdapter, ValidationError
@@ -20,6 +20,9 @@ from shapely.geometry import LinearRing, Polygon
 from shapely.validation import explain_validity
 
 from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, PrismObstacle, Task
+
+if TYPE_CHECKING:
+    from planner.world.world import World
 
 Severity = Literal["error", "warning"]
 
@@ -55,6 +58,9 @@ class ValidationReport:
     mission: Mission | None
     problems: list[Problem] = field(default_factory=list)
     resolved: dict[str, Any] | None = None  # the decoded mission with files read in (a DEM), when any were
+    world: World | None = None
+    """The valid mission's ``World``, built to check its positions against the obstacles (None when it
+    has none): ``plan_mission(report.mission, world=report.world)`` plans with it, not another one."""
 
     @property
     def errors(self) -> list[Problem]:
@@ -114,9 +120,12 @@ def validate_mission(data: object, limits: Limits | None = None) -> ValidationRe
     except (TypeError, ValueError, RecursionError) as exc:  # pragma: no cover - pydantic wraps these
         problems.append(Problem("", "invalid", f"mission could not be read: {exc}"))
     parts = _Parts.from_data(data) if mission is None else _Parts.from_mission(mission)
-    problems.extend(_semantic_problems(parts))
+    worlds: list[World] = []
+    problems.extend(_semantic_problems(parts, worlds))
     problems = _dedupe(problems, geo_problems, placeholders)
-    return ValidationReport(mission if not any(p.severity == "error" for p in problems) else None, problems)
+    if any(p.severity == "error" for p in problems) or mission is None:
+        return ValidationReport(None, problems)
+    return ValidationReport(mission, problems, world=worlds[0] if worlds else None)
 
 
 def _resolve_geographic(data: dict[str, Any]) -> tuple[dict[str, Any], list[Problem], list[str]]:
@@ -321,7 +330,8 @@ def _each(model: Any, values: object) -> list[tuple[int, Any]]:
     return [(i, v) for i, v in parsed if v is not None]
 
 
-def _semantic_problems(parts: _Parts) -> Iterable[Problem]:
+def _semantic_problems(parts: _Parts, worlds: list[World]) -> Iterable[Problem]:
+    """Everything the schema cannot see; the world built for the obstacle check goes into ``worlds``."""
     if parts.n_tasks_raw == 0:
         yield Problem("tasks", "empty", "a mission needs at least one task")
     if parts.n_fleet_raw == 0:
@@ -343,7 +353,7 @@ def _semantic_problems(parts: _Parts) -> Iterable[Problem]:
     if parts.bounds is not None:
         found_geometry += _bounds_problems(parts.bounds, points, parts.fleet)
     if shapes_ok and points:
-        found_geometry += _obstacle_problems(parts, [o for _, o in shapes_ok], points)
+        found_geometry += _obstacle_problems(parts, [o for _, o in shapes_ok], points, worlds)
     yield from found_geometry
     depot_ok = parts.depot is not None and not any(p.path == "depot.position" for p in found_geometry)
     if depot_ok and parts.fleet:
@@ -420,13 +430,18 @@ def _bounds_problems(
 
 
 def _obstacle_problems(
-    parts: _Parts, obstacles: list[Obstacle], points: list[tuple[str, tuple[float, float, float]]]
+    parts: _Parts,
+    obstacles: list[Obstacle],
+    points: list[tuple[str, tuple[float, float, float]]],
+    worlds: list[World],
 ) -> Iterable[Problem]:
     from planner.world.world import World  # heavy: loaded only when there are points to check
 
     far = 1e9
     bounds = parts.bounds or Bounds.model_construct(min=(-far, -far, -far), max=(far, far, far))
     world = World.from_geometry(bounds, parts.margin, obstacles)
+    if parts.bounds is not None and len(obstacles) == len(parts.obstacles):
+        worlds.append(world)  # the mission's own world (every obstacle, its bounds and margin)
     xyz = np.asarray([p for _, p in points], dtype=float)
     clearance = world.clearance(xyz)
     for (path, p), c in zip(points, clearance, strict=True):
