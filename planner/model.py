@@ -10,7 +10,7 @@ and the given form is kept in ``geo``. These models are the public contract of
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_serializer, field_validator, model_validator
 
@@ -149,7 +149,18 @@ class BoxObstacle(_Strict):
         return self
 
 
-class PrismObstacle(_Strict):
+class _Extruded(_Strict):
+    """An obstacle with a vertical extent (its subclasses define ``z_min`` and ``z_max``)."""
+
+    @model_validator(mode="after")
+    def _vertical(self) -> Self:
+        z_min, z_max = self.__dict__["z_min"], self.__dict__["z_max"]
+        if not z_max > z_min:
+            raise ValueError(f"z_max must be greater than z_min ({z_max} <= {z_min})")
+        return self
+
+
+class PrismObstacle(_Extruded):
     """A vertical extrusion of a simple polygon (convex or not, either orientation)."""
 
     kind: Literal["prism"] = "prism"
@@ -158,14 +169,8 @@ class PrismObstacle(_Strict):
     z_min: float = Field(0.0, description="Bottom of the extrusion, metres.")
     z_max: float = Field(description="Top of the extrusion, metres.")
 
-    @model_validator(mode="after")
-    def _ordered(self) -> PrismObstacle:
-        if not self.z_max > self.z_min:
-            raise ValueError(f"z_max must be greater than z_min ({self.z_max} <= {self.z_min})")
-        return self
 
-
-class CylinderObstacle(_Strict):
+class CylinderObstacle(_Extruded):
     """A vertical cylinder (a tower or a protected volume), ground-based or elevated."""
 
     kind: Literal["cylinder"] = "cylinder"
@@ -174,12 +179,6 @@ class CylinderObstacle(_Strict):
     radius: float = Field(gt=0, description="Radius, metres.")
     z_min: float = Field(0.0, description="Bottom, metres.")
     z_max: float = Field(description="Top, metres.")
-
-    @model_validator(mode="after")
-    def _ordered(self) -> CylinderObstacle:
-        if not self.z_max > self.z_min:
-            raise ValueError(f"z_max must be greater than z_min ({self.z_max} <= {self.z_min})")
-        return self
 
 
 class MeshObstacle(_Strict):

@@ -111,32 +111,62 @@ class _ChunkResult:
 
 
 def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
-    """Refine (or search) and certify every pair of one chunk."""
+    """Refine (or search) and certify every pair of one chunk, with its eq. 9 times."""
     cpu0 = time.process_time()
-    world = chunk.world
     t0 = time.perf_counter()
+    candidates, reasons = _refined(chunk)
+    t1 = time.perf_counter()
+    _searched(chunk, candidates, reasons)
+    t2 = time.perf_counter()
+    done = _certified(chunk, candidates, reasons)
+    t3 = time.perf_counter()
+    with_path = [d for d in done if d.path is not None]
+    if with_path and chunk.uavs:
+        tau = _times([d.path for d in with_path if d.path is not None], [u for _, u in chunk.uavs])
+        for x, d in enumerate(with_path):
+            d.times = tau[:, x, :]
+    t4 = time.perf_counter()
+    timing = {
+        "refinement": t1 - t0,
+        "metaheuristic": t2 - t1,
+        "certification": t3 - t2,
+        "travel_time_workers": t4 - t3,
+        "worker_cpu": time.process_time() - cpu0,
+    }
+    return _ChunkResult(done, timing)
+
+
+def _refined(chunk: _Chunk) -> tuple[dict[int, FloatArray | None], dict[int, str]]:
+    """Candidates per pair: roadmap seeds pulled taut by the certified local refinement."""
     seeded = [it for it in chunk.items if it.seed is not None and not it.straight]
     refined = refine(
-        world,
+        chunk.world,
         [it.seed for it in seeded if it.seed is not None],
         np.array([it.need for it in seeded]),
         chunk.ceiling,
         REFINE_ROUNDS,
         REFINE_TRIES,
     )
-    t1 = time.perf_counter()
     candidates: dict[int, FloatArray | None] = {it.pair: None for it in chunk.items}
-    reasons: dict[int, str] = {}
     for it, p in zip(seeded, refined, strict=True):
         candidates[it.pair] = p
+    return candidates, {}
+
+
+def _searched(chunk: _Chunk, candidates: dict[int, FloatArray | None], reasons: dict[int, str]) -> None:
+    """Straight segments where in line of sight; the metaheuristic where no seed exists."""
     for it in chunk.items:
         if it.straight:
             candidates[it.pair] = np.vstack([it.start, it.goal])
         elif it.seed is None:
-            candidates[it.pair], why = _metaheuristic(world, it, chunk)
+            candidates[it.pair], why = _metaheuristic(chunk.world, it, chunk)
             if why:
                 reasons[it.pair] = why
-    t2 = time.perf_counter()
+
+
+def _certified(chunk: _Chunk, candidates: dict[int, FloatArray | None], reasons: dict[int, str]) -> list[_Done]:
+    """Every candidate certified (a refined one that fails falls back to its raw seed), with reasons."""
+    world = chunk.world
     order = [it for it in chunk.items if candidates[it.pair] is not None]
     lines = [candidates[it.pair] for it in order]
     certs = certify_many(world, [p for p in lines if p is not None], chunk.margin, chunk.ceiling, exact=False)
@@ -157,21 +187,7 @@ def _plan_chunk(chunk: _Chunk) -> _ChunkResult:
     for it in chunk.items:
         if candidates[it.pair] is None:
             done.append(_Done(it.pair, None, reasons.get(it.pair, "no feasible path found")))
-    t3 = time.perf_counter()
-    with_path = [d for d in done if d.path is not None]
-    if with_path and chunk.uavs:
-        tau = _times([d.path for d in with_path if d.path is not None], [u for _, u in chunk.uavs])
-        for x, d in enumerate(with_path):
-            d.times = tau[:, x, :]
-    t4 = time.perf_counter()
-    timing = {
-        "refinement": t1 - t0,
-        "metaheuristic": t2 - t1,
-        "certification": t3 - t2,
-        "travel_time_workers": t4 - t3,
-        "worker_cpu": time.process_time() - cpu0,
-    }
-    return _ChunkResult(done, timing)
+    return done
 
 
 def _times(lines: list[FloatArray], uavs: list[UAV]) -> FloatArray:

@@ -25,16 +25,30 @@ if TYPE_CHECKING:
     from planner.model import FleetInstance
 
 
-class _Row(Sequence[float | None]):
-    """One row c_u(p, .) of a shared matrix, read-only."""
+class _View:
+    """A read-only view of part of a shared matrix, equal to another view of equal values (NaN = NaN)."""
 
-    __slots__ = ("_row",)
+    __slots__ = ("_a",)
 
-    def __init__(self, row: NDArray[np.float64]) -> None:
-        self._row = row
+    def __init__(self, a: NDArray[np.float64]) -> None:
+        self._a = a
 
     def __len__(self) -> int:
-        return len(self._row)
+        return len(self._a)
+
+    def _same(self, other: object) -> bool | None:
+        """Equality with a view of the same type (None: not one, compare as sequences)."""
+        if type(other) is type(self):
+            return bool(np.array_equal(self._a, other._a, equal_nan=True))
+        return None
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+class _Row(_View, Sequence[float | None]):
+    """One row c_u(p, .) of a shared matrix, read-only."""
+
+    __slots__ = ()
 
     @overload
     def __getitem__(self, q: int) -> float | None: ...
@@ -42,28 +56,19 @@ class _Row(Sequence[float | None]):
     def __getitem__(self, q: slice) -> list[float | None]: ...
     def __getitem__(self, q: int | slice) -> float | list[float | None] | None:
         if isinstance(q, slice):
-            return [None if v != v else v for v in self._row[q].tolist()]
-        v = float(self._row[q])
+            return [None if v != v else v for v in self._a[q].tolist()]
+        v = float(self._a[q])
         return None if v != v else v
 
     def __eq__(self, other: object) -> bool:
-        if isinstance(other, _Row):
-            return bool(np.array_equal(self._row, other._row, equal_nan=True))
-        return isinstance(other, Sequence) and list(self) == list(other)
-
-    __hash__ = None  # type: ignore[assignment]
+        same = self._same(other)
+        return same if same is not None else isinstance(other, Sequence) and list(self) == list(other)
 
 
-class _Matrix(Sequence[Sequence[float | None]]):
+class _Matrix(_View, Sequence[Sequence[float | None]]):
     """One UAV's matrix c_u, a view of its kind's matrix."""
 
-    __slots__ = ("_m",)
-
-    def __init__(self, m: NDArray[np.float64]) -> None:
-        self._m = m
-
-    def __len__(self) -> int:
-        return len(self._m)
+    __slots__ = ()
 
     @overload
     def __getitem__(self, p: int) -> _Row: ...
@@ -71,17 +76,16 @@ class _Matrix(Sequence[Sequence[float | None]]):
     def __getitem__(self, p: slice) -> list[_Row]: ...
     def __getitem__(self, p: int | slice) -> _Row | list[_Row]:
         if isinstance(p, slice):
-            return [_Row(r) for r in self._m[p]]
-        return _Row(self._m[p])
+            return [_Row(r) for r in self._a[p]]
+        return _Row(self._a[p])
 
     def __eq__(self, other: object) -> bool:
-        if isinstance(other, _Matrix):
-            return bool(np.array_equal(self._m, other._m, equal_nan=True))
+        same = self._same(other)
+        if same is not None:
+            return same
         return isinstance(other, Sequence) and len(self) == len(other) and all(
             a == b for a, b in zip(self, other, strict=True)
         )
-
-    __hash__ = None  # type: ignore[assignment]
 
 
 class SharedTravelTimes(Sequence[Sequence[Sequence[float | None]]]):

@@ -61,6 +61,15 @@ def _padded_edges(rings: list[FloatArray]) -> tuple[FloatArray, FloatArray]:
     return a, b
 
 
+def _prism_arrays(
+    rings: list[FloatArray], z: list[tuple[float, float]]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Padded edges (K, E, 2) twice, and the mid height and half height (K,) of K prisms."""
+    a, b = _padded_edges(rings) if rings else (np.zeros((0, 1, 2)), np.zeros((0, 1, 2)))
+    zz = np.asarray(z, dtype=np.float64).reshape(-1, 2)
+    return a, b, zz.mean(axis=1), (zz[:, 1] - zz[:, 0]) / 2.0
+
+
 def _ring(poly: Polygon) -> FloatArray:
     return np.asarray(poly.exterior.coords, dtype=np.float64)[:-1]
 
@@ -111,12 +120,7 @@ class World:
         self.obstacles: tuple[Obstacle, ...] = tuple(obstacles)
         self._meshes = meshes
         # Exact point queries, one entry per prism / box obstacle.
-        if prism_rings:
-            self._pa, self._pb = _padded_edges(prism_rings)
-        else:
-            self._pa = self._pb = np.zeros((0, 1, 2))
-        pz = np.asarray(prism_z, dtype=np.float64).reshape(-1, 2)
-        self._p_mid, self._p_half = pz.mean(axis=1), (pz[:, 1] - pz[:, 0]) / 2.0
+        self._pa, self._pb, self._p_mid, self._p_half = _prism_arrays(prism_rings, prism_z)
         self._p_owner = np.asarray(prism_owner, dtype=np.int64)
         cyl = np.asarray(cylinders, dtype=np.float64).reshape(-1, 6)
         self._c_center, self._c_radius = cyl[:, :2], cyl[:, 2]
@@ -214,12 +218,8 @@ class World:
                 piece_owner.append(k)
                 boxes.append(piece.bounds)
         self._n_prism_pieces = len(piece_rings)
-        if piece_rings:
-            self._qa, self._qb = _padded_edges(piece_rings)
-        else:
-            self._qa = self._qb = np.zeros((0, 1, 2))
+        self._qa, self._qb, self._q_mid, self._q_half = _prism_arrays(piece_rings, z)
         qz = np.asarray(z, dtype=np.float64).reshape(-1, 2)
-        self._q_mid, self._q_half = qz.mean(axis=1), (qz[:, 1] - qz[:, 0]) / 2.0
         zlo = [*qz[:, 0]]
         zhi = [*qz[:, 1]]
         kinds = [0] * len(piece_rings)

@@ -37,16 +37,9 @@ def make(
     return ALGORITHMS[algorithm](cost.lower, cost.upper, population, iterations, rng, seeds, **params)
 
 
-def optimise(
-    algorithm: str,
-    cost: Problem,
-    population: int,
-    iterations: int,
-    rng: np.random.Generator,
-    seeds: FloatArray | None = None,
-    **params: float,
-) -> OptimiseResult:
-    """Minimise ``cost`` with ``algorithm``; deterministic for a given ``rng`` state."""
+def optimise(algorithm: str, cost: Problem, population: int, iterations: int, rng: np.random.Generator,
+             seeds: FloatArray | None = None, **params: float) -> OptimiseResult:
+    """Minimise ``cost`` with ``algorithm`` (arguments as ``make``); deterministic for a given ``rng`` state."""
     return make(algorithm, cost, population, iterations, rng, seeds, **params).run(cost)
 
 

@@ -21,17 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.settings import SmoothingSettings
+from planner.smoothing import fit
 from planner.smoothing.curve import Curve
 from planner.smoothing.eq24 import Eq24
-from planner.smoothing.fit import (
-    clamped_knots,
-    constrained_lsq,
-    end_constraints,
-    resample,
-    spline_curve,
-    spread_knots,
-    turning_parameters,
-)
+from planner.smoothing.fit import clamped_knots, constrained_lsq, end_constraints, spline_curve, spread_knots
 from planner.smoothing.shortcut import shortcut
 from planner.smoothing.types import LegProblem
 
@@ -83,7 +76,7 @@ class AdaptiveBSpline:
         """Interior knots: corners, plus insertions where the fit is poor, minus redundant ones."""
         raw_length = float(np.linalg.norm(np.diff(problem.raw, axis=0), axis=1).sum())
         tol = max(FIT_TOLERANCE, FIT_TOLERANCE_SHARE * raw_length)
-        interior = spread_knots(turning_parameters(problem.raw), xi)
+        interior = spread_knots(fit.turning_parameters(problem.raw), xi)
         for _ in range(INSERT_ROUNDS):
             err = self._fit_error(xi, pts, interior, self._fit(problem, xi, pts, interior))
             if err.max() <= tol:
@@ -121,7 +114,7 @@ class AdaptiveBSpline:
         if len(problem.raw) == 2 and problem.start_tangent is None and problem.end_tangent is None:
             a, b = problem.raw
             return spline_curve(clamped_knots(np.zeros(0)), np.array([a, a + (b - a) / 3, a + 2 * (b - a) / 3, b]))
-        xi, pts = resample(problem.raw, SAMPLE_STEP)
+        xi, pts = fit.resample(problem.raw, SAMPLE_STEP)
         interior = self.adapt_knots(problem, xi, pts)
         return self._minimise(problem, xi, pts, interior)
 
@@ -132,7 +125,7 @@ class AdaptiveBSpline:
 
     def repair(self, problem: LegProblem, curve: Curve, failures: list[float]) -> Curve:
         problem = self.target(problem)
-        xi, pts = resample(problem.raw, SAMPLE_STEP)
+        xi, pts = fit.resample(problem.raw, SAMPLE_STEP)
         attempt = len(failures)
         interior = spread_knots(np.concatenate([curve.spline.t[4:-4], failures]), xi)
         eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER * (1 + attempt))
