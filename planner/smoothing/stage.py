@@ -144,8 +144,6 @@ def smooth_routes(
 ) -> SmoothingResult:
     """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route."""
     _validate(mission, pairwise, routes)
-    problem = pairwise.problem
-    ids = mission.node_ids()
     all_legs: list[list[SmoothedLeg]] = []
     timed: list[TimedRoute | None] = []
     warnings: list[str] = []
@@ -166,38 +164,9 @@ def smooth_routes(
     plans: list[UavPlan] = []
     leg_times: dict[tuple[int, int, int], float] = {}
     for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True)):
-        uav = mission.fleet[u]
-        tasks = [ids[i] for i in route if i != 0]
-        cost = sum(problem.travel(u, p, q) or 0.0 for p, q in itertools.pairwise(route))
-        cost += sum(float(problem.service[i]) for i in route if i != 0)
-        if tr is None:
-            plans.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost))
-            continue
-        tr = dec.apply(u, tr)
-        timed[u] = tr
-        for k, h in enumerate(dec.holds[u]):
-            if h > 0:
-                warnings.append(f"deconfliction: {uav.id} holds {h:.1f} s at {ids[route[k + 1]]} before leg "
-                                f"{route[k + 1]}->{route[k + 2]} (cheaper in makespan than a later departure)")
-        model_legs = []
-        for k, (leg, prof) in enumerate(zip(legs, tr.profiles, strict=True)):
-            p, q = route[k], route[k + 1]
-            leg_times[(u, p, q)] = prof.duration
-            model_legs.append(Leg.model_validate({
-                "from": ids[p], "to": ids[q],
-                "raw_path": [tuple(map(float, w)) for w in leg.raw],
-                "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
-                "length": leg.length, "planned_time": problem.travel(u, p, q) or 0.0,
-                "duration": prof.duration, "max_curvature": leg.max_curvature,
-                "min_clearance": leg.min_clearance, "fallback": leg.fallback, "hold": float(tr.holds[k]),
-            }))
-        over = tr.duration > uav.endurance
-        if over:
-            warnings.append(f"{uav.id}: realised duration {tr.duration:.1f} s exceeds the endurance budget "
-                            f"{uav.endurance:.1f} s; re-route with realised_leg_times")
-        plans.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost, realised_duration=tr.duration,
-                             departure_delay=tr.delay, over_budget=over, legs=model_legs,
-                             trajectory=tr.sample(settings.sample_dt)))
+        if tr is not None:
+            tr = timed[u] = dec.apply(u, tr)
+        plans.append(_uav_plan(mission, pairwise, u, route, legs, tr, dec, settings, leg_times, warnings))
     progress("stage3", n_legs, n_legs)
     sep = dec.min_separation if math.isfinite(dec.min_separation) else 1e9
     if dec.makespan_increase > 0:
@@ -205,3 +174,47 @@ def smooth_routes(
                         f"{sum(h > 0 for hs in dec.holds for h in hs)} holds, makespan "
                         f"+{100 * dec.makespan_increase:.2f} %, closest approach {sep:.1f} m")
     return SmoothingResult(plans, sep, dec.makespan_increase, leg_times, warnings, all_legs, timed, dec)
+
+
+def _uav_plan(
+    mission: Mission,
+    pairwise: PairwisePaths,
+    u: int,
+    route: list[int],
+    legs: list[SmoothedLeg],
+    tr: TimedRoute | None,
+    dec: Deconfliction,
+    settings: SmoothingSettings,
+    leg_times: dict[tuple[int, int, int], float],
+    warnings: list[str],
+) -> UavPlan:
+    """The contract's ``UavPlan`` of one (deconflicted) UAV; its flown leg times go into ``leg_times``."""
+    problem, ids, uav = pairwise.problem, mission.node_ids(), mission.fleet[u]
+    tasks = [ids[i] for i in route if i != 0]
+    cost = sum(problem.travel(u, p, q) or 0.0 for p, q in itertools.pairwise(route))
+    cost += sum(float(problem.service[i]) for i in route if i != 0)
+    if tr is None:
+        return UavPlan(uav=uav.id, tasks=tasks, route_cost=cost)
+    for k, h in enumerate(dec.holds[u]):
+        if h > 0:
+            warnings.append(f"deconfliction: {uav.id} holds {h:.1f} s at {ids[route[k + 1]]} before leg "
+                            f"{route[k + 1]}->{route[k + 2]} (cheaper in makespan than a later departure)")
+    model_legs = []
+    for k, (leg, prof) in enumerate(zip(legs, tr.profiles, strict=True)):
+        p, q = route[k], route[k + 1]
+        leg_times[(u, p, q)] = prof.duration
+        model_legs.append(Leg.model_validate({
+            "from": ids[p], "to": ids[q],
+            "raw_path": [tuple(map(float, w)) for w in leg.raw],
+            "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
+            "length": leg.length, "planned_time": problem.travel(u, p, q) or 0.0,
+            "duration": prof.duration, "max_curvature": leg.max_curvature,
+            "min_clearance": leg.min_clearance, "fallback": leg.fallback, "hold": float(tr.holds[k]),
+        }))
+    over = tr.duration > uav.endurance
+    if over:
+        warnings.append(f"{uav.id}: realised duration {tr.duration:.1f} s exceeds the endurance budget "
+                        f"{uav.endurance:.1f} s; re-route with realised_leg_times")
+    return UavPlan(uav=uav.id, tasks=tasks, route_cost=cost, realised_duration=tr.duration,
+                   departure_delay=tr.delay, over_budget=over, legs=model_legs,
+                   trajectory=tr.sample(settings.sample_dt))
