@@ -322,7 +322,6 @@ def district_geojson(
     street = 16.0
     side = _district_side(n_buildings)
     half = side // 2
-    feats: list[dict[str, Any]] = []
     rings_xy: list[list[list[NDArray[np.float64]]]] = []
     props_all: list[dict[str, Any]] = []
     count = 0
@@ -345,43 +344,65 @@ def district_geojson(
                 inset = rng.uniform(0.5, 2.5, 4)
                 xa, ya = cx0 + inset[0], cy0 + inset[1]
                 xb, yb = cx0 + cell - inset[2], cy0 + cell - inset[3]
-                shape = rng.uniform()
-                polys: list[list[NDArray[np.float64]]]
-                if shape < 0.15 and min(xb - xa, yb - ya) > 14:
-                    # a courtyard building: an outer ring with a hole
-                    hx, hy = (xa + xb) / 2, (ya + yb) / 2
-                    r = min(xb - xa, yb - ya) * rng.uniform(0.15, 0.3)
-                    outer = np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])
-                    hole = np.array([[hx - r, hy - r], [hx - r, hy + r], [hx + r, hy + r], [hx + r, hy - r]])
-                    polys = [[outer, hole]]
-                elif shape < 0.35:
-                    a, b = xa + (xb - xa) * rng.uniform(0.4, 0.7), ya + (yb - ya) * rng.uniform(0.4, 0.7)
-                    polys = [[np.array([[xa, ya], [xb, ya], [xb, b], [a, b], [a, yb], [xa, yb]])]]
-                elif shape < 0.40:
-                    # two wings as one MultiPolygon
-                    mid = (xa + xb) / 2
-                    polys = [[np.array([[xa, ya], [mid - 1, ya], [mid - 1, yb], [xa, yb]])],
-                             [np.array([[mid + 1, ya], [xb, ya], [xb, yb], [mid + 1, yb]])]]
-                elif shape < 0.41:
-                    polys = [[np.array([[xa, ya], [xb, yb], [xb, ya], [xa, yb]])]]  # a bow tie (invalid)
-                else:
-                    polys = [[np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])]]
-                tag = rng.uniform()
-                levels = int(rng.integers(2, 16))
-                props: dict[str, Any] = {"id": f"way/{100000 + count}", "building": "yes"}
-                if tag < 0.5:
-                    props["height"] = _r(rng.uniform(6, 60))
-                elif tag < 0.8:
-                    props["building:levels"] = levels
-                else:
-                    props["height"] = f"{levels * 3.2:.1f}"  # OSM strings
-                    props["building:levels"] = str(levels)
-                if rng.uniform() < 0.01:
-                    props["min_height"] = 5.0
-                    props["height"] = max(float(props.get("height", 0) or 0), 12.0)
+                polys = _building_shape(rng, xa, ya, xb, yb)
+                props = _building_properties(rng, count)
                 rings_xy.append(polys)
                 props_all.append(props)
                 count += 1
+    feats = _building_features(frame, rings_xy, props_all)
+    feats += _no_fly_features(frame, n_buildings, pitch)
+    return {"type": "FeatureCollection", "features": feats}
+
+
+Rings = list[list[NDArray[np.float64]]]
+"""One building's polygons, each an outer ring and its holes ((k, 2) local metres, not closed)."""
+
+
+def _building_shape(rng: np.random.Generator, xa: float, ya: float, xb: float, yb: float) -> Rings:
+    """A building on the lot [xa, xb] x [ya, yb]: a courtyard, an L, two wings, a bow tie or a box."""
+    shape = rng.uniform()
+    if shape < 0.15 and min(xb - xa, yb - ya) > 14:
+        # a courtyard building: an outer ring with a hole
+        hx, hy = (xa + xb) / 2, (ya + yb) / 2
+        r = min(xb - xa, yb - ya) * rng.uniform(0.15, 0.3)
+        outer = np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])
+        hole = np.array([[hx - r, hy - r], [hx - r, hy + r], [hx + r, hy + r], [hx + r, hy - r]])
+        return [[outer, hole]]
+    elif shape < 0.35:
+        a, b = xa + (xb - xa) * rng.uniform(0.4, 0.7), ya + (yb - ya) * rng.uniform(0.4, 0.7)
+        return [[np.array([[xa, ya], [xb, ya], [xb, b], [a, b], [a, yb], [xa, yb]])]]
+    elif shape < 0.40:
+        # two wings as one MultiPolygon
+        mid = (xa + xb) / 2
+        return [[np.array([[xa, ya], [mid - 1, ya], [mid - 1, yb], [xa, yb]])],
+                 [np.array([[mid + 1, ya], [xb, ya], [xb, yb], [mid + 1, yb]])]]
+    elif shape < 0.41:
+        return [[np.array([[xa, ya], [xb, yb], [xb, ya], [xa, yb]])]]  # a bow tie (invalid)
+    else:
+        return [[np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])]]
+
+
+def _building_properties(rng: np.random.Generator, count: int) -> dict[str, Any]:
+    """OSM-like tags: ``height`` (number or string), ``building:levels``, or both; rarely ``min_height``."""
+    tag = rng.uniform()
+    levels = int(rng.integers(2, 16))
+    props: dict[str, Any] = {"id": f"way/{100000 + count}", "building": "yes"}
+    if tag < 0.5:
+        props["height"] = _r(rng.uniform(6, 60))
+    elif tag < 0.8:
+        props["building:levels"] = levels
+    else:
+        props["height"] = f"{levels * 3.2:.1f}"  # OSM strings
+        props["building:levels"] = str(levels)
+    if rng.uniform() < 0.01:
+        props["min_height"] = 5.0
+        props["height"] = max(float(props.get("height", 0) or 0), 12.0)
+    return props
+
+
+def _building_features(frame: Any, rings_xy: list[Rings], props_all: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The buildings as GeoJSON features, [lon, lat], every vertex converted in one call."""
+    feats: list[dict[str, Any]] = []
     # All vertices converted at once.
     flat = np.vstack([r for polys in rings_xy for rings in polys for r in rings])
     g = frame.to_geodetic(np.column_stack([flat, np.zeros(len(flat))]))
@@ -399,6 +420,12 @@ def district_geojson(
         geom = {"type": "Polygon", "coordinates": coords[0]} if len(coords) == 1 else {
             "type": "MultiPolygon", "coordinates": coords}
         feats.append({"type": "Feature", "geometry": geom, "properties": props})
+    return feats
+
+
+def _no_fly_features(frame: Any, n_buildings: int, pitch: float) -> list[dict[str, Any]]:
+    """Two no-fly polygons (floor 0, ceiling 150 m) and the heliport's no-fly circle."""
+    feats: list[dict[str, Any]] = []
     zones = _no_fly_zones(n_buildings, pitch)
     for name, (zx, zy, rad) in list(zones.items())[:2]:
         pts = [[zx + rad * math.cos(a), zy + rad * math.sin(a), 0.0] for a in np.linspace(0, 2 * math.pi, 9)[:-1]]
@@ -410,7 +437,7 @@ def district_geojson(
     c = frame.to_geodetic(np.array([hx, hy, 0.0]))
     feats.append({"type": "Feature", "geometry": {"type": "Point", "coordinates": [float(c[1]), float(c[0])]},
                   "properties": {"kind": "no_fly_zone", "id": "nfz-heliport", "radius": 60.0, "floor": 0}})
-    return {"type": "FeatureCollection", "features": feats}
+    return feats
 
 
 def district_mission(
