@@ -1,0 +1,602 @@
+"""Re-planning when vehicles drop out mid-mission: stages 2 and 3 again, from the fleet's current state.
+
+The dropped vehicles' unserved tasks, and the still-flying vehicles' own remaining tasks, are
+re-allocated among the vehicles still flying (``replan``). Each such vehicle's current position is a
+new start node: its matrix row 0 holds the travel times (eq. 9) from there, its budget (eq. 5) is its
+endurance left, its remaining route is the warm start, and its route ends at the depot as before.
+Stage 1 plans only the new pairs (start -> task, start -> depot); every task-to-task path comes from
+the ``PathStore`` the plan was made with. Stage 3 smooths and time-scales each changed route from the
+current position and deconflicts it against the vehicles whose plans did not change: their remaining
+trajectories are fixed obstacles in time, so a changed vehicle waits (hovers where it is) until its
+whole new flight keeps the separation. See docs/replanning.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.fleet import evaluate_routes, solve_routes
+from planner.fleet.embedding import horizontal_positions
+from planner.fleet.feasibility import feasibility_mask
+from planner.fleet.instance import to_arrays
+from planner.fleet.routing import improve
+from planner.fleet.search import default_time_limit, ruin_and_recreate, work_budget
+from planner.fleet.solution import Solution, insert_unassigned, repair_budgets
+from planner.model import (
+    UAV,
+    FleetInstance,
+    Leg,
+    Mission,
+    ObjectiveValue,
+    Plan,
+    Task,
+    Trajectory,
+    UavPlan,
+    Unassigned,
+)
+from planner.paths.matrix import build_pairwise_paths
+from planner.paths.pathdb import MemoryPathStore, PathStore
+from planner.paths.types import PairwisePaths
+from planner.settings import PlannerSettings, merged
+from planner.smoothing.deconflict import _Airspace, _samples, separation
+from planner.smoothing.stage import smooth_uav
+from planner.smoothing.trajectory import TimedRoute
+from planner.smoothing.types import SmoothedLeg
+from planner.world.world import World
+
+FloatArray = NDArray[np.float64]
+
+SAME_POINT = 0.5
+"""A vehicle within this many metres of a node is at that node (its start row is the node's row)."""
+REPAIR_ROUNDS = 2
+"""Stage 2 is re-run with the realised leg times when a changed route breaks its endurance left."""
+STAGE2_SHARE = 0.5
+"""Share of stage 2's stand-alone default time limit for the re-plan's search (as in the pipeline)."""
+MAX_WAIT = 600.0
+"""The longest a changed vehicle is held where it is, seconds, before its schedule is given up."""
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Where a vehicle is now, on the mission clock, and what it still has to do."""
+
+    uav: str
+    position: tuple[float, float, float]  # local ENU metres, the mission's frame
+    time: float  # seconds on the mission clock (plan t = 0 at the common start)
+    endurance_left: float  # seconds of flight left (battery / endurance minus reserve)
+    served: frozenset[str]  # task ids already served
+    remaining: tuple[str, ...]  # its remaining planned task ids, in order
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Replan:
+    """The re-planned mission: a full Plan, what changed, where the tasks went, what could not be placed."""
+
+    plan: Plan
+    changed: tuple[str, ...]
+    reassigned: dict[str, str]
+    unplaceable: list[Unassigned]
+    timings: dict[str, float]
+
+
+@dataclass(frozen=True)
+class ReplanOptions:
+    """How far the re-plan may reach.
+
+    ``change_cost`` (seconds of F, eq. 6) is charged per vehicle whose plan changes when choosing
+    between the candidate re-allocations, so a vehicle is re-planned (and re-uploaded) only where it
+    pays; 0 takes the lowest F whatever it touches. ``time_limit`` is stage 2's search time.
+    """
+
+    change_cost: float = 30.0
+    time_limit: float | None = None
+
+
+# ----------------------------------------------------------------------------------------------
+# States from a plan (for benches, tests and vehicles without telemetry)
+
+
+def task_times(up: UavPlan) -> list[tuple[str, float, float]]:
+    """(task, arrival, departure) on the mission clock of every task of a UAV's plan, from its legs."""
+    t = up.departure_delay if up.trajectory is None else float(up.trajectory.t[0])
+    out: list[tuple[str, float, float]] = []
+    for leg in up.legs:
+        t += leg.duration
+        if leg.to != "depot":
+            out.append((leg.to, t, t + leg.hold))
+        t += leg.hold
+    return out
+
+
+def state_from_plan(mission: Mission, up: UavPlan, t: float) -> VehicleState:
+    """The state the plan puts a UAV in at mission time ``t`` (position interpolated on its trajectory)."""
+    uav = _uav(mission, up.uav)
+    depot = tuple(float(v) for v in mission.depot.position)
+    if up.trajectory is None or not up.trajectory.t:
+        return VehicleState(up.uav, (depot[0], depot[1], depot[2]), t, uav.endurance, frozenset(), ())
+    tr = up.trajectory
+    ts = np.asarray(tr.t)
+    pos = np.asarray(tr.position)
+    vel = np.asarray(tr.velocity)
+    p = [float(np.interp(t, ts, pos[:, k])) for k in range(3)]
+    v = [float(np.interp(t, ts, vel[:, k])) if ts[0] <= t <= ts[-1] else 0.0 for k in range(3)]
+    flown = max(0.0, min(t, float(ts[-1])) - float(ts[0]))
+    served = frozenset(task for task, _, dep in task_times(up) if dep <= t + 1e-9)
+    remaining = tuple(x for x in up.tasks if x not in served)
+    return VehicleState(up.uav, (p[0], p[1], p[2]), t, uav.endurance - flown, served, remaining,
+                        (v[0], v[1], v[2]))
+
+
+def states_at(mission: Mission, plan: Plan, t: float) -> dict[str, VehicleState]:
+    """Every UAV's state at mission time ``t`` as the plan has it."""
+    return {up.uav: state_from_plan(mission, up, t) for up in plan.uavs}
+
+
+def _uav(mission: Mission, uid: str) -> UAV:
+    for u in mission.fleet:
+        if u.id == uid:
+            return u
+    raise ValueError(f"states: UAV {uid!r} is not in the mission's fleet")
+
+
+# ----------------------------------------------------------------------------------------------
+# The re-plan
+
+
+@dataclass
+class _Problem:
+    """The re-plan's instance: pool tasks (node 1..P), the candidates, and their start nodes."""
+
+    mission: Mission
+    now: float  # the mission clock of the re-plan: every changed flight starts here
+    pool: list[str]  # task ids, mission order; node i + 1
+    candidates: list[str]  # fleet order
+    dropped: set[str]
+    states: dict[str, VehicleState]
+    start_node: dict[str, int]  # candidate -> node of ``sub`` it starts at (0, a pool task, or its own)
+    airborne: dict[str, bool]
+    warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
+    sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
+    unplaceable: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def ids(self) -> list[str]:
+        return ["depot", *self.pool]
+
+    def start_name(self, c: int) -> str:
+        node = self.start_node[self.candidates[c]]
+        return self.ids[node] if node <= len(self.pool) else f"@{self.candidates[c]}"
+
+
+def replan(
+    mission: Mission,
+    plan: Plan,
+    states: Mapping[str, VehicleState],
+    dropped: set[str],
+    settings: PlannerSettings | None = None,
+    path_store: PathStore | None = None,
+    options: ReplanOptions | None = None,
+) -> Replan:
+    """Re-allocate the dropped vehicles' unserved tasks among the vehicles still flying (module doc).
+
+    ``states`` holds the vehicles' current states on the mission clock; every changed flight starts
+    at the latest state time. A vehicle with no state, or one that has landed, keeps its plan and
+    takes no new task. ``path_store`` should be the one the plan was made with (then only the pairs
+    from the new start nodes are planned). Deterministic for the settings' seed.
+    """
+    s = merged(settings or PlannerSettings(), mission.planner)
+    opts = options or ReplanOptions()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    prob = _problem(mission, plan, states, dropped)
+    if not prob.candidates or not prob.pool:
+        return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
+
+    t = time.perf_counter()
+    store = path_store if path_store is not None else MemoryPathStore()
+    pairwise = build_pairwise_paths(prob.sub, s.paths, store=store, seed=s.seed)
+    timings["stage1"] = time.perf_counter() - t
+    base = _instance(prob, pairwise)
+    world = World.from_mission(mission)
+    limit = opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
+
+    warnings: list[str] = []
+    frozen: dict[int, str] = {}  # candidates kept on their old plan, and why
+    while True:
+        instance = base
+        for attempt in range(REPAIR_ROUNDS + 1):
+            t = time.perf_counter()
+            routes, lost = _allocate(instance, prob, frozen, s, opts, limit if attempt == 0 else limit / 4)
+            timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t
+            t = time.perf_counter()
+            smoothed = {c: _smooth(prob, pairwise, instance, world, c, r, s)
+                        for c, r in enumerate(routes) if r != prob.warm[c]}
+            timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t
+            over = {c: sm for c, sm in smoothed.items() if sm is not None and sm.duration > instance.budget[c] + 1e-6}
+            if not over or attempt == REPAIR_ROUNDS:
+                break
+            warnings.append(f"re-plan: {', '.join(prob.candidates[c] for c in over)} broke the endurance left after "
+                            f"smoothing; re-routing with the realised leg times (round {attempt + 1})")
+            instance = _with_realised(instance, smoothed)
+        for c, sm in over.items():
+            frozen[c] = (f"the re-planned route of {prob.candidates[c]} took {sm.duration:.1f} s after smoothing, "
+                         f"over its endurance left {instance.budget[c]:.1f} s")
+        if over:
+            continue
+        t = time.perf_counter()
+        schedule = _deconflict(plan, prob, smoothed, s.smoothing.min_separation, s.smoothing.sample_dt,
+                               [float(b) for b in instance.budget])
+        timings["deconfliction"] = timings.get("deconfliction", 0.0) + time.perf_counter() - t
+        if not schedule.failed:
+            break
+        frozen.update(schedule.failed)
+    for c, why in frozen.items():
+        warnings.append(f"re-plan: {prob.candidates[c]} keeps its plan: {why}")
+    ids = prob.ids
+    for x, why in lost.items():
+        prob.unplaceable[ids[x]] = why
+    new_plans = {prob.candidates[c]: _uav_plan(prob, instance, c, routes[c], sm, schedule.wait.get(c, 0.0),
+                                                 s.smoothing.sample_dt) for c, sm in smoothed.items()}
+    reassigned = {ids[x]: prob.candidates[c] for c, r in enumerate(routes) for x in r[1:-1]
+                  if ids[x] not in prob.states[prob.candidates[c]].remaining}
+    return _finish(plan, prob, new_plans, warnings, reassigned, timings, t0, evaluate_routes(instance, routes),
+                   schedule.min_separation)
+
+
+def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str]) -> _Problem:
+    """Who can still fly, which tasks are left, and each candidate's start node and warm route."""
+    fleet = {u.id: u for u in mission.fleet}
+    unknown = sorted((set(states) | set(dropped)) - set(fleet))
+    if unknown:
+        raise ValueError(f"states / dropped: UAVs {unknown} are not in the mission's fleet")
+    by_uav = {up.uav: up for up in plan.uavs}
+    now = max((st.time for st in states.values()), default=0.0)
+    served: set[str] = set()
+    for uid, up in by_uav.items():
+        st = states.get(uid)
+        served |= set(st.served) if st is not None else {x for x, _, dep in task_times(up) if dep <= now + 1e-9}
+    depot = np.asarray(mission.depot.position, dtype=np.float64)
+    candidates: list[str] = []
+    for u in mission.fleet:
+        st = states.get(u.id)
+        mine = by_uav.get(u.id)
+        if st is None or u.id in dropped or mine is None:
+            continue
+        landed = mine.trajectory is None or now >= mine.trajectory.t[-1] - 1e-9
+        if landed and not st.remaining:
+            continue
+        candidates.append(u.id)
+    owners = [*candidates, *sorted(dropped)]
+    wanted = {x for uid in owners if uid in by_uav for x in by_uav[uid].tasks if x not in served}
+    pool = [t.id for t in mission.tasks if t.id in wanted]
+    index = {x: i + 1 for i, x in enumerate(pool)}
+    tasks = {t.id: t for t in mission.tasks}
+    start_node: dict[str, int] = {}
+    airborne: dict[str, bool] = {}
+    extra: list[Task] = []
+    warm: list[list[int]] = []
+    for uid in candidates:
+        st = states[uid]
+        p = np.asarray(st.position, dtype=np.float64)
+        airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
+        at = 0 if not airborne[uid] else next(
+            (index[x] for x in pool if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
+        if at is None:
+            at = len(pool) + 1 + len(extra)
+            extra.append(Task.model_construct(id=f"@{uid}", position=st.position, service_time=0.0, geo=None))
+        start_node[uid] = at
+        warm.append([0, *(index[x] for x in st.remaining if x in index), 0])
+    sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
+                                     "fleet": [fleet[uid] for uid in candidates]})
+    out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
+                   start_node, airborne, warm, sub)
+    if not candidates:
+        for x in pool:
+            out.unplaceable[x] = "no vehicle is still flying that could take it"
+    return out
+
+
+def _instance(prob: _Problem, pairwise: PairwisePaths) -> FleetInstance:
+    """Per candidate, the pool's matrix with row 0 from its start node (eq. 9 times), budget its endurance left."""
+    n1 = len(prob.pool) + 1
+    cost: list[list[list[float | None]]] = []
+    for c, uid in enumerate(prob.candidates):
+        full = pairwise.instance.cost[c]
+        rows = [list(full[p][:n1]) for p in range(n1)]
+        rows[0] = list(full[prob.start_node[uid]][:n1])
+        rows[0][0] = 0.0  # the idle route [0, 0]: the start's own way home is priced on row 0 of a route
+        cost.append(rows)
+    positions = list(pairwise.instance.positions or [])[:n1]
+    return FleetInstance.model_construct(
+        n_tasks=len(prob.pool), n_uavs=len(prob.candidates), beta=prob.mission.objective.beta,
+        service_time=list(pairwise.instance.service_time[:n1]),
+        budget=[max(0.0, prob.states[uid].endurance_left) for uid in prob.candidates],
+        cost=cost, nodes=prob.ids, uavs=list(prob.candidates), positions=positions or None, reasons=None,
+    )
+
+
+def _with_realised(instance: FleetInstance, smoothed: Mapping[int, _Smoothed | None]) -> FleetInstance:
+    """The instance with every flown leg's time raised to its time after smoothing."""
+    cost = [[list(row) for row in mat] for mat in instance.cost]
+    for c, sm in smoothed.items():
+        for (p, q), seconds in (sm.leg_times.items() if sm is not None else ()):
+            cost[c][p][q] = max(seconds, cost[c][p][q] or 0.0)
+    return instance.model_copy(update={"cost": cost})
+
+
+def _restricted(instance: FleetInstance, keep: list[int], nodes: list[int]) -> FleetInstance:
+    """The instance over some candidates (``keep``) and some nodes (``nodes``, 0 first)."""
+    return FleetInstance.model_construct(
+        n_tasks=len(nodes) - 1, n_uavs=len(keep), beta=instance.beta,
+        service_time=[instance.service_time[p] for p in nodes], budget=[instance.budget[c] for c in keep],
+        cost=[[[instance.cost[c][p][q] for q in nodes] for p in nodes] for c in keep],
+        nodes=None, uavs=[(instance.uavs or [])[c] for c in keep] if instance.uavs else None,
+        positions=[instance.positions[p] for p in nodes] if instance.positions else None, reasons=None,
+    )
+
+
+def _allocate(instance: FleetInstance, prob: _Problem, frozen: Mapping[int, str], s: PlannerSettings,
+              opts: ReplanOptions, limit: float) -> tuple[list[list[int]], dict[int, str]]:
+    """Routes for every candidate (frozen ones keep their warm route) and the tasks placed nowhere, with why.
+
+    The best, by (tasks placed, F + ``change_cost`` per changed vehicle), of: the warm routes with the
+    orphaned tasks inserted where F grows least; that improved by ruin-and-recreate on F (eq. 6);
+    stage 2 from scratch (``solve_routes``) on the same instance.
+    """
+    free = [c for c in range(len(prob.candidates)) if c not in frozen]
+    taken = {x for c in frozen for x in prob.warm[c][1:-1]}
+    nodes = [0, *(x for x in range(1, instance.n_tasks + 1) if x not in taken)]
+    routes = [list(r) for r in prob.warm]
+    if not free:
+        return routes, {x: "no vehicle still flying can take it" for x in nodes[1:] if
+                        not any(x in r for r in routes)}
+    sub = _restricted(instance, free, nodes)
+    local = {x: k for k, x in enumerate(nodes)}
+    warm_routes = [[local[x] for x in prob.warm[c]] for c in free]
+    fa = to_arrays(sub)
+    mask = feasibility_mask(fa)
+    beta = fa.beta
+    kept = {x for r in warm_routes for x in r[1:-1]}
+    warm = Solution.from_routes(fa, warm_routes)
+    warm.unassigned = {x: ORPHANED for x in fa.tasks if x not in kept}
+    insert_unassigned(fa, warm, beta, mask)
+    for k, r in enumerate(warm.routes):
+        if r != warm_routes[k]:
+            warm.set_route(fa, k, improve(fa.arc[k], r))
+    repair_budgets(fa, warm, beta, mask)
+    options = [warm]
+    if fa.n_tasks > 1:
+        rng = np.random.default_rng(s.seed)
+        y = horizontal_positions(sub, fa)
+        iterations = work_budget(fa, limit).search_iterations
+        options.append(ruin_and_recreate(fa, warm, y, mask, rng, iterations, lambda *_: None))
+        cold = solve_routes(sub, "default", s.fleet, seed=s.seed, time_limit=limit)
+        cold_sol = Solution.from_routes(fa, cold.routes)
+        cold_sol.unassigned = {int(u.task): u.reason for u in cold.unassigned}
+        options.append(cold_sol)
+
+    def key(sol: Solution) -> tuple[int, float]:
+        changed = sum(r != w for r, w in zip(sol.routes, warm_routes, strict=True))
+        return len(sol.unassigned), sol.objective(beta) + opts.change_cost * changed
+
+    best = min(options, key=key)
+    for k, c in enumerate(free):
+        routes[c] = [nodes[x] for x in best.routes[k]]
+    lost = {nodes[x]: _reason(why) for x, why in best.unassigned.items()}
+    for x in fa.tasks:
+        if not mask[:, x].any():
+            lost[nodes[x]] = ("no vehicle still flying can serve it within its endurance left (its cheapest "
+                              "sortie from a vehicle's position to it and home is longer)")
+    return routes, lost
+
+
+ORPHANED = "no vehicle still flying can add it to its route within its endurance left"
+
+
+def _reason(why: str) -> str:
+    return why if why == ORPHANED else f"re-plan stage 2: {why}"
+
+
+@dataclass(frozen=True)
+class _Smoothed:
+    """One changed vehicle's new flight: legs, their time scaling, and any hover before the first leg."""
+
+    legs: list[SmoothedLeg]
+    timed: TimedRoute
+    pre_hold: float  # hover at the start before the first leg (the service of the task it is at), seconds
+    route: list[int]  # the flown nodes in re-plan numbering (node 0 first: the start; last: the depot)
+    names: list[str]  # the flown nodes' ids (``@uav`` for a start between nodes)
+    leg_times: dict[tuple[int, int], float]
+
+    @property
+    def duration(self) -> float:
+        return self.pre_hold + self.timed.duration
+
+
+def _smooth(prob: _Problem, pairwise: PairwisePaths, instance: FleetInstance, world: World, c: int,
+            route: list[int], s: PlannerSettings) -> _Smoothed | None:
+    """Stage 3 of one changed route from the vehicle's start (``smooth_uav`` on the route's own paths).
+
+    None for a vehicle on the ground at the depot that is left with nothing to fly.
+    """
+    uid = prob.candidates[c]
+    start = prob.start_node[uid]
+    nodes = [start, *route[1:]]  # the sub-mission's nodes flown; re-plan node 0 leaves from the start
+    flown = list(route)
+    names = [prob.start_name(c), *(prob.ids[x] for x in route[1:])]
+    pre_hold = 0.0
+    if nodes[0] == nodes[1]:  # at the depot with nothing to do, or at the task it is to serve first
+        if len(nodes) == 2:
+            return None
+        pre_hold = float(instance.service_time[route[1]])
+        nodes, flown, names = nodes[1:], flown[1:], names[1:]
+    cls = f"replan:{uid}"
+    paths = {(cls, k, k + 1): pairwise.paths[(pairwise.geometry_class[c], p, q)]
+             for k, (p, q) in enumerate(itertools.pairwise(nodes))}
+    service = [0.0] + [float(pairwise.instance.service_time[q]) for q in nodes[1:]]
+    chain = FleetInstance.model_construct(n_tasks=len(nodes) - 1, n_uavs=1, beta=instance.beta,
+                                          service_time=service, budget=[instance.budget[c]], cost=[],
+                                          nodes=None, uavs=None, positions=None, reasons=None)
+    one = prob.sub.model_copy(update={"fleet": [prob.sub.fleet[c]]})
+    legs, timed, _ = smooth_uav(one, world, PairwisePaths(chain, [cls], paths), 0, list(range(len(nodes))),
+                                s.smoothing)
+    assert timed is not None
+    leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed.profiles, strict=True)}
+    return _Smoothed(legs, timed, pre_hold, flown, names, leg_times)
+
+
+# ----------------------------------------------------------------------------------------------
+# Deconfliction against the fixed flights
+
+
+@dataclass
+class _Schedule:
+    wait: dict[int, float]  # per changed candidate: the hover where it is before its new flight, seconds
+    failed: dict[int, str]
+    min_separation: float  # from now on, over every flight still in the air (inf: never two airborne)
+
+
+def _fixed_grid(plan: Plan, keep: Sequence[str], t0: float, dt: float, length: int) -> FloatArray:
+    """(length, len(keep), 3) positions of the unchanged flights every dt from t0 (NaN: on the ground)."""
+    by_uav = {up.uav: up for up in plan.uavs}
+    t = t0 + np.arange(length) * dt
+    grid = np.full((length, len(keep), 3), np.nan)
+    for j, uid in enumerate(keep):
+        tr = by_uav[uid].trajectory
+        if tr is None or len(tr.t) < 2:
+            continue
+        ts = np.asarray(tr.t)
+        pos = np.asarray(tr.position)
+        inside = (t >= ts[0]) & (t <= ts[-1])
+        for k in range(3):
+            grid[inside, j, k] = np.interp(t[inside], ts, pos[:, k])
+    return grid
+
+
+def _deconflict(plan: Plan, prob: _Problem, smoothed: Mapping[int, _Smoothed | None], min_sep: float,
+                dt: float, budget: Sequence[float]) -> _Schedule:
+    """Each changed flight, longest first, waits where it is the least multiple of 0.5 s at which it keeps
+    ``min_sep`` from every unchanged flight and every changed one placed before it, at every instant
+    (samples every dt keep ``min_sep + (v_i + v_j) dt / 2``, as in stage 3's deconfliction)."""
+    flights = {c: sm for c, sm in smoothed.items() if sm is not None}
+    changed = sorted(flights, key=lambda c: (-flights[c].duration, c))
+    moving = {prob.candidates[c] for c in smoothed}
+    keep = [up.uav for up in plan.uavs if up.uav not in moving and up.uav not in prob.dropped]
+    own = {c: _own_samples(flights[c], dt) for c in changed}
+    length = max([len(o) for o in own.values()] + [1]) + int(MAX_WAIT / dt) + 1
+    speeds = {u.id: u.max_speed for u in prob.mission.fleet}
+    air = _Airspace(length, len(keep) + len(changed))
+    fixed = _fixed_grid(plan, keep, prob.now, dt, length)
+    for j in range(len(keep)):
+        air.put(j, 0, fixed[:, j])
+    speed = np.array([speeds[u] for u in keep] + [speeds[prob.candidates[c]] for c in changed])
+    placed = list(range(len(keep)))
+    wait: dict[int, float] = {}
+    failed: dict[int, str] = {}
+    step = max(1, round(0.5 / dt))
+    for slot, c in enumerate(changed, start=len(keep)):
+        sm, samples = flights[c], own[c]
+        aloft = prob.airborne[prob.candidates[c]]
+        radius = min_sep + (speed[slot] + speed[placed]) * dt / 2.0
+        n = 0
+        while True:
+            hover = samples[:1].repeat(n, axis=0) if aloft else np.full((n, 3), np.nan)
+            track = np.concatenate([hover, samples])
+            if not placed or air.first_conflict(0, placed, np.nan_to_num(track, nan=1e12), radius) is None:
+                break
+            n += step
+            if n * dt > MAX_WAIT or sm.duration + n * dt > budget[c] + 1e-6:
+                break
+        if placed and (n * dt > MAX_WAIT or sm.duration + n * dt > budget[c] + 1e-6):
+            failed[c] = (f"no separation-keeping schedule for {prob.candidates[c]} within its endurance left "
+                         f"(it would have to wait {n * dt:.1f} s)")
+            continue
+        air.put(slot, 0, track)
+        placed.append(slot)
+        wait[c] = n * dt
+    return _Schedule(wait, failed, separation(air.grid[:, placed]))
+
+
+def _own_samples(sm: _Smoothed, dt: float) -> FloatArray:
+    """A changed flight's positions every dt from its start: the hover at a task it serves first, its legs."""
+    legs = _samples(sm.timed, dt)
+    pre = math.ceil(sm.pre_hold / dt - 1e-9)
+    out: FloatArray = np.concatenate([legs[:1].repeat(pre, axis=0), legs])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The result
+
+
+def _uav_plan(prob: _Problem, instance: FleetInstance, c: int, route: list[int], sm: _Smoothed | None,
+              wait: float, dt: float) -> UavPlan:
+    """The changed vehicle's new plan from its state: legs from its position, trajectory on the mission clock.
+
+    The trajectory starts at the re-plan time (``now``) where the vehicle is in the air (it hovers
+    there for ``wait`` plus any service of the task it is at), at take-off where it is on the ground;
+    ``departure_delay`` is the mission time it leaves its position.
+    """
+    uid = prob.candidates[c]
+    if sm is None:
+        return UavPlan(uav=uid, tasks=[], route_cost=0.0, departure_delay=prob.now)
+    hold0 = wait + sm.pre_hold
+    timed = TimedRoute(sm.timed.profiles, sm.timed.holds, prob.now + hold0)
+    traj = timed.sample(dt)
+    if prob.airborne[uid] and hold0 > 0:
+        pre_t = [float(x) for x in prob.now + np.arange(0.0, hold0 - 1e-9, dt)]
+        zero = (0.0, 0.0, 0.0)
+        traj = Trajectory(t=pre_t + traj.t, position=[traj.position[0]] * len(pre_t) + traj.position,
+                          velocity=[zero] * len(pre_t) + traj.velocity,
+                          acceleration=None if traj.acceleration is None else [zero] * len(pre_t) + traj.acceleration)
+    legs = []
+    for k, (leg, prof) in enumerate(zip(sm.legs, timed.profiles, strict=True)):
+        p, q = sm.route[k], sm.route[k + 1]
+        legs.append(Leg.model_validate({
+            "from": sm.names[k], "to": sm.names[k + 1], "raw_path": [tuple(map(float, w)) for w in leg.raw],
+            "spline": leg.curve.to_model() if leg.curve.degree == 3 else None, "length": leg.length,
+            "planned_time": float(instance.cost[c][p][q] or 0.0), "duration": prof.duration,
+            "max_curvature": leg.max_curvature, "min_clearance": leg.min_clearance, "fallback": leg.fallback,
+            "hold": float(timed.holds[k]),
+        }))
+    cost = sum(float(instance.cost[c][p][q] or 0.0) for p, q in itertools.pairwise(route))
+    cost += sum(instance.service_time[x] for x in route if x != 0)
+    duration = hold0 + timed.duration
+    return UavPlan(uav=uid, tasks=[prob.ids[x] for x in route[1:-1]], route_cost=cost, realised_duration=duration,
+                   departure_delay=prob.now + hold0, over_budget=duration > instance.budget[c] + 1e-6, legs=legs,
+                   trajectory=traj)
+
+
+def _finish(plan: Plan, prob: _Problem, new_plans: dict[str, UavPlan], warnings: list[str],
+            reassigned: dict[str, str], timings: dict[str, float], t0: float, objective: ObjectiveValue | None,
+            min_separation: float | None) -> Replan:
+    """The full Plan: unchanged UAVs as they were, changed ones new, dropped ones idle from now on."""
+    uavs = []
+    notes = list(warnings)
+    for up in plan.uavs:
+        if up.uav in new_plans:
+            uavs.append(new_plans[up.uav])
+        elif up.uav in prob.dropped:
+            uavs.append(UavPlan(uav=up.uav, tasks=[], route_cost=0.0, departure_delay=prob.now))
+            notes.append(f"re-plan: {up.uav} dropped out at t = {prob.now:.1f} s")
+        else:
+            uavs.append(up)
+    unplaceable = [Unassigned(task=x, reason=prob.unplaceable[x]) for x in prob.pool if x in prob.unplaceable]
+    timings["total"] = time.perf_counter() - t0
+    out = plan.model_copy(update={
+        "uavs": uavs, "unassigned": [*plan.unassigned, *unplaceable],
+        "objective": objective if objective is not None else plan.objective,
+        "timings": {k: round(v, 4) for k, v in timings.items()},
+        "min_separation": min_separation if min_separation is not None else plan.min_separation,
+        "warnings": [*plan.warnings, *notes],
+    })
+    changed = tuple(up.uav for up in plan.uavs if up.uav in new_plans)
+    return Replan(out, changed, reassigned, unplaceable, dict(timings))
