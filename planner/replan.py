@@ -201,11 +201,11 @@ def replan(
         return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
 
     t = time.perf_counter()
+    world = World.from_mission(mission)
     store = path_store if path_store is not None else MemoryPathStore()
-    pairwise = build_pairwise_paths(prob.sub, s.paths, store=store, seed=s.seed)
+    pairwise = _stage1(prob, plan, world, s, store)
     timings["stage1"] = time.perf_counter() - t
     base = _instance(prob, pairwise)
-    world = World.from_mission(mission)
     limit = opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
 
     warnings: list[str] = []
@@ -270,7 +270,7 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
         mine = by_uav.get(u.id)
         if st is None or u.id in dropped or mine is None:
             continue
-        landed = mine.trajectory is None or now >= mine.trajectory.t[-1] - 1e-9
+        landed = mine.trajectory is not None and now >= mine.trajectory.t[-1] - 1e-9
         if landed and not st.remaining:
             continue
         candidates.append(u.id)
@@ -304,20 +304,161 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     return out
 
 
-def _instance(prob: _Problem, pairwise: PairwisePaths) -> FleetInstance:
+# ----------------------------------------------------------------------------------------------
+# Stage 1: the pool's paths from the store, the new pairs from each start
+
+
+@dataclass(frozen=True)
+class _Stage1:
+    """The pool's pairwise paths (``pool``) and, per candidate starting between nodes, its row of travel
+    times to every pool node (``rows[c][j]``, None forbidden) and the paths behind them."""
+
+    pool: PairwisePaths
+    rows: dict[int, list[float | None]]
+    starts: dict[int, dict[int, FloatArray]]
+
+    def path(self, c: int, p: int, q: int) -> FloatArray:
+        """Candidate c's raw path p -> q (p beyond the pool's nodes: from its start)."""
+        if p >= self.pool.instance.n_tasks + 1:
+            return self.starts[c][q]
+        return self.pool.paths[(self.pool.geometry_class[c], p, q)]
+
+
+LEAD_SPACING = 10.0
+"""Metres between the seed vertices taken from a vehicle's own planned trajectory (refinement pulls them taut)."""
+
+
+def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store: PathStore) -> _Stage1:
+    """Stage 1 for the re-plan: every pool pair from the store (planned only where missing) and the new
+    start -> node pairs.
+
+    A start between nodes is where the vehicle flies its plan towards its next node, so each new
+    pair is seeded by the vehicle's own planned trajectory from there to the next node, then the
+    stored path on to the target (straight where in line of sight), pulled taut by stage 1's
+    certified refinement and certified at the margin. A start whose seeds do not certify (a
+    vehicle off its plan) is planned like any pair, by ``build_pairwise_paths`` (roadmap seeds).
+    """
+    n_pool = len(prob.pool)
+    pool_mission = prob.sub.model_copy(update={"tasks": prob.sub.tasks[:n_pool]})
+    pairwise = build_pairwise_paths(pool_mission, s.paths, store=store, seed=s.seed)
+    rows: dict[int, list[float | None]] = {}
+    starts: dict[int, dict[int, FloatArray]] = {}
+    fallback: list[int] = []
+    by_uav = {up.uav: up for up in plan.uavs}
+    for c, uid in enumerate(prob.candidates):
+        if prob.start_node[uid] <= n_pool:
+            continue
+        got = _seeded_row(prob, by_uav[uid], pairwise, world, s, c)
+        if got is None:
+            fallback.append(c)
+        else:
+            rows[c], starts[c] = got
+    if fallback:
+        keep = [prob.start_node[prob.candidates[c]] - 1 for c in fallback]
+        sub = prob.sub.model_copy(update={"tasks": [*prob.sub.tasks[:n_pool], *(prob.sub.tasks[k] for k in keep)]})
+        full = build_pairwise_paths(sub, s.paths, store=store, seed=s.seed)
+        for k, c in enumerate(fallback):
+            node = n_pool + 1 + k
+            rows[c] = list(full.instance.cost[c][node][: n_pool + 1])
+            cls = full.geometry_class[c]
+            starts[c] = {q: full.paths[(cls, node, q)] for q in range(n_pool + 1) if (cls, node, q) in full.paths}
+    return _Stage1(pairwise, rows, starts)
+
+
+def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: World, s: PlannerSettings,
+                c: int) -> tuple[list[float | None], dict[int, FloatArray]] | None:
+    """Candidate c's certified paths and eq. 9 times from its start to every pool node, seeded along its
+    own plan (``_stage1``); None when a seed fails certification (the caller plans those pairs afresh)."""
+    from planner.paths.matrix import REFINE_ROUNDS, REFINE_TRIES
+    from planner.paths.motion import travel_times
+    from planner.paths.roadmap import refine
+
+    uid = prob.candidates[c]
+    st = prob.states[uid]
+    n1 = len(prob.pool) + 1
+    index = {x: i + 1 for i, x in enumerate(prob.pool)}
+    nxt = next((index[x] for x in st.remaining if x in index), 0)
+    lead = _lead(up, st, prob.now, nxt, prob)
+    if lead is None:
+        return None
+    uav = prob.sub.fleet[c]
+    margin, ceiling = prob.mission.safety_margin, prob.mission.ceiling_of(uav)
+    nodes = np.asarray(prob.sub.node_positions()[:n1], dtype=np.float64)  # depot, then the pool
+    start = np.asarray(st.position, dtype=np.float64)
+    planning = margin + s.paths.extra_clearance
+    clear = world.clearance(np.vstack([start[None, :], nodes]))
+    need = np.maximum(np.minimum(np.minimum(clear[0], clear[1:]), planning), margin)
+    straight = world.segment_is_clear(np.repeat(start[None, :], n1, axis=0), nodes, need)
+    cls = pairwise.geometry_class[c]
+    seeds: list[FloatArray] = []
+    for q in range(n1):
+        if straight[q]:
+            seeds.append(np.vstack([start, nodes[q]]))
+        elif q == nxt:
+            seeds.append(lead)
+        else:
+            on = pairwise.paths.get((cls, nxt, q))
+            if on is None:
+                seeds.append(np.vstack([start, nodes[q]]))  # forbidden from the next node: let certification say
+                continue
+            seeds.append(np.vstack([lead, on[1:]]))
+    bent = [q for q in range(n1) if not straight[q]]
+    refined = refine(world, [seeds[q] for q in bent], need[bent], ceiling, REFINE_ROUNDS, REFINE_TRIES)
+    lines = list(seeds)
+    for q, line in zip(bent, refined, strict=True):
+        lines[q] = line
+    certs = world.certify_many(lines, margin, ceiling, exact=False)
+    for q, cert in enumerate(certs):
+        if not cert.ok:
+            raw = world.certify(seeds[q], margin, ceiling)
+            if not raw.ok:
+                return None
+            lines[q] = seeds[q]
+    tau = travel_times(lines, [uav])[0]
+    row: list[float | None] = [float(v) if math.isfinite(v) else None for v in tau]
+    return row, dict(enumerate(lines))
+
+
+def _lead(up: UavPlan, st: VehicleState, now: float, nxt: int, prob: _Problem) -> FloatArray | None:
+    """The vehicle's planned trajectory from its position to its next node (vertices every LEAD_SPACING m),
+    starting at its reported position; None when the plan has no trajectory there."""
+    tr = up.trajectory
+    if tr is None or len(tr.t) < 2:
+        return None
+    target = np.asarray(prob.sub.node_positions()[nxt], dtype=np.float64)
+    ts = np.asarray(tr.t)
+    pos = np.asarray(tr.position)
+    ahead = pos[ts > now]
+    if not len(ahead):
+        return None
+    reach = np.flatnonzero(np.linalg.norm(ahead - target, axis=1) <= SAME_POINT)
+    if not len(reach):
+        return None
+    path = np.vstack([np.asarray(st.position, dtype=np.float64), ahead[: reach[0]], target])
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = np.unique(np.concatenate([[0], np.searchsorted(arc, np.arange(LEAD_SPACING, arc[-1], LEAD_SPACING)),
+                                     [len(path) - 1]]))
+    out: FloatArray = path[keep]
+    return out
+
+
+def _instance(prob: _Problem, stage1: _Stage1) -> FleetInstance:
     """Per candidate, the pool's matrix with row 0 from its start node (eq. 9 times), budget its endurance left."""
     n1 = len(prob.pool) + 1
     cost: list[list[list[float | None]]] = []
+    pool = stage1.pool.instance
     for c, uid in enumerate(prob.candidates):
-        full = pairwise.instance.cost[c]
+        full = pool.cost[c]
         rows = [list(full[p][:n1]) for p in range(n1)]
-        rows[0] = list(full[prob.start_node[uid]][:n1])
+        start = prob.start_node[uid]
+        rows[0] = list(stage1.rows[c]) if start > len(prob.pool) else list(full[start][:n1])
         rows[0][0] = 0.0  # the idle route [0, 0]: the start's own way home is priced on row 0 of a route
         cost.append(rows)
-    positions = list(pairwise.instance.positions or [])[:n1]
+    positions = list(pool.positions or [])[:n1]
     return FleetInstance.model_construct(
         n_tasks=len(prob.pool), n_uavs=len(prob.candidates), beta=prob.mission.objective.beta,
-        service_time=list(pairwise.instance.service_time[:n1]),
+        service_time=list(pool.service_time[:n1]),
         budget=[max(0.0, prob.states[uid].endurance_left) for uid in prob.candidates],
         cost=cost, nodes=prob.ids, uavs=list(prob.candidates), positions=positions or None, reasons=None,
     )
@@ -348,8 +489,9 @@ def _allocate(instance: FleetInstance, prob: _Problem, frozen: Mapping[int, str]
     """Routes for every candidate (frozen ones keep their warm route) and the tasks placed nowhere, with why.
 
     The best, by (tasks placed, F + ``change_cost`` per changed vehicle), of: the warm routes with the
-    orphaned tasks inserted where F grows least; that improved by ruin-and-recreate on F (eq. 6);
-    stage 2 from scratch (``solve_routes``) on the same instance.
+    orphaned tasks inserted where F grows least; that improved by ruin-and-recreate on F (eq. 6) for
+    the search share of ``limit``; the paper's full stage 2 from scratch (partition, routing,
+    exchange refinement of eq. 16-21) on the same instance.
     """
     free = [c for c in range(len(prob.candidates)) if c not in frozen]
     taken = {x for c in frozen for x in prob.warm[c][1:-1]}
@@ -378,7 +520,7 @@ def _allocate(instance: FleetInstance, prob: _Problem, frozen: Mapping[int, str]
         y = horizontal_positions(sub, fa)
         iterations = work_budget(fa, limit).search_iterations
         options.append(ruin_and_recreate(fa, warm, y, mask, rng, iterations, lambda *_: None))
-        cold = solve_routes(sub, "default", s.fleet, seed=s.seed, time_limit=limit)
+        cold = solve_routes(sub, "paper-full", s.fleet, seed=s.seed)  # from scratch (no search: cheap)
         cold_sol = Solution.from_routes(fa, cold.routes)
         cold_sol.unassigned = {int(u.task): u.reason for u in cold.unassigned}
         options.append(cold_sol)
@@ -421,7 +563,7 @@ class _Smoothed:
         return self.pre_hold + self.timed.duration
 
 
-def _smooth(prob: _Problem, pairwise: PairwisePaths, instance: FleetInstance, world: World, c: int,
+def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetInstance, world: World, c: int,
             route: list[int], s: PlannerSettings) -> _Smoothed | None:
     """Stage 3 of one changed route from the vehicle's start (``smooth_uav`` on the route's own paths).
 
@@ -439,9 +581,8 @@ def _smooth(prob: _Problem, pairwise: PairwisePaths, instance: FleetInstance, wo
         pre_hold = float(instance.service_time[route[1]])
         nodes, flown, names = nodes[1:], flown[1:], names[1:]
     cls = f"replan:{uid}"
-    paths = {(cls, k, k + 1): pairwise.paths[(pairwise.geometry_class[c], p, q)]
-             for k, (p, q) in enumerate(itertools.pairwise(nodes))}
-    service = [0.0] + [float(pairwise.instance.service_time[q]) for q in nodes[1:]]
+    paths = {(cls, k, k + 1): stage1.path(c, p, q) for k, (p, q) in enumerate(itertools.pairwise(nodes))}
+    service = [0.0] + [float(instance.service_time[q]) for q in nodes[1:]]
     chain = FleetInstance.model_construct(n_tasks=len(nodes) - 1, n_uavs=1, beta=instance.beta,
                                           service_time=service, budget=[instance.budget[c]], cost=[],
                                           nodes=None, uavs=None, positions=None, reasons=None)
