@@ -49,7 +49,7 @@ from planner.smoothing.deconflict import _Airspace, _samples, separation
 from planner.smoothing.stage import smooth_uav
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import SmoothedLeg
-from planner.world.world import World
+from planner.world import World, certify, certify_many
 
 FloatArray = NDArray[np.float64]
 
@@ -340,7 +340,7 @@ def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store:
     """
     n_pool = len(prob.pool)
     pool_mission = prob.sub.model_copy(update={"tasks": prob.sub.tasks[:n_pool]})
-    pairwise = build_pairwise_paths(pool_mission, s.paths, store=store, seed=s.seed)
+    pairwise = build_pairwise_paths(pool_mission, s.paths, store=store, seed=s.seed, world=world)
     rows: dict[int, list[float | None]] = {}
     starts: dict[int, dict[int, FloatArray]] = {}
     fallback: list[int] = []
@@ -356,7 +356,7 @@ def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store:
     if fallback:
         keep = [prob.start_node[prob.candidates[c]] - 1 for c in fallback]
         sub = prob.sub.model_copy(update={"tasks": [*prob.sub.tasks[:n_pool], *(prob.sub.tasks[k] for k in keep)]})
-        full = build_pairwise_paths(sub, s.paths, store=store, seed=s.seed)
+        full = build_pairwise_paths(sub, s.paths, store=store, seed=s.seed, world=world)
         for k, c in enumerate(fallback):
             node = n_pool + 1 + k
             rows[c] = list(full.instance.cost[c][node][: n_pool + 1])
@@ -407,10 +407,10 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
     lines = list(seeds)
     for q, line in zip(bent, refined, strict=True):
         lines[q] = line
-    certs = world.certify_many(lines, margin, ceiling, exact=False)
+    certs = certify_many(world, lines, margin, ceiling, exact=False)
     for q, cert in enumerate(certs):
         if not cert.ok:
-            raw = world.certify(seeds[q], margin, ceiling)
+            raw = certify(world, seeds[q], margin, ceiling)
             if not raw.ok:
                 return None
             lines[q] = seeds[q]
