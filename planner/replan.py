@@ -17,7 +17,7 @@ import itertools
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -151,6 +151,67 @@ def _uav(mission: Mission, uid: str) -> UAV:
 # The re-plan
 
 
+BRAKE_SHARE = 0.9
+"""Share of its acceleration limit a moving vehicle brakes with before a changed flight starts."""
+MOVING = 0.2
+"""m/s: a vehicle slower than this is at rest (its new flight starts where it is)."""
+
+
+@dataclass(frozen=True)
+class _Brake:
+    """A moving vehicle's straight stop ahead along its velocity, before its changed flight: the new
+    flight starts at rest at ``stop``, ``steps`` samples of ``dt`` after the re-plan time (position
+    and velocity continuous with the flight it is on; it hovers at ``stop`` for the rest of the last step)."""
+
+    start: FloatArray
+    velocity: FloatArray
+    decel: float
+    steps: int
+    dt: float
+    clearance: float = math.inf  # of the stopping segment, metres
+
+    @property
+    def speed(self) -> float:
+        return float(np.linalg.norm(self.velocity))
+
+    @property
+    def time(self) -> float:
+        """Seconds from the re-plan time to rest."""
+        return self.speed / self.decel
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the re-plan time to the new flight's start (whole samples)."""
+        return self.steps * self.dt
+
+    @property
+    def stop(self) -> FloatArray:
+        out: FloatArray = self.start + self.velocity * (self.time / 2.0)
+        return out
+
+    def state(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Position and velocity at times tau after the re-plan time."""
+        tt = np.clip(tau, 0.0, self.time)[:, None]
+        unit = self.velocity / max(self.speed, 1e-12)
+        pos: FloatArray = self.start + unit * (self.speed * tt - 0.5 * self.decel * tt * tt)
+        vel: FloatArray = unit * (self.speed - self.decel * tt)
+        return pos, vel
+
+
+def _brake(st: VehicleState, uav: UAV, world: World, mission: Mission, dt: float) -> _Brake | None:
+    """The stop of a moving vehicle (None at rest, or where the straight stop would leave the margin:
+    then its new flight starts from rest where it is, a velocity step the autopilot absorbs)."""
+    v = np.asarray(st.velocity, dtype=np.float64)
+    speed = float(np.linalg.norm(v))
+    if speed < MOVING:
+        return None
+    decel = BRAKE_SHARE * uav.max_accel
+    start = np.asarray(st.position, dtype=np.float64)
+    out = _Brake(start, v, decel, math.ceil(speed / decel / dt - 1e-9), dt)
+    cert = certify(world, np.vstack([start, out.stop]), mission.safety_margin, mission.ceiling_of(uav))
+    return replace(out, clearance=float(cert.min_clearance)) if cert.ok else None
+
+
 @dataclass
 class _Problem:
     """The re-plan's instance: pool tasks (node 1..P), the candidates, and their start nodes."""
@@ -163,6 +224,7 @@ class _Problem:
     states: dict[str, VehicleState]
     start_node: dict[str, int]  # candidate -> node of ``sub`` it starts at (0, a pool task, or its own)
     airborne: dict[str, bool]
+    brakes: dict[str, _Brake]  # the candidates that are moving: where and when they come to rest
     warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
     sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
     unplaceable: dict[str, str] = field(default_factory=dict)
@@ -170,6 +232,16 @@ class _Problem:
     @property
     def ids(self) -> list[str]:
         return ["depot", *self.pool]
+
+    def origin(self, uid: str) -> FloatArray:
+        """Where the candidate's new flight starts: its stop if it is moving, else its position."""
+        b = self.brakes.get(uid)
+        return b.stop if b is not None else np.asarray(self.states[uid].position, dtype=np.float64)
+
+    def lead_time(self, uid: str) -> float:
+        """Seconds from the re-plan time to the start of the candidate's new flight (its braking)."""
+        b = self.brakes.get(uid)
+        return b.duration if b is not None else 0.0
 
     def start_name(self, c: int) -> str:
         node = self.start_node[self.candidates[c]]
@@ -196,12 +268,12 @@ def replan(
     opts = options or ReplanOptions()
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    prob = _problem(mission, plan, states, dropped)
+    world = World.from_mission(mission)
+    prob = _problem(mission, plan, states, dropped, world, s.smoothing.sample_dt)
     if not prob.candidates or not prob.pool:
         return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
 
     t = time.perf_counter()
-    world = World.from_mission(mission)
     store = path_store if path_store is not None else MemoryPathStore()
     pairwise = _stage1(prob, plan, world, s, store)
     timings["stage1"] = time.perf_counter() - t
@@ -251,7 +323,8 @@ def replan(
                    schedule.min_separation)
 
 
-def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str]) -> _Problem:
+def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str], world: World,
+             dt: float) -> _Problem:
     """Who can still fly, which tasks are left, and each candidate's start node and warm route."""
     fleet = {u.id: u for u in mission.fleet}
     unknown = sorted((set(states) | set(dropped)) - set(fleet))
@@ -281,23 +354,30 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     tasks = {t.id: t for t in mission.tasks}
     start_node: dict[str, int] = {}
     airborne: dict[str, bool] = {}
+    brakes: dict[str, _Brake] = {}
     extra: list[Task] = []
     warm: list[list[int]] = []
     for uid in candidates:
         st = states[uid]
         p = np.asarray(st.position, dtype=np.float64)
         airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
+        b = _brake(st, fleet[uid], world, mission, dt) if airborne[uid] else None
+        if b is not None:
+            brakes[uid] = b
+            p = b.stop
         at = 0 if not airborne[uid] else next(
             (index[x] for x in pool if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
+        here = (float(p[0]), float(p[1]), float(p[2]))
         if at is None:
             at = len(pool) + 1 + len(extra)
-            extra.append(Task.model_construct(id=f"@{uid}", position=st.position, service_time=0.0, geo=None))
+            extra.append(Task.model_construct(id=f"@{uid}", position=here, service_time=0.0,
+                                              geo=None))
         start_node[uid] = at
         warm.append([0, *(index[x] for x in st.remaining if x in index), 0])
     sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
                                      "fleet": [fleet[uid] for uid in candidates]})
     out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
-                   start_node, airborne, warm, sub)
+                   start_node, airborne, brakes, warm, sub)
     if not candidates:
         for x in pool:
             out.unplaceable[x] = "no vehicle is still flying that could take it"
@@ -378,13 +458,13 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
     n1 = len(prob.pool) + 1
     index = {x: i + 1 for i, x in enumerate(prob.pool)}
     nxt = next((index[x] for x in st.remaining if x in index), 0)
-    lead = _lead(up, st, prob.now, nxt, prob)
+    lead = _lead(up, prob.origin(uid), prob.now + prob.lead_time(uid), nxt, prob)
     if lead is None:
         return None
     uav = prob.sub.fleet[c]
     margin, ceiling = prob.mission.safety_margin, prob.mission.ceiling_of(uav)
     nodes = np.asarray(prob.sub.node_positions()[:n1], dtype=np.float64)  # depot, then the pool
-    start = np.asarray(st.position, dtype=np.float64)
+    start = prob.origin(uid)
     planning = margin + s.paths.extra_clearance
     clear = world.clearance(np.vstack([start[None, :], nodes]))
     need = np.maximum(np.minimum(np.minimum(clear[0], clear[1:]), planning), margin)
@@ -419,7 +499,7 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
     return row, dict(enumerate(lines))
 
 
-def _lead(up: UavPlan, st: VehicleState, now: float, nxt: int, prob: _Problem) -> FloatArray | None:
+def _lead(up: UavPlan, origin: FloatArray, now: float, nxt: int, prob: _Problem) -> FloatArray | None:
     """The vehicle's planned trajectory from its position to its next node (vertices every LEAD_SPACING m),
     starting at its reported position; None when the plan has no trajectory there."""
     tr = up.trajectory
@@ -434,7 +514,7 @@ def _lead(up: UavPlan, st: VehicleState, now: float, nxt: int, prob: _Problem) -
     reach = np.flatnonzero(np.linalg.norm(ahead - target, axis=1) <= SAME_POINT)
     if not len(reach):
         return None
-    path = np.vstack([np.asarray(st.position, dtype=np.float64), ahead[: reach[0]], target])
+    path = np.vstack([origin, ahead[: reach[0]], target])
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     keep = np.unique(np.concatenate([[0], np.searchsorted(arc, np.arange(LEAD_SPACING, arc[-1], LEAD_SPACING)),
@@ -459,7 +539,7 @@ def _instance(prob: _Problem, stage1: _Stage1) -> FleetInstance:
     return FleetInstance.model_construct(
         n_tasks=len(prob.pool), n_uavs=len(prob.candidates), beta=prob.mission.objective.beta,
         service_time=list(pool.service_time[:n1]),
-        budget=[max(0.0, prob.states[uid].endurance_left) for uid in prob.candidates],
+        budget=[max(0.0, prob.states[uid].endurance_left - prob.lead_time(uid)) for uid in prob.candidates],
         cost=cost, nodes=prob.ids, uavs=list(prob.candidates), positions=positions or None, reasons=None,
     )
 
@@ -632,7 +712,8 @@ def _deconflict(plan: Plan, prob: _Problem, smoothed: Mapping[int, _Smoothed | N
     moving = {prob.candidates[c] for c in smoothed}
     keep = [up.uav for up in plan.uavs if up.uav not in moving and up.uav not in prob.dropped]
     own = {c: _own_samples(flights[c], dt) for c in changed}
-    length = max([len(o) for o in own.values()] + [1]) + int(MAX_WAIT / dt) + 1
+    head = {c: _brake_samples(prob, prob.candidates[c]) for c in changed}
+    length = max([len(o) + len(head[c]) for c, o in own.items()] + [1]) + int(MAX_WAIT / dt) + 1
     speeds = {u.id: u.max_speed for u in prob.mission.fleet}
     air = _Airspace(length, len(keep) + len(changed))
     fixed = _fixed_grid(plan, keep, prob.now, dt, length)
@@ -650,7 +731,7 @@ def _deconflict(plan: Plan, prob: _Problem, smoothed: Mapping[int, _Smoothed | N
         n = 0
         while True:
             hover = samples[:1].repeat(n, axis=0) if aloft else np.full((n, 3), np.nan)
-            track = np.concatenate([hover, samples])
+            track = np.concatenate([head[c], hover, samples])
             if not placed or air.first_conflict(0, placed, np.nan_to_num(track, nan=1e12), radius) is None:
                 break
             n += step
@@ -664,6 +745,14 @@ def _deconflict(plan: Plan, prob: _Problem, smoothed: Mapping[int, _Smoothed | N
         placed.append(slot)
         wait[c] = n * dt
     return _Schedule(wait, failed, separation(air.grid[:, placed]))
+
+
+def _brake_samples(prob: _Problem, uid: str) -> FloatArray:
+    """A moving candidate's positions every dt from the re-plan time while it brakes ((0, 3) at rest)."""
+    b = prob.brakes.get(uid)
+    if b is None:
+        return np.zeros((0, 3))
+    return b.state(np.arange(b.steps, dtype=np.float64) * b.dt)[0]
 
 
 def _own_samples(sm: _Smoothed, dt: float) -> FloatArray:
@@ -690,15 +779,34 @@ def _uav_plan(prob: _Problem, instance: FleetInstance, c: int, route: list[int],
     if sm is None:
         return UavPlan(uav=uid, tasks=[], route_cost=0.0, departure_delay=prob.now)
     hold0 = wait + sm.pre_hold
-    timed = TimedRoute(sm.timed.profiles, sm.timed.holds, prob.now + hold0)
+    lead = prob.lead_time(uid)
+    timed = TimedRoute(sm.timed.profiles, sm.timed.holds, prob.now + lead + hold0)
     traj = timed.sample(dt)
+    zero = (0.0, 0.0, 0.0)
     if prob.airborne[uid] and hold0 > 0:
-        pre_t = [float(x) for x in prob.now + np.arange(0.0, hold0 - 1e-9, dt)]
-        zero = (0.0, 0.0, 0.0)
+        pre_t = [float(x) for x in prob.now + lead + np.arange(0.0, hold0 - 1e-9, dt)]
         traj = Trajectory(t=pre_t + traj.t, position=[traj.position[0]] * len(pre_t) + traj.position,
                           velocity=[zero] * len(pre_t) + traj.velocity,
                           acceleration=None if traj.acceleration is None else [zero] * len(pre_t) + traj.acceleration)
     legs = []
+    b = prob.brakes.get(uid)
+    if b is not None:
+        tau = np.arange(b.steps, dtype=np.float64) * b.dt
+        bp, bv = b.state(tau)
+        acc = -b.decel * b.velocity / max(b.speed, 1e-12)
+        ba = [tuple(map(float, acc)) if x < b.time else zero for x in tau]
+        traj = Trajectory(t=[float(x) for x in prob.now + tau] + traj.t,
+                          position=[(float(a), float(c), float(d)) for a, c, d in bp] + traj.position,
+                          velocity=[(float(a), float(c), float(d)) for a, c, d in bv] + traj.velocity,
+                          acceleration=None if traj.acceleration is None else [*ba, *traj.acceleration])
+        stop = float(np.linalg.norm(b.stop - b.start))
+        legs.append(Leg.model_validate({
+            "from": f"@{uid}", "to": sm.names[0],
+            "raw_path": [tuple(map(float, b.start)), tuple(map(float, b.stop))], "spline": None, "length": stop,
+            "planned_time": b.time, "duration": b.duration, "max_curvature": 0.0,
+            "min_clearance": b.clearance, "fallback": "braking to rest before the new flight",
+            "hold": 0.0,
+        }))
     for k, (leg, prof) in enumerate(zip(sm.legs, timed.profiles, strict=True)):
         p, q = sm.route[k], sm.route[k + 1]
         legs.append(Leg.model_validate({
@@ -710,9 +818,10 @@ def _uav_plan(prob: _Problem, instance: FleetInstance, c: int, route: list[int],
         }))
     cost = sum(float(instance.cost[c][p][q] or 0.0) for p, q in itertools.pairwise(route))
     cost += sum(instance.service_time[x] for x in route if x != 0)
-    duration = hold0 + timed.duration
+    duration = lead + hold0 + timed.duration
     return UavPlan(uav=uid, tasks=[prob.ids[x] for x in route[1:-1]], route_cost=cost, realised_duration=duration,
-                   departure_delay=prob.now + hold0, over_budget=duration > instance.budget[c] + 1e-6, legs=legs,
+                   departure_delay=prob.now + lead + hold0,
+                   over_budget=duration > prob.states[uid].endurance_left + 1e-6, legs=legs,
                    trajectory=traj)
 
 

@@ -115,6 +115,8 @@ def check(p: Planned, states: Mapping[str, VehicleState], dropped: set[str], r: 
         aloft = np.linalg.norm(np.asarray(s.position) - np.asarray(m.depot.position)) > 0.5
         if aloft:
             assert t[0] == pytest.approx(now) and np.allclose(pos[0], s.position, atol=1e-6)
+        if up.legs and (up.legs[0].fallback or "").startswith("braking"):  # a moving vehicle: no velocity step
+            assert np.allclose(up.trajectory.velocity[0], s.velocity, atol=1e-6)
         assert np.allclose(pos[-1], m.depot.position, atol=1e-6)
         for leg in up.legs:
             cert = certify(p.world, np.asarray(leg.raw_path), m.safety_margin, m.ceiling_of(uav))
@@ -234,3 +236,23 @@ def test_state_from_plan_splits_served_and_remaining(city16: Planned) -> None:
     end = state_from_plan(city16.mission, up, up.trajectory.t[-1] + 1.0 if up.trajectory else 1e6)
     assert end.served == frozenset(up.tasks) and end.remaining == ()
     assert np.allclose(end.position, city16.mission.depot.position)
+
+
+def test_moving_vehicle_brakes_into_its_new_flight(city16: Planned) -> None:
+    """A vehicle re-planned mid-leg starts its new trajectory at its own position and velocity (a straight
+    stop within its acceleration limit), so nothing jumps at the splice. (uav03 lost at 35 %, every
+    vehicle free to change: uav02 is caught mid-leg and re-planned.)"""
+    states = city16.at(0.35)
+    r = replan(city16.mission, city16.plan, states, {"uav03"}, path_store=city16.store,
+               options=ReplanOptions(change_cost=0.0))
+    check(city16, states, {"uav03"}, r)
+    assert "uav02" in r.changed
+    up = next(u for u in r.plan.uavs if u.uav == "uav02")
+    assert up.trajectory is not None and (up.legs[0].fallback or "").startswith("braking")
+    s = states["uav02"]
+    assert np.linalg.norm(s.velocity) > 1.0
+    assert np.allclose(up.trajectory.velocity[0], s.velocity) and np.allclose(up.trajectory.position[0], s.position)
+    t = np.asarray(up.trajectory.t[:20])
+    v = np.asarray(up.trajectory.velocity[:20])
+    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / np.diff(t)
+    assert acc.max() <= city16.mission.fleet[1].max_accel * (1 + 1e-6)
