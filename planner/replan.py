@@ -31,7 +31,6 @@ from planner.fleet.search import default_time_limit, ruin_and_recreate, work_bud
 from planner.fleet.solution import Solution, insert_unassigned, repair_budgets
 from planner.model import (
     UAV,
-    FleetInstance,
     Leg,
     Mission,
     ObjectiveValue,
@@ -43,6 +42,7 @@ from planner.model import (
 )
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import MemoryPathStore, PathStore
+from planner.paths.travel import FleetProblem, SharedTravelTimes
 from planner.paths.types import PairwisePaths
 from planner.settings import PlannerSettings, merged
 from planner.smoothing.deconflict import _Airspace, _samples, separation
@@ -394,12 +394,12 @@ class _Stage1:
     times to every pool node (``rows[c][j]``, None forbidden) and the paths behind them."""
 
     pool: PairwisePaths
-    rows: dict[int, list[float | None]]
+    rows: dict[int, FloatArray]  # (P+1,) seconds, NaN forbidden
     starts: dict[int, dict[int, FloatArray]]
 
     def path(self, c: int, p: int, q: int) -> FloatArray:
         """Candidate c's raw path p -> q (p beyond the pool's nodes: from its start)."""
-        if p >= self.pool.instance.n_tasks + 1:
+        if p >= self.pool.problem.n_tasks + 1:
             return self.starts[c][q]
         return self.pool.paths[(self.pool.geometry_class[c], p, q)]
 
@@ -421,7 +421,7 @@ def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store:
     n_pool = len(prob.pool)
     pool_mission = prob.sub.model_copy(update={"tasks": prob.sub.tasks[:n_pool]})
     pairwise = build_pairwise_paths(pool_mission, s.paths, store=store, seed=s.seed, world=world)
-    rows: dict[int, list[float | None]] = {}
+    rows: dict[int, FloatArray] = {}
     starts: dict[int, dict[int, FloatArray]] = {}
     fallback: list[int] = []
     by_uav = {up.uav: up for up in plan.uavs}
@@ -439,14 +439,14 @@ def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store:
         full = build_pairwise_paths(sub, s.paths, store=store, seed=s.seed, world=world)
         for k, c in enumerate(fallback):
             node = n_pool + 1 + k
-            rows[c] = list(full.instance.cost[c][node][: n_pool + 1])
+            rows[c] = full.problem.times.matrix(c)[node, : n_pool + 1].copy()
             cls = full.geometry_class[c]
             starts[c] = {q: full.paths[(cls, node, q)] for q in range(n_pool + 1) if (cls, node, q) in full.paths}
     return _Stage1(pairwise, rows, starts)
 
 
 def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: World, s: PlannerSettings,
-                c: int) -> tuple[list[float | None], dict[int, FloatArray]] | None:
+                c: int) -> tuple[FloatArray, dict[int, FloatArray]] | None:
     """Candidate c's certified paths and eq. 9 times from its start to every pool node, seeded along its
     own plan (``_stage1``); None when a seed fails certification (the caller plans those pairs afresh)."""
     from planner.paths.matrix import REFINE_ROUNDS, REFINE_TRIES
@@ -495,7 +495,7 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
                 return None
             lines[q] = seeds[q]
     tau = travel_times(lines, [uav])[0]
-    row: list[float | None] = [float(v) if math.isfinite(v) else None for v in tau]
+    row: FloatArray = np.where(np.isfinite(tau), tau, np.nan)
     return row, dict(enumerate(lines))
 
 
@@ -523,48 +523,44 @@ def _lead(up: UavPlan, origin: FloatArray, now: float, nxt: int, prob: _Problem)
     return out
 
 
-def _instance(prob: _Problem, stage1: _Stage1) -> FleetInstance:
+def _instance(prob: _Problem, stage1: _Stage1) -> FleetProblem:
     """Per candidate, the pool's matrix with row 0 from its start node (eq. 9 times), budget its endurance left."""
     n1 = len(prob.pool) + 1
-    cost: list[list[list[float | None]]] = []
-    pool = stage1.pool.instance
+    pool = stage1.pool.problem
+    times = np.empty((len(prob.candidates), n1, n1))
     for c, uid in enumerate(prob.candidates):
-        full = pool.cost[c]
-        rows = [list(full[p][:n1]) for p in range(n1)]
+        times[c] = pool.times.matrix(c)[:n1, :n1]
         start = prob.start_node[uid]
-        rows[0] = list(stage1.rows[c]) if start > len(prob.pool) else list(full[start][:n1])
-        rows[0][0] = 0.0  # the idle route [0, 0]: the start's own way home is priced on row 0 of a route
-        cost.append(rows)
-    positions = list(pool.positions or [])[:n1]
-    return FleetInstance.model_construct(
-        n_tasks=len(prob.pool), n_uavs=len(prob.candidates), beta=prob.mission.objective.beta,
-        service_time=list(pool.service_time[:n1]),
-        budget=[max(0.0, prob.states[uid].endurance_left - prob.lead_time(uid)) for uid in prob.candidates],
-        cost=cost, nodes=prob.ids, uavs=list(prob.candidates), positions=positions or None, reasons=None,
+        times[c, 0] = stage1.rows[c] if start > len(prob.pool) else pool.times.matrix(c)[start, :n1]
+        times[c, 0, 0] = 0.0  # the idle route [0, 0] costs nothing
+    return FleetProblem(
+        times=SharedTravelTimes(times, np.arange(len(prob.candidates), dtype=np.intp)),
+        service=pool.service[:n1].copy(),
+        budget=np.array([max(0.0, prob.states[uid].endurance_left - prob.lead_time(uid)) for uid in prob.candidates]),
+        beta=pool.beta, nodes=tuple(prob.ids), uavs=tuple(prob.candidates),
+        positions=None if pool.positions is None else pool.positions[:n1].copy(),
     )
 
 
-def _with_realised(instance: FleetInstance, smoothed: Mapping[int, _Smoothed | None]) -> FleetInstance:
-    """The instance with every flown leg's time raised to its time after smoothing."""
-    cost = [[list(row) for row in mat] for mat in instance.cost]
-    for c, sm in smoothed.items():
-        for (p, q), seconds in (sm.leg_times.items() if sm is not None else ()):
-            cost[c][p][q] = max(seconds, cost[c][p][q] or 0.0)
-    return instance.model_copy(update={"cost": cost})
+def _with_realised(problem: FleetProblem, smoothed: Mapping[int, _Smoothed | None]) -> FleetProblem:
+    """The problem with every flown leg's time raised to its time after smoothing."""
+    return problem.with_legs({(c, p, q): seconds for c, sm in smoothed.items() if sm is not None
+                              for (p, q), seconds in sm.leg_times.items()})
 
 
-def _restricted(instance: FleetInstance, keep: list[int], nodes: list[int]) -> FleetInstance:
-    """The instance over some candidates (``keep``) and some nodes (``nodes``, 0 first)."""
-    return FleetInstance.model_construct(
-        n_tasks=len(nodes) - 1, n_uavs=len(keep), beta=instance.beta,
-        service_time=[instance.service_time[p] for p in nodes], budget=[instance.budget[c] for c in keep],
-        cost=[[[instance.cost[c][p][q] for q in nodes] for p in nodes] for c in keep],
-        nodes=None, uavs=[(instance.uavs or [])[c] for c in keep] if instance.uavs else None,
-        positions=[instance.positions[p] for p in nodes] if instance.positions else None, reasons=None,
+def _restricted(problem: FleetProblem, keep: list[int], nodes: list[int]) -> FleetProblem:
+    """The problem over some candidates (``keep``) and some nodes (``nodes``, 0 first)."""
+    idx = np.asarray(nodes, dtype=np.intp)
+    dense = np.stack([problem.times.matrix(c)[np.ix_(idx, idx)] for c in keep])
+    return FleetProblem(
+        times=SharedTravelTimes(dense, np.arange(len(keep), dtype=np.intp)), service=problem.service[idx].copy(),
+        budget=problem.budget[np.asarray(keep, dtype=np.intp)].copy(), beta=problem.beta,
+        uavs=None if problem.uavs is None else tuple(problem.uavs[c] for c in keep),
+        positions=None if problem.positions is None else problem.positions[idx].copy(),
     )
 
 
-def _allocate(instance: FleetInstance, prob: _Problem, frozen: Mapping[int, str], s: PlannerSettings,
+def _allocate(instance: FleetProblem, prob: _Problem, frozen: Mapping[int, str], s: PlannerSettings,
               opts: ReplanOptions, limit: float) -> tuple[list[list[int]], dict[int, str]]:
     """Routes for every candidate (frozen ones keep their warm route) and the tasks placed nowhere, with why.
 
@@ -643,7 +639,7 @@ class _Smoothed:
         return self.pre_hold + self.timed.duration
 
 
-def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetInstance, world: World, c: int,
+def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: World, c: int,
             route: list[int], s: PlannerSettings) -> _Smoothed | None:
     """Stage 3 of one changed route from the vehicle's start (``smooth_uav`` on the route's own paths).
 
@@ -658,14 +654,13 @@ def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetInstance, world: Wor
     if nodes[0] == nodes[1]:  # at the depot with nothing to do, or at the task it is to serve first
         if len(nodes) == 2:
             return None
-        pre_hold = float(instance.service_time[route[1]])
+        pre_hold = float(instance.service[route[1]])
         nodes, flown, names = nodes[1:], flown[1:], names[1:]
     cls = f"replan:{uid}"
     paths = {(cls, k, k + 1): stage1.path(c, p, q) for k, (p, q) in enumerate(itertools.pairwise(nodes))}
-    service = [0.0] + [float(instance.service_time[q]) for q in nodes[1:]]
-    chain = FleetInstance.model_construct(n_tasks=len(nodes) - 1, n_uavs=1, beta=instance.beta,
-                                          service_time=service, budget=[instance.budget[c]], cost=[],
-                                          nodes=None, uavs=None, positions=None, reasons=None)
+    service = [0.0] + [float(instance.service[q]) for q in nodes[1:]]
+    chain = FleetProblem(times=SharedTravelTimes(np.zeros((1, len(nodes), len(nodes))), np.zeros(1, dtype=np.intp)),
+                         service=np.asarray(service), budget=instance.budget[c : c + 1].copy(), beta=instance.beta)
     one = prob.sub.model_copy(update={"fleet": [prob.sub.fleet[c]]})
     legs, timed, _ = smooth_uav(one, world, PairwisePaths(chain, [cls], paths), 0, list(range(len(nodes))),
                                 s.smoothing)
@@ -767,7 +762,7 @@ def _own_samples(sm: _Smoothed, dt: float) -> FloatArray:
 # The result
 
 
-def _uav_plan(prob: _Problem, instance: FleetInstance, c: int, route: list[int], sm: _Smoothed | None,
+def _uav_plan(prob: _Problem, instance: FleetProblem, c: int, route: list[int], sm: _Smoothed | None,
               wait: float, dt: float) -> UavPlan:
     """The changed vehicle's new plan from its state: legs from its position, trajectory on the mission clock.
 
@@ -812,12 +807,12 @@ def _uav_plan(prob: _Problem, instance: FleetInstance, c: int, route: list[int],
         legs.append(Leg.model_validate({
             "from": sm.names[k], "to": sm.names[k + 1], "raw_path": [tuple(map(float, w)) for w in leg.raw],
             "spline": leg.curve.to_model() if leg.curve.degree == 3 else None, "length": leg.length,
-            "planned_time": float(instance.cost[c][p][q] or 0.0), "duration": prof.duration,
+            "planned_time": instance.travel(c, p, q) or 0.0, "duration": prof.duration,
             "max_curvature": leg.max_curvature, "min_clearance": leg.min_clearance, "fallback": leg.fallback,
             "hold": float(timed.holds[k]),
         }))
-    cost = sum(float(instance.cost[c][p][q] or 0.0) for p, q in itertools.pairwise(route))
-    cost += sum(instance.service_time[x] for x in route if x != 0)
+    cost = sum(instance.travel(c, p, q) or 0.0 for p, q in itertools.pairwise(route))
+    cost += sum(float(instance.service[x]) for x in route if x != 0)
     duration = lead + hold0 + timed.duration
     return UavPlan(uav=uid, tasks=[prob.ids[x] for x in route[1:-1]], route_cost=cost, realised_duration=duration,
                    departure_delay=prob.now + lead + hold0,
