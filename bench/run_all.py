@@ -30,6 +30,7 @@ BENCHMARKS = [
     ("upload", "GCS link: upload and verify timings"),
     ("sitl_upload", "GCS link on the real autopilots (ArduCopter / PX4 SITL): upload and verify timings"),
     ("sitl_flight", "Real autopilots: mission and trajectory flights on ArduCopter / PX4 SITL"),
+    ("replan", "Re-planning when a vehicle drops out: loss to verified upload, F against planning from scratch"),
     ("service_load", "Service: load figures"),
     ("pipeline", "Whole pipeline: plan times, memory and the scaling curve"),
 ]
