@@ -179,7 +179,7 @@ def report(res: dict[str, Any], command: str) -> str:
         f"- wall {wall:.2f} s (median of {len(rp['wall_s'])}: "
         f"{', '.join(f'{w:.2f}' for w in rp['wall_s'])}), CPU {statistics.median(rp['cpu_s']):.2f} s; "
         f"{wall / res['cold_pipeline_s']:.2f}x the cold pipeline's wall time",
-        "- per step: " + ", ".join(f"{k} {v:.2f} s" for k, v in rp["timings"].items()),
+        "- per step (first run): " + ", ".join(f"{k} {v:.2f} s" for k, v in rp["timings"].items()),
         f"- changed vehicles: {', '.join(rp['changed']) or 'none'}; reassigned: "
         f"{', '.join(f'{t} -> {u}' for t, u in sorted(rp['reassigned'].items())) or 'none'}",
         f"- unplaceable: {len(rp['unplaceable'])}"
