@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.interpolate import BSpline
 
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.embedding import horizontal_positions
@@ -45,8 +46,11 @@ from planner.paths.pathdb import MemoryPathStore, PathStore
 from planner.paths.travel import FleetProblem, SharedTravelTimes
 from planner.paths.types import PairwisePaths
 from planner.settings import PlannerSettings, merged
+from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import _Airspace, _samples, separation
+from planner.smoothing.leg import leg_problem, smooth_legs
 from planner.smoothing.stage import smooth_uav
+from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import SmoothedLeg
 from planner.world import World, certify, certify_many
@@ -227,6 +231,7 @@ class _Problem:
     brakes: dict[str, _Brake]  # the candidates that are moving: where and when they come to rest
     warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
     sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
+    flown_legs: dict[tuple[str, str, float, float], Leg]  # the plan's legs stage 3 may reuse (_flown_legs)
     unplaceable: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -377,7 +382,7 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
                                      "fleet": [fleet[uid] for uid in candidates]})
     out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
-                   start_node, airborne, brakes, warm, sub)
+                   start_node, airborne, brakes, warm, sub, _flown_legs(mission, plan))
     if not candidates:
         for x in pool:
             out.unplaceable[x] = "no vehicle is still flying that could take it"
@@ -659,6 +664,12 @@ def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: Worl
     cls = f"replan:{uid}"
     paths = {(cls, k, k + 1): stage1.path(c, p, q) for k, (p, q) in enumerate(itertools.pairwise(nodes))}
     service = [0.0] + [float(instance.service[q]) for q in nodes[1:]]
+    if all(v > 0 for v in service[1:-1]):  # a stop at every node: each leg is smoothed on its own
+        legs_fast, timed_fast = _smooth_reusing(prob, world, c, [paths[(cls, k, k + 1)] for k in range(len(nodes) - 1)],
+                                                names, service, s)
+        leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed_fast.profiles,
+                                                           strict=True)}
+        return _Smoothed(legs_fast, timed_fast, pre_hold, flown, names, leg_times)
     chain = FleetProblem(times=SharedTravelTimes(np.zeros((1, len(nodes), len(nodes))), np.zeros(1, dtype=np.intp)),
                          service=np.asarray(service), budget=instance.budget[c : c + 1].copy(), beta=instance.beta)
     one = prob.sub.model_copy(update={"fleet": [prob.sub.fleet[c]]})
@@ -667,6 +678,56 @@ def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: Worl
     assert timed is not None
     leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed.profiles, strict=True)}
     return _Smoothed(legs, timed, pre_hold, flown, names, leg_times)
+
+
+def _smooth_reusing(prob: _Problem, world: World, c: int, raw: list[FloatArray], names: list[str],
+                    service: list[float], s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
+    """Stage 3 of a route that stops at every node: a leg the plan already flew smoothed (same nodes, same
+    curvature limit and ceiling, so the same stored path and the same smoothing problem) is taken from
+    the plan, certified as it was; only the new legs are smoothed. Then time scaling over all of them."""
+    uav = prob.sub.fleet[c]
+    mission = prob.mission
+    ceiling = mission.ceiling_of(uav)
+    key = (uav.max_curvature, ceiling)
+    fresh = [k for k in range(len(raw)) if (names[k], names[k + 1], *key) not in prob.flown_legs]
+    lo = np.asarray(mission.bounds.min, dtype=np.float64)
+    hi = np.asarray(mission.bounds.max, dtype=np.float64)
+    hi[2] = ceiling
+    problems = [leg_problem(raw[k], world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
+                            bounds=(lo, hi)) for k in fresh]
+    made = dict(zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True))
+    legs = [made[k] if k in made else _as_smoothed(prob.flown_legs[(names[k], names[k + 1], *key)], uav,
+                                                   mission.safety_margin) for k in range(len(raw))]
+    profiles = time_scale([leg.curve for leg in legs], uav, [True] * (len(legs) + 1))
+    return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
+
+
+def _as_smoothed(leg: Leg, uav: UAV, margin: float) -> SmoothedLeg:
+    """A leg of the plan (a certified cubic B-spline, no fallback) as stage 3's smoothed leg."""
+    assert leg.spline is not None
+    curve = Curve(BSpline(np.asarray(leg.spline.knots, dtype=np.float64),
+                          np.asarray(leg.spline.control_points, dtype=np.float64), leg.spline.degree))
+    raw = np.asarray(leg.raw_path, dtype=np.float64)
+    return SmoothedLeg(method="reused", curve=curve, raw=raw, length=leg.length,
+                       raw_length=float(np.linalg.norm(np.diff(raw, axis=0), axis=1).sum()),
+                       max_curvature=leg.max_curvature, min_clearance=leg.min_clearance, certified_margin=margin,
+                       fallback=None, repairs=0, curvature_over_limit=leg.max_curvature > uav.max_curvature + 1e-9,
+                       tangents_kept=True, compute_time=0.0)
+
+
+def _flown_legs(mission: Mission, plan: Plan) -> dict[tuple[str, str, float, float], Leg]:
+    """The plan's smoothed legs between nodes, by (from, to, curvature limit, ceiling) of their UAV:
+    the ones a re-planned route may take as they are (cubic, certified, no fallback shape)."""
+    fleet = {u.id: u for u in mission.fleet}
+    out: dict[tuple[str, str, float, float], Leg] = {}
+    for up in plan.uavs:
+        uav = fleet.get(up.uav)
+        for leg in up.legs:
+            if (uav is None or leg.spline is None or leg.spline.degree != 3 or leg.fallback
+                    or leg.from_.startswith("@") or leg.to.startswith("@")):
+                continue
+            out.setdefault((leg.from_, leg.to, uav.max_curvature, mission.ceiling_of(uav)), leg)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
