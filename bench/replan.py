@@ -5,7 +5,7 @@ from scratch, on a 60-task, 6-UAV mission with one vehicle lost at 40 % of the m
    with the plan's path store warm (as the service keeps it).
 2. From the loss event to the new plan uploaded and download-verified on every changed vehicle: the
    re-plan, then ``gcs.mavlink.upload.upload_fleet`` of the new plan to ``sitl_mocks`` mock vehicles
-   over loopback UDP (mission + fence + rally each, the GCS's own upload and read-back). Target <= 10 s.
+   (one per UAV, in child processes) over loopback UDP (mission + fence + rally each, the GCS's own upload and read-back). Target <= 10 s.
 3. F (eq. 6) of the remaining work from the loss on: the re-plan (default, and with every vehicle free
    to change, and insertion only) against the whole pipeline planning the remaining tasks from scratch
    for the surviving vehicles (each taking off from the depot again, its endurance left as budget).
@@ -29,13 +29,13 @@ from typing import Any
 
 from bench.common import machine
 from gcs.mavlink.protocol import LinkTiming
-from gcs.mavlink.upload import UploadOptions, UploadResult, VehicleLink, upload_fleet
+from gcs.mavlink.upload import UploadOptions, UploadResult, upload_fleet
 from planner.model import Mission, Plan
 from planner.paths.pathdb import MemoryPathStore
 from planner.pipeline import plan_mission
 from planner.replan import Replan, ReplanOptions, VehicleState, replan, states_at
 from planner.scenarios import generate
-from sitl_mocks.fleet import MockFleet
+from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
 from tests.support.links import vehicle_links
 from tests.support.plans import home_of
 
@@ -73,27 +73,19 @@ def timed_replan(mission: Mission, plan: Plan, states: dict[str, VehicleState], 
     return result, time.perf_counter() - w0, time.process_time() - c0
 
 
-def links_for(mission: Mission, uavs: list[str], fleets: dict[str, MockFleet]) -> dict[str, VehicleLink]:
-    """One mock vehicle per UAV, of the UAV's autopilot, from the running mock fleets."""
-    out: dict[str, VehicleLink] = {}
-    for ap, fleet in fleets.items():
-        mine = [u.id for u in mission.fleet if u.id in uavs and u.autopilot == ap]
-        if mine:
-            out.update(vehicle_links(fleet, mine, timing=LinkTiming()))
-    return out
 
 
 def loss_to_verified(mission: Mission, plan: Plan, states: dict[str, VehicleState], dropped: str,
                      store: MemoryPathStore) -> dict[str, Any]:
-    """Seconds from the loss event to the re-plan verified on every changed vehicle (mocks already connected)."""
-    count = len(mission.fleet)
-    with MockFleet(count, "px4", home=home_of(mission)) as px4, \
-            MockFleet(count, "ardupilot", home=home_of(mission), first_system_id=count + 1) as ardu:
-        fleets = {"px4": px4, "ardupilot": ardu}
+    """Seconds from the loss event to the re-plan verified on every changed vehicle: one mock vehicle per UAV,
+    of its autopilot, in child processes (as vehicles are: not sharing the planner's interpreter)."""
+    specs = [VehicleSpec(k + 1, u.autopilot, home_of(mission)) for k, u in enumerate(mission.fleet)]
+    with ProcessMockFleet(specs, processes=2) as fleet:
+        every = vehicle_links(fleet, [u.id for u in mission.fleet], timing=LinkTiming())
         t0 = time.perf_counter()
         result = replan(mission, plan, states, {dropped}, path_store=store)
         t1 = time.perf_counter()
-        links = links_for(mission, list(result.changed), fleets)
+        links = {u: every[u] for u in result.changed}
         uploads: dict[str, UploadResult] = upload_fleet(result.plan, mission, links,
                                                         UploadOptions(connect_timeout=10.0))
         t2 = time.perf_counter()
