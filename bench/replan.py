@@ -5,7 +5,8 @@ from scratch, on a 60-task, 6-UAV mission with one vehicle lost at 40 % of the m
    with the plan's path store warm (as the service keeps it).
 2. From the loss event to the new plan uploaded and download-verified on every changed vehicle: the
    re-plan, then ``gcs.mavlink.upload.upload_fleet`` of the new plan to ``sitl_mocks`` mock vehicles
-   (one per UAV, in child processes) over loopback UDP (mission + fence + rally each, the GCS's own upload and read-back). Target <= 10 s.
+   (one per UAV, in child processes) over loopback UDP (mission + fence + rally each, the GCS's own
+   upload and read-back). Target <= 10 s.
 3. F (eq. 6) of the remaining work from the loss on: the re-plan (default, and with every vehicle free
    to change, and insertion only) against the whole pipeline planning the remaining tasks from scratch
    for the surviving vehicles (each taking off from the depot again, its endurance left as budget).
