@@ -1,0 +1,908 @@
+"""Re-planning when vehicles drop out mid-mission: stages 2 and 3 again, from the fleet's current state.
+
+The dropped vehicles' unserved tasks, and the still-flying vehicles' own remaining tasks, are
+re-allocated among the vehicles still flying (``replan``). Each such vehicle's current position is a
+new start node: its matrix row 0 holds the travel times (eq. 9) from there, its budget (eq. 5) is its
+endurance left, its remaining route is the warm start, and its route ends at the depot as before.
+Stage 1 plans only the new pairs (start -> task, start -> depot); every task-to-task path comes from
+the ``PathStore`` the plan was made with. Stage 3 smooths and time-scales each changed route from the
+current position and deconflicts it against the vehicles whose plans did not change: their remaining
+trajectories are fixed obstacles in time, so a changed vehicle waits (hovers where it is) until its
+whole new flight keeps the separation. See docs/replanning.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import BSpline
+
+from planner.fleet import evaluate_routes, solve_routes
+from planner.fleet.embedding import horizontal_positions
+from planner.fleet.feasibility import feasibility_mask
+from planner.fleet.instance import to_arrays
+from planner.fleet.routing import improve
+from planner.fleet.search import default_time_limit, ruin_and_recreate, work_budget
+from planner.fleet.solution import Solution, insert_unassigned, repair_budgets
+from planner.model import (
+    UAV,
+    Leg,
+    Mission,
+    ObjectiveValue,
+    Plan,
+    Task,
+    Trajectory,
+    UavPlan,
+    Unassigned,
+)
+from planner.paths.matrix import build_pairwise_paths
+from planner.paths.pathdb import MemoryPathStore, PathStore
+from planner.paths.travel import FleetProblem, SharedTravelTimes
+from planner.paths.types import PairwisePaths
+from planner.settings import PlannerSettings, merged
+from planner.smoothing.curve import Curve
+from planner.smoothing.deconflict import _Airspace, _samples, separation
+from planner.smoothing.leg import leg_problem, smooth_legs
+from planner.smoothing.stage import smooth_uav
+from planner.smoothing.timescale import time_scale
+from planner.smoothing.trajectory import TimedRoute
+from planner.smoothing.types import SmoothedLeg
+from planner.world import World, certify, certify_many
+
+FloatArray = NDArray[np.float64]
+
+SAME_POINT = 0.5
+"""A vehicle within this many metres of a node is at that node (its start row is the node's row)."""
+REPAIR_ROUNDS = 2
+"""Stage 2 is re-run with the realised leg times when a changed route breaks its endurance left."""
+STAGE2_SHARE = 0.5
+"""Share of stage 2's stand-alone default time limit for the re-plan's search (as in the pipeline)."""
+MAX_WAIT = 600.0
+"""The longest a changed vehicle is held where it is, seconds, before its schedule is given up."""
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Where a vehicle is now, on the mission clock, and what it still has to do."""
+
+    uav: str
+    position: tuple[float, float, float]  # local ENU metres, the mission's frame
+    time: float  # seconds on the mission clock (plan t = 0 at the common start)
+    endurance_left: float  # seconds of flight left (battery / endurance minus reserve)
+    served: frozenset[str]  # task ids already served
+    remaining: tuple[str, ...]  # its remaining planned task ids, in order
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Replan:
+    """The re-planned mission: a full Plan, what changed, where the tasks went, what could not be placed."""
+
+    plan: Plan
+    changed: tuple[str, ...]
+    reassigned: dict[str, str]
+    unplaceable: list[Unassigned]
+    timings: dict[str, float]
+
+
+@dataclass(frozen=True)
+class ReplanOptions:
+    """How far the re-plan may reach.
+
+    ``change_cost`` (seconds of F, eq. 6) is charged per vehicle whose plan changes when choosing
+    between the candidate re-allocations, so a vehicle is re-planned (and re-uploaded) only where it
+    pays; 0 takes the lowest F whatever it touches. ``time_limit`` is stage 2's search time.
+    """
+
+    change_cost: float = 30.0
+    time_limit: float | None = None
+
+
+# ----------------------------------------------------------------------------------------------
+# States from a plan (for benches, tests and vehicles without telemetry)
+
+
+def task_times(up: UavPlan) -> list[tuple[str, float, float]]:
+    """(task, arrival, departure) on the mission clock of every task of a UAV's plan, from its legs."""
+    t = up.departure_delay if up.trajectory is None else float(up.trajectory.t[0])
+    out: list[tuple[str, float, float]] = []
+    for leg in up.legs:
+        t += leg.duration
+        if leg.to != "depot":
+            out.append((leg.to, t, t + leg.hold))
+        t += leg.hold
+    return out
+
+
+def state_from_plan(mission: Mission, up: UavPlan, t: float) -> VehicleState:
+    """The state the plan puts a UAV in at mission time ``t`` (position interpolated on its trajectory)."""
+    uav = _uav(mission, up.uav)
+    depot = tuple(float(v) for v in mission.depot.position)
+    if up.trajectory is None or not up.trajectory.t:
+        return VehicleState(up.uav, (depot[0], depot[1], depot[2]), t, uav.endurance, frozenset(), ())
+    tr = up.trajectory
+    ts = np.asarray(tr.t)
+    pos = np.asarray(tr.position)
+    vel = np.asarray(tr.velocity)
+    p = [float(np.interp(t, ts, pos[:, k])) for k in range(3)]
+    v = [float(np.interp(t, ts, vel[:, k])) if ts[0] <= t <= ts[-1] else 0.0 for k in range(3)]
+    flown = max(0.0, min(t, float(ts[-1])) - float(ts[0]))
+    served = frozenset(task for task, _, dep in task_times(up) if dep <= t + 1e-9)
+    remaining = tuple(x for x in up.tasks if x not in served)
+    return VehicleState(up.uav, (p[0], p[1], p[2]), t, uav.endurance - flown, served, remaining,
+                        (v[0], v[1], v[2]))
+
+
+def states_at(mission: Mission, plan: Plan, t: float) -> dict[str, VehicleState]:
+    """Every UAV's state at mission time ``t`` as the plan has it."""
+    return {up.uav: state_from_plan(mission, up, t) for up in plan.uavs}
+
+
+def _uav(mission: Mission, uid: str) -> UAV:
+    for u in mission.fleet:
+        if u.id == uid:
+            return u
+    raise ValueError(f"states: UAV {uid!r} is not in the mission's fleet")
+
+
+# ----------------------------------------------------------------------------------------------
+# The re-plan
+
+
+BRAKE_SHARE = 0.9
+"""Share of its acceleration limit a moving vehicle brakes with before a changed flight starts."""
+MOVING = 0.2
+"""m/s: a vehicle slower than this is at rest (its new flight starts where it is)."""
+
+
+@dataclass(frozen=True)
+class _Brake:
+    """A moving vehicle's straight stop ahead along its velocity, before its changed flight: the new
+    flight starts at rest at ``stop``, ``steps`` samples of ``dt`` after the re-plan time (position
+    and velocity continuous with the flight it is on; it hovers at ``stop`` for the rest of the last step)."""
+
+    start: FloatArray
+    velocity: FloatArray
+    decel: float
+    steps: int
+    dt: float
+    clearance: float = math.inf  # of the stopping segment, metres
+
+    @property
+    def speed(self) -> float:
+        return float(np.linalg.norm(self.velocity))
+
+    @property
+    def time(self) -> float:
+        """Seconds from the re-plan time to rest."""
+        return self.speed / self.decel
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the re-plan time to the new flight's start (whole samples)."""
+        return self.steps * self.dt
+
+    @property
+    def stop(self) -> FloatArray:
+        out: FloatArray = self.start + self.velocity * (self.time / 2.0)
+        return out
+
+    def state(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Position and velocity at times tau after the re-plan time."""
+        tt = np.clip(tau, 0.0, self.time)[:, None]
+        unit = self.velocity / max(self.speed, 1e-12)
+        pos: FloatArray = self.start + unit * (self.speed * tt - 0.5 * self.decel * tt * tt)
+        vel: FloatArray = unit * (self.speed - self.decel * tt)
+        return pos, vel
+
+
+def _brake(st: VehicleState, uav: UAV, world: World, mission: Mission, dt: float) -> _Brake | None:
+    """The stop of a moving vehicle (None at rest, or where the straight stop would leave the margin:
+    then its new flight starts from rest where it is, a velocity step the autopilot absorbs)."""
+    v = np.asarray(st.velocity, dtype=np.float64)
+    speed = float(np.linalg.norm(v))
+    if speed < MOVING:
+        return None
+    decel = BRAKE_SHARE * uav.max_accel
+    start = np.asarray(st.position, dtype=np.float64)
+    out = _Brake(start, v, decel, math.ceil(speed / decel / dt - 1e-9), dt)
+    cert = certify(world, np.vstack([start, out.stop]), mission.safety_margin, mission.ceiling_of(uav))
+    return replace(out, clearance=float(cert.min_clearance)) if cert.ok else None
+
+
+@dataclass
+class _Problem:
+    """The re-plan's instance: pool tasks (node 1..P), the candidates, and their start nodes."""
+
+    mission: Mission
+    now: float  # the mission clock of the re-plan: every changed flight starts here
+    pool: list[str]  # task ids, mission order; node i + 1
+    candidates: list[str]  # fleet order
+    dropped: set[str]
+    states: dict[str, VehicleState]
+    start_node: dict[str, int]  # candidate -> node of ``sub`` it starts at (0, a pool task, or its own)
+    airborne: dict[str, bool]
+    brakes: dict[str, _Brake]  # the candidates that are moving: where and when they come to rest
+    warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
+    sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
+    flown_legs: dict[tuple[str, str, float, float], Leg]  # the plan's legs stage 3 may reuse (_flown_legs)
+    unplaceable: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def ids(self) -> list[str]:
+        return ["depot", *self.pool]
+
+    def origin(self, uid: str) -> FloatArray:
+        """Where the candidate's new flight starts: its stop if it is moving, else its position."""
+        b = self.brakes.get(uid)
+        return b.stop if b is not None else np.asarray(self.states[uid].position, dtype=np.float64)
+
+    def lead_time(self, uid: str) -> float:
+        """Seconds from the re-plan time to the start of the candidate's new flight (its braking)."""
+        b = self.brakes.get(uid)
+        return b.duration if b is not None else 0.0
+
+    def start_name(self, c: int) -> str:
+        node = self.start_node[self.candidates[c]]
+        return self.ids[node] if node <= len(self.pool) else f"@{self.candidates[c]}"
+
+
+def replan(
+    mission: Mission,
+    plan: Plan,
+    states: Mapping[str, VehicleState],
+    dropped: set[str],
+    settings: PlannerSettings | None = None,
+    path_store: PathStore | None = None,
+    options: ReplanOptions | None = None,
+) -> Replan:
+    """Re-allocate the dropped vehicles' unserved tasks among the vehicles still flying (module doc).
+
+    ``states`` holds the vehicles' current states on the mission clock; every changed flight starts
+    at the latest state time. A vehicle with no state, or one that has landed, keeps its plan and
+    takes no new task. ``path_store`` should be the one the plan was made with (then only the pairs
+    from the new start nodes are planned). Deterministic for the settings' seed.
+    """
+    s = merged(settings or PlannerSettings(), mission.planner)
+    opts = options or ReplanOptions()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    world = World.from_mission(mission)
+    prob = _problem(mission, plan, states, dropped, world, s.smoothing.sample_dt)
+    if not prob.candidates or not prob.pool:
+        return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
+
+    t = time.perf_counter()
+    store = path_store if path_store is not None else MemoryPathStore()
+    pairwise = _stage1(prob, plan, world, s, store)
+    timings["stage1"] = time.perf_counter() - t
+    base = _instance(prob, pairwise)
+    limit = opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
+
+    warnings: list[str] = []
+    frozen: dict[int, str] = {}  # candidates kept on their old plan, and why
+    while True:
+        instance = base
+        for attempt in range(REPAIR_ROUNDS + 1):
+            t = time.perf_counter()
+            routes, lost = _allocate(instance, prob, frozen, s, opts, limit if attempt == 0 else limit / 4)
+            timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t
+            t = time.perf_counter()
+            smoothed = {c: _smooth(prob, pairwise, instance, world, c, r, s)
+                        for c, r in enumerate(routes) if r != prob.warm[c]}
+            timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t
+            over = {c: sm for c, sm in smoothed.items() if sm is not None and sm.duration > instance.budget[c] + 1e-6}
+            if not over or attempt == REPAIR_ROUNDS:
+                break
+            warnings.append(f"re-plan: {', '.join(prob.candidates[c] for c in over)} broke the endurance left after "
+                            f"smoothing; re-routing with the realised leg times (round {attempt + 1})")
+            instance = _with_realised(instance, smoothed)
+        for c, sm in over.items():
+            frozen[c] = (f"the re-planned route of {prob.candidates[c]} took {sm.duration:.1f} s after smoothing, "
+                         f"over its endurance left {instance.budget[c]:.1f} s")
+        if over:
+            continue
+        t = time.perf_counter()
+        schedule = _deconflict(plan, prob, smoothed, s.smoothing.min_separation, s.smoothing.sample_dt,
+                               [float(b) for b in instance.budget])
+        timings["deconfliction"] = timings.get("deconfliction", 0.0) + time.perf_counter() - t
+        if not schedule.failed:
+            break
+        frozen.update(schedule.failed)
+    for c, why in frozen.items():
+        warnings.append(f"re-plan: {prob.candidates[c]} keeps its plan: {why}")
+    ids = prob.ids
+    for x, why in lost.items():
+        prob.unplaceable[ids[x]] = why
+    new_plans = {prob.candidates[c]: _uav_plan(prob, instance, c, routes[c], sm, schedule.wait.get(c, 0.0),
+                                                 s.smoothing.sample_dt) for c, sm in smoothed.items()}
+    reassigned = {ids[x]: prob.candidates[c] for c, r in enumerate(routes) for x in r[1:-1]
+                  if ids[x] not in prob.states[prob.candidates[c]].remaining}
+    return _finish(plan, prob, new_plans, warnings, reassigned, timings, t0, evaluate_routes(instance, routes),
+                   schedule.min_separation)
+
+
+def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str], world: World,
+             dt: float) -> _Problem:
+    """Who can still fly, which tasks are left, and each candidate's start node and warm route."""
+    fleet = {u.id: u for u in mission.fleet}
+    unknown = sorted((set(states) | set(dropped)) - set(fleet))
+    if unknown:
+        raise ValueError(f"states / dropped: UAVs {unknown} are not in the mission's fleet")
+    by_uav = {up.uav: up for up in plan.uavs}
+    now = max((st.time for st in states.values()), default=0.0)
+    served: set[str] = set()
+    for uid, up in by_uav.items():
+        st = states.get(uid)
+        served |= set(st.served) if st is not None else {x for x, _, dep in task_times(up) if dep <= now + 1e-9}
+    depot = np.asarray(mission.depot.position, dtype=np.float64)
+    candidates: list[str] = []
+    for u in mission.fleet:
+        st = states.get(u.id)
+        mine = by_uav.get(u.id)
+        if st is None or u.id in dropped or mine is None:
+            continue
+        landed = mine.trajectory is not None and now >= mine.trajectory.t[-1] - 1e-9
+        if landed and not st.remaining:
+            continue
+        candidates.append(u.id)
+    owners = [*candidates, *sorted(dropped)]
+    wanted = {x for uid in owners if uid in by_uav for x in by_uav[uid].tasks if x not in served}
+    pool = [t.id for t in mission.tasks if t.id in wanted]
+    index = {x: i + 1 for i, x in enumerate(pool)}
+    tasks = {t.id: t for t in mission.tasks}
+    start_node: dict[str, int] = {}
+    airborne: dict[str, bool] = {}
+    brakes: dict[str, _Brake] = {}
+    extra: list[Task] = []
+    warm: list[list[int]] = []
+    for uid in candidates:
+        st = states[uid]
+        p = np.asarray(st.position, dtype=np.float64)
+        airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
+        b = _brake(st, fleet[uid], world, mission, dt) if airborne[uid] else None
+        if b is not None:
+            brakes[uid] = b
+            p = b.stop
+        at = 0 if not airborne[uid] else next(
+            (index[x] for x in pool if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
+        here = (float(p[0]), float(p[1]), float(p[2]))
+        if at is None:
+            at = len(pool) + 1 + len(extra)
+            extra.append(Task.model_construct(id=f"@{uid}", position=here, service_time=0.0,
+                                              geo=None))
+        start_node[uid] = at
+        warm.append([0, *(index[x] for x in st.remaining if x in index), 0])
+    sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
+                                     "fleet": [fleet[uid] for uid in candidates]})
+    out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
+                   start_node, airborne, brakes, warm, sub, _flown_legs(mission, plan))
+    if not candidates:
+        for x in pool:
+            out.unplaceable[x] = "no vehicle is still flying that could take it"
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Stage 1: the pool's paths from the store, the new pairs from each start
+
+
+@dataclass(frozen=True)
+class _Stage1:
+    """The pool's pairwise paths (``pool``) and, per candidate starting between nodes, its row of travel
+    times to every pool node (``rows[c][j]``, None forbidden) and the paths behind them."""
+
+    pool: PairwisePaths
+    rows: dict[int, FloatArray]  # (P+1,) seconds, NaN forbidden
+    starts: dict[int, dict[int, FloatArray]]
+
+    def path(self, c: int, p: int, q: int) -> FloatArray:
+        """Candidate c's raw path p -> q (p beyond the pool's nodes: from its start)."""
+        if p >= self.pool.problem.n_tasks + 1:
+            return self.starts[c][q]
+        return self.pool.paths[(self.pool.geometry_class[c], p, q)]
+
+
+LEAD_SPACING = 10.0
+"""Metres between the seed vertices taken from a vehicle's own planned trajectory (refinement pulls them taut)."""
+
+
+def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store: PathStore) -> _Stage1:
+    """Stage 1 for the re-plan: every pool pair from the store (planned only where missing) and the new
+    start -> node pairs.
+
+    A start between nodes is where the vehicle flies its plan towards its next node, so each new
+    pair is seeded by the vehicle's own planned trajectory from there to the next node, then the
+    stored path on to the target (straight where in line of sight), pulled taut by stage 1's
+    certified refinement and certified at the margin. A start whose seeds do not certify (a
+    vehicle off its plan) is planned like any pair, by ``build_pairwise_paths`` (roadmap seeds).
+    """
+    n_pool = len(prob.pool)
+    pool_mission = prob.sub.model_copy(update={"tasks": prob.sub.tasks[:n_pool]})
+    pairwise = build_pairwise_paths(pool_mission, s.paths, store=store, seed=s.seed, world=world)
+    rows: dict[int, FloatArray] = {}
+    starts: dict[int, dict[int, FloatArray]] = {}
+    fallback: list[int] = []
+    by_uav = {up.uav: up for up in plan.uavs}
+    for c, uid in enumerate(prob.candidates):
+        if prob.start_node[uid] <= n_pool:
+            continue
+        got = _seeded_row(prob, by_uav[uid], pairwise, world, s, c)
+        if got is None:
+            fallback.append(c)
+        else:
+            rows[c], starts[c] = got
+    if fallback:
+        keep = [prob.start_node[prob.candidates[c]] - 1 for c in fallback]
+        sub = prob.sub.model_copy(update={"tasks": [*prob.sub.tasks[:n_pool], *(prob.sub.tasks[k] for k in keep)]})
+        full = build_pairwise_paths(sub, s.paths, store=store, seed=s.seed, world=world)
+        for k, c in enumerate(fallback):
+            node = n_pool + 1 + k
+            rows[c] = full.problem.times.matrix(c)[node, : n_pool + 1].copy()
+            cls = full.geometry_class[c]
+            starts[c] = {q: full.paths[(cls, node, q)] for q in range(n_pool + 1) if (cls, node, q) in full.paths}
+    return _Stage1(pairwise, rows, starts)
+
+
+def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: World, s: PlannerSettings,
+                c: int) -> tuple[FloatArray, dict[int, FloatArray]] | None:
+    """Candidate c's certified paths and eq. 9 times from its start to every pool node, seeded along its
+    own plan (``_stage1``); None when a seed fails certification (the caller plans those pairs afresh)."""
+    from planner.paths.matrix import REFINE_ROUNDS, REFINE_TRIES
+    from planner.paths.motion import travel_times
+    from planner.paths.roadmap import refine
+
+    uid = prob.candidates[c]
+    st = prob.states[uid]
+    n1 = len(prob.pool) + 1
+    index = {x: i + 1 for i, x in enumerate(prob.pool)}
+    nxt = next((index[x] for x in st.remaining if x in index), 0)
+    lead = _lead(up, prob.origin(uid), prob.now + prob.lead_time(uid), nxt, prob)
+    if lead is None:
+        return None
+    uav = prob.sub.fleet[c]
+    margin, ceiling = prob.mission.safety_margin, prob.mission.ceiling_of(uav)
+    nodes = np.asarray(prob.sub.node_positions()[:n1], dtype=np.float64)  # depot, then the pool
+    start = prob.origin(uid)
+    planning = margin + s.paths.extra_clearance
+    clear = world.clearance(np.vstack([start[None, :], nodes]))
+    need = np.maximum(np.minimum(np.minimum(clear[0], clear[1:]), planning), margin)
+    straight = world.segment_is_clear(np.repeat(start[None, :], n1, axis=0), nodes, need)
+    cls = pairwise.geometry_class[c]
+    seeds: list[FloatArray] = []
+    for q in range(n1):
+        if straight[q]:
+            seeds.append(np.vstack([start, nodes[q]]))
+        elif q == nxt:
+            seeds.append(lead)
+        else:
+            on = pairwise.paths.get((cls, nxt, q))
+            if on is None:
+                seeds.append(np.vstack([start, nodes[q]]))  # forbidden from the next node: let certification say
+                continue
+            seeds.append(np.vstack([lead, on[1:]]))
+    bent = [q for q in range(n1) if not straight[q]]
+    refined = refine(world, [seeds[q] for q in bent], need[bent], ceiling, REFINE_ROUNDS, REFINE_TRIES)
+    lines = list(seeds)
+    for q, line in zip(bent, refined, strict=True):
+        lines[q] = line
+    certs = certify_many(world, lines, margin, ceiling, exact=False)
+    for q, cert in enumerate(certs):
+        if not cert.ok:
+            raw = certify(world, seeds[q], margin, ceiling)
+            if not raw.ok:
+                return None
+            lines[q] = seeds[q]
+    tau = travel_times(lines, [uav])[0]
+    row: FloatArray = np.where(np.isfinite(tau), tau, np.nan)
+    return row, dict(enumerate(lines))
+
+
+def _lead(up: UavPlan, origin: FloatArray, now: float, nxt: int, prob: _Problem) -> FloatArray | None:
+    """The vehicle's planned trajectory from its position to its next node (vertices every LEAD_SPACING m),
+    starting at its reported position; None when the plan has no trajectory there."""
+    tr = up.trajectory
+    if tr is None or len(tr.t) < 2:
+        return None
+    target = np.asarray(prob.sub.node_positions()[nxt], dtype=np.float64)
+    ts = np.asarray(tr.t)
+    pos = np.asarray(tr.position)
+    ahead = pos[ts > now]
+    if not len(ahead):
+        return None
+    reach = np.flatnonzero(np.linalg.norm(ahead - target, axis=1) <= SAME_POINT)
+    if not len(reach):
+        return None
+    path = np.vstack([origin, ahead[: reach[0]], target])
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    keep = np.unique(np.concatenate([[0], np.searchsorted(arc, np.arange(LEAD_SPACING, arc[-1], LEAD_SPACING)),
+                                     [len(path) - 1]]))
+    out: FloatArray = path[keep]
+    return out
+
+
+def _instance(prob: _Problem, stage1: _Stage1) -> FleetProblem:
+    """Per candidate, the pool's matrix with row 0 from its start node (eq. 9 times), budget its endurance left."""
+    n1 = len(prob.pool) + 1
+    pool = stage1.pool.problem
+    times = np.empty((len(prob.candidates), n1, n1))
+    for c, uid in enumerate(prob.candidates):
+        times[c] = pool.times.matrix(c)[:n1, :n1]
+        start = prob.start_node[uid]
+        times[c, 0] = stage1.rows[c] if start > len(prob.pool) else pool.times.matrix(c)[start, :n1]
+        times[c, 0, 0] = 0.0  # the idle route [0, 0] costs nothing
+    return FleetProblem(
+        times=SharedTravelTimes(times, np.arange(len(prob.candidates), dtype=np.intp)),
+        service=pool.service[:n1].copy(),
+        budget=np.array([max(0.0, prob.states[uid].endurance_left - prob.lead_time(uid)) for uid in prob.candidates]),
+        beta=pool.beta, nodes=tuple(prob.ids), uavs=tuple(prob.candidates),
+        positions=None if pool.positions is None else pool.positions[:n1].copy(),
+    )
+
+
+def _with_realised(problem: FleetProblem, smoothed: Mapping[int, _Smoothed | None]) -> FleetProblem:
+    """The problem with every flown leg's time raised to its time after smoothing."""
+    return problem.with_legs({(c, p, q): seconds for c, sm in smoothed.items() if sm is not None
+                              for (p, q), seconds in sm.leg_times.items()})
+
+
+def _restricted(problem: FleetProblem, keep: list[int], nodes: list[int]) -> FleetProblem:
+    """The problem over some candidates (``keep``) and some nodes (``nodes``, 0 first)."""
+    idx = np.asarray(nodes, dtype=np.intp)
+    dense = np.stack([problem.times.matrix(c)[np.ix_(idx, idx)] for c in keep])
+    return FleetProblem(
+        times=SharedTravelTimes(dense, np.arange(len(keep), dtype=np.intp)), service=problem.service[idx].copy(),
+        budget=problem.budget[np.asarray(keep, dtype=np.intp)].copy(), beta=problem.beta,
+        uavs=None if problem.uavs is None else tuple(problem.uavs[c] for c in keep),
+        positions=None if problem.positions is None else problem.positions[idx].copy(),
+    )
+
+
+def _allocate(instance: FleetProblem, prob: _Problem, frozen: Mapping[int, str], s: PlannerSettings,
+              opts: ReplanOptions, limit: float) -> tuple[list[list[int]], dict[int, str]]:
+    """Routes for every candidate (frozen ones keep their warm route) and the tasks placed nowhere, with why.
+
+    The best, by (tasks placed, F + ``change_cost`` per changed vehicle), of: the warm routes with the
+    orphaned tasks inserted where F grows least; that improved by ruin-and-recreate on F (eq. 6) for
+    the search share of ``limit``; the paper's full stage 2 from scratch (partition, routing,
+    exchange refinement of eq. 16-21) on the same instance.
+    """
+    free = [c for c in range(len(prob.candidates)) if c not in frozen]
+    taken = {x for c in frozen for x in prob.warm[c][1:-1]}
+    nodes = [0, *(x for x in range(1, instance.n_tasks + 1) if x not in taken)]
+    routes = [list(r) for r in prob.warm]
+    if not free:
+        return routes, {x: "no vehicle still flying can take it" for x in nodes[1:] if
+                        not any(x in r for r in routes)}
+    sub = _restricted(instance, free, nodes)
+    local = {x: k for k, x in enumerate(nodes)}
+    warm_routes = [[local[x] for x in prob.warm[c]] for c in free]
+    fa = to_arrays(sub)
+    mask = feasibility_mask(fa)
+    beta = fa.beta
+    kept = {x for r in warm_routes for x in r[1:-1]}
+    warm = Solution.from_routes(fa, warm_routes)
+    warm.unassigned = {x: ORPHANED for x in fa.tasks if x not in kept}
+    insert_unassigned(fa, warm, beta, mask)
+    for k, r in enumerate(warm.routes):
+        if r != warm_routes[k]:
+            warm.set_route(fa, k, improve(fa.arc[k], r))
+    repair_budgets(fa, warm, beta, mask)
+    options = [warm]
+    if fa.n_tasks > 1:
+        rng = np.random.default_rng(s.seed)
+        y = horizontal_positions(sub, fa)
+        iterations = work_budget(fa, limit).search_iterations
+        options.append(ruin_and_recreate(fa, warm, y, mask, rng, iterations, lambda *_: None))
+        cold = solve_routes(sub, "paper-full", s.fleet, seed=s.seed)  # from scratch (no search: cheap)
+        cold_sol = Solution.from_routes(fa, cold.routes)
+        cold_sol.unassigned = {int(u.task): u.reason for u in cold.unassigned}
+        options.append(cold_sol)
+
+    def key(sol: Solution) -> tuple[int, float]:
+        changed = sum(r != w for r, w in zip(sol.routes, warm_routes, strict=True))
+        return len(sol.unassigned), sol.objective(beta) + opts.change_cost * changed
+
+    best = min(options, key=key)
+    for k, c in enumerate(free):
+        routes[c] = [nodes[x] for x in best.routes[k]]
+    lost = {nodes[x]: _reason(why) for x, why in best.unassigned.items()}
+    for x in fa.tasks:
+        if not mask[:, x].any():
+            lost[nodes[x]] = ("no vehicle still flying can serve it within its endurance left (its cheapest "
+                              "sortie from a vehicle's position to it and home is longer)")
+    return routes, lost
+
+
+ORPHANED = "no vehicle still flying can add it to its route within its endurance left"
+
+
+def _reason(why: str) -> str:
+    return why if why == ORPHANED else f"re-plan stage 2: {why}"
+
+
+@dataclass(frozen=True)
+class _Smoothed:
+    """One changed vehicle's new flight: legs, their time scaling, and any hover before the first leg."""
+
+    legs: list[SmoothedLeg]
+    timed: TimedRoute
+    pre_hold: float  # hover at the start before the first leg (the service of the task it is at), seconds
+    route: list[int]  # the flown nodes in re-plan numbering (node 0 first: the start; last: the depot)
+    names: list[str]  # the flown nodes' ids (``@uav`` for a start between nodes)
+    leg_times: dict[tuple[int, int], float]
+
+    @property
+    def duration(self) -> float:
+        return self.pre_hold + self.timed.duration
+
+
+def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: World, c: int,
+            route: list[int], s: PlannerSettings) -> _Smoothed | None:
+    """Stage 3 of one changed route from the vehicle's start (``smooth_uav`` on the route's own paths).
+
+    None for a vehicle on the ground at the depot that is left with nothing to fly.
+    """
+    uid = prob.candidates[c]
+    start = prob.start_node[uid]
+    nodes = [start, *route[1:]]  # the sub-mission's nodes flown; re-plan node 0 leaves from the start
+    flown = list(route)
+    names = [prob.start_name(c), *(prob.ids[x] for x in route[1:])]
+    pre_hold = 0.0
+    if nodes[0] == nodes[1]:  # at the depot with nothing to do, or at the task it is to serve first
+        if len(nodes) == 2:
+            return None
+        pre_hold = float(instance.service[route[1]])
+        nodes, flown, names = nodes[1:], flown[1:], names[1:]
+    cls = f"replan:{uid}"
+    paths = {(cls, k, k + 1): stage1.path(c, p, q) for k, (p, q) in enumerate(itertools.pairwise(nodes))}
+    service = [0.0] + [float(instance.service[q]) for q in nodes[1:]]
+    if all(v > 0 for v in service[1:-1]):  # a stop at every node: each leg is smoothed on its own
+        legs_fast, timed_fast = _smooth_reusing(prob, world, c, [paths[(cls, k, k + 1)] for k in range(len(nodes) - 1)],
+                                                names, service, s)
+        leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed_fast.profiles,
+                                                           strict=True)}
+        return _Smoothed(legs_fast, timed_fast, pre_hold, flown, names, leg_times)
+    chain = FleetProblem(times=SharedTravelTimes(np.zeros((1, len(nodes), len(nodes))), np.zeros(1, dtype=np.intp)),
+                         service=np.asarray(service), budget=instance.budget[c : c + 1].copy(), beta=instance.beta)
+    one = prob.sub.model_copy(update={"fleet": [prob.sub.fleet[c]]})
+    legs, timed, _ = smooth_uav(one, world, PairwisePaths(chain, [cls], paths), 0, list(range(len(nodes))),
+                                s.smoothing)
+    assert timed is not None
+    leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed.profiles, strict=True)}
+    return _Smoothed(legs, timed, pre_hold, flown, names, leg_times)
+
+
+def _smooth_reusing(prob: _Problem, world: World, c: int, raw: list[FloatArray], names: list[str],
+                    service: list[float], s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
+    """Stage 3 of a route that stops at every node: a leg the plan already flew smoothed (same nodes, same
+    curvature limit and ceiling, so the same stored path and the same smoothing problem) is taken from
+    the plan, certified as it was; only the new legs are smoothed. Then time scaling over all of them."""
+    uav = prob.sub.fleet[c]
+    mission = prob.mission
+    ceiling = mission.ceiling_of(uav)
+    key = (uav.max_curvature, ceiling)
+    fresh = [k for k in range(len(raw)) if (names[k], names[k + 1], *key) not in prob.flown_legs]
+    lo = np.asarray(mission.bounds.min, dtype=np.float64)
+    hi = np.asarray(mission.bounds.max, dtype=np.float64)
+    hi[2] = ceiling
+    problems = [leg_problem(raw[k], world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
+                            bounds=(lo, hi)) for k in fresh]
+    made = dict(zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True))
+    legs = [made[k] if k in made else _as_smoothed(prob.flown_legs[(names[k], names[k + 1], *key)], uav,
+                                                   mission.safety_margin) for k in range(len(raw))]
+    profiles = time_scale([leg.curve for leg in legs], uav, [True] * (len(legs) + 1))
+    return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
+
+
+def _as_smoothed(leg: Leg, uav: UAV, margin: float) -> SmoothedLeg:
+    """A leg of the plan (a certified cubic B-spline, no fallback) as stage 3's smoothed leg."""
+    assert leg.spline is not None
+    curve = Curve(BSpline(np.asarray(leg.spline.knots, dtype=np.float64),
+                          np.asarray(leg.spline.control_points, dtype=np.float64), leg.spline.degree))
+    raw = np.asarray(leg.raw_path, dtype=np.float64)
+    return SmoothedLeg(method="reused", curve=curve, raw=raw, length=leg.length,
+                       raw_length=float(np.linalg.norm(np.diff(raw, axis=0), axis=1).sum()),
+                       max_curvature=leg.max_curvature, min_clearance=leg.min_clearance, certified_margin=margin,
+                       fallback=None, repairs=0, curvature_over_limit=leg.max_curvature > uav.max_curvature + 1e-9,
+                       tangents_kept=True, compute_time=0.0)
+
+
+def _flown_legs(mission: Mission, plan: Plan) -> dict[tuple[str, str, float, float], Leg]:
+    """The plan's smoothed legs between nodes, by (from, to, curvature limit, ceiling) of their UAV:
+    the ones a re-planned route may take as they are (cubic, certified, no fallback shape)."""
+    fleet = {u.id: u for u in mission.fleet}
+    out: dict[tuple[str, str, float, float], Leg] = {}
+    for up in plan.uavs:
+        uav = fleet.get(up.uav)
+        for leg in up.legs:
+            if (uav is None or leg.spline is None or leg.spline.degree != 3 or leg.fallback
+                    or leg.from_.startswith("@") or leg.to.startswith("@")):
+                continue
+            out.setdefault((leg.from_, leg.to, uav.max_curvature, mission.ceiling_of(uav)), leg)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Deconfliction against the fixed flights
+
+
+@dataclass
+class _Schedule:
+    wait: dict[int, float]  # per changed candidate: the hover where it is before its new flight, seconds
+    failed: dict[int, str]
+    min_separation: float  # from now on, over every flight still in the air (inf: never two airborne)
+
+
+def _fixed_grid(plan: Plan, keep: Sequence[str], t0: float, dt: float, length: int) -> FloatArray:
+    """(length, len(keep), 3) positions of the unchanged flights every dt from t0 (NaN: on the ground)."""
+    by_uav = {up.uav: up for up in plan.uavs}
+    t = t0 + np.arange(length) * dt
+    grid = np.full((length, len(keep), 3), np.nan)
+    for j, uid in enumerate(keep):
+        tr = by_uav[uid].trajectory
+        if tr is None or len(tr.t) < 2:
+            continue
+        ts = np.asarray(tr.t)
+        pos = np.asarray(tr.position)
+        inside = (t >= ts[0]) & (t <= ts[-1])
+        for k in range(3):
+            grid[inside, j, k] = np.interp(t[inside], ts, pos[:, k])
+    return grid
+
+
+def _deconflict(plan: Plan, prob: _Problem, smoothed: Mapping[int, _Smoothed | None], min_sep: float,
+                dt: float, budget: Sequence[float]) -> _Schedule:
+    """Each changed flight, longest first, waits where it is the least multiple of 0.5 s at which it keeps
+    ``min_sep`` from every unchanged flight and every changed one placed before it, at every instant
+    (samples every dt keep ``min_sep + (v_i + v_j) dt / 2``, as in stage 3's deconfliction)."""
+    flights = {c: sm for c, sm in smoothed.items() if sm is not None}
+    changed = sorted(flights, key=lambda c: (-flights[c].duration, c))
+    moving = {prob.candidates[c] for c in smoothed}
+    keep = [up.uav for up in plan.uavs if up.uav not in moving and up.uav not in prob.dropped]
+    own = {c: _own_samples(flights[c], dt) for c in changed}
+    head = {c: _brake_samples(prob, prob.candidates[c]) for c in changed}
+    length = max([len(o) + len(head[c]) for c, o in own.items()] + [1]) + int(MAX_WAIT / dt) + 1
+    speeds = {u.id: u.max_speed for u in prob.mission.fleet}
+    air = _Airspace(length, len(keep) + len(changed))
+    fixed = _fixed_grid(plan, keep, prob.now, dt, length)
+    for j in range(len(keep)):
+        air.put(j, 0, fixed[:, j])
+    speed = np.array([speeds[u] for u in keep] + [speeds[prob.candidates[c]] for c in changed])
+    placed = list(range(len(keep)))
+    wait: dict[int, float] = {}
+    failed: dict[int, str] = {}
+    step = max(1, round(0.5 / dt))
+    for slot, c in enumerate(changed, start=len(keep)):
+        sm, samples = flights[c], own[c]
+        aloft = prob.airborne[prob.candidates[c]]
+        radius = min_sep + (speed[slot] + speed[placed]) * dt / 2.0
+        n = 0
+        while True:
+            hover = samples[:1].repeat(n, axis=0) if aloft else np.full((n, 3), np.nan)
+            track = np.concatenate([head[c], hover, samples])
+            if not placed or air.first_conflict(0, placed, np.nan_to_num(track, nan=1e12), radius) is None:
+                break
+            n += step
+            if n * dt > MAX_WAIT or sm.duration + n * dt > budget[c] + 1e-6:
+                break
+        if placed and (n * dt > MAX_WAIT or sm.duration + n * dt > budget[c] + 1e-6):
+            failed[c] = (f"no separation-keeping schedule for {prob.candidates[c]} within its endurance left "
+                         f"(it would have to wait {n * dt:.1f} s)")
+            continue
+        air.put(slot, 0, track)
+        placed.append(slot)
+        wait[c] = n * dt
+    return _Schedule(wait, failed, separation(air.grid[:, placed]))
+
+
+def _brake_samples(prob: _Problem, uid: str) -> FloatArray:
+    """A moving candidate's positions every dt from the re-plan time while it brakes ((0, 3) at rest)."""
+    b = prob.brakes.get(uid)
+    if b is None:
+        return np.zeros((0, 3))
+    return b.state(np.arange(b.steps, dtype=np.float64) * b.dt)[0]
+
+
+def _own_samples(sm: _Smoothed, dt: float) -> FloatArray:
+    """A changed flight's positions every dt from its start: the hover at a task it serves first, its legs."""
+    legs = _samples(sm.timed, dt)
+    pre = math.ceil(sm.pre_hold / dt - 1e-9)
+    out: FloatArray = np.concatenate([legs[:1].repeat(pre, axis=0), legs])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The result
+
+
+def _uav_plan(prob: _Problem, instance: FleetProblem, c: int, route: list[int], sm: _Smoothed | None,
+              wait: float, dt: float) -> UavPlan:
+    """The changed vehicle's new plan from its state: legs from its position, trajectory on the mission clock.
+
+    The trajectory starts at the re-plan time (``now``) where the vehicle is in the air (it hovers
+    there for ``wait`` plus any service of the task it is at), at take-off where it is on the ground;
+    ``departure_delay`` is the mission time it leaves its position.
+    """
+    uid = prob.candidates[c]
+    if sm is None:
+        return UavPlan(uav=uid, tasks=[], route_cost=0.0, departure_delay=prob.now)
+    hold0 = wait + sm.pre_hold
+    lead = prob.lead_time(uid)
+    timed = TimedRoute(sm.timed.profiles, sm.timed.holds, prob.now + lead + hold0)
+    traj = timed.sample(dt)
+    zero = (0.0, 0.0, 0.0)
+    if prob.airborne[uid] and hold0 > 0:
+        pre_t = [float(x) for x in prob.now + lead + np.arange(0.0, hold0 - 1e-9, dt)]
+        traj = Trajectory(t=pre_t + traj.t, position=[traj.position[0]] * len(pre_t) + traj.position,
+                          velocity=[zero] * len(pre_t) + traj.velocity,
+                          acceleration=None if traj.acceleration is None else [zero] * len(pre_t) + traj.acceleration)
+    legs = []
+    b = prob.brakes.get(uid)
+    if b is not None:
+        tau = np.arange(b.steps, dtype=np.float64) * b.dt
+        bp, bv = b.state(tau)
+        acc = -b.decel * b.velocity / max(b.speed, 1e-12)
+        ba = [tuple(map(float, acc)) if x < b.time else zero for x in tau]
+        traj = Trajectory(t=[float(x) for x in prob.now + tau] + traj.t,
+                          position=[(float(a), float(c), float(d)) for a, c, d in bp] + traj.position,
+                          velocity=[(float(a), float(c), float(d)) for a, c, d in bv] + traj.velocity,
+                          acceleration=None if traj.acceleration is None else [*ba, *traj.acceleration])
+        stop = float(np.linalg.norm(b.stop - b.start))
+        legs.append(Leg.model_validate({
+            "from": f"@{uid}", "to": sm.names[0],
+            "raw_path": [tuple(map(float, b.start)), tuple(map(float, b.stop))], "spline": None, "length": stop,
+            "planned_time": b.time, "duration": b.duration, "max_curvature": 0.0,
+            "min_clearance": b.clearance, "fallback": "braking to rest before the new flight",
+            "hold": 0.0,
+        }))
+    for k, (leg, prof) in enumerate(zip(sm.legs, timed.profiles, strict=True)):
+        p, q = sm.route[k], sm.route[k + 1]
+        legs.append(Leg.model_validate({
+            "from": sm.names[k], "to": sm.names[k + 1], "raw_path": [tuple(map(float, w)) for w in leg.raw],
+            "spline": leg.curve.to_model() if leg.curve.degree == 3 else None, "length": leg.length,
+            "planned_time": instance.travel(c, p, q) or 0.0, "duration": prof.duration,
+            "max_curvature": leg.max_curvature, "min_clearance": leg.min_clearance, "fallback": leg.fallback,
+            "hold": float(timed.holds[k]),
+        }))
+    cost = sum(instance.travel(c, p, q) or 0.0 for p, q in itertools.pairwise(route))
+    cost += sum(float(instance.service[x]) for x in route if x != 0)
+    duration = lead + hold0 + timed.duration
+    return UavPlan(uav=uid, tasks=[prob.ids[x] for x in route[1:-1]], route_cost=cost, realised_duration=duration,
+                   departure_delay=prob.now + lead + hold0,
+                   over_budget=duration > prob.states[uid].endurance_left + 1e-6, legs=legs,
+                   trajectory=traj)
+
+
+def _finish(plan: Plan, prob: _Problem, new_plans: dict[str, UavPlan], warnings: list[str],
+            reassigned: dict[str, str], timings: dict[str, float], t0: float, objective: ObjectiveValue | None,
+            min_separation: float | None) -> Replan:
+    """The full Plan: unchanged UAVs as they were, changed ones new, dropped ones idle from now on."""
+    uavs = []
+    notes = list(warnings)
+    for up in plan.uavs:
+        if up.uav in new_plans:
+            uavs.append(new_plans[up.uav])
+        elif up.uav in prob.dropped:
+            uavs.append(UavPlan(uav=up.uav, tasks=[], route_cost=0.0, departure_delay=prob.now))
+            notes.append(f"re-plan: {up.uav} dropped out at t = {prob.now:.1f} s")
+        else:
+            uavs.append(up)
+    unplaceable = [Unassigned(task=x, reason=prob.unplaceable[x]) for x in prob.pool if x in prob.unplaceable]
+    timings["total"] = time.perf_counter() - t0
+    out = plan.model_copy(update={
+        "uavs": uavs, "unassigned": [*plan.unassigned, *unplaceable],
+        "objective": objective if objective is not None else plan.objective,
+        "timings": {k: round(v, 4) for k, v in timings.items()},
+        "min_separation": min_separation if min_separation is not None else plan.min_separation,
+        "warnings": [*plan.warnings, *notes],
+    })
+    changed = tuple(up.uav for up in plan.uavs if up.uav in new_plans)
+    return Replan(out, changed, reassigned, unplaceable, dict(timings))
