@@ -382,17 +382,25 @@ def _hold_seconds(hold: float, autopilot: Autopilot) -> float:
 
 
 def build_mission(plan: UavPlan, mission: Mission, autopilot: Autopilot | None = None,
-                  options: BuildOptions | None = None) -> BuiltMission:
-    """The mission items flying ``plan``'s trajectory on ``autopilot`` (default: the UAV's own)."""
+                  options: BuildOptions | None = None, *, world: World | None = None) -> BuiltMission:
+    """The mission items flying ``plan``'s trajectory on ``autopilot`` (default: the UAV's own).
+
+    ``world``: the plan's obstacle World, built once by the caller (else built here from the mission when
+    the clearance is to be kept); it keeps the chords and the autopilot's corner cutting off the obstacles.
+    """
     options = options or BuildOptions()
     uav = next((u for u in mission.fleet if u.id == plan.uav), None)
     if uav is None:
         raise MissionBuildError(f"{plan.uav}: not in the mission's fleet")
     ap: Autopilot = autopilot or uav.autopilot
     limit = options.item_limit or DEFAULT_ITEM_LIMIT[ap]
+    if not (options.keep_clearance and mission.obstacles):
+        world = None
+    elif world is None:
+        world = World.from_mission(mission)
     tol = options.chord_tolerance
     for _ in range(12):
-        built = _build(plan, mission, ap, options, tol)
+        built = _build(_Context.of(plan, mission, uav, ap, options, world), tol)
         if len(built.items) <= limit:
             if tol != options.chord_tolerance:
                 built.notes.append(f"thinned to fit {limit} items: chord tolerance {tol:g} m "
@@ -406,44 +414,109 @@ def build_mission(plan: UavPlan, mission: Mission, autopilot: Autopilot | None =
     raise MissionTooLarge(f"{plan.uav}: cannot thin the mission under {limit} items")
 
 
-def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions, tol: float) -> BuiltMission:
-    traj = plan.trajectory
-    if traj is None or len(traj.t) < 2:
-        raise MissionBuildError(f"{plan.uav}: the plan has no sampled trajectory to build a mission from")
-    t = np.asarray(traj.t, dtype=np.float64)
-    p = np.asarray(traj.position, dtype=np.float64)
-    frame = LocalFrame.of(mission.origin)
-    uav_speed = next(u.max_speed for u in mission.fleet if u.id == plan.uav)
-    depot = np.asarray(mission.depot.position, dtype=np.float64)
-    home_z = float(depot[2])
-    home_lla = frame.to_geodetic(depot)
-    home = (float(home_lla[0]), float(home_lla[1]), mission.origin.alt + home_z)
+@dataclass(frozen=True)
+class _Context:
+    """What every step of one UAV's build reads: its trajectory, the frame, the depot, its navigation model."""
 
-    # take-off: straight up over the depot to the height the trajectory has when it leaves the depot
-    # (at least min_takeoff_altitude); the waypoints start where the trajectory is that high.
-    # Landing: the waypoints follow the trajectory down to land_altitude, then NAV_LAND (which first flies
-    # level to the depot from rest, then descends at the stack's landing speed: kept short and low).
+    plan: UavPlan
+    mission: Mission
+    uav: UAV
+    ap: Autopilot
+    options: BuildOptions
+    world: World | None
+    t: NDArray[np.float64]
+    p: NDArray[np.float64]
+    frame: LocalFrame
+    depot: NDArray[np.float64]
+    nav: WaypointNav
+
+    @classmethod
+    def of(cls, plan: UavPlan, mission: Mission, uav: UAV, ap: Autopilot, options: BuildOptions,
+           world: World | None) -> _Context:
+        traj = plan.trajectory
+        if traj is None or len(traj.t) < 2:
+            raise MissionBuildError(f"{plan.uav}: the plan has no sampled trajectory to build a mission from")
+        return cls(plan, mission, uav, ap, options, world, np.asarray(traj.t, dtype=np.float64),
+                   np.asarray(traj.position, dtype=np.float64), LocalFrame.of(mission.origin),
+                   np.asarray(mission.depot.position, dtype=np.float64), waypoint_nav(uav, ap))
+
+    @property
+    def home_z(self) -> float:
+        return float(self.depot[2])
+
+    @property
+    def home(self) -> tuple[float, float, float]:
+        """lat, lon, AMSL altitude of the depot."""
+        lla = self.frame.to_geodetic(self.depot)
+        return float(lla[0]), float(lla[1]), self.mission.origin.alt + self.home_z
+
+
+@dataclass
+class _Route:
+    """The nav points decided from the trajectory: key nodes, waypoints and their positions."""
+
+    takeoff_alt: float  # metres above the depot
+    j0: int  # sample where the trajectory reaches the take-off height (the first waypoint's)
+    j1: int  # sample where the waypoints end and NAV_LAND takes over
+    nodes: list[tuple[int, int, float, str]]  # (arrive sample, leave sample, hold, task id / "depot")
+    waypoints: list[tuple[int, float, str]]  # (sample, hold, task id or "")
+    connector: bool  # a waypoint where the trajectory reaches take-off height away from the depot
+    pos: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))  # take-off point + waypoints
+    leave: list[int] = field(default_factory=list)  # per nav point the sample its leg starts from
+
+
+@dataclass
+class _Timing:
+    """Per waypoint the commanded speed and the predicted seconds of the leg to it; take-off and landing."""
+
+    speeds: list[float]
+    span_predicted: dict[int, float]
+    climb: float
+    landing: float
+
+
+def _build(ctx: _Context, tol: float) -> BuiltMission:
+    route = _route(ctx, tol)
+    timing = _timing(ctx, route)
+    items, predicted_segments = _items(ctx, route, timing)
+    legs = _legs(ctx, route, timing, predicted_segments)
+    polyline = route.pos
+    followed = polyline[1:] if route.connector and len(polyline) > 2 else polyline
+    deviation = polyline_deviation(ctx.p[route.j0:route.j1 + 1], followed) if route.j1 > route.j0 else 0.0
+    return BuiltMission(ctx.plan.uav, ctx.ap, items, legs, polyline, tol, ctx.home, deviation)
+
+
+def _route(ctx: _Context, tol: float) -> _Route:
+    """Take-off: straight up over the depot to the height the trajectory has when it leaves the depot (at
+    least min_takeoff_altitude); the waypoints start where the trajectory is that high. Landing: the
+    waypoints follow the trajectory down to land_altitude, then NAV_LAND (which first flies level to the
+    depot from rest, then descends at the stack's landing speed: kept short and low)."""
+    p, home_z, options = ctx.p, ctx.home_z, ctx.options
     horiz0 = np.linalg.norm(p[:, :2] - p[0, :2], axis=1)
     i0 = max(int(np.argmax(horiz0 > tol)) - 1, 0) if np.any(horiz0 > tol) else len(p) - 1
     takeoff_alt = max(float(p[i0, 2]) - home_z, options.min_takeoff_altitude)
-    stops = _find_stops(plan, mission, t, p, tol)
-    world = World.from_mission(mission) if options.keep_clearance and mission.obstacles else None
+    stops = _find_stops(ctx.plan, ctx.mission, ctx.t, p, tol)
     first_arrival = stops[0].arrive if stops else len(p) - 1
     last_departure = stops[-1].depart if stops else 0
     high = np.flatnonzero(p[:first_arrival + 1, 2] - home_z >= takeoff_alt - 0.05)
     j0 = int(high[0]) if len(high) else first_arrival
     low = np.flatnonzero(p[last_departure:, 2] - home_z >= options.land_altitude)
-    j1 = last_departure + int(low[-1]) if len(low) else last_departure
-    j1 = max(j1, j0)
-
-    # ordered key points: (sample index where we arrive, sample index we leave from, hold, task id)
+    j1 = max(last_departure + int(low[-1]) if len(low) else last_departure, j0)
     nodes: list[tuple[int, int, float, str]] = [(j0, j0, 0.0, "depot")]
     nodes += [(s.arrive, s.depart, s.hold, s.task) for s in stops]
     nodes.append((max(j1, nodes[-1][1]), len(p) - 1, 0.0, "depot"))
+    connector = float(np.linalg.norm(p[j0, :2] - ctx.depot[:2])) > tol
+    route = _Route(takeoff_alt, j0, j1, nodes, _waypoints(ctx, nodes, j0, connector, tol), connector)
+    _place(ctx, route)
+    return route
 
-    # waypoints: per span between key points, simplified; each entry (sample index, hold, task or "")
+
+def _waypoints(ctx: _Context, nodes: list[tuple[int, int, float, str]], j0: int, connector: bool, tol: float
+               ) -> list[tuple[int, float, str]]:
+    """Per span between key nodes the simplified trajectory (each entry: sample, hold, task id or ""),
+    with the clearance the chords and the autopilot's corner cutting must keep."""
+    p, world, margin = ctx.p, ctx.world, ctx.mission.safety_margin
     waypoints: list[tuple[int, float, str]] = []
-    connector = float(np.linalg.norm(p[j0, :2] - depot[:2])) > tol
     if connector:
         waypoints.append((j0, 0.0, ""))  # where the trajectory reaches take-off height
     for (_, a_dep, _, _), (b_arr, _, b_hold, b_id) in itertools.pairwise(nodes):
@@ -451,47 +524,59 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
         if len(span) < 2:
             waypoints.append((b_arr, b_hold, b_id))
             continue
-        keep = simplify(span, tol, _clearance_guard(world, span, mission.safety_margin))
+        keep = simplify(span, tol, _clearance_guard(world, span, margin))
         for k in keep[1:-1]:
             waypoints.append((a_dep + k, 0.0, ""))
         waypoints.append((b_arr, b_hold, b_id))
     if waypoints and waypoints[-1][0] == j0 and len(waypoints) > 1:
         waypoints.pop()
     if world is not None:
-        waypoints = _corner_safe(waypoints, p, world, mission.safety_margin, options.acceptance_radius)
+        waypoints = _corner_safe(waypoints, p, world, margin, ctx.options.acceptance_radius)
+    return waypoints
 
-    pos = [p[j0].copy()]
-    pos[0][:2] = depot[:2]
-    pos[0][2] = home_z + takeoff_alt
-    pos += [p[i].copy() for i, _, _ in waypoints]
-    for (_i, _, tid), q in zip(waypoints, pos[1:], strict=True):
+
+def _place(ctx: _Context, route: _Route) -> None:
+    """The nav points' positions (the take-off point over the depot, tasks exactly) and legs' start samples."""
+    p, depot = ctx.p, ctx.depot
+    first = p[route.j0].copy()
+    first[:2] = depot[:2]
+    first[2] = ctx.home_z + route.takeoff_alt
+    pos = [first] + [p[i].copy() for i, _, _ in route.waypoints]
+    tasks = {task.id: task for task in ctx.mission.tasks}
+    for (_i, _, tid), q in zip(route.waypoints, pos[1:], strict=True):
         if tid and tid != "depot":
-            q[:] = next(task.position for task in mission.tasks if task.id == tid)
-    leave = [j0] + [next((n[1] for n in nodes if n[0] == i and n[3] == tid), i) for i, _, tid in waypoints]
-    # speeds: one per stop-to-stop span, the one at which the autopilot's own waypoint navigation
-    # (WaypointNav, with the parameters the GCS sets) flies the span in the plan's time
-    uav = next(u for u in mission.fleet if u.id == plan.uav)
-    nav = waypoint_nav(uav, ap)
-    pts = np.asarray(pos)
+            q[:] = tasks[tid].position
+    route.pos = np.asarray(pos)
+    route.leave = [route.j0] + [next((n[1] for n in route.nodes if n[0] == i and n[3] == tid), i)
+                                for i, _, tid in route.waypoints]
+
+
+def _timing(ctx: _Context, route: _Route) -> _Timing:
+    """Speeds: one per stop-to-stop span, the one at which the autopilot's own waypoint navigation
+    (WaypointNav, with the parameters the GCS sets) flies the span in the plan's time (or, with
+    ``speeds="mean"``, the plan's mean speed per leg); the predicted time of every leg under them."""
+    t, p, nav, depot, home_z = ctx.t, ctx.p, ctx.nav, ctx.depot, ctx.home_z
+    waypoints, leave, pts = route.waypoints, route.leave, route.pos
+    uav_speed = ctx.uav.max_speed
     speeds = [0.0] * len(waypoints)
     span_predicted: dict[int, float] = {}  # waypoint index -> predicted seconds of the leg to it
-    climb = nav.takeoff + takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
-    landing = (max(float(p[j1, 2]) - home_z, 0.0) / nav.land_speed
-               + nav.span_time(np.array([[*(depot[:2] - p[j1, :2]), 0.0]]), nav.speed_xy))
+    climb = nav.takeoff + route.takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
+    landing = (max(float(p[route.j1, 2]) - home_z, 0.0) / nav.land_speed
+               + nav.span_time(np.array([[*(depot[:2] - p[route.j1, :2]), 0.0]]), nav.speed_xy))
     first = 0
     for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
         d = np.diff(pts[first:k_end + 2], axis=0)
         planned_span = float(t[waypoints[k_end][0]] - t[leave[first]])
         # what the vehicle spends beyond the plan around the span is made up for on it: the stop's
         # settling, a hold rounded up to whole seconds, the vertical take-off and the landing
-        planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ap) - waypoints[k_end][1]
+        planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ctx.ap) - waypoints[k_end][1]
         if first == 0:
-            planned_span -= climb - float(t[j0] - t[0])
+            planned_span -= climb - float(t[route.j0] - t[0])
         if k_end == len(waypoints) - 1:
-            planned_span -= landing - float(t[-1] - t[j1])
+            planned_span -= landing - float(t[-1] - t[route.j1])
         planned_span = max(planned_span, 1e-3)
         v = nav.speed_for(d, planned_span, min(uav_speed, nav.speed_xy))
-        if options.speeds == "model":
+        if ctx.options.speeds == "model":
             speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
         else:  # the plan's mean speed between consecutive nav points
             for k in range(first, k_end + 1):
@@ -505,10 +590,16 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
         for k, dt_k in zip(range(first, k_end + 1), dts, strict=True):
             span_predicted[k] = total * dt_k / sum(dts)
         first = k_end + 1
+    return _Timing(speeds, span_predicted, climb, landing)
 
-    lat_lon = frame.to_geodetic(np.asarray(pos))
-    nan = float("nan")
-    yaw = nan if ap == "px4" else 0.0
+
+def _items(ctx: _Context, route: _Route, timing: _Timing) -> tuple[list[MissionItem], list[float]]:
+    """The MISSION_ITEM_INTs (home on ArduPilot, take-off, waypoints with holds and speed changes, land) and
+    per waypoint the predicted seconds of its leg with its hold."""
+    ap, options, frame, home_z, home = ctx.ap, ctx.options, ctx.frame, ctx.home_z, ctx.home
+    pos, waypoints = route.pos, route.waypoints
+    lat_lon = frame.to_geodetic(pos)
+    yaw = float("nan") if ap == "px4" else 0.0
     items: list[MissionItem] = []
 
     def add(cmd: int, frame_: int, params: tuple[float, float, float, float], xyz: tuple[int, int, float]) -> None:
@@ -525,7 +616,7 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     home_xy = (to_e7(home[0]), to_e7(home[1]))
     if ap == "ardupilot":
         add(Cmd.NAV_WAYPOINT, Frame.GLOBAL, (0, 0, 0, 0), (*home_xy, home[2]))  # seq 0: home
-    add(Cmd.NAV_TAKEOFF, f_nav, (0, 0, 0, yaw), (*home_xy, alt(home_z + takeoff_alt)))
+    add(Cmd.NAV_TAKEOFF, f_nav, (0, 0, 0, yaw), (*home_xy, alt(home_z + route.takeoff_alt)))
     current_speed = -1.0
     spline = options.splines and ap == "ardupilot"
     accept = options.acceptance_radius if ap == "px4" else 0.0
@@ -539,21 +630,24 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
 
     for k, (_, hold, tid) in enumerate(waypoints):
         if ap == "px4":  # PX4 runs a DO item when the mission reaches it: before the leg it is for
-            change_speed(speeds[k])
-        last = k == len(waypoints) - 1
+            change_speed(timing.speeds[k])
         hold_s = _hold_seconds(hold, ap)
         xyz = (to_e7(float(lat_lon[k + 1][0])), to_e7(float(lat_lon[k + 1][1])), alt(float(pos[k + 1][2])))
-        if last:
+        if k == len(waypoints) - 1:
             add(Cmd.NAV_WAYPOINT, f_nav, (0, accept, 0, yaw), xyz)
         else:
             cmd = Cmd.NAV_SPLINE_WAYPOINT if spline and not tid else Cmd.NAV_WAYPOINT
             add(cmd, f_nav, (hold_s, accept, 0, yaw), xyz)
         if ap == "ardupilot":  # ArduPilot runs the DO items after a nav item as soon as that item starts
-            change_speed(speeds[k])
-        predicted_segments.append(span_predicted.get(k, 0.0) + hold_s)
+            change_speed(timing.speeds[k])
+        predicted_segments.append(timing.span_predicted.get(k, 0.0) + hold_s)
     add(Cmd.NAV_LAND, f_nav, (0, 0, 0, yaw), (*home_xy, alt(home_z)))
+    return items, predicted_segments
 
-    # per-leg timing: planned from the trajectory's own clock, predicted by the navigation model
+
+def _legs(ctx: _Context, route: _Route, timing: _Timing, predicted_segments: list[float]) -> list[LegTiming]:
+    """Per node-to-node leg: planned from the trajectory's own clock, predicted by the navigation model."""
+    t, nodes, waypoints = ctx.t, route.nodes, route.waypoints
     legs: list[LegTiming] = []
     seg = 0
     for n_from, n_to in itertools.pairwise(nodes):
@@ -565,14 +659,10 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
             if waypoints[seg - 1][2]:
                 break
         if n_from[3] == "depot" and n_from is nodes[0]:
-            planned += float(t[j0] - t[0])
-            predicted += climb
+            planned += float(t[route.j0] - t[0])
+            predicted += timing.climb
         if n_to is nodes[-1]:
             planned += float(t[-1] - t[n_to[0]])
-            predicted += landing
-        legs.append(LegTiming(n_from[3], n_to[3], planned, predicted, _hold_seconds(n_to[2], ap)))
-
-    polyline = np.asarray(pos)
-    followed = polyline[1:] if connector and len(polyline) > 2 else polyline
-    deviation = polyline_deviation(p[j0:j1 + 1], followed) if j1 > j0 else 0.0
-    return BuiltMission(plan.uav, ap, items, legs, polyline, tol, home, deviation)
+            predicted += timing.landing
+        legs.append(LegTiming(n_from[3], n_to[3], planned, predicted, _hold_seconds(n_to[2], ctx.ap)))
+    return legs

@@ -5,18 +5,21 @@ controller): the GCS streams position + velocity setpoints sampled from each UAV
 ``rate_hz`` -- PX4 OFFBOARD with SET_POSITION_TARGET_LOCAL_NED (the stream started before the mode
 switch, as PX4 requires), ArduPilot GUIDED with SET_POSITION_TARGET_GLOBAL_INT -- all vehicles on
 one shared clock. A watchdog per vehicle switches it to hold (or RTL) when its stream or its link
-stalls; the autopilot's own offboard-loss failsafe is the second line.
+stalls; the autopilot's own offboard-loss failsafe is the second line. ``TrajectoryFlight`` is the flight
+(phases per vehicle, ``abort``, ``splice``); ``fly_trajectories`` the one-call form of it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Literal
 
 import numpy as np
@@ -28,7 +31,9 @@ from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError, float32
 from gcs.mavlink.transport import Message, Transport, mavlink2, open_transport
 from gcs.mavlink.upload import VehicleLink
-from planner.model import Mission, Plan, Trajectory
+from planner.model import Mission, Plan, Trajectory, UavPlan
+
+log = logging.getLogger(__name__)
 
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 # (param2, param3) of MAV_CMD_DO_SET_MODE per autopilot and mode
@@ -243,6 +248,7 @@ class TrajectoryOptions:
     headroom: float = 1.3  # the vehicle's speed / acceleration limits set this far above the UAV's (see
     # builder.navigation_parameters): room for the position controller to correct its errors
     arm_lead: float = 2.0  # trajectory seconds before a later departure that its vehicle arms (and takes off)
+    splice_tolerance: float = 1.0  # metres the new trajectory of a splice may start from the old one at `at`
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
@@ -251,10 +257,33 @@ class TrajectoryOptions:
             raise ValueError("time_scale must be > 0")
 
 
+class Phase(Enum):
+    """Where one vehicle's trajectory flight is (``VehicleResult.phase``, reported through ``on_phase``)."""
+
+    PENDING = "pending"  # not started yet
+    CONNECTING = "connecting"  # link, telemetry, navigation parameters
+    WAITING = "waiting"  # on the ground, disarmed, until arm_lead before its later departure
+    ARMING = "arming"
+    TAKING_OFF = "taking_off"  # climbing to takeoff_altitude (before the fleet's clock reaches its departure)
+    TRACKING = "tracking"  # following the trajectory's setpoints
+    LANDING = "landing"  # past the end: the last (ground) setpoint held until touchdown
+    LANDED = "landed"  # touched down and disarmed
+    ABORTED = "aborted"  # stopped by abort() or the watchdog, switched to the abort / failsafe mode
+    LOST = "lost"  # its link went quiet: the failsafe command may not have reached it (its own failsafe acts)
+    FAILED = "failed"  # could not start (connect, parameters, arming refused)
+
+
+TERMINAL_PHASES = frozenset({Phase.LANDED, Phase.ABORTED, Phase.LOST, Phase.FAILED})
+AbortAction = Literal["rtl", "land", "hold"]
+
+
 @dataclass
-class TrajectoryResult:
+class VehicleResult:
+    """One vehicle's trajectory flight."""
+
     uav: str
-    completed: bool = False
+    phase: Phase = Phase.PENDING
+    completed: bool = False  # flown to the end of its trajectory (and landed, or land_timeout passed)
     setpoints: int = 0
     error: str | None = None
     watchdog: list[str] = field(default_factory=list)
@@ -262,6 +291,41 @@ class TrajectoryResult:
     start: float | None = None  # time.monotonic() at trajectory time 0 (the fleet's common start)
     vehicle_start: float | None = None  # the vehicle's own clock (time_boot_ms, s) at trajectory time 0
     notes: list[str] = field(default_factory=list)
+    phases: list[tuple[Phase, float]] = field(default_factory=list)  # (phase entered, time.monotonic())
+
+
+@dataclass
+class TrajectoryResult:
+    """The fleet's trajectory flight: one ``VehicleResult`` per UAV."""
+
+    vehicles: dict[str, VehicleResult]
+    start: float | None = None  # time.monotonic() at trajectory time 0
+
+    def __getitem__(self, uav: str) -> VehicleResult:
+        return self.vehicles[uav]
+
+    @property
+    def completed(self) -> bool:
+        return all(r.completed for r in self.vehicles.values())
+
+    @property
+    def landed(self) -> bool:
+        return all(r.landed for r in self.vehicles.values())
+
+
+@dataclass(frozen=True)
+class FlightSample:
+    """One GLOBAL_POSITION_INT of a vehicle in trajectory mode, next to where its trajectory is then."""
+
+    uav: str
+    tau: float  # trajectory time on the vehicle's own clock
+    position: tuple[float, float, float]  # mission-local ENU, metres (height = depot + relative_alt)
+    velocity: tuple[float, float, float]  # ENU, m/s
+    planned: tuple[float, float, float]  # the trajectory's position at tau
+
+    @property
+    def error(self) -> float:
+        return float(np.linalg.norm(np.subtract(self.position, self.planned)))
 
 
 def sample(traj: Trajectory | tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], tau: float
@@ -365,34 +429,81 @@ class VehicleClock:
             return self._boot + min(ahead, self.max_extrapolation)
 
 
+
+Arrays4 = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+class _Track:
+    """The trajectory one vehicle flies (time, position, velocity, acceleration), swapped whole by a splice."""
+
+    def __init__(self, traj: Trajectory) -> None:
+        self.arrays = self._arrays(traj)
+
+    @staticmethod
+    def _arrays(traj: Trajectory) -> Arrays4:
+        t, p, v = (np.asarray(x, dtype=np.float64) for x in (traj.t, traj.position, traj.velocity))
+        acc = (np.asarray(traj.acceleration, dtype=np.float64) if traj.acceleration is not None
+               else np.gradient(v, t, axis=0) if len(t) > 1 else np.zeros((len(t), 3)))
+        return t, p, v, acc
+
+    @property
+    def end(self) -> float:
+        return float(self.arrays[0][-1])
+
+    def at(self, tau: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Position, velocity and acceleration at ``tau`` (held still, no feed-forward, outside the span)."""
+        t, p, v, a = self.arrays  # one read: a splice swaps the tuple whole
+        pos, vel = sample((t, p, v), tau)
+        acc = sample((t, a, a), tau)[0] if t[0] < tau < t[-1] else np.zeros(3)
+        return pos, vel, acc
+
+    def splice(self, traj: Trajectory, at: float, tolerance: float) -> None:
+        """From trajectory time ``at`` on, fly ``traj`` (on the same clock); before it, the old one."""
+        new = self._arrays(traj)
+        if not new[0][0] <= at <= new[0][-1]:
+            raise ValueError(f"at: {at:g} s is outside the new trajectory's span {new[0][0]:g}-{new[0][-1]:g} s")
+        jump = float(np.linalg.norm(self.at(at)[0] - sample((new[0], new[1], new[2]), at)[0]))
+        if jump > tolerance:
+            raise ValueError(f"trajectory: starts {jump:.2f} m from the flown one at {at:g} s "
+                             f"(splice_tolerance {tolerance:g} m)")
+        old = self.arrays
+        keep = old[0] < at
+        head = [x[keep] for x in old]
+        pos, vel, acc = self.at(at)
+        mid = [np.array([at]), pos[None], vel[None], acc[None]]
+        later = new[0] > at
+        tail = [x[later] for x in new]
+        t, p, v, a = (np.concatenate([h, m, s]) for h, m, s in zip(head, mid, tail, strict=True))
+        self.arrays = (t, p, v, a)
+
+
 class _Stream:
     """The setpoint sender of one vehicle (its own thread, so commands can block meanwhile)."""
 
-    def __init__(self, transport: Transport, link: VehicleLink, autopilot: Autopilot, traj: Trajectory,
+    def __init__(self, transport: Transport, link: VehicleLink, autopilot: Autopilot, track: _Track,
                  frame: LocalFrame, home: NDArray[np.float64], options: TrajectoryOptions,
                  clock: Callable[[], float]) -> None:
-        self.transport, self.link, self.autopilot, self.traj = transport, link, autopilot, traj
+        self.transport, self.link, self.autopilot, self.track = transport, link, autopilot, track
         self.frame, self.home, self.options, self.clock = frame, home, options, clock
-        self.arrays = (np.asarray(traj.t), np.asarray(traj.position), np.asarray(traj.velocity))
-        t = self.arrays[0]
-        acc = (np.asarray(traj.acceleration) if traj.acceleration is not None
-               else np.gradient(self.arrays[2], t, axis=0) if len(t) > 1 else np.zeros((len(t), 3)))
-        self.accel = (t, acc, acc)
         self.floor: tuple[float, float] | None = None  # (height above home, until trajectory time)
         self.stop = threading.Event()
         self.sent = 0
         self.last_sent = time.monotonic()
         self.thread = threading.Thread(target=self._run, daemon=True, name=f"setpoints-{link.system_id}")
 
+    def hold_floor(self, h: float) -> None:
+        """Hold ``h`` metres above home in the setpoints until the trajectory climbs through it."""
+        t, p = self.track.arrays[0], self.track.arrays[1]
+        above = np.flatnonzero(p[:, 2] - self.home[2] >= h)
+        self.floor = (h, float(t[above[0]]) if len(above) else float(t[-1]))
+
     def message(self, tau: float) -> object:
-        pos, vel = sample(self.arrays, tau)
-        t = self.arrays[0]
-        acc = sample(self.accel, tau)[0] if t[0] < tau < t[-1] else np.zeros(3)  # held: no feed-forward
+        pos, vel, acc = self.track.at(tau)
         stamp = int(max(tau, 0.0) * 1000) & 0xFFFFFFFF
         rel = pos - self.home
         if self.floor is not None and tau < self.floor[1] and rel[2] < self.floor[0]:
-            rel[2], vel[2], acc[2] = self.floor[0], 0.0, 0.0  # ArduPilot: hold the take-off height until
-            pos = rel + self.home  # the trajectory climbs through it
+            rel[2], vel[2], acc[2] = self.floor[0], 0.0, 0.0  # hold the take-off height until the
+            pos = rel + self.home  # trajectory climbs through it
         if self.autopilot == "px4":  # local NED at home (the EKF origin)
             return mavlink2.MAVLink_set_position_target_local_ned_message(
                 stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_LOCAL_NED,
@@ -424,158 +535,451 @@ class _Stream:
                 next_at = time.monotonic()
 
 
+class _StartGate:
+    """Where the fleet's vehicles meet before trajectory time runs: it starts once every vehicle arrived
+    (or left it, aborted); a vehicle that fails to start fails the gate for all (they start together)."""
+
+    def __init__(self, count: int) -> None:
+        self.missing = count
+        self.start: float | None = None
+        self.broken = False
+        self.cond = threading.Condition()
+
+    def arrive(self, timeout: float, check: Callable[[], None]) -> float:
+        """Wait for the others; returns the fleet's start (time.monotonic()). ``check`` may raise (an abort)."""
+        deadline = time.monotonic() + timeout
+        with self.cond:
+            self._gone()
+            while self.start is None and not self.broken:
+                if time.monotonic() > deadline:
+                    self.broken = True
+                    self.cond.notify_all()
+                    break
+                self.cond.wait(0.1)
+                check()
+            if self.start is None:
+                raise threading.BrokenBarrierError
+            return self.start
+
+    def leave(self) -> None:
+        with self.cond:
+            self._gone()
+
+    def fail(self) -> None:
+        with self.cond:
+            self.broken = True
+            self.cond.notify_all()
+
+    def _gone(self) -> None:
+        self.missing -= 1
+        if self.missing <= 0 and self.start is None:
+            self.start = time.monotonic()
+        self.cond.notify_all()
+
+
+class _Abort(Exception):
+    """The watchdog's (or the operator's) reason to stop streaming, and what to switch the vehicle to."""
+
+    def __init__(self, reason: str, action: AbortAction, phase: Phase = Phase.ABORTED) -> None:
+        super().__init__(reason)
+        self.action, self.phase = action, phase
+
+
+class TrajectoryFlight:
+    """Fly every listed UAV's trajectory by streamed setpoints, all on one clock (trajectory mode).
+
+    ``run()`` blocks until every vehicle is down, aborted, lost or failed. From other threads:
+    ``abort()`` stops vehicles (RTL, LAND or hold), ``splice()`` switches one onto a new trajectory from a
+    moment of the shared clock on (re-planning). ``on_phase(uav, phase)`` and ``on_sample(sample)`` are called
+    from the vehicles' threads (keep them short); ``transport(link)`` opens a link (default: its URL).
+    """
+
+    def __init__(self, plan: Plan, mission: Mission, links: Mapping[str, VehicleLink],
+                 options: TrajectoryOptions | None = None,
+                 transport: Callable[[VehicleLink], Transport] | None = None,
+                 on_sample: Callable[[FlightSample], None] | None = None,
+                 on_phase: Callable[[str, Phase], None] | None = None) -> None:
+        self.plan, self.mission, self.options = plan, mission, options or TrajectoryOptions()
+        self.links = dict(links)
+        self.open = transport or (lambda link: open_transport(link.url, signing_key=link.signing_key))
+        self.on_sample, self.on_phase = on_sample, on_phase
+        self.frame = LocalFrame.of(mission.origin)
+        self.home = np.asarray(mission.depot.position, dtype=np.float64)
+        self.result = TrajectoryResult({uav: VehicleResult(uav) for uav in self.links})
+        self.gate = _StartGate(len(self.links))
+        plans = {u.uav: u for u in plan.uavs}
+        self._vehicles = {uav: _Vehicle(self, uav, link, plans.get(uav)) for uav, link in self.links.items()}
+        self._ran = False
+        self._lock = threading.Lock()
+
+    def run(self) -> TrajectoryResult:
+        """Fly; blocks until every vehicle ended its flight (once per TrajectoryFlight)."""
+        with self._lock:
+            if self._ran:
+                raise RuntimeError("a TrajectoryFlight runs once")
+            self._ran = True
+        with ThreadPoolExecutor(max_workers=max(1, len(self._vehicles)), thread_name_prefix="trajectory") as pool:
+            for f in [pool.submit(v.run) for v in self._vehicles.values()]:
+                f.result()
+        self.result.start = self.gate.start
+        return self.result
+
+    def abort(self, uavs: set[str] | None = None, action: AbortAction = "rtl") -> None:
+        """Stop ``uavs`` (default: all) now: in the air switched to ``action``, on the ground not started."""
+        unknown = set(uavs or ()) - set(self._vehicles)
+        if unknown:
+            raise ValueError(f"uavs: not in this flight: {sorted(unknown)}")
+        for uav in (uavs if uavs is not None else set(self._vehicles)):
+            self._vehicles[uav].abort_with(action)
+
+    def splice(self, uav: str, trajectory: Trajectory, at: float) -> None:
+        """From trajectory time ``at`` (the fleet's clock, not yet passed) fly ``trajectory`` instead.
+
+        ``trajectory`` is on the same clock; its position at ``at`` must be within ``splice_tolerance`` of
+        the old one's. Raises ValueError (naming the field) otherwise, or when the vehicle's flight ended.
+        """
+        vehicle = self._vehicles.get(uav)
+        if vehicle is None:
+            raise ValueError(f"uav: {uav!r} is not in this flight")
+        vehicle.splice(trajectory, at)
+
+    def clock(self) -> float:
+        """Trajectory time on the GCS's wall clock: negative during the lead-in, shared by every vehicle."""
+        start = self.gate.start
+        if start is None:
+            return -self.options.lead_in
+        return (time.monotonic() - start) * self.options.time_scale
+
+
+class _Vehicle:
+    """One vehicle's flight through its phases (its own thread; ``TrajectoryFlight`` runs one per UAV)."""
+
+    def __init__(self, flight: TrajectoryFlight, uav: str, link: VehicleLink, up: UavPlan | None) -> None:
+        self.flight, self.uav, self.link, self.options = flight, uav, link, flight.options
+        self.res = flight.result.vehicles[uav]
+        self.autopilot = autopilot_of(uav, link, flight.mission)
+        self.track = _Track(up.trajectory) if up is not None and up.trajectory is not None else None
+        self.client: MissionClient | None = None
+        self.vclock: VehicleClock | None = None
+        self.stream: _Stream | None = None
+        self.own_start: float | None = None  # the vehicle's clock at the fleet's trajectory time 0
+        self.armed = self.arrived = False
+        self._abort: AbortAction | None = None
+        self._lock = threading.Lock()
+
+    # --- requests from other threads
+
+    def abort_with(self, action: AbortAction) -> None:
+        with self._lock:
+            self._abort = self._abort or action
+
+    def splice(self, trajectory: Trajectory, at: float) -> None:
+        with self._lock:
+            if self.track is None:
+                raise ValueError(f"uav: {self.uav} has no trajectory to splice into")
+            if self.res.phase in TERMINAL_PHASES:
+                raise ValueError(f"uav: {self.uav}'s flight has ended ({self.res.phase.value})")
+            if self.flight.gate.start is not None and at < (now := self.tau()):
+                raise ValueError(f"at: {at:g} s has passed ({self.uav} is at {now:.2f} s)")
+            self.track.splice(trajectory, at, self.options.splice_tolerance)
+
+    # --- the flight
+
+    def run(self) -> None:
+        try:
+            if self.track is None:
+                raise MissionProtocolError(FailureKind.REFUSED, f"{self.uav}: no trajectory in the plan")
+            self._connect()
+            departure = float(self.track.arrays[0][0])
+            deferred = departure > self.options.arm_lead
+            if not deferred:
+                self._arm_and_take_off()
+            self._start_with_the_fleet()
+            if deferred:
+                self._enter(Phase.WAITING)
+                while self.tau() < departure - self.options.arm_lead:
+                    self._check()
+                    assert self.client is not None
+                    self.client.next_message(frozenset({"HEARTBEAT"}), 0.05)
+                self._arm_and_take_off()
+            self._track()
+            self._land()
+        except _Abort as exc:
+            self._stop(exc)
+        except (MissionProtocolError, threading.BrokenBarrierError, OSError) as exc:
+            self.res.error = str(exc) or type(exc).__name__
+            self._enter(Phase.FAILED)
+            if not self.arrived:
+                self.flight.gate.fail()
+        finally:
+            if self.stream is not None:
+                self.stream.stop.set()
+                if self.stream.thread.ident is not None:  # started (ArduPilot: only after its take-off)
+                    self.stream.thread.join(timeout=2.0)
+                self.res.setpoints = self.stream.sent
+            if self.client is not None:
+                self.client.transport.close()
+
+    def _enter(self, phase: Phase) -> None:
+        self.res.phase = phase
+        self.res.phases.append((phase, time.monotonic()))
+        if self.flight.on_phase is not None:
+            try:
+                self.flight.on_phase(self.uav, phase)
+            except Exception:  # an observer's bug must not drop a vehicle mid-air
+                log.exception("on_phase callback failed")
+
+    def _check(self) -> None:
+        """Raise the operator's abort, if one was asked for."""
+        with self._lock:
+            action = self._abort
+        if action is not None:
+            raise _Abort("aborted by the operator", action)
+
+    def tau(self) -> float:
+        """This vehicle's trajectory time: its own clock since the fleet's start (or the wall clock)."""
+        if self.flight.gate.start is None:
+            return -self.options.lead_in
+        if self.own_start is not None and self.vclock is not None and (now := self.vclock.now()) is not None:
+            return now - self.own_start
+        return self.flight.clock()
+
+    def _connect(self) -> None:
+        """Link, telemetry, navigation parameters; the setpoint stream set up (PX4: started, before OFFBOARD)."""
+        self._enter(Phase.CONNECTING)
+        assert self.track is not None
+        self.vclock = VehicleClock(self.flight.open(self.link), self.link.system_id, self.options.time_scale)
+        self.client = client = connect(self.link, self.options.start_timeout, transport=self.vclock)
+        _ask_position(client, self.options.telemetry_hz)
+        if self.options.navigation:
+            self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
+                                             self.options.headroom)
+        self._check()
+        self.stream = _Stream(client.transport, self.link, self.autopilot, self.track, self.flight.frame,
+                              self.flight.home, self.options, self.tau)
+        self.stream.hold_floor(self.options.takeoff_altitude)
+        if self.autopilot == "ardupilot":
+            set_mode(client, self.autopilot, "guided")
+        else:
+            self.stream.thread.start()
+            lead_end = time.monotonic() + self.options.lead_in / self.options.time_scale  # stream before the switch
+            while time.monotonic() < lead_end:
+                client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
+
+    def _start_with_the_fleet(self) -> None:
+        """Meet the others at the gate; trajectory time 0 is when the last arrived (on each vehicle's clock)."""
+        assert self.vclock is not None
+        self.arrived = True  # counted at the gate from here on (an abort while waiting must not leave it again)
+        start = self.flight.gate.arrive(self.options.start_timeout, self._check)
+        if self.options.clock == "vehicle" and (now := self.vclock.now()) is not None:
+            self.own_start = now - (time.monotonic() - start) * self.options.time_scale
+        else:
+            self.res.notes.append("trajectory time on the GCS's wall clock (no vehicle time seen)")
+        self.res.start, self.res.vehicle_start = start, self.own_start
+
+    def _arm_and_take_off(self) -> None:
+        """ArduPilot (in GUIDED): arm, NAV_TAKEOFF, then stream. PX4 (already streaming): arm, then OFFBOARD."""
+        assert self.client is not None and self.stream is not None
+        self._check()
+        self._enter(Phase.ARMING)
+        arm(self.client)
+        self.armed = True
+        self._enter(Phase.TAKING_OFF)
+        if self.autopilot == "ardupilot":
+            self._take_off_ardupilot()
+            self.stream.thread.start()
+        else:
+            set_mode(self.client, self.autopilot, "offboard")
+            self._climb_to(self.options.takeoff_altitude)  # PX4 ramps its take-off up (MPC_TKO_RAMP_T)
+
+    def _take_off_ardupilot(self) -> None:
+        """ArduCopter in GUIDED stays on the ground on position targets alone (4.7.0-dev): MAV_CMD_NAV_TAKEOFF
+        to ``takeoff_altitude`` first and wait until it is nearly there; the setpoints hold that height until the
+        trajectory climbs through it. A vehicle without the command (the mock) is told so in a note."""
+        assert self.client is not None
+        h = self.options.takeoff_altitude
+        result = self.client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, h)
+        if result == 3:  # MAV_RESULT_UNSUPPORTED
+            self.res.notes.append("the vehicle does not take NAV_TAKEOFF: position targets from the ground")
+            return
+        if result != 0:
+            raise _refused("take off", result)
+        self._climb_to(h)
+
+    def _climb_to(self, h: float, settle: float = 4.0) -> None:
+        """Wait until the vehicle reports 80 % of ``h`` above home, or ``settle`` seconds of its own time passed
+        (it takes off before its departure: both stacks spend seconds leaving the ground that the plan does not
+        have). PX4 v1.16.0's altitude estimate near the ground is off by up to 0.6 m either way, so its climb is
+        also taken as done after its 3 s take-off ramp (MPC_TKO_RAMP_T) and a second."""
+        assert self.client is not None
+        deadline = time.monotonic() + self.options.start_timeout
+        first: float | None = None
+        while time.monotonic() < deadline:
+            self._check()
+            msg = self.client.next_message(frozenset({"GLOBAL_POSITION_INT"}), 0.5)
+            if msg is None:
+                continue
+            first = msg.time_boot_ms / 1000.0 if first is None else first
+            if msg.relative_alt / 1000.0 >= 0.8 * h or msg.time_boot_ms / 1000.0 - first >= settle:
+                return
+        raise MissionProtocolError(FailureKind.TIMEOUT, f"did not reach the take-off height {h:g} m")
+
+    def _track(self) -> None:
+        """Follow the trajectory to its end, then hold the last (ground) setpoint until touchdown."""
+        assert self.vclock is not None and self.stream is not None and self.track is not None
+        self._enter(Phase.TRACKING)
+        watch = _Watchdog(self.autopilot, self.options, self.vclock, self.stream)
+        down = _Touchdown(self.options)
+        seen: Message | None = None
+        while not (down.landed and self.tau() >= self.track.end) and self.tau() < self.track.end + \
+                self.options.land_timeout:
+            self._check()
+            self.vclock.drain()  # judged on the newest of each, dated on arrival: a backlog must not lag it
+            time.sleep(0.02)
+            watch.check()
+            tau = self.tau()
+            if tau >= self.track.end and self.res.phase is Phase.TRACKING:
+                self._enter(Phase.LANDING)
+            pos_msg = self.vclock.last_position
+            if pos_msg is not None and pos_msg is not seen:
+                seen = pos_msg
+                down.update(pos_msg, tau >= self.track.end and self.vclock.now() is not None)
+                self._report(pos_msg, tau)
+        self.res.completed = True
+        self.res.landed = down.landed
+
+    def _report(self, pos_msg: Message, tau: float) -> None:
+        if self.flight.on_sample is None:
+            return
+        frame = self.flight.frame
+        local = frame.to_local(np.array([pos_msg.lat * 1e-7, pos_msg.lon * 1e-7, self.flight.mission.origin.alt]))
+        local[2] = self.flight.home[2] + pos_msg.relative_alt / 1000.0
+        assert self.track is not None
+        planned = self.track.at(tau)[0]
+        s = FlightSample(self.uav, tau, (float(local[0]), float(local[1]), float(local[2])),
+                         (pos_msg.vy / 100.0, pos_msg.vx / 100.0, -pos_msg.vz / 100.0),
+                         (float(planned[0]), float(planned[1]), float(planned[2])))
+        try:
+            self.flight.on_sample(s)
+        except Exception:  # an observer's bug must not drop a vehicle mid-air
+            log.exception("on_sample callback failed")
+
+    def _land(self) -> None:
+        """Disarm after touchdown (LANDED), or report the vehicle left holding its last setpoint."""
+        if not self.res.landed:
+            self.res.notes.append(f"no touchdown {self.options.land_timeout:g} s after the end: left armed, holding")
+            return
+        self._disarm_when_landed()
+        self._enter(Phase.LANDED)
+
+    def _disarm_when_landed(self) -> None:
+        """Disarm after touchdown; a stack whose land detector has not yet said landed refuses (PX4: "Disarming
+        denied: not landed"), so retry for ``land_timeout``; a vehicle that disarmed itself is fine too."""
+        assert self.client is not None and self.vclock is not None
+        deadline = time.monotonic() + 2.0 * self.options.land_timeout / self.options.time_scale
+        landing = False
+        while True:
+            beat = self.vclock.last_heartbeat
+            if beat is not None and not beat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED:
+                return
+            try:
+                arm(self.client, False)
+                return
+            except MissionProtocolError as exc:
+                if time.monotonic() > deadline:
+                    self.res.notes.append(f"landed, but could not disarm: {exc}")
+                    return
+                if self.autopilot == "ardupilot" and not landing:
+                    # ArduCopter 4.7.0-dev in GUIDED on its ground target never declares itself landed (the
+                    # position controller keeps working): LAND mode, on the ground already, disarms on its own
+                    with contextlib.suppress(MissionProtocolError):
+                        set_mode(self.client, self.autopilot, "land")
+                        landing = True
+            time.sleep(0.5)
+
+    def _stop(self, exc: _Abort) -> None:
+        """The watchdog's or the operator's stop: an armed vehicle switched to the action, the rest not started."""
+        self.res.watchdog.append(str(exc))
+        self.res.error = str(exc)
+        if not self.arrived:
+            self.flight.gate.leave()
+        if self.armed and self.client is not None:
+            try:
+                set_mode(self.client, self.autopilot, exc.action, urgent=True)
+                self.res.watchdog.append(f"switched to {exc.action}")
+            except MissionProtocolError as exc2:
+                self.res.watchdog.append(f"could not switch to {exc.action}: {exc2}")
+        self._enter(exc.phase)
+
+
+class _Watchdog:
+    """A vehicle's link, setpoint stream and mode, checked on every pass of its flight loop."""
+
+    def __init__(self, autopilot: Autopilot, options: TrajectoryOptions, vclock: VehicleClock, stream: _Stream
+                 ) -> None:
+        self.autopilot, self.options, self.vclock, self.stream = autopilot, options, vclock, stream
+        self.awake_since = self.last_pass = self.switched = time.monotonic()
+
+    def check(self) -> None:
+        o = self.options
+        now = time.monotonic()
+        if now - self.last_pass > 0.2:  # this thread was stalled itself (a loaded machine): so may the
+            self.awake_since = now  # others have been; judge them only on time it was awake to see them
+        self.last_pass = now
+        beat = self.vclock.last_heartbeat  # one sent after the switch (a stale one shows the mode before)
+        if beat is not None and self.vclock.last_heartbeat_at > self.switched + 1.0 / o.time_scale and \
+                not _in_offboard(self.autopilot, beat.custom_mode):
+            raise _Abort("vehicle left offboard / guided mode (its own failsafe)", o.failsafe)
+        if (now - max(self.vclock.last_heartbeat_at, self.awake_since)) * o.time_scale > o.link_timeout:
+            raise _Abort(f"link stalled: no heartbeat for {o.link_timeout:g} s", o.failsafe, Phase.LOST)
+        if (now - max(self.stream.last_sent, self.awake_since)) * o.time_scale > o.stream_timeout:
+            raise _Abort(f"setpoint stream stalled for {o.stream_timeout:g} s", o.failsafe)
+
+
+class _Touchdown:
+    """Touchdown from GLOBAL_POSITION_INT: at the touchdown height and slow, or (PX4 v1.16.0, whose height on
+    the pad reads up to +0.6 m) at rest for 1.5 s of its own time after the trajectory ended on the ground."""
+
+    def __init__(self, options: TrajectoryOptions) -> None:
+        self.options = options
+        self.still_since: float | None = None
+        self.landed = False
+
+    def update(self, pos_msg: Message, ended: bool) -> None:
+        speed = float(np.linalg.norm([pos_msg.vx, pos_msg.vy, pos_msg.vz])) / 100.0
+        boot = pos_msg.time_boot_ms / 1000.0
+        if speed >= 0.2:
+            self.still_since = None
+        elif self.still_since is None:
+            self.still_since = boot
+        at_rest = ended and self.still_since is not None and boot - self.still_since >= 1.5
+        low = pos_msg.relative_alt / 1000.0 <= self.options.touchdown_height and speed < 0.3
+        self.landed = low or at_rest
+
+
 def fly_trajectories(
     plan: Plan,
     mission: Mission,
     vehicles: Mapping[str, VehicleLink],
     options: TrajectoryOptions | None = None,
     cancel: threading.Event | None = None,
-) -> dict[str, TrajectoryResult]:
-    """Fly every listed UAV's trajectory by streamed setpoints, all on one clock; blocks until done."""
+) -> dict[str, VehicleResult]:
+    """``TrajectoryFlight(...).run()`` per UAV; ``cancel`` set: every vehicle to the failsafe mode."""
     options = options or TrajectoryOptions()
-    cancel = cancel or threading.Event()
-    frame = LocalFrame.of(mission.origin)
-    home = np.asarray(mission.depot.position, dtype=np.float64)
-    plans = {u.uav: u for u in plan.uavs}
-    results = {uav: TrajectoryResult(uav) for uav in vehicles}
-    ready = threading.Barrier(len(vehicles)) if vehicles else None
-    start_wall: list[float] = []
-    start_lock = threading.Lock()
-
-    def wall_clock() -> float:
-        """Trajectory time on the GCS's wall clock: negative during the lead-in, shared by every vehicle."""
-        if not start_wall:
-            return -options.lead_in
-        return (time.monotonic() - start_wall[0]) * options.time_scale
-
-    def one(uav: str, link: VehicleLink) -> None:
-        res = results[uav]
-        up = plans.get(uav)
-        if up is None or up.trajectory is None:
-            res.error = f"{uav}: no trajectory in the plan"
-            if ready:
-                ready.abort()
-            return
-        autopilot = autopilot_of(uav, link, mission)
-        client: MissionClient | None = None
-        stream: _Stream | None = None
-        vclock: VehicleClock | None = None
-        own_start: list[float] = []  # the vehicle's clock at the fleet's trajectory time 0
-
-        def clock() -> float:
-            """This vehicle's trajectory time: its own clock since the fleet's start (or the wall clock)."""
-            if not start_wall:
-                return -options.lead_in
-            if own_start and vclock is not None and (now := vclock.now()) is not None:
-                return now - own_start[0]
-            return wall_clock()
-
-        try:
-            vclock = VehicleClock(open_transport(link.url, signing_key=link.signing_key), link.system_id,
-                                  options.time_scale)
-            client = connect(link, options.start_timeout, transport=vclock)
-            _ask_position(client, options.telemetry_hz)
-            if options.navigation:
-                res.notes += set_navigation(client, mission, uav, autopilot, options.headroom)
-            stream = _Stream(client.transport, link, autopilot, up.trajectory, frame, home, options, clock)
-            take_off_floor(stream, home, options.takeoff_altitude)
-            # a departure later than arm_lead arms only then: both stacks disarm a vehicle that idles on
-            # the ground (ArduCopter after 10 s, PX4 after COM_DISARM_PRFLT = 10 s)
-            departure = float(up.trajectory.t[0])
-            deferred = departure > options.arm_lead
-            if autopilot == "ardupilot":
-                set_mode(client, autopilot, "guided")
-            else:
-                stream.thread.start()
-                lead_end = time.monotonic() + options.lead_in / options.time_scale  # stream before the switch
-                while time.monotonic() < lead_end:
-                    client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
-            if not deferred:
-                _arm_and_go(client, autopilot, options, res, stream, home)
-            if ready:
-                ready.wait(timeout=options.start_timeout)
-            with start_lock:
-                if not start_wall:
-                    start_wall.append(time.monotonic())
-            if options.clock == "vehicle" and (now := vclock.now()) is not None:
-                own_start.append(now - (time.monotonic() - start_wall[0]) * options.time_scale)
-            else:
-                res.notes.append("trajectory time on the GCS's wall clock (no vehicle time seen)")
-            if deferred:
-                while clock() < departure - options.arm_lead:
-                    if cancel.is_set():
-                        raise _Abort("cancelled by the operator")
-                    client.next_message(frozenset({"HEARTBEAT"}), 0.05)
-                _arm_and_go(client, autopilot, options, res, stream, home)
-            res.start = start_wall[0]
-            res.vehicle_start = own_start[0] if own_start else None
-            end = float(up.trajectory.t[-1])
-            awake_since = last_pass = switched = time.monotonic()
-            touchdown = False
-            seen_position: Message | None = None
-            still_since: float | None = None
-            # past the end the last (landing) setpoint is held until the vehicle reports touchdown
-            while not (touchdown and clock() >= end) and clock() < end + options.land_timeout:
+    flight = TrajectoryFlight(plan, mission, vehicles, options)
+    done = threading.Event()
+    if cancel is not None:
+        def watch() -> None:
+            while not done.wait(0.05):
                 if cancel.is_set():
-                    raise _Abort("cancelled by the operator")
-                vclock.drain()  # judged on the newest of each, dated on arrival: a backlog must not lag it
-                time.sleep(0.02)
-                now = time.monotonic()
-                if now - last_pass > 0.2:  # this thread was stalled itself (a loaded machine): so may the
-                    awake_since = now  # others have been; judge them only on time it was awake to see them
-                last_pass = now
-                pos_msg = vclock.last_position
-                if pos_msg is not None and pos_msg is not seen_position:
-                    seen_position = pos_msg
-                    speed = float(np.linalg.norm([pos_msg.vx, pos_msg.vy, pos_msg.vz])) / 100.0
-                    # down: at the touchdown height, or (PX4 v1.16.0, whose height on the pad reads up to
-                    # +0.6 m) at rest for 1.5 s of its own time after the trajectory ended on the ground
-                    still_since = still_since if speed < 0.2 else None
-                    if speed < 0.2 and still_since is None:
-                        still_since = pos_msg.time_boot_ms / 1000.0
-                    at_rest = (clock() >= end and still_since is not None
-                               and pos_msg.time_boot_ms / 1000.0 - still_since >= 1.5 and vclock.now() is not None)
-                    touchdown = (pos_msg.relative_alt / 1000.0 <= options.touchdown_height and speed < 0.3) or at_rest
-                beat = vclock.last_heartbeat  # one sent after the switch (a stale one shows the mode before)
-                if beat is not None and vclock.last_heartbeat_at > switched + 1.0 / options.time_scale and \
-                        not _in_offboard(autopilot, beat.custom_mode):
-                    raise _Abort("vehicle left offboard / guided mode (its own failsafe)")
-                if (now - max(vclock.last_heartbeat_at, awake_since)) * options.time_scale > options.link_timeout:
-                    raise _Abort(f"link stalled: no heartbeat for {options.link_timeout:g} s")
-                if (now - max(stream.last_sent, awake_since)) * options.time_scale > options.stream_timeout:
-                    raise _Abort(f"setpoint stream stalled for {options.stream_timeout:g} s")
-            res.completed = True
-            res.landed = touchdown
-            if touchdown:
-                _disarm_when_landed(client, vclock, autopilot, options, res)
-            else:
-                res.notes.append(f"no touchdown {options.land_timeout:g} s after the end: left armed, holding")
-        except _Abort as exc:
-            res.watchdog.append(str(exc))
-            res.error = str(exc)
-            if client is not None:
-                try:
-                    set_mode(client, autopilot, options.failsafe, urgent=True)
-                    res.watchdog.append(f"switched to {options.failsafe}")
-                except MissionProtocolError as exc2:
-                    res.watchdog.append(f"could not switch to {options.failsafe}: {exc2}")
-        except (MissionProtocolError, threading.BrokenBarrierError, OSError) as exc:
-            res.error = str(exc) or type(exc).__name__
-            if ready:
-                ready.abort()
-        finally:
-            if stream is not None:
-                stream.stop.set()
-                if stream.thread.ident is not None:  # started (ArduPilot: only after its take-off)
-                    stream.thread.join(timeout=2.0)
-                res.setpoints = stream.sent
-            if client is not None:
-                client.transport.close()
+                    flight.abort(action=options.failsafe)
+                    return
 
-    with ThreadPoolExecutor(max_workers=max(1, len(vehicles)), thread_name_prefix="trajectory") as pool:
-        for f in [pool.submit(one, uav, link) for uav, link in vehicles.items()]:
-            f.result()
-    return results
+        threading.Thread(target=watch, daemon=True, name="trajectory-cancel").start()
+    try:
+        return flight.run().vehicles
+    finally:
+        done.set()
 
 
 def _ask_position(client: MissionClient, rate_hz: float) -> None:
@@ -586,88 +990,7 @@ def _ask_position(client: MissionClient, rate_hz: float) -> None:
         mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1e6 / rate_hz, 0, 0, 0, 0, 0))
 
 
-def _arm_and_go(client: MissionClient, autopilot: Autopilot, options: TrajectoryOptions, res: TrajectoryResult,
-               stream: _Stream, home: NDArray[np.float64]) -> None:
-    """ArduPilot (in GUIDED): arm, take off, then stream. PX4 (already streaming): arm, then OFFBOARD."""
-    arm(client)
-    if autopilot == "ardupilot":
-        _take_off(client, options, res, stream, home)
-        stream.thread.start()
-    else:
-        set_mode(client, autopilot, "offboard")
-        _climb_to(client, options, options.takeoff_altitude)  # PX4 ramps its take-off up (MPC_TKO_RAMP_T)
-
-
-def _take_off(client: MissionClient, options: TrajectoryOptions, res: TrajectoryResult, stream: _Stream,
-              home: NDArray[np.float64]) -> None:
-    """ArduCopter in GUIDED stays on the ground on position targets alone (4.7.0-dev): MAV_CMD_NAV_TAKEOFF
-    to ``takeoff_altitude`` first, wait until it is nearly there, and hold that height in the setpoints
-    until the trajectory climbs through it. A vehicle without the command (the mock) is told so in a note."""
-    h = options.takeoff_altitude
-    result = client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, h)
-    if result == 3:  # MAV_RESULT_UNSUPPORTED
-        res.notes.append("the vehicle does not take NAV_TAKEOFF: position targets from the ground")
-        return
-    if result != 0:
-        raise _refused("take off", result)
-    _climb_to(client, options, h)
-
-
-def take_off_floor(stream: _Stream, home: NDArray[np.float64], h: float) -> None:
-    """Hold ``h`` metres above home in the setpoints until the trajectory climbs through it."""
-    t, p = stream.arrays[0], stream.arrays[1]
-    above = np.flatnonzero(p[:, 2] - home[2] >= h)
-    stream.floor = (h, float(t[above[0]]) if len(above) else float(t[-1]))
-
-
-def _climb_to(client: MissionClient, options: TrajectoryOptions, h: float, settle: float = 4.0) -> None:
-    """Wait until the vehicle reports 80 % of ``h`` above home, or ``settle`` seconds of its own time have
-    passed (it takes off before the trajectory's clock runs: both stacks spend seconds leaving the ground
-    that the plan does not have). PX4 v1.16.0's altitude estimate near the ground is off by up to 0.6 m
-    either way, so its climb is also taken as done after its 3 s take-off ramp (MPC_TKO_RAMP_T) and a second."""
-    deadline = time.monotonic() + options.start_timeout
-    first: float | None = None
-    while time.monotonic() < deadline:
-        msg = client.next_message(frozenset({"GLOBAL_POSITION_INT"}), 0.5)
-        if msg is None:
-            continue
-        first = msg.time_boot_ms / 1000.0 if first is None else first
-        if msg.relative_alt / 1000.0 >= 0.8 * h or msg.time_boot_ms / 1000.0 - first >= settle:
-            return
-    raise MissionProtocolError(FailureKind.TIMEOUT, f"did not reach the take-off height {h:g} m")
-
-
-def _disarm_when_landed(client: MissionClient, vclock: VehicleClock, autopilot: Autopilot,
-                        options: TrajectoryOptions, res: TrajectoryResult) -> None:
-    """Disarm after touchdown; a stack whose land detector has not yet said landed refuses (PX4: "Disarming
-    denied: not landed"), so retry for ``land_timeout``; a vehicle that disarmed itself is fine too."""
-    deadline = time.monotonic() + 2.0 * options.land_timeout / options.time_scale
-    landing = False
-    while True:
-        beat = vclock.last_heartbeat
-        if beat is not None and not beat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED:
-            return
-        try:
-            arm(client, False)
-            return
-        except MissionProtocolError as exc:
-            if time.monotonic() > deadline:
-                res.notes.append(f"landed, but could not disarm: {exc}")
-                return
-            if autopilot == "ardupilot" and not landing:
-                # ArduCopter 4.7.0-dev in GUIDED on its ground target never declares itself landed (the
-                # position controller keeps working): LAND mode, on the ground already, disarms on its own
-                with contextlib.suppress(MissionProtocolError):
-                    set_mode(client, autopilot, "land")
-                    landing = True
-        time.sleep(0.5)
-
-
 def _in_offboard(autopilot: Autopilot, custom_mode: int) -> bool:
     if autopilot == "px4":
         return (custom_mode >> 16) & 0xFF == 6
     return custom_mode == 4
-
-
-class _Abort(Exception):
-    """The watchdog's reason to stop streaming."""

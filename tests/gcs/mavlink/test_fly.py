@@ -1,0 +1,127 @@
+"""TrajectoryFlight on the mock fleet: its phases, the operator's abort and a splice onto a new trajectory."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from gcs.mavlink.fly import FlightSample, Phase, TrajectoryFlight, TrajectoryOptions, _Track
+from planner.model import Mission, Plan, Trajectory
+from sitl_mocks.fleet import MockFleet
+from tests.support.links import vehicle_links
+from tests.support.plans import example_mission, home_of
+from tests.support.tracking import short_plan
+
+SPEEDUP = 4.0
+
+
+@pytest.fixture(scope="module")
+def short() -> tuple[Mission, Plan]:
+    mission, plan = short_plan(example_mission())
+    return mission, Plan.model_validate({**plan.model_dump(by_alias=True), "uavs": [
+        plan.uavs[0].model_dump(by_alias=True)]})  # uav1 alone: depot -> near-east -> depot
+
+
+def _lifted(traj: Trajectory, at: float, rise: float, over: float) -> Trajectory:
+    """``traj`` from ``at`` on raised smoothly by ``rise`` metres over ``over`` seconds (same clock)."""
+    t = np.asarray(traj.t)
+    s = np.clip((t - at) / over, 0.0, 1.0)
+    dz = rise * (3 * s**2 - 2 * s**3)
+    vz = np.where((t > at) & (t < at + over), rise * (6 * s - 6 * s**2) / over, 0.0)
+    p = np.asarray(traj.position).copy()
+    v = np.asarray(traj.velocity).copy()
+    p[:, 2] += dz
+    v[:, 2] += vz
+    return Trajectory(t=list(t), position=[tuple(q) for q in p], velocity=[tuple(q) for q in v])
+
+
+def test_a_flight_goes_through_its_phases_and_reports_samples(short: tuple[Mission, Plan]) -> None:
+    mission, plan = short
+    phases: list[Phase] = []
+    samples: list[FlightSample] = []
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+        flight = TrajectoryFlight(plan, mission, vehicle_links(fleet, ["uav1"]), TrajectoryOptions(time_scale=SPEEDUP),
+                                  on_sample=samples.append, on_phase=lambda uav, ph: phases.append(ph))
+        result = flight.run()
+    r = result["uav1"]
+    assert result.completed and result.landed and r.phase is Phase.LANDED, r
+    assert phases == [Phase.CONNECTING, Phase.ARMING, Phase.TAKING_OFF, Phase.TRACKING, Phase.LANDING, Phase.LANDED]
+    assert [p for p, _ in r.phases] == phases
+    assert result.start is not None and r.start == result.start
+    assert len(samples) > 50 and all(s.uav == "uav1" for s in samples)
+    airborne = [s for s in samples if 0.0 < s.tau < plan.uavs[0].trajectory.t[-1]]  # type: ignore[union-attr]
+    assert max(s.error for s in airborne) < 3.0  # the vehicle's own position next to the plan's
+    with pytest.raises(RuntimeError):
+        flight.run()
+
+
+def test_abort_lands_the_vehicle_where_it_is(short: tuple[Mission, Plan]) -> None:
+    mission, plan = short
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+        tracking = threading.Event()
+        flight = TrajectoryFlight(plan, mission, vehicle_links(fleet, ["uav1"]), TrajectoryOptions(time_scale=SPEEDUP),
+                                  on_phase=lambda uav, ph: ph is Phase.TRACKING and tracking.set())
+        runner = threading.Thread(target=flight.run)
+        runner.start()
+        assert tracking.wait(30.0)
+        time.sleep(3.0 / SPEEDUP)
+        with pytest.raises(ValueError, match="uavs"):
+            flight.abort({"nobody"})
+        flight.abort({"uav1"}, action="land")
+        runner.join(30.0)
+        assert not runner.is_alive()
+        r = flight.result["uav1"]
+        assert r.phase is Phase.ABORTED and not r.completed, r
+        assert r.watchdog == ["aborted by the operator", "switched to land"]
+        assert fleet.vehicles[0].mode == "land"
+
+
+def test_abort_before_the_start_leaves_the_vehicle_on_the_ground(short: tuple[Mission, Plan]) -> None:
+    mission, plan = short
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+        flight = TrajectoryFlight(plan, mission, vehicle_links(fleet, ["uav1"]), TrajectoryOptions(time_scale=SPEEDUP),
+                                  on_phase=lambda uav, ph: ph is Phase.CONNECTING and flight.abort())
+        r = flight.run()["uav1"]
+        assert r.phase is Phase.ABORTED and r.watchdog == ["aborted by the operator"], r
+        assert not fleet.vehicles[0].armed
+
+
+def test_splice_flies_the_new_trajectory_from_its_moment_on(short: tuple[Mission, Plan]) -> None:
+    mission, plan = short
+    old = plan.uavs[0].trajectory
+    assert old is not None
+    at = 6.0  # on the way out to the task
+    new = _lifted(old, at, rise=4.0, over=3.0)
+    samples: list[FlightSample] = []
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+        flight = TrajectoryFlight(plan, mission, vehicle_links(fleet, ["uav1"]), TrajectoryOptions(time_scale=SPEEDUP),
+                                  on_sample=samples.append,
+                                  on_phase=lambda uav, ph: ph is Phase.TRACKING and flight.splice("uav1", new, at))
+        result = flight.run()
+    assert result.completed, result
+    arrays = (np.asarray(old.t), np.asarray(old.position), np.asarray(old.velocity))
+    later = [s for s in samples if at + 4.0 < s.tau < at + 8.0]
+    assert later
+    from gcs.mavlink.fly import sample
+
+    for s in later:  # the vehicle flies the raised trajectory, 4 m above the old one
+        assert s.error < 2.0, s
+        assert s.position[2] - sample(arrays, s.tau)[0][2] > 2.5, s
+
+
+def test_splice_refuses_a_jump_or_a_moment_outside_the_trajectory(short: tuple[Mission, Plan]) -> None:
+    _, plan = short
+    old = plan.uavs[0].trajectory
+    assert old is not None
+    track = _Track(old)
+    jumped = _lifted(old, 5.0, rise=4.0, over=0.01)
+    with pytest.raises(ValueError, match="trajectory: starts"):
+        track.splice(jumped, 6.0, tolerance=1.0)
+    with pytest.raises(ValueError, match="at: "):
+        track.splice(old, old.t[-1] + 5.0, tolerance=1.0)
+    track.splice(_lifted(old, 6.0, 4.0, 3.0), 6.0, tolerance=1.0)
+    assert track.at(20.0)[0][2] == pytest.approx(np.interp(20.0, old.t, np.asarray(old.position)[:, 2]) + 4.0)
+    assert track.at(3.0)[0] == pytest.approx(np.asarray(old.position)[np.searchsorted(old.t, 3.0)], abs=1.0)
