@@ -11,6 +11,7 @@ stalls; the autopilot's own offboard-loss failsafe is the second line. ``Traject
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import queue
@@ -362,8 +363,14 @@ class VehicleClock:
                  ) -> None:
         self.transport, self.system_id, self.time_scale = transport, system_id, time_scale
         self.max_extrapolation = max_extrapolation
+        self._recent: collections.deque[tuple[float, float]] = collections.deque()  # (arrival, scale x arrival - boot)
+        self.lateness: list[float] = []  # s each GLOBAL_POSITION_INT came later than the best of the last 1 s
         self._boot: float | None = None
         self._at = 0.0
+        self.rate = time_scale  # the vehicle's seconds per wall second, measured (a loaded SITL runs slower)
+        self._rate_at = 0.0
+        self._points: collections.deque[tuple[float, float]] = collections.deque()  # (arrival, boot), last 5 s
+        self._best: collections.deque[tuple[float, float]] = collections.deque()  # (arrival, boot - rate x arrival)
         self._lock = threading.Lock()
         self._inbox: queue.Queue[Message] = queue.Queue(maxsize=1000)
         self.last_heartbeat: Message | None = None  # the newest HEARTBEAT of the autopilot (component 1)
@@ -387,12 +394,18 @@ class VehicleClock:
                     self.last_heartbeat, self.last_heartbeat_at = msg, time.monotonic()
                 elif kind == "GLOBAL_POSITION_INT":
                     self.last_position = msg
+                    self._note_delay(msg.time_boot_ms / 1000.0)
                 boot = getattr(msg, "time_boot_ms", None)
                 if boot is not None:
                     now, t = time.monotonic(), boot / 1000.0
                     with self._lock:
-                        if self._boot is None or t > self._boot or t < self._boot - 10.0:  # newer (or a reboot)
+                        if self._boot is not None and t < self._boot - 10.0:  # a reboot: start over
+                            self._boot = None
+                            self._points.clear()
+                            self._best.clear()
+                        if self._boot is None or t > self._boot:
                             self._boot, self._at = t, now
+                            self._note_boot(t, now)
             while True:  # a consumer that does not keep up loses the oldest messages, as a socket buffer would
                 try:
                     self._inbox.put_nowait(msg)
@@ -400,6 +413,55 @@ class VehicleClock:
                 except queue.Full:
                     with contextlib.suppress(queue.Empty):
                         self._inbox.get_nowait()
+
+    def _note_boot(self, t: float, now: float) -> None:
+        """Keep the least delayed message of the last second (the one whose boot time, run on at the measured
+        rate, says the latest present) and the rate itself, from the least delayed messages 4 s apart."""
+        pts = self._points
+        pts.append((now, t))
+        while pts[0][0] < now - 5.0:
+            pts.popleft()
+        if now - self._rate_at > 1.0 and now - pts[0][0] > 3.0:
+            self._rate_at = now
+
+            def least_delayed(a: float, b: float) -> tuple[float, float]:
+                return max((p for p in pts if a <= p[0] <= b), key=lambda p: p[1] - self.time_scale * p[0])
+
+            e, late = least_delayed(pts[0][0], pts[0][0] + 1.0), least_delayed(now - 1.0, now)
+            if late[0] - e[0] > 2.0:
+                self.rate = min(max((late[1] - e[1]) / (late[0] - e[0]), 0.2 * self.time_scale),
+                                1.2 * self.time_scale)
+                self._best.clear()
+                for a, b in pts:
+                    if a >= now - 1.0:
+                        self._push(a, b)
+        self._push(now, t)
+
+    def _push(self, arrival: float, boot: float) -> None:
+        key = boot - self.rate * arrival
+        best = self._best
+        while best and best[-1][1] <= key:
+            best.pop()
+        best.append((arrival, key))
+        while best[0][0] < arrival - 1.0:
+            best.popleft()
+
+    def _note_delay(self, boot: float) -> None:
+        now = time.monotonic()
+        offset = now * self.rate - boot
+        while self._recent and self._recent[0][0] < now - 1.0:
+            self._recent.popleft()
+        self._recent.append((now, offset))
+        if len(self.lateness) < 100_000:
+            self.lateness.append(offset - min(o for _, o in self._recent))
+
+    def summary(self) -> str:
+        """How late the vehicle's positions reached the GCS (a reader that falls behind shows here)."""
+        if not self.lateness:
+            return "vehicle clock: no GLOBAL_POSITION_INT seen"
+        p50, p99 = np.percentile(self.lateness, [50, 99])
+        return (f"vehicle clock: positions {p50:.2f} / {p99:.2f} / {max(self.lateness):.2f} s (median / 99th "
+                f"percentile / max) later than the least delayed of the second before")
 
     def send(self, msg: Message) -> None:
         self.transport.send(msg)
@@ -422,11 +484,17 @@ class VehicleClock:
         self.transport.close()
 
     def now(self) -> float | None:
+        """The vehicle's present: the least delayed message of the last second run on at the measured rate, at
+        most ``max_extrapolation`` vehicle seconds past the newest boot time seen (a stalled vehicle's clock)."""
         with self._lock:
             if self._boot is None:
                 return None
-            ahead = (time.monotonic() - self._at) * self.time_scale
-            return self._boot + min(ahead, self.max_extrapolation)
+            wall = time.monotonic()
+            if self._best:
+                est = self._best[0][1] + self.rate * wall
+            else:
+                est = self._boot + (wall - self._at) * self.time_scale
+            return min(max(est, self._boot), self._boot + self.max_extrapolation)
 
 
 
@@ -486,6 +554,7 @@ class _Stream:
         self.transport, self.link, self.autopilot, self.track = transport, link, autopilot, track
         self.frame, self.home, self.options, self.clock = frame, home, options, clock
         self.floor: tuple[float, float] | None = None  # (height above home, until trajectory time)
+        self.home_local = np.zeros(3)  # PX4: ENU of its home in its local (EKF origin) frame, HOME_POSITION x, y, z
         self.stop = threading.Event()
         self.sent = 0
         self.last_sent = time.monotonic()
@@ -504,10 +573,11 @@ class _Stream:
         if self.floor is not None and tau < self.floor[1] and rel[2] < self.floor[0]:
             rel[2], vel[2], acc[2] = self.floor[0], 0.0, 0.0  # hold the take-off height until the
             pos = rel + self.home  # trajectory climbs through it
-        if self.autopilot == "px4":  # local NED at home (the EKF origin)
+        if self.autopilot == "px4":  # local NED: the EKF origin, home at home_local in it
+            loc = rel + self.home_local
             return mavlink2.MAVLink_set_position_target_local_ned_message(
                 stamp, self.link.system_id, self.link.component_id, mavlink2.MAV_FRAME_LOCAL_NED,
-                TYPE_MASK_POS_VEL_ACC, float(rel[1]), float(rel[0]), float(-rel[2]),
+                TYPE_MASK_POS_VEL_ACC, float(loc[1]), float(loc[0]), float(-loc[2]),
                 float(vel[1]), float(vel[0]), float(-vel[2]), float(acc[1]), float(acc[0]), float(-acc[2]), 0, 0)
         g = self.frame.to_geodetic(pos)
         return mavlink2.MAVLink_set_position_target_global_int_message(
@@ -718,6 +788,10 @@ class _Vehicle:
                     self.stream.thread.join(timeout=2.0)
                 self.res.setpoints = self.stream.sent
             if self.client is not None:
+                if self.autopilot == "px4":
+                    with contextlib.suppress(OSError):
+                        _streams(self.client, PX4_QUIET, 0)
+                self.res.notes.append(self.vclock.summary() if self.vclock is not None else "")
                 self.client.transport.close()
 
     def _enter(self, phase: Phase) -> None:
@@ -750,6 +824,8 @@ class _Vehicle:
         assert self.track is not None
         self.vclock = VehicleClock(self.flight.open(self.link), self.link.system_id, self.options.time_scale)
         self.client = client = connect(self.link, self.options.start_timeout, transport=self.vclock)
+        if self.autopilot == "px4":
+            _streams(client, PX4_QUIET, -1)
         _ask_position(client, self.options.telemetry_hz)
         if self.options.navigation:
             self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
@@ -789,8 +865,27 @@ class _Vehicle:
             self._take_off_ardupilot()
             self.stream.thread.start()
         else:
+            self._home_in_local_frame()
             set_mode(self.client, self.autopilot, "offboard")
             self._climb_to(self.options.takeoff_altitude)  # PX4 ramps its take-off up (MPC_TKO_RAMP_T)
+
+    def _home_in_local_frame(self, tries: int = 4) -> None:
+        """PX4 sets its home at arming; its LOCAL_NED frame is the EKF origin, set when the estimator started.
+        On v1.16.0 SIH the two were up to 1.2 m apart in height (it hovered at 1.1 m above home on a ground
+        setpoint): the setpoints are placed at HOME_POSITION's x, y, z. A vehicle that sends none: at the origin."""
+        assert self.client is not None and self.stream is not None and self.vclock is not None
+        self.vclock.drain()  # a HOME_POSITION from before the arming is stale
+        for _ in range(tries):
+            self.client.transport.send(mavlink2.MAVLink_command_long_message(
+                self.client.target_system, self.client.target_component, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
+                float(mavlink2.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0))
+            msg = self.client.next_message(frozenset({"HOME_POSITION"}), 0.5)
+            if msg is not None:
+                self.stream.home_local = np.array([msg.y, msg.x, -msg.z], dtype=np.float64)
+                self.res.notes.append(f"home in the vehicle's local frame: {msg.y:.2f} E, {msg.x:.2f} N, "
+                                      f"{-msg.z:.2f} U m")
+                return
+        self.res.notes.append("no HOME_POSITION after arming: setpoints relative to the local origin")
 
     def _take_off_ardupilot(self) -> None:
         """ArduCopter in GUIDED stays on the ground on position targets alone (4.7.0-dev): MAV_CMD_NAV_TAKEOFF
@@ -980,6 +1075,25 @@ def fly_trajectories(
         return flight.run().vehicles
     finally:
         done.set()
+
+
+# PX4 v1.16.0's API link (the offboard one, MAVLink mode "onboard") streams these at up to 100 Hz of its own
+# time: at a 5x speed-up thousands of messages a wall second, that the GCS's reader must parse before it
+# sees the next GLOBAL_POSITION_INT. Switched off for the flight, back to their defaults after it.
+PX4_QUIET = ("ATTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ODOMETRY", "TIMESYNC",
+             "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT", "SERVO_OUTPUT_RAW",
+             "VFR_HUD", "ALTITUDE", "DISTANCE_SENSOR", "SYS_STATUS", "ESTIMATOR_STATUS", "VIBRATION",
+             "ACTUATOR_OUTPUT_STATUS", "SCALED_IMU", "SCALED_PRESSURE", "UTM_GLOBAL_POSITION", "BATTERY_STATUS")
+
+
+def _streams(client: MissionClient, names: tuple[str, ...], interval_us: float) -> None:
+    """MAV_CMD_SET_MESSAGE_INTERVAL for each of ``names`` (-1: off, 0: the vehicle's default), not waited for."""
+    for name in names:
+        msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
+        if msg_id is not None:
+            client.transport.send(mavlink2.MAVLink_command_long_message(
+                client.target_system, client.target_component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                msg_id, interval_us, 0, 0, 0, 0, 0))
 
 
 def _ask_position(client: MissionClient, rate_hz: float) -> None:

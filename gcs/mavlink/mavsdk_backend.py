@@ -9,39 +9,50 @@ verification still downloads and compares here, with the same rules as the pymav
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import replace
 from typing import Any
 
 from gcs.mavlink.items import MissionItem, MissionType
-from gcs.mavlink.protocol import PARAM_TYPE_REAL32, FailureKind, MissionProtocolError, Progress, float32
+from gcs.mavlink.protocol import (
+    MISSION_RESULT_TEXT,
+    PARAM_TYPE_REAL32,
+    FailureKind,
+    MissionProtocolError,
+    Progress,
+    float32,
+)
 from gcs.mavlink.transport import parse_url
 
+# MissionRawResult names that are MAV_MISSION_RESULTs: the pymavlink path's sentences (protocol.py)
+_MISSION_RESULTS: dict[str, tuple[FailureKind, int]] = {
+    "ERROR": (FailureKind.NACK, 1), "TOO_MANY_MISSION_ITEMS": (FailureKind.TOO_LARGE, 4),
+    "UNSUPPORTED": (FailureKind.NACK, 3), "INVALID_ARGUMENT": (FailureKind.NACK, 5),
+    "INVALID_SEQUENCE": (FailureKind.NACK, 13), "DENIED": (FailureKind.NACK, 14),
+    "TRANSFER_CANCELLED": (FailureKind.CANCELLED, 15),
+}
+# the link's results, shared by the MissionRaw and Param plugins
+_LINK_RESULTS: dict[str, tuple[FailureKind, str]] = {
+    "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle stopped answering"),
+    "NO_SYSTEM": (FailureKind.LINK, "no vehicle connected"),
+    "CONNECTION_ERROR": (FailureKind.LINK, "the connection failed"),
+}
 # MissionRawResult name -> (kind, sentence)
 _RESULTS: dict[str, tuple[FailureKind, str]] = {
-    "ERROR": (FailureKind.NACK, "the vehicle reported an error"),
-    "TOO_MANY_MISSION_ITEMS": (FailureKind.TOO_LARGE, "mission too large for the vehicle"),
+    **{name: (kind, MISSION_RESULT_TEXT[code]) for name, (kind, code) in _MISSION_RESULTS.items()},
+    **_LINK_RESULTS,
     "BUSY": (FailureKind.NACK, "the vehicle is busy with another transfer"),
-    "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle stopped answering"),
-    "INVALID_ARGUMENT": (FailureKind.NACK, "an item was refused as invalid"),
-    "UNSUPPORTED": (FailureKind.NACK, "the vehicle does not support this plan type or command"),
     "NO_MISSION_AVAILABLE": (FailureKind.NACK, "the vehicle has no plan of this type"),
-    "TRANSFER_CANCELLED": (FailureKind.CANCELLED, "the transfer was cancelled"),
-    "NO_SYSTEM": (FailureKind.LINK, "no vehicle connected"),
-    "DENIED": (FailureKind.NACK, "the vehicle denies mission commands from this GCS"),
     "MISSION_TYPE_NOT_CONSISTENT": (FailureKind.NACK, "items of mixed mission types"),
-    "INVALID_SEQUENCE": (FailureKind.NACK, "items out of sequence"),
     "PROTOCOL_ERROR": (FailureKind.NACK, "mission protocol error"),
     "INT_MESSAGES_NOT_SUPPORTED": (FailureKind.NACK, "the vehicle does not support MISSION_ITEM_INT"),
 }
-
-
 # ParamResult name -> (kind, sentence)
 _PARAM_RESULTS: dict[str, tuple[FailureKind, str]] = {
+    **_LINK_RESULTS,
     "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle did not confirm the value (no PARAM_VALUE with it)"),
-    "CONNECTION_ERROR": (FailureKind.LINK, "the connection failed"),
-    "NO_SYSTEM": (FailureKind.LINK, "no vehicle connected"),
     "DOES_NOT_EXIST": (FailureKind.REFUSED, "the vehicle has no such parameter"),
     "VALUE_OUT_OF_RANGE": (FailureKind.REFUSED, "the value is out of the parameter's range"),
     "PERMISSION_DENIED": (FailureKind.REFUSED, "the vehicle denied the change"),
@@ -111,6 +122,8 @@ class MavsdkBackend:
         self._raw: Any = None
         self._system: Any = None
         self._param: Any = None
+        self._telemetry: Any = None
+        self.home_timeout = 3.0  # seconds to wait for the vehicle's HOME_POSITION (MAVSDK asks for it itself)
         self.boot_grace = 6.0  # seconds after connecting in which NO_SPACE means "still booting"
         self._boot_grace_until = 0.0
 
@@ -218,7 +231,28 @@ class MavsdkBackend:
                                        f"vehicle kept {name} = {got:g} instead of {want:g} (parameter not set)")
         return got
 
+    def home(self) -> tuple[float, float, float] | None:
+        """The vehicle's HOME_POSITION (lat, lon, AMSL m) from MAVSDK's Telemetry plugin, for the same home-vs-depot
+        check as the pymavlink path (``upload.check_home``); None when none arrived within ``home_timeout``."""
+        if self._telemetry is None:
+            from mavsdk.plugins.telemetry import Telemetry
+
+            self._telemetry = Telemetry(self._system)
+        deadline = time.monotonic() + self.home_timeout
+        while not self.cancel.is_set():
+            h = self._telemetry.home()
+            lat, lon, alt = float(h.latitude_deg), float(h.longitude_deg), float(h.absolute_altitude_m)
+            if math.isfinite(lat) and math.isfinite(lon) and (lat, lon) != (0.0, 0.0):
+                return lat, lon, alt if math.isfinite(alt) else 0.0
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.1)
+        return None
+
     def close(self) -> None:
+        if self._telemetry is not None:
+            self._telemetry.destroy()
+            self._telemetry = None
         if self._param is not None:
             self._param.destroy()
             self._param = None

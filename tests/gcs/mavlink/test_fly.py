@@ -125,3 +125,48 @@ def test_splice_refuses_a_jump_or_a_moment_outside_the_trajectory(short: tuple[M
     track.splice(_lifted(old, 6.0, 4.0, 3.0), 6.0, tolerance=1.0)
     assert track.at(20.0)[0][2] == pytest.approx(np.interp(20.0, old.t, np.asarray(old.position)[:, 2]) + 4.0)
     assert track.at(3.0)[0] == pytest.approx(np.asarray(old.position)[np.searchsorted(old.t, 3.0)], abs=1.0)
+
+
+class _Delayed:
+    """A transport whose vehicle runs at ``rate`` seconds per wall second and whose messages come late."""
+
+    def __init__(self, rate: float, late: list[float]) -> None:
+        self.rate, self.late, self.t0, self.k = rate, late, time.monotonic(), 0
+
+    def recv(self, timeout: float) -> object | None:
+        time.sleep(0.005)
+        now = time.monotonic() - self.t0
+        delay = self.late[self.k % len(self.late)]
+        self.k += 1
+        from gcs.mavlink.transport import mavlink2
+
+        msg = mavlink2.MAVLink_global_position_int_message(int(max(now - delay, 0.0) * self.rate * 1000), 0, 0, 0,
+                                                           0, 0, 0, 0, 0)
+        msg._header = type("H", (), {"srcSystem": 1, "srcComponent": 1})()  # type: ignore[attr-defined]
+        return msg
+
+    def send(self, msg: object) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def test_the_vehicle_clock_follows_a_slow_vehicle_through_late_messages() -> None:
+    """A SITL at 3x where the GCS expects 5x, most of its messages read 0.1-0.3 s late: the clock keeps the
+    vehicle's present (the least delayed message, run on at the measured rate), not the lateness."""
+    from gcs.mavlink.fly import VehicleClock
+
+    link = _Delayed(3.0, [0.0] + [0.1, 0.2, 0.3] * 5)
+    clock = VehicleClock(link, 1, time_scale=5.0)  # type: ignore[arg-type]
+    try:
+        time.sleep(5.0)
+        errors = []
+        for _ in range(20):
+            got = clock.now()
+            truth = (time.monotonic() - link.t0) * 3.0
+            assert got is not None
+            errors.append(got - truth)
+            time.sleep(0.05)
+        assert clock.rate == pytest.approx(3.0, rel=0.05)
+        assert max(abs(e) for e in errors) < 0.1, errors
+    finally:
+        clock.close()

@@ -120,3 +120,18 @@ def test_qgc_plan_reimported_by_mavsdk_gives_the_same_items(plan: Plan, mission:
     assert compare_plans(_as_qgc(vp.built.items), mission_items, "px4" if autopilot == "px4" else "ardupilot") is None
     assert compare_plans(_as_qgc(vp.fence), fence_items, "px4") is None
     assert compare_plans(_as_qgc(vp.rally), rally_items, "px4") is None
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_mavsdk_backend_refuses_a_vehicle_away_from_the_depot(plan: Plan, mission: Mission,
+                                                              home: tuple[float, float, float], autopilot: str) -> None:
+    """The same home-vs-depot check (setting and message) as the pymavlink path, before anything is written."""
+    away = (home[0] + 500 / 111_195.0, home[1], home[2])
+    with MockFleet(1, autopilot, home=away) as fleet:  # type: ignore[arg-type]
+        link = vehicle_links(fleet, ["uav1"], backend="mavsdk")["uav1"]
+        before = fleet.vehicles[0].stored(MissionType.MISSION)
+        r = upload_fleet(plan, mission, {"uav1": link})["uav1"]
+        assert r.state is UploadState.REFUSED and r.items_sent == 0, r
+        assert "500 m from the plan's depot (limit 20 m)" in (r.error or "")
+        assert fleet.vehicles[0].stored(MissionType.MISSION) == before
+        assert upload_fleet(plan, mission, {"uav1": link}, UploadOptions(home_limit=600.0))["uav1"].ok
