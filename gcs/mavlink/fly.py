@@ -363,8 +363,7 @@ class VehicleClock:
                  ) -> None:
         self.transport, self.system_id, self.time_scale = transport, system_id, time_scale
         self.max_extrapolation = max_extrapolation
-        self._recent: collections.deque[tuple[float, float]] = collections.deque()  # (arrival, scale x arrival - boot)
-        self.lateness: list[float] = []  # s each GLOBAL_POSITION_INT came later than the best of the last 1 s
+        self.lateness: list[float] = []  # s each message came later than the least delayed of the last 1 s
         self._boot: float | None = None
         self._at = 0.0
         self.rate = time_scale  # the vehicle's seconds per wall second, measured (a loaded SITL runs slower)
@@ -394,7 +393,6 @@ class VehicleClock:
                     self.last_heartbeat, self.last_heartbeat_at = msg, time.monotonic()
                 elif kind == "GLOBAL_POSITION_INT":
                     self.last_position = msg
-                    self._note_delay(msg.time_boot_ms / 1000.0)
                 boot = getattr(msg, "time_boot_ms", None)
                 if boot is not None:
                     now, t = time.monotonic(), boot / 1000.0
@@ -436,6 +434,8 @@ class VehicleClock:
                     if a >= now - 1.0:
                         self._push(a, b)
         self._push(now, t)
+        if len(self.lateness) < 100_000:
+            self.lateness.append(self._best[0][1] - (t - self.rate * now))
 
     def _push(self, arrival: float, boot: float) -> None:
         key = boot - self.rate * arrival
@@ -446,22 +446,15 @@ class VehicleClock:
         while best[0][0] < arrival - 1.0:
             best.popleft()
 
-    def _note_delay(self, boot: float) -> None:
-        now = time.monotonic()
-        offset = now * self.rate - boot
-        while self._recent and self._recent[0][0] < now - 1.0:
-            self._recent.popleft()
-        self._recent.append((now, offset))
-        if len(self.lateness) < 100_000:
-            self.lateness.append(offset - min(o for _, o in self._recent))
-
     def summary(self) -> str:
-        """How late the vehicle's positions reached the GCS (a reader that falls behind shows here)."""
+        """How late the vehicle's messages reached the GCS's reader (one that falls behind shows here), and the
+        vehicle's measured rate (a loaded SITL runs slower than its speed-up)."""
         if not self.lateness:
-            return "vehicle clock: no GLOBAL_POSITION_INT seen"
+            return "vehicle clock: no time_boot_ms seen"
         p50, p99 = np.percentile(self.lateness, [50, 99])
-        return (f"vehicle clock: positions {p50:.2f} / {p99:.2f} / {max(self.lateness):.2f} s (median / 99th "
-                f"percentile / max) later than the least delayed of the second before")
+        return (f"vehicle clock: messages {p50:.2f} / {p99:.2f} / {max(self.lateness):.2f} s (median / 99th "
+                f"percentile / max) later than the least delayed of the second before; last measured rate "
+                f"{self.rate:.2f} vehicle s per wall s")
 
     def send(self, msg: Message) -> None:
         self.transport.send(msg)
@@ -484,17 +477,15 @@ class VehicleClock:
         self.transport.close()
 
     def now(self) -> float | None:
-        """The vehicle's present: the least delayed message of the last second run on at the measured rate, at
-        most ``max_extrapolation`` vehicle seconds past the newest boot time seen (a stalled vehicle's clock)."""
+        """The newest boot time plus the wall time since it arrived times ``time_scale`` (at most
+        ``max_extrapolation``): the vehicle's present to within a message interval when the reader keeps up.
+        (Anchoring on the least delayed message of the last second at the measured rate was tried: the loaded
+        SITLs' rate swung between 2x and 5x within seconds, and PX4 ended 100 m behind its plan.)"""
         with self._lock:
             if self._boot is None:
                 return None
-            wall = time.monotonic()
-            if self._best:
-                est = self._best[0][1] + self.rate * wall
-            else:
-                est = self._boot + (wall - self._at) * self.time_scale
-            return min(max(est, self._boot), self._boot + self.max_extrapolation)
+            ahead = (time.monotonic() - self._at) * self.time_scale
+            return self._boot + min(ahead, self.max_extrapolation)
 
 
 

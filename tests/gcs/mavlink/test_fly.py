@@ -150,23 +150,21 @@ class _Delayed:
     def close(self) -> None: ...
 
 
-def test_the_vehicle_clock_follows_a_slow_vehicle_through_late_messages() -> None:
-    """A SITL at 3x where the GCS expects 5x, most of its messages read 0.1-0.3 s late: the clock keeps the
-    vehicle's present (the least delayed message, run on at the measured rate), not the lateness."""
+def test_the_vehicle_clock_measures_a_slow_vehicle_and_late_messages() -> None:
+    """A SITL at 3x where the GCS expects 5x, most of its messages read 0.1-0.3 s late: the clock says both
+    (its rate, how late the messages came), and never runs behind the newest boot time it has seen."""
     from gcs.mavlink.fly import VehicleClock
 
     link = _Delayed(3.0, [0.0] + [0.1, 0.2, 0.3] * 5)
     clock = VehicleClock(link, 1, time_scale=5.0)  # type: ignore[arg-type]
     try:
         time.sleep(5.0)
-        errors = []
-        for _ in range(20):
+        for _ in range(10):
             got = clock.now()
-            truth = (time.monotonic() - link.t0) * 3.0
-            assert got is not None
-            errors.append(got - truth)
+            assert got is not None and got >= (time.monotonic() - link.t0 - 0.4) * 3.0 - 0.2
             time.sleep(0.05)
         assert clock.rate == pytest.approx(3.0, rel=0.05)
-        assert max(abs(e) for e in errors) < 0.1, errors
+        assert 0.2 < float(np.median(clock.lateness)) < 0.9  # 0.1-0.3 wall s late at 3x
+        assert "rate 3.0" in clock.summary()
     finally:
         clock.close()
