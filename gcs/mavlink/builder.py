@@ -160,7 +160,8 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
             "LAND_SPEED": (min(max(100 * LAND_SHARE * uav.max_descent_rate, 30.0), 100.0), PARAM_REAL32),
             # the position controller's own jerk shaping of GUIDED targets (default 5 m/s^3) lags a plan
             # whose acceleration steps; with headroom (trajectory mode) the GCS's trajectory is the shape
-            **({"PSC_JERK_XY": (20.0, PARAM_REAL32), "PSC_JERK_Z": (20.0, PARAM_REAL32)} if headroom > 1 else {}),
+            **({"PSC_JERK_XY": (20.0, PARAM_REAL32), "PSC_JERK_Z": (20.0, PARAM_REAL32)}
+               if headroom > MISSION_HEADROOM else {}),
         }
     return {  # each maximum before the value it bounds: PX4 clamps MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP (etc.)
         "MPC_XY_VEL_MAX": (clamp(uav.max_speed, 0, 20), PARAM_REAL32),
@@ -182,9 +183,18 @@ ARDUPILOT_JERK = 10.0  # m/s^3 set as WPNAV_JERK (default 1: a 10 m/s leg would 
 PX4_JERK = 10.0  # m/s^3 set as MPC_JERK_AUTO (default 4)
 
 
-def waypoint_nav(uav: UAV, autopilot: Autopilot) -> WaypointNav:
-    """The navigation model of ``autopilot`` flying with ``navigation_parameters(uav, autopilot)``."""
-    par = {k: v for k, (v, _) in navigation_parameters(uav, autopilot).items()}
+MISSION_HEADROOM = 1.1  # mission mode: the vehicle's limits this far over the UAV's (see waypoint_nav)
+
+
+def waypoint_nav(uav: UAV, autopilot: Autopilot, headroom: float = MISSION_HEADROOM) -> WaypointNav:
+    """The navigation model of ``autopilot`` flying with ``navigation_parameters(uav, autopilot, headroom)``.
+
+    Mission mode sets the limits ``MISSION_HEADROOM`` over the UAV's: the plan flies its straights at the UAV's
+    top speed with unlimited jerk, so at the plan's own limits the jerk-limited ramps, the vertical take-off
+    and the landing can never be made up (the model predicted 2-4 % over the plan on both stacks, the
+    vehicles flew 6-10 % over it). A span's speed is still the slowest that keeps the plan's time.
+    """
+    par = {k: v for k, (v, _) in navigation_parameters(uav, autopilot, headroom).items()}
     if autopilot == "ardupilot":
         return WaypointNav(par["WPNAV_SPEED"] / 100, par["WPNAV_SPEED_UP"] / 100, par["WPNAV_SPEED_DN"] / 100,
                            par["WPNAV_ACCEL"] / 100, par["WPNAV_ACCEL_Z"] / 100, par["WPNAV_JERK"],
@@ -575,7 +585,7 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
         if k_end == len(waypoints) - 1:
             planned_span -= landing - float(t[-1] - t[route.j1])
         planned_span = max(planned_span, 1e-3)
-        v = nav.speed_for(d, planned_span, min(uav_speed, nav.speed_xy))
+        v = nav.speed_for(d, planned_span, nav.speed_xy)
         if ctx.options.speeds == "model":
             speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
         else:  # the plan's mean speed between consecutive nav points

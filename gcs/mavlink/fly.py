@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs.mavlink.builder import navigation_parameters
+from gcs.mavlink.builder import MISSION_HEADROOM, navigation_parameters
 from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import FailureKind, LinkTiming, MissionClient, MissionProtocolError, float32
@@ -110,7 +110,7 @@ def _set_current_px4(client: MissionClient, seq: int) -> None:
 
 
 def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot: Autopilot,
-                   headroom: float = 1.0) -> list[str]:
+                   headroom: float = MISSION_HEADROOM) -> list[str]:
     """Set (and confirm by PARAM_VALUE) the waypoint-navigation parameters the mission's timing was built
     for (``builder.navigation_parameters``); returns what was done, for the operator.
 
@@ -250,6 +250,10 @@ class TrajectoryOptions:
     # builder.navigation_parameters): room for the position controller to correct its errors
     arm_lead: float = 2.0  # trajectory seconds before a later departure that its vehicle arms (and takes off)
     splice_tolerance: float = 1.0  # metres the new trajectory of a splice may start from the old one at `at`
+    # wall seconds the setpoints lead the vehicle's clock: the newest position's way to the GCS plus the
+    # setpoint's way back (x time_scale in trajectory time). Both stacks trailed the plan by a steady 0.25-0.35 s
+    # at 5x (2-3 m at 8 m/s) without it: the clock is the newest message's boot time, already old on arrival
+    latency: float = 0.06
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
@@ -579,8 +583,10 @@ class _Stream:
     def _run(self) -> None:
         period = 1.0 / (self.options.rate_hz * self.options.time_scale)
         next_at = beat_at = time.monotonic()
+        lead = self.options.latency * self.options.time_scale
         while not self.stop.is_set():
             tau = self.clock()
+            tau = tau + lead if tau > 0.0 else tau  # the lead-in (and a start at 0) is not hurried
             if next_at >= beat_at:  # the GCS's HEARTBEAT, 1 Hz of vehicle time (PX4 v1.16.0 reports the
                 beat_at = next_at + 1.0 / self.options.time_scale  # ground station lost without one)
                 self.transport.send(mavlink2.MAVLink_heartbeat_message(

@@ -160,9 +160,28 @@ def judge_trajectory(up: UavPlan, flown: Flown, start: float) -> dict[str, Any]:
         "flown_s": round(flown_s, 2),
         "duration_ratio": round(flown_s / planned, 4),
         "max_error_m": round(err[worst], 2),
+        "lag_series": _lags(arrays, flown, start, i0, i1, err),
         "max_error_at_s": round(float(flown.t[i0 + worst] - start), 2),
         "error_around_worst": around,  # (trajectory time, flown - planned ENU) every 0.25 s
     }
+
+
+def _lags(arrays: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], flown: Flown, start: float,
+          i0: int, i1: int, err: list[float], every: float = 2.0) -> list[tuple[float, float, float]]:
+    """Every ``every`` seconds: (trajectory time, error m, lag s): how far back on the trajectory (in its own
+    time) the flown position is closest to the plan (positive: behind the plan)."""
+    out: list[tuple[float, float, float]] = []
+    next_t = -1e9
+    grid = np.arange(-8.0, 3.0, 0.05)
+    for k in range(i0, i1 + 1):
+        tau = float(flown.t[k] - start)
+        if tau < next_t:
+            continue
+        next_t = tau + every
+        cand = np.array([sample(arrays, tau - g)[0] for g in -grid])
+        best = int(np.argmin(np.linalg.norm(cand - flown.p[k], axis=1)))
+        out.append((round(tau, 1), round(err[k - i0], 2), round(float(-grid[best]), 2)))
+    return out
 
 
 def sitl_dirs() -> tuple[Path | None, Path | None]:

@@ -128,11 +128,15 @@ def test_mean_speeds_are_predicted_to_run_late_on_a_real_autopilot(plan: Plan, m
 
 
 def test_speeds_keep_the_planned_timing(plan: Plan, mission: Mission) -> None:
+    """Per span the slowest speed that keeps the plan's time, within the vehicle's limits (MISSION_HEADROOM
+    over the UAV's: room to make up the ramps, the take-off and the landing the plan does not have)."""
+    from gcs.mavlink.builder import MISSION_HEADROOM
+
     for up in plan.uavs:
         built = build_mission(up, mission, options=BuildOptions(speeds="model"))
         speeds = [it.param2 for it in built.items if it.command == Cmd.DO_CHANGE_SPEED]
         uav = next(u for u in mission.fleet if u.id == up.uav)
-        assert speeds and max(speeds) <= uav.max_speed + 1e-9 and min(speeds) > 0
+        assert speeds and max(speeds) <= MISSION_HEADROOM * uav.max_speed + 1e-9 and min(speeds) > 0
         assert all(it.param1 == 1 and it.param3 == -1 for it in built.items if it.command == Cmd.DO_CHANGE_SPEED)
         assert [leg.to for leg in built.legs] == [*up.tasks, "depot"]
         for leg in built.legs:
