@@ -88,7 +88,8 @@ def report(results: dict[str, dict[str, Any]], speedup: float, wall: float) -> s
         "# Flights on the real autopilots",
         "",
         f"`python -m bench.sitl_flight --speedup {speedup:g}` on {dt.date.today().isoformat()}, {machine()}; "
-        f"{wall:.0f} s wall. One UAV, three tasks over the 36-obstacle city (`tests/sitl/flying.py`), "
+        f"{wall:.0f} s wall, load average at the end {os.getloadavg()[0]:.1f} / {os.getloadavg()[2]:.1f} "
+        "(1 / 15 min; the machine is shared). One UAV, three tasks over the 36-obstacle city (`tests/sitl/flying.py`), "
         "ArduCopter 4.7.0-dev (git 2598e9d4b2e7) and PX4 v1.16.0 SIH SITL at the speed-up above; judged "
         "from the vehicle's own GLOBAL_POSITION_INT on its own clock (simulated time).",
         "",
