@@ -251,15 +251,20 @@ class TrajectoryOptions:
     arm_lead: float = 2.0  # trajectory seconds before a later departure that its vehicle arms (and takes off)
     splice_tolerance: float = 1.0  # metres the new trajectory of a splice may start from the old one at `at`
     # wall seconds the setpoints lead the vehicle's clock: the newest position's way to the GCS plus the
-    # setpoint's way back (x time_scale in trajectory time). Both stacks trailed the plan by a steady 0.25-0.35 s
-    # at 5x (2-3 m at 8 m/s) without it: the clock is the newest message's boot time, already old on arrival
-    latency: float = 0.06
+    # setpoint's way back (x time_scale in trajectory time); None: the autopilot's own (LATENCY). Without it
+    # the stacks trailed the plan by a steady 0.15 (ArduCopter) / 0.3 s (PX4) at 5x: the clock is the newest
+    # message's boot time, already old on arrival
+    latency: float | None = None
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
             raise ValueError("rate_hz must be >= 10 setpoints per second")
         if self.time_scale <= 0:
             raise ValueError("time_scale must be > 0")
+
+
+# the median lag of each stack behind the plan at 5x (docs/mavlink.md, session 4), in wall seconds
+LATENCY: dict[str, float] = {"px4": 0.045, "ardupilot": 0.02}
 
 
 class Phase(Enum):
@@ -583,7 +588,8 @@ class _Stream:
     def _run(self) -> None:
         period = 1.0 / (self.options.rate_hz * self.options.time_scale)
         next_at = beat_at = time.monotonic()
-        lead = self.options.latency * self.options.time_scale
+        latency = self.options.latency if self.options.latency is not None else LATENCY[self.autopilot]
+        lead = latency * self.options.time_scale
         while not self.stop.is_set():
             tau = self.clock()
             tau = tau + lead if tau > 0.0 else tau  # the lead-in (and a start at 0) is not hurried

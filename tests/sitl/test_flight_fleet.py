@@ -30,8 +30,9 @@ BASE_PORT = 14740
 
 @pytest.mark.slow  # about 10 min of four simulators: make test-sitl SITL_MARK=sitl
 @pytest.mark.timeout(1500)
-@pytest.mark.xfail(reason="NOT met yet (issue 12): last run 3.6 m closest approach; one PX4 vehicle of four fell "
-                          "117 m behind its trajectory on the loaded 2-core machine (see docs/mavlink.md)",
+@pytest.mark.xfail(reason="NOT met yet (issue 12): last full run 3.6 m closest approach (one PX4 fell 117 m behind "
+                          "its trajectory); session 4 fixed PX4's causes (docs/mavlink.md) but could not fly it to "
+                          "the end on the loaded machine (SITL start, upload)",
                    strict=False)
 def test_mixed_fleet_through_the_service_keeps_separation(sitl_fleet: FleetFactory, tmp_path: Path) -> None:
     need("ardupilot")

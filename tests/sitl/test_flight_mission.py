@@ -35,7 +35,5 @@ def test_mission_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFact
         misses.append(f"{mission.safety_margin - got['min_clearance_m']:.2f} m inside the margin-inflated obstacles")
     if abs(got["duration_ratio"] - 1.0) > 0.10:
         misses.append(f"duration ratio {got['duration_ratio']} outside 1 +- 0.10")
-    if autopilot == "px4" and misses:  # PX4's cornering sits at the edge of these targets: recorded, not met
-        pytest.xfail(f"NOT met yet (issue 12) on PX4: {'; '.join(misses)}")
     assert not misses, got
 
