@@ -440,7 +440,8 @@ def resolve(data: dict[str, Any], ground: Ground | None = None) -> tuple[dict[st
 
         settings_raw = resolved.get("geojson_settings") or {}
         settings = GeoJsonSettings.model_validate(settings_raw) if isinstance(settings_raw, dict) else GeoJsonSettings()
-        obstacles, gj_issues = obstacles_from_geojson(resolved["geojson"], resolver.frame, settings, path="geojson")
+        obstacles, gj_issues = obstacles_from_geojson(resolved["geojson"], resolver.frame, settings, path="geojson",
+                                                      ground=hf)
         issues += gj_issues
         if not any(i.severity == "error" for i in gj_issues):
             existing = resolved.get("obstacles")

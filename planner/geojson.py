@@ -4,9 +4,20 @@ A FeatureCollection as OpenStreetMap exports and city datasets have it: Polygon 
 building footprints with ``height`` / ``min_height`` (metres) or ``building:levels`` /
 ``building:min_level`` (storeys, times ``storey_height``), and no-fly zones (``"kind":
 "no_fly_zone"`` or ``"no_fly": true``): polygons, or a Point with ``radius``, each with an optional
-``floor`` / ``ceiling``. Coordinates are [lon, lat] as GeoJSON says. Invalid rings are repaired with
-shapely's ``make_valid`` and reported (a warning at the feature's path); holes (courtyards) are cut
-out by splitting the footprint into hole-free simple polygons whose union is the footprint, so the
+``floor`` / ``ceiling``. Coordinates are [lon, lat] as GeoJSON says.
+
+Over a DEM (``ground``, a ``planner.world.terrain.Heightfield``) heights are measured from the
+ground the feature stands on, and the obstacle is made to contain the real solid whatever the
+dataset's convention (OSM measures ``height`` from the lowest ground contact, some city models
+from the mean or the highest): the top is ``height`` above the *highest* ground under the
+footprint, the bottom ``min_height`` above the *lowest* (an upper / lower bound of the bilinear DEM
+over the cells meeting the footprint's bounding box). No-fly limits are AGL by default (``floor_ref``
+/ ``ceiling_ref``: ``agl`` or ``amsl``; ED-269 ``lowerLimit`` / ``upperLimit`` with
+``lowerVerticalReference`` / ``upperVerticalReference`` and ``uomDimensions`` M / FT are read too);
+an AGL floor is taken over the lowest ground, an AGL ceiling over the highest, so the zone only grows.
+
+Invalid rings are repaired with shapely's ``make_valid`` and reported (a warning at the feature's
+path); holes (courtyards) are cut out by splitting the footprint into hole-free simple polygons whose union is the footprint, so the
 planner's prisms stay simple polygons. Pure: the caller reads the file (``gcs import``).
 """
 
@@ -25,6 +36,7 @@ from shapely.validation import explain_validity
 
 if TYPE_CHECKING:
     from planner.geo import GeoFrame, Issue
+    from planner.world.terrain import Heightfield
 
 NO_FLY_KINDS = {"no_fly_zone", "no-fly-zone", "nofly", "no_fly", "restricted"}
 
@@ -99,9 +111,13 @@ def _polygons(geom: object) -> list[Polygon]:
 
 
 def obstacles_from_geojson(
-    collection: object, frame: GeoFrame, settings: GeoJsonSettings | None = None, path: str = "geojson"
+    collection: object, frame: GeoFrame, settings: GeoJsonSettings | None = None, path: str = "geojson",
+    ground: Heightfield | None = None,
 ) -> tuple[list[dict[str, Any]], list[Issue]]:
-    """The obstacles (mission JSON dicts, local metres) of a FeatureCollection, and every issue found."""
+    """The obstacles (mission JSON dicts, local metres) of a FeatureCollection, and every issue found.
+
+    ``ground``: the mission's DEM; heights are then above the ground under each footprint (module doc).
+    """
     from planner.geo import Issue
 
     s = settings or GeoJsonSettings()
@@ -194,7 +210,6 @@ def obstacles_from_geojson(
         z = _heights(where, what, props, s, issues)
         if z is None:
             continue
-        z_min, z_max = z
         if what == "circle":
             assert point is not None
             radius = _number(props.get("radius"))
@@ -204,6 +219,10 @@ def obstacles_from_geojson(
                                     "a no-fly circle needs a radius > 0 (metres)"))
                 continue
             cx, cy = (float(v) for v in frame.to_local(point[1], point[0], frame.alt0)[:2])
+            placed = _placed(z, (cx - radius, cy - radius, cx + radius, cy + radius), ground, frame, where, issues)
+            if placed is None:
+                continue
+            z_min, z_max = placed
             obstacles.append({"kind": "cylinder", "id": base, "center": [cx, cy], "radius": radius,
                               "z_min": z_min, "z_max": z_max})
             continue
@@ -229,6 +248,10 @@ def obstacles_from_geojson(
             issues.append(Issue(f"{where}.geometry", "degenerate_polygon",
                                 f"the footprint has no area (below {s.min_area} m^2) and was not added", "warning"))
             continue
+        placed = _placed(z, shapely.MultiPolygon(pieces).bounds, ground, frame, where, issues)
+        if placed is None:
+            continue
+        z_min, z_max = placed
         for j, piece in enumerate(pieces):
             ring = np.asarray(piece.exterior.coords)[:-1]
             obstacles.append({"kind": "prism", "id": base if len(pieces) == 1 else f"{base}#{j}",
@@ -237,9 +260,41 @@ def obstacles_from_geojson(
     return obstacles, issues
 
 
+Limits = tuple[float, str, float, str]
+"""(bottom, its reference, top, its reference): references ``ground`` (above the ground) or ``amsl``."""
+
+_REFS = {"agl": "ground", "gnd": "ground", "sfc": "ground", "ground": "ground", "amsl": "amsl", "msl": "amsl"}
+_FEET = 0.3048
+
+
+def _placed(z: Limits, bbox: tuple[float, float, float, float], ground: Heightfield | None, frame: GeoFrame,
+            where: str, issues: list[Issue]) -> tuple[float, float] | None:
+    """Local (z_min, z_max) of limits over the ground under ``bbox``: the bottom over its lowest point,
+    the top over its highest, so the obstacle contains the real solid (module doc)."""
+    from planner.geo import Issue
+
+    lo, lo_ref, hi, hi_ref = z
+    g_lo = g_hi = 0.0
+    if ground is not None and "ground" in (lo_ref, hi_ref):
+        pad = 1e-3  # the polygon's vertices are rounded to 0.1 mm when written
+        span = ground.range_under(bbox[0] - pad, bbox[1] - pad, bbox[2] + pad, bbox[3] + pad)
+        if span is None:
+            issues.append(Issue(f"{where}.geometry", "outside_terrain",
+                                "the feature is outside the terrain model (the DEM covers the mission's bounds)"))
+            return None
+        g_lo, g_hi = span
+    z_min = lo + g_lo if lo_ref == "ground" else lo - frame.alt0
+    z_max = hi + g_hi if hi_ref == "ground" else hi - frame.alt0
+    if not z_max > z_min:
+        issues.append(Issue(f"{where}.properties", "invalid_value",
+                            f"the top (z {z_max:.2f} m) is not above the bottom (z {z_min:.2f} m) over this ground"))
+        return None
+    return z_min, z_max
+
+
 def _heights(where: str, what: str, props: dict[str, Any], s: GeoJsonSettings,
-             issues: list[Issue]) -> tuple[float, float] | None:
-    """(bottom, top) above the ground of a footprint or a no-fly zone, or None after an error."""
+             issues: list[Issue]) -> Limits | None:
+    """The limits of a footprint (above its ground) or a no-fly zone (AGL or AMSL), or None after an error."""
     from planner.geo import Issue
 
     def tag(name: str) -> float | None:
@@ -254,10 +309,7 @@ def _heights(where: str, what: str, props: dict[str, Any], s: GeoJsonSettings,
 
     try:
         if what in ("no_fly", "circle"):
-            floor = tag("floor")
-            ceiling = tag("ceiling")
-            lo = 0.0 if floor is None else floor
-            hi = s.no_fly_ceiling if ceiling is None else ceiling
+            return _zone_limits(where, props, s, tag, issues)
         else:
             height, levels = tag("height"), tag("building:levels")
             lo_h, lo_levels = tag("min_height"), tag("building:min_level")
@@ -280,7 +332,50 @@ def _heights(where: str, what: str, props: dict[str, Any], s: GeoJsonSettings,
         issues.append(Issue(f"{where}.properties", "invalid_value",
                             f"the top {hi:g} m is not above the bottom {lo:g} m"))
         return None
-    return lo, hi
+    return lo, "ground", hi, "ground"
+
+
+def _zone_limits(where: str, props: dict[str, Any], s: GeoJsonSettings, tag: Any,
+                 issues: list[Issue]) -> Limits | None:
+    """A no-fly zone's floor / ceiling: ``floor`` / ``ceiling`` (metres) with ``floor_ref`` / ``ceiling_ref``
+    (``agl``, the default, or ``amsl``), or ED-269's ``lowerLimit`` / ``upperLimit`` with their vertical
+    references and ``uomDimensions``."""
+    from planner.geo import Issue
+
+    def ref(name: str, default: str) -> str:
+        raw = props.get(name)
+        if raw is None:
+            return default
+        r = _REFS.get(str(raw).strip().lower())
+        if r is None:
+            issues.append(Issue(f"{where}.properties.{name}", "unknown_altitude_reference",
+                                f"unknown altitude reference {raw!r}; one of agl (ground), amsl"))
+            raise _Bad
+        return r
+
+    unit = str(props.get("uomDimensions", "M")).strip().upper()
+    if unit not in ("M", "FT"):
+        issues.append(Issue(f"{where}.properties.uomDimensions", "invalid_choice",
+                            f"uomDimensions {props['uomDimensions']!r}: one of M, FT"))
+        raise _Bad
+    scale = _FEET if unit == "FT" else 1.0
+    floor = tag("floor")
+    floor_ref = ref("floor_ref", "ground")
+    if floor is None and "lowerLimit" in props:
+        floor, floor_ref = (tag("lowerLimit") or 0.0) * scale, ref("lowerVerticalReference", "ground")
+    ceiling = tag("ceiling")
+    ceiling_ref = ref("ceiling_ref", "ground")
+    if ceiling is None and "upperLimit" in props:
+        ceiling, ceiling_ref = (tag("upperLimit") or 0.0) * scale, ref("upperVerticalReference", "ground")
+    if ceiling is None:
+        ceiling, ceiling_ref = s.no_fly_ceiling, "ground"
+    if floor is None:
+        floor, floor_ref = 0.0, "ground"
+    if floor_ref == ceiling_ref and not ceiling > floor:
+        issues.append(Issue(f"{where}.properties", "invalid_value",
+                            f"the ceiling {ceiling:g} m is not above the floor {floor:g} m"))
+        return None
+    return floor, floor_ref, ceiling, ceiling_ref
 
 
 class _Bad(Exception):

@@ -100,6 +100,8 @@ class Terrain(_Strict):
         None, gt=0, le=500, description="Take-off pad around the depot, metres (default: margin + 2)."
     )
     grid: TerrainGrid | None = Field(None, description="The DEM on the local frame (filled when the file is read).")
+    upload_frame: Literal["default", "terrain"] = Field(
+        "default", description="terrain: items above the DEM in ArduPilot's terrain frame (gcs.mavlink.altitude).")
 
 
 class Bounds(_Strict):

@@ -511,16 +511,14 @@ def _build(plan: UavPlan, mission: Mission, ap: Autopilot, options: BuildOptions
     yaw = nan if ap == "px4" else 0.0
     items: list[MissionItem] = []
 
-    def add(cmd: int, frame_: int, params: tuple[float, float, float, float], xyz: tuple[int, int, float]) -> None:
+    def add_raw(cmd: int, frame_: int, params: tuple[float, float, float, float], xyz: tuple[int, int, float]) -> None:
         items.append(MissionItem(seq=len(items), frame=frame_, command=cmd, param1=params[0], param2=params[1],
                                  param3=params[2], param4=params[3], x=xyz[0], y=xyz[1], z=xyz[2],
                                  mission_type=MissionType.MISSION))
 
-    alt_frame = options.altitude_frame
-    f_nav = alt_frame.mav_frame
+    from gcs.mavlink.altitude import item_writer  # relative / AMSL / ArduPilot's terrain frame
 
-    def alt(z_local: float) -> float:
-        return frame.altitude(z_local, home_z, alt_frame)
+    f_nav, alt, add = item_writer(options.altitude_frame, mission, ap, frame, home_z, add_raw)
 
     home_xy = (to_e7(home[0]), to_e7(home[1]))
     if ap == "ardupilot":

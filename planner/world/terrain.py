@@ -82,6 +82,27 @@ class Heightfield:
         return out
 
 
+    def range_under(self, x_min: float, y_min: float, x_max: float, y_max: float) -> tuple[float, float] | None:
+        """(lowest, highest) ground over the cells meeting a box: a lower bound of the surface there (its
+        lowest cell corner) and an upper bound (``cell_max``); the box is clipped to the grid, None outside it."""
+        ny, nx = self.heights.shape
+        i0 = max(0, math.floor((x_min - self.x0) / self.spacing))
+        j0 = max(0, math.floor((y_min - self.y0) / self.spacing))
+        i1 = min(nx - 1, math.ceil((x_max - self.x0) / self.spacing))
+        j1 = min(ny - 1, math.ceil((y_max - self.y0) / self.spacing))
+        if i1 <= i0 or j1 <= j0:
+            return None
+        top = self._cell_max_cached()[j0:j1, i0:i1]
+        return float(self.heights[j0:j1 + 1, i0:i1 + 1].min()), float(top.max())
+
+    def _cell_max_cached(self) -> FloatArray:
+        cached: FloatArray | None = self.__dict__.get("_cell_max")
+        if cached is None:
+            cached = self.cell_max()
+            object.__setattr__(self, "_cell_max", cached)
+        return cached
+
+
 def terrain_layers(
     hf: Heightfield, step: float, pad: tuple[float, float, float] | None, margin: float
 ) -> list[dict[str, Any]]:
