@@ -17,8 +17,9 @@ over the cells meeting the footprint's bounding box). No-fly limits are AGL by d
 an AGL floor is taken over the lowest ground, an AGL ceiling over the highest, so the zone only grows.
 
 Invalid rings are repaired with shapely's ``make_valid`` and reported (a warning at the feature's
-path); holes (courtyards) are cut out by splitting the footprint into hole-free simple polygons whose union is the footprint, so the
-planner's prisms stay simple polygons. Pure: the caller reads the file (``gcs import``).
+path); holes (courtyards) are cut out by splitting the footprint into hole-free simple polygons
+whose union is the footprint, so the planner's prisms stay simple polygons. Pure: the caller reads
+the file (``gcs import``).
 """
 
 from __future__ import annotations
