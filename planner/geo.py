@@ -29,6 +29,8 @@ Ground = Callable[[FloatArray, FloatArray], FloatArray]
 """Ground height (local z, metres) at local (x, y) arrays; flat ground is z = 0 everywhere."""
 
 ALTITUDE_REFERENCES = ("amsl", "agl", "relative")
+COARSE_FAR_FIELD = False
+OUTLINE_CELLS = 1.0  # the ground's staircase coarse away from the mission (planner.world.terrain.FarField)
 _ITERATIONS = 6
 
 
@@ -357,7 +359,7 @@ def _terrain(data: dict[str, Any], issues: list[Issue]) -> tuple[Any, Ground | N
 
 def _terrain_checks(data: dict[str, Any], hf: Any, issues: list[Issue]) -> None:
     """The DEM covers the flight region; depot and tasks are not below the ground; the staircase added."""
-    from planner.world.terrain import terrain_layers
+    from planner.world.terrain import FarField, terrain_layers
 
     bounds = data.get("bounds")
     try:
@@ -397,7 +399,10 @@ def _terrain_checks(data: dict[str, Any], hf: Any, issues: list[Issue]) -> None:
     if points and points[0][0] == "depot.position":
         radius = terrain.get("pad_radius") or margin + 2.0
         pad = (float(points[0][1][0]), float(points[0][1][1]), float(radius))
-    data["obstacles"] = [*obstacles, *terrain_layers(hf, float(terrain.get("step", 2.0)), pad, margin)]
+    nodes = [[float(v) for v in p[:2]] for _, p in points]
+    far = FarField.around(nodes) if nodes and COARSE_FAR_FIELD else None
+    outline = hf.spacing * OUTLINE_CELLS
+    data["obstacles"] = [*obstacles, *terrain_layers(hf, float(terrain.get("step", 2.0)), pad, margin, far, outline)]
 
 
 def _copy_for_resolving(data: dict[str, Any]) -> dict[str, Any]:

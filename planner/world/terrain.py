@@ -103,19 +103,74 @@ class Heightfield:
         return cached
 
 
+NEAR_DISTANCE = 60.0  # metres around the hull of the depot and tasks where the staircase keeps full detail
+
+
+@dataclass(frozen=True)
+class FarField:
+    """Where the staircase may be coarse: cells whose centre is outside ``near`` (the mission's nodes'
+    hull grown by a distance) take the highest level of their ``block`` x ``block`` block, rounded up to
+    ``step_factor`` steps. Still a superset of the ground (a block's maximum bounds each of its cells),
+    with far fewer outline corners, so the roadmap and clearance queries shrink where no route needs detail."""
+
+    near: Any  # a shapely geometry in local metres
+    block: int = 4
+    step_factor: int = 2
+
+    @classmethod
+    def around(cls, points: Any, distance: float = NEAR_DISTANCE, block: int = 4, step_factor: int = 2) -> FarField:
+        """Full detail within ``distance`` of the convex hull of ``points`` ((n, 2+) local metres)."""
+        xy = np.asarray(points, dtype=np.float64)[:, :2]
+        return cls(shapely.MultiPoint(xy).convex_hull.buffer(distance), block, step_factor)
+
+
+def staircase_levels(hf: Heightfield, step: float, far: FarField | None = None) -> tuple[FloatArray, float]:
+    """Each cell's staircase height (a multiple of ``step`` above ``base``, >= the cell's ground bound), and base."""
+    top = hf.cell_max()
+    base = float(np.floor(hf.heights.min())) - step
+    levels: FloatArray = base + step * np.ceil((top - base) / step)
+    if far is None or far.block <= 1 and far.step_factor <= 1:
+        return levels, base
+    ny, nx = top.shape
+    b = max(1, far.block)
+    py, px = -ny % b, -nx % b
+    padded = np.pad(top, ((0, py), (0, px)), mode="edge")
+    block_max = padded.reshape((ny + py) // b, b, (nx + px) // b, b).max(axis=(1, 3))
+    block_max = np.repeat(np.repeat(block_max, b, axis=0), b, axis=1)[:ny, :nx]
+    coarse = step * max(1, far.step_factor)
+    far_levels = base + coarse * np.ceil((block_max - base) / coarse)
+    cx = hf.x0 + (np.arange(nx) + 0.5) * hf.spacing
+    cy = hf.y0 + (np.arange(ny) + 0.5) * hf.spacing
+    gx, gy = np.meshgrid(cx, cy)
+    is_far = ~shapely.contains_xy(far.near, gx, gy)
+    out: FloatArray = np.where(is_far, np.maximum(levels, far_levels), levels)
+    return out, base
+
+
+def _outer_outline(region: Any, d: float) -> Any:
+    """A simpler polygon containing ``region``: grown by ``d``, then Douglas-Peucker within ``d``; kept only if
+    shapely confirms it contains the region (else the exact region), so the staircase stays a superset."""
+    simple = shapely.simplify(region.buffer(d, join_style="mitre", mitre_limit=2.0), d, preserve_topology=True)
+    if simple.is_valid and simple.contains(region) and shapely.get_num_coordinates(simple) < \
+            shapely.get_num_coordinates(region):
+        return simple
+    return region
+
+
 def terrain_layers(
-    hf: Heightfield, step: float, pad: tuple[float, float, float] | None, margin: float
+    hf: Heightfield, step: float, pad: tuple[float, float, float] | None, margin: float, far: FarField | None = None,
+    outline: float = 0.0,
 ) -> list[dict[str, Any]]:
     """The staircase of prisms (mission obstacle dicts, ids ``terrain:k.j``) containing the ground.
 
     ``pad`` is (x, y, radius) around the depot; the layers above ``ground(depot) - margin`` get a
-    hole of that radius.
+    hole of that radius. ``far``: where the staircase may be coarser (``FarField``). ``outline`` > 0:
+    each layer's outline is simplified outwards within that many metres (``_outer_outline``).
     """
     from planner.geojson import _without_holes
 
-    top = hf.cell_max()
-    base = float(np.floor(hf.heights.min())) - step
-    levels = base + step * np.ceil((top - base) / step)  # each cell's staircase height
+    levels, base = staircase_levels(hf, step, far)
+    top = levels
     n_layers = round((float(levels.max()) - base) / step)
     pad_disc: Polygon | None = None
     pad_floor = math.inf
@@ -133,6 +188,8 @@ def terrain_layers(
         boxes = shapely.box(hf.x0 + cells[:, 1] * hf.spacing, hf.y0 + cells[:, 0] * hf.spacing,
                             hf.x0 + (cells[:, 1] + 1) * hf.spacing, hf.y0 + (cells[:, 0] + 1) * hf.spacing)
         region = shapely.simplify(shapely.union_all(boxes), 0.0)  # drops collinear stair vertices only
+        if outline > 0:
+            region = _outer_outline(region, outline)
         if pad_disc is not None and z_top > pad_floor:
             region = region.difference(pad_disc)
         pieces: list[Polygon] = []
