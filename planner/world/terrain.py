@@ -129,7 +129,7 @@ def staircase_levels(hf: Heightfield, step: float, far: FarField | None = None) 
     top = hf.cell_max()
     base = float(np.floor(hf.heights.min())) - step
     levels: FloatArray = base + step * np.ceil((top - base) / step)
-    if far is None or far.block <= 1 and far.step_factor <= 1:
+    if far is None or (far.block <= 1 and far.step_factor <= 1):
         return levels, base
     ny, nx = top.shape
     b = max(1, far.block)

@@ -15,6 +15,7 @@ gap; the height above the raster's ground must be >= the margin outside the take
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -163,7 +164,7 @@ def height_above_ground(points: Array, mission: Mission, ground: RasterGround) -
 
 def densify(line: Array, step: float) -> Array:
     out = [line[:1]]
-    for a, b in zip(line[:-1], line[1:], strict=True):
+    for a, b in itertools.pairwise(line):
         k = max(1, math.ceil(float(np.linalg.norm(b - a)) / step))
         out.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
     return np.vstack(out)
@@ -201,5 +202,5 @@ def test_a_district_over_a_dem_is_planned_and_certified_independently(tmp_path: 
     assert got["terrain_raw"] >= margin - 1e-6, got
     # the check can fail: the depot-to-task straight line at the depot's height crosses the ridge or a building
     far = max(mission.tasks, key=lambda t: abs(t.position[0]))
-    line = np.linspace(np.asarray(mission.depot.position) + [0, 0, 2.0], np.asarray(far.position), 400)
+    line = np.linspace(np.asarray(mission.depot.position) + np.array([0, 0, 2.0]), np.asarray(far.position), 400)
     assert min(height_above_ground(line, mission, ground), worst_clearance(line, data, ground, margin)) < margin
