@@ -24,6 +24,7 @@ import numpy as np
 import pymap3d
 import rasterio
 import shapely
+import shapely.geometry
 from numpy.typing import NDArray
 from rasterio.transform import from_origin
 from shapely.geometry import Point, Polygon
@@ -61,10 +62,25 @@ def write_dem(path: Path, extent: float) -> Path:
 
 
 def district_over_dem(tmp: Path, n_buildings: int, n_tasks: int, n_uavs: int, spread: float = 200.0,
-                      seed: int = 3) -> tuple[dict[str, Any], Mission, Path]:
-    """The district mission over the DEM (tasks AGL, the depot on the ground), as read by ``gcs``."""
+                      seed: int = 3, crop: float | None = None,
+                      fleet: list[dict[str, Any]] | None = None) -> tuple[dict[str, Any], Mission, Path]:
+    """The district mission over the DEM (tasks AGL, the depot on the ground), as read by ``gcs``.
+
+    ``crop``: a sub-district, the features with a vertex within ``crop`` metres (each axis) of the depot and
+    bounds to match; ``fleet`` replaces the generated one.
+    """
     data = district_mission(seed, n_buildings=n_buildings, n_tasks=n_tasks, n_uavs=n_uavs, spread=spread)
     half = float(data["bounds"]["max"][0])
+    if crop is not None:
+        def near(f: dict[str, Any]) -> bool:
+            c = np.asarray(shapely.get_coordinates(shapely.geometry.shape(f["geometry"])))
+            e, n, _ = pymap3d.geodetic2enu(c[:, 1], c[:, 0], np.full(len(c), ALT0), LAT0, LON0, ALT0)
+            return bool(np.any((np.abs(e) <= crop) & (np.abs(n) <= crop)))
+
+        data["geojson"] = {**data["geojson"], "features": [f for f in data["geojson"]["features"] if near(f)]}
+        half = crop
+    if fleet is not None:
+        data["fleet"] = fleet
     dem = write_dem(tmp / "district-dem.tif", extent=(half + 150.0) / 75_000.0)
     data["origin"] = {"lat": LAT0, "lon": LON0, "alt": ALT0}
     data["depot"]["position"] = {"lat": LAT0, "lon": LON0, "alt": 0.0, "alt_ref": "agl"}
