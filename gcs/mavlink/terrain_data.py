@@ -81,7 +81,20 @@ class TerrainServer:
                 send(m)
             self.blocks_sent += len(answer)
         elif kind == "TERRAIN_REPORT":
-            self.reports = [*self.reports[-49:], msg]
+            self.reports = [*self.reports[-199:], msg]
+
+    def check(self, link: Transport, lat: float, lon: float, timeout: float = 3.0) -> Any:
+        """TERRAIN_CHECK at (lat, lon) on a link this server serves, and the vehicle's TERRAIN_REPORT (or None)."""
+        lat_e7, lon_e7 = round(lat * 1e7), round(lon * 1e7)
+        seen = len(self.reports)
+        link.send(mavlink2.MAVLink_terrain_check_message(lat_e7, lon_e7))
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for r in self.reports[max(0, seen - 1):]:
+                if abs(r.lat - lat_e7) <= 1 and abs(r.lon - lon_e7) <= 1:
+                    return r
+            time.sleep(0.05)
+        return None
 
     def serve(self, link: Transport, stop: threading.Event) -> threading.Thread:
         """Serve ``link`` on a daemon thread until ``stop`` is set (the link is the caller's to close)."""

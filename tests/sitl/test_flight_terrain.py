@@ -22,6 +22,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,7 @@ def geo_task(tid: str, x: float, y: float, agl: float, service: float) -> dict[s
             "position": {"lat": float(g[0]), "lon": float(g[1]), "alt": agl, "alt_ref": "agl"}}
 
 
-def terrain_mission(dem: Path) -> Mission:
+def terrain_mission(dem: Path, upload_frame: str = "default") -> Mission:
     """One ArduCopter, two tasks 12 m above the ground: one before the ridge, one beyond it."""
     m = copy.deepcopy(SMALL_MISSION)
     del m["origin"]  # derived: the depot's ground, from the DEM
@@ -87,7 +88,7 @@ def terrain_mission(dem: Path) -> Mission:
     m["depot"] = {"position": {"lat": LAT0, "lon": LON0, "alt": 0.0, "alt_ref": "agl"}}
     m["tasks"] = [geo_task("near", 40, -50, 12.0, 2.0), geo_task("beyond", 180, 30, 12.0, 3.0)]
     m["obstacles"] = []
-    m["terrain"] = {"kind": "dem", "path": dem.name, "step": 3.0}
+    m["terrain"] = {"kind": "dem", "path": dem.name, "step": 3.0, "upload_frame": upload_frame}
     m["fleet"] = [{**m["fleet"][0], "id": "u1", "autopilot": "ardupilot", "max_speed": 8.0, "max_accel": 2.5,
                    "max_climb_rate": 3.0, "max_descent_rate": 2.0, "max_curvature": 0.12, "endurance": 1800.0}]
     report = parse_mission_file(json.dumps(m).encode(), dem.parent / "mission.json")
@@ -192,5 +193,89 @@ def test_mission_over_a_dem_keeps_the_margin_above_the_ground(tmp_path: Path, si
     (ARTIFACTS / "flight_terrain_ardupilot.json").write_text(json.dumps(got, indent=2))
     print(json.dumps(got))
     assert got["item_frames"] == [AltitudeFrame.AMSL.mav_frame], got  # every positional item after home written AMSL
+    assert got["flown"]["min_height_m"] >= margin, got
+    assert max(got["task_miss_m"].values()) <= 2.0, got
+
+
+TERRAIN_SPACING = 10  # metres: ArduPilot's terrain grid, fine enough for the 25 m wide ridge (default 100)
+
+
+@pytest.mark.timeout(900)
+def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_path: Path,
+                                                                          sitl_fleet: FleetFactory) -> None:
+    """ArduCopter gets its terrain from the GCS (TERRAIN_REQUEST -> TERRAIN_DATA from the mission's DEM, on its
+    third serial port), confirms it (TERRAIN_CHECK -> TERRAIN_REPORT, nothing pending), accepts and flies the
+    items in MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: judged as above on its own GLOBAL_POSITION_INT."""
+    import threading
+
+    from gcs.mavlink.altitude import TERRAIN_FRAME, describe, vehicle_terrain_refusal
+    from gcs.mavlink.terrain_data import TerrainServer, ground_of
+    from gcs.mavlink.transport import mavlink2, open_transport
+    from planner.world.terrain import Heightfield
+
+    dem = write_dem(tmp_path / "ridge.tif")
+    mission = terrain_mission(dem, upload_frame="terrain")
+    frame = LocalFrame.of(mission.origin)
+    margin = mission.safety_margin
+    plan = plan_mission(mission, executor=ProcessPool(1))
+    up = plan.uavs[0]
+    assert up.trajectory is not None
+    build = BuildOptions(speeds="model", altitude_frame=AltitudeFrame.AMSL)
+    built = build_mission(up, mission, "ardupilot", build)
+    assert {it.frame for it in built.items if it.seq > 0 and it.frame != 2} == {TERRAIN_FRAME}
+    home = home_of(mission)
+    base = BASE_PORT + 40
+    fleet = sitl_fleet("ardupilot", 1, home=home, first_instance=FIRST_INSTANCE + 5, base_port=base,
+                       params={"TERRAIN_ENABLE": 1, "TERRAIN_SPACING": TERRAIN_SPACING})
+    assert mission.terrain is not None and mission.terrain.grid is not None
+    server = TerrainServer(ground_of(frame, Heightfield.from_grid(mission.terrain.grid)))
+    terrain_link = open_transport(f"udpin://127.0.0.1:{base + 2}")  # ArduCopter's --serial2 sends here
+    stop = threading.Event()
+    server.serve(terrain_link, stop)
+    try:
+        vid = fleet.vehicles[0].system_id
+        for msg_id in (133, 136):  # TERRAIN_REQUEST, TERRAIN_REPORT on this port, 2 Hz
+            terrain_link.send(mavlink2.MAVLink_command_long_message(vid, 1, 511, 0, msg_id, 500_000, 0, 0, 0, 0, 0))
+        points = [frame.to_geodetic(np.asarray(tk.position)) for tk in mission.tasks]
+        reports: list[Any] = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            reports = [server.check(terrain_link, float(p[0]), float(p[1])) for p in points]
+            if all(r is not None and r.spacing > 0 and r.pending == 0 for r in reports):
+                break
+            time.sleep(1.0)
+        refusals = [vehicle_terrain_refusal(r) for r in reports]
+        got: dict[str, Any] = {
+            "autopilot_build": os.environ.get("ARDUPILOT_SITL"), "terrain_spacing": TERRAIN_SPACING,
+            "requests": server.requests, "blocks_sent": server.blocks_sent, "uncovered": server.uncovered,
+            "reports": [None if r is None else {"spacing": r.spacing, "pending": r.pending, "loaded": r.loaded,
+                                                "terrain_height": round(r.terrain_height, 2)} for r in reports],
+            "dem_at_tasks": [round(float(server.ground(np.array([p[0]]), np.array([p[1]]))[0]), 2) for p in points],
+            "altitude_reference": describe(mission, build.altitude_frame, home[2]),
+        }
+        print(json.dumps(got))
+        assert refusals == [None] * len(points), (refusals, got)
+        links = {up.uav: link_of(fleet, 0, "ardupilot", base)}
+        res = upload_fleet(plan, mission, links, UploadOptions(build=build, fence=False, rally=False,
+                                                               ceiling=False))[up.uav]
+        assert res.ok, (res.state, res.error)
+        start_when_ready(plan, mission, links, SPEEDUP)
+        vehicle = fleet.vehicles[0]
+        wait_landed(vehicle, 1.6 * up.trajectory.t[-1] / SPEEDUP + 60)
+    finally:
+        stop.set()
+    t, lla, _ = vehicle_lla(vehicle)
+    flown = Flown.of(samples_of(vehicle), mission)
+    i0, i1 = flown.flight()
+    air = (t >= flown.t[i0]) & (t <= flown.t[i1])
+    local = frame.to_local(lla[air])
+    tasks = {tk.id: np.asarray(tk.position) for tk in mission.tasks}
+    got.update({"flown": height_above_dem(dem, mission, lla[air]),
+                "task_miss_m": {tid: round(float(np.linalg.norm(local - tasks[tid], axis=1).min()), 2)
+                                for tid in up.tasks},
+                "requests_after_flight": server.requests, "blocks_sent_after_flight": server.blocks_sent})
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / "flight_terrain_frame_ardupilot.json").write_text(json.dumps(got, indent=2))
+    print(json.dumps(got))
     assert got["flown"]["min_height_m"] >= margin, got
     assert max(got["task_miss_m"].values()) <= 2.0, got
