@@ -29,8 +29,8 @@ Ground = Callable[[FloatArray, FloatArray], FloatArray]
 """Ground height (local z, metres) at local (x, y) arrays; flat ground is z = 0 everywhere."""
 
 ALTITUDE_REFERENCES = ("amsl", "agl", "relative")
-COARSE_FAR_FIELD = False
-OUTLINE_CELLS = 1.0  # the ground's staircase coarse away from the mission (planner.world.terrain.FarField)
+COARSE_FAR_FIELD = False  # the staircase coarse away from the mission (terrain.FarField; bench.terrain_plan)
+OUTLINE_CELLS = 0.0  # > 0: staircase outlines simplified outwards by that many cells (bench.terrain_plan)
 _ITERATIONS = 6
 
 

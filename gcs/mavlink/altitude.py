@@ -94,7 +94,8 @@ def vehicle_terrain_refusal(report: Any) -> str | None:
     if report is None:
         return ("the vehicle does not answer TERRAIN_CHECK: it has no terrain support (ArduPilot TERRAIN_ENABLE 0 "
                 "or a build without AP_Terrain), so the terrain frame is refused")
-    if int(report.spacing) == 0 and int(report.pending) == 0:
-        return ("the vehicle has no terrain data at the mission and requests none (TERRAIN_REPORT spacing 0, "
-                "nothing pending), so the terrain frame is refused")
+    if int(report.spacing) == 0:
+        waiting = (f"{int(report.pending)} 4x4 blocks still pending: it asks for them on links that stream its "
+                   "TERRAIN_REQUEST (ArduCopter: SRn_EXTRA3 > 0)") if int(report.pending) else "and requests none"
+        return f"the vehicle has no terrain data at the mission ({waiting}), so the terrain frame is refused"
     return None

@@ -118,5 +118,7 @@ def test_a_vehicle_without_terrain_support_is_refused() -> None:
     none = mavlink2.MAVLink_terrain_report_message(468_000_000, 98_000_000, 0, 0.0, 0.0, 0, 0)
     assert "no terrain data" in (vehicle_terrain_refusal(none) or "")
     pending = mavlink2.MAVLink_terrain_report_message(468_000_000, 98_000_000, 0, 0.0, 0.0, 12, 0)
-    assert vehicle_terrain_refusal(pending) is None
+    assert "12 4x4 blocks still pending" in (vehicle_terrain_refusal(pending) or "")
+    ready = mavlink2.MAVLink_terrain_report_message(468_000_000, 98_000_000, 10, 1501.0, 0.0, 0, 56)
+    assert vehicle_terrain_refusal(ready) is None
     del vehicle

@@ -226,7 +226,8 @@ def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_pa
     home = home_of(mission)
     base = BASE_PORT + 40
     fleet = sitl_fleet("ardupilot", 1, home=home, first_instance=FIRST_INSTANCE + 5, base_port=base,
-                       params={"TERRAIN_ENABLE": 1, "TERRAIN_SPACING": TERRAIN_SPACING})
+                       params={"TERRAIN_ENABLE": 1, "TERRAIN_SPACING": TERRAIN_SPACING,
+                               "SR2_EXTRA3": 2})  # TERRAIN_REQUEST is streamed in EXTRA3
     assert mission.terrain is not None and mission.terrain.grid is not None
     server = TerrainServer(ground_of(frame, Heightfield.from_grid(mission.terrain.grid)))
     terrain_link = open_transport(f"udpin://127.0.0.1:{base + 2}")  # ArduCopter's --serial2 sends here
