@@ -40,7 +40,8 @@ def test_round_trip_is_under_a_centimetre_within_20_km(
     back = frame.to_local(g[0], g[1], g[2])
     assert np.linalg.norm(back - p) < 0.01
     again = frame.to_geodetic(back)
-    assert abs(again[0] - g[0]) < 1e-9 and abs((again[1] - g[1] + 180) % 360 - 180) < 1e-9
+    lon_m = abs((again[1] - g[1] + 180) % 360 - 180) * math.cos(math.radians(g[0]))  # degrees of longitude shrink
+    assert abs(again[0] - g[0]) < 1e-9 and lon_m < 1e-9  # near the poles
 
 
 @settings(max_examples=200, deadline=None)
