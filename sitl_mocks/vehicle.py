@@ -526,11 +526,6 @@ class MockVehicle:
         kept = [self._store(it, k) for k, it in enumerate(items)]
         if self.personality == "ardupilot" and mtype == cmd.MISSION and kept:
             kept[0] = home_item(*self.home)  # seq 0 is home, whatever was sent
-        if self.personality == "px4":
-            # PX4 v1.16 (recorded): NAV_WAYPOINT's param3 is not kept, fence items come back with autocontinue 0
-            kept = [replace(it, param3=0.0) if it.command == cmd.NAV_WAYPOINT else it for it in kept]
-            if mtype == cmd.FENCE:
-                kept = [replace(it, autocontinue=0) for it in kept]
         self.plans[mtype] = kept
         crc = 0
         for it in kept:
@@ -585,7 +580,7 @@ class MockVehicle:
             # type; the float message carries the float frames
             item = replace(item, current=1 if msg.seq == self.current else 0)
             if legacy:
-                item = replace(item, frame={5: 0, 6: 3, 11: 10}.get(item.frame, item.frame))
+                item = replace(item, frame=cmd.FLOAT_TWIN.get(item.frame, item.frame))
         self._send(item.encode(partner, legacy, float32_degrees=self.personality == "ardupilot"))
 
     def _on_mission_ack(self, msg: Message) -> None:

@@ -223,62 +223,45 @@ def sign(mav: Any, key: bytes) -> None:
     """MAVLink 2 signing: sign what goes out, accept only frames signed with ``key``."""
     if len(key) != 32:
         raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
-    epoch_2015 = 1420070400
-    mav.signing.secret_key = key
-    mav.signing.sign_outgoing = True
-    mav.signing.allow_unsigned_callback = None
-    mav.signing.link_id = 0
-    mav.signing.timestamp = int((max(time.time(), epoch_2015) - epoch_2015) * 100_000)
+    state = mav.signing
+    state.secret_key, state.sign_outgoing, state.allow_unsigned_callback, state.link_id = key, True, None, 0
+    state.timestamp = max(0, round((time.time() - SIGNING_EPOCH) * 100_000))  # 10 us ticks since 2015
+
+
+SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC, the MAVLink 2 signing time base
 
 
 # --------------------------------------------------------------------------------------------------
 # PX4's plan ids: MAVLink 2 extension fields of the current common.xml that pymavlink 2.4.50 lacks
 
 
-class MissionAck(mavlink.MAVLink_mission_ack_message):  # type: ignore[misc]
-    """MISSION_ACK with ``opaque_id`` (uint32 extension): the id of the plan just accepted."""
+def _extended(base: Any, layout: str, wire_order: tuple[str, ...], extensions: tuple[str, ...]) -> Any:
+    """A message class of ``base`` with uint32 ``extensions`` appended (positional after the base fields),
+    packed with ``layout`` in ``wire_order`` (the base's own CRC_EXTRA: extensions do not change it)."""
 
-    def __init__(self, target_system: int, target_component: int, type: int, mission_type: int,
-                 opaque_id: int) -> None:
-        super().__init__(target_system, target_component, type, mission_type)
-        self.opaque_id = opaque_id
-        self._fieldnames = [*mavlink.MAVLink_mission_ack_message.fieldnames, "opaque_id"]
+    class Extended(base):  # type: ignore[misc]
+        def __init__(self, *values: Any) -> None:
+            n = len(base.fieldnames)
+            super().__init__(*values[:n])
+            for name, value in zip(extensions, values[n:], strict=True):
+                setattr(self, name, value)
+            self._fieldnames = [*base.fieldnames, *extensions]
 
-    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        payload = struct.pack("<BBBBI", self.target_system, self.target_component, self.type, self.mission_type,
-                              self.opaque_id)
-        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-        return data
+        def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+            payload = struct.pack(layout, *(getattr(self, f) for f in wire_order))
+            data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+            return data
 
-
-class MissionCount(mavlink.MAVLink_mission_count_message):  # type: ignore[misc]
-    """MISSION_COUNT with ``opaque_id`` (uint32 extension): the id of the plan being downloaded."""
-
-    def __init__(self, target_system: int, target_component: int, count: int, mission_type: int,
-                 opaque_id: int) -> None:
-        super().__init__(target_system, target_component, count, mission_type)
-        self.opaque_id = opaque_id
-        self._fieldnames = [*mavlink.MAVLink_mission_count_message.fieldnames, "opaque_id"]
-
-    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        payload = struct.pack("<HBBBI", self.count, self.target_system, self.target_component, self.mission_type,
-                              self.opaque_id)
-        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-        return data
+    Extended.__name__ = Extended.__qualname__ = base.__name__.replace("MAVLink_", "").title().replace("_", "")
+    return Extended
 
 
-class MissionCurrent(mavlink.MAVLink_mission_current_message):  # type: ignore[misc]
-    """MISSION_CURRENT with ``mission_id`` / ``fence_id`` / ``rally_points_id`` (uint32 extensions)."""
-
-    def __init__(self, seq: int, total: int, mission_state: int, mission_mode: int, mission_id: int,
-                 fence_id: int, rally_points_id: int) -> None:
-        super().__init__(seq, total, mission_state, mission_mode)
-        self.mission_id, self.fence_id, self.rally_points_id = mission_id, fence_id, rally_points_id
-        self._fieldnames = [*mavlink.MAVLink_mission_current_message.fieldnames, "mission_id", "fence_id",
-                            "rally_points_id"]
-
-    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        payload = struct.pack("<HHBBIII", self.seq, self.total, self.mission_state, self.mission_mode,
-                              self.mission_id, self.fence_id, self.rally_points_id)
-        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-        return data
+# MISSION_ACK / MISSION_COUNT with ``opaque_id`` (the id of the plan accepted / being downloaded),
+# MISSION_CURRENT with the ids of all three plans
+MissionAck = _extended(mavlink.MAVLink_mission_ack_message, "<BBBBI",
+                       ("target_system", "target_component", "type", "mission_type", "opaque_id"), ("opaque_id",))
+MissionCount = _extended(mavlink.MAVLink_mission_count_message, "<HBBBI",
+                         ("count", "target_system", "target_component", "mission_type", "opaque_id"), ("opaque_id",))
+MissionCurrent = _extended(mavlink.MAVLink_mission_current_message, "<HHBBIII",
+                           ("seq", "total", "mission_state", "mission_mode", "mission_id", "fence_id",
+                            "rally_points_id"), ("mission_id", "fence_id", "rally_points_id"))

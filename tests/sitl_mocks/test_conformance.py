@@ -110,13 +110,8 @@ def test_a_mock_with_the_old_nav_land_read_back_fails(monkeypatch: pytest.Monkey
     """The comparison can fail: the old ArduPilot mock (NAV_LAND param4 kept as sent) is caught."""
     import sitl_mocks.items as items
 
-    original = items._ardupilot
-
-    def old(item: items.Item) -> items.Item:
-        kept = original(item)
-        return kept if item.command != items.NAV_LAND else type(kept)(**{**kept.__dict__, "param4": item.param4})
-
-    monkeypatch.setattr(items, "_ardupilot", old)
+    monkeypatch.setitem(items.ARDUCOPTER_MISSION_RULES, items.NAV_LAND,
+                        (items.whole16, items.zero, items.zero, items.keep))
     got = play("ardupilot")
     diffs = list(differences(transcript("ardupilot")["protocol"], got["protocol"], "protocol"))
     assert any("params[3]" in d and "download_mission" in d for d in diffs), diffs

@@ -11,7 +11,7 @@ from gcs.mavlink.items import MissionItem, compare_plans
 from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
 from sitl_mocks.faults import Faults, FaultyPort
 from sitl_mocks.wire import QueuePort
-from tests.support.links import memory_vehicle
+from tests.support.links import held, memory_vehicle
 
 
 def _port(faults: Faults) -> tuple[FaultyPort, queue.Queue[bytes], queue.Queue[bytes]]:
@@ -88,6 +88,6 @@ def test_a_stall_longer_than_the_retries_fails_and_keeps_the_old_mission() -> No
         with pytest.raises(MissionProtocolError):
             client.upload(_waypoints(9))
         time.sleep(2.2)
-        assert compare_plans(old, vehicle.stored(), "px4") is None  # type: ignore[arg-type]
+        assert compare_plans(old, held(vehicle), "px4") is None
     finally:
         vehicle.stop()

@@ -10,6 +10,7 @@ import queue
 from collections.abc import Sequence
 from typing import Any, Literal
 
+from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import LinkTiming
 from gcs.mavlink.transport import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MemoryTransport
 from gcs.mavlink.upload import VehicleLink
@@ -41,3 +42,11 @@ def memory_vehicle(personality: Personality = "px4", system_id: int = 1, **kwarg
     gcs = MemoryTransport(to_gcs, to_vehicle, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     vehicle = MockVehicle(QueuePort(inbox=to_vehicle, outbox=to_gcs), system_id, personality, **kwargs)
     return gcs, vehicle
+
+
+def held(vehicle: MockVehicle, mission_type: int = 0) -> list[MissionItem]:
+    """What a mock vehicle holds of one plan type, as the GCS's ``MissionItem``s (the mock keeps its own shape)."""
+    return [MissionItem(seq=it.seq, frame=it.frame, command=it.command, current=it.current,
+                        autocontinue=it.autocontinue, param1=it.params[0], param2=it.params[1], param3=it.params[2],
+                        param4=it.params[3], x=it.x, y=it.y, z=it.z, mission_type=it.mission_type)
+            for it in vehicle.stored(mission_type)]

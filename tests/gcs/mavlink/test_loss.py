@@ -15,7 +15,7 @@ from gcs.mavlink.items import MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
 from gcs.mavlink.upload import PymavlinkBackend, VehicleLink, upload_and_verify
 from sitl_mocks.faults import Faults
-from tests.support.links import memory_vehicle
+from tests.support.links import held, memory_vehicle
 
 BAD = Faults(loss=0.20, duplicate=0.10, reorder=0.10)
 TIMING = LinkTiming(timeout=0.05, item_timeout=0.008, retries=14)
@@ -34,7 +34,7 @@ def run_uploads(autopilot: str, uploads: int, items: int, seed: int) -> tuple[in
     backend = PymavlinkBackend(VehicleLink("udpout://127.0.0.1:9", autopilot, timing=TIMING),  # type: ignore[arg-type]
                                threading.Event(), gcs)
     verified, failures = 0, []
-    previous: list[MissionItem] = vehicle.stored()  # type: ignore[assignment]  # a fresh ArduPilot holds its home
+    previous: list[MissionItem] = held(vehicle)  # a fresh ArduPilot holds its home
     try:
         backend.connect(10.0)
         for k in range(uploads):
@@ -43,17 +43,17 @@ def run_uploads(autopilot: str, uploads: int, items: int, seed: int) -> tuple[in
                 diff = upload_and_verify(backend, new, MissionType.MISSION, autopilot, 2)  # type: ignore[arg-type]
             except MissionProtocolError as exc:
                 failures.append(str(exc))
-                held = vehicle.stored()
+                kept = held(vehicle)
                 if "accepted" in str(exc):  # accepted, not verifiable: the vehicle holds the whole new mission
-                    assert compare_plans(new, held, autopilot) is None  # type: ignore[arg-type]
+                    assert compare_plans(new, kept, autopilot) is None  # type: ignore[arg-type]
                     previous = new
                 else:
-                    assert compare_plans(previous, held, autopilot) is None, "a failed upload changed the mission"  # type: ignore[arg-type]
+                    assert compare_plans(previous, kept, autopilot) is None, "a failed upload changed the mission"  # type: ignore[arg-type]
                 continue
-            held = vehicle.stored()
+            kept = held(vehicle)
             if diff is None:
                 verified += 1
-                assert compare_plans(new, held, autopilot) is None, "reported verified but the vehicle differs"  # type: ignore[arg-type]
+                assert compare_plans(new, kept, autopilot) is None, "reported verified but the vehicle differs"  # type: ignore[arg-type]
                 previous = new
             else:
                 failures.append(f"mismatch: {diff}")

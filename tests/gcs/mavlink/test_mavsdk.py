@@ -19,7 +19,7 @@ from gcs.mavlink.transport import open_transport
 from gcs.mavlink.upload import UploadOptions, UploadState, plans_for, upload_fleet
 from planner.model import Mission, Plan
 from sitl_mocks.fleet import MockFleet
-from tests.support.links import vehicle_links
+from tests.support.links import held, vehicle_links
 
 mavsdk = pytest.importorskip("mavsdk")
 
@@ -77,8 +77,8 @@ def test_mavsdk_backend_uploads_to_the_mock(plan: Plan, mission: Mission, home: 
         for k, (uav, r) in enumerate(results.items()):
             assert r.state is UploadState.VERIFIED, r.error
             vp = plans_for(plan, mission, uav, autopilot, UploadOptions())  # type: ignore[arg-type]
-            assert compare_plans(vp.built.items, fleet.vehicles[k].stored(0), autopilot) is None  # type: ignore[arg-type]
-            assert compare_plans(vp.fence, fleet.vehicles[k].stored(1), autopilot) is None  # type: ignore[arg-type]
+            assert compare_plans(vp.built.items, held(fleet.vehicles[k], 0), autopilot) is None
+            assert compare_plans(vp.fence, held(fleet.vehicles[k], 1), autopilot) is None
 
 
 _QGC = {6: 3, 5: 0}

@@ -29,7 +29,7 @@ from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
 from sitl_mocks.items import Item
 from sitl_mocks.vehicle import MockVehicle
-from tests.support.links import memory_vehicle, vehicle_links
+from tests.support.links import held, memory_vehicle, vehicle_links
 
 FAST = LinkTiming(timeout=0.3, item_timeout=0.05, retries=5)
 
@@ -51,12 +51,12 @@ def test_fleet_round_trip_mission_fence_rally_over_udp(plan: Plan, mission: Miss
             assert r.fence_items >= 5 and r.rally_items == 1
             vp = plans_for(plan, mission, uav, autopilot, UploadOptions())  # type: ignore[arg-type]
             vehicle = fleet.vehicles[k]
-            assert compare_plans(vp.built.items, vehicle.stored(0), autopilot) is None  # type: ignore[arg-type]
-            assert compare_plans(vp.fence, vehicle.stored(1), autopilot) is None  # type: ignore[arg-type]
-            assert compare_plans(vp.rally, vehicle.stored(2), autopilot) is None  # type: ignore[arg-type]
+            assert compare_plans(vp.built.items, held(vehicle, 0), autopilot) is None
+            assert compare_plans(vp.fence, held(vehicle, 1), autopilot) is None
+            assert compare_plans(vp.rally, held(vehicle, 2), autopilot) is None
         if autopilot == "ardupilot":
-            assert fleet.vehicles[0].stored(0)[0].frame == 0  # home at seq 0
-            assert fleet.vehicles[0].stored(1)[0].frame == 0  # fence items stored in GLOBAL
+            assert held(fleet.vehicles[0], 0)[0].frame == 0  # home at seq 0
+            assert held(fleet.vehicles[0], 1)[0].frame == 0  # fence items stored in GLOBAL
 
 
 def test_tcp_links(plan: Plan, mission: Mission, home: tuple[float, float, float]) -> None:
@@ -87,7 +87,7 @@ def test_nack_codes_become_clear_errors_and_keep_the_old_mission(code: int, word
             client.upload(waypoints(12, z0=50))
         assert err.value.kind is FailureKind.NACK and err.value.code == code
         assert words in str(err.value)
-        assert compare_plans(old, vehicle.stored(), "px4") is None
+        assert compare_plans(old, held(vehicle), "px4") is None
     finally:
         vehicle.stop()
 
@@ -136,7 +136,7 @@ def test_long_drop_or_reboot_fails_cleanly_and_keeps_the_old_mission(fault: Faul
         with pytest.raises(MissionProtocolError) as err:
             client.upload(waypoints(60, z0=80))
         assert err.value.kind is FailureKind.TIMEOUT and "no answer" in str(err.value)
-        assert compare_plans(old, vehicle.stored(), "px4") is None
+        assert compare_plans(old, held(vehicle), "px4") is None
     finally:
         vehicle.stop()
 
@@ -154,7 +154,7 @@ def test_cancel_mid_upload_leaves_the_old_mission() -> None:
         with pytest.raises(MissionProtocolError) as err:
             client.upload(waypoints(100, z0=70), progress=progress)
         assert err.value.kind is FailureKind.CANCELLED
-        assert compare_plans(old, vehicle.stored(), "px4") is None
+        assert compare_plans(old, held(vehicle), "px4") is None
     finally:
         vehicle.stop()
 
@@ -168,7 +168,7 @@ def test_clear_and_set_current() -> None:
         with pytest.raises(MissionProtocolError):
             client.set_current(9)
         client.clear(MissionType.MISSION)
-        assert vehicle.stored() == [] and client.download() == []
+        assert held(vehicle) == [] and client.download() == []
     finally:
         vehicle.stop()
 
@@ -322,7 +322,7 @@ def test_any_link_any_size_verified_or_old_plan_intact(n: int, loss: float, dup:
     client = MissionClient(gcs, 1, timing=LinkTiming(0.05, 0.01, 8))
     try:
         client.wait_heartbeat(5.0)
-        old = vehicle.stored()
+        old = held(vehicle)
         new = waypoints(n, z0=33.0)
         backend = PymavlinkBackend(VehicleLink("udpout://127.0.0.1:9", autopilot), threading.Event(), gcs)  # type: ignore[arg-type]
         backend.client = client
@@ -330,12 +330,12 @@ def test_any_link_any_size_verified_or_old_plan_intact(n: int, loss: float, dup:
             diff = upload_and_verify(backend, new, MissionType.MISSION, autopilot)  # type: ignore[arg-type]
         except MissionProtocolError as exc:
             assert str(exc)
-            held = vehicle.stored()
+            kept = held(vehicle)
             # never a partial or mixed plan: the old one, or (accepted, not readable back) the whole new one
-            assert compare_plans(old, held, autopilot) is None or (  # type: ignore[arg-type]
-                "accepted" in str(exc) and compare_plans(new, held, autopilot) is None)  # type: ignore[arg-type]
+            assert compare_plans(old, kept, autopilot) is None or (  # type: ignore[arg-type]
+                "accepted" in str(exc) and compare_plans(new, kept, autopilot) is None)  # type: ignore[arg-type]
             return
         assert diff is None
-        assert compare_plans(new, vehicle.stored(), autopilot) is None  # type: ignore[arg-type]
+        assert compare_plans(new, held(vehicle), autopilot) is None
     finally:
         vehicle.stop()
