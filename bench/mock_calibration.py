@@ -1,120 +1,202 @@
 """The mock's flight model against the real autopilots: ``python -m bench.mock_calibration``.
 
-For each autopilot the conformance flight (take off to 8 m, one waypoint 25 m east, land; recorded on
-the real SITL in ``tests/data/conformance/<autopilot>.json`` with the vehicle's own GLOBAL_POSITION_INT
-at 2 Hz) is flown by the mock with the same scripted exchange, twice: with the default ``FlightParams``
-and with parameters fitted to the recorded track (climb rate, cruise speed, descent rate, each the
-median over the middle of its phase). Reported per autopilot and mode: mock / real takeoff-to-touchdown
-duration ratio (target within 5 %) and the largest distance between the mock's and the real track at
-the same time since takeoff (target 2 m). Trajectory mode has no recording yet: reported as not measured.
+For each autopilot the real city flights of ``tests/data/flights/<autopilot>.json.gz`` (recorded by
+``python -m tests.sitl_mocks.record_flight``: ArduCopter 4.7.0-dev and PX4 v1.16.0 SIH SITL, one UAV,
+three tasks, about 300 s) are flown again by the mock on the same plan:
+
+- mission mode: the recorded items uploaded and the recorded navigation parameters set by raw PARAM_SET
+  (``tests.sitl_mocks.conformance``: no GCS code), then arm, mission mode, start;
+- trajectory mode: the recorded trajectory streamed by the GCS's own ``fly_trajectories`` (GUIDED
+  SET_POSITION_TARGET_GLOBAL_INT / OFFBOARD SET_POSITION_TARGET_LOCAL_NED), as in the real flight.
+
+Reported per autopilot and mode: takeoff-to-touchdown time (first climb through 0.5 m to the last
+descent through it, each on its own vehicle's clock) of mock and real, their ratio (target within
+5 %), and the largest distance between the mock's and the real position at the same time since
+takeoff (target 2 m). Written to docs/bench/mock_calibration.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_mocks.vehicle import FlightParams, MockVehicle, Personality
+from sitl_mocks.vehicle import MockVehicle, Personality
 from sitl_mocks.wire import UdpPort
-from tests.sitl_mocks.conformance import Script, Station
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "tests" / "data" / "conformance"
+DATA = ROOT / "tests" / "data" / "flights"
 OUT = ROOT / "docs" / "bench" / "mock_calibration.md"
-SPEEDUP = 5.0
+SPEEDUP = 10.0
+AIRBORNE = 0.5  # m above home: the height whose crossings mark takeoff and touchdown
 
 
-def airborne(track: NDArray[np.float64]) -> tuple[float, float]:
-    """(takeoff, touchdown) times: first sample above 0.5 m, then the first one back below 0.3 m."""
-    up = np.nonzero(track[:, 3] > 0.5)[0]
-    if not len(up):
-        raise ValueError("the track never leaves the ground")
-    t0 = track[up[0], 0]
-    down = np.nonzero((track[:, 0] > t0) & (track[:, 3] < 0.3) & (np.arange(len(track)) > up[0]))[0]
-    return float(t0), float(track[down[0], 0]) if len(down) else float(track[-1, 0])
+def recording(autopilot: str) -> dict[str, Any]:
+    with gzip.open(DATA / f"{autopilot}.json.gz", "rt") as f:
+        out: dict[str, Any] = json.load(f)
+    return out
 
 
-def fitted(track: NDArray[np.float64], base: FlightParams) -> FlightParams:
-    """FlightParams with the climb rate, cruise speed and descent rate the recorded vehicle flew."""
-    t, e, n, z = track.T
-    dt = np.diff(t)
-    vz = np.diff(z) / dt
-    vh = np.hypot(np.diff(e), np.diff(n)) / dt
-    top = float(z.max())
-    mid = (z[:-1] > 0.2 * top) & (z[:-1] < 0.8 * top)
-    climb = float(np.median(vz[mid & (vz > 0.2)]))
-    descent = float(-np.median(vz[mid & (vz < -0.2)]))
-    cruise = float(np.median(vh[(vh > 0.5 * vh.max())]))
-    return replace(base, climb_rate=climb, land_speed=descent, default_speed=cruise)
+def crossings(track: NDArray[np.float64]) -> tuple[float, float]:
+    """(takeoff, touchdown): the first climb through ``AIRBORNE`` m and the last descent through it."""
+    t, z = track[:, 0], track[:, 3]
+    up = np.flatnonzero((z[:-1] < AIRBORNE) & (z[1:] >= AIRBORNE))
+    down = np.flatnonzero((z[:-1] >= AIRBORNE) & (z[1:] < AIRBORNE))
+    if not len(up) or not len(down):
+        raise ValueError("the track does not take off and land")
 
+    def at(k: int) -> float:
+        w = (AIRBORNE - z[k]) / (z[k + 1] - z[k])
+        return float(t[k] + w * (t[k + 1] - t[k]))
 
-def fly_mock(autopilot: Personality, home: tuple[float, float, float], flight: FlightParams) -> NDArray[np.float64]:
-    st = Station(listen_port=0, speedup=SPEEDUP)
-    port = UdpPort(listen=0, target=("127.0.0.1", st.sock.getsockname()[1]))
-    vehicle = MockVehicle(port, 1, autopilot, home=home, speedup=SPEEDUP, flight=flight).start()
-    try:
-        while st.heartbeat is None:
-            st.recv(set(), 0.1)
-        script = Script(st, autopilot, home)
-        script.wait_ready(30.0)
-        rec = script.fly()
-    finally:
-        vehicle.stop()
-        st.close()
-    return np.asarray(rec["_track"], dtype=np.float64)
+    return at(int(up[0])), at(int(down[-1]))
 
 
 def compare(real: NDArray[np.float64], mock: NDArray[np.float64]) -> dict[str, float]:
-    r0, r1 = airborne(real)
-    m0, m1 = airborne(mock)
-    worst = 0.0
-    for row in real[(real[:, 0] >= r0) & (real[:, 0] <= r1)]:
-        tau = row[0] - r0 + m0
-        p = np.array([np.interp(tau, mock[:, 0], mock[:, k]) for k in (1, 2, 3)])
-        worst = max(worst, float(np.linalg.norm(p - row[1:4])))
-    return {"real_s": r1 - r0, "mock_s": m1 - m0, "ratio": (m1 - m0) / (r1 - r0), "max_track_m": worst}
+    """Durations, their ratio and the worst distance at the same time since takeoff (and when)."""
+    r0, r1 = crossings(real)
+    m0, m1 = crossings(mock)
+    rows = real[(real[:, 0] >= r0) & (real[:, 0] <= r1)]
+    tau = rows[:, 0] - r0 + m0
+    got = np.stack([np.interp(tau, mock[:, 0], mock[:, k]) for k in (1, 2, 3)], axis=1)
+    dist = np.linalg.norm(got - rows[:, 1:4], axis=1)
+    k = int(np.argmax(dist))
+    return {"real_s": r1 - r0, "mock_s": m1 - m0, "ratio": (m1 - m0) / (r1 - r0), "max_track_m": float(dist[k]),
+            "worst_at_s": float(rows[k, 0] - r0), "mean_track_m": float(dist.mean())}
+
+
+def mock_track(vehicle: MockVehicle) -> NDArray[np.float64]:
+    """[t, e, n, u] of the mock's own log (simulated time), every 0.1 s."""
+    rows = [(s.t, *s.position) for s in list(vehicle.log)]
+    arr = np.asarray(rows, dtype=np.float64)
+    keep = np.concatenate([[True], np.diff(np.floor(arr[:, 0] * 10)) > 0])
+    return arr[keep]
+
+
+def fly_mission(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.float64]:
+    """The recorded mission flown by the mock: items and parameters as the real vehicle got them."""
+    from tests.sitl_mocks.conformance import Item, Script, Station
+
+    autopilot: Personality = rec["autopilot"]
+    home = tuple(rec["home"])
+    st = Station(listen_port=0, speedup=speedup)
+    port = UdpPort(listen=0, target=("127.0.0.1", st.sock.getsockname()[1]))
+    vehicle = MockVehicle(port, 1, autopilot, home=home, speedup=speedup).start()  # type: ignore[arg-type]
+    try:
+        while st.heartbeat is None:
+            st.recv(set(), 0.1)
+        script = Script(st, autopilot, home)  # type: ignore[arg-type]
+        script.wait_ready(30.0)
+        items = [Item(f, c, (p1, p2, p3, p4), x, y, z, ac) for f, c, p1, p2, p3, p4, x, y, z, ac
+                 in rec["mission"]["items"]]
+        assert script.upload(items)["ack"] == 0
+        for name, (value, ptype) in rec["mission"]["params"].items():
+            got = script.param_set(name, value, ptype, bytewise=autopilot == "px4")
+            assert got.get("value") is not None, (name, got)
+        ap = autopilot == "ardupilot"
+        script.mode(1, 4) if ap else script.mode(1, 4, 3)
+        deadline = time.monotonic() + 30
+        while script.command(400, 1)["result"] != 0:
+            assert time.monotonic() < deadline, "the mock does not arm"
+            time.sleep(0.2)
+        script.mode(1, 3) if ap else script.mode(1, 4, 4)
+        assert script.command(300, 0, 0)["result"] == 0
+        took_off = False
+        deadline = time.monotonic() + 2.0 * rec["mission"]["judged"]["flown_s"] / speedup + 60
+        while time.monotonic() < deadline:
+            time.sleep(0.2)
+            took_off |= vehicle.position[2] > 1.0
+            if took_off and not vehicle.armed:
+                break
+        return mock_track(vehicle)
+    finally:
+        vehicle.stop()
+        st.close()
+
+
+def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.float64]:
+    """The recorded trajectory streamed to the mock by the GCS's ``fly_trajectories``, as in the real flight."""
+    from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories
+    from gcs.mavlink.upload import VehicleLink
+    from planner.model import Mission, Plan, Trajectory, UavPlan
+    from sitl_mocks.fleet import MockFleet
+
+    if "mission_spec" in rec:
+        mission = Mission.model_validate(rec["mission_spec"])
+    else:  # the first recordings left the mission out: it is the seeded city mission of tests/sitl/flying.py
+        from tests.sitl.flying import city_mission
+
+        mission = city_mission(rec["autopilot"])
+    tr = rec["trajectory"]
+    uav = mission.fleet[0].id
+    up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],
+                                 trajectory=Trajectory(t=tr["t"], position=tr["position"], velocity=tr["velocity"],
+                                                       acceleration=tr["acceleration"] or None))
+    plan = Plan.model_construct(uavs=[up])
+    options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=8.0, stream_timeout=3.0,
+                                start_timeout=60.0)
+    with MockFleet(1, rec["autopilot"], home=tuple(rec["home"]), speedup=speedup) as fleet:
+        link = VehicleLink(fleet.urls[0], rec["autopilot"], system_id=fleet.system_ids[0])
+        res = fly_trajectories(plan, mission, {uav: link}, options)[uav]
+        assert res.completed, (res.error, res.notes)
+        time.sleep(1.0)
+        return mock_track(fleet.vehicles[0])
+
+
+def calibrate(autopilot: str, mode: str, speedup: float = SPEEDUP) -> dict[str, Any]:
+    rec = recording(autopilot)
+    real = np.asarray(rec[mode]["track"], dtype=np.float64)[:, :4]
+    t0 = time.monotonic()
+    mock = fly_mission(rec, speedup) if mode == "mission" else fly_trajectory(rec, speedup)
+    return {"autopilot": autopilot, "version": rec["version"], "mode": mode, **compare(real, mock),
+            "wall_s": time.monotonic() - t0}
+
+
+def report(rows: list[dict[str, Any]]) -> str:
+    lines = ["# Mock flight model vs the real SITL (`python -m bench.mock_calibration`)", "",
+             f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; the city flights of tests/data/flights "
+             "(one UAV, three tasks, ~300 s; real at 5x, mock at "
+             f"{SPEEDUP:g}x, both on simulated time). Targets: duration within 5 %, track within 2 m at every "
+             "instant (same time since takeoff).", "",
+             "| autopilot | mode | real s | mock s | mock / real | max track m (at s) | mean track m | targets |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['autopilot']} | {r['mode']} | - | - | - | - | - | failed: {r['error']} |")
+            continue
+        dur = abs(r["ratio"] - 1) <= 0.05
+        track = r["max_track_m"] <= 2.0
+        lines.append(f"| {r['autopilot']} | {r['mode']} | {r['real_s']:.1f} | {r['mock_s']:.1f} | {r['ratio']:.3f} | "
+                     f"{r['max_track_m']:.2f} ({r['worst_at_s']:.0f}) | {r['mean_track_m']:.2f} | "
+                     f"duration: {'met' if dur else '**NOT met**'}; track: {'met' if track else '**NOT met**'} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--autopilot", choices=["ardupilot", "px4"], action="append")
+    ap.add_argument("--mode", choices=["mission", "trajectory"], action="append")
+    ap.add_argument("--no-write", action="store_true", help="print only, leave docs/bench alone")
     args = ap.parse_args(argv)
     rows: list[dict[str, Any]] = []
     for autopilot in args.autopilot or ["ardupilot", "px4"]:
-        rec = json.loads((DATA / f"{autopilot}.json").read_text())
-        real = np.asarray(rec["_track"], dtype=np.float64)
-        home = tuple(rec["home"])
-        for name, params in (("default", FlightParams()), ("fitted", fitted(real, FlightParams()))):
-            t0 = time.monotonic()
-            got = compare(real, fly_mock(autopilot, home, params))  # type: ignore[arg-type]
-            rows.append({"autopilot": autopilot, "version": rec["version"], "mode": "mission", "model": name,
-                         "climb": params.climb_rate, "cruise": params.default_speed, "descent": params.land_speed,
-                         **got, "wall_s": time.monotonic() - t0})
-            print(rows[-1], flush=True)
-    lines = ["# Mock flight model vs the real SITL (`python -m bench.mock_calibration`)", "",
-             f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; the conformance flight (take off to 8 m, "
-             "25 m east, land) at 5x; real tracks from tests/data/conformance. Targets: duration within 5 %, "
-             "track within 2 m at every instant.", "",
-             "| autopilot | mode | model | climb / cruise / descent m/s | real s | mock s | ratio | max track m "
-             "| met |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        met = abs(r["ratio"] - 1) <= 0.05 and r["max_track_m"] <= 2.0
-        lines.append(f"| {r['autopilot']} | {r['mode']} | {r['model']} | {r['climb']:.2f} / {r['cruise']:.2f} / "
-                     f"{r['descent']:.2f} | {r['real_s']:.1f} | {r['mock_s']:.1f} | {r['ratio']:.3f} | "
-                     f"{r['max_track_m']:.2f} | {'yes' if met else 'NOT met'} |")
-    for autopilot in args.autopilot or ["ardupilot", "px4"]:
-        lines.append(f"| {autopilot} | trajectory | - | - | - | - | - | - | NOT measured (no recording) |")
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+        for mode in args.mode or ["mission", "trajectory"]:
+            try:
+                rows.append(calibrate(autopilot, mode))
+            except (AssertionError, ValueError) as exc:
+                rows.append({"autopilot": autopilot, "mode": mode, "error": f"{type(exc).__name__}: {exc}"[:200]})
+            print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[-1].items()}, flush=True)
+    text = report(rows)
+    if not args.no_write:
+        OUT.parent.mkdir(parents=True, exist_ok=True)
+        OUT.write_text(text)
+    print(text)
     return 0
 
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from sitl_mocks import items as cmd
 from sitl_mocks.faults import Faults, FaultyPort
+from sitl_mocks.flight import NAVIGATION_PARAMETERS, Body, Navigation, follow_leg
 from sitl_mocks.geodesy import HomeFrame
 from sitl_mocks.items import Item, home_item, stored
 from sitl_mocks.items import Personality as Personality
@@ -49,9 +50,10 @@ PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
     "px4": {"GF_MAX_VER_DIST": (_REAL32, 0.0), "GF_MAX_HOR_DIST": (_REAL32, 0.0), "GF_ACTION": (_INT32, 2.0),
             "COM_OF_LOSS_T": (_REAL32, 5.0), "MIS_TAKEOFF_ALT": (_REAL32, 2.5)},
     "ardupilot": {"FENCE_ENABLE": (_INT8, 0.0), "FENCE_TYPE": (_INT8, 7.0), "FENCE_ACTION": (_INT8, 1.0),
-                  "FENCE_ALT_MAX": (_REAL32, 100.0), "FENCE_MARGIN": (_REAL32, 2.0),
-                  "WPNAV_SPEED": (_REAL32, 1000.0)},
+                  "FENCE_ALT_MAX": (_REAL32, 100.0), "FENCE_MARGIN": (_REAL32, 2.0)},
 }
+for _name, _table in NAVIGATION_PARAMETERS.items():  # and the navigation each flies by (sitl_mocks.flight)
+    PARAMETERS[_name] = {**PARAMETERS[_name], **{k: v for k, v in _table.items() if k not in PARAMETERS[_name]}}
 # The largest MISSION_COUNT each stack starts a transfer for, per mission type (recorded, see
 # tests/data/conformance: ArduCopter 4.7.0-dev SITL, PX4 v1.16.0 SITL); more is answered NO_SPACE.
 CAPACITY: dict[str, dict[int, int]] = {
@@ -85,16 +87,13 @@ _INT_RANGE = {_INT8: (-128, 127), _INT32: (-(2**31), 2**31 - 1)}
 
 @dataclass
 class FlightParams:
-    """The kinematic model's limits and the autopilot's defaults."""
+    """The airframe's limits, above whatever its parameters ask (the navigation itself is flown by the
+    autopilot's parameters, see ``sitl_mocks.flight``), and the offboard failsafe."""
 
     max_speed: float = 20.0
     max_accel: float = 6.0
-    default_speed: float = 5.0
-    acceptance_radius: float = 2.0
-    climb_rate: float = 3.0
-    land_speed: float = 1.5
+    climb_rate: float = 8.0  # the airframe's vertical speed, either way
     offboard_timeout: float = 1.0  # sim s without setpoints before the failsafe (PX4 COM_OF_LOSS_T; SIH reports 5)
-    offboard_gain: float = 1.5  # position error -> velocity correction, 1/s
 
 
 @dataclass
@@ -200,14 +199,42 @@ class MockVehicle:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    @property
+    def position(self) -> np.ndarray:
+        return self.body.p
+
+    @position.setter
+    def position(self, value: np.ndarray) -> None:
+        self.body.p = value
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.body.v
+
+    @velocity.setter
+    def velocity(self, value: np.ndarray) -> None:
+        self.body.v = value
+        if not np.any(value):
+            self.body.a = np.zeros(3)
+
+    def navigation(self) -> Navigation:
+        """The navigation limits of the parameters the vehicle holds now, the airframe's caps above them."""
+        nav = Navigation.of(self.personality, self.param_values)
+        up, cap = min(nav.speed_up, self.params.climb_rate), self.params.climb_rate
+        nav = replace(nav, speed=min(self.cruise_speed or nav.speed, self.params.max_speed), speed_up=up,
+                      speed_down=min(nav.speed_down, cap), accel=min(nav.accel, self.params.max_accel),
+                      accel_z=min(nav.accel_z, self.params.max_accel), takeoff_speed=min(nav.takeoff_speed, cap))
+        return nav
+
     def _reset_flight(self) -> None:
-        self.position = np.zeros(3)
-        self.velocity = np.zeros(3)
+        self.body = Body()
         self.armed = False
         self.mode = HOLD
         self.custom_mode: int | None = None
         self.current = 1 if self.personality == "ardupilot" else 0
-        self.cruise_speed = self.params.default_speed
+        self.cruise_speed: float | None = None  # DO_CHANGE_SPEED's, else the parameters'
+        self._leg_start: np.ndarray | None = None
+        self._phase_since = 0.0
         self.hold_until: float | None = None
         self.landed = True
         self._started = False  # ArduCopter: MISSION_START received since the vehicle was last on the ground
@@ -676,6 +703,7 @@ class MockVehicle:
         self.mission_finished = False
         self.hold_until = None
         self._nav_phase = ""
+        self._leg_start = None
         self._send_mission_current()
         return True
 
@@ -845,6 +873,7 @@ class MockVehicle:
         self.mode = mode
         self._nav_phase = ""
         self.hold_until = None
+        self._leg_start = None
         if mode == HOLD:
             self.hold_position = self.position.copy()
 
@@ -943,28 +972,20 @@ class MockVehicle:
     # ---------------------------------------------------------------------------------------
     # flight
 
-    def _move_towards(self, target: np.ndarray, speed: float, stop: bool, h: float) -> float:
-        """Fly straight at ``target`` with an accel-limited speed; returns the remaining distance."""
-        delta = target - self.position
-        dist = float(np.linalg.norm(delta))
-        if dist < 1e-9:
-            self.velocity = np.zeros(3)
-            return 0.0
-        a = self.params.max_accel
-        v_now = float(np.linalg.norm(self.velocity))
-        v_goal = min(speed, self.params.max_speed)
-        if stop:
-            v_goal = min(v_goal, math.sqrt(max(0.0, 2.0 * a * dist)))
-        v = min(v_goal, v_now + a * h) if v_goal >= v_now else max(v_goal, v_now - a * h)
-        step = min(dist, v * h)
-        direction = delta / dist
-        self.position = self.position + direction * step
-        self.velocity = direction * (step / h if h > 0 else 0.0)
-        return dist - step
+    def _move_towards(self, target: np.ndarray, h: float) -> float:
+        """Fly to ``target`` and stop there (hold, return, a landing's approach); the distance left."""
+        if self._leg_start is None:
+            self._leg_start = self.position.copy()
+        return follow_leg(self.body, self._leg_start, target, 0.0, self.navigation(), self.params.max_speed, h)
+
+    def _hover(self, h: float) -> None:
+        """Brake to a stop where the vehicle is (what both stacks do when their navigation has nothing to fly)."""
+        nav = self.navigation()
+        self.body.fly(np.zeros(3), h, nav.accel, nav.accel_z, nav.jerk)
 
     def _step(self, h: float) -> None:
         if not self.armed:
-            self.velocity = np.zeros(3)
+            self.body.rest()
             return
         if self.mode == MISSION:
             self._step_mission(h)
@@ -974,11 +995,10 @@ class MockVehicle:
             self._step_return(h)
         elif self.mode == LAND:
             self._step_land(h)
+        elif self.landed:
+            self.body.rest()
         else:
-            if self.landed:
-                self.velocity = np.zeros(3)
-            else:
-                self._move_towards(self.hold_position, self.params.default_speed, True, h)
+            self._move_towards(self.hold_position, h)
 
     def _local_of(self, item: Item) -> np.ndarray:
         z = item.z - self.home[2] if item.frame in (0, 5) else item.z
@@ -989,22 +1009,27 @@ class MockVehicle:
         self._send(mavlink2.MAVLink_mission_item_reached_message(seq))
         self.events.append((self.sim_time, f"reached {seq}"))
 
-    def _advance_item(self) -> None:
+    def _advance_item(self, leg_end: np.ndarray | None = None) -> None:
+        """On to the next item; ``leg_end``: where the next leg starts (the waypoint just passed)."""
         self._reached(self.current)
         self.current += 1
         self._nav_phase = ""
         self.hold_until = None
+        self._leg_start = leg_end.copy() if leg_end is not None else None
+        self._phase_since = self.sim_time
         self._send_mission_current()
+
+    def _next_nav(self) -> Item | None:
+        """The nav item after the current one (DO items skipped)."""
+        for it in self.plans[0][self.current + 1:]:
+            if it.command in cmd.NAV_COMMANDS:
+                return it
+        return None
 
     def _next_nav_stops(self) -> bool:
         """Whether the vehicle must stop at the current waypoint (hold, or the next nav item lands)."""
-        plan = self.plans[0]
-        for it in plan[self.current + 1:]:
-            if it.command in (cmd.NAV_WAYPOINT, cmd.NAV_SPLINE_WAYPOINT):
-                return False
-            if it.command in (cmd.NAV_LAND, cmd.NAV_RETURN_TO_LAUNCH, cmd.NAV_LOITER_TIME):
-                return True
-        return True
+        nxt = self._next_nav()
+        return nxt is None or nxt.command not in (cmd.NAV_WAYPOINT, cmd.NAV_SPLINE_WAYPOINT)
 
     def _step_mission(self, h: float) -> None:
         plan = self.plans[0]
@@ -1012,10 +1037,10 @@ class MockVehicle:
             self.mission_finished = True
             if self.landed:
                 self.armed = False
-                self.velocity = np.zeros(3)
+                self.body.rest()
                 self._enter_mode(HOLD)
             else:
-                self._move_towards(self.position, 0.0, True, h)
+                self._hover(h)
             return
         item = plan[self.current]
         c = item.command
@@ -1027,33 +1052,11 @@ class MockVehicle:
         if c == cmd.DO_CHANGE_SPEED:
             if item.param2 > 0:
                 self.cruise_speed = float(item.param2)
-            self._advance_item()
+            self._advance_item(self._leg_start)
         elif c == cmd.NAV_TAKEOFF:
-            self.landed = False
-            target = self.position.copy()
-            target[2] = item.z
-            left = self._move_towards(target, self.params.climb_rate, True, h)
-            if left < 0.1:
-                self._advance_item()
+            self._take_off(item, h)
         elif c in (cmd.NAV_WAYPOINT, cmd.NAV_SPLINE_WAYPOINT):
-            target = self._local_of(item)
-            hold = float(item.param1)
-            if self.hold_until is not None:
-                self.velocity = np.zeros(3)
-                if self.sim_time >= self.hold_until:
-                    self._advance_item()
-                return
-            stop = hold > 0 or self._next_nav_stops()
-            radius = float(item.param2) if self.personality == "px4" and item.param2 > 0 else \
-                self.params.acceptance_radius
-            left = self._move_towards(target, self.cruise_speed, stop, h)
-            if stop:
-                if left < 0.05 and float(np.linalg.norm(self.velocity)) < 0.5:
-                    self.hold_until = self.sim_time + hold
-                    if hold <= 0:
-                        self._advance_item()
-            elif left <= radius:
-                self._advance_item()
+            self._waypoint(item, h)
         elif c == cmd.NAV_LAND:
             self._land_at(self._local_of(item), h, advance=True)
         elif c == cmd.NAV_RETURN_TO_LAUNCH:
@@ -1061,21 +1064,89 @@ class MockVehicle:
         elif c == cmd.NAV_LOITER_TIME:
             if self.hold_until is None:
                 self.hold_until = self.sim_time + float(item.param1)
-            self.velocity = np.zeros(3)
+            self._hover(h)
             if self.sim_time >= self.hold_until:
                 self._advance_item()
         else:
             self._advance_item()  # not understood: skipped, as both stacks do
 
-    def _land_at(self, ground: np.ndarray, h: float, advance: bool) -> None:
-        above = np.array([ground[0], ground[1], self.position[2]])
-        if float(np.linalg.norm(self.position[:2] - ground[:2])) > 0.2:
-            self._move_towards(above, self.cruise_speed, True, h)
+    def _take_off(self, item: Item, h: float) -> None:
+        """Straight up to the item's height: ArduCopter at WPNAV_SPEED_UP, PX4 at MPC_TKO_SPEED ramped in."""
+        if self.landed:
+            self.landed = False
+            self._leg_start = self.position.copy()
+            self._phase_since = self.sim_time
+        assert self._leg_start is not None
+        nav = self.navigation()
+        climb = nav.takeoff_speed
+        if nav.takeoff_ramp > 0:
+            climb *= min(1.0, max(0.05, (self.sim_time - self._phase_since) / nav.takeoff_ramp))
+        target = np.array([self._leg_start[0], self._leg_start[1], item.z])
+        left = follow_leg(self.body, self._leg_start, target, 0.0, replace(nav, speed_up=climb),
+                          self.params.max_speed, h)
+        if left < 0.1:
+            if self.personality == "ardupilot" and self.hold_until is None:
+                self.hold_until = self.sim_time + ARDUCOPTER_SETTLE
+            if self.personality == "px4" or self.sim_time >= (self.hold_until or 0.0):
+                self._advance_item(target)
+
+    def _waypoint(self, item: Item, h: float) -> None:
+        target = self._local_of(item)
+        hold = float(item.param1)
+        if self.hold_until is not None:
+            self._hover(h)
+            if self.sim_time >= self.hold_until:
+                self._advance_item(target)
             return
-        left = self._move_towards(np.array([ground[0], ground[1], 0.0]), self.params.land_speed, False, h)
-        if left < 0.02:
+        if self._leg_start is None:
+            self._leg_start = self.position.copy()
+        nav = self.navigation()
+        nxt = self._next_nav()
+        stop = hold > 0 or self._next_nav_stops() or nxt is None
+        v_end = 0.0
+        u_in = target - self._leg_start
+        n_in = float(np.linalg.norm(u_in))
+        cap = min(self.params.max_speed, nav.rest_to_rest(n_in))
+        if not stop and nxt is not None:
+            u_out = self._local_of(nxt) - target
+            n_out = float(np.linalg.norm(u_out))
+            if n_in > 1e-6 and n_out > 1e-6:
+                v_end = nav.corner_speed(u_in / n_in, u_out / n_out, min(cap, nav.rest_to_rest(n_out)))
+        left = follow_leg(self.body, self._leg_start, target, v_end, nav, cap, h)
+        if stop:
+            if float(np.linalg.norm(target - self.position)) < 0.3 and float(np.linalg.norm(self.velocity)) < 0.3:
+                self.hold_until = self.sim_time + hold + (ARDUCOPTER_SETTLE if self.personality == "ardupilot" else 0)
+                if hold <= 0:
+                    self._advance_item(target)
+            return
+        if self.personality == "px4":
+            radius = float(item.param2) if item.param2 > 0 else nav.radius
+        else:  # ArduCopter: the next leg's S-curve starts while this one still has its jerk time to run
+            radius = max(0.2, float(np.linalg.norm(self.velocity)) * nav.accel / max(nav.jerk, 1e-6))
+        if left <= radius:
+            self._advance_item(target)
+
+    def _land_at(self, ground: np.ndarray, h: float, advance: bool) -> None:
+        """Land at ``ground`` (ENU, z ignored): ArduCopter flies there first, then descends; PX4 descends
+        while it closes on it. The descent rate is the stack's for the height (``Navigation.descent_rate``)."""
+        nav = self.navigation()
+        height = float(self.position[2])
+        off = float(np.linalg.norm(self.position[:2] - ground[:2]))
+        if self.personality == "ardupilot" and self._nav_phase != "descend":
+            if off > 0.2 or float(np.linalg.norm(self.velocity)) > 0.3:
+                self._move_towards(np.array([ground[0], ground[1], height]), h)
+                return
+            self._nav_phase = "descend"
+        to = ground[:2] - self.position[:2]
+        speed = min(nav.speed, math.sqrt(2 * nav.accel * off) if off > 0 else 0.0)
+        v_want = np.zeros(3)
+        if off > 1e-3:
+            v_want[:2] = to / off * speed
+        v_want[2] = -nav.descent_rate(height)
+        self.body.fly(v_want, h, nav.accel, nav.accel_z, nav.jerk)
+        if self.position[2] <= 0.0:
             self.position[2] = 0.0
-            self.velocity = np.zeros(3)
+            self.body.rest()
             self.landed = True
             if advance and self.mode == MISSION:
                 self._touchdown_in_mission()
@@ -1106,30 +1177,34 @@ class MockVehicle:
         self._land_at(np.array([self.position[0], self.position[1], 0.0]), h, advance=False)
 
     def _step_offboard(self, h: float) -> None:
-        timeout = self.params.offboard_timeout if self.personality == "px4" else 3.0
+        """GUIDED / OFFBOARD: the position controller on the setpoint stream (feed-forward velocity plus the
+        position error times the stack's gain), within its acceleration and jerk limits: that is its lag."""
+        timeout = self.params.offboard_timeout if self.personality == "px4" else self.param("GUID_TIMEOUT")
         if self.setpoint is None or self.sim_time - self._last_setpoint > timeout:
             if self.personality == "px4":  # PX4 leaves offboard (COM_OBL_RC_ACT-like failsafe: hold)
                 self.events.append((self.sim_time, "setpoint stream lost: hold"))
                 self._enter_mode(HOLD)
             elif not self.landed:  # ArduCopter GUIDED stops and holds where it is
-                self._move_towards(self.position, 0.0, True, h)
+                self._hover(h)
             return
+        nav = self.navigation()
         target, v_target, _ = self._setpoint_at(self.sim_time)
-        v_cmd = v_target + self.params.offboard_gain * (target - self.position)
-        dv = v_cmd - self.velocity
-        dv_max = self.params.max_accel * h
-        norm = float(np.linalg.norm(dv))
-        if norm > dv_max:
-            dv = dv * (dv_max / norm)
-        self.velocity = self.velocity + dv
-        speed = float(np.linalg.norm(self.velocity))
+        v_cmd = v_target + nav.position_gain * (target - self.position)
+        speed = float(np.linalg.norm(v_cmd))
         if speed > self.params.max_speed:
-            self.velocity *= self.params.max_speed / speed
-        self.position = self.position + self.velocity * h
+            v_cmd *= self.params.max_speed / speed
+        self.body.fly(v_cmd, h, nav.accel * OFFBOARD_ACCEL_ROOM, nav.accel_z * OFFBOARD_ACCEL_ROOM, nav.offboard_jerk)
         # ground contact: below 0, or within 5 cm of it with the target on the ground (a land detector)
         if self.position[2] <= 0.0 or (self.position[2] < 0.05 and target[2] <= 0.05 and self.velocity[2] <= 0.0):
             self.position[2] = 0.0
             self.velocity[2] = 0.0
+            self.body.a[2] = 0.0
             self.landed = float(np.linalg.norm(self.velocity[:2])) < 0.2
         else:
             self.landed = False
+
+
+# ArduCopter: a stop is reached when its SCurve has run out, about a second after the vehicle is there
+# (the tail of a raised-cosine jerk; city flight on 4.7.0-dev SITL: 5.7 s at a 5 s hold)
+ARDUCOPTER_SETTLE = 1.0
+OFFBOARD_ACCEL_ROOM = 2.0  # the position controller's acceleration limit over the waypoint navigation's
