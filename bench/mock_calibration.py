@@ -97,8 +97,8 @@ def fly_mission(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.flo
                  in rec["mission"]["items"]]
         assert script.upload(items)["ack"] == 0
         for name, (value, ptype) in rec["mission"]["params"].items():
-            got = script.param_set(name, value, ptype, bytewise=autopilot == "px4")
-            assert got.get("value") is not None, (name, got)
+            got = script.param_set(name, value, ptype, bytewise=autopilot == "px4" and ptype != 9)
+            assert got.get("value") == round(float(np.float32(value)), 5), (name, got)  # confirmed, as the GCS does
         ap = autopilot == "ardupilot"
         script.mode(1, 4) if ap else script.mode(1, 4, 3)
         deadline = time.monotonic() + 30

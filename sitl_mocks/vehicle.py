@@ -94,6 +94,10 @@ class FlightParams:
     max_accel: float = 6.0
     climb_rate: float = 8.0  # the airframe's vertical speed, either way
     offboard_timeout: float = 1.0  # sim s without setpoints before the failsafe (PX4 COM_OF_LOSS_T; SIH reports 5)
+    # the share of its navigation's speed the airframe holds in steady flight: PX4 v1.16's SIH quadcopter
+    # flies 0.90 of MPC_XY_CRUISE / DO_CHANGE_SPEED (7.2 m/s of 8 on the city flight, 4.2 of 5 on the
+    # conformance flight); ArduCopter's SITL copter its WPNAV_SPEED (None: the personality's)
+    speed_held: float | None = None
 
 
 @dataclass
@@ -221,8 +225,9 @@ class MockVehicle:
         """The navigation limits of the parameters the vehicle holds now, the airframe's caps above them."""
         nav = Navigation.of(self.personality, self.param_values)
         up, cap = min(nav.speed_up, self.params.climb_rate), self.params.climb_rate
-        nav = replace(nav, speed=min(self.cruise_speed or nav.speed, self.params.max_speed), speed_up=up,
-                      speed_down=min(nav.speed_down, cap), accel=min(nav.accel, self.params.max_accel),
+        held = self.params.speed_held if self.params.speed_held is not None else SPEED_HELD[self.personality]
+        nav = replace(nav, speed=min(self.cruise_speed or nav.speed, self.params.max_speed) * held,
+                      speed_up=up * held, speed_down=min(nav.speed_down, cap) * held, accel=min(nav.accel, self.params.max_accel),
                       accel_z=min(nav.accel_z, self.params.max_accel), takeoff_speed=min(nav.takeoff_speed, cap))
         return nav
 
@@ -1072,11 +1077,10 @@ class MockVehicle:
 
     def _take_off(self, item: Item, h: float) -> None:
         """Straight up to the item's height: ArduCopter at WPNAV_SPEED_UP, PX4 at MPC_TKO_SPEED ramped in."""
-        if self.landed:
+        if self.landed or self._leg_start is None:
             self.landed = False
             self._leg_start = self.position.copy()
             self._phase_since = self.sim_time
-        assert self._leg_start is not None
         nav = self.navigation()
         climb = nav.takeoff_speed
         if nav.takeoff_ramp > 0:
@@ -1204,6 +1208,7 @@ class MockVehicle:
             self.landed = False
 
 
+SPEED_HELD = {"px4": 0.90, "ardupilot": 1.0}  # see FlightParams.speed_held
 # ArduCopter: a stop is reached when its SCurve has run out, about a second after the vehicle is there
 # (the tail of a raised-cosine jerk; city flight on 4.7.0-dev SITL: 5.7 s at a 5 s hold)
 ARDUCOPTER_SETTLE = 1.0
