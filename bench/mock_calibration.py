@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "flights"
 OUT = ROOT / "docs" / "bench" / "mock_calibration.md"
 SPEEDUP = 10.0
+TRAJECTORY_SPEEDUP = 5.0  # the setpoint stream runs on the GCS's wall clock: the real flights' speed-up
 AIRBORNE = 0.5  # m above home: the height whose crossings mark takeoff and touchdown
 
 
@@ -133,13 +134,23 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
         from tests.sitl.flying import city_mission
 
         mission = city_mission(rec["autopilot"])
-    tr = rec["trajectory"]
     uav = mission.fleet[0].id
-    up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],
-                                 trajectory=Trajectory(t=tr["t"], position=tr["position"], velocity=tr["velocity"],
-                                                       acceleration=tr["acceleration"] or None))
-    plan = Plan.model_construct(uavs=[up])
-    options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=8.0, stream_timeout=3.0,
+    if "planned" in rec:
+        tr = rec["planned"]
+        up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],
+                                     trajectory=Trajectory(t=tr["t"], position=tr["position"], velocity=tr["velocity"],
+                                                           acceleration=tr["acceleration"] or None))
+        plan = Plan.model_construct(uavs=[up])
+    else:  # the first recordings left the planned trajectory out: the seeded planner makes it again
+        from planner.pipeline import plan_mission
+
+        plan = plan_mission(mission)
+        assert plan.uavs[0].trajectory is not None
+        planned = plan.uavs[0].trajectory.t[-1] - plan.uavs[0].trajectory.t[0]
+        assert abs(planned - rec["trajectory"]["judged"]["planned_s"]) < 0.01, "not the recorded plan"
+    # as the real flight (tests/sitl/flying.py), but a longer link watchdog: the mock shares this process
+    # (and its GIL) with the GCS's streams on a loaded machine, where a heartbeat can be late
+    options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=20.0, stream_timeout=3.0,
                                 start_timeout=60.0)
     with MockFleet(1, rec["autopilot"], home=tuple(rec["home"]), speedup=speedup) as fleet:
         link = VehicleLink(fleet.urls[0], rec["autopilot"], system_id=fleet.system_ids[0])
@@ -153,7 +164,7 @@ def calibrate(autopilot: str, mode: str, speedup: float = SPEEDUP) -> dict[str, 
     rec = recording(autopilot)
     real = np.asarray(rec[mode]["track"], dtype=np.float64)[:, :4]
     t0 = time.monotonic()
-    mock = fly_mission(rec, speedup) if mode == "mission" else fly_trajectory(rec, speedup)
+    mock = fly_mission(rec, speedup) if mode == "mission" else fly_trajectory(rec, min(speedup, TRAJECTORY_SPEEDUP))
     return {"autopilot": autopilot, "version": rec["version"], "mode": mode, **compare(real, mock),
             "wall_s": time.monotonic() - t0}
 
@@ -162,7 +173,7 @@ def report(rows: list[dict[str, Any]]) -> str:
     lines = ["# Mock flight model vs the real SITL (`python -m bench.mock_calibration`)", "",
              f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; the city flights of tests/data/flights "
              "(one UAV, three tasks, ~300 s; real at 5x, mock at "
-             f"{SPEEDUP:g}x, both on simulated time). Targets: duration within 5 %, track within 2 m at every "
+             f"{SPEEDUP:g}x in mission and {TRAJECTORY_SPEEDUP:g}x in trajectory mode, both on simulated time). Targets: duration within 5 %, track within 2 m at every "
              "instant (same time since takeoff).", "",
              "| autopilot | mode | real s | mock s | mock / real | max track m (at s) | mean track m | targets |",
              "|---|---|---|---|---|---|---|---|"]

@@ -240,6 +240,7 @@ class MockVehicle:
         self.cruise_speed: float | None = None  # DO_CHANGE_SPEED's, else the parameters'
         self._leg_start: np.ndarray | None = None
         self._phase_since = 0.0
+        self._guided_takeoff: float | None = None  # ArduCopter GUIDED: the NAV_TAKEOFF height being climbed to
         self.hold_until: float | None = None
         self.landed = True
         self._started = False  # ArduCopter: MISSION_START received since the vehicle was last on the ground
@@ -836,6 +837,17 @@ class MockVehicle:
                 return
             self._command_ack(msg, accepted)  # the answer first, then the MISSION_CURRENT (recorded)
             self._set_current(seq)
+        elif c == mavlink2.MAV_CMD_NAV_TAKEOFF and self.personality == "ardupilot":
+            # ArduCopter 4.7 in GUIDED, armed: climbs to param7 m above home (and stays on the ground on
+            # position targets alone); elsewhere refused
+            if not (self.armed and self.mode == OFFBOARD and self.landed):
+                self._command_ack(msg, 4)
+                return
+            self._guided_takeoff = max(float(msg.param7), 0.5)
+            self.landed = False
+            self._leg_start = self.position.copy()
+            self._phase_since = self.sim_time
+            self._command_ack(msg, accepted)
         elif c == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             self._enter_mode(RTL)
             self._command_ack(msg, accepted)
@@ -873,6 +885,7 @@ class MockVehicle:
 
     def _enter_mode(self, mode: str) -> None:
         self.custom_mode = None
+        self._guided_takeoff = None
         if mode != self.mode:
             self.events.append((self.sim_time, f"mode {mode}"))
         self.mode = mode
@@ -1183,6 +1196,15 @@ class MockVehicle:
     def _step_offboard(self, h: float) -> None:
         """GUIDED / OFFBOARD: the position controller on the setpoint stream (feed-forward velocity plus the
         position error times the stack's gain), within its acceleration and jerk limits: that is its lag."""
+        if self._guided_takeoff is not None:
+            if self._last_setpoint <= self._phase_since:  # no position target since the take-off command
+                nav = self.navigation()
+                assert self._leg_start is not None
+                top = np.array([self._leg_start[0], self._leg_start[1], self._guided_takeoff])
+                follow_leg(self.body, self._leg_start, top, 0.0, replace(nav, speed_up=nav.takeoff_speed),
+                           self.params.max_speed, h)
+                return
+            self._guided_takeoff = None
         timeout = self.params.offboard_timeout if self.personality == "px4" else self.param("GUID_TIMEOUT")
         if self.setpoint is None or self.sim_time - self._last_setpoint > timeout:
             if self.personality == "px4":  # PX4 leaves offboard (COM_OBL_RC_ACT-like failsafe: hold)

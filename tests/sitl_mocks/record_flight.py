@@ -66,7 +66,7 @@ def record(autopilot: str, speedup: float) -> dict[str, Any]:
         "autopilot": autopilot, "version": VERSIONS[autopilot], "speedup": speedup, "home": list(home),
         "recorded": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "mission_spec": mission.model_dump(mode="json"),
-        "trajectory": {"t": [round(x, 3) for x in tr.t],
+        "planned": {"t": [round(x, 3) for x in tr.t],
                        "position": [[round(c, 3) for c in p] for p in tr.position],
                        "velocity": [[round(c, 3) for c in v] for v in tr.velocity],
                        "acceleration": [[round(c, 3) for c in a] for a in (tr.acceleration or [])]},
