@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_mocks.vehicle import MockVehicle, Personality
+from sitl_mocks.vehicle import MockVehicle, Personality, TelemetrySample
 from sitl_mocks.wire import UdpPort
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +74,11 @@ def compare(real: NDArray[np.float64], mock: NDArray[np.float64]) -> dict[str, f
 
 def mock_track(vehicle: MockVehicle) -> NDArray[np.float64]:
     """[t, e, n, u] of the mock's own log (simulated time), every 0.1 s."""
-    rows = [(s.t, *s.position) for s in list(vehicle.log)]
+    return track_of(list(vehicle.log))
+
+
+def track_of(log: list[TelemetrySample]) -> NDArray[np.float64]:
+    rows = [(s.t, *s.position) for s in log]
     arr = np.asarray(rows, dtype=np.float64)
     keep = np.concatenate([[True], np.diff(np.floor(arr[:, 0] * 10)) > 0])
     return arr[keep]
@@ -126,7 +130,52 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
     from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories
     from gcs.mavlink.upload import VehicleLink
     from planner.model import Mission, Plan, Trajectory, UavPlan
-    from sitl_mocks.fleet import MockFleet
+    from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
+
+    if "mission_spec" in rec:
+        mission = Mission.model_validate(rec["mission_spec"])
+    else:  # the first recordings left the mission out: it is the seeded city mission of tests/sitl/flying.py
+        from tests.sitl.flying import city_mission
+
+        mission = city_mission(rec["autopilot"])
+    uav = mission.fleet[0].id
+    if "planned" in rec:
+        tr = rec["planned"]
+        up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],
+                                     trajectory=Trajectory(t=tr["t"], position=tr["position"], velocity=tr["velocity"],
+                                                           acceleration=tr["acceleration"] or None))
+        plan = Plan.model_construct(uavs=[up])
+    else:  # the first recordings left the planned trajectory out: the seeded planner makes it again
+        from planner.pipeline import plan_mission
+
+        plan = plan_mission(mission)
+        assert plan.uavs[0].trajectory is not None
+        planned = plan.uavs[0].trajectory.t[-1] - plan.uavs[0].trajectory.t[0]
+        assert abs(planned - rec["trajectory"]["judged"]["planned_s"]) < 0.01, "not the recorded plan"
+    # as the real flight (tests/sitl/flying.py), but a longer link watchdog: the mock shares this process
+    # (and its GIL) with the GCS's streams on a loaded machine, where a heartbeat can be late
+    options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=20.0, stream_timeout=3.0,
+                                start_timeout=60.0)
+    spec = VehicleSpec(1, rec["autopilot"], tuple(rec["home"]), speedup)
+    with ProcessMockFleet([spec], processes=1) as fleet:  # its own process: the GCS's streams keep the GIL
+        link = VehicleLink(fleet.urls[0], rec["autopilot"], system_id=fleet.system_ids[0])
+        res = fly_trajectories(plan, mission, {uav: link}, options)[uav]
+        assert res.completed, (res.error, res.notes)
+        deadline = time.monotonic() + 30.0
+        while fleet.states()[0].armed and time.monotonic() < deadline:
+            time.sleep(0.5)  # the last of the landing
+        return track_of(fleet.logs()[0].telemetry)
+    finally:
+        vehicle.stop()
+        st.close()
+
+
+def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.float64]:
+    """The recorded trajectory streamed to the mock by the GCS's ``fly_trajectories``, as in the real flight."""
+    from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories
+    from gcs.mavlink.upload import VehicleLink
+    from planner.model import Mission, Plan, Trajectory, UavPlan
+    from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
 
     if "mission_spec" in rec:
         mission = Mission.model_validate(rec["mission_spec"])
@@ -156,8 +205,11 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
         link = VehicleLink(fleet.urls[0], rec["autopilot"], system_id=fleet.system_ids[0])
         res = fly_trajectories(plan, mission, {uav: link}, options)[uav]
         assert res.completed, (res.error, res.notes)
-        time.sleep(1.0)
-        return mock_track(fleet.vehicles[0])
+        vehicle = fleet.vehicles[0]
+        deadline = time.monotonic() + 30.0
+        while (vehicle.armed or vehicle.position[2] > 0.05) and time.monotonic() < deadline:
+            time.sleep(0.2)  # the last of the landing
+        return mock_track(vehicle)
 
 
 def calibrate(autopilot: str, mode: str, speedup: float = SPEEDUP) -> dict[str, Any]:

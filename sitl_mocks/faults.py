@@ -41,16 +41,22 @@ class Faults:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("loss", "duplicate", "reorder"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"faults.{name} must be a probability 0..1, got {value}")
-        if self.delay < 0 or self.jitter < 0:
-            raise ValueError("faults.delay and faults.jitter must be >= 0 seconds")
+        check_link_faults(self, "faults.", {"delay": self.delay, "jitter": self.jitter})
 
     @property
     def link_faults(self) -> bool:
         return bool(self.loss or self.duplicate or self.reorder or self.delay or self.jitter)
+
+
+def check_link_faults(faults: object, prefix: str, seconds: dict[str, float]) -> None:
+    """ValueError naming the field: loss / duplicate / reorder are probabilities, ``seconds`` not negative."""
+    for name in ("loss", "duplicate", "reorder"):
+        value = getattr(faults, name)
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{prefix}{name} must be a probability 0..1, got {value}")
+    bad = [f"{prefix}{k}" for k, v in seconds.items() if v < 0]
+    if bad:
+        raise ValueError(f"{' and '.join(bad)} must be >= 0 seconds")
 
 
 class FaultyPort:
@@ -103,14 +109,18 @@ class FaultyPort:
             _, _, msg = heapq.heappop(self._outgoing)
             self.inner.write(msg)
 
+    def _admit(self, msg: bytes, outgoing: bool) -> float:
+        """Queue a chunk in its direction (unless the link is silent now); the time it was taken at."""
+        now = time.monotonic()
+        if now >= self.silent_until:
+            queue = self._outgoing if outgoing else self._incoming
+            for m in self._reordered(msg, outgoing=outgoing):
+                self._schedule(queue, m, now)
+        return now
+
     def write(self, msg: bytes) -> None:
         with self._lock:
-            now = time.monotonic()
-            if now < self.silent_until:
-                return
-            for m in self._reordered(msg, outgoing=True):
-                self._schedule(self._outgoing, m, now)
-            self._flush(now)
+            self._flush(self._admit(msg, outgoing=True))
 
     def read(self, timeout: float) -> bytes | None:
         deadline = time.monotonic() + timeout
@@ -127,11 +137,7 @@ class FaultyPort:
                     return None
                 continue
             with self._lock:
-                now = time.monotonic()
-                if now < self.silent_until:
-                    continue
-                for m in self._reordered(msg, outgoing=False):
-                    self._schedule(self._incoming, m, now)
+                self._admit(msg, outgoing=False)
 
     def close(self) -> None:
         self.inner.close()

@@ -47,6 +47,11 @@ def f32(value: float) -> float:
     return out
 
 
+def _param(k: int) -> property:
+    """MAVLink's name for one of the four parameters (``param1`` is ``params[0]``)."""
+    return property(lambda item: float(item.params[k]))
+
+
 @dataclass(frozen=True)
 class Item:
     """One stored item: the command, where (x / y degrees * 1e7 in global frames, z) and its parameters;
@@ -63,21 +68,8 @@ class Item:
     seq: int = 0
     current: int = 0
 
-    @property
-    def param1(self) -> float:
-        return self.params[0]
-
-    @property
-    def param2(self) -> float:
-        return self.params[1]
-
-    @property
-    def param3(self) -> float:
-        return self.params[2]
-
-    @property
-    def param4(self) -> float:
-        return self.params[3]
+    # MAVLink's names for the four parameters
+    param1, param2, param3, param4 = _param(0), _param(1), _param(2), _param(3)
 
     @classmethod
     def decode(cls, msg: Message) -> Item:

@@ -99,7 +99,9 @@ class ProcessMockFleet:
             raise ValueError("system ids must be distinct")
         self.specs = list(specs)
         self.processes = max(1, min(processes, len(specs)))
-        self.urls: list[str] = []
+        self.urls: list[str] = []  # once started
+        self.system_ids = [spec.system_id for spec in self.specs]
+        self.autopilots: list[Personality] = [spec.autopilot for spec in self.specs]
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
         self._slices = [list(range(k, len(specs), self.processes)) for k in range(self.processes)]
@@ -138,13 +140,6 @@ class ProcessMockFleet:
     def logs(self) -> list[FlownLog]:
         return self._ask("logs")
 
-    @property
-    def system_ids(self) -> list[int]:
-        return [s.system_id for s in self.specs]
-
-    @property
-    def autopilots(self) -> list[Personality]:
-        return [s.autopilot for s in self.specs]
 
     def stop(self) -> None:
         for conn, proc in zip(self._conns, self._procs, strict=True):

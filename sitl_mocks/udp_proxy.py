@@ -21,6 +21,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from sitl_mocks.faults import check_link_faults
+from sitl_mocks.wire import Looping
+
 
 @dataclass(frozen=True)
 class LinkFaults:
@@ -35,12 +38,9 @@ class LinkFaults:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("loss", "duplicate", "reorder"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be a probability 0..1, got {value}")
-        if self.delay < 0 or self.hold <= 0:
-            raise ValueError("delay must be >= 0 and hold > 0 seconds")
+        check_link_faults(self, "", {"delay": self.delay})
+        if self.hold <= 0:
+            raise ValueError("hold must be > 0 seconds")
 
 
 @dataclass
@@ -60,7 +60,7 @@ class _Direction:
     queue: list[tuple[float, bytes]] = field(default_factory=list)  # (due, data), for the delay
 
 
-class UdpProxy:
+class UdpProxy(Looping):
     """Forwards datagrams between a vehicle's port and a GCS port with faults (see the module doc)."""
 
     def __init__(self, vehicle_port: int, faults: LinkFaults | None = None, gcs_port: int = 0,
@@ -88,14 +88,11 @@ class UdpProxy:
         return f"udpin://{self.host}:{self.gcs_port}"
 
     def start(self) -> UdpProxy:
-        self._thread = threading.Thread(target=self._run, name="udp-proxy", daemon=True)
-        self._thread.start()
+        self.start_loop("udp-proxy")
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self.stop_loop(2.0)
         for s in (self._vehicle_side, self._gcs_side):
             s.close()
 

@@ -29,7 +29,7 @@ from sitl_mocks.flight import NAVIGATION_PARAMETERS, Body, Navigation, follow_le
 from sitl_mocks.geodesy import HomeFrame
 from sitl_mocks.items import Item, home_item, stored
 from sitl_mocks.items import Personality as Personality
-from sitl_mocks.wire import Codec, Message, MissionAck, MissionCount, MissionCurrent, Port, mavlink
+from sitl_mocks.wire import Codec, Looping, Message, MissionAck, MissionCount, MissionCurrent, Port, mavlink
 
 mavlink2 = mavlink  # the shipped pymavlink dialect (ardupilotmega, a superset of common)
 
@@ -123,7 +123,23 @@ class _Transfer:
     retries: int = 0
 
 
-class MockVehicle:
+class _OfBody:
+    """A vehicle's position / velocity: its ``Body``'s (a velocity set to rest also ends the acceleration)."""
+
+    def __init__(self, attr: str) -> None:
+        self.attr = attr
+
+    def __get__(self, vehicle: MockVehicle, owner: type | None = None) -> np.ndarray:
+        value: np.ndarray = getattr(vehicle.body, self.attr)
+        return value
+
+    def __set__(self, vehicle: MockVehicle, value: np.ndarray) -> None:
+        setattr(vehicle.body, self.attr, value)
+        if self.attr == "v" and not np.any(value):
+            vehicle.body.a = np.zeros(3)
+
+
+class MockVehicle(Looping):
     """One simulated vehicle on one transport; ``start()`` runs it in a daemon thread."""
 
     def __init__(
@@ -187,14 +203,11 @@ class MockVehicle:
     # lifecycle
 
     def start(self) -> MockVehicle:
-        self._thread = threading.Thread(target=self._run, name=f"mock-vehicle-{self.system_id}", daemon=True)
-        self._thread.start()
+        self.start_loop(f"mock-vehicle-{self.system_id}")
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+        self.stop_loop(5.0)
         self.link.close()
 
     def __enter__(self) -> MockVehicle:
@@ -203,23 +216,8 @@ class MockVehicle:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
-    @property
-    def position(self) -> np.ndarray:
-        return self.body.p
-
-    @position.setter
-    def position(self, value: np.ndarray) -> None:
-        self.body.p = value
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self.body.v
-
-    @velocity.setter
-    def velocity(self, value: np.ndarray) -> None:
-        self.body.v = value
-        if not np.any(value):
-            self.body.a = np.zeros(3)
+    position = _OfBody("p")  # ENU m at home
+    velocity = _OfBody("v")
 
     def navigation(self) -> Navigation:
         """The navigation limits of the parameters the vehicle holds now, the airframe's caps above them."""

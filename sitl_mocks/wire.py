@@ -17,6 +17,7 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from typing import Any, Protocol, runtime_checkable
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -188,35 +189,60 @@ class Codec:
     """MAVLink 2 frames over one port with a vehicle's own system / component id (and optional signing)."""
 
     def __init__(self, port: Port, system_id: int, component_id: int = 1, signing_key: bytes | None = None) -> None:
-        self.port = port
-        self.mav: Any = mavlink.MAVLink(_Sink(port), srcSystem=system_id, srcComponent=component_id)
-        self.mav.robust_parsing = True
-        self._pending: list[Message] = []
-        self._lock = threading.Lock()
+        codec = mavlink.MAVLink(_Sink(port), srcSystem=system_id, srcComponent=component_id)
+        codec.robust_parsing = True  # garbage on the wire is skipped, not raised
         if signing_key is not None:
-            sign(self.mav, signing_key)
+            sign(codec, signing_key)
+        self.port = port
+        self.mav: Any = codec
+        self._decoded: deque[Message] = deque()
+        self._writing = threading.Lock()  # the vehicle's loop and a fault injector may both send
 
     def send(self, msg: Message) -> None:
-        with self._lock:
+        with self._writing:
             self.mav.send(msg)
 
+    def _decode(self, data: bytes) -> None:
+        try:
+            frames = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return
+        self._decoded.extend(m for m in frames if m.get_type() != "BAD_DATA")
+
     def recv(self, timeout: float) -> Message | None:
-        deadline = time.monotonic() + timeout
-        while not self._pending:
-            data = self.port.read(max(0.0, deadline - time.monotonic()))
-            if data is None:
-                if time.monotonic() >= deadline:
-                    return None
-                continue
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except mavlink.MAVError:
-                msgs = []
-            self._pending.extend(m for m in msgs if m.get_type() != "BAD_DATA")
-        return self._pending.pop(0)
+        """The next decoded message, or None after ``timeout`` seconds."""
+        end = time.monotonic() + timeout
+        while not self._decoded:
+            left = end - time.monotonic()
+            data = self.port.read(max(0.0, left))
+            if data is not None:
+                self._decode(data)
+            elif left <= 0:
+                return None
+        return self._decoded.popleft()
 
     def close(self) -> None:
         self.port.close()
+
+
+class Looping:
+    """A daemon thread running ``self._run()`` until ``stop_loop()`` (the vehicles, the proxy); the class
+    sets ``_stop`` (an Event) and ``_thread`` (None) in its constructor."""
+
+    _stop: threading.Event
+    _thread: threading.Thread | None
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def start_loop(self, name: str) -> None:
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def stop_loop(self, timeout: float) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout)
 
 
 def sign(mav: Any, key: bytes) -> None:
