@@ -81,7 +81,8 @@ def track_of(log: list[TelemetrySample]) -> NDArray[np.float64]:
     rows = [(s.t, *s.position) for s in log]
     arr = np.asarray(rows, dtype=np.float64)
     keep = np.concatenate([[True], np.diff(np.floor(arr[:, 0] * 10)) > 0])
-    return arr[keep]
+    out: NDArray[np.float64] = arr[keep]
+    return out
 
 
 def fly_mission(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.float64]:
@@ -89,14 +90,15 @@ def fly_mission(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.flo
     from tests.sitl_mocks.conformance import Item, Script, Station
 
     autopilot: Personality = rec["autopilot"]
-    home = tuple(rec["home"])
+    lat, lon, alt = rec["home"]
+    home = (float(lat), float(lon), float(alt))
     st = Station(listen_port=0, speedup=speedup)
     port = UdpPort(listen=0, target=("127.0.0.1", st.sock.getsockname()[1]))
-    vehicle = MockVehicle(port, 1, autopilot, home=home, speedup=speedup).start()  # type: ignore[arg-type]
+    vehicle = MockVehicle(port, 1, autopilot, home=home, speedup=speedup).start()
     try:
         while st.heartbeat is None:
             st.recv(set(), 0.1)
-        script = Script(st, autopilot, home)  # type: ignore[arg-type]
+        script = Script(st, autopilot, home)
         script.wait_ready(30.0)
         items = [Item(f, c, (p1, p2, p3, p4), x, y, z, ac) for f, c, p1, p2, p3, p4, x, y, z, ac
                  in rec["mission"]["items"]]
@@ -141,10 +143,10 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
     uav = mission.fleet[0].id
     if "planned" in rec:
         tr = rec["planned"]
-        up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],
+        up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],  # type: ignore[call-arg]
                                      trajectory=Trajectory(t=tr["t"], position=tr["position"], velocity=tr["velocity"],
                                                            acceleration=tr["acceleration"] or None))
-        plan = Plan.model_construct(uavs=[up])
+        plan = Plan.model_construct(uavs=[up])  # type: ignore[call-arg]  # fly_trajectories reads its uavs only
     else:  # the first recordings left the planned trajectory out: the seeded planner makes it again
         from planner.pipeline import plan_mission
 
@@ -152,8 +154,8 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
         assert plan.uavs[0].trajectory is not None
         planned = plan.uavs[0].trajectory.t[-1] - plan.uavs[0].trajectory.t[0]
         assert abs(planned - rec["trajectory"]["judged"]["planned_s"]) < 0.01, "not the recorded plan"
-    # as the real flight (tests/sitl/flying.py), but a longer link watchdog: the mock shares this process
-    # (and its GIL) with the GCS's streams on a loaded machine, where a heartbeat can be late
+    # as the real flight (tests/sitl/flying.py), but a longer link watchdog: on a loaded machine a mock's
+    # heartbeat can be late
     options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=20.0, stream_timeout=3.0,
                                 start_timeout=60.0)
     spec = VehicleSpec(1, rec["autopilot"], tuple(rec["home"]), speedup)
@@ -165,51 +167,6 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
         while fleet.states()[0].armed and time.monotonic() < deadline:
             time.sleep(0.5)  # the last of the landing
         return track_of(fleet.logs()[0].telemetry)
-    finally:
-        vehicle.stop()
-        st.close()
-
-
-def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.float64]:
-    """The recorded trajectory streamed to the mock by the GCS's ``fly_trajectories``, as in the real flight."""
-    from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories
-    from gcs.mavlink.upload import VehicleLink
-    from planner.model import Mission, Plan, Trajectory, UavPlan
-    from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
-
-    if "mission_spec" in rec:
-        mission = Mission.model_validate(rec["mission_spec"])
-    else:  # the first recordings left the mission out: it is the seeded city mission of tests/sitl/flying.py
-        from tests.sitl.flying import city_mission
-
-        mission = city_mission(rec["autopilot"])
-    uav = mission.fleet[0].id
-    if "planned" in rec:
-        tr = rec["planned"]
-        up = UavPlan.model_construct(uav=uav, tasks=[], departure_delay=rec["departure_delay"],
-                                     trajectory=Trajectory(t=tr["t"], position=tr["position"], velocity=tr["velocity"],
-                                                           acceleration=tr["acceleration"] or None))
-        plan = Plan.model_construct(uavs=[up])
-    else:  # the first recordings left the planned trajectory out: the seeded planner makes it again
-        from planner.pipeline import plan_mission
-
-        plan = plan_mission(mission)
-        assert plan.uavs[0].trajectory is not None
-        planned = plan.uavs[0].trajectory.t[-1] - plan.uavs[0].trajectory.t[0]
-        assert abs(planned - rec["trajectory"]["judged"]["planned_s"]) < 0.01, "not the recorded plan"
-    # as the real flight (tests/sitl/flying.py), but a longer link watchdog: the mock shares this process
-    # (and its GIL) with the GCS's streams on a loaded machine, where a heartbeat can be late
-    options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=20.0, stream_timeout=3.0,
-                                start_timeout=60.0)
-    with MockFleet(1, rec["autopilot"], home=tuple(rec["home"]), speedup=speedup) as fleet:
-        link = VehicleLink(fleet.urls[0], rec["autopilot"], system_id=fleet.system_ids[0])
-        res = fly_trajectories(plan, mission, {uav: link}, options)[uav]
-        assert res.completed, (res.error, res.notes)
-        vehicle = fleet.vehicles[0]
-        deadline = time.monotonic() + 30.0
-        while (vehicle.armed or vehicle.position[2] > 0.05) and time.monotonic() < deadline:
-            time.sleep(0.2)  # the last of the landing
-        return mock_track(vehicle)
 
 
 def calibrate(autopilot: str, mode: str, speedup: float = SPEEDUP) -> dict[str, Any]:
@@ -225,7 +182,8 @@ def report(rows: list[dict[str, Any]]) -> str:
     lines = ["# Mock flight model vs the real SITL (`python -m bench.mock_calibration`)", "",
              f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; the city flights of tests/data/flights "
              "(one UAV, three tasks, ~300 s; real at 5x, mock at "
-             f"{SPEEDUP:g}x in mission and {TRAJECTORY_SPEEDUP:g}x in trajectory mode, both on simulated time). Targets: duration within 5 %, track within 2 m at every "
+             f"{SPEEDUP:g}x in mission and {TRAJECTORY_SPEEDUP:g}x in trajectory mode, both on simulated time). "
+             "Targets: duration within 5 %, track within 2 m at every "
              "instant (same time since takeoff).", "",
              "| autopilot | mode | real s | mock s | mock / real | max track m (at s) | mean track m | targets |",
              "|---|---|---|---|---|---|---|---|"]

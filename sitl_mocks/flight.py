@@ -88,10 +88,11 @@ class Navigation:
             # an acceleration change takes a / J + 2 ATC_INPUT_TC
             ramp = p["WPNAV_ACCEL"] * cm / max(p["WPNAV_JERK"], 0.1) + 2 * p["ATC_INPUT_TC"]
             return cls(True, True, p["WPNAV_SPEED"] * cm, p["WPNAV_SPEED_UP"] * cm, down, p["WPNAV_ACCEL"] * cm,
-                       p["WPNAV_ACCEL_Z"] * cm, p["WPNAV_ACCEL"] * cm / ramp, p["WPNAV_RADIUS"] * cm, p["WPNAV_SPEED_UP"] * cm,
-                       0.0, p["LAND_SPEED"] * cm, (p["LAND_SPEED_HIGH"] * cm) or down,
+                       p["WPNAV_ACCEL_Z"] * cm, p["WPNAV_ACCEL"] * cm / ramp, p["WPNAV_RADIUS"] * cm,
+                       p["WPNAV_SPEED_UP"] * cm, 0.0, p["LAND_SPEED"] * cm, (p["LAND_SPEED_HIGH"] * cm) or down,
                        p["LAND_ALT_LOW"] * cm, p["LAND_ALT_LOW"] * cm, 1.0, p["PSC_JERK_XY"])
-        return cls(True, False, min(p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"]), min(p["MPC_Z_V_AUTO_UP"], p["MPC_Z_VEL_MAX_UP"]),
+        return cls(True, False, min(p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"]),
+                   min(p["MPC_Z_V_AUTO_UP"], p["MPC_Z_VEL_MAX_UP"]),
                    min(p["MPC_Z_V_AUTO_DN"], p["MPC_Z_VEL_MAX_DN"]), min(p["MPC_ACC_HOR"], p["MPC_ACC_HOR_MAX"]),
                    min(p["MPC_ACC_UP_MAX"], p["MPC_ACC_DOWN_MAX"]), p["MPC_JERK_AUTO"], p["NAV_ACC_RAD"],
                    p["MPC_TKO_SPEED"], p["MPC_TKO_RAMP_T"], p["MPC_LAND_SPEED"],

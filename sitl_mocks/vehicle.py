@@ -225,7 +225,8 @@ class MockVehicle(Looping):
         up, cap = min(nav.speed_up, self.params.climb_rate), self.params.climb_rate
         held = self.params.speed_held if self.params.speed_held is not None else SPEED_HELD[self.personality]
         nav = replace(nav, speed=min(self.cruise_speed or nav.speed, self.params.max_speed) * held,
-                      speed_up=up * held, speed_down=min(nav.speed_down, cap) * held, accel=min(nav.accel, self.params.max_accel),
+                      speed_up=up * held, speed_down=min(nav.speed_down, cap) * held,
+                      accel=min(nav.accel, self.params.max_accel),
                       accel_z=min(nav.accel_z, self.params.max_accel), takeoff_speed=min(nav.takeoff_speed, cap))
         return nav
 

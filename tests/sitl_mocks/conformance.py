@@ -9,6 +9,7 @@ values, time stamps, noise) are left out of the records, and the record says so 
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import socket
@@ -373,9 +374,9 @@ class Script:
         limits = {"ardupilot": [(0, 651), (0, 650), (1, 103), (2, 30)],
                   "px4": [(1, 65), (1, 64), (2, 9), (2, 8), (0, 65535)]}[self.autopilot]
         for mtype, n in limits:
-            yield f"capacity_type{mtype}_count{n}", lambda mtype=mtype, n=n: self._capacity(mtype, n)
+            yield f"capacity_type{mtype}_count{n}", functools.partial(self._capacity, mtype, n)
         for mtype, hi in ((0, 1000) if ap else (0, 65535), (1, 300), (2, 300)):
-            yield f"largest_count_type{mtype}", lambda mtype=mtype, hi=hi: self._largest_count(mtype, hi)
+            yield f"largest_count_type{mtype}", functools.partial(self._largest_count, mtype, hi)
         yield "after_capacity_download_count", lambda: self.download(0)["count"]
         yield "clear_mission", lambda: _ack_record(self._clear(0))
         yield "after_clear_mission", lambda: [self.download(0)["count"], self.download(1)["count"],
@@ -406,14 +407,14 @@ class Script:
         if self.ap:
             for name, number in (("LOITER", 5), ("GUIDED", 4), ("AUTO", 3), ("RTL", 6), ("LAND", 9),
                                  ("STABILIZE", 0), ("BRAKE", 17), ("NO_SUCH", 99)):
-                yield name, lambda number=number: self.mode(1, number)
+                yield name, functools.partial(self.mode, 1, number)
             yield "arm_in_RTL", lambda: [self.mode(1, 6), self.command(400, 1, wait_text=1.0)]
             yield "back_to_GUIDED", lambda: self.mode(1, 4)
         else:
             for name, main, sub in (("HOLD", 4, 3), ("MISSION", 4, 4), ("RTL", 4, 5), ("LAND", 4, 6),
                                     ("TAKEOFF", 4, 2), ("POSCTL", 3, 0), ("ALTCTL", 2, 0), ("OFFBOARD", 6, 0),
                                     ("NO_SUCH", 13, 0)):
-                yield name, lambda main=main, sub=sub: self.mode(1, main, sub)
+                yield name, functools.partial(self.mode, 1, main, sub)
             yield "arm_in_LAND", lambda: [self.mode(1, 4, 6), self.command(400, 1, wait_text=1.0)]
             yield "back_to_HOLD", lambda: self.mode(1, 4, 3)
 
