@@ -140,6 +140,9 @@ class Navigation:
         return min(limit, math.sqrt(self.accel * self.radius / math.tan(min(turn, math.pi - 1e-3) / 2)))
 
 
+RELEASE = 4.0
+
+
 class Body:
     """A point mass: position, velocity, acceleration (ENU m); the acceleration has a bounded jerk."""
 
@@ -161,8 +164,11 @@ class Body:
         a_cmd[2] = float(np.clip(a_cmd[2], -accel_z, accel_z))
         da = a_cmd - self.a
         step = float(np.linalg.norm(da))
-        if step > jerk * h:
-            da *= jerk * h / step
+        # the planners see a stop coming and ease off in time (SCurve, VelocitySmoothing): an acceleration
+        # is let go of RELEASE times faster than it is built up
+        limit = jerk * h * (RELEASE if float(np.dot(da, self.a)) < 0 else 1.0)
+        if step > limit:
+            da *= limit / step
         self.a = self.a + da
         self.v = self.v + self.a * h
         self.p = self.p + self.v * h
@@ -172,7 +178,7 @@ def approach(distance: float, v_end: float, accel: float, jerk: float) -> float:
     """The speed from which a jerk-limited vehicle can still slow to ``v_end`` within ``distance``.
 
     The braking takes ``accel / jerk`` s to build up: the distance left for it is shortened by that
-    time at the current speed (PX4's computeMaxSpeedFromDistance does the same).
+    time at the current speed (as PX4's computeMaxSpeedFromDistance does).
     """
     if distance <= 0:
         return v_end
@@ -202,7 +208,7 @@ def follow_leg(body: Body, start: Vec, end: Vec, v_end: float, nav: Navigation, 
         across = rel - along * u
     speed = min(nav.leg_speed(u, cap) if np.any(u) else 0.0, approach(left, v_end, nav.accel, nav.jerk))
     v_want = speed * u - cross_gain * across
-    if left < 0.5 and v_end <= 0.0:  # the last half metre of a stop: onto the point itself
-        v_want = (end - body.p) * 1.5
+    if left < 0.5 and v_end <= 0.0:  # the last half metre of a stop: onto the point itself, no faster
+        v_want = (end - body.p) * min(1.5, 0.5 * nav.jerk / nav.accel)  # than the jerk lets it settle
     body.fly(v_want, h, nav.accel, nav.accel_z, nav.jerk)
     return left

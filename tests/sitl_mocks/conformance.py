@@ -358,7 +358,7 @@ class Script:
         yield "upload_mission_duplicate_item", lambda: self.upload(mission, dup_first=True)
         if ap:  # the fence storage: one polygon of n vertices (the README: 69 taken, 70 refused after the transfer)
             for n in (69, 70):
-                yield f"fence_polygon_{n}", lambda n=n: self.upload(self.polygon(n), 1)
+                yield f"fence_polygon_{n}", functools.partial(self.upload, self.polygon(n), 1)
         yield "upload_fence", lambda: self.upload(fence, 1)
         yield "download_fence", lambda: self.download(1)
         yield "upload_rally", lambda: self.upload(rally, 2)
