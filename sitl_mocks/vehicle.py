@@ -1014,6 +1014,9 @@ class MockVehicle(Looping):
             self._step_land(h)
         elif self.landed:
             self.body.rest()
+        elif self._leg_start is None and float(np.linalg.norm(self.velocity)) > 0.3:
+            self._hover(h)  # both stacks' hold brakes to a stop first, then holds where it stopped
+            self.hold_position = self.position.copy()
         else:
             self._move_towards(self.hold_position, h)
 
