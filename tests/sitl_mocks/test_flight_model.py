@@ -21,7 +21,7 @@ def test_mission_flight_lasts_as_long_as_the_real_one(autopilot: str) -> None:
     """The recorded city mission (same items, same PARAM_SETs) flown by the mock: takeoff-to-touchdown
     within 5 % of the real SITL's, and the track no further from the real one than the model's bound."""
     rec = recording(autopilot)
-    got = compare(np.asarray(rec["mission"]["track"])[:, :4], fly_mission(rec, speedup=20.0))
+    got = compare(np.asarray(rec["mission"]["track"])[:, :4], fly_mission(rec, speedup=10.0))
     assert abs(got["ratio"] - 1) <= 0.05, got
     assert got["max_track_m"] <= MISSION_TRACK_BOUND[autopilot], got
 
