@@ -17,6 +17,7 @@ import socket
 import struct
 import threading
 import time
+from collections import deque
 from typing import Any, Protocol, runtime_checkable
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -188,97 +189,105 @@ class Codec:
     """MAVLink 2 frames over one port with a vehicle's own system / component id (and optional signing)."""
 
     def __init__(self, port: Port, system_id: int, component_id: int = 1, signing_key: bytes | None = None) -> None:
-        self.port = port
-        self.mav: Any = mavlink.MAVLink(_Sink(port), srcSystem=system_id, srcComponent=component_id)
-        self.mav.robust_parsing = True
-        self._pending: list[Message] = []
-        self._lock = threading.Lock()
+        codec = mavlink.MAVLink(_Sink(port), srcSystem=system_id, srcComponent=component_id)
+        codec.robust_parsing = True  # garbage on the wire is skipped, not raised
         if signing_key is not None:
-            sign(self.mav, signing_key)
+            sign(codec, signing_key)
+        self.port = port
+        self.mav: Any = codec
+        self._decoded: deque[Message] = deque()
+        self._writing = threading.Lock()  # the vehicle's loop and a fault injector may both send
 
     def send(self, msg: Message) -> None:
-        with self._lock:
+        with self._writing:
             self.mav.send(msg)
 
+    def _decode(self, data: bytes) -> None:
+        try:
+            frames = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return
+        self._decoded.extend(m for m in frames if m.get_type() != "BAD_DATA")
+
     def recv(self, timeout: float) -> Message | None:
-        deadline = time.monotonic() + timeout
-        while not self._pending:
-            data = self.port.read(max(0.0, deadline - time.monotonic()))
-            if data is None:
-                if time.monotonic() >= deadline:
-                    return None
-                continue
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except mavlink.MAVError:
-                msgs = []
-            self._pending.extend(m for m in msgs if m.get_type() != "BAD_DATA")
-        return self._pending.pop(0)
+        """The next decoded message, or None after ``timeout`` seconds."""
+        end = time.monotonic() + timeout
+        while not self._decoded:
+            left = end - time.monotonic()
+            data = self.port.read(max(0.0, left))
+            if data is not None:
+                self._decode(data)
+            elif left <= 0:
+                return None
+        return self._decoded.popleft()
 
     def close(self) -> None:
         self.port.close()
+
+
+class Looping:
+    """A daemon thread running ``self._run()`` until ``stop_loop()`` (the vehicles, the proxy); the class
+    sets ``_stop`` (an Event) and ``_thread`` (None) in its constructor."""
+
+    _stop: threading.Event
+    _thread: threading.Thread | None
+
+    def _run(self) -> None:
+        raise NotImplementedError
+
+    def start_loop(self, name: str) -> None:
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def stop_loop(self, timeout: float) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout)
 
 
 def sign(mav: Any, key: bytes) -> None:
     """MAVLink 2 signing: sign what goes out, accept only frames signed with ``key``."""
     if len(key) != 32:
         raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
-    epoch_2015 = 1420070400
-    mav.signing.secret_key = key
-    mav.signing.sign_outgoing = True
-    mav.signing.allow_unsigned_callback = None
-    mav.signing.link_id = 0
-    mav.signing.timestamp = int((max(time.time(), epoch_2015) - epoch_2015) * 100_000)
+    state = mav.signing
+    state.secret_key, state.sign_outgoing, state.allow_unsigned_callback, state.link_id = key, True, None, 0
+    state.timestamp = max(0, round((time.time() - SIGNING_EPOCH) * 100_000))  # 10 us ticks since 2015
+
+
+SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC, the MAVLink 2 signing time base
 
 
 # --------------------------------------------------------------------------------------------------
 # PX4's plan ids: MAVLink 2 extension fields of the current common.xml that pymavlink 2.4.50 lacks
 
 
-class MissionAck(mavlink.MAVLink_mission_ack_message):  # type: ignore[misc]
-    """MISSION_ACK with ``opaque_id`` (uint32 extension): the id of the plan just accepted."""
+def _extended(base: Any, layout: str, wire_order: tuple[str, ...], extensions: tuple[str, ...]) -> Any:
+    """A message class of ``base`` with uint32 ``extensions`` appended (positional after the base fields),
+    packed with ``layout`` in ``wire_order`` (the base's own CRC_EXTRA: extensions do not change it)."""
 
-    def __init__(self, target_system: int, target_component: int, type: int, mission_type: int,
-                 opaque_id: int) -> None:
-        super().__init__(target_system, target_component, type, mission_type)
-        self.opaque_id = opaque_id
-        self._fieldnames = [*mavlink.MAVLink_mission_ack_message.fieldnames, "opaque_id"]
+    class Extended(base):  # type: ignore[misc]
+        def __init__(self, *values: Any) -> None:
+            n = len(base.fieldnames)
+            super().__init__(*values[:n])
+            for name, value in zip(extensions, values[n:], strict=True):
+                setattr(self, name, value)
+            self._fieldnames = [*base.fieldnames, *extensions]
 
-    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        payload = struct.pack("<BBBBI", self.target_system, self.target_component, self.type, self.mission_type,
-                              self.opaque_id)
-        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-        return data
+        def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+            payload = struct.pack(layout, *(getattr(self, f) for f in wire_order))
+            data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+            return data
 
-
-class MissionCount(mavlink.MAVLink_mission_count_message):  # type: ignore[misc]
-    """MISSION_COUNT with ``opaque_id`` (uint32 extension): the id of the plan being downloaded."""
-
-    def __init__(self, target_system: int, target_component: int, count: int, mission_type: int,
-                 opaque_id: int) -> None:
-        super().__init__(target_system, target_component, count, mission_type)
-        self.opaque_id = opaque_id
-        self._fieldnames = [*mavlink.MAVLink_mission_count_message.fieldnames, "opaque_id"]
-
-    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        payload = struct.pack("<HBBBI", self.count, self.target_system, self.target_component, self.mission_type,
-                              self.opaque_id)
-        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-        return data
+    Extended.__name__ = Extended.__qualname__ = base.__name__.replace("MAVLink_", "").title().replace("_", "")
+    return Extended
 
 
-class MissionCurrent(mavlink.MAVLink_mission_current_message):  # type: ignore[misc]
-    """MISSION_CURRENT with ``mission_id`` / ``fence_id`` / ``rally_points_id`` (uint32 extensions)."""
-
-    def __init__(self, seq: int, total: int, mission_state: int, mission_mode: int, mission_id: int,
-                 fence_id: int, rally_points_id: int) -> None:
-        super().__init__(seq, total, mission_state, mission_mode)
-        self.mission_id, self.fence_id, self.rally_points_id = mission_id, fence_id, rally_points_id
-        self._fieldnames = [*mavlink.MAVLink_mission_current_message.fieldnames, "mission_id", "fence_id",
-                            "rally_points_id"]
-
-    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
-        payload = struct.pack("<HHBBIII", self.seq, self.total, self.mission_state, self.mission_mode,
-                              self.mission_id, self.fence_id, self.rally_points_id)
-        data: bytes = self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
-        return data
+# MISSION_ACK / MISSION_COUNT with ``opaque_id`` (the id of the plan accepted / being downloaded),
+# MISSION_CURRENT with the ids of all three plans
+MissionAck = _extended(mavlink.MAVLink_mission_ack_message, "<BBBBI",
+                       ("target_system", "target_component", "type", "mission_type", "opaque_id"), ("opaque_id",))
+MissionCount = _extended(mavlink.MAVLink_mission_count_message, "<HBBBI",
+                         ("count", "target_system", "target_component", "mission_type", "opaque_id"), ("opaque_id",))
+MissionCurrent = _extended(mavlink.MAVLink_mission_current_message, "<HHBBIII",
+                           ("seq", "total", "mission_state", "mission_mode", "mission_id", "fence_id",
+                            "rally_points_id"), ("mission_id", "fence_id", "rally_points_id"))
