@@ -12,11 +12,12 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Callable
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-from planner.model import Mission
 from planner.progress import Cancelled, Progress
+
+if TYPE_CHECKING:
+    from gcs.jobs import PlanFunction, PlanJob
 
 _REPORT_EVERY_S = 0.1  # the remote task sends progress at most this often (and on every stage change)
 _CHECK_EVERY_S = 0.25  # ... and looks at the cancel event at most this often
@@ -24,47 +25,44 @@ _POLL_S = 0.2  # the local side drains the progress queue this often
 _CANCEL_GRACE_S = 5.0  # a cancelled task that does not stop within this is released at the scheduler
 
 
-def _remote_plan(mission_json: str, plan_fn: Any, key: str, path_db_dir: str | None, stage1_workers: int) -> str:
-    """Runs on a Dask worker: the plan job of one mission, returning the plan JSON."""
-    from distributed import Event, Queue
+class _RemoteReporter:
+    """The remote task's progress callback: throttled reports into the Dask queue, the cancel event checked."""
 
-    from gcs.jobs import default_plan_function, open_path_store
-    from planner.parallel import make_executor
+    def __init__(self, key: str) -> None:
+        from distributed import Event, Queue
 
-    queue = Queue(f"{key}-progress")  # type: ignore[no-untyped-call]
-    cancel = Event(f"{key}-cancel")  # type: ignore[no-untyped-call]
-    last: dict[str, Any] = {"stage": None, "at": 0.0, "checked": 0.0}
+        self.queue = Queue(f"{key}-progress")  # type: ignore[no-untyped-call]
+        self.cancel = Event(f"{key}-cancel")  # type: ignore[no-untyped-call]
+        self.stage: str | None = None
+        self.sent_at = 0.0
+        self.checked_at = 0.0
 
-    def progress(stage: str, done: int, total: int) -> None:
+    def __call__(self, stage: str, done: int, total: int) -> None:
         now = time.monotonic()
-        if now - last["checked"] >= _CHECK_EVERY_S:
-            last["checked"] = now
-            if cancel.is_set():  # type: ignore[no-untyped-call]
+        if now - self.checked_at >= _CHECK_EVERY_S:
+            self.checked_at = now
+            if self.cancel.is_set():  # type: ignore[no-untyped-call]
                 raise Cancelled("cancelled by request")
-        if stage != last["stage"] or done >= total or now - last["at"] >= _REPORT_EVERY_S:
-            last["stage"], last["at"] = stage, now
-            queue.put((stage, int(done), int(total)))  # type: ignore[no-untyped-call]
+        if stage != self.stage or done >= total or now - self.sent_at >= _REPORT_EVERY_S:
+            self.stage, self.sent_at = stage, now
+            self.queue.put((stage, int(done), int(total)))  # type: ignore[no-untyped-call]
 
-    mission = Mission.model_validate_json(mission_json)
-    store = open_path_store(Path(path_db_dir) if path_db_dir else None)
-    fn = plan_fn or default_plan_function()
-    try:
-        plan = fn(mission, settings=None, progress=progress, path_store=store, executor=make_executor(stage1_workers))
-    finally:
-        if store is not None:
-            store.close()
-    return str(plan.model_dump_json(by_alias=True))
+
+def _remote_plan(job: PlanJob, plan_fn: PlanFunction | None, key: str) -> str:
+    """Runs on a Dask worker: the plan job of one mission, returning the plan JSON."""
+    from gcs.jobs import run_plan
+
+    return run_plan(job, plan_fn, _RemoteReporter(key))
 
 
 def plan_on_dask(
-    address: str, mission_json: str, plan_fn: Any, progress: Progress, check: Callable[[], None],
-    path_db_dir: str | None, stage1_workers: int,
+    address: str, job: PlanJob, plan_fn: PlanFunction | None, progress: Progress, check: Callable[[], None]
 ) -> str:
-    """Plan ``mission_json`` as one task on the cluster at ``address``; returns the plan JSON.
+    """Plan ``job`` as one task on the cluster at ``address``; returns the plan JSON.
 
     ``progress`` receives the task's reports; ``check`` is called while waiting and raises
     ``Cancelled`` when the job must stop (then the task is told, and released at the scheduler).
-    ``path_db_dir`` must be reachable from the workers (a shared file system), or None.
+    ``job.path_db_dir`` must be reachable from the workers (a shared file system), or None.
     """
     from distributed import Client, Event, Queue
 
@@ -72,8 +70,7 @@ def plan_on_dask(
     with Client(address, set_as_default=False, timeout=30) as client:  # type: ignore[no-untyped-call]
         queue = Queue(f"{key}-progress", client=client)  # type: ignore[no-untyped-call]
         cancel = Event(f"{key}-cancel", client=client)  # type: ignore[no-untyped-call]
-        future = client.submit(_remote_plan, mission_json, plan_fn, key, path_db_dir, stage1_workers,
-                               key=key, pure=False)
+        future = client.submit(_remote_plan, job, plan_fn, key, key=key, pure=False)
 
         def relay() -> None:
             for stage, done, total in queue.get(batch=True):  # type: ignore[no-untyped-call]

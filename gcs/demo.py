@@ -108,7 +108,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     args.data_dir.mkdir(parents=True, exist_ok=True)
     settings = ServiceSettings(
         host="127.0.0.1", port=port, database_url=f"sqlite:///{(args.data_dir / 'gcs.sqlite3').resolve()}",
-        path_db_dir=args.data_dir / "pathdb",
+        planning={"path_db_dir": args.data_dir / "pathdb"},
     )
     mission = generate("demo", args.seed)
     with ExitStack() as stack:

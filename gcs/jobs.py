@@ -25,8 +25,9 @@ from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
+from multiprocessing.process import BaseProcess
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Protocol, TypedDict
 
 from gcs.replica import new_owner_id
 from gcs.store import Store
@@ -34,6 +35,10 @@ from planner.model import Mission, Plan
 from planner.parallel import Executor, make_executor
 from planner.progress import Cancelled, Progress
 from planner.settings import PlannerSettings
+
+if TYPE_CHECKING:
+    from gcs.mavlink.upload import UploadResult, VehicleLink
+    from planner.paths.pathdb import PathStore
 
 log = logging.getLogger("gcs.jobs")
 
@@ -49,7 +54,7 @@ class PlanFunction(Protocol):
         mission: Mission,
         settings: PlannerSettings | None = ...,
         progress: Progress = ...,
-        path_store: Any = ...,
+        path_store: PathStore | None = ...,
         executor: Executor | None = ...,
     ) -> Plan: ...
 
@@ -100,13 +105,34 @@ def stage_number(stage: str, seen: list[str]) -> int:
     return seen.index(stage) + 1
 
 
-def open_path_store(path_db_dir: Path | None) -> Any:
-    """The stage-1 path database (SQLite, keyed by world inside): every mission over a world shares it."""
-    if path_db_dir is None:
-        return None
-    from gcs.pathdb import open_path_store as open_store
+@dataclass(frozen=True)
+class PlanJob:
+    """One plan to make, as it crosses into a planning process or a Dask worker (plain, picklable values)."""
 
-    return open_store(path_db_dir)
+    mission_json: str
+    settings_json: str | None = None  # the deployment's PlannerSettings (None: the planner's defaults)
+    path_db_dir: str | None = None  # the shared stage-1 path database (None: none)
+    stage1_workers: int = 1
+
+
+def run_plan(job: PlanJob, plan_fn: PlanFunction | None, progress: Progress) -> str:
+    """Make one plan where this runs (a planning process, a Dask worker): the Plan JSON.
+
+    The deployment's settings go to ``plan_mission`` unmerged: it applies the mission's own block once.
+    """
+    from gcs.pathdb import open_path_store
+
+    mission = Mission.model_validate_json(job.mission_json)
+    settings = PlannerSettings.model_validate_json(job.settings_json) if job.settings_json else None
+    store = open_path_store(job.path_db_dir) if job.path_db_dir else None
+    fn = plan_fn or default_plan_function()
+    try:
+        plan = fn(mission, settings=settings, progress=progress, path_store=store,
+                  executor=make_executor(job.stage1_workers))
+    finally:
+        if store is not None:
+            store.close()
+    return plan.model_dump_json(by_alias=True)
 
 
 def _alive(pid: int) -> bool:
@@ -119,12 +145,46 @@ def _alive(pid: int) -> bool:
     return True
 
 
+class _ChildReporter:
+    """A planning process's progress callback: throttled reports to the parent, cancel and orphan checks."""
+
+    def __init__(self, conn: Connection, parent_pid: int) -> None:
+        self.conn, self.parent_pid = conn, parent_pid
+        self.stage: str | None = None
+        self.sent_at = 0.0
+        self.alive_at = 0.0
+
+    def check(self) -> None:
+        """Raise Cancelled when the job was cancelled or the service that started it is gone."""
+        now = time.monotonic()
+        if now - self.alive_at > 0.5:
+            self.alive_at = now
+            if not _alive(self.parent_pid):  # the service was killed: nobody will read this plan
+                raise Cancelled("the service that started this plan is gone")
+        if self.conn.poll() and self.conn.recv() == "cancel":
+            raise Cancelled("cancelled by request")
+
+    def progress(self, stage: str, done: int, total: int) -> None:
+        self.check()
+        now = time.monotonic()
+        if stage != self.stage or done >= total or now - self.sent_at >= _PROGRESS_EVERY_S / 2:
+            self.stage, self.sent_at = stage, now
+            self.conn.send(("progress", stage, int(done), int(total)))
+
+
+def _lower_priority(nice: int, idle_class: bool) -> None:
+    """Planning gets only the CPU the API does not want (its stage-1 worker processes inherit this)."""
+    if idle_class and hasattr(os, "SCHED_IDLE"):
+        # a waking API thread preempts a SCHED_IDLE process at once (with a nice level it may wait out a slice)
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    elif nice:
+        os.nice(nice)
+
+
 def _plan_in_child(
     conn: Connection,
-    mission_json: str,
+    job: PlanJob,
     plan_fn: PlanFunction | None,
-    path_db_dir: str | None,
-    stage1_workers: int,
     parent_pid: int,
     nice: int = 0,
     idle_class: bool = False,
@@ -132,47 +192,15 @@ def _plan_in_child(
 ) -> None:
     """Entry point of a planning process: plan, then send ('done', plan_json) or why it did not."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the service's; it cancels us
-    if idle_class and hasattr(os, "SCHED_IDLE"):
-        # planning gets only the CPU nobody else wants: a waking API thread preempts it at once (with a
-        # nice level it may wait out a time slice); its stage-1 worker processes inherit the class
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    elif nice:
-        os.nice(nice)  # planning yields the CPU to the API process, which must stay responsive
-    last: dict[str, Any] = {"stage": None, "at": 0.0, "alive_at": 0.0}
-
-    def check() -> None:
-        now = time.monotonic()
-        if now - last["alive_at"] > 0.5:
-            last["alive_at"] = now
-            if not _alive(parent_pid):  # the service was killed: nobody will read this plan
-                raise Cancelled("the service that started this plan is gone")
-        if conn.poll() and conn.recv() == "cancel":
-            raise Cancelled("cancelled by request")
-
-    def progress(stage: str, done: int, total: int) -> None:
-        check()
-        now = time.monotonic()
-        if stage != last["stage"] or done >= total or now - last["at"] >= _PROGRESS_EVERY_S / 2:
-            last["stage"], last["at"] = stage, now
-            conn.send(("progress", stage, int(done), int(total)))
-
+    _lower_priority(nice, idle_class)
+    reporter = _ChildReporter(conn, parent_pid)
     try:
         if dask_scheduler:
             from gcs.dask_jobs import plan_on_dask
 
-            conn.send(("done", plan_on_dask(dask_scheduler, mission_json, plan_fn, progress, check, path_db_dir,
-                                            stage1_workers)))
-            return
-        mission = Mission.model_validate_json(mission_json)
-        store = open_path_store(Path(path_db_dir) if path_db_dir else None)
-        executor = make_executor(stage1_workers)
-        plan_fn = plan_fn or default_plan_function()
-        try:
-            plan = plan_fn(mission, settings=None, progress=progress, path_store=store, executor=executor)
-        finally:
-            if store is not None:
-                store.close()
-        conn.send(("done", plan.model_dump_json(by_alias=True)))
+            conn.send(("done", plan_on_dask(dask_scheduler, job, plan_fn, reporter.progress, reporter.check)))
+        else:
+            conn.send(("done", run_plan(job, plan_fn, reporter.progress)))
     except Cancelled as exc:
         conn.send(("cancelled", str(exc) or "cancelled by request"))
     except Exception as exc:
@@ -186,7 +214,7 @@ def _plan_in_child(
 class _Running:
     job_id: str
     mission_id: str
-    process: Any
+    process: BaseProcess
     conn: Connection
     stage: str | None = None
     stage_index: int = 0
@@ -197,7 +225,7 @@ class _Running:
     seen: list[str] = field(default_factory=list)
     written_at: float = 0.0
     cancel_sent_at: float | None = None
-    result: tuple[Any, ...] | None = None
+    result: tuple[str, str] | None = None  # (how it ended: done / failed / cancelled, plan JSON or reason)
 
 
 class PlanRunner:
@@ -221,8 +249,11 @@ class PlanRunner:
         heartbeat_seconds: float = 5.0,
         dask_scheduler: str | None = None,
         owner: str | None = None,
+        planner_settings: PlannerSettings | None = None,
     ) -> None:
         self.store = store
+        # the deployment's planner settings, sent to every plan as JSON (each mission's block applies on top)
+        self.settings_json = planner_settings.model_dump_json(by_alias=True) if planner_settings else None
         self.owner = owner or new_owner_id()  # written into the lease of every job this runner claims
         self.lease_seconds = lease_seconds
         self.heartbeat_seconds = heartbeat_seconds
@@ -248,6 +279,10 @@ class PlanRunner:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._beat: threading.Thread | None = None
+
+    def _job(self, mission_json: str) -> PlanJob:
+        return PlanJob(mission_json, self.settings_json, str(self.path_db_dir) if self.path_db_dir else None,
+                       self.stage1_workers)
 
     # -- life cycle -------------------------------------------------------------------------------
 
@@ -403,9 +438,8 @@ class PlanRunner:
             proc = self._ctx.Process(
                 target=_plan_in_child,
                 args=(
-                    child, mission.body, self.plan_fn,
-                    str(self.path_db_dir) if self.path_db_dir else None, self.stage1_workers, os.getpid(),
-                    self.nice, self.idle_class, self.dask_scheduler,
+                    child, self._job(mission.body), self.plan_fn, os.getpid(), self.nice, self.idle_class,
+                    self.dask_scheduler,
                 ),
                 name=f"plan-{job.mission_id[:8]}",
             )
@@ -431,8 +465,8 @@ class PlanRunner:
             runs = list(self._running.values())
         if not runs:
             return
-        by_conn: dict[Any, _Running] = {r.conn: r for r in runs}
-        by_sentinel: dict[Any, _Running] = {r.process.sentinel: r for r in runs}
+        by_conn: dict[Connection | int, _Running] = {r.conn: r for r in runs}
+        by_sentinel: dict[Connection | int, _Running] = {r.process.sentinel: r for r in runs}
         for ready in wait([*by_conn, *by_sentinel], timeout=timeout):
             if ready in by_conn:
                 run = by_conn[ready]
@@ -455,9 +489,8 @@ class PlanRunner:
                 run.process.terminate()
                 run.result = ("cancelled", "cancelled by request (planning process terminated)")
 
-    def _on_message(self, run: _Running, msg: tuple[Any, ...]) -> None:
-        kind = msg[0]
-        if kind != "progress":
+    def _on_message(self, run: _Running, msg: tuple[str, str] | tuple[str, str, int, int]) -> None:
+        if len(msg) == 2:
             run.result = msg
             return
         _, stage, done, total = msg
@@ -524,8 +557,38 @@ class PlanRunner:
 # Uploads
 
 
-VehicleState = dict[str, Any]
-UploadFunction = Callable[[Plan, Mission, Mapping[str, Mapping[str, Any]], Callable[[str, VehicleState], None]],
+class PartState(TypedDict):
+    """One plan type's result on a vehicle (``gcs.mavlink.states.PartResult`` as JSON)."""
+
+    state: str
+    reason: str | None
+
+
+class VehicleState(TypedDict, total=False):
+    """One vehicle's upload as the job records it (JSON in the upload row; the API's ``VehicleUpload``)."""
+
+    state: str  # a gcs.mavlink.states.VehicleActivity while it runs, then its UploadState
+    phase: str
+    done: int
+    total: int
+    items_sent: int
+    items_verified: int
+    items_total: int
+    mission_items: int
+    fence_items: int
+    rally_items: int
+    error: str | None
+    seconds: float
+    url: str | None
+    attempts: int
+    parts: dict[str, PartState]
+    notes: list[str]
+
+
+VehicleLinks = Mapping[str, "VehicleLink"]
+"""UAV id -> the link to open (``gcs.mavlink.upload.VehicleLink``: the request resolved, keys looked up)."""
+
+UploadFunction = Callable[[Plan, Mission, VehicleLinks, Callable[[str, VehicleState], None]],
                           Mapping[str, VehicleState]]
 
 
@@ -549,7 +612,7 @@ class UploadRunner:
         self._beat = threading.Thread(target=self._renew_loop, name="upload-leases", daemon=True)
         self._beat.start()
 
-    def submit(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+    def submit(self, upload_id: str, plan: Plan, mission: Mission, vehicles: VehicleLinks) -> None:
         """Run a stored upload (added with ``owner=self.owner``) in the pool; its lease is renewed until it ends."""
         with self._active_lock:
             self._active.add(upload_id)
@@ -577,14 +640,14 @@ class UploadRunner:
                 with self._active_lock:
                     self._active.discard(uid)
 
-    def _run(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+    def _run(self, upload_id: str, plan: Plan, mission: Mission, vehicles: VehicleLinks) -> None:
         try:
             self._upload(upload_id, plan, mission, vehicles)
         finally:
             with self._active_lock:
                 self._active.discard(upload_id)
 
-    def _upload(self, upload_id: str, plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]]) -> None:
+    def _upload(self, upload_id: str, plan: Plan, mission: Mission, vehicles: VehicleLinks) -> None:
         if not self.store.update_upload(upload_id, state="running", owner=self.owner):
             log.warning("upload %s is not held by this replica: not started", upload_id)
             return
@@ -603,7 +666,7 @@ class UploadRunner:
             self.observer.upload_finished("error")
             return
         for v in results.values():
-            self.observer.upload_finished(str(v.get("state", "unknown")))
+            self.observer.upload_finished(v.get("state", "unknown"))
         ok = all(v.get("state") == "verified" for v in results.values())
         failed = sorted(uid for uid, v in results.items() if v.get("state") != "verified")
         self.store.update_upload(
@@ -612,31 +675,46 @@ class UploadRunner:
         )
 
 
+def _activity(phase: str) -> str:
+    """The vehicle state a transfer phase ('mission upload', 'fence verify', ...) is reported as."""
+    from gcs.mavlink.states import VehicleActivity
+
+    if phase == "verified":
+        return "verified"
+    if phase == "connecting":
+        return str(VehicleActivity.CONNECTING.value)
+    return str((VehicleActivity.VERIFYING if phase.endswith("verify") else VehicleActivity.UPLOADING).value)
+
+
+def finished_state(result: UploadResult, url: str, attempts: int) -> VehicleState:
+    """What the upload row records for one vehicle once its upload ended: the outcome and every part's."""
+    return {
+        "state": result.state.value, "phase": "finished", "items_sent": result.items_sent,
+        "items_verified": result.items_verified,
+        "items_total": result.mission_items + result.fence_items + result.rally_items,
+        "mission_items": result.mission_items, "fence_items": result.fence_items, "rally_items": result.rally_items,
+        "error": result.error, "seconds": round(result.seconds, 3), "url": url, "attempts": attempts,
+        "parts": {name: {"state": p.state, "reason": p.reason} for name, p in result.part_results.items()},
+        "notes": list(result.notes),
+    }
+
+
 def default_upload_function(timeout: float, cancel: threading.Event | None = None, attempts: int = 2,
                             home_limit: float | None = 20.0) -> UploadFunction:
     """Uploads through ``gcs.mavlink.upload.upload_fleet`` (the GCS link): every vehicle verified by download.
 
-    ``vehicles`` holds the API's per-vehicle request (url, autopilot, backend, system_id,
-    signing_key_hex); per-vehicle progress is reported at most every 0.2 s and on each phase change.
-    A vehicle whose transfer failed (a link that stalled past the protocol's retries) is tried again,
-    up to ``attempts`` in all: the transfer is atomic and verified, so a retry cannot half-apply a plan.
+    Per-vehicle progress is reported at most every 0.2 s and on each phase change. A vehicle whose
+    transfer failed (a link that stalled past the protocol's retries) is tried again, up to ``attempts``
+    in all: the transfer is atomic and verified, so a retry cannot half-apply a plan. The obstacle world
+    the mission builds share is built once for the upload and its retries.
     ``home_limit``: metres between a vehicle's home and the depot beyond which it is refused (None: unchecked).
     """
 
     def upload(
-        plan: Plan, mission: Mission, vehicles: Mapping[str, Mapping[str, Any]],
-        on_vehicle: Callable[[str, VehicleState], None],
+        plan: Plan, mission: Mission, vehicles: VehicleLinks, on_vehicle: Callable[[str, VehicleState], None],
     ) -> Mapping[str, VehicleState]:
-        from gcs.mavlink.upload import UploadOptions, UploadState, VehicleLink, VehicleProgress, upload_fleet
+        from gcs.mavlink.upload import UploadOptions, UploadState, VehicleProgress, upload_fleet, upload_world
 
-        links = {
-            uav: VehicleLink(
-                url=str(v["url"]), autopilot=v.get("autopilot"), backend=v.get("backend") or "pymavlink",
-                system_id=int(v.get("system_id") or 1),
-                signing_key=bytes.fromhex(v["signing_key_hex"]) if v.get("signing_key_hex") else None,
-            )
-            for uav, v in vehicles.items()
-        }
         last: dict[str, tuple[str, float]] = {}
 
         def progress(uav: str, p: VehicleProgress) -> None:
@@ -645,32 +723,22 @@ def default_upload_function(timeout: float, cancel: threading.Event | None = Non
             if p.phase == phase and now - at < 0.2 and p.done < p.total:
                 return
             last[uav] = (p.phase, now)
-            state = "connecting" if p.phase == "connecting" else (
-                "verifying" if p.phase.endswith("verify") else ("verified" if p.phase == "verified" else "uploading"))
-            on_vehicle(uav, {"state": state, "phase": p.phase, "done": p.done, "total": p.total,
-                             "url": vehicles[uav]["url"]})
+            on_vehicle(uav, {"state": _activity(p.phase), "phase": p.phase, "done": p.done, "total": p.total,
+                             "url": vehicles[uav].url})
 
         options = UploadOptions(connect_timeout=min(timeout, 15.0), cancel=cancel, home_limit=home_limit)
-        results = upload_fleet(plan, mission, links, options, progress)
+        world = upload_world(mission, options)
+        results = upload_fleet(plan, mission, vehicles, options, progress, world)
         tries = dict.fromkeys(results, 1)
         for _ in range(attempts - 1):
-            again = {uav: links[uav] for uav, r in results.items() if r.state is UploadState.FAILED}
+            again = {uav: vehicles[uav] for uav, r in results.items() if r.state is UploadState.FAILED}
             if not again or (cancel is not None and cancel.is_set()):
                 break
             log.warning("retrying the upload to %s: %s", ", ".join(sorted(again)),
                         "; ".join(f"{u}: {results[u].error}" for u in sorted(again)))
-            results.update(upload_fleet(plan, mission, again, options, progress))
+            results.update(upload_fleet(plan, mission, again, options, progress, world))
             for uav in again:
                 tries[uav] += 1
-        return {
-            uav: {
-                "state": r.state.value, "phase": "finished", "items_sent": r.items_sent,
-                "items_verified": r.items_verified, "items_total": r.mission_items + r.fence_items + r.rally_items,
-                "mission_items": r.mission_items, "fence_items": r.fence_items, "rally_items": r.rally_items,
-                "error": r.error, "seconds": round(r.seconds, 3), "url": vehicles[uav]["url"],
-                "attempts": tries[uav],
-            }
-            for uav, r in results.items()
-        }
+        return {uav: finished_state(r, vehicles[uav].url, tries[uav]) for uav, r in results.items()}
 
     return upload

@@ -94,6 +94,6 @@ PathStore = SqlitePathStore
 """The name the service uses for the on-disk store."""
 
 
-def open_path_store(directory: Path | str | None = None) -> SqlitePathStore:
-    """The path database in ``directory`` (default: under the user's data directory)."""
+def open_path_store(directory: Path | str) -> SqlitePathStore:
+    """The path database in ``directory`` (``default_directory()`` is the user's; a caller with none has none)."""
     return SqlitePathStore(directory)

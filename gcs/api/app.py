@@ -44,29 +44,30 @@ def create_app(
     settings.check_exposure()
     store = Store(settings.database_url, settings.database_schema)
     metrics = ServiceMetrics(store)
+    planning, sending, caps, replicas = settings.planning, settings.uploads, settings.limits, settings.replicas
     runner = PlanRunner(
-        store, plan_fn, workers=settings.plan_workers, queue_limit=settings.queue_limit,
-        path_db_dir=settings.path_db_dir, stage1_workers=settings.stage1_workers,
-        resume_interrupted=settings.resume_interrupted, max_attempts=settings.max_attempts, observer=metrics,
-        nice=settings.plan_nice, idle_class=settings.plan_idle_class, lease_seconds=settings.lease_seconds,
-        heartbeat_seconds=settings.heartbeat_seconds, dask_scheduler=settings.dask_scheduler,
+        store, plan_fn, workers=planning.workers, queue_limit=planning.queue_limit,
+        path_db_dir=planning.path_db_dir, stage1_workers=planning.stage1_workers,
+        resume_interrupted=planning.resume_interrupted, max_attempts=planning.max_attempts, observer=metrics,
+        nice=planning.nice, idle_class=planning.idle_class, lease_seconds=replicas.lease_seconds,
+        heartbeat_seconds=replicas.heartbeat_seconds, dask_scheduler=planning.dask_scheduler,
+        planner_settings=planning.planner,
     )
     shutdown = threading.Event()
     upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts,
-                                                     settings.upload_home_limit),
-        workers=settings.upload_workers, observer=metrics, cancel=shutdown, lease_seconds=settings.lease_seconds,
-        heartbeat_seconds=settings.heartbeat_seconds, owner=runner.owner,
+        store, upload_fn or default_upload_function(sending.timeout, shutdown, sending.attempts, sending.home_limit),
+        workers=sending.workers, observer=metrics, cancel=shutdown, lease_seconds=replicas.lease_seconds,
+        heartbeat_seconds=replicas.heartbeat_seconds, owner=runner.owner,
     )
     limits = Limits(
-        max_tasks=settings.max_tasks, max_uavs=settings.max_uavs, max_obstacles=settings.max_obstacles,
-        max_mesh_faces=settings.max_mesh_faces, max_request_bytes=settings.max_body_bytes,
+        max_tasks=caps.max_tasks, max_uavs=caps.max_uavs, max_obstacles=caps.max_obstacles,
+        max_mesh_faces=caps.max_mesh_faces, max_request_bytes=caps.max_body_bytes,
     )
     vehicles = ConfiguredVehicles(settings.vehicles)
     services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
                         LinkPolicy.from_settings(settings, vehicles),
                         StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
-                        StreamSlots(settings.max_streams_per_client))
+                        StreamSlots(settings.limits.max_streams_per_client))
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -96,14 +97,14 @@ def create_app(
     app.include_router(health.router)
     app.include_router(viewer.router)
     app.include_router(viewer.data_router, dependencies=auth)
-    if settings.cors_origins:
+    if settings.security.cors_origins:
         app.add_middleware(
-            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"],
+            CORSMiddleware, allow_origins=settings.security.cors_origins, allow_methods=["GET", "POST", "DELETE"],
             allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
         )
     # outermost last: timing sees every answer; origin before content type before the body is read
-    app.add_middleware(guards.BodyLimit, limit=settings.max_body_bytes)
-    app.add_middleware(guards.BodyDeadline, timeout=settings.body_timeout)
+    app.add_middleware(guards.BodyLimit, limit=settings.limits.max_body_bytes)
+    app.add_middleware(guards.BodyDeadline, timeout=settings.limits.body_timeout)
     app.add_middleware(guards.JsonOnly)
     app.add_middleware(guards.SameOrigin, settings=settings)
     app.add_middleware(guards.Observed, metrics=metrics)

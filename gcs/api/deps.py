@@ -50,7 +50,7 @@ def require_api_key(
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
     """Checks ``Authorization: Bearer <key>`` against the hashed keys, when any are configured."""
-    hashes = services.settings.api_key_hashes
+    hashes = services.settings.security.api_key_hashes
     if not hashes:
         return
     challenge = {"WWW-Authenticate": "Bearer"}

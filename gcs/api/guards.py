@@ -93,7 +93,7 @@ class SameOrigin:
 
     def __init__(self, app: ASGIApp, settings: ServiceSettings) -> None:
         self.app = app
-        self.cors = frozenset(o.rstrip("/") for o in settings.cors_origins)
+        self.cors = frozenset(o.rstrip("/") for o in settings.security.cors_origins)
         hosts = set(_LOOPBACK_NAMES)
         if settings.host not in ("0.0.0.0", "::", ""):
             hosts.add(settings.host.strip("[]").lower())

@@ -64,8 +64,8 @@ class LinkPolicy:
 
     @classmethod
     def from_settings(cls, settings: ServiceSettings, registry: VehicleRegistry | None = None) -> LinkPolicy:
-        return cls(registry or ConfiguredVehicles(settings.vehicles), settings.vehicle_networks,
-                   settings.allowed_serial_devices)
+        return cls(registry or ConfiguredVehicles(settings.vehicles), settings.security.vehicle_networks,
+                   settings.security.allowed_serial_devices)
 
     def check(self, url: str) -> LinkRefusal | None:
         """None when the service may open ``url``, else why not (the URL's scheme is already checked)."""

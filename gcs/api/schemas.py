@@ -5,11 +5,14 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic.config import JsonDict
 
 from gcs.api.text import bad_character
+from gcs.mavlink.states import PartState, UploadState, VehicleActivity
 
 MissionState = Literal["queued", "planning", "done", "failed", "cancelled"]
-UploadState = Literal["queued", "running", "done", "failed"]
+UploadJobState = Literal["queued", "running", "done", "failed"]
+"""Where an upload job is (the vehicles' own states are gcs.mavlink.states' UploadState / VehicleActivity)."""
 
 ID_PATTERN = r"^[0-9a-f]{32}$"
 _LINK_SCHEMES = ("udpin", "udpout", "tcpout", "tcp", "serial")
@@ -46,6 +49,14 @@ class ErrorBody(BaseModel):
     )
 
 
+_EXAMPLE_ID = "3e6b14a3897e4f33954c2084c320e413"
+_EXAMPLE_LINKS: JsonDict = {
+    "self": f"/v1/missions/{_EXAMPLE_ID}", "plan": f"/v1/missions/{_EXAMPLE_ID}/plan",
+    "events": f"/v1/missions/{_EXAMPLE_ID}/events", "view": f"/missions/{_EXAMPLE_ID}/view",
+    "uploads": f"/v1/missions/{_EXAMPLE_ID}/uploads",
+}
+
+
 class Links(BaseModel):
     self: str
     plan: str
@@ -75,13 +86,7 @@ class MissionAccepted(BaseModel):
                     "id": "3e6b14a3897e4f33954c2084c320e413",
                     "status": "queued",
                     "status_url": "/v1/missions/3e6b14a3897e4f33954c2084c320e413",
-                    "links": {
-                        "self": "/v1/missions/3e6b14a3897e4f33954c2084c320e413",
-                        "plan": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/plan",
-                        "events": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/events",
-                        "view": "/missions/3e6b14a3897e4f33954c2084c320e413/view",
-                        "uploads": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/uploads",
-                    },
+                    "links": _EXAMPLE_LINKS,
                 }
             ]
         }
@@ -113,13 +118,7 @@ class MissionStatus(BaseModel):
                     "stage": 1, "stage_name": "stage1", "progress": {"done": 12, "total": 72, "fraction": 0.1667},
                     "reason": None, "attempts": 1, "stage_seconds": {}, "created_at": 1797055341.09,
                     "started_at": 1797055341.10, "finished_at": None,
-                    "links": {
-                        "self": "/v1/missions/3e6b14a3897e4f33954c2084c320e413",
-                        "plan": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/plan",
-                        "events": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/events",
-                        "view": "/missions/3e6b14a3897e4f33954c2084c320e413/view",
-                        "uploads": "/v1/missions/3e6b14a3897e4f33954c2084c320e413/uploads",
-                    },
+                    "links": _EXAMPLE_LINKS,
                 }
             ]
         }
@@ -215,8 +214,16 @@ class UploadRequest(BaseModel):
         return v
 
 
+class PartOut(BaseModel):
+    """What the vehicle holds of one plan type, or of the fence ceiling parameter."""
+
+    state: PartState = Field(description="verified, refused (by the vehicle, then cleared), skipped (not uploaded), "
+                             "mismatch (read back differently) or failed (the ceiling not confirmed).")
+    reason: str | None = Field(None, description="Why it is not verified.")
+
+
 class VehicleUpload(BaseModel):
-    state: str = Field(
+    state: VehicleActivity | UploadState = Field(
         description="pending, connecting, uploading, verifying, then verified, failed, mismatch, refused, "
         "no-link or cancelled; 'idle' for a UAV with no tasks in the plan (nothing is uploaded to it)."
     )
@@ -228,19 +235,27 @@ class VehicleUpload(BaseModel):
     items_total: int = 0
     error: str | None = None
     url: str | None = None
-    attempts: int | None = Field(None, description="Transfers tried (a failed one is retried: GCS_UPLOAD_ATTEMPTS).")
+    attempts: int | None = Field(
+        None, description="Transfers tried (a failed one is retried: uploads.attempts, GCS_UPLOADS__ATTEMPTS)."
+    )
+    parts: dict[str, PartOut] = Field(
+        default_factory=dict,
+        description="Once it ended, each part's result: 'mission', 'fence', 'rally' and the fence 'ceiling' "
+        "parameter (as gcs upload reports them).",
+    )
+    notes: list[str] = Field(default_factory=list, description="What the operator should know (fence fitting, ...).")
 
 
 class UploadAccepted(BaseModel):
     id: str
-    status: UploadState
+    status: UploadJobState
     status_url: str
 
 
 class UploadStatus(BaseModel):
     id: str
     mission_id: str
-    status: UploadState
+    status: UploadJobState
     reason: str | None = None
     vehicles: dict[str, VehicleUpload]
     created_at: float

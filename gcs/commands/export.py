@@ -5,12 +5,17 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
+from gcs.commands import Subcommands
 from gcs.commands.validate import EXIT_INVALID, read_text
 
+if TYPE_CHECKING:
+    from gcs.mavlink.builder import BuildOptions
+    from planner.model import Mission, Plan
 
-def register(sub: Any) -> None:
+
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("export", help="export a plan: QGC .plan, WPL, GeoJSON, CSV")
     p.add_argument("plan", type=Path, help="plan JSON file (from gcs plan)")
     p.add_argument("--mission", type=Path, required=True, help="the mission JSON the plan was made for")
@@ -31,7 +36,7 @@ def add_build_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--amsl", action="store_true", help="AMSL altitudes instead of relative to home")
 
 
-def build_options(args: argparse.Namespace) -> Any:
+def build_options(args: argparse.Namespace) -> BuildOptions:
     from gcs.mavlink.builder import BuildOptions
     from gcs.mavlink.geodesy import AltitudeFrame
 
@@ -40,7 +45,7 @@ def build_options(args: argparse.Namespace) -> Any:
                         altitude_frame=AltitudeFrame.AMSL if args.amsl else AltitudeFrame.RELATIVE)
 
 
-def load_plan_and_mission(plan_path: Path, mission_path: Path) -> tuple[Any, Any] | None:
+def load_plan_and_mission(plan_path: Path, mission_path: Path) -> tuple[Plan, Mission] | None:
     """Read and validate both files; prints the problems and returns None when either is bad."""
     from pydantic import ValidationError
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import argparse
 import time
-from typing import Any
+
+from gcs.commands import Subcommands
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("mock-fleet", help="run mock MAVLink vehicles (sitl_mocks)")
     p.add_argument("--count", type=int, default=3, help="number of vehicles (default 3)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")

@@ -6,13 +6,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
+from gcs.commands import Subcommands
 from gcs.commands.planning import add_planning_options, prepare
 from gcs.commands.validate import EXIT_INVALID
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("plan", help="plan a mission: paths, routes, trajectories")
     p.add_argument("mission", type=Path, help="mission JSON file")
     p.add_argument("-o", "--output", type=Path, required=True, help="plan JSON file to write")
@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     mission = ready.mission
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:
-        plan = plan_mission(mission, ready.settings, progress, path_store=ready.store, executor=ready.executor)
+        plan = plan_mission(mission, ready.config, progress, path_store=ready.store, executor=ready.executor)
     args.output.write_text(plan.model_dump_json(by_alias=True))
     served = sum(len(u.tasks) for u in plan.uavs)
     print(

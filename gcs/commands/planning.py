@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from gcs.commands.validate import read_text
@@ -24,21 +25,38 @@ def add_planning_options(p: argparse.ArgumentParser) -> None:
 
 @dataclass(frozen=True)
 class Planning:
-    """A validated mission with its effective settings, path database and executor."""
+    """A validated mission with the deployment's settings, path database and executor."""
 
     mission: Mission
-    settings: PlannerSettings  # the config file's, with the mission's own block applied
+    config: PlannerSettings  # the config file's (with --workers), NOT merged: plan_mission applies the mission's
     store: PathStore
     executor: Executor
+
+    @cached_property
+    def settings(self) -> PlannerSettings:
+        """The mission's effective settings, for a command that runs one stage itself (``gcs matrices``).
+
+        ``gcs plan`` passes ``config`` to ``plan_mission``, which merges the mission's block once.
+        """
+        from planner.settings import merged
+
+        return merged(self.config, self.mission.planner)
+
+
+def stage1_workers(args: argparse.Namespace, config: PlannerSettings, mission: Mission) -> int:
+    """The process-pool size: --workers, else the mission's own ``paths.workers``, else the config file's."""
+    if args.workers is not None:
+        return int(args.workers)
+    own = mission.planner.paths
+    return own.workers if "workers" in own.model_fields_set else config.paths.workers
 
 
 def prepare(args: argparse.Namespace) -> Planning | None:
     """The inputs of a planning command, or None after printing one clear line per problem."""
-    from gcs.pathdb import open_path_store
+    from gcs.pathdb import default_directory, open_path_store
     from gcs.planner_config import ConfigError, load_planner_settings
     from gcs.terrain import parse_mission_file
     from planner.parallel import make_executor
-    from planner.settings import merged
 
     text = read_text(args.mission)
     if text is None:
@@ -50,7 +68,7 @@ def prepare(args: argparse.Namespace) -> Planning | None:
         print(f"{args.mission}: not planned; fix the problems above (gcs validate lists them)", file=sys.stderr)
         return None
     try:
-        settings = merged(load_planner_settings(args.config), report.mission.planner)
+        config = load_planner_settings(args.config)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return None
@@ -58,15 +76,15 @@ def prepare(args: argparse.Namespace) -> Planning | None:
         if args.workers < 0:
             print("error: --workers must be 0 (one per core) or more", file=sys.stderr)
             return None
-        settings.paths.workers = args.workers
+        config = config.model_copy(update={"paths": config.paths.model_copy(update={"workers": args.workers})})
     try:
-        store = open_path_store(args.path_db)
+        store = open_path_store(args.path_db or default_directory())
     except OSError as exc:
         print(f"error: --path-db {args.path_db}: {exc}", file=sys.stderr)
         return None
     try:
-        executor = make_executor(settings.paths.workers, args.dask)
+        executor = make_executor(stage1_workers(args, config, report.mission), args.dask)
     except OSError as exc:
         print(f"error: --dask {args.dask}: cannot reach the scheduler ({exc})", file=sys.stderr)
         return None
-    return Planning(report.mission, settings, store, executor)
+    return Planning(report.mission, config, store, executor)

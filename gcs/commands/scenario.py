@@ -9,11 +9,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from gcs.commands import Subcommands
 from planner.model import Origin
 from planner.scenarios import PRESETS, SCENARIO_ORIGIN, generate, preset_of
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("scenario", help="generate a seeded paper-like mission")
     p.add_argument(
         "--preset", type=_preset, required=True, help=f"{', '.join(PRESETS)}, or paper-N-M for any size"

@@ -6,12 +6,13 @@ import argparse
 import json
 from typing import Any
 
+from gcs.commands import Subcommands
 from planner.model import FleetInstance, Mission, Plan, Routes
 
 _MODELS: dict[str, Any] = {"mission": Mission, "instance": FleetInstance, "routes": Routes, "plan": Plan}
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("schema", help="print the JSON Schema of the mission format")
     p.add_argument("--kind", choices=sorted(_MODELS), default="mission", help="which format (default: mission)")
     p.set_defaults(func=run)

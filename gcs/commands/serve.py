@@ -6,12 +6,13 @@ import argparse
 import secrets
 import sys
 from pathlib import Path
-from typing import Any
 
 from pydantic import ValidationError
 
+from gcs.commands import Subcommands
 
-def register(sub: Any) -> None:
+
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "serve", help="run the REST service",
         description="Run the mission-planner service. Settings come from GCS_* environment variables "
@@ -52,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     app = create_app(settings)
     print(f"serving on {settings.base_url()} (database {_redact(settings.database_url)})", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=settings.log_level, access_log=False,
-                http=header_deadline_protocol(settings.header_timeout))
+                http=header_deadline_protocol(settings.limits.header_timeout))
     return 0
 
 

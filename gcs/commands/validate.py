@@ -6,14 +6,14 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
+from gcs.commands import Subcommands
 from gcs.terrain import parse_mission_file
 
 EXIT_INVALID = 2
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("validate", help="check a mission file and list every problem")
     p.add_argument("mission", type=Path, help="mission JSON file ('-' for standard input)")
     p.add_argument("--resolved", type=Path, metavar="OUT.json",

@@ -257,46 +257,43 @@ def _describe(shape: Shape, shapes: list[Shape], margin: float) -> str:
     return how
 
 
-def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
-                options: FenceOptions | None = None) -> FencePlan:
-    """Fence and rally items for one vehicle of ``plan``, fitted to its fence storage (zones are the same
-    for the whole fleet of one autopilot)."""
-    options = options or FenceOptions()
-    capacity = options.capacity or DEFAULT_CAPACITY[autopilot]
-    frame = LocalFrame.of(mission.origin)
-    margin = mission.safety_margin
+_Flown = list[tuple[str, BaseGeometry]]  # (who or what, its 2D geometry): what a fence must not cut off
 
-    def latlon(x: float, y: float) -> tuple[int, int]:
-        g = frame.to_geodetic(np.array([x, y, 0.0]))
-        return to_e7(float(g[0])), to_e7(float(g[1]))
 
-    def item(cmd: int, p1: float, xy: tuple[float, float]) -> MissionItem:
-        e7 = latlon(*xy)
-        return MissionItem(seq=0, frame=Frame.GLOBAL_INT, command=cmd, autocontinue=0, param1=p1, param2=0.0,
-                           x=e7[0], y=e7[1], z=0.0, mission_type=MissionType.FENCE)
-
-    (bx0, by0, _), (bx1, by1, bz1) = mission.bounds.min, mission.bounds.max
-    inclusion: Shape = ("polygon", ((bx0, by0), (bx0, by1), (bx1, by1), (bx1, by0)), 0.0)  # clockwise, as QGC
-
-    # everything flown: trajectories, the straight legs between their samples, depot and tasks
-    flown: list[tuple[str, BaseGeometry]] = []
+def _flown(plan: Plan, mission: Mission) -> tuple[_Flown, _Flown]:
+    """Everything flown (trajectories and the straight legs between their samples, by UAV) and the fixed
+    points (the depot and the tasks) a fence zone must leave free."""
+    flown: _Flown = []
     for up in plan.uavs:
         if up.trajectory is not None and len(up.trajectory.position) >= 2:
             flown.append((up.uav, LineString([q[:2] for q in up.trajectory.position])))
         for leg in up.legs:
             if len(leg.raw_path) >= 2:
                 flown.append((up.uav, LineString([q[:2] for q in leg.raw_path])))
-    fixed = [("the depot", Point(mission.depot.position[:2]))]
+    fixed: _Flown = [("the depot", Point(mission.depot.position[:2]))]
     fixed += [(f"task {t.id}", Point(t.position[:2])) for t in mission.tasks]
-    routes = shapely.union_all([g for _, g in flown] + [g for _, g in fixed])
+    return flown, fixed
 
-    decisions: dict[str, FenceDecision] = {}
-    order: list[str] = []
-    cands: list[_Candidate] = []
-    zones: dict[str, tuple[BaseGeometry, BaseGeometry]] = {}
+
+@dataclass
+class _Zones:
+    """The obstacles considered for the fence: who is a candidate (with its shapes) and who was ruled out."""
+
+    order: list[str] = field(default_factory=list)  # every obstacle's name, in the mission's order
+    decisions: dict[str, FenceDecision] = field(default_factory=dict)
+    candidates: list[_Candidate] = field(default_factory=list)
+    zones: dict[str, tuple[BaseGeometry, BaseGeometry]] = field(default_factory=dict)  # name -> (base, zone)
+
+
+def _zones(plan: Plan, mission: Mission, options: FenceOptions) -> _Zones:
+    """Each obstacle's inflated footprint as a fence candidate, unless a route or a task needs its ground."""
+    flown, fixed = _flown(plan, mission)
+    routes = shapely.union_all([g for _, g in flown] + [g for _, g in fixed])
+    margin = mission.safety_margin
+    out = _Zones()
     for k, obstacle in enumerate(mission.obstacles):
         name = obstacle_name(obstacle, k)
-        order.append(name)
+        out.order.append(name)
         base, top = footprint(obstacle)
         zone = base.buffer(margin, join_style="mitre", mitre_limit=2.0)
         guard = zone.buffer(options.clearance)
@@ -307,15 +304,32 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
                 why = (f"{over} flies over it (top {top:g} m): a 2D fence has no height and would "
                        "forbid the planned route")
         if why is not None:
-            decisions[name] = FenceDecision(name, False, why)
+            out.decisions[name] = FenceDecision(name, False, why)
             continue
         shapes = candidate_shapes(obstacle, base, zone, margin, options.circle_segments)
         if not shapes:
-            decisions[name] = FenceDecision(name, False, "its footprint is degenerate (fewer than 3 vertices)")
+            out.decisions[name] = FenceDecision(name, False, "its footprint is degenerate (fewer than 3 vertices)")
             continue
-        cands.append(_Candidate([name], float(zone.distance(routes)), shapes))
-        zones[name] = (base, zone)
+        out.candidates.append(_Candidate([name], float(zone.distance(routes)), shapes))
+        out.zones[name] = (base, zone)
+    return out
 
+
+def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
+                options: FenceOptions | None = None) -> FencePlan:
+    """Fence and rally items for one vehicle of ``plan``, fitted to its fence storage (zones are the same
+    for the whole fleet of one autopilot)."""
+    options = options or FenceOptions()
+    capacity = options.capacity or DEFAULT_CAPACITY[autopilot]
+    frame = LocalFrame.of(mission.origin)
+
+    def latlon(x: float, y: float) -> tuple[int, int]:
+        g = frame.to_geodetic(np.array([x, y, 0.0]))
+        return to_e7(float(g[0])), to_e7(float(g[1]))
+
+    (bx0, by0, _), (bx1, by1, bz1) = mission.bounds.min, mission.bounds.max
+    inclusion: Shape = ("polygon", ((bx0, by0), (bx0, by1), (bx1, by1), (bx1, by0)), 0.0)  # clockwise, as QGC
+    found = _zones(plan, mission, options)
     inc_items, inc_bytes = shape_cost(inclusion)
     storage = None if capacity.storage_bytes is None else capacity.storage_bytes - AP_FENCE_HEADER_BYTES
     ceiling = (CEILING_PARAMETER[autopilot], bz1 - dz_of(mission))
@@ -325,21 +339,40 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
         notes.append(f"rally: {len(rally)} points do not fit the vehicle's {capacity.rally_items}: not uploaded")
         rally = []
     if inc_items > capacity.items or (storage is not None and inc_bytes > storage):
-        for c in cands:
-            decisions[c.names[0]] = FenceDecision(c.names[0], False, "left unfenced: the vehicle has no room for "
-                                                  "a fence")
+        for c in found.candidates:
+            found.decisions[c.names[0]] = FenceDecision(c.names[0], False, "left unfenced: the vehicle has no room "
+                                                        "for a fence")
         notes.append(f"no fence: the vehicle holds {capacity.items} fence items, the bounds alone need {inc_items}")
-        return FencePlan([], rally, [decisions[n] for n in order], ceiling, capacity, 0, notes)
+        return FencePlan([], rally, [found.decisions[n] for n in found.order], ceiling, capacity, 0, notes)
     items_left = capacity.items - inc_items
     bytes_left = None if storage is None else storage - inc_bytes
-    need_items, need_bytes = _min_total(cands)
+    need_items, need_bytes = _min_total(found.candidates)
+    cands = found.candidates
     if need_items > items_left or (bytes_left is not None and need_bytes > bytes_left):
-        cands = _merge_touching(cands, zones)
+        cands = _merge_touching(cands, found.zones)
     _fit(cands, items_left, bytes_left)
+    fence, used_bytes = _fence_items(cands, inclusion, latlon, capacity, mission.safety_margin, found.decisions)
+    left = [c for c in cands if c.chosen < 0]
+    notes.append(f"fence: {len(fence)} of {capacity.items} items" + (
+        f", {used_bytes} of {capacity.storage_bytes} bytes" if capacity.storage_bytes else "")
+        + (f"; {sum(len(c.names) for c in left)} obstacle(s) left unfenced for lack of room" if left else ""))
+    return FencePlan(fence, rally, [found.decisions[n] for n in found.order], ceiling, capacity, used_bytes, notes)
+
+
+def _fence_items(cands: list[_Candidate], inclusion: Shape, latlon: Callable[[float, float], tuple[int, int]],
+                 capacity: FenceCapacity, margin: float,
+                 decisions: dict[str, FenceDecision]) -> tuple[list[MissionItem], int]:
+    """The fence items (the inclusion polygon, then each chosen exclusion) and the storage they use;
+    every candidate's decision is recorded in ``decisions``."""
+
+    def item(cmd: int, p1: float, xy: tuple[float, float]) -> MissionItem:
+        e7 = latlon(*xy)
+        return MissionItem(seq=0, frame=Frame.GLOBAL_INT, command=cmd, autocontinue=0, param1=p1, param2=0.0,
+                           x=e7[0], y=e7[1], z=0.0, mission_type=MissionType.FENCE)
 
     polygons: list[MissionItem] = [item(Cmd.NAV_FENCE_POLYGON_VERTEX_INCLUSION, 4, xy) for xy in inclusion[1]]
     circles: list[MissionItem] = []  # after every polygon, the order QGC .plan files imply
-    used_bytes = AP_FENCE_HEADER_BYTES - 1 + inc_bytes
+    used_bytes = AP_FENCE_HEADER_BYTES - 1 + shape_cost(inclusion)[1]
     cap_text = f"{capacity.items} items" + (f" / {capacity.storage_bytes} bytes" if capacity.storage_bytes else "")
     for c in cands:
         if c.chosen < 0:
@@ -358,12 +391,7 @@ def build_fence(plan: Plan, mission: Mission, autopilot: Autopilot,
             how += f"; one zone with {', '.join(n for n in c.names if n != c.names[0])}"
         for name in c.names:
             decisions[name] = FenceDecision(name, True, how)
-    fence = [it.renumbered(k) for k, it in enumerate(polygons + circles)]
-    left = [c for c in cands if c.chosen < 0]
-    notes.append(f"fence: {len(fence)} of {capacity.items} items" + (
-        f", {used_bytes} of {capacity.storage_bytes} bytes" if capacity.storage_bytes else "")
-        + (f"; {sum(len(c.names) for c in left)} obstacle(s) left unfenced for lack of room" if left else ""))
-    return FencePlan(fence, rally, [decisions[n] for n in order], ceiling, capacity, used_bytes, notes)
+    return [it.renumbered(k) for k, it in enumerate(polygons + circles)], used_bytes
 
 
 def dz_of(mission: Mission) -> float:

@@ -14,7 +14,6 @@ import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from enum import Enum
 from typing import Literal, Protocol
 
 import pymap3d
@@ -33,21 +32,13 @@ from gcs.mavlink.protocol import (
     Progress,
     float32,
 )
+from gcs.mavlink.states import PartResult as PartResult  # re-exported: one definition, in gcs.mavlink.states
+from gcs.mavlink.states import UploadState as UploadState
 from gcs.mavlink.transport import Transport, TransportError, mavlink2, open_transport
 from planner.model import Mission, Plan
+from planner.world.world import World
 
 Backend = Literal["pymavlink", "mavsdk"]
-
-
-class UploadState(Enum):
-    """The outcome for one vehicle."""
-
-    VERIFIED = "verified"  # uploaded and read back identical
-    FAILED = "failed"  # a transfer failed (the vehicle keeps its previous plan), or the ceiling was not confirmed
-    MISMATCH = "mismatch"  # accepted, but the read-back differs: do not fly it
-    REFUSED = "refused"  # the plan could not become a mission for this vehicle (too large, ...)
-    NO_LINK = "no-link"  # could not connect / no heartbeat
-    CANCELLED = "cancelled"
 
 
 @dataclass(frozen=True)
@@ -111,14 +102,19 @@ class UploadResult:
     plan_ids: dict[str, int] = field(default_factory=dict)  # plan type -> the vehicle's id of the verified plan
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
-    # what the vehicle holds per plan type: 'verified', 'not uploaded (...)', 'refused by the vehicle (...)'
-    parts: dict[str, str] = field(default_factory=dict)
+    # what the vehicle holds per plan type ('mission', 'fence', 'rally') and of the 'ceiling' parameter
+    part_results: dict[str, PartResult] = field(default_factory=dict)
     home: tuple[float, float, float] | None = None  # the vehicle's HOME_POSITION (lat, lon, AMSL m)
     home_distance: float | None = None  # metres between that home and the plan's depot (horizontal)
 
     @property
     def ok(self) -> bool:
         return self.state is UploadState.VERIFIED
+
+    @property
+    def parts(self) -> dict[str, str]:
+        """Each part's result as ``gcs upload`` prints it: 'verified', 'not uploaded (...)', 'refused by ...'."""
+        return {name: part.text for name, part in self.part_results.items()}
 
 
 class MissionBackend(Protocol):
@@ -229,24 +225,39 @@ class VehiclePlans:
     notes: list[str] = field(default_factory=list)  # how the fence and rally were fitted to the vehicle
     skipped: dict[str, str] = field(default_factory=dict)  # plan type -> why it is not uploaded
 
+    def parts(self) -> list[tuple[MissionType, list[MissionItem]]]:
+        """The plan types in upload order, each with its items (mission first: the fence belongs to it)."""
+        return [(MissionType.MISSION, self.built.items), (MissionType.FENCE, self.fence),
+                (MissionType.RALLY, self.rally)]
+
+
+def upload_world(mission: Mission, options: UploadOptions) -> World | None:
+    """The obstacle world every vehicle's mission build of one upload shares (None when none needs it).
+
+    Built once per upload, not per UAV and thinning retry: the builder keeps the items' chords clear of it.
+    """
+    if not (options.build.keep_clearance and mission.obstacles):
+        return None
+    return World.from_mission(mission)
+
 
 def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
-              options: UploadOptions) -> VehiclePlans:
-    """Build the three plan types for one UAV (raises MissionBuildError with the reason)."""
+              options: UploadOptions, world: World | None = None) -> VehiclePlans:
+    """Build the three plan types for one UAV (raises MissionBuildError with the reason).
+
+    ``world``: the upload's obstacle world (``upload_world``); None lets the builder make its own.
+    """
     uav_plan = next((u for u in plan.uavs if u.uav == uav), None)
     if uav_plan is None:
         raise MissionBuildError(f"{uav}: not in the plan (plan has {', '.join(u.uav for u in plan.uavs)})")
     built = build_mission(uav_plan, mission, autopilot, options.build)
     fp = build_fence(plan, mission, built.autopilot, options.fence_options)
     skipped: dict[str, str] = {}
-    if not options.fence:
-        skipped["fence"] = "not uploaded (no fence asked for)"
-    elif not fp.fence:
-        skipped["fence"] = "not uploaded (it does not fit the vehicle)"
-    if not options.rally:
-        skipped["rally"] = "not uploaded (no rally asked for)"
-    elif not fp.rally:
-        skipped["rally"] = "not uploaded (it does not fit the vehicle)"
+    for name, wanted, fits in (("fence", options.fence, bool(fp.fence)), ("rally", options.rally, bool(fp.rally))):
+        if not wanted:
+            skipped[name] = f"no {name} asked for"
+        elif not fits:
+            skipped[name] = "it does not fit the vehicle"
     return VehiclePlans(built, fp.fence if options.fence else [], fp.rally if options.rally else [],
                         fp.decisions, fp.ceiling if options.fence and fp.fence else None,
                         fp.notes if options.fence else [], skipped)
@@ -395,7 +406,7 @@ def clear_part(backend: MissionBackend, mission_type: int, autopilot: Autopilot,
     if held:
         raise MissionProtocolError(FailureKind.MISMATCH, f"the vehicle refused the new {name} and still holds "
                                    f"{len(held)} old {name} items after a clear")
-    return f"the vehicle holds no {name} (cleared and read back empty)"
+    return f"it holds no {name} (cleared and read back empty)"
 
 
 def backup_mission(backend: MissionBackend, autopilot: Autopilot, result: UploadResult) -> list[MissionItem] | None:
@@ -432,6 +443,121 @@ def restore_mission(backend: MissionBackend, backup: list[MissionItem] | None, a
     return f"the previous mission ({len(backup)} items) was restored and verified"
 
 
+class _VehicleRun:
+    """One vehicle's verified upload, step by step: connect, check its home, send each part, confirm."""
+
+    def __init__(self, plans: VehiclePlans, backend: MissionBackend, options: UploadOptions,
+                 progress: Callable[[VehicleProgress], None] | None) -> None:
+        self.plans, self.backend, self.options, self.progress = plans, backend, options, progress
+        self.autopilot = plans.built.autopilot
+        self.result = UploadResult(UploadState.FAILED, mission_items=len(plans.built.items),
+                                   fence_items=len(plans.fence), rally_items=len(plans.rally),
+                                   legs=plans.built.legs, fence_decisions=plans.decisions, ceiling=plans.ceiling,
+                                   notes=[*plans.built.notes, *plans.notes],
+                                   part_results={k: PartResult("skipped", why) for k, why in plans.skipped.items()})
+
+    def report(self, phase: str) -> Progress:
+        def cb(done: int, total: int) -> None:
+            if self.progress:
+                self.progress(VehicleProgress(phase, done, total))
+        return cb
+
+    def run(self) -> None:
+        """Every step in order; the result says where it stopped and why."""
+        if not (self.connect() and self.home_allows()):
+            return
+        for mtype, items in self.plans.parts():
+            if mtype == MissionType.RALLY and self.plans.ceiling is not None and self.options.ceiling:
+                self.write_ceiling(self.plans.ceiling)  # after the fence it belongs to
+            if not items and mtype != MissionType.MISSION:
+                continue
+            if not self.send(mtype, items):
+                return
+        self.finish()
+
+    def connect(self) -> bool:
+        self.report("connecting")(0, 0)
+        try:
+            self.backend.connect(self.options.connect_timeout)
+        except (MissionProtocolError, TransportError, OSError) as exc:
+            self.result.state, self.result.error = UploadState.NO_LINK, str(exc)
+            return False
+        return True
+
+    def home_allows(self) -> bool:
+        """The vehicle's home is where the plan's depot is (else it is refused before anything is written)."""
+        home, options = self.plans.built.home, self.options
+        refusal = check_home(self.backend, home, options.home_limit, self.result)
+        if refusal is None:
+            refusal = check_home_altitude(self.result, home, options.build.altitude_frame, options.home_alt_limit)
+        if refusal is not None:
+            self.result.state, self.result.error = UploadState.REFUSED, refusal
+        return refusal is None
+
+    def write_ceiling(self, value: tuple[str, float]) -> None:
+        """The ceiling parameter: confirmed, or the reason recorded (the rally upload still goes ahead)."""
+        try:
+            self.result.notes += write_ceiling(self.backend, self.autopilot, value, self.report("ceiling"))
+            self.result.ceiling_verified = True
+        except MissionProtocolError as exc:
+            if exc.kind is FailureKind.CANCELLED:
+                raise
+            self.result.ceiling_error = f"fence ceiling {value[0]} = {float32(value[1]):g} m not confirmed: {exc}"
+
+    def send(self, mtype: MissionType, items: list[MissionItem]) -> bool:
+        """Upload and verify one plan type; False when the upload must stop here (a mismatch)."""
+        name, result, autopilot = mtype.name.lower(), self.result, self.autopilot
+        backup = backup_mission(self.backend, autopilot, result) if mtype == MissionType.MISSION else None
+        try:
+            diff = upload_and_verify(self.backend, items, mtype, autopilot, self.options.verify_attempts,
+                                     self.report(f"{name} upload"), self.report(f"{name} verify"), name)
+        except MissionProtocolError as exc:
+            self.refused(mtype, items, exc, backup)
+            return True
+        result.items_sent += len(items)
+        if diff is not None:
+            result.state = UploadState.MISMATCH
+            result.error = f"{name} read back differs from the upload: {diff}"
+            if mtype == MissionType.MISSION and autopilot == "ardupilot":
+                result.error += f"; {restore_mission(self.backend, backup, autopilot)}"
+            result.part_results[name] = PartResult("mismatch", diff)
+            return False
+        result.items_verified += len(items)
+        result.part_results[name] = PartResult("verified")
+        plan_id = self.backend.plan_id(mtype)
+        if plan_id is not None:
+            result.plan_ids[name] = plan_id
+        return True
+
+    def refused(self, mtype: MissionType, items: list[MissionItem], exc: MissionProtocolError,
+                backup: list[MissionItem] | None) -> None:
+        """A transfer that failed: the mission's failure ends the upload (re-raised); an optional part the
+        vehicle refused is cleared, since its old one may contradict the new mission."""
+        name, autopilot = mtype.name.lower(), self.autopilot
+        if mtype == MissionType.MISSION and autopilot == "ardupilot" and exc.kind is not FailureKind.CANCELLED:
+            raise MissionProtocolError(exc.kind, f"{exc}; {restore_mission(self.backend, backup, autopilot)}",
+                                       exc.code) from exc
+        if mtype == MissionType.MISSION or exc.kind not in (FailureKind.NACK, FailureKind.TOO_LARGE):
+            raise exc
+        self.result.items_sent += len(items)
+        part = PartResult("refused", f"{exc}; {clear_part(self.backend, mtype, autopilot, name)}")
+        self.result.part_results[name] = part
+        self.result.notes.append(f"{name}: {part.text}")
+
+    def finish(self) -> None:
+        """Every part sent: verified, unless the ceiling parameter was asked for and not confirmed."""
+        result = self.result
+        if self.plans.ceiling is not None and self.options.ceiling:
+            result.part_results["ceiling"] = (PartResult("verified") if result.ceiling_verified
+                                              else PartResult("failed", result.ceiling_error))
+        if result.ceiling_error is not None:
+            result.state, result.error = UploadState.FAILED, result.ceiling_error
+            return
+        result.notes += getattr(self.backend, "id_notes", [])
+        result.state = UploadState.VERIFIED
+        self.report("verified")(result.items_verified, result.items_sent)
+
+
 def upload_vehicle(
     plans: VehiclePlans,
     backend: MissionBackend,
@@ -440,91 +566,10 @@ def upload_vehicle(
 ) -> UploadResult:
     """Upload and verify one vehicle's plans over an already constructed backend."""
     start = time.monotonic()
-    autopilot = plans.built.autopilot
-    result = UploadResult(UploadState.FAILED, mission_items=len(plans.built.items),
-                          fence_items=len(plans.fence), rally_items=len(plans.rally),
-                          legs=plans.built.legs, fence_decisions=plans.decisions, ceiling=plans.ceiling,
-                          notes=list(plans.built.notes))
-
-    def report(phase: str) -> Progress:
-        def cb(done: int, total: int) -> None:
-            if progress:
-                progress(VehicleProgress(phase, done, total))
-        return cb
-
-    def ceiling(value: tuple[str, float]) -> None:
-        """The ceiling parameter: confirmed, or the reason recorded (the rally upload still goes ahead)."""
-        try:
-            result.notes += write_ceiling(backend, autopilot, value, report("ceiling"))
-            result.ceiling_verified = True
-        except MissionProtocolError as exc:
-            if exc.kind is FailureKind.CANCELLED:
-                raise
-            result.ceiling_error = f"fence ceiling {value[0]} = {float32(value[1]):g} m not confirmed: {exc}"
-
-    result.notes += plans.notes
-    result.parts.update(plans.skipped)
+    run = _VehicleRun(plans, backend, options, progress)
+    result = run.result
     try:
-        report("connecting")(0, 0)
-        try:
-            backend.connect(options.connect_timeout)
-        except (MissionProtocolError, TransportError, OSError) as exc:
-            result.state = UploadState.NO_LINK
-            result.error = str(exc)
-            return result
-        refusal = check_home(backend, plans.built.home, options.home_limit, result)
-        if refusal is None:
-            refusal = check_home_altitude(result, plans.built.home, options.build.altitude_frame,
-                                          options.home_alt_limit)
-        if refusal is not None:
-            result.state = UploadState.REFUSED
-            result.error = refusal
-            return result
-        for mtype, items in ((MissionType.MISSION, plans.built.items), (MissionType.FENCE, plans.fence),
-                             (MissionType.RALLY, plans.rally)):
-            if mtype == MissionType.RALLY and plans.ceiling is not None and options.ceiling:
-                ceiling(plans.ceiling)  # after the fence it belongs to
-            if not items and mtype != MissionType.MISSION:
-                continue
-            name = mtype.name.lower()
-            backup = backup_mission(backend, autopilot, result) if mtype == MissionType.MISSION else None
-            try:
-                diff = upload_and_verify(backend, items, mtype, autopilot, options.verify_attempts,
-                                         report(f"{name} upload"), report(f"{name} verify"), name)
-            except MissionProtocolError as exc:
-                if mtype == MissionType.MISSION and autopilot == "ardupilot" and exc.kind is not FailureKind.CANCELLED:
-                    raise MissionProtocolError(exc.kind, f"{exc}; {restore_mission(backend, backup, autopilot)}",
-                                               exc.code) from exc
-                if mtype == MissionType.MISSION or exc.kind not in (FailureKind.NACK, FailureKind.TOO_LARGE):
-                    raise
-                # an optional part the vehicle refused: it keeps its old one, which may contradict the new
-                # mission, so it is cleared (and the clearing read back) before the upload counts as done
-                result.items_sent += len(items)
-                result.parts[name] = f"refused by the vehicle ({exc}); {clear_part(backend, mtype, autopilot, name)}"
-                result.notes.append(f"{name}: {result.parts[name]}")
-                continue
-            result.items_sent += len(items)
-            if diff is not None:
-                result.state = UploadState.MISMATCH
-                result.error = f"{name} read back differs from the upload: {diff}"
-                if mtype == MissionType.MISSION and autopilot == "ardupilot":
-                    result.error += f"; {restore_mission(backend, backup, autopilot)}"
-                result.parts[name] = "mismatch"
-                return result
-            result.items_verified += len(items)
-            result.parts[name] = "verified"
-            plan_id = backend.plan_id(mtype)
-            if plan_id is not None:
-                result.plan_ids[name] = plan_id
-        if plans.ceiling is not None and options.ceiling:
-            result.parts["ceiling"] = "verified" if result.ceiling_verified else (result.ceiling_error or "")
-        if result.ceiling_error is not None:
-            result.state = UploadState.FAILED
-            result.error = result.ceiling_error
-            return result
-        result.notes += getattr(backend, "id_notes", [])
-        result.state = UploadState.VERIFIED
-        report("verified")(result.items_verified, result.items_sent)
+        run.run()
     except MissionProtocolError as exc:
         result.state = UploadState.CANCELLED if exc.kind is FailureKind.CANCELLED else UploadState.FAILED
         result.error = str(exc)
@@ -543,17 +588,22 @@ def upload_fleet(
     vehicles: Mapping[str, VehicleLink],
     options: UploadOptions | None = None,
     progress: Callable[[str, VehicleProgress], None] | None = None,
+    world: World | None = None,
 ) -> dict[str, UploadResult]:
     """Upload ``plan`` to every vehicle in ``vehicles`` (UAV id -> link) at once; blocks until all finish.
 
     Returns one result per UAV id, in the order given. ``options.cancel`` stops every transfer.
+    ``world``: the upload's obstacle world (``upload_world``), when the caller retries and keeps it;
+    else it is built here, once for every vehicle.
     """
     options = options or UploadOptions()
     cancel = options.cancel or threading.Event()
+    if world is None and vehicles:
+        world = upload_world(mission, options)
 
     def one(uav: str, link: VehicleLink) -> UploadResult:
         try:
-            plans = plans_for(plan, mission, uav, link.autopilot, options)
+            plans = plans_for(plan, mission, uav, link.autopilot, options, world)
         except MissionBuildError as exc:
             return UploadResult(UploadState.REFUSED, error=str(exc))
         try:

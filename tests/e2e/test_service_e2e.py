@@ -74,8 +74,15 @@ def test_demo_mission_planned_and_uploaded_verified(settings: ServiceSettings) -
         for uav, v in st["vehicles"].items():
             if uav in flying:
                 assert v["state"] == "verified" and v["items_verified"] == v["items_total"] > 0, (uav, v)
+                # each part's result, as gcs upload reports it: the mission verified, the rest verified or
+                # skipped with the reason
+                assert v["parts"]["mission"] == {"state": "verified", "reason": None}, (uav, v["parts"])
+                for name, part in v["parts"].items():
+                    assert part["state"] in ("verified", "skipped"), (uav, name, part)
+                    assert (part["reason"] is None) == (part["state"] == "verified"), (uav, name, part)
+                assert {"fence", "rally"} <= set(v["parts"]), (uav, v["parts"])
             else:  # a UAV the plan leaves on the ground gets nothing
-                assert v["state"] == "idle" and v["items_sent"] == 0, (uav, v)
+                assert v["state"] == "idle" and v["items_sent"] == 0 and v["parts"] == {}, (uav, v)
         metrics = client.get("/metrics").text
         assert 'gcs_jobs{state="done"} 1.0' in metrics
         assert f'gcs_vehicle_uploads_total{{result="verified"}} {float(len(flying))}' in metrics

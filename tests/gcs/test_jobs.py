@@ -167,6 +167,7 @@ def test_a_graceful_stop_requeues_running_plans_without_counting_them(tmp_path: 
 def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int, expected: str) -> None:
     """A link silent for longer than the protocol's retries fails the transfer; the retry verifies it."""
     from gcs.jobs import default_upload_function
+    from gcs.mavlink.upload import VehicleLink
     from sitl_mocks.faults import Faults
     from sitl_mocks.fleet import MockFleet
     from tests.support.plans import example_mission, home_of, straight_plan
@@ -176,9 +177,10 @@ def test_an_upload_whose_link_stalls_once_is_retried_and_verified(attempts: int,
     upload = default_upload_function(30.0, attempts=attempts)
     with MockFleet(1, "px4", faults=Faults(drop_at_item=3, drop_for=1.8), home=home_of(mission)) as fleet:
         link = vehicle_links(fleet, ["uav1"])["uav1"]
-        result = upload(plan, mission, {"uav1": {"url": link.url, "system_id": link.system_id}},
+        result = upload(plan, mission, {"uav1": VehicleLink(url=link.url, system_id=link.system_id)},
                         lambda uav, state: None)
     assert result["uav1"]["state"] == expected, result
     assert result["uav1"]["attempts"] == attempts
     if expected == "verified":
         assert result["uav1"]["items_verified"] == result["uav1"]["items_total"] > 0
+        assert result["uav1"]["parts"]["mission"] == {"state": "verified", "reason": None}

@@ -207,11 +207,11 @@ def quick_upload(plan: Plan, mission: Mission, vehicles: Any, on_vehicle: Any) -
     for uav, link in vehicles.items():
         n = sum(len(u.legs) for u in plan.uavs if u.uav == uav) + 2
         on_vehicle(uav, {"state": "uploading", "items_sent": 0, "items_verified": 0, "items_total": n,
-                         "url": link["url"]})
-        if link["url"].endswith(":9"):
+                         "url": link.url})
+        if link.url.endswith(":9"):
             out[uav] = {"state": "failed", "items_sent": 0, "items_verified": 0, "items_total": n,
-                        "error": "no heartbeat from the vehicle", "url": link["url"]}
+                        "error": "no heartbeat from the vehicle", "url": link.url}
         else:
             out[uav] = {"state": "verified", "items_sent": n, "items_verified": n, "items_total": n, "error": None,
-                        "url": link["url"]}
+                        "url": link.url}
     return out

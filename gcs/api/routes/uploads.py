@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 from fastapi import APIRouter, Path, Response
 
@@ -21,8 +21,14 @@ from gcs.api.schemas import (
     VehicleLink,
     VehicleUpload,
 )
+from gcs.jobs import VehicleState
+from gcs.mavlink.states import VehicleActivity
+from gcs.settings import ConfiguredVehicle
 from gcs.store import UploadRecord
 from planner.model import Mission, Plan
+
+if TYPE_CHECKING:
+    from gcs.mavlink.upload import VehicleLink as MavlinkLink
 
 router = APIRouter(prefix="/v1/missions/{mission_id}/uploads", tags=["uploads"])
 
@@ -37,7 +43,7 @@ def upload_status(rec: UploadRecord) -> UploadStatus:
     )
 
 
-def _resolved(services: ServicesDep, link: VehicleLink) -> dict[str, Any] | None:
+def _resolved(services: ServicesDep, link: VehicleLink) -> ConfiguredVehicle | None:
     """The link to open for one UAV: the request's, completed by the configured vehicle it names (by name
     or by URL) where the request leaves a field unset; None for an unknown vehicle name."""
     if link.vehicle is not None:
@@ -50,7 +56,17 @@ def _resolved(services: ServicesDep, link: VehicleLink) -> dict[str, Any] | None
     if entry is not None:
         spec.update({k: v for k, v in entry.model_dump().items() if k not in link.model_fields_set})
         spec["url"] = entry.url
-    return spec
+    # both halves are validated already (the request body, the settings): no second parse of the URL here
+    return ConfiguredVehicle.model_construct(**spec)
+
+
+def _link(services: ServicesDep, spec: ConfiguredVehicle) -> MavlinkLink:
+    """The typed link the upload job opens, the signing key looked up by its name."""
+    from gcs.mavlink.upload import VehicleLink as Link
+
+    keys = services.settings.security.signing_keys
+    return Link(url=spec.url, autopilot=spec.autopilot, backend=spec.backend, system_id=spec.system_id,
+                signing_key=bytes.fromhex(keys[spec.signing_key]) if spec.signing_key is not None else None)
 
 
 def _problems(services: ServicesDep, req: UploadRequest, plan: Plan) -> list[ProblemOut]:
@@ -69,8 +85,8 @@ def _problems(services: ServicesDep, req: UploadRequest, plan: Plan) -> list[Pro
             problems.append(ProblemOut(path=f"{path}.vehicle", kind="unknown",
                                        message=f"no vehicle named {link.vehicle!r} ({known})"))
             continue
-        key = spec.get("signing_key")
-        if key is not None and key not in services.settings.signing_keys:
+        key = spec.signing_key
+        if key is not None and key not in services.settings.security.signing_keys:
             problems.append(ProblemOut(path=f"{path}.signing_key", kind="unknown_key",
                                        message=f"no signing key named {key!r} is configured"))
         if link.url is not None:
@@ -83,13 +99,11 @@ def _problems(services: ServicesDep, req: UploadRequest, plan: Plan) -> list[Pro
     return problems
 
 
-@router.post(
-    "",
-    status_code=202,
-    response_model=UploadAccepted,
-    summary="Upload the plan to the vehicles (and verify it by download)",
-    responses={**_ERRORS, **BODY_RESPONSES, 409: {"model": ErrorBody, "description": "The mission has no plan yet."}},
-)
+_START_ERRORS = {**_ERRORS, **BODY_RESPONSES, 409: {"model": ErrorBody, "description": "The mission has no plan yet."}}
+
+
+@router.post("", status_code=202, response_model=UploadAccepted, responses=_START_ERRORS,
+             summary="Upload the plan to the vehicles (and verify it by download)")
 def start_upload(
     mission_id: MissionId, body: UploadRequest, services: ServicesDep, response: Response
 ) -> UploadAccepted:
@@ -102,19 +116,17 @@ def start_upload(
     assert rec is not None
     mission = Mission.model_validate_json(rec.body)
     flying = {u.uav for u in plan.uavs if u.tasks}
-    vehicles: dict[str, dict[str, Any]] = {}
-    specs = {uid: _resolved(services, link) or {} for uid, link in body.vehicles.items()}
-    for uid, spec in specs.items():
-        if uid not in flying:
-            continue  # an idle UAV has nothing to fly: it is reported 'idle', not uploaded
-        if spec["signing_key"] is not None:
-            spec["signing_key_hex"] = services.settings.signing_keys[spec["signing_key"]]
-        vehicles[uid] = spec
-    initial = {uid: {"state": "pending" if uid in flying else "idle", "items_sent": 0, "items_verified": 0,
-                     "items_total": 0, "error": None, "url": specs[uid].get("url")} for uid in body.vehicles}
+    specs = {uid: _resolved(services, link) for uid, link in body.vehicles.items()}
+    # an idle UAV has nothing to fly: it is reported 'idle', not uploaded
+    links = {uid: _link(services, spec) for uid, spec in specs.items() if uid in flying and spec is not None}
+    initial: dict[str, VehicleState] = {
+        uid: {"state": (VehicleActivity.PENDING if uid in flying else VehicleActivity.IDLE).value, "items_sent": 0,
+              "items_verified": 0, "items_total": 0, "error": None, "url": spec.url if spec else None}
+        for uid, spec in specs.items()
+    }
     up = services.store.add_upload(mission_id, body.model_dump(mode="json"), initial,  # held by this replica
                                    owner=services.uploads.owner, lease_s=services.uploads.lease_seconds)
-    services.uploads.submit(up.id, plan, mission, vehicles)
+    services.uploads.submit(up.id, plan, mission, links)
     url = f"/v1/missions/{mission_id}/uploads/{up.id}"
     response.headers["Location"] = url
     return UploadAccepted(id=up.id, status="queued", status_url=url)

@@ -52,7 +52,7 @@ class LiveServer:
             self.port = int(s.getsockname()[1])
         self.url = f"http://127.0.0.1:{self.port}"
         settings = getattr(getattr(getattr(app, "state", None), "services", None), "settings", None)
-        timeout = settings.header_timeout if settings is not None else 10.0
+        timeout = settings.limits.header_timeout if settings is not None else 10.0
         config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",  # type: ignore[arg-type]
                                 http=header_deadline_protocol(timeout))  # as `gcs serve` runs it
         self.server = uvicorn.Server(config)

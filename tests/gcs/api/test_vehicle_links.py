@@ -3,6 +3,7 @@ the configured networks (loopback by default); anything else is refused at valid
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,8 +25,8 @@ SENT: list[dict[str, Any]] = []
 
 def recording_upload(plan: Any, mission: Any, vehicles: Any, on_vehicle: Any) -> dict[str, dict[str, Any]]:
     """Records what the service would connect to; opens nothing."""
-    SENT.append({u: dict(v) for u, v in vehicles.items()})
-    return {u: {"state": "verified", "items_sent": 1, "items_verified": 1, "items_total": 1, "url": v["url"]}
+    SENT.append({u: dataclasses.asdict(v) for u, v in vehicles.items()})
+    return {u: {"state": "verified", "items_sent": 1, "items_verified": 1, "items_total": 1, "url": v.url}
             for u, v in vehicles.items()}
 
 
