@@ -15,11 +15,15 @@ import time
 from collections.abc import Sequence
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import httpx
 
 from gcs.settings import ServiceSettings
+from gcs.store import JsonObject
+
+if TYPE_CHECKING:
+    from planner.model import Mission
 
 
 def _free_port() -> int:
@@ -63,9 +67,9 @@ class _Server:
         self.thread.join(20)
 
 
-def _follow(http: httpx.Client, mission_id: str) -> dict[str, Any]:
+def _follow(http: httpx.Client, mission_id: str) -> JsonObject:
     """Print the plan's progress from the server-sent events until it ends."""
-    last: dict[str, Any] = {}
+    last: JsonObject = {}
     shown = ""
     with http.stream("GET", f"/v1/missions/{mission_id}/events", timeout=None) as stream:
         for line in stream.iter_lines():
@@ -82,15 +86,61 @@ def _follow(http: httpx.Client, mission_id: str) -> dict[str, Any]:
     return last
 
 
-def _upload(http: httpx.Client, mission_id: str, vehicles: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def _upload(http: httpx.Client, mission_id: str, vehicles: dict[str, JsonObject]) -> JsonObject:
     r = http.post(f"/v1/missions/{mission_id}/uploads", json={"vehicles": vehicles})
     r.raise_for_status()
     url = r.json()["status_url"]
     while True:
-        status: dict[str, Any] = http.get(url).json()
+        status: JsonObject = http.get(url).json()
         if status["status"] in ("done", "failed"):
             return status
         time.sleep(0.2)
+
+
+def _mock_fleet(stack: ExitStack, mission: Mission) -> dict[str, JsonObject]:
+    """One mock vehicle per UAV, each with its UAV's autopilot personality and its own system id: the
+    upload request's vehicle entries (JSON, as a client sends them)."""
+    from sitl_mocks.fleet import MockFleet
+
+    vehicles: dict[str, JsonObject] = {}
+    sysid = 1
+    for autopilot in ("px4", "ardupilot"):
+        uavs = [u for u in mission.fleet if u.autopilot == autopilot]
+        if not uavs:
+            continue
+        home = (mission.origin.lat, mission.origin.lon, mission.origin.alt)
+        fleet = stack.enter_context(MockFleet(len(uavs), autopilot, speedup=20.0, home=home, first_system_id=sysid))
+        for u, url, sid in zip(uavs, fleet.urls, fleet.system_ids, strict=True):
+            vehicles[u.id] = {"url": url, "system_id": sid, "autopilot": autopilot}
+        sysid += len(uavs)
+    return vehicles
+
+
+def _plan_and_upload(http: httpx.Client, mission: Mission, seed: int,
+                     vehicles: dict[str, JsonObject]) -> tuple[str, bool] | None:
+    """POST the mission, follow it to its plan, upload it: (mission id, every vehicle verified); None when
+    the mission was refused or not planned."""
+    body = mission.model_dump(mode="json", by_alias=True)
+    r = http.post("/v1/missions", json=body, headers={"Idempotency-Key": f"demo-seed-{seed}"})
+    if r.status_code != 202:
+        print(f"mission refused: {r.status_code} {r.text}", file=sys.stderr)
+        return None
+    mid: str = r.json()["id"]
+    print(f"mission {mid} accepted; planning:")
+    end = _follow(http, mid)
+    if end.get("status") != "done":
+        print(f"planning ended {end.get('status')}: {end.get('reason')}", file=sys.stderr)
+        return None
+    plan = http.get(f"/v1/missions/{mid}/plan").json()
+    obj = plan["objective"]
+    print(f"plan: F = {obj['F']:.1f} s, makespan {obj['makespan']:.1f} s, "
+          f"{sum(len(u['tasks']) for u in plan['uavs'])} tasks on {len(plan['uavs'])} UAVs")
+    status = _upload(http, mid, vehicles)
+    print(f"upload {status['status']}:")
+    for uav, v in status["vehicles"].items():
+        err = f"  ({v['error']})" if v.get("error") else ""
+        print(f"  {uav:8s} {v['state']:9s} {v['items_verified']}/{v['items_total']} items verified{err}")
+    return mid, status["status"] == "done"
 
 
 def run(argv: Sequence[str] | None = None) -> int:
@@ -102,7 +152,6 @@ def run(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from planner.scenarios import generate
-    from sitl_mocks.fleet import MockFleet
 
     port = args.port if args.port and _port_free(args.port) else _free_port()
     args.data_dir.mkdir(parents=True, exist_ok=True)
@@ -112,60 +161,29 @@ def run(argv: Sequence[str] | None = None) -> int:
     )
     mission = generate("demo", args.seed)
     with ExitStack() as stack:
-        # one mock vehicle per UAV, each with its UAV's autopilot personality and its own system id
-        vehicles: dict[str, dict[str, Any]] = {}
-        sysid = 1
-        for autopilot in ("px4", "ardupilot"):
-            uavs = [u for u in mission.fleet if u.autopilot == autopilot]
-            if not uavs:
-                continue
-            home = (mission.origin.lat, mission.origin.lon, mission.origin.alt)
-            fleet = stack.enter_context(MockFleet(len(uavs), autopilot, speedup=20.0, home=home,
-                                                  first_system_id=sysid))
-            for u, url, sid in zip(uavs, fleet.urls, fleet.system_ids, strict=True):
-                vehicles[u.id] = {"url": url, "system_id": sid, "autopilot": autopilot}
-            sysid += len(uavs)
+        vehicles = _mock_fleet(stack, mission)
         listing = ", ".join(f"{k}={v['url']}" for k, v in vehicles.items())
         print(f"mock fleet: {len(vehicles)} vehicles ({listing})")
-
         server = _Server(settings)
         server.start()
         stack.callback(server.stop)
         base = settings.base_url(port)
         print(f"service: {base}  (API docs {base}/docs, metrics {base}/metrics)")
         with httpx.Client(base_url=base, timeout=30) as http:
-            body = mission.model_dump(mode="json", by_alias=True)
-            r = http.post("/v1/missions", json=body, headers={"Idempotency-Key": f"demo-seed-{args.seed}"})
-            if r.status_code != 202:
-                print(f"mission refused: {r.status_code} {r.text}", file=sys.stderr)
-                return 1
-            mid = r.json()["id"]
-            print(f"mission {mid} accepted; planning:")
-            end = _follow(http, mid)
-            if end.get("status") != "done":
-                print(f"planning ended {end.get('status')}: {end.get('reason')}", file=sys.stderr)
-                return 1
-            plan = http.get(f"/v1/missions/{mid}/plan").json()
-            obj = plan["objective"]
-            print(f"plan: F = {obj['F']:.1f} s, makespan {obj['makespan']:.1f} s, "
-                  f"{sum(len(u['tasks']) for u in plan['uavs'])} tasks on {len(plan['uavs'])} UAVs")
-            status = _upload(http, mid, vehicles)
-            print(f"upload {status['status']}:")
-            for uav, v in status["vehicles"].items():
-                err = f"  ({v['error']})" if v.get("error") else ""
-                print(f"  {uav:8s} {v['state']:9s} {v['items_verified']}/{v['items_total']} items verified{err}")
-            ok = status["status"] == "done"
-            print(f"viewer: {base}/missions/{mid}/view", flush=True)
-            if args.once:
-                return 0 if ok else 1
-            print("serving until Ctrl-C", flush=True)
-            try:
-                while server.thread.is_alive():
-                    time.sleep(0.5)
-            except KeyboardInterrupt:
-                print("stopping")
+            done = _plan_and_upload(http, mission, args.seed, vehicles)
+        if done is None:
+            return 1
+        mid, ok = done
+        print(f"viewer: {base}/missions/{mid}/view", flush=True)
+        if args.once:
             return 0 if ok else 1
-    return 1
+        print("serving until Ctrl-C", flush=True)
+        try:
+            while server.thread.is_alive():
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            print("stopping")
+        return 0 if ok else 1
 
 
 if __name__ == "__main__":

@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, TypedDict
+from typing import TYPE_CHECKING, Protocol
 
 from gcs.replica import new_owner_id
-from gcs.store import Store
+from gcs.store import Store, VehicleState
 from planner.model import Mission, Plan
 from planner.parallel import Executor, make_executor
 from planner.progress import Cancelled, Progress
@@ -555,34 +555,6 @@ class PlanRunner:
 
 # ----------------------------------------------------------------------------------------------
 # Uploads
-
-
-class PartState(TypedDict):
-    """One plan type's result on a vehicle (``gcs.mavlink.states.PartResult`` as JSON)."""
-
-    state: str
-    reason: str | None
-
-
-class VehicleState(TypedDict, total=False):
-    """One vehicle's upload as the job records it (JSON in the upload row; the API's ``VehicleUpload``)."""
-
-    state: str  # a gcs.mavlink.states.VehicleActivity while it runs, then its UploadState
-    phase: str
-    done: int
-    total: int
-    items_sent: int
-    items_verified: int
-    items_total: int
-    mission_items: int
-    fence_items: int
-    rally_items: int
-    error: str | None
-    seconds: float
-    url: str | None
-    attempts: int
-    parts: dict[str, PartState]
-    notes: list[str]
 
 
 VehicleLinks = Mapping[str, "VehicleLink"]

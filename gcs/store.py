@@ -14,11 +14,11 @@ import json
 import threading
 import time
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from sqlalchemy import (
     JSON,
@@ -47,6 +47,37 @@ UPLOAD_STATES = ("queued", "running", "done", "failed")
 ACTIVE_JOB_STATES = ("queued", "planning")
 
 
+JsonObject = dict[str, Any]  # Any: a JSON object from the wire or a JSON column, validated where it is read
+
+
+class PartState(TypedDict):
+    """One plan type's result on a vehicle (``gcs.mavlink.states.PartResult`` as JSON)."""
+
+    state: str
+    reason: str | None
+
+
+class VehicleState(TypedDict, total=False):
+    """One vehicle's upload as its row records it (JSON; written by gcs.jobs, read as the API's ``VehicleUpload``)."""
+
+    state: str  # a gcs.mavlink.states.VehicleActivity while it runs, then its UploadState
+    phase: str
+    done: int
+    total: int
+    items_sent: int
+    items_verified: int
+    items_total: int
+    mission_items: int
+    fence_items: int
+    rally_items: int
+    error: str | None
+    seconds: float
+    url: str | None
+    attempts: int
+    parts: dict[str, PartState]
+    notes: list[str]
+
+
 class Base(DeclarativeBase):
     pass
 
@@ -63,26 +94,31 @@ class MissionRow(Base):
     created_at: Mapped[float] = mapped_column(Float)
 
 
-class JobRow(Base):
-    __tablename__ = "jobs"
+class _MissionWork:
+    """The columns a planning job and an upload share: whose work it is, where it is, and who holds it."""
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
     state: Mapped[str] = mapped_column(String(16), index=True)
-    stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
-    stage_index: Mapped[int] = mapped_column(Integer, default=0)
-    done: Mapped[int] = mapped_column(Integer, default=0)
-    total: Mapped[int] = mapped_column(Integer, default=0)
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
-    attempts: Mapped[int] = mapped_column(Integer, default=0)
-    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
-    stage_seconds: Mapped[dict[str, float]] = mapped_column(JSON, default=dict)
     created_at: Mapped[float] = mapped_column(Float)
-    started_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
     updated_at: Mapped[float] = mapped_column(Float)
     lease_owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
     lease_expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+
+
+class JobRow(_MissionWork, Base):
+    __tablename__ = "jobs"
+
+    stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    stage_index: Mapped[int] = mapped_column(Integer, default=0)
+    done: Mapped[int] = mapped_column(Integer, default=0)
+    total: Mapped[int] = mapped_column(Integer, default=0)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    stage_seconds: Mapped[dict[str, float]] = mapped_column(JSON, default=dict)
+    started_at: Mapped[float | None] = mapped_column(Float, nullable=True)
 
     __table_args__ = (Index("ix_jobs_state_created_at", "state", "created_at"),)
 
@@ -109,20 +145,11 @@ class PlanRow(Base):
     created_at: Mapped[float] = mapped_column(Float)
 
 
-class UploadRow(Base):
+class UploadRow(_MissionWork, Base):
     __tablename__ = "uploads"
 
-    id: Mapped[str] = mapped_column(String(32), primary_key=True)
-    mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
-    state: Mapped[str] = mapped_column(String(16), index=True)
-    request: Mapped[dict[str, Any]] = mapped_column(JSON)
-    vehicles: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
-    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
-    created_at: Mapped[float] = mapped_column(Float)
-    finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
-    updated_at: Mapped[float] = mapped_column(Float)
-    lease_owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
-    lease_expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    request: Mapped[JsonObject] = mapped_column(JSON)  # the upload request as accepted
+    vehicles: Mapped[dict[str, VehicleState]] = mapped_column(JSON, default=dict)
 
 
 @dataclass(frozen=True)
@@ -178,8 +205,8 @@ class UploadRecord:
     id: str
     mission_id: str
     state: str
-    request: dict[str, Any]
-    vehicles: dict[str, Any]
+    request: JsonObject
+    vehicles: dict[str, VehicleState]
     reason: str | None
     created_at: float
     finished_at: float | None
@@ -239,13 +266,13 @@ def _mission(r: MissionRow) -> MissionRecord:
     return MissionRecord(r.id, r.name, r.idempotency_key, r.created_at, r.body)
 
 
-def world_key(mission: dict[str, Any]) -> str:
+def world_key(mission: JsonObject) -> str:
     """Missions over the same world (bounds, margin, obstacles) share stage-1 paths."""
     world = {k: mission.get(k) for k in ("bounds", "safety_margin", "obstacles")}
     return hashlib.sha256(json.dumps(world, sort_keys=True).encode()).hexdigest()
 
 
-def _canonical(body: dict[str, Any]) -> tuple[str, str]:
+def _canonical(body: JsonObject) -> tuple[str, str]:
     raw = json.dumps(body, sort_keys=True, separators=(",", ":"))
     return raw, hashlib.sha256(raw.encode()).hexdigest()
 
@@ -321,7 +348,7 @@ class Store:
     # -- missions ---------------------------------------------------------------------------
 
     def add_mission(
-        self, body: dict[str, Any], name: str, idempotency_key: str | None = None
+        self, body: JsonObject, name: str, idempotency_key: str | None = None
     ) -> tuple[MissionRecord, JobRecord, bool]:
         """Store a mission and its queued planning job; returns (mission, job, created).
 
@@ -356,7 +383,7 @@ class Store:
             return (*found, False)
         return _mission(m), _job(j), True
 
-    def find_idempotent(self, key: str, body: dict[str, Any]) -> tuple[MissionRecord, JobRecord] | None:
+    def find_idempotent(self, key: str, body: JsonObject) -> tuple[MissionRecord, JobRecord] | None:
         """The mission stored earlier under ``key``; IdempotencyConflict if its body differs."""
         return self._by_idempotency_key(key, _canonical(body)[1])
 
@@ -667,7 +694,7 @@ class Store:
     # -- uploads -------------------------------------------------------------------------------
 
     def add_upload(
-        self, mission_id: str, request: dict[str, Any], vehicles: dict[str, Any], owner: str | None = None,
+        self, mission_id: str, request: JsonObject, vehicles: Mapping[str, VehicleState], owner: str | None = None,
         lease_s: float | None = None,
     ) -> UploadRecord:
         """Store an upload, held from the start by ``owner`` (the replica that will run it) under a lease."""
@@ -694,7 +721,7 @@ class Store:
             return [_upload(r) for r in rows]
 
     def update_upload(
-        self, upload_id: str, state: str | None = None, vehicles: dict[str, Any] | None = None,
+        self, upload_id: str, state: str | None = None, vehicles: Mapping[str, VehicleState] | None = None,
         reason: str | None = None, owner: str | None = None,
     ) -> bool:
         """Change an upload; False (nothing written) if it is gone or, given ``owner``, held by another."""

@@ -42,6 +42,39 @@ def create_app(
     """The service as an ASGI app; ``plan_fn`` / ``upload_fn`` replace the real ones only in tests."""
     settings = settings or ServiceSettings()
     settings.check_exposure()
+    services = _services(settings, plan_fn, upload_fn)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        services.store.migrate()
+        resumed, failed = services.runner.start()
+        if resumed or failed:
+            log.warning("after restart: %d interrupted plans resumed, %d marked failed", resumed, failed)
+        try:
+            yield
+        finally:
+            services.feed.close()
+            services.runner.stop()
+            services.uploads.stop()
+            services.store.close()
+
+    app = FastAPI(title="UAV mission planner", version="1", description=DESCRIPTION, lifespan=lifespan)
+    app.state.services = services
+    errors.install(app)
+    auth = [Depends(require_api_key)]
+    app.include_router(missions.router, dependencies=auth)
+    app.include_router(uploads.router, dependencies=auth)
+    app.include_router(health.router)
+    app.include_router(viewer.router)
+    app.include_router(viewer.data_router, dependencies=auth)
+    _add_guards(app, settings, services.metrics)
+    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
+    return app
+
+
+def _services(settings: ServiceSettings, plan_fn: PlanFunction | None,
+              upload_fn: UploadFunction | None) -> Services:
+    """The store, the job runners (each given its settings section) and what the routes share."""
     store = Store(settings.database_url, settings.database_schema)
     metrics = ServiceMetrics(store)
     planning, sending, caps, replicas = settings.planning, settings.uploads, settings.limits, settings.replicas
@@ -67,52 +100,26 @@ def create_app(
     services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
                         LinkPolicy.from_settings(settings, vehicles),
                         StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
-                        StreamSlots(settings.limits.max_streams_per_client))
+                        StreamSlots(caps.max_streams_per_client))
+    return services
 
-    @asynccontextmanager
-    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
-        store.migrate()
-        resumed, failed = runner.start()
-        if resumed or failed:
-            log.warning("after restart: %d interrupted plans resumed, %d marked failed", resumed, failed)
-        try:
-            yield
-        finally:
-            services.feed.close()
-            runner.stop()
-            upload_runner.stop()
-            store.close()
 
-    app = FastAPI(
-        title="UAV mission planner",
-        version="1",
-        description=DESCRIPTION,
-        lifespan=lifespan,
-    )
-    app.state.services = services
-    errors.install(app)
-    auth = [Depends(require_api_key)]
-    app.include_router(missions.router, dependencies=auth)
-    app.include_router(uploads.router, dependencies=auth)
-    app.include_router(health.router)
-    app.include_router(viewer.router)
-    app.include_router(viewer.data_router, dependencies=auth)
+def _add_guards(app: FastAPI, settings: ServiceSettings, metrics: ServiceMetrics) -> None:
+    """CORS when configured, then the request guards (outermost last: timing sees every answer; origin
+    before content type before the body is read)."""
     if settings.security.cors_origins:
         app.add_middleware(
             CORSMiddleware, allow_origins=settings.security.cors_origins, allow_methods=["GET", "POST", "DELETE"],
             allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
         )
-    # outermost last: timing sees every answer; origin before content type before the body is read
     app.add_middleware(guards.BodyLimit, limit=settings.limits.max_body_bytes)
     app.add_middleware(guards.BodyDeadline, timeout=settings.limits.body_timeout)
     app.add_middleware(guards.JsonOnly)
     app.add_middleware(guards.SameOrigin, settings=settings)
     app.add_middleware(guards.Observed, metrics=metrics)
-    app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
-    return app
 
 
-def _openapi(app: FastAPI) -> dict[str, Any]:
+def _openapi(app: FastAPI) -> dict[str, Any]:  # Any: the OpenAPI document (JSON)
     """The generated schema plus the Mission body of POST /v1/missions, with the demo mission as example."""
     if app.openapi_schema:
         return app.openapi_schema

@@ -30,10 +30,10 @@ STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "::1"})
 DISCONNECTED = 499  # the status label of requests whose client left before the answer (nginx's code)
 
-ORIGIN_RESPONSES: dict[int | str, dict[str, Any]] = {
+ORIGIN_RESPONSES: dict[int | str, dict[str, Any]] = {  # Any: FastAPI's OpenAPI "responses" mapping
     403: {"model": ErrorBody, "description": "A browser page of another origin may not change state here."},
 }
-BODY_RESPONSES: dict[int | str, dict[str, Any]] = {
+BODY_RESPONSES: dict[int | str, dict[str, Any]] = {  # Any: as above
     **ORIGIN_RESPONSES,
     408: {"model": ErrorBody, "description": "The body did not arrive within body_timeout seconds."},
     413: {"model": ErrorBody, "description": "Request body too large."},
@@ -48,17 +48,32 @@ def _header(scope: Scope, name: bytes) -> str | None:
     return None
 
 
-class Observed:
-    """Times every request into ``gcs_http_request_duration_seconds`` (route template as label) and counts
-    client disconnects before the answer in ``gcs_http_client_disconnects_total``."""
+class _HttpGuard:
+    """An ASGI wrapper that looks at HTTP requests only (lifespan and other scopes pass straight through)."""
 
-    def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
-        self.app, self.metrics = app, metrics
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
-            return
+        else:
+            await self.guard(scope, receive, send)
+
+    async def guard(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Handle one HTTP request (the subclass's check, then the app)."""
+        raise NotImplementedError
+
+
+class Observed(_HttpGuard):
+    """Times every request into ``gcs_http_request_duration_seconds`` (route template as label) and counts
+    client disconnects before the answer in ``gcs_http_client_disconnects_total``."""
+
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
+        super().__init__(app)
+        self.metrics = metrics
+
+    async def guard(self, scope: Scope, receive: Receive, send: Send) -> None:
         start = time.perf_counter()
         seen = {"status": 500, "started": False, "gone": False}
 
@@ -173,17 +188,15 @@ class JsonOnly:
         await self.app(scope, receive, send)
 
 
-class BodyDeadline:
+class BodyDeadline(_HttpGuard):
     """408 when the body has not fully arrived ``timeout`` seconds after the request started (slowloris);
     once the body is complete, ``receive`` (which then only waits for a disconnect) is not timed."""
 
     def __init__(self, app: ASGIApp, timeout: float) -> None:
-        self.app, self.timeout = app, timeout
+        super().__init__(app)
+        self.timeout = timeout
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def guard(self, scope: Scope, receive: Receive, send: Send) -> None:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.timeout
         complete = False
@@ -205,17 +218,15 @@ class BodyDeadline:
         await self.app(scope, timed, send)
 
 
-class BodyLimit:
+class BodyLimit(_HttpGuard):
     """413 as an ErrorBody: at once for a declared Content-Length over the limit, and while reading for
     a body without one (the HTTPException raised from ``receive`` reaches the app's error handlers)."""
 
     def __init__(self, app: ASGIApp, limit: int) -> None:
-        self.app, self.limit = app, limit
+        super().__init__(app)
+        self.limit = limit
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def guard(self, scope: Scope, receive: Receive, send: Send) -> None:
         declared = _header(scope, b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.limit:
             message = f"the request body is {int(declared)} bytes; the limit is {self.limit}"

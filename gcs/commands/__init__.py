@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
-import argparse
+import argparse  # named by the alias below
+from typing import TypeAlias
 
-Subcommands = argparse._SubParsersAction[argparse.ArgumentParser]  # what add_subparsers returns (typeshed's name)
+# what add_subparsers returns (typeshed's name; a string, since argparse's class is not generic at run time)
+Subcommands: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"

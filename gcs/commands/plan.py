@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from gcs.commands import Subcommands
-from gcs.commands.planning import add_planning_options, prepare
+from gcs.commands.planning import Planning, add_planning_options, prepare
 from gcs.commands.validate import EXIT_INVALID
 
 
@@ -16,18 +16,21 @@ def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("plan", help="plan a mission: paths, routes, trajectories")
     p.add_argument("mission", type=Path, help="mission JSON file")
     p.add_argument("-o", "--output", type=Path, required=True, help="plan JSON file to write")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_planning_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    """All three stages: ``plan_mission`` with the config file's settings (the mission's block merged there)."""
+    ready = prepare(args)
+    return EXIT_INVALID if ready is None else _plan(args, ready)
+
+
+def _plan(args: argparse.Namespace, ready: Planning) -> int:
     from gcs.console import progress_bar
     from planner.pipeline import plan_mission
 
-    ready = prepare(args)
-    if ready is None:
-        return EXIT_INVALID
     mission = ready.mission
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:

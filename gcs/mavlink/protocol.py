@@ -138,6 +138,36 @@ def nack_error(code: int, mission_type: int, during: str) -> MissionProtocolErro
     return MissionProtocolError(kind, f"vehicle refused the {name} {during}: {text} (code {code})", code)
 
 
+@dataclass
+class _Upload:
+    """Where one upload transfer is: what was sent last, how far the vehicle has asked, what it refused."""
+
+    items: list[MissionItem]
+    mission_type: int
+    count_msg: Message
+    last_sent: Message = None
+    highest: int = -1  # highest seq sent so far
+    retries: int = 0
+    busy: float | None = None  # when the vehicle first said DENIED: the end of the wait for it
+    pending: int | None = None  # a refusal received mid-transfer, not yet confirmed by silence
+    pending_waits: int = 0
+
+    def __post_init__(self) -> None:
+        self.last_sent = self.count_msg
+
+    def on_silence(self, t: LinkTiming) -> Message:
+        """No answer in time: the message to send again (raises once the retries or a refusal are final)."""
+        if self.pending is not None:
+            self.pending_waits += 1
+            if self.pending_waits > 2:  # the refusal was meant: the vehicle asks for nothing more
+                raise nack_error(self.pending, self.mission_type, "upload")
+        self.retries += 1
+        if self.retries > t.retries:
+            what = "MISSION_COUNT" if self.highest < 0 else f"item {self.highest}"
+            raise MissionProtocolError(FailureKind.TIMEOUT, f"no answer to {what} after {t.retries} retries")
+        return self.last_sent
+
+
 class MissionClient:
     """Mission-protocol transfers with one vehicle over one transport (not thread-safe: one at a time)."""
 
@@ -235,76 +265,69 @@ class MissionClient:
     def upload(self, items: list[MissionItem], mission_type: int = MissionType.MISSION,
                progress: Progress | None = None) -> int | None:
         """Upload a whole plan of one type; returns the vehicle's new plan id when it sends one."""
-        n = len(items)
-        t = self.timing
         count_msg = mavlink2.MAVLink_mission_count_message(
-            self.target_system, self.target_component, n, mission_type)
+            self.target_system, self.target_component, len(items), mission_type)
         self._send(count_msg)
-        last_sent: Message = count_msg
-        highest = -1  # highest seq sent so far
-        retries = 0
-        busy: float | None = None  # when the vehicle first said DENIED: the end of the wait for it
-        pending: int | None = None  # a refusal received mid-transfer, not yet confirmed by silence
-        pending_waits = 0
+        up = _Upload(items, mission_type, count_msg)
         types = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
         while True:
             self._check_cancel(mission_type)
-            msg = self.next_message(types, t.timeout if highest < 0 else t.item_timeout)
+            msg = self.next_message(types, self.timing.timeout if up.highest < 0 else self.timing.item_timeout)
             if msg is None:
                 self._check_cancel(mission_type)
-                if pending is not None:
-                    pending_waits += 1
-                    if pending_waits > 2:  # the refusal was meant: the vehicle asks for nothing more
-                        raise nack_error(pending, mission_type, "upload")
-                retries += 1
-                if retries > t.retries:
-                    what = "MISSION_COUNT" if highest < 0 else f"item {highest}"
-                    raise MissionProtocolError(
-                        FailureKind.TIMEOUT, f"no answer to {what} after {t.retries} retries")
-                self._send(last_sent)
+                self._send(up.on_silence(self.timing))
+            elif getattr(msg, "mission_type", 0) != mission_type:
                 continue
-            if getattr(msg, "mission_type", 0) != mission_type:
-                continue
-            if msg.get_type() == "MISSION_ACK":
-                if msg.type == 0:
-                    if highest == n - 1:  # an early ACCEPTED is a stale echo of an earlier transfer
-                        if progress:
-                            progress(n, n)
-                        opaque: int | None = getattr(msg, "opaque_id", None)
-                        self.last_opaque_id = opaque
-                        return opaque
-                    continue
-                if msg.type == MAV_MISSION_INVALID_SEQUENCE:
-                    # ArduPilot answers a duplicated or late item this way and keeps the transfer open,
-                    # asking again for the item it needs: a hint, not the end (PX4 aborts, and the
-                    # missing requests then end the transfer by timeout)
-                    continue
-                if msg.type in (MAV_MISSION_DENIED, MAV_MISSION_ERROR) and highest < 0 and self._busy(busy):
-                    # DENIED: ArduPilot busy with another session; ERROR before any request: PX4 busy (a
-                    # download still open, "IGN MISSION_COUNT: Busy"). Nothing was written: ask again.
-                    busy = busy or time.monotonic() + t.busy_timeout
-                    time.sleep(t.item_timeout)  # the vehicle is in another session: ask again shortly
-                    self._send(count_msg)
-                    continue
-                if highest >= 0 and pending is None:
-                    # MISSION_ACKs carry no transfer id: ArduPilot answers a stray request of an earlier
-                    # download (one the link delayed or duplicated) with MISSION_ACK ERROR while this
-                    # upload goes on. The refusal stands only if the vehicle then asks for nothing more.
-                    pending, pending_waits = msg.type, 0
-                    continue
-                raise nack_error(msg.type, mission_type, "upload")
-            pending = None
-            seq = msg.seq
-            if seq >= n or seq > highest + 1:
-                continue  # out of sequence: the vehicle will ask again for what it needs
-            if seq == highest + 1:
-                highest = seq
-                retries = 0
+            elif msg.get_type() == "MISSION_ACK":
+                if self._on_upload_ack(up, msg, progress):
+                    return self.last_opaque_id
+            else:
+                self._send_requested(up, msg.seq, progress)
+
+    def _on_upload_ack(self, up: _Upload, msg: Message, progress: Progress | None) -> bool:
+        """A MISSION_ACK during an upload: True when it completes the transfer; raises when it refuses it."""
+        n = len(up.items)
+        if msg.type == 0:
+            if up.highest == n - 1:  # an early ACCEPTED is a stale echo of an earlier transfer
                 if progress:
-                    progress(seq, n)
-            last_sent = items[seq].renumbered(seq).to_message(self.target_system, self.target_component)
-            last_sent.mission_type = mission_type
-            self._send(last_sent)
+                    progress(n, n)
+                self.last_opaque_id = getattr(msg, "opaque_id", None)
+                return True
+            return False
+        if msg.type == MAV_MISSION_INVALID_SEQUENCE:
+            # ArduPilot answers a duplicated or late item this way and keeps the transfer open, asking
+            # again for the item it needs: a hint, not the end (PX4 aborts, and the missing requests then
+            # end the transfer by timeout)
+            return False
+        if msg.type in (MAV_MISSION_DENIED, MAV_MISSION_ERROR) and up.highest < 0 and self._busy(up.busy):
+            # DENIED: ArduPilot busy with another session; ERROR before any request: PX4 busy (a download
+            # still open, "IGN MISSION_COUNT: Busy"). Nothing was written: ask again.
+            up.busy = up.busy or time.monotonic() + self.timing.busy_timeout
+            time.sleep(self.timing.item_timeout)  # the vehicle is in another session: ask again shortly
+            self._send(up.count_msg)
+            return False
+        if up.highest >= 0 and up.pending is None:
+            # MISSION_ACKs carry no transfer id: ArduPilot answers a stray request of an earlier download
+            # (one the link delayed or duplicated) with MISSION_ACK ERROR while this upload goes on. The
+            # refusal stands only if the vehicle then asks for nothing more.
+            up.pending, up.pending_waits = msg.type, 0
+            return False
+        raise nack_error(msg.type, up.mission_type, "upload")
+
+    def _send_requested(self, up: _Upload, seq: int, progress: Progress | None) -> None:
+        """Answer a MISSION_REQUEST(_INT) with the item it asks for (an out-of-sequence one is ignored)."""
+        up.pending = None
+        n = len(up.items)
+        if seq >= n or seq > up.highest + 1:
+            return  # out of sequence: the vehicle will ask again for what it needs
+        if seq == up.highest + 1:
+            up.highest = seq
+            up.retries = 0
+            if progress:
+                progress(seq, n)
+        up.last_sent = up.items[seq].renumbered(seq).to_message(self.target_system, self.target_component)
+        up.last_sent.mission_type = up.mission_type
+        self._send(up.last_sent)
 
     def download(self, mission_type: int = MissionType.MISSION,
                  progress: Progress | None = None, restarts: int = 2) -> list[MissionItem]:

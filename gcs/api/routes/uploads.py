@@ -21,10 +21,9 @@ from gcs.api.schemas import (
     VehicleLink,
     VehicleUpload,
 )
-from gcs.jobs import VehicleState
 from gcs.mavlink.states import VehicleActivity
 from gcs.settings import ConfiguredVehicle
-from gcs.store import UploadRecord
+from gcs.store import UploadRecord, VehicleState
 from planner.model import Mission, Plan
 
 if TYPE_CHECKING:

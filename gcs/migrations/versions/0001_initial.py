@@ -16,6 +16,20 @@ branch_labels = None
 depends_on = None
 
 
+def _work_of_a_mission() -> list[sa.Column[object]]:
+    """The columns a job and an upload start with: their id, the mission they belong to, their state."""
+    return [
+        sa.Column("id", sa.String(32), primary_key=True),
+        sa.Column("mission_id", sa.String(32), sa.ForeignKey("missions.id", ondelete="CASCADE"), nullable=False),
+        sa.Column("state", sa.String(16), nullable=False),
+    ]
+
+
+def _times(*names: str) -> list[sa.Column[object]]:
+    """Timestamp columns (seconds since the epoch); ``?`` after a name: it may be null."""
+    return [sa.Column(n.rstrip("?"), sa.Float(), nullable=n.endswith("?")) for n in names]
+
+
 def upgrade() -> None:
     op.create_table(
         "missions",
@@ -30,9 +44,7 @@ def upgrade() -> None:
     op.create_index("ix_missions_world_key", "missions", ["world_key"])
     op.create_table(
         "jobs",
-        sa.Column("id", sa.String(32), primary_key=True),
-        sa.Column("mission_id", sa.String(32), sa.ForeignKey("missions.id", ondelete="CASCADE"), nullable=False),
-        sa.Column("state", sa.String(16), nullable=False),
+        *_work_of_a_mission(),
         sa.Column("stage", sa.String(32), nullable=True),
         sa.Column("stage_index", sa.Integer(), nullable=False),
         sa.Column("done", sa.Integer(), nullable=False),
@@ -41,10 +53,7 @@ def upgrade() -> None:
         sa.Column("attempts", sa.Integer(), nullable=False),
         sa.Column("cancel_requested", sa.Boolean(), nullable=False),
         sa.Column("stage_seconds", sa.JSON(), nullable=False),
-        sa.Column("created_at", sa.Float(), nullable=False),
-        sa.Column("started_at", sa.Float(), nullable=True),
-        sa.Column("finished_at", sa.Float(), nullable=True),
-        sa.Column("updated_at", sa.Float(), nullable=False),
+        *_times("created_at", "started_at?", "finished_at?", "updated_at"),
     )
     op.create_index("ix_jobs_mission_id", "jobs", ["mission_id"])
     op.create_index("ix_jobs_state", "jobs", ["state"])
@@ -56,15 +65,11 @@ def upgrade() -> None:
     )
     op.create_table(
         "uploads",
-        sa.Column("id", sa.String(32), primary_key=True),
-        sa.Column("mission_id", sa.String(32), sa.ForeignKey("missions.id", ondelete="CASCADE"), nullable=False),
-        sa.Column("state", sa.String(16), nullable=False),
+        *_work_of_a_mission(),
         sa.Column("request", sa.JSON(), nullable=False),
         sa.Column("vehicles", sa.JSON(), nullable=False),
         sa.Column("reason", sa.Text(), nullable=True),
-        sa.Column("created_at", sa.Float(), nullable=False),
-        sa.Column("finished_at", sa.Float(), nullable=True),
-        sa.Column("updated_at", sa.Float(), nullable=False),
+        *_times("created_at", "finished_at?", "updated_at"),
     )
     op.create_index("ix_uploads_mission_id", "uploads", ["mission_id"])
     op.create_index("ix_uploads_state", "uploads", ["state"])

@@ -27,7 +27,7 @@ def test_toml_then_environment_then_flags(tmp_path: Path, monkeypatch: pytest.Mo
         load_settings(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[planning]\nworkers = 0\n")
-    with pytest.raises(ValueError, match="planning.workers"):
+    with pytest.raises(ValueError, match=r"planning\.workers"):
         load_settings(bad)
 
 
