@@ -76,7 +76,7 @@ def prepare(args: argparse.Namespace) -> Planning | None:
         if args.workers < 0:
             print("error: --workers must be 0 (one per core) or more", file=sys.stderr)
             return None
-        config = config.model_copy(update={"paths": config.paths.model_copy(update={"workers": args.workers})})
+        config = config.updated({"paths": {"workers": args.workers}})
     try:
         store = open_path_store(args.path_db or default_directory())
     except OSError as exc:

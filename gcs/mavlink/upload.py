@@ -238,7 +238,7 @@ def upload_world(mission: Mission, options: UploadOptions) -> World | None:
     """
     if not (options.build.keep_clearance and mission.obstacles):
         return None
-    return World.from_mission(mission)
+    return World.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
 
 
 def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
