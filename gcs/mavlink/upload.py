@@ -250,7 +250,7 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
     uav_plan = next((u for u in plan.uavs if u.uav == uav), None)
     if uav_plan is None:
         raise MissionBuildError(f"{uav}: not in the plan (plan has {', '.join(u.uav for u in plan.uavs)})")
-    built = build_mission(uav_plan, mission, autopilot, options.build)
+    built = build_mission(uav_plan, mission, autopilot, options.build, world=world)
     fp = build_fence(plan, mission, built.autopilot, options.fence_options)
     skipped: dict[str, str] = {}
     for name, wanted, fits in (("fence", options.fence, bool(fp.fence)), ("rally", options.rally, bool(fp.rally))):
