@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 
 import httpx
 
+from gcs.jsontypes import JsonObject
 from gcs.settings import ServiceSettings
-from gcs.store import JsonObject
 
 if TYPE_CHECKING:
     from planner.model import Mission

@@ -42,12 +42,11 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, aliased, mapped_column, sessionmaker
 
+from gcs.jsontypes import JsonObject
+
 JOB_STATES = ("queued", "planning", "done", "failed", "cancelled")
 UPLOAD_STATES = ("queued", "running", "done", "failed")
 ACTIVE_JOB_STATES = ("queued", "planning")
-
-
-JsonObject = dict[str, Any]  # Any: a JSON object from the wire or a JSON column, validated where it is read
 
 
 class PartState(TypedDict):
@@ -232,7 +231,7 @@ _LIST = (
 )
 
 
-def _summary_and_job(r: Any) -> tuple[MissionSummary, JobRecord]:
+def _summary_and_job(r: Any) -> tuple[MissionSummary, JobRecord]:  # Any: a SQLAlchemy result row
     """A row of _SUMMARY_SELECT: four mission columns, then every jobs column in table order."""
     m = MissionSummary(r[0], r[1], r[2], r[3])
     j = dict(zip((c.name for c in _JOB_COLUMNS), r[4:], strict=True))
@@ -290,7 +289,7 @@ def make_engine(url: str, schema: str | None = None) -> Engine:
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
 
         @event.listens_for(engine, "connect")
-        def _pragmas(dbapi_conn: Any, _record: Any) -> None:
+        def _pragmas(dbapi_conn: Any, _record: Any) -> None:  # Any: the DB-API driver's connection
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=NORMAL")
@@ -298,7 +297,7 @@ def make_engine(url: str, schema: str | None = None) -> Engine:
             cur.close()
 
         return engine
-    connect_args: dict[str, Any] = {}
+    connect_args: dict[str, Any] = {}  # Any: driver-specific DB-API arguments
     if schema:
         connect_args["options"] = f"-csearch_path={schema}"
     return create_engine(url, connect_args=connect_args, pool_size=10, max_overflow=20, pool_pre_ping=True)
@@ -314,7 +313,7 @@ class Store:
         self._session = sessionmaker(self.engine, expire_on_commit=False)
         is_sqlite = self.engine.dialect.name == "sqlite"
         self._row_locks = not is_sqlite  # SELECT ... FOR UPDATE SKIP LOCKED (PostgreSQL)
-        self._write_lock: contextlib.AbstractContextManager[Any] = (
+        self._write_lock: contextlib.AbstractContextManager[object] = (
             threading.RLock() if is_sqlite else contextlib.nullcontext()
         )
 
@@ -627,7 +626,8 @@ class Store:
         """
         return self._reclaim(at_start=False, resume=resume, max_attempts=max_attempts)
 
-    def _gone(self, s: Session, table: Any, states: Sequence[str], at_start: bool, now: float) -> Any:
+    def _gone(self, s: Session, table: Any, states: Sequence[str], at_start: bool,  # Any: JobRow or UploadRow
+              now: float) -> Any:  # Any: a SQLAlchemy condition
         from gcs.replica import gone_here
 
         cond = [table.lease_expires_at < now]

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
@@ -20,6 +19,7 @@ from plotly.colors import qualitative
 from shapely.geometry import Polygon
 
 from gcs.api.text import markup_escaped
+from gcs.jsontypes import JsonObject
 from planner.model import (
     BoxObstacle,
     CylinderObstacle,
@@ -198,13 +198,13 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
     return fig
 
 
-def timeline(plan: Plan, mission: Mission) -> dict[str, list[dict[str, Any]]]:
+def timeline(plan: Plan, mission: Mission) -> dict[str, list[JsonObject]]:
     """Per UAV the intervals it flies legs, serves tasks and holds for deconfliction, seconds since start."""
     service = {t.id: t.service_time for t in mission.tasks}
-    out: dict[str, list[dict[str, Any]]] = {}
+    out: dict[str, list[JsonObject]] = {}
     for u in plan.uavs:
         t = u.departure_delay
-        bars: list[dict[str, Any]] = []
+        bars: list[JsonObject] = []
         for leg in u.legs:
             bars.append({"kind": "leg", "label": f"{leg.from_} → {leg.to}", "start": t, "duration": leg.duration})
             t += leg.duration

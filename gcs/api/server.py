@@ -55,5 +55,5 @@ class HeaderDeadline(HttpToolsProtocol):
 
 def header_deadline_protocol(header_timeout: float) -> type[HeaderDeadline]:
     """The protocol class to give uvicorn as ``http=``."""
-    attrs: dict[str, Any] = {"header_timeout": header_timeout}
+    attrs: dict[str, Any] = {"header_timeout": header_timeout}  # Any: the class namespace type() takes
     return type("HeaderDeadline", (HeaderDeadline,), attrs)

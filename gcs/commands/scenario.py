@@ -36,8 +36,9 @@ def _preset(name: str) -> str:
 
 
 # Geographic-input fields a generated mission does not use (kept out so its bytes stay as they were).
-_UNUSED: Any = {"altitude_reference": True, "geojson": True, "geojson_settings": True, "depot": {"geo"},
-                "tasks": {"__all__": {"geo"}}}
+_UNUSED: Any = {  # Any: a pydantic exclude spec (nested sets and dicts)
+    "altitude_reference": True, "geojson": True, "geojson_settings": True, "depot": {"geo"},
+    "tasks": {"__all__": {"geo"}}}
 
 
 def _origin(text: str) -> Origin:

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+
+from pydantic import BaseModel
 
 from gcs.commands import Subcommands
 from planner.model import FleetInstance, Mission, Plan, Routes
 
-_MODELS: dict[str, Any] = {"mission": Mission, "instance": FleetInstance, "routes": Routes, "plan": Plan}
+_MODELS: dict[str, type[BaseModel]] = {"mission": Mission, "instance": FleetInstance, "routes": Routes, "plan": Plan}
 
 
 def register(sub: Subcommands) -> None:

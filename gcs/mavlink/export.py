@@ -17,6 +17,7 @@ from typing import Any, Literal
 import numpy as np
 
 from gcs.imports import planner_block
+from gcs.jsontypes import JsonObject
 from gcs.mavlink.builder import BuildOptions, build_mission
 from gcs.mavlink.fence import FenceOptions, build_fence, footprint, obstacle_name
 from gcs.mavlink.geodesy import LocalFrame, to_e7
@@ -69,7 +70,7 @@ def export_plan(plan: Plan, mission: Mission, fmt: ExportFormat, *, uav: str | N
     raise ValueError(f"unknown export format {fmt!r} (one of {', '.join(FORMATS)})")
 
 
-def _simple_item(item: MissionItem, jump_id: int) -> dict[str, Any]:
+def _simple_item(item: MissionItem, jump_id: int) -> JsonObject:
     positional = item.frame != Frame.MISSION
     x = _deg(item.x) if positional else float(item.x)
     y = _deg(item.y) if positional else float(item.y)
@@ -86,8 +87,8 @@ def _qgc_plan(plan: Plan, mission: Mission, uav: str, options: BuildOptions | No
     built = build_mission(up, mission, None, options)
     items = built.items[1:] if built.autopilot == "ardupilot" else built.items  # home is plannedHomePosition
     fp = build_fence(plan, mission, built.autopilot, fence_options)
-    polygons: list[dict[str, Any]] = []
-    circles: list[dict[str, Any]] = []
+    polygons: list[JsonObject] = []
+    circles: list[JsonObject] = []
     k = 0
     fence = fp.fence
     while k < len(fence):
@@ -163,9 +164,9 @@ def _lonlatalt(frame: LocalFrame, pts: np.ndarray) -> list[list[float]]:
 
 def _geojson(plan: Plan, mission: Mission) -> str:
     frame = LocalFrame.of(mission.origin)
-    feats: list[dict[str, Any]] = []
+    feats: list[JsonObject] = []
 
-    def feature(geom: dict[str, Any], **props: Any) -> None:
+    def feature(geom: JsonObject, **props: Any) -> None:
         feats.append({"type": "Feature", "geometry": geom, "properties": props})
 
     positions = {t.id: t.position for t in mission.tasks}

@@ -26,14 +26,14 @@ from gcs.mavlink.dialect import load_or_fallback
 
 # the current common.xml through pymavlink's mavgen (plan ids on the wire), see gcs.mavlink.dialect;
 # mavutil's connections decode with whatever module its global ``mavlink`` names, so it is this one
-mavlink2: Any
+mavlink2: Any  # Any: pymavlink's generated dialect module is untyped (the wire boundary)
 mavlink2, PLAN_IDS = load_or_fallback()
 mavutil.mavlink = mavlink2
 mavutil.current_dialect = mavlink2.__name__.rsplit(".", 1)[-1]
 
 __all__ = ["PLAN_IDS", "Message", "Transport", "mavlink2", "mavutil"]
 
-Message = Any
+Message = Any  # Any: a decoded pymavlink message (untyped; fields by the dialect's names)
 """A decoded pymavlink message (``mavlink2.MAVLink_message``); pymavlink ships no usable types."""
 
 GCS_SYSTEM_ID = 255
@@ -131,7 +131,7 @@ class MavutilTransport:
                 )
         except OSError as exc:
             raise TransportError(f"cannot open {url}: {exc}") from exc
-        self._conn: Any = conn
+        self._conn: Any = conn  # Any: pymavlink's mavutil connection (untyped)
         self._lock = threading.Lock()
         if signing_key is not None:
             setup_signing(self._conn.mav, signing_key)
@@ -172,7 +172,7 @@ class MavutilTransport:
         self._conn.close()
 
 
-def setup_signing(mav: Any, key: bytes) -> None:
+def setup_signing(mav: Any, key: bytes) -> None:  # Any: pymavlink's MAVLink object (untyped)
     """MAVLink 2 signing on one pymavlink ``MAVLink`` object: sign outgoing, reject unsigned incoming."""
     if len(key) != 32:
         raise ValueError(f"signing key must be 32 bytes, got {len(key)}")
@@ -199,7 +199,8 @@ class MemoryTransport:
 
     def __init__(self, inbox: queue.Queue[bytes], outbox: queue.Queue[bytes], system: int, component: int):
         self._inbox = inbox
-        self.mav: Any = mavlink2.MAVLink(_Pipe(outbox), srcSystem=system, srcComponent=component)
+        self.mav: Any = mavlink2.MAVLink(  # Any: pymavlink's MAVLink object (untyped)
+            _Pipe(outbox), srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self._pending: list[Message] = []
         self._lock = threading.Lock()

@@ -7,7 +7,7 @@ import logging
 import re
 import sys
 from collections.abc import AsyncIterator
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Header, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
@@ -29,6 +29,7 @@ from gcs.api.schemas import (
 from gcs.api.streams import Snapshot, StreamSlot
 from gcs.api.text import bad_character, content_disposition, download_name
 from gcs.jobs import NotRunning, QueueFull
+from gcs.jsontypes import JsonObject
 from gcs.settings import hash_api_key
 from gcs.store import IdempotencyConflict, JobRecord, MissionRecord, MissionSummary
 from planner.model import Mission, Plan
@@ -39,7 +40,7 @@ router = APIRouter(prefix="/v1/missions", tags=["missions"])
 
 MissionId = Annotated[str, Path(pattern=ID_PATTERN, description="Mission id (32 hex digits).")]
 _TERMINAL = ("done", "failed", "cancelled")
-_ERRORS: dict[int | str, dict[str, Any]] = {
+_ERRORS: dict[int | str, JsonObject] = {
     401: {"model": ErrorBody, "description": "Missing or wrong API key."},
     404: {"model": ErrorBody, "description": "No such mission."},
     422: {"model": ErrorBody, "description": "Invalid request; every problem by JSON path."},
@@ -75,7 +76,7 @@ def status_of(mission: MissionSummary, job: JobRecord) -> MissionStatus:
     )
 
 
-def _mission_example() -> dict[str, Any]:
+def _mission_example() -> JsonObject:
     from planner.scenarios import generate
 
     return generate("demo", 1).model_dump(mode="json", by_alias=True)
@@ -139,7 +140,7 @@ async def create_mission(
 _LONG_NUMBER = re.compile(rb"\d{%d,}" % (sys.get_int_max_str_digits() + 1))
 
 
-def _validated(raw: bytes, services: ServicesDep) -> tuple[Mission, dict[str, Any]]:
+def _validated(raw: bytes, services: ServicesDep) -> tuple[Mission, JsonObject]:
     """The mission of a POST body, or ApiError 422 with every problem by JSON path (the validator's, and
     ids or names outside the printable character set)."""
     try:
@@ -178,7 +179,7 @@ def _long_number(raw: bytes) -> ProblemOut | None:
                       f"digits; this service reads numbers of at most {sys.get_int_max_str_digits()} digits")
 
 
-def _decoded(raw: bytes) -> dict[str, Any]:
+def _decoded(raw: bytes) -> JsonObject:
     """The body as JSON, for the id and name checks of a mission the validator refused ({} if unreadable)."""
     try:
         data = json.loads(raw)
@@ -187,7 +188,7 @@ def _decoded(raw: bytes) -> dict[str, Any]:
     return data if isinstance(data, dict) else {}
 
 
-def text_problems(mission: dict[str, Any]) -> list[ProblemOut]:
+def text_problems(mission: JsonObject) -> list[ProblemOut]:
     """Every id and name of a mission (as JSON) outside the printable character set, by JSON path."""
     fields: list[tuple[str, object]] = [("name", mission.get("name"))]
     for key in ("tasks", "fleet", "obstacles"):
@@ -203,7 +204,7 @@ def text_problems(mission: dict[str, Any]) -> list[ProblemOut]:
 
 
 def _accept(
-    services: ServicesDep, body: dict[str, Any], name: str, key: str | None
+    services: ServicesDep, body: JsonObject, name: str, key: str | None
 ) -> tuple[MissionRecord, JobRecord, bool]:
     if key is not None:
         found = services.store.find_idempotent(key, body)
