@@ -210,23 +210,19 @@ SECTIONS: dict[str, type[_Section]] = {
     "security": SecuritySettings, "replicas": ReplicaSettings,
 }
 
+def _section(section: str, *same: str, **renamed: str) -> dict[str, tuple[str, str]]:
+    """Flat names of one section: ``same`` kept their name, ``renamed`` maps old name -> field."""
+    return {**{name: (section, name) for name in same}, **{old: (section, new) for old, new in renamed.items()}}
+
+
 LEGACY_NAMES: dict[str, tuple[str, str]] = {
-    "plan_workers": ("planning", "workers"),
-    "stage1_workers": ("planning", "stage1_workers"),
-    "plan_nice": ("planning", "nice"),
-    "plan_idle_class": ("planning", "idle_class"),
-    "queue_limit": ("planning", "queue_limit"),
-    "resume_interrupted": ("planning", "resume_interrupted"),
-    "max_attempts": ("planning", "max_attempts"),
-    "path_db_dir": ("planning", "path_db_dir"),
-    "dask_scheduler": ("planning", "dask_scheduler"),
-    "upload_workers": ("uploads", "workers"),
-    "upload_timeout": ("uploads", "timeout"),
-    "upload_attempts": ("uploads", "attempts"),
-    "upload_home_limit": ("uploads", "home_limit"),
-    **{name: ("limits", name) for name in LimitSettings.model_fields},
-    **{name: ("security", name) for name in SecuritySettings.model_fields},
-    **{name: ("replicas", name) for name in ReplicaSettings.model_fields},
+    **_section("planning", "stage1_workers", "queue_limit", "resume_interrupted", "max_attempts", "path_db_dir",
+               "dask_scheduler", plan_workers="workers", plan_nice="nice", plan_idle_class="idle_class"),
+    **_section("uploads", upload_workers="workers", upload_timeout="timeout", upload_attempts="attempts",
+               upload_home_limit="home_limit"),
+    **_section("limits", *LimitSettings.model_fields),
+    **_section("security", *SecuritySettings.model_fields),
+    **_section("replicas", *ReplicaSettings.model_fields),
 }
 """The flat setting names of before the sections (public: README, docs/service.md) -> (section, field)."""
 

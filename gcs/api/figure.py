@@ -120,6 +120,9 @@ def _position_at(traj: tuple[NDArray[np.float64], NDArray[np.float64]], when: fl
     return [float(np.interp(when, t, p[:, k])) for k in range(3)]
 
 
+_Trajectory = tuple[NDArray[np.float64], NDArray[np.float64]]  # (t, positions)
+
+
 def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
     """The 3D scene; its frames move one marker per UAV along its trajectory."""
     fig = go.Figure()
@@ -135,42 +138,52 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
         textposition="top center", marker={"size": 4, "color": "#d62728", "symbol": "circle"}, name="tasks",
         meta={"kind": "tasks"},
     ))
-    trajectories: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+    trajectories: dict[int, _Trajectory] = {}
     markers: list[int] = []
     for i, u in enumerate(plan.uavs):
-        c = colour(i)
-        label = markup_escaped(u.uav)
-        route = [pt for leg in u.legs for pt in leg.raw_path]
-        if route:
-            r = np.asarray(route, dtype=np.float64)
-            fig.add_trace(go.Scatter3d(x=r[:, 0], y=r[:, 1], z=r[:, 2], mode="lines", name=f"{label} route",
-                                       line={"color": c, "width": 2, "dash": "dash"}, legendgroup=u.uav,
-                                       meta={"kind": "route", "uav": u.uav}, hoverinfo="name"))
-        traj = _trajectory(u)
-        if traj is None:
-            continue
-        trajectories[i] = traj
-        t, p = _thin(*traj)
-        fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=f"{label} trajectory",
-                                   line={"color": c, "width": 5}, legendgroup=u.uav, customdata=t,
-                                   hovertemplate="t=%{customdata:.1f} s",  # the (escaped) name beside it
-                                   meta={"kind": "trajectory", "uav": u.uav}))
-        x, y, z = _position_at(traj, 0.0)
-        fig.add_trace(go.Scatter3d(x=[x], y=[y], z=[z], mode="markers", name=f"{label} now",
-                                   marker={"size": 6, "color": c, "line": {"color": "black", "width": 1}},
-                                   legendgroup=u.uav, showlegend=False, meta={"kind": "marker", "uav": u.uav}))
-        markers.append(len(fig.data) - 1)
+        traj = _add_uav(fig, i, u)
+        if traj is not None:
+            trajectories[i] = traj
+            markers.append(len(fig.data) - 1)
     end = max((float(tr[0][-1]) for tr in trajectories.values()), default=0.0)
     times = np.linspace(0.0, end, FRAMES) if end > 0 else np.zeros(1)
-    order = list(trajectories)
-    frames = []
-    for k, when in enumerate(times):
-        data = []
-        for i in order:
-            x, y, z = _position_at(trajectories[i], float(when))
-            data.append(go.Scatter3d(x=[x], y=[y], z=[z]))
-        frames.append(go.Frame(data=data, traces=markers, name=f"f{k}"))
-    fig.frames = frames
+    fig.frames = [
+        go.Frame(data=[go.Scatter3d(x=[x], y=[y], z=[z]) for x, y, z in
+                       (_position_at(trajectories[i], float(when)) for i in trajectories)],
+                 traces=markers, name=f"f{k}")
+        for k, when in enumerate(times)
+    ]
+    _layout(fig, plan, mission, times)
+    return fig
+
+
+def _add_uav(fig: go.Figure, i: int, u: UavPlan) -> _Trajectory | None:
+    """One UAV's route, trajectory and moving marker (the marker last); its trajectory, if it has one."""
+    c = colour(i)
+    label = markup_escaped(u.uav)
+    route = [pt for leg in u.legs for pt in leg.raw_path]
+    if route:
+        r = np.asarray(route, dtype=np.float64)
+        fig.add_trace(go.Scatter3d(x=r[:, 0], y=r[:, 1], z=r[:, 2], mode="lines", name=f"{label} route",
+                                   line={"color": c, "width": 2, "dash": "dash"}, legendgroup=u.uav,
+                                   meta={"kind": "route", "uav": u.uav}, hoverinfo="name"))
+    traj = _trajectory(u)
+    if traj is None:
+        return None
+    t, p = _thin(*traj)
+    fig.add_trace(go.Scatter3d(x=p[:, 0], y=p[:, 1], z=p[:, 2], mode="lines", name=f"{label} trajectory",
+                               line={"color": c, "width": 5}, legendgroup=u.uav, customdata=t,
+                               hovertemplate="t=%{customdata:.1f} s",  # the (escaped) name beside it
+                               meta={"kind": "trajectory", "uav": u.uav}))
+    x, y, z = _position_at(traj, 0.0)
+    fig.add_trace(go.Scatter3d(x=[x], y=[y], z=[z], mode="markers", name=f"{label} now",
+                               marker={"size": 6, "color": c, "line": {"color": "black", "width": 1}},
+                               legendgroup=u.uav, showlegend=False, meta={"kind": "marker", "uav": u.uav}))
+    return traj
+
+
+def _layout(fig: go.Figure, plan: Plan, mission: Mission, times: NDArray[np.float64]) -> None:
+    """Title, axes at the mission's bounds, the time slider (one step a frame) and the Play button."""
     steps = [{"args": [[f"f{k}"], {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
                                    "transition": {"duration": 0}}],
               "label": f"{when:.0f}", "method": "animate"} for k, when in enumerate(times)]
@@ -195,7 +208,6 @@ def scene_figure(plan: Plan, mission: Mission) -> go.Figure:
                                                    "fromcurrent": True, "transition": {"duration": 0}}]}]}],
         meta={"times": [float(x) for x in times]},
     )
-    return fig
 
 
 def timeline(plan: Plan, mission: Mission) -> dict[str, list[JsonObject]]:

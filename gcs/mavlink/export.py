@@ -166,7 +166,7 @@ def _geojson(plan: Plan, mission: Mission) -> str:
     frame = LocalFrame.of(mission.origin)
     feats: list[JsonObject] = []
 
-    def feature(geom: JsonObject, **props: Any) -> None:
+    def feature(geom: JsonObject, **props: Any) -> None:  # Any: GeoJSON properties (any JSON value)
         feats.append({"type": "Feature", "geometry": geom, "properties": props})
 
     positions = {t.id: t.position for t in mission.tasks}

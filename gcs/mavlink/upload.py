@@ -16,6 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
+import numpy as np
 import pymap3d
 
 from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
@@ -238,7 +239,12 @@ def upload_world(mission: Mission, options: UploadOptions) -> World | None:
     """
     if not (options.build.keep_clearance and mission.obstacles):
         return None
-    return World.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
+    world = World.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
+    # the World builds its segment index on the first segment query, and that lazy build is not thread-safe:
+    # build it here, before the upload's vehicle threads share the world
+    depot = np.asarray([mission.depot.position], dtype=np.float64)
+    world.segment_is_clear(depot, depot, 0.0)
+    return world
 
 
 def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
