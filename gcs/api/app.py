@@ -42,52 +42,23 @@ def create_app(
     """The service as an ASGI app; ``plan_fn`` / ``upload_fn`` replace the real ones only in tests."""
     settings = settings or ServiceSettings()
     settings.check_exposure()
-    store = Store(settings.database_url, settings.database_schema)
-    metrics = ServiceMetrics(store)
-    runner = PlanRunner(
-        store, plan_fn, workers=settings.plan_workers, queue_limit=settings.queue_limit,
-        path_db_dir=settings.path_db_dir, stage1_workers=settings.stage1_workers,
-        resume_interrupted=settings.resume_interrupted, max_attempts=settings.max_attempts, observer=metrics,
-        nice=settings.plan_nice, idle_class=settings.plan_idle_class, lease_seconds=settings.lease_seconds,
-        heartbeat_seconds=settings.heartbeat_seconds, dask_scheduler=settings.dask_scheduler,
-    )
-    shutdown = threading.Event()
-    upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts,
-                                                     settings.upload_home_limit),
-        workers=settings.upload_workers, observer=metrics, cancel=shutdown, lease_seconds=settings.lease_seconds,
-        heartbeat_seconds=settings.heartbeat_seconds, owner=runner.owner,
-    )
-    limits = Limits(
-        max_tasks=settings.max_tasks, max_uavs=settings.max_uavs, max_obstacles=settings.max_obstacles,
-        max_mesh_faces=settings.max_mesh_faces, max_request_bytes=settings.max_body_bytes,
-    )
-    vehicles = ConfiguredVehicles(settings.vehicles)
-    services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
-                        LinkPolicy.from_settings(settings, vehicles),
-                        StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
-                        StreamSlots(settings.max_streams_per_client))
+    services = _services(settings, plan_fn, upload_fn)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
-        store.migrate()
-        resumed, failed = runner.start()
+        services.store.migrate()
+        resumed, failed = services.runner.start()
         if resumed or failed:
             log.warning("after restart: %d interrupted plans resumed, %d marked failed", resumed, failed)
         try:
             yield
         finally:
             services.feed.close()
-            runner.stop()
-            upload_runner.stop()
-            store.close()
+            services.runner.stop()
+            services.uploads.stop()
+            services.store.close()
 
-    app = FastAPI(
-        title="UAV mission planner",
-        version="1",
-        description=DESCRIPTION,
-        lifespan=lifespan,
-    )
+    app = FastAPI(title="UAV mission planner", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.state.services = services
     errors.install(app)
     auth = [Depends(require_api_key)]
@@ -96,22 +67,59 @@ def create_app(
     app.include_router(health.router)
     app.include_router(viewer.router)
     app.include_router(viewer.data_router, dependencies=auth)
-    if settings.cors_origins:
-        app.add_middleware(
-            CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["GET", "POST", "DELETE"],
-            allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
-        )
-    # outermost last: timing sees every answer; origin before content type before the body is read
-    app.add_middleware(guards.BodyLimit, limit=settings.max_body_bytes)
-    app.add_middleware(guards.BodyDeadline, timeout=settings.body_timeout)
-    app.add_middleware(guards.JsonOnly)
-    app.add_middleware(guards.SameOrigin, settings=settings)
-    app.add_middleware(guards.Observed, metrics=metrics)
+    _add_guards(app, settings, services.metrics)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
 
 
-def _openapi(app: FastAPI) -> dict[str, Any]:
+def _services(settings: ServiceSettings, plan_fn: PlanFunction | None,
+              upload_fn: UploadFunction | None) -> Services:
+    """The store, the job runners (each given its settings section) and what the routes share."""
+    store = Store(settings.database_url, settings.database_schema)
+    metrics = ServiceMetrics(store)
+    planning, sending, caps, replicas = settings.planning, settings.uploads, settings.limits, settings.replicas
+    runner = PlanRunner(
+        store, plan_fn, workers=planning.workers, queue_limit=planning.queue_limit,
+        path_db_dir=planning.path_db_dir, stage1_workers=planning.stage1_workers,
+        resume_interrupted=planning.resume_interrupted, max_attempts=planning.max_attempts, observer=metrics,
+        nice=planning.nice, idle_class=planning.idle_class, lease_seconds=replicas.lease_seconds,
+        heartbeat_seconds=replicas.heartbeat_seconds, dask_scheduler=planning.dask_scheduler,
+        planner_settings=planning.planner,
+    )
+    shutdown = threading.Event()
+    upload_runner = UploadRunner(
+        store, upload_fn or default_upload_function(sending.timeout, shutdown, sending.attempts, sending.home_limit),
+        workers=sending.workers, observer=metrics, cancel=shutdown, lease_seconds=replicas.lease_seconds,
+        heartbeat_seconds=replicas.heartbeat_seconds, owner=runner.owner,
+    )
+    limits = Limits(
+        max_tasks=caps.max_tasks, max_uavs=caps.max_uavs, max_obstacles=caps.max_obstacles,
+        max_mesh_faces=caps.max_mesh_faces, max_request_bytes=caps.max_body_bytes,
+    )
+    vehicles = ConfiguredVehicles(settings.vehicles)
+    services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
+                        LinkPolicy.from_settings(settings, vehicles),
+                        StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
+                        StreamSlots(caps.max_streams_per_client))
+    return services
+
+
+def _add_guards(app: FastAPI, settings: ServiceSettings, metrics: ServiceMetrics) -> None:
+    """CORS when configured, then the request guards (outermost last: timing sees every answer; origin
+    before content type before the body is read)."""
+    if settings.security.cors_origins:
+        app.add_middleware(
+            CORSMiddleware, allow_origins=settings.security.cors_origins, allow_methods=["GET", "POST", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", "Idempotency-Key"],
+        )
+    app.add_middleware(guards.BodyLimit, limit=settings.limits.max_body_bytes)
+    app.add_middleware(guards.BodyDeadline, timeout=settings.limits.body_timeout)
+    app.add_middleware(guards.JsonOnly)
+    app.add_middleware(guards.SameOrigin, settings=settings)
+    app.add_middleware(guards.Observed, metrics=metrics)
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:  # Any: the OpenAPI document (JSON)
     """The generated schema plus the Mission body of POST /v1/missions, with the demo mission as example."""
     if app.openapi_schema:
         return app.openapi_schema
