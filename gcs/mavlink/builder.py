@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.mavlink.altitude import item_writer  # relative / AMSL / ArduPilot's terrain frame
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot, Cmd, Frame, MissionItem, MissionType
 from planner.model import UAV, Mission, UavPlan
@@ -617,9 +618,7 @@ def _items(ctx: _Context, route: _Route, timing: _Timing) -> tuple[list[MissionI
                                  param3=params[2], param4=params[3], x=xyz[0], y=xyz[1], z=xyz[2],
                                  mission_type=MissionType.MISSION))
 
-    from gcs.mavlink.altitude import item_writer  # relative / AMSL / ArduPilot's terrain frame
-
-    f_nav, alt, add = item_writer(options.altitude_frame, mission, ap, frame, home_z, add_raw)
+    f_nav, alt, add = item_writer(options.altitude_frame, ctx.mission, ap, frame, home_z, add_raw)
 
     home_xy = (to_e7(home[0]), to_e7(home[1]))
     if ap == "ardupilot":
