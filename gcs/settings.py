@@ -21,6 +21,8 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from gcs.flights.settings import FlightSettings
+
 _DATA_DIR = Path(platformdirs.user_data_dir("uav-mission-planner"))
 
 
@@ -133,6 +135,7 @@ class ServiceSettings(BaseSettings):
                     "before anything is written (null: not checked).",
     )
     log_level: str = Field("info", pattern=r"^(critical|error|warning|info|debug)$")
+    flights: FlightSettings = Field(default_factory=FlightSettings, description="Flight operations (docs/flights.md).")
 
     # -- several replicas on one database (issue 17; docs/service.md "Replicas") --
     lease_seconds: float = Field(

@@ -95,6 +95,7 @@ class FlightParams:
     land_speed: float = 1.5
     offboard_timeout: float = 1.0  # sim s without setpoints before the failsafe (PX4 COM_OF_LOSS_T; SIH reports 5)
     offboard_gain: float = 1.5  # position error -> velocity correction, 1/s
+    battery_drain: float = 0.02  # percent of the battery per simulated second armed
 
 
 @dataclass
@@ -158,7 +159,10 @@ class MockVehicle:
         self._read_since: dict[int, float] = {}
         # streamed messages: id -> interval (sim s). PX4 streams position and mission progress unasked;
         # ArduCopter (README, recorded) only what MAV_CMD_SET_MESSAGE_INTERVAL asked for
-        self.streams: dict[int, float] = {33: 0.1, 42: 1.0} if personality == "px4" else {}
+        self.streams: dict[int, float] = {33: 0.1, 42: 1.0, 1: 1.0, 24: 1.0} if personality == "px4" else {}
+        self.battery = 100.0  # percent (SYS_STATUS.battery_remaining); drains while armed, tests may set it
+        self.gps_fix: int | None = None  # None: 3 (3D fix) once ready, 0 before; tests may set it
+        self._next_status: dict[int, float] = {}
         self._int_mode = False  # PX4: MISSION_*_INT seen last from the GCS (else legacy MISSION_REQUEST / ITEM)
         self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
         self.param_types = {name: t for name, (t, _) in PARAMETERS[personality].items()}
@@ -287,6 +291,7 @@ class MockVehicle:
                 if cur_every is not None and self.sim_time >= next_cur:
                     next_cur = self.sim_time + cur_every
                     self._send_mission_current()
+                self._send_status_streams()
 
     def _advance(self, dt: float) -> None:
         """Step the physics in sub-steps of at most 20 ms simulated time."""
@@ -295,6 +300,8 @@ class MockVehicle:
             self.sim_time += h
             dt -= h
             self._step(h)
+            if self.armed:
+                self.battery = max(0.0, self.battery - h * self.params.battery_drain)
             self.log.append(TelemetrySample(
                 self.sim_time, (float(self.position[0]), float(self.position[1]), float(self.position[2])),
                 (float(self.velocity[0]), float(self.velocity[1]), float(self.velocity[2])),
@@ -334,6 +341,24 @@ class MockVehicle:
         self._send(mavlink2.MAVLink_global_position_int_message(
             self.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
             round(self.position[2] * 1000), round(v[1] * 100), round(v[0] * 100), round(-v[2] * 100), 65535))
+
+    def _send_status_streams(self) -> None:
+        """SYS_STATUS (battery) and GPS_RAW_INT (fix) at their asked intervals (PX4 streams both unasked)."""
+        for msg_id in (1, 24):
+            every = self.streams.get(msg_id)
+            if every is None or self.sim_time < self._next_status.get(msg_id, 0.0):
+                continue
+            self._next_status[msg_id] = self.sim_time + every
+            if msg_id == 1:
+                self._send(mavlink2.MAVLink_sys_status_message(
+                    0, 0, 0, 500, round(11100 + 15 * self.battery), -1, max(0, min(100, round(self.battery))),
+                    0, 0, 0, 0, 0, 0))
+            else:
+                fix = self.gps_fix if self.gps_fix is not None else (3 if self.ready else 0)
+                lat, lon, alt = self.lla()
+                self._send(mavlink2.MAVLink_gps_raw_int_message(
+                    int(self.sim_time * 1e6), fix, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                    80, 120, 0, 65535, 12 if fix >= 3 else 0))
 
     def _send_mission_current(self) -> None:
         n = len(self.plans[0])

@@ -14,13 +14,18 @@ from fastapi.openapi.utils import get_openapi
 
 from gcs.api import errors, guards
 from gcs.api.deps import Services, require_api_key
-from gcs.api.links import ConfiguredVehicles, LinkPolicy
+from gcs.api.links import LinkPolicy
 from gcs.api.metrics import ServiceMetrics
-from gcs.api.routes import health, missions, uploads, viewer
+from gcs.api.routes import flights, health, missions, uploads, viewer
+from gcs.api.routes import vehicles as vehicle_routes
 from gcs.api.streams import StatusFeed, StreamSlots
+from gcs.flights.runner import FlightRunner
+from gcs.flights.service import FleetOps
+from gcs.flights.store import FlightStore
 from gcs.jobs import PlanFunction, PlanRunner, UploadFunction, UploadRunner, default_upload_function
 from gcs.settings import ServiceSettings
 from gcs.store import Store
+from gcs.vehicles.hub import VehicleHub
 from planner.model import Mission
 from planner.validation import Limits
 
@@ -52,9 +57,10 @@ def create_app(
         heartbeat_seconds=settings.heartbeat_seconds, dask_scheduler=settings.dask_scheduler,
     )
     shutdown = threading.Event()
+    vehicles = VehicleHub(settings.vehicles, settings.signing_keys, settings.flights.lost_after)
     upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(settings.upload_timeout, shutdown, settings.upload_attempts,
-                                                     settings.upload_home_limit),
+        store, vehicles.releasing(upload_fn or default_upload_function(
+            settings.upload_timeout, shutdown, settings.upload_attempts, settings.upload_home_limit)),
         workers=settings.upload_workers, observer=metrics, cancel=shutdown, lease_seconds=settings.lease_seconds,
         heartbeat_seconds=settings.heartbeat_seconds, owner=runner.owner,
     )
@@ -62,7 +68,9 @@ def create_app(
         max_tasks=settings.max_tasks, max_uavs=settings.max_uavs, max_obstacles=settings.max_obstacles,
         max_mesh_faces=settings.max_mesh_faces, max_request_bytes=settings.max_body_bytes,
     )
-    vehicles = ConfiguredVehicles(settings.vehicles)
+    fleet = FleetOps(vehicles, FlightStore(store), FlightRunner(
+        FlightStore(store), vehicles, settings.flights, runner.owner, settings.lease_seconds,
+        settings.heartbeat_seconds), settings.flights)
     services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
                         LinkPolicy.from_settings(settings, vehicles),
                         StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
@@ -74,9 +82,12 @@ def create_app(
         resumed, failed = runner.start()
         if resumed or failed:
             log.warning("after restart: %d interrupted plans resumed, %d marked failed", resumed, failed)
+        if flown := fleet.start():
+            log.warning("after restart: monitoring of %d flights resumed", flown)
         try:
             yield
         finally:
+            fleet.stop()
             services.feed.close()
             runner.stop()
             upload_runner.stop()
@@ -89,10 +100,13 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.services = services
+    app.state.fleet_ops = fleet
     errors.install(app)
     auth = [Depends(require_api_key)]
     app.include_router(missions.router, dependencies=auth)
     app.include_router(uploads.router, dependencies=auth)
+    app.include_router(vehicle_routes.router, dependencies=auth)
+    app.include_router(flights.router, dependencies=auth)
     app.include_router(health.router)
     app.include_router(viewer.router)
     app.include_router(viewer.data_router, dependencies=auth)

@@ -1,0 +1,454 @@
+"""Flights: a synchronised start on one clock, monitoring from the vehicles' own telemetry, abort, resume.
+
+``FlightRunner`` (one per service) holds every flight this replica owns, renews their leases and, on
+start, takes over the active flights of a dead or expired replica (``resume``): it only monitors them,
+it never arms a vehicle or starts a mission again. A ``MissionFlight`` runs one flight in mission mode:
+each vehicle's uploaded mission is started at its planned departure (mission time ``t0 + delay``), then
+a monitor loop follows every vehicle through the hub's shared links: tasks reached (position within
+``task_radius``), delay against the plan, ETA to the depot, lost links, landing; the state machine and
+the tracks are written to the store as they change.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from gcs.flights.report import flight_report, planned_arrivals
+from gcs.flights.settings import FlightSettings
+from gcs.flights.store import FlightRecord, FlightStore, Sample
+from gcs.mavlink import fly
+from gcs.mavlink.geodesy import LocalFrame
+from gcs.mavlink.items import Autopilot
+from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
+from gcs.vehicles.hub import SharedLink, Tap, VehicleHub
+from planner.model import Mission, Plan, UavPlan
+
+log = logging.getLogger("gcs.flights")
+
+AbortAction = Literal["rtl", "land"]
+# the vehicle's mode names (gcs.vehicles.state.mode_name) that confirm an abort action
+CONFIRMS: dict[str, tuple[str, ...]] = {"rtl": ("rtl", "smart_rtl", "land"), "land": ("land",)}
+FINAL_PHASES = ("landed", "lost", "not_started", "failed")
+
+
+@dataclass
+class VehicleFlight:
+    """One vehicle's part of a flight, as persisted in ``flights.vehicles``."""
+
+    uav: str
+    vehicle: str
+    autopilot: Autopilot
+    phase: str = "waiting"  # waiting | started | airborne | aborting | landed | lost | not_started | failed
+    departure: float = 0.0  # mission clock, s
+    planned_end: float = 0.0
+    tasks: list[str] = field(default_factory=list)
+    reached: dict[str, float] = field(default_factory=dict)  # task -> mission time reached
+    delay: float | None = None  # s behind the plan at the last task reached (negative: early)
+    eta: float | None = None  # mission time expected back at the depot
+    abort: str | None = None  # the action asked for, and whether the vehicle's mode confirmed it
+    abort_confirmed: bool = False
+    mode: str | None = None
+    armed: bool | None = None
+    battery: float | None = None
+    mission_seq: int | None = None
+    position: list[float] | None = None  # local ENU
+    error: str | None = None
+    notes: list[str] = field(default_factory=list)
+    airborne_seen: bool = False
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> VehicleFlight:
+        known = set(cls.__dataclass_fields__)
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+class MissionFlight:
+    """One flight in mission mode: start (unless resumed), monitor until every vehicle is down, report."""
+
+    def __init__(self, record: FlightRecord, plan: Plan, mission: Mission, hub: VehicleHub, fstore: FlightStore,
+                 settings: FlightSettings, owner: str, resumed: bool = False,
+                 on_end: Callable[[str], None] | None = None) -> None:
+        self.id = record.id
+        self.record = record
+        self.plan, self.mission = plan, mission
+        self.hub, self.fstore, self.settings, self.owner = hub, fstore, settings, owner
+        self.resumed = resumed
+        self.time_scale = record.time_scale
+        self.t0 = record.t0
+        self.frame = LocalFrame.of(mission.origin)
+        self.ground = float(mission.depot.position[2])
+        self.vehicles = {u: VehicleFlight.from_dict(v) for u, v in record.vehicles.items()}
+        self.plans: dict[str, UavPlan] = {u.uav: u for u in plan.uavs}
+        self.task_pos = {t.id: np.asarray(t.position, dtype=np.float64) for t in mission.tasks}
+        self.arrivals = {u: planned_arrivals(p.trajectory, mission, p.tasks) for u, p in self.plans.items()
+                         if p.trajectory is not None}
+        self.lock = threading.RLock()
+        self.stop = threading.Event()
+        self.state = record.state
+        self._on_end = on_end or (lambda _: None)
+        self._thread = threading.Thread(target=self._run, name=f"flight-{self.id[:8]}", daemon=True)
+        self._samples: list[Sample] = []
+        self._last_sample: dict[str, float] = {}
+        self._lost_reported: set[str] = set()
+        self._taps: dict[str, Tap] = {}
+
+    # -- the clock --
+    def mission_time(self, wall: float | None = None) -> float:
+        if self.t0 is None:
+            return 0.0
+        return ((wall or time.time()) - self.t0) * self.time_scale
+
+    def start(self) -> MissionFlight:
+        self._thread.start()
+        return self
+
+    def join(self, timeout: float | None = None) -> None:
+        self._thread.join(timeout)
+
+    def _link(self, uav: str) -> SharedLink | None:
+        return self.hub.link(self.vehicles[uav].vehicle)
+
+    def _event(self, uav: str | None, kind: str, message: str) -> None:
+        log.info("flight %s %s %s: %s", self.id[:8], uav or "-", kind, message)
+        with contextlib.suppress(Exception):
+            self.fstore.add_event(self.id, uav, kind, message)
+
+    def _persist(self, **extra: Any) -> None:
+        with self.lock:
+            vehicles = {u: v.as_dict() for u, v in self.vehicles.items()}
+        if not self.fstore.update(self.id, owner=self.owner, vehicles=vehicles, state=self.state, **extra):
+            log.warning("flight %s: lease lost to another replica; this one stops monitoring", self.id)
+            self.stop.set()
+
+    # -- the run --
+    def _run(self) -> None:
+        try:
+            if not self.resumed:
+                self._start_all()
+            else:
+                self._event(None, "resumed", f"monitoring resumed by {self.owner} (nothing re-armed or restarted)")
+                for v in self.vehicles.values():
+                    if v.phase == "waiting":
+                        v.phase = "not_started"
+                        v.notes.append("not started: the service restarted before this vehicle's departure")
+            self._monitor()
+        except Exception as exc:  # a bug must end the flight visibly, never silently
+            log.exception("flight %s failed", self.id)
+            self.state = "failed"
+            self._persist(reason=f"internal error: {exc!r}", finished_at=time.time())
+        finally:
+            self._on_end(self.id)
+
+    def _start_all(self) -> None:
+        """Navigation parameters first (in parallel), then each vehicle at t0 + its departure delay."""
+        clients: dict[str, MissionClient] = {}
+
+        def prepare(uav: str) -> None:
+            v = self.vehicles[uav]
+            link = self._link(uav)
+            if link is None:
+                v.phase, v.error = "failed", "no link"
+                return
+            client = MissionClient(link.tap(), link.entry.spec.system_id, 1, LinkTiming())
+            try:
+                v.notes += fly.set_navigation(client, self.mission, uav, v.autopilot)
+            except MissionProtocolError as exc:
+                v.phase, v.error = "failed", f"navigation parameters: {exc}"
+                client.transport.close()
+                return
+            clients[uav] = client
+
+        _threads(prepare, list(self.vehicles))
+        self.t0 = time.time() + 1.0
+        self.state = "flying"
+        self._persist(t0=self.t0)
+
+        def go(uav: str) -> None:
+            v = self.vehicles[uav]
+            client = clients[uav]
+            try:
+                while not self.stop.is_set() and self.mission_time() < v.departure and v.abort is None:
+                    time.sleep(min(0.05, max(0.0, (v.departure - self.mission_time()) / self.time_scale)))
+                if self.stop.is_set() or v.abort is not None:
+                    v.phase = "not_started"
+                    v.notes.append("not started: aborted before its departure")
+                    return
+                fly.start_mission(client, v.autopilot)
+                with self.lock:
+                    v.phase = "started"
+                self._event(uav, "started", f"mission started at mission time {self.mission_time():.1f} s "
+                            f"(planned {v.departure:.1f} s)")
+            except MissionProtocolError as exc:
+                v.phase, v.error = "failed", f"start: {exc}"
+                self._event(uav, "start_failed", str(exc))
+            finally:
+                client.transport.close()
+
+        for uav in clients:
+            threading.Thread(target=go, args=(uav,), name=f"start-{uav}", daemon=True).start()
+
+    def _monitor(self) -> None:
+        last_persist = 0.0
+        while not self.stop.is_set():
+            now = time.time()
+            tau = self.mission_time(now)
+            with self.lock:
+                for uav, v in self.vehicles.items():
+                    self._observe(uav, v, tau, now)
+                done = all(v.phase in FINAL_PHASES for v in self.vehicles.values())
+            if now - last_persist >= 1.0 or done:
+                last_persist = now
+                self._flush()
+                self._persist()
+            if done:
+                self._finish()
+                break
+            time.sleep(0.1)
+        for tap in self._taps.values():
+            tap.close()
+
+    def _observe(self, uav: str, v: VehicleFlight, tau: float, now: float) -> None:
+        link = self._link(uav)
+        if link is None or v.phase in ("landed", "not_started", "failed"):
+            return
+        tap = self._taps.get(uav)
+        if tap is None:
+            tap = self._taps[uav] = link.tap()
+        for msg in iter(lambda: tap.recv(0.0), None):  # every position the vehicle sent since the last pass
+            if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == link.entry.spec.system_id:
+                self._position(uav, v, msg, now)
+        st = link.snapshot()
+        if not st.connected(now, self.settings.lost_after):
+            if v.phase in ("started", "airborne", "aborting") and uav not in self._lost_reported:
+                self._lost_reported.add(uav)
+                v.notes.append(f"link lost at mission time {tau:.1f} s: left to the vehicle's own failsafe")
+                self._event(uav, "lost", f"no HEARTBEAT for {self.settings.lost_after:g} s; action: "
+                            f"{self.settings.on_lost} (the vehicle's own failsafe)")
+                v.phase = "lost"
+            return
+        if v.phase == "lost":  # it came back: follow it again
+            self._lost_reported.discard(uav)
+            v.phase = "airborne" if st.armed else "landed"
+            self._event(uav, "link_back", "HEARTBEAT again")
+        v.mode, v.armed, v.battery, v.mission_seq = st.mode, st.armed, st.battery_remaining, st.mission_seq
+        if st.armed and st.position is not None and st.position.relative_alt > self.settings.landed_height:
+            if v.phase == "started":
+                v.phase = "airborne"
+            v.airborne_seen = True
+        if v.abort is not None and not v.abort_confirmed and st.mode in CONFIRMS[v.abort]:
+            v.abort_confirmed = True
+            self._event(uav, "abort_confirmed", f"the vehicle reports mode {st.mode}")
+        if v.phase in ("started", "airborne", "aborting") and v.airborne_seen and st.armed is False:
+            v.phase = "landed"
+            self._event(uav, "landed", f"disarmed on the ground at mission time {tau:.1f} s")
+
+    def _position(self, uav: str, v: VehicleFlight, msg: Any, now: float) -> None:
+        """One GLOBAL_POSITION_INT: the track (at ``sample_hz`` of mission time) and the tasks it reaches."""
+        lat, lon, alt = msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0
+        p = self.frame.to_local(np.asarray([lat, lon, alt], dtype=np.float64))
+        v.position = [round(float(c), 2) for c in p]
+        tau = self.mission_time(now)
+        st = self._link(uav)
+        snap = st.snapshot() if st is not None else None
+        self._track(uav, tau, lat, lon, alt, p, snap.mode if snap else None, snap.armed if snap else None)
+        self._tasks(uav, v, p, tau)
+
+    def _track(self, uav: str, tau: float, lat: float, lon: float, alt: float, p: Any,
+               mode: str | None, armed: bool | None) -> None:
+        if tau - self._last_sample.get(uav, -1e9) < 1.0 / self.settings.sample_hz:
+            return
+        self._last_sample[uav] = tau
+        self._samples.append(Sample(uav, round(tau, 3), lat, lon, alt, float(p[0]), float(p[1]), float(p[2]),
+                                    mode, armed))
+
+    def _tasks(self, uav: str, v: VehicleFlight, p: Any, tau: float) -> None:
+        for tid in v.tasks:
+            if tid in v.reached:
+                continue
+            if float(np.linalg.norm(p - self.task_pos[tid])) <= self.settings.task_radius:
+                v.reached[tid] = round(tau, 2)
+                planned = self.arrivals.get(uav, {}).get(tid)
+                if planned is not None:
+                    v.delay = round(tau - planned, 2)
+                    v.eta = round(v.planned_end + v.delay, 2)
+                self._event(uav, "task_reached", f"{tid} at mission time {tau:.1f} s"
+                            + (f" ({v.delay:+.1f} s against the plan)" if v.delay is not None else ""))
+
+    def _flush(self) -> None:
+        samples, self._samples = self._samples, []
+        try:
+            self.fstore.add_samples(self.id, samples)
+        except Exception:
+            log.exception("flight %s: %d samples not stored", self.id, len(samples))
+
+    def _finish(self) -> None:
+        aborted = any(v.abort for v in self.vehicles.values())
+        lost = [u for u, v in self.vehicles.items() if v.phase == "lost"]
+        self.state = "aborted" if aborted else ("failed" if lost or any(v.phase == "failed" for v in
+                                                                       self.vehicles.values()) else "done")
+        reason = None
+        if lost:
+            reason = f"link lost to {', '.join(sorted(lost))} (left to their own failsafe)"
+        report = self.report()
+        self._persist(report=report, finished_at=time.time(), reason=reason)
+        self._event(None, "finished", f"flight {self.state}")
+
+    def report(self) -> dict[str, Any]:
+        samples = [s for _, s in self.fstore.samples(self.id)]
+        with self.lock:
+            reached = {u: dict(v.reached) for u, v in self.vehicles.items()}
+        out = flight_report(self.plan, self.mission, samples, reached)
+        out["unreached"] = {u: [t for t in v.tasks if t not in v.reached] for u, v in self.vehicles.items()}
+        return out
+
+    # -- operator actions --
+    def abort(self, uavs: set[str] | None, action: AbortAction) -> dict[str, str]:
+        """RTL or LAND now for ``uavs`` (all when None); the confirmation comes from the vehicles' modes."""
+        targets = sorted(uavs if uavs is not None else self.vehicles)
+        out: dict[str, str] = {}
+        with self.lock:
+            self.state = "aborting" if self.state in ("starting", "flying") else self.state
+            for uav in targets:
+                self.vehicles[uav].abort = action
+
+        def one(uav: str) -> None:
+            v = self.vehicles[uav]
+            if v.phase in ("waiting", "not_started"):
+                out[uav] = "not started: stays on the ground"
+                v.phase = "not_started"
+                return
+            link = self._link(uav)
+            if link is None or not link.connected:
+                out[uav] = "no link: the command could not be sent (the vehicle's own failsafe applies)"
+                return
+            client = MissionClient(link.tap(), link.entry.spec.system_id, 1, LinkTiming(timeout=1.0, retries=3))
+            try:
+                fly.set_mode(client, v.autopilot, action)
+                v.phase = "aborting" if v.phase != "landed" else v.phase
+                out[uav] = f"{action} accepted"
+            except MissionProtocolError as exc:
+                out[uav] = f"{action} refused: {exc}"
+            finally:
+                client.transport.close()
+            self._event(uav, "abort", out[uav])
+            deadline = time.time() + self.settings.abort_timeout
+            while time.time() < deadline:
+                st = link.snapshot()
+                if st.mode in CONFIRMS[action]:
+                    v.abort_confirmed = True
+                    out[uav] += f"; confirmed (mode {st.mode})"
+                    return
+                time.sleep(0.1)
+            out[uav] += f"; NOT confirmed within {self.settings.abort_timeout:g} s (mode {link.snapshot().mode})"
+
+        _threads(one, targets)
+        self._persist()
+        return out
+
+
+def _threads(fn: Callable[[str], None], uavs: list[str]) -> None:
+    threads = [threading.Thread(target=fn, args=(u,), daemon=True) for u in uavs]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+
+
+def new_vehicle_flights(plan: Plan, chosen: Mapping[str, tuple[str, Autopilot]]) -> dict[str, dict[str, Any]]:
+    """The persisted start of each vehicle's part: departure and planned end on the mission clock, its tasks."""
+    out: dict[str, dict[str, Any]] = {}
+    for up in plan.uavs:
+        if up.uav not in chosen:
+            continue
+        vehicle, ap = chosen[up.uav]
+        t = up.trajectory.t if up.trajectory is not None else [up.departure_delay, up.departure_delay]
+        out[up.uav] = VehicleFlight(up.uav, vehicle, ap, departure=float(t[0]), planned_end=float(t[-1]),
+                                    tasks=list(up.tasks), eta=float(t[-1])).as_dict()
+    return out
+
+
+class FlightRunner:
+    """This replica's flights: start, abort, lease renewal, and take-over of orphaned flights on start."""
+
+    def __init__(self, fstore: FlightStore, hub: VehicleHub, settings: FlightSettings, owner: str,
+                 lease_seconds: float = 30.0, heartbeat_seconds: float = 5.0) -> None:
+        self.fstore, self.hub, self.settings, self.owner = fstore, hub, settings, owner
+        self.lease_seconds, self.heartbeat_seconds = lease_seconds, heartbeat_seconds
+        self.flights: dict[str, MissionFlight] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat = threading.Thread(target=self._heartbeat, name="flight-leases", daemon=True)
+
+    def start(self) -> int:
+        """Renew leases from now on; take over orphaned active flights; returns how many were resumed."""
+        self._beat.start()
+        return self.resume_orphans()
+
+    def resume_orphans(self) -> int:
+        n = 0
+        for rec in self.fstore.claim_orphans(self.owner, self.lease_seconds):
+            if rec.plan is None or rec.t0 is None:
+                self.fstore.update(rec.id, owner=self.owner, state="failed", finished_at=time.time(),
+                                   reason="the service stopped before the flight's clock started; nothing was "
+                                          "started on the vehicles by this flight after that")
+                continue
+            from gcs.store import Store  # noqa: F401  (the mission body comes from the main store)
+
+            body = self.fstore.store.get_mission(rec.mission_id)
+            if body is None:
+                continue
+            plan = Plan.model_validate_json(rec.plan)
+            mission = Mission.model_validate_json(body.body)
+            self.launch(rec, plan, mission, resumed=True)
+            n += 1
+        return n
+
+    def launch(self, rec: FlightRecord, plan: Plan, mission: Mission, resumed: bool = False) -> MissionFlight:
+        flight = MissionFlight(rec, plan, mission, self.hub, self.fstore, self.settings, self.owner, resumed,
+                               on_end=self._ended)
+        with self._lock:
+            self.flights[rec.id] = flight
+        return flight.start()
+
+    def _ended(self, flight_id: str) -> None:
+        with self._lock:
+            self.flights.pop(flight_id, None)
+
+    def get(self, flight_id: str) -> MissionFlight | None:
+        with self._lock:
+            return self.flights.get(flight_id)
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(self.heartbeat_seconds):
+            with self._lock:
+                ids = list(self.flights)
+            try:
+                held = self.fstore.renew(self.owner, ids, self.lease_seconds)
+            except Exception:
+                log.exception("flight lease renewal failed")
+                continue
+            for fid in set(ids) - held:
+                f = self.get(fid)
+                if f is not None:
+                    f.stop.set()
+
+    def stop(self) -> None:
+        """Stop monitoring (the flights stay active in the store for a restart or another replica)."""
+        self._stop.set()
+        with self._lock:
+            flights = list(self.flights.values())
+        for f in flights:
+            f.stop.set()
+        for f in flights:
+            f.join(2.0)

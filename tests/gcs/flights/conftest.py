@@ -1,0 +1,102 @@
+"""A service with configured mock vehicles, the short two-UAV plan planned and uploaded through the API."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from gcs.api.app import create_app
+from gcs.settings import ConfiguredVehicle
+from planner.model import Mission, Plan
+from sitl_mocks.fleet import MockFleet
+from tests.gcs.api.support import make_settings
+from tests.support.plans import example_mission, home_of
+from tests.support.tracking import short_plan
+
+SPEEDUP = 10.0
+
+
+@dataclass
+class FlightRig:
+    client: TestClient
+    fleet: MockFleet
+    mission: Mission
+    plan: Plan
+    mission_id: str
+    names: dict[str, str]  # uav -> vehicle name
+
+    def wait(self, predicate: Callable[[], Any], timeout: float = 30.0, what: str = "condition") -> Any:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            got = predicate()
+            if got:
+                return got
+            time.sleep(0.1)
+        raise AssertionError(f"timed out waiting for {what}")
+
+    def vehicle(self, name: str) -> dict[str, Any]:
+        r = self.client.get(f"/v1/vehicles/{name}")
+        assert r.status_code == 200, r.text
+        out: dict[str, Any] = r.json()
+        return out
+
+    def ready(self) -> None:
+        """Every vehicle connected, with a GPS fix, a home and a battery level."""
+        for name in self.names.values():
+            self.wait(lambda n=name: (s := self.vehicle(n))["status"] == "connected" and s["state"]["home"]
+                      and s["state"]["gps_fix"] == 3 and s["state"]["battery_remaining"] is not None,
+                      what=f"{name} ready")
+
+    def upload(self) -> None:
+        body = {"vehicles": {u: {"vehicle": n} for u, n in self.names.items()}}
+        r = self.client.post(f"/v1/missions/{self.mission_id}/uploads", json=body)
+        assert r.status_code == 202, r.text
+        url = r.json()["status_url"]
+        got = self.wait(lambda: (j := self.client.get(url).json())["status"] in ("done", "failed") and j, 60,
+                        "the upload")
+        assert all(v["state"] == "verified" for v in got["vehicles"].values()), got
+
+    def fly(self, **extra: Any) -> Any:
+        body = {"vehicles": {u: {"vehicle": n} for u, n in self.names.items()}, "mode": "mission",
+                "time_scale": SPEEDUP, **extra}
+        return self.client.post(f"/v1/missions/{self.mission_id}/flights", json=body)
+
+    def flight(self, fid: str) -> dict[str, Any]:
+        r = self.client.get(f"/v1/missions/{self.mission_id}/flights/{fid}")
+        assert r.status_code == 200, r.text
+        out: dict[str, Any] = r.json()
+        return out
+
+
+def short_mission_and_plan() -> tuple[Mission, Plan]:
+    return short_plan(example_mission())
+
+
+def short_plan_fn(mission: Mission, *args: Any, **kwargs: Any) -> Plan:
+    """The planner stand-in (runs in the service's planning process): the short plan, whatever is asked."""
+    return short_mission_and_plan()[1]
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[FlightRig]:
+    mission, plan = short_mission_and_plan()
+    with MockFleet(2, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+        names = {"uav1": "m1", "uav2": "m2"}
+        vehicles = {n: ConfiguredVehicle(url=fleet.urls[i], system_id=fleet.system_ids[i])
+                    for i, n in enumerate(names.values())}
+        settings = make_settings(tmp_path, (f"sqlite:///{tmp_path / 'gcs.sqlite3'}", None), vehicles=vehicles)
+        app = create_app(settings, plan_fn=short_plan_fn)
+        with TestClient(app) as client:
+            body = mission.model_dump(mode="json", by_alias=True)
+            r = client.post("/v1/missions", json=body)
+            assert r.status_code == 202, r.text
+            mid = r.json()["id"]
+            rig = FlightRig(client, fleet, mission, plan, mid, names)
+            rig.wait(lambda: client.get(f"/v1/missions/{mid}").json()["status"] == "done", 120, "the plan")
+            yield rig
