@@ -344,7 +344,7 @@ class MockVehicle:
 
     def _send_status_streams(self) -> None:
         """SYS_STATUS (battery) and GPS_RAW_INT (fix) at their asked intervals (PX4 streams both unasked)."""
-        for msg_id in (1, 24):
+        for msg_id in (1, 24, 242):
             every = self.streams.get(msg_id)
             if every is None or self.sim_time < self._next_status.get(msg_id, 0.0):
                 continue
@@ -353,6 +353,9 @@ class MockVehicle:
                 self._send(mavlink2.MAVLink_sys_status_message(
                     0, 0, 0, 500, round(11100 + 15 * self.battery), -1, max(0, min(100, round(self.battery))),
                     0, 0, 0, 0, 0, 0))
+            elif msg_id == 242:
+                if self.ready:  # both stacks stream HOME_POSITION when asked, once they have one
+                    self._send_home()
             else:
                 fix = self.gps_fix if self.gps_fix is not None else (3 if self.ready else 0)
                 lat, lon, alt = self.lla()
@@ -850,15 +853,18 @@ class MockVehicle:
                 or c == mavlink2.MAV_CMD_GET_HOME_POSITION:
             self._command_ack(msg, accepted)  # both real stacks answer with their home once they have one
             if self.ready:
-                lat, lon, alt = self.home
-                self._send(mavlink2.MAVLink_home_position_message(
-                    round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+                self._send_home()
         elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 148) or \
                 c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._command_ack(msg, accepted)
             self._send_autopilot_version()
         else:
             self._command_ack(msg, unsupported)
+
+    def _send_home(self) -> None:
+        lat, lon, alt = self.home
+        self._send(mavlink2.MAVLink_home_position_message(
+            round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
 
     def _send_autopilot_version(self) -> None:
         caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE

@@ -25,7 +25,8 @@ from gcs.flights.report import flight_report, planned_arrivals
 from gcs.flights.settings import FlightSettings
 from gcs.flights.store import FlightRecord, FlightStore, Sample
 from gcs.mavlink import fly
-from gcs.mavlink.geodesy import LocalFrame
+from gcs.mavlink.builder import BuildOptions, MissionBuildError, build_mission
+from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
 from gcs.vehicles.hub import SharedLink, Tap, VehicleHub
@@ -93,6 +94,8 @@ class MissionFlight:
         self.task_pos = {t.id: np.asarray(t.position, dtype=np.float64) for t in mission.tasks}
         self.arrivals = {u: planned_arrivals(p.trajectory, mission, p.tasks) for u, p in self.plans.items()
                          if p.trajectory is not None}
+        self.task_seq = {u: self._task_items(u, v.autopilot, record.request.get("speeds", "mean"))
+                         for u, v in self.vehicles.items()}
         self.lock = threading.RLock()
         self.stop = threading.Event()
         self.state = record.state
@@ -102,6 +105,25 @@ class MissionFlight:
         self._last_sample: dict[str, float] = {}
         self._lost_reported: set[str] = set()
         self._taps: dict[str, Tap] = {}
+
+    def _task_items(self, uav: str, autopilot: Autopilot, speeds: str) -> dict[str, int]:
+        """Task id -> the seq of its mission item (the built mission the checks verified on the vehicle)."""
+        up = self.plans.get(uav)
+        if up is None or up.trajectory is None:
+            return {}
+        try:
+            built = build_mission(up, self.mission, autopilot, BuildOptions(speeds=speeds))  # type: ignore[arg-type]
+        except MissionBuildError:
+            return {}
+        out: dict[str, int] = {}
+        seq0 = 0
+        for tid in up.tasks:
+            g = self.frame.to_geodetic(self.task_pos[tid])
+            for item in built.items[seq0:]:
+                if item.command == 16 and abs(item.x - to_e7(float(g[0]))) <= 5 and abs(item.y - to_e7(float(g[1]))) <= 5:
+                    out[tid] = seq0 = item.seq
+                    break
+        return out
 
     # -- the clock --
     def mission_time(self, wall: float | None = None) -> float:
@@ -242,6 +264,13 @@ class MissionFlight:
             v.phase = "airborne" if st.armed else "landed"
             self._event(uav, "link_back", "HEARTBEAT again")
         v.mode, v.armed, v.battery, v.mission_seq = st.mode, st.armed, st.battery_remaining, st.mission_seq
+        if st.armed and st.mission_seq is not None and v.phase in ("started", "airborne"):
+            for tid, seq in self.task_seq.get(uav, {}).items():
+                if tid not in v.reached and seq < st.mission_seq:
+                    v.reached[tid] = round(tau, 2)
+                    v.notes.append(f"{tid}: counted reached by the vehicle's mission progress (current item "
+                                   f"{st.mission_seq} past its item {seq}), not seen by position")
+                    self._event(uav, "task_passed", f"{tid} passed (mission item {st.mission_seq} > {seq})")
         if st.armed and st.position is not None and st.position.relative_alt > self.settings.landed_height:
             if v.phase == "started":
                 v.phase = "airborne"
