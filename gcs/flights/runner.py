@@ -64,6 +64,7 @@ class VehicleFlight:
     error: str | None = None
     notes: list[str] = field(default_factory=list)
     airborne_seen: bool = False
+    started_at: float | None = None  # mission time the start command was accepted
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -208,7 +209,7 @@ class MissionFlight:
                     return
                 fly.start_mission(client, v.autopilot)
                 with self.lock:
-                    v.phase = "started"
+                    v.phase, v.started_at = "started", round(self.mission_time(), 2)
                 self._event(uav, "started", f"mission started at mission time {self.mission_time():.1f} s "
                             f"(planned {v.departure:.1f} s)")
             except MissionProtocolError as exc:
@@ -252,6 +253,8 @@ class MissionFlight:
                 self._position(uav, v, msg, now)
         st = link.snapshot()
         if not st.connected(now, self.settings.lost_after):
+            if st.last_heartbeat is None and now - (link.opened_at or now) < max(10.0, 3 * self.settings.lost_after):
+                return  # a link just (re)opened, after a restart: not heard yet is not lost yet
             if v.phase in ("started", "airborne", "aborting") and uav not in self._lost_reported:
                 self._lost_reported.add(uav)
                 v.notes.append(f"link lost at mission time {tau:.1f} s: left to the vehicle's own failsafe")
@@ -264,7 +267,7 @@ class MissionFlight:
             v.phase = "airborne" if st.armed else "landed"
             self._event(uav, "link_back", "HEARTBEAT again")
         v.mode, v.armed, v.battery, v.mission_seq = st.mode, st.armed, st.battery_remaining, st.mission_seq
-        if st.armed and st.mission_seq is not None and v.phase in ("started", "airborne"):
+        if st.mission_seq is not None and st.mission_seq > 0 and v.phase in ("started", "airborne", "aborting"):
             for tid, seq in self.task_seq.get(uav, {}).items():
                 if tid not in v.reached and seq < st.mission_seq:
                     v.reached[tid] = round(tau, 2)
@@ -278,7 +281,10 @@ class MissionFlight:
         if v.abort is not None and not v.abort_confirmed and st.mode in CONFIRMS[v.abort]:
             v.abort_confirmed = True
             self._event(uav, "abort_confirmed", f"the vehicle reports mode {st.mode}")
-        if v.phase in ("started", "airborne", "aborting") and v.airborne_seen and st.armed is False:
+        # disarmed after its start: down (once seen in the air, or after a restart that missed the flight, or
+        # long enough after the start that it is not the moment between MISSION_START and arming)
+        settled = v.airborne_seen or self.resumed or (v.started_at is not None and tau - v.started_at > 10.0)
+        if v.phase in ("started", "airborne", "aborting") and settled and st.armed is False:
             v.phase = "landed"
             self._event(uav, "landed", f"disarmed on the ground at mission time {tau:.1f} s")
 

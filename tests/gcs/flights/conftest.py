@@ -16,8 +16,8 @@ from gcs.settings import ConfiguredVehicle
 from planner.model import Mission, Plan
 from sitl_mocks.fleet import MockFleet
 from tests.gcs.api.support import make_settings
-from tests.support.plans import example_mission, home_of
-from tests.support.tracking import short_plan
+from tests.gcs.flights.plans import short_mission_and_plan, short_plan_fn
+from tests.support.plans import home_of
 
 SPEEDUP = 10.0
 
@@ -72,15 +72,6 @@ class FlightRig:
         assert r.status_code == 200, r.text
         out: dict[str, Any] = r.json()
         return out
-
-
-def short_mission_and_plan() -> tuple[Mission, Plan]:
-    return short_plan(example_mission())
-
-
-def short_plan_fn(mission: Mission, *args: Any, **kwargs: Any) -> Plan:
-    """The planner stand-in (runs in the service's planning process): the short plan, whatever is asked."""
-    return short_mission_and_plan()[1]
 
 
 @pytest.fixture
