@@ -22,6 +22,8 @@ COMMANDS = (
     "export",
     "import_",
     "upload",
+    "vehicles",
+    "fly",
     "mock_fleet",
     "serve",
 )

@@ -1,0 +1,125 @@
+"""``gcs fly PLAN.json --mission MISSION.json --vehicle uav1=URL[,sysid=N][,autopilot=..] ... --mode mission``.
+
+The service's flight runner without the service: the same pre-flight checks (each refusal named), the
+synchronised start on one clock, monitoring until every vehicle is down, then the flown-vs-planned report.
+Ctrl-C aborts every vehicle (RTL). The flight and its tracks are kept in ``--db`` (SQLite; default a
+temporary file) and the tracks written with ``--tracks FILE.csv|FILE.geojson``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from gcs.commands.export import load_plan_and_mission
+from gcs.commands.validate import EXIT_INVALID
+
+EXIT_REFUSED = 3
+EXIT_NOT_DONE = 1
+
+
+def register(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser("fly", help="pre-flight checks, start on one clock, monitor")
+    p.add_argument("plan", type=Path, help="plan JSON file")
+    p.add_argument("--mission", type=Path, required=True, help="the mission JSON the plan was made for")
+    p.add_argument("--vehicle", action="append", default=[], required=True,
+                   metavar="UAV=URL[,sysid=N][,autopilot=px4|ardupilot]", help="the vehicle flying one planned UAV")
+    p.add_argument("--mode", choices=("mission",), default="mission",
+                   help="mission: each uploaded mission started at its planned departure")
+    p.add_argument("--time-scale", type=float, default=1.0, help="mission seconds per wall second (SITL speed-up)")
+    p.add_argument("--speeds", choices=("mean", "model"), default="mean", help="the build option of the upload")
+    p.add_argument("--db", type=Path, default=None, help="SQLite file keeping the flight (default: temporary)")
+    p.add_argument("--tracks", type=Path, default=None, help="write the flown tracks (.csv or .geojson)")
+    p.add_argument("-o", "--report", type=Path, default=None, help="write the flown-vs-planned report (JSON)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs.commands.vehicles import parse_named
+    from gcs.flights.checks import check_vehicle
+    from gcs.flights.report import tracks_csv, tracks_geojson
+    from gcs.flights.runner import FlightRunner, new_vehicle_flights
+    from gcs.flights.settings import FlightSettings
+    from gcs.flights.store import FlightStore
+    from gcs.mavlink.builder import BuildOptions
+    from gcs.replica import new_owner_id
+    from gcs.store import Store
+    from gcs.vehicles.hub import VehicleHub
+
+    loaded = load_plan_and_mission(args.plan, args.mission)
+    if loaded is None:
+        return EXIT_INVALID
+    plan, mission = loaded
+    try:
+        named = dict(parse_named(s) for s in args.vehicle)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INVALID
+    uavs = {u.uav: u for u in plan.uavs}
+    unknown = sorted(set(named) - set(uavs))
+    if unknown:
+        print(f"error: --vehicle {', '.join(unknown)}: not in the plan", file=sys.stderr)
+        return EXIT_INVALID
+    settings = FlightSettings()
+    db = args.db or Path(tempfile.mkdtemp(prefix="gcs-fly-")) / "flight.sqlite3"
+    store = Store(f"sqlite:///{db}")
+    store.migrate()
+    # the mission must be in the store (flights belong to a mission)
+    mission_id = store.add_mission(mission.model_dump(mode="json", by_alias=True), mission.name)[0].id
+    fstore = FlightStore(store)
+    hub = VehicleHub(named, lost_after=settings.lost_after)
+    hub.start()
+    runner = FlightRunner(fstore, hub, settings, new_owner_id())
+    try:
+        deadline = time.monotonic() + settings.start_timeout
+        while time.monotonic() < deadline and not all(
+                (lk := hub.link(n)) is not None and lk.connected and lk.snapshot().home for n in named):
+            time.sleep(0.2)
+        results = {u: check_vehicle(uavs[u], mission, u, hub.link(u), settings,  # type: ignore[arg-type]
+                                    named[u].autopilot, BuildOptions(speeds=args.speeds)) for u in named}
+        refused = False
+        for u, r in results.items():
+            for f in r.refusals:
+                refused = True
+                print(f"{u}: REFUSED {f['check']}: {f['message']}", file=sys.stderr)
+        if refused:
+            return EXIT_REFUSED
+        vehicles = new_vehicle_flights(plan, {u: (u, r.autopilot or "px4") for u, r in results.items()})
+        rec = fstore.add(mission_id, args.mode, {"speeds": args.speeds}, vehicles, plan.model_dump_json(),
+                         args.time_scale, runner.owner, 3600.0)
+        flight = runner.launch(rec, plan, mission)
+        print(f"flight {rec.id}: started ({args.mode} mode, time scale {args.time_scale:g})", file=sys.stderr)
+        try:
+            while flight._thread.is_alive():
+                flight.join(1.0)
+                with flight.lock:
+                    line = "  ".join(f"{u}: {v.phase} {len(v.reached)}/{len(v.tasks)} tasks"
+                                     + (f" {v.delay:+.1f} s" if v.delay is not None else "")
+                                     for u, v in flight.vehicles.items())
+                print(f"t={flight.mission_time():7.1f} s  {line}", file=sys.stderr)
+        except KeyboardInterrupt:
+            print("interrupted: aborting every vehicle (RTL)", file=sys.stderr)
+            for u, msg in flight.abort(None, "rtl").items():
+                print(f"{u}: {msg}", file=sys.stderr)
+            flight.join()
+        final = fstore.get(rec.id)
+        assert final is not None
+        samples = [s for _, s in fstore.samples(rec.id)]
+        if args.tracks:
+            text = tracks_csv(samples) if args.tracks.suffix == ".csv" else tracks_geojson(samples, rec.id)
+            args.tracks.write_text(text)
+        report = final.report or {}
+        if args.report:
+            args.report.write_text(json.dumps(report, indent=2))
+        print(json.dumps({"flight": rec.id, "state": final.state, "reason": final.reason,
+                          "vehicles": final.vehicles, "report": report}, indent=2, default=str))
+        return 0 if final.state == "done" else EXIT_NOT_DONE
+    finally:
+        runner.stop()
+        hub.stop()
+        store.close()
