@@ -114,7 +114,8 @@ def _state_checks(res: CheckResult, uav: UavPlan, mission: Mission, state: LiveS
         else:
             res.passed.append("home")
     own = next((u for u in mission.fleet if u.id == uav.uav), None)
-    duration = float(uav.trajectory.t[-1] - uav.trajectory.t[0]) if uav.trajectory is not None else uav.realised_duration
+    traj = uav.trajectory
+    duration = float(traj.t[-1] - traj.t[0]) if traj is not None else uav.realised_duration
     need = 100.0 * duration / own.endurance if own is not None and own.endurance > 0 else 0.0
     if state.battery_remaining is None:
         if settings.battery_unknown == "refuse":
@@ -129,8 +130,9 @@ def _state_checks(res: CheckResult, uav: UavPlan, mission: Mission, state: LiveS
 
 
 def _depot(mission: Mission) -> tuple[float, float, float]:
-    from gcs.mavlink.geodesy import LocalFrame
     import numpy as np
+
+    from gcs.mavlink.geodesy import LocalFrame
 
     g = LocalFrame.of(mission.origin).to_geodetic(np.asarray(mission.depot.position, dtype=np.float64))
     return float(g[0]), float(g[1]), float(g[2])

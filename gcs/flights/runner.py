@@ -121,7 +121,8 @@ class MissionFlight:
         for tid in up.tasks:
             g = self.frame.to_geodetic(self.task_pos[tid])
             for item in built.items[seq0:]:
-                if item.command == 16 and abs(item.x - to_e7(float(g[0]))) <= 5 and abs(item.y - to_e7(float(g[1]))) <= 5:
+                lat, lon = to_e7(float(g[0])), to_e7(float(g[1]))
+                if item.command == 16 and abs(item.x - lat) <= 5 and abs(item.y - lon) <= 5:
                     out[tid] = seq0 = item.seq
                     break
         return out

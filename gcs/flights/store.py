@@ -162,7 +162,7 @@ class FlightStore:
                 return None
             return _record(r)
 
-    def list(self, mission_id: str) -> list[FlightRecord]:
+    def of_mission(self, mission_id: str) -> list[FlightRecord]:
         with self.store.session() as s:
             rows = s.scalars(select(FlightRow).where(FlightRow.mission_id == mission_id)
                              .order_by(FlightRow.created_at))
@@ -197,9 +197,10 @@ class FlightStore:
                                                      or_(FlightRow.lease_owner.is_(None),
                                                          FlightRow.lease_owner != owner)))
             for r in list(rows):
-                if r.lease_owner is not None and (r.lease_expires_at or 0) > now and not replica.gone_here(r.lease_owner):
+                held_by = r.lease_owner
+                if held_by is not None and (r.lease_expires_at or 0) > now and not replica.gone_here(held_by):
                     continue
-                held = FlightRow.lease_owner.is_(None) if r.lease_owner is None else FlightRow.lease_owner == r.lease_owner
+                held = FlightRow.lease_owner.is_(None) if held_by is None else FlightRow.lease_owner == held_by
                 done = s.execute(update(FlightRow).where(FlightRow.id == r.id, held)
                                  .values(lease_owner=owner, lease_expires_at=now + lease_s, updated_at=now))
                 if done.rowcount:  # type: ignore[attr-defined]  # another replica may have been quicker

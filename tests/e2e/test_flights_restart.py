@@ -41,7 +41,7 @@ def test_kill9_mid_flight_resumes_monitoring_only(tmp_path: Path, monkeypatch: A
     import tests.e2e.test_service_restart as restart
 
     monkeypatch.setattr(restart, "LAUNCHER", LAUNCHER)
-    mission, plan = short_mission_and_plan()
+    mission, _ = short_mission_and_plan()
     with MockFleet(2, "px4", speedup=3.0, home=home_of(mission)) as fleet:
         names = {"uav1": "m1", "uav2": "m2"}
         env = {"GCS_VEHICLES": json.dumps({n: {"url": fleet.urls[i], "system_id": fleet.system_ids[i]}

@@ -187,7 +187,7 @@ def start_flight(mission_id: MissionId, body: FlightRequest, services: ServicesD
 def list_flights(mission_id: MissionId, services: ServicesDep, ops: OpsDep) -> FlightList:
     if services.store.get_mission(mission_id) is None:
         raise not_found("mission", mission_id)
-    return FlightList(items=[status_of(ops, r, events=False) for r in ops.fstore.list(mission_id)])
+    return FlightList(items=[status_of(ops, r, events=False) for r in ops.fstore.of_mission(mission_id)])
 
 
 def _flight(ops: FleetOps, mission_id: str, flight_id: str) -> FlightRecord:
