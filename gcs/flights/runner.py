@@ -92,6 +92,7 @@ class MissionFlight:
         self.ground = float(mission.depot.position[2])
         self.vehicles = {u: VehicleFlight.from_dict(v) for u, v in record.vehicles.items()}
         self.plans: dict[str, UavPlan] = {u.uav: u for u in plan.uavs}
+        self.record_plan = plan  # the plan the report compares with (the original; re-plans are listed)
         self.task_pos = {t.id: np.asarray(t.position, dtype=np.float64) for t in mission.tasks}
         self.arrivals = {u: planned_arrivals(p.trajectory, mission, p.tasks) for u, p in self.plans.items()
                          if p.trajectory is not None}
@@ -106,6 +107,13 @@ class MissionFlight:
         self._last_sample: dict[str, float] = {}
         self._lost_reported: set[str] = set()
         self._taps: dict[str, Tap] = {}
+        asked = record.request.get("replan")
+        self.replan_enabled = settings.replan if asked is None else bool(asked)
+        self.speeds = str(record.request.get("speeds", "mean"))
+        self.path_dir: Any = record.request.get("path_db_dir")
+        self.replans: list[dict[str, Any]] = []
+        self._replan_lock = threading.Lock()
+        self._dropped: set[str] = set()
 
     def _task_items(self, uav: str, autopilot: Autopilot, speeds: str) -> dict[str, int]:
         """Task id -> the seq of its mission item (the built mission the checks verified on the vehicle)."""
@@ -230,7 +238,7 @@ class MissionFlight:
             with self.lock:
                 for uav, v in self.vehicles.items():
                     self._observe(uav, v, tau, now)
-                done = all(v.phase in FINAL_PHASES for v in self.vehicles.values())
+                done = all(v.phase in FINAL_PHASES for v in self.vehicles.values()) and not self._replan_lock.locked()
             if now - last_persist >= 1.0 or done:
                 last_persist = now
                 self._flush()
@@ -262,12 +270,18 @@ class MissionFlight:
                 self._event(uav, "lost", f"no HEARTBEAT for {self.settings.lost_after:g} s; action: "
                             f"{self.settings.on_lost} (the vehicle's own failsafe)")
                 v.phase = "lost"
+                self._drop({uav}, "link lost")
             return
         if v.phase == "lost":  # it came back: follow it again
             self._lost_reported.discard(uav)
             v.phase = "airborne" if st.armed else "landed"
             self._event(uav, "link_back", "HEARTBEAT again")
         v.mode, v.armed, v.battery, v.mission_seq = st.mode, st.armed, st.battery_remaining, st.mission_seq
+        if (st.battery_remaining is not None and st.battery_remaining < self.settings.battery_reserve
+                and v.phase == "airborne" and v.abort is None and self.replan_enabled):
+            self._event(uav, "battery_low", f"battery {st.battery_remaining:.0f} % below the reserve "
+                        f"{self.settings.battery_reserve:g} %: RTL and re-plan its tasks")
+            threading.Thread(target=self.abort, args=({uav}, "rtl", True), daemon=True).start()
         if st.mission_seq is not None and st.mission_seq > 0 and v.phase in ("started", "airborne", "aborting"):
             for tid, seq in self.task_seq.get(uav, {}).items():
                 if tid not in v.reached and seq < st.mission_seq:
@@ -331,8 +345,10 @@ class MissionFlight:
     def _finish(self) -> None:
         aborted = any(v.abort for v in self.vehicles.values())
         lost = [u for u, v in self.vehicles.items() if v.phase == "lost"]
-        self.state = "aborted" if aborted else ("failed" if lost or any(v.phase == "failed" for v in
-                                                                       self.vehicles.values()) else "done")
+        served = {t for v in self.vehicles.values() for t in v.reached}
+        planned = {t for u in self.record_plan.uavs if u.uav in self.vehicles for t in u.tasks}
+        failed = any(v.phase == "failed" for v in self.vehicles.values()) or (lost and not planned <= served)
+        self.state = "aborted" if aborted and not self._dropped else ("failed" if failed else "done")
         reason = None
         if lost:
             reason = f"link lost to {', '.join(sorted(lost))} (left to their own failsafe)"
@@ -344,13 +360,18 @@ class MissionFlight:
         samples = [s for _, s in self.fstore.samples(self.id)]
         with self.lock:
             reached = {u: dict(v.reached) for u, v in self.vehicles.items()}
-        out = flight_report(self.plan, self.mission, samples, reached)
-        out["unreached"] = {u: [t for t in v.tasks if t not in v.reached] for u, v in self.vehicles.items()}
+        out = flight_report(self.record_plan, self.mission, samples, reached)
+        out["unreached"] = {u: [t for t in v.tasks if t not in v.reached] for u, v in self.vehicles.items()
+                            if u not in self._dropped}
+        out["dropped"] = {u: [t for t in v.tasks if t not in v.reached] for u, v in self.vehicles.items()
+                          if u in self._dropped}
+        out["replans"] = list(self.replans)
         return out
 
     # -- operator actions --
-    def abort(self, uavs: set[str] | None, action: AbortAction) -> dict[str, str]:
-        """RTL or LAND now for ``uavs`` (all when None); the confirmation comes from the vehicles' modes."""
+    def abort(self, uavs: set[str] | None, action: AbortAction, replan: bool = False) -> dict[str, str]:
+        """RTL or LAND now for ``uavs`` (all when None); the confirmation comes from the vehicles' modes.
+        ``replan``: their unserved tasks are re-planned onto the vehicles still flying."""
         targets = sorted(uavs if uavs is not None else self.vehicles)
         out: dict[str, str] = {}
         with self.lock:
@@ -390,7 +411,138 @@ class MissionFlight:
 
         _threads(one, targets)
         self._persist()
+        if replan and uavs is not None:
+            self._drop(set(targets), f"aborted ({action})")
         return out
+
+    # -- re-planning (planner.replan) --
+    def _drop(self, uavs: set[str], why: str) -> None:
+        """Re-plan (in a thread of its own) the unserved tasks of vehicles that dropped out, when enabled."""
+        if not self.replan_enabled:
+            return
+        new = uavs - self._dropped
+        if not new:
+            return
+        self._dropped |= new
+        threading.Thread(target=self._replan, args=(set(self._dropped), why, time.monotonic()),
+                         name=f"replan-{self.id[:8]}", daemon=True).start()
+
+    def replan_now(self, dropped: set[str], why: str) -> dict[str, Any]:
+        """Re-plan synchronously (the bench and tests); returns the re-plan's record."""
+        self._dropped |= dropped
+        return self._replan(set(self._dropped), why, time.monotonic())
+
+    def _states(self, dropped: set[str], tau: float) -> dict[str, Any]:
+        from planner.replan import VehicleState as PlanState
+
+        fleet = {u.id: u for u in self.mission.fleet}
+        out: dict[str, Any] = {}
+        with self.lock:
+            for uav, v in self.vehicles.items():
+                own = fleet.get(uav)
+                if own is None or v.position is None:
+                    continue
+                if uav not in dropped and v.phase not in ("started", "airborne"):
+                    continue
+                used = max(0.0, tau - v.departure)
+                left = own.endurance - used
+                if v.battery is not None:
+                    left = min(left, own.endurance * max(0.0, v.battery - self.settings.battery_reserve) / 100.0)
+                remaining = tuple(t for t in v.tasks if t not in v.reached)
+                out[uav] = PlanState(uav, (v.position[0], v.position[1], v.position[2]), tau, max(0.0, left),
+                                     frozenset(v.reached), remaining)
+        return out
+
+    def _replan(self, dropped: set[str], why: str, since: float) -> dict[str, Any]:
+        from planner.replan import replan
+
+        with self._replan_lock:
+            tau = self.mission_time()
+            record: dict[str, Any] = {"at": round(tau, 2), "why": why, "dropped": sorted(dropped)}
+            try:
+                path_store = None
+                if self.path_dir:
+                    from gcs.pathdb import open_path_store
+
+                    path_store = open_path_store(self.path_dir)
+                result = replan(self.mission, self.plan, self._states(dropped, tau), dropped, path_store=path_store)
+            except Exception as exc:
+                log.exception("flight %s: re-plan failed", self.id)
+                record["error"] = f"re-plan failed: {exc}"
+                self._event(None, "replan_failed", record["error"])
+                self.replans.append(record)
+                return record
+            record.update(planned_s=round(time.monotonic() - since, 3), changed=list(result.changed),
+                          reassigned=dict(result.reassigned),
+                          unplaceable=[{"task": u.task, "reason": u.reason} for u in result.unplaceable])
+            new = {u.uav: u for u in result.plan.uavs}
+            uploads: dict[str, str] = {}
+
+            def send(uav: str) -> None:
+                uploads[uav] = self._switch(uav, new[uav])
+
+            _threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
+            record["uploads"] = uploads
+            record["verified_s"] = round(time.monotonic() - since, 3)
+            ok = all(s == "verified" for s in uploads.values())
+            with self.lock:
+                self.plan = result.plan
+                self.plans = new
+                for uav in uploads:
+                    if uploads[uav] == "verified":
+                        up = new[uav]
+                        v = self.vehicles[uav]
+                        v.tasks = [*[t for t in v.tasks if t in v.reached], *[t for t in up.tasks if t not in v.reached]]
+                        if up.trajectory is not None:
+                            v.planned_end = float(up.trajectory.t[-1])
+                            self.arrivals[uav] = planned_arrivals(up.trajectory, self.mission, up.tasks)
+                            self.task_seq[uav] = self._task_items(uav, v.autopilot, self.speeds)
+                for uav in dropped:
+                    v = self.vehicles[uav]
+                    v.notes.append(f"its unserved tasks were re-planned ({why})")
+            self.replans.append(record)
+            self._persist(plan=result.plan.model_dump_json())
+            self._event(None, "replanned" if ok else "replan_incomplete",
+                        f"{why}: {sorted(dropped)} dropped; reassigned {record['reassigned']}; unplaceable "
+                        f"{[u['task'] for u in record['unplaceable']]}; verified on {sorted(u for u, s in uploads.items() if s == 'verified')}"
+                        f" in {record['verified_s']:.2f} s")
+            return record
+
+    def _switch(self, uav: str, up: UavPlan) -> str:
+        """Upload a vehicle's new mission in flight, verify it, and set its current item to the new route's first
+        waypoint (past the take-off item): the vehicle turns onto the new route without landing."""
+        from gcs.mavlink.upload import PymavlinkBackend, UploadOptions, VehicleLink, VehiclePlans, upload_vehicle
+
+        v = self.vehicles[uav]
+        link = self._link(uav)
+        if link is None or up.trajectory is None:
+            return "no link" if link is None else "no trajectory"
+        try:
+            built = build_mission(up, self.mission, v.autopilot, BuildOptions(speeds=self.speeds))  # type: ignore[arg-type]
+        except MissionBuildError as exc:
+            return f"refused: {exc}"
+        spec = link.entry.spec
+        vl = VehicleLink(spec.url, v.autopilot, system_id=spec.system_id)
+        backend = PymavlinkBackend(vl, threading.Event(), transport=link.tap())
+        res = upload_vehicle(VehiclePlans(built, [], [], []), backend,
+                             UploadOptions(fence=False, rally=False, ceiling=False, home_limit=None,
+                                           home_alt_limit=None, connect_timeout=5.0))
+        if not res.ok:
+            return f"{res.state.value}: {res.error}"
+        first = next((i.seq for i in built.items if i.command == 16 and i.seq > 1), None)
+        if first is None:
+            return "verified, but the new mission has no waypoint to switch to"
+        client = MissionClient(link.tap(), spec.system_id, 1, LinkTiming())
+        try:
+            if v.autopilot == "px4":
+                fly._set_current_px4(client, first)
+            else:
+                client.set_current(first)
+        except MissionProtocolError as exc:
+            return f"verified, but the current item was not set: {exc}"
+        finally:
+            client.transport.close()
+        return "verified"
 
 
 def _threads(fn: Callable[[str], None], uavs: list[str]) -> None:

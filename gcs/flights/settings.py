@@ -22,6 +22,9 @@ class FlightSettings(BaseModel):
     on_lost: Literal["failsafe", "replan"] = Field(
         "failsafe", description="A lost link: leave it to the vehicle's own failsafe (reported), or also re-plan "
         "its unserved tasks onto the others.")
+    replan: bool = Field(
+        False, description="Re-plan the unserved tasks of a vehicle that is lost, aborted alone or below its battery "
+        "reserve onto the vehicles still flying (uploaded and switched to in flight); a request may override it.")
     task_radius: float = Field(3.0, gt=0, le=100, description="Metres from a task at which it counts as reached.")
     abort_timeout: float = Field(10.0, gt=0, le=600, description="Seconds to see an abort's mode on the vehicle.")
     sample_hz: float = Field(2.0, gt=0, le=50, description="Flown-track samples stored per second per vehicle.")

@@ -50,6 +50,8 @@ class FlightRequest(BaseModel):
         "mission", description="mission: each vehicle's uploaded mission started at its planned departure.")
     time_scale: float = Field(1.0, gt=0, le=100, description="Mission seconds per wall second (a sped-up SITL).")
     speeds: Literal["mean", "model"] = Field("mean", description="The build option the mission was uploaded with.")
+    replan: bool | None = Field(None, description="Re-plan a dropped vehicle's tasks (default: the flights.replan "
+                                                  "setting).")
 
 
 class AbortRequest(BaseModel):
@@ -57,6 +59,7 @@ class AbortRequest(BaseModel):
 
     vehicles: list[str] | None = Field(None, description="UAV ids to abort (default: all).")
     action: Literal["rtl", "land"] = "rtl"
+    replan: bool = Field(False, description="Re-plan the aborted vehicles' unserved tasks onto the others.")
 
 
 class FlightStatus(BaseModel):
@@ -165,7 +168,7 @@ def start_flight(mission_id: MissionId, body: FlightRequest, services: ServicesD
     with ThreadPoolExecutor(max_workers=min(16, len(body.vehicles))) as pool:
         results = dict(zip(body.vehicles, pool.map(check, list(body.vehicles)), strict=True))
     checks = {u: r.as_dict() for u, r in results.items()}
-    request = {**body.model_dump(mode="json"), "checks": checks}
+    request = {**body.model_dump(mode="json"), "checks": checks, "path_db_dir": str(services.settings.path_db_dir)}
     chosen = {u: (body.vehicles[u].vehicle, r.autopilot or "px4") for u, r in results.items()}
     vehicles = new_vehicle_flights(plan, chosen)
     refused = [ProblemOut(path=f"vehicles.{u}", kind=f["check"], message=f"{body.vehicles[u].vehicle}: {f['message']}")
@@ -219,7 +222,7 @@ def abort_flight(mission_id: MissionId, flight_id: FlightId, body: AbortRequest,
         raise ApiError(422, "invalid_abort", "unknown vehicles", [
             ProblemOut(path=f"vehicles[{i}]", kind="unknown_uav", message=f"UAV {u!r} is not in this flight")
             for i, u in enumerate(body.vehicles or []) if u in unknown])
-    results = live.abort(set(body.vehicles) if body.vehicles is not None else None, body.action)
+    results = live.abort(set(body.vehicles) if body.vehicles is not None else None, body.action, body.replan)
     return {"action": body.action, "vehicles": results}
 
 

@@ -30,6 +30,7 @@ class FlightRig:
     plan: Plan
     mission_id: str
     names: dict[str, str]  # uav -> vehicle name
+    speedup: float = SPEEDUP
 
     def wait(self, predicate: Callable[[], Any], timeout: float = 30.0, what: str = "condition") -> Any:
         deadline = time.monotonic() + timeout
@@ -64,7 +65,7 @@ class FlightRig:
 
     def fly(self, **extra: Any) -> Any:
         body = {"vehicles": {u: {"vehicle": n} for u, n in self.names.items()}, "mode": "mission",
-                "time_scale": SPEEDUP, **extra}
+                "time_scale": self.speedup, **extra}
         return self.client.post(f"/v1/missions/{self.mission_id}/flights", json=body)
 
     def flight(self, fid: str) -> dict[str, Any]:
@@ -76,8 +77,18 @@ class FlightRig:
 
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[FlightRig]:
+    yield from _rig(tmp_path, SPEEDUP)
+
+
+@pytest.fixture
+def slow_rig(tmp_path: Path) -> Iterator[FlightRig]:
+    """The rig at a 2x speed-up: time for a re-plan while the others are still in the air."""
+    yield from _rig(tmp_path, 2.0)
+
+
+def _rig(tmp_path: Path, speedup: float) -> Iterator[FlightRig]:
     mission, plan = short_mission_and_plan()
-    with MockFleet(2, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+    with MockFleet(2, "px4", speedup=speedup, home=home_of(mission)) as fleet:
         names = {"uav1": "m1", "uav2": "m2"}
         vehicles = {n: ConfiguredVehicle(url=fleet.urls[i], system_id=fleet.system_ids[i])
                     for i, n in enumerate(names.values())}
@@ -88,6 +99,6 @@ def rig(tmp_path: Path) -> Iterator[FlightRig]:
             r = client.post("/v1/missions", json=body)
             assert r.status_code == 202, r.text
             mid = r.json()["id"]
-            rig = FlightRig(client, fleet, mission, plan, mid, names)
+            rig = FlightRig(client, fleet, mission, plan, mid, names, speedup)
             rig.wait(lambda: client.get(f"/v1/missions/{mid}").json()["status"] == "done", 120, "the plan")
             yield rig

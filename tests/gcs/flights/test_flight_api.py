@@ -109,3 +109,23 @@ def test_registering_a_vehicle_outside_the_allowed_networks_is_refused(rig: Flig
     assert r.status_code == 201, r.text
     assert r.json()["source"] == "registered"
     assert "spare" in [v["name"] for v in rig.client.get("/v1/vehicles").json()["items"]]
+
+
+def test_a_lost_vehicle_is_replanned_onto_the_other(slow_rig: FlightRig) -> None:
+    """uav2's link dies in the air: its task is re-planned onto uav1, uploaded and verified in flight, and flown."""
+    slow_rig.ready()
+    slow_rig.upload()
+    r = slow_rig.fly(replan=True)
+    assert r.status_code == 202, r.text
+    fid = r.json()["id"]
+    slow_rig.wait(lambda: all(v["phase"] == "airborne" for v in slow_rig.flight(fid)["vehicles"].values()), 60,
+                  "both airborne")
+    slow_rig.fleet.vehicles[1].stop()  # its process is gone: no more messages
+    done = slow_rig.wait(lambda: (f := slow_rig.flight(fid))["state"] not in ("starting", "flying") and f, 180, "the end")
+    kinds = [e["kind"] for e in done["events"]]
+    assert "lost" in kinds and "replanned" in kinds, done["events"]
+    report = slow_rig.client.get(f"/v1/missions/{slow_rig.mission_id}/flights/{fid}/report").json()
+    (rp,) = report["replans"]
+    assert rp["uploads"] == {"uav1": "verified"} and rp["reassigned"] == {"near-north": "uav1"}, rp
+    assert set(done["vehicles"]["uav1"]["reached"]) == {"near-east", "near-north"}, done["vehicles"]["uav1"]
+    assert done["state"] == "done", (done["state"], done["reason"])
