@@ -492,7 +492,8 @@ class MissionFlight:
                     if uploads[uav] == "verified":
                         up = new[uav]
                         v = self.vehicles[uav]
-                        v.tasks = [*[t for t in v.tasks if t in v.reached], *[t for t in up.tasks if t not in v.reached]]
+                        done_here = [t for t in v.tasks if t in v.reached]
+                        v.tasks = [*done_here, *[t for t in up.tasks if t not in v.reached]]
                         if up.trajectory is not None:
                             v.planned_end = float(up.trajectory.t[-1])
                             self.arrivals[uav] = planned_arrivals(up.trajectory, self.mission, up.tasks)
@@ -504,8 +505,8 @@ class MissionFlight:
             self._persist(plan=result.plan.model_dump_json())
             self._event(None, "replanned" if ok else "replan_incomplete",
                         f"{why}: {sorted(dropped)} dropped; reassigned {record['reassigned']}; unplaceable "
-                        f"{[u['task'] for u in record['unplaceable']]}; verified on {sorted(u for u, s in uploads.items() if s == 'verified')}"
-                        f" in {record['verified_s']:.2f} s")
+                        f"{[u['task'] for u in record['unplaceable']]}; verified on "
+                        f"{sorted(u for u, s in uploads.items() if s == 'verified')} in {record['verified_s']:.2f} s")
             return record
 
     def _switch(self, uav: str, up: UavPlan) -> str:

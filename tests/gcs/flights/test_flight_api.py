@@ -121,7 +121,8 @@ def test_a_lost_vehicle_is_replanned_onto_the_other(slow_rig: FlightRig) -> None
     slow_rig.wait(lambda: all(v["phase"] == "airborne" for v in slow_rig.flight(fid)["vehicles"].values()), 60,
                   "both airborne")
     slow_rig.fleet.vehicles[1].stop()  # its process is gone: no more messages
-    done = slow_rig.wait(lambda: (f := slow_rig.flight(fid))["state"] not in ("starting", "flying") and f, 180, "the end")
+    done = slow_rig.wait(lambda: (f := slow_rig.flight(fid))["state"] not in ("starting", "flying") and f, 180,
+                         "the end")
     kinds = [e["kind"] for e in done["events"]]
     assert "lost" in kinds and "replanned" in kinds, done["events"]
     report = slow_rig.client.get(f"/v1/missions/{slow_rig.mission_id}/flights/{fid}/report").json()
