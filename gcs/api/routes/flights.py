@@ -200,6 +200,12 @@ def _flight(ops: FleetOps, mission_id: str, flight_id: str) -> FlightRecord:
     return rec
 
 
+def _existing_flight(mission_id: MissionId, flight_id: FlightId, ops: OpsDep) -> str:
+    """404 before a stream starts (an error inside a started stream would break it, not answer it)."""
+    _flight(ops, mission_id, flight_id)
+    return flight_id
+
+
 @router.get("/{flight_id}", response_model=FlightStatus, summary="A flight's state, per vehicle", responses=_ERRORS)
 def get_flight(mission_id: MissionId, flight_id: FlightId, ops: OpsDep) -> FlightStatus:
     return status_of(ops, _flight(ops, mission_id, flight_id))
@@ -267,11 +273,10 @@ def flight_tracks(mission_id: MissionId, flight_id: FlightId, ops: OpsDep,
                429: {"model": ErrorBody, "description": "Too many streams open."}},
 )
 async def flight_events(
-    request: Request, mission_id: MissionId, flight_id: FlightId, ops: OpsDep,
+    request: Request, flight_id: Annotated[str, Depends(_existing_flight)], ops: OpsDep,
     slot: Annotated[StreamSlot, Depends(_stream_slot)],
     max_seconds: Annotated[float, Query(gt=0, le=3600)] = 900,
 ) -> AsyncIterator[ServerSentEvent]:
-    _flight(ops, mission_id, flight_id)
     loop = asyncio.get_running_loop()
     deadline = loop.time() + max_seconds
     seq = 0
