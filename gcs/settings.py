@@ -30,6 +30,7 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from gcs.flights.settings import FlightSettings
 from planner.settings import PlannerSettings
 
 _DATA_DIR = Path(platformdirs.user_data_dir("uav-mission-planner"))
@@ -313,6 +314,7 @@ class ServiceSettings(BaseSettings):
     limits: LimitSettings = Field(default_factory=LimitSettings)
     security: SecuritySettings = Field(default_factory=SecuritySettings)
     replicas: ReplicaSettings = Field(default_factory=ReplicaSettings)
+    flights: FlightSettings = Field(default_factory=FlightSettings, description="Flight operations (docs/flights.md).")
 
     @model_validator(mode="before")
     @classmethod

@@ -98,6 +98,7 @@ class FlightParams:
     # flies 0.90 of MPC_XY_CRUISE / DO_CHANGE_SPEED (7.2 m/s of 8 on the city flight, 4.2 of 5 on the
     # conformance flight); ArduCopter's SITL copter its WPNAV_SPEED (None: the personality's)
     speed_held: float | None = None
+    battery_drain: float = 0.02  # percent of the battery per simulated second armed
 
 
 @dataclass
@@ -177,7 +178,10 @@ class MockVehicle(Looping):
         self._read_since: dict[int, float] = {}
         # streamed messages: id -> interval (sim s). PX4 streams position and mission progress unasked;
         # ArduCopter (README, recorded) only what MAV_CMD_SET_MESSAGE_INTERVAL asked for
-        self.streams: dict[int, float] = {33: 0.1, 42: 1.0} if personality == "px4" else {}
+        self.streams: dict[int, float] = {33: 0.1, 42: 1.0, 1: 1.0, 24: 1.0} if personality == "px4" else {}
+        self.battery = 100.0  # percent (SYS_STATUS.battery_remaining); drains while armed, tests may set it
+        self.gps_fix: int | None = None  # None: 3 (3D fix) once ready, 0 before; tests may set it
+        self._next_status: dict[int, float] = {}
         self._int_mode = False  # PX4: MISSION_*_INT seen last from the GCS (else legacy MISSION_REQUEST / ITEM)
         self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
         self.param_types = {name: t for name, (t, _) in PARAMETERS[personality].items()}
@@ -319,6 +323,7 @@ class MockVehicle(Looping):
                 if cur_every is not None and self.sim_time >= next_cur:
                     next_cur = self.sim_time + cur_every
                     self._send_mission_current()
+                self._send_status_streams()
 
     def _advance(self, dt: float) -> None:
         """Step the physics in sub-steps of at most 20 ms simulated time."""
@@ -327,6 +332,8 @@ class MockVehicle(Looping):
             self.sim_time += h
             dt -= h
             self._step(h)
+            if self.armed:
+                self.battery = max(0.0, self.battery - h * self.params.battery_drain)
             self.log.append(TelemetrySample(
                 self.sim_time, (float(self.position[0]), float(self.position[1]), float(self.position[2])),
                 (float(self.velocity[0]), float(self.velocity[1]), float(self.velocity[2])),
@@ -366,6 +373,27 @@ class MockVehicle(Looping):
         self._send(mavlink2.MAVLink_global_position_int_message(
             self.time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
             round(self.position[2] * 1000), round(v[1] * 100), round(v[0] * 100), round(-v[2] * 100), 65535))
+
+    def _send_status_streams(self) -> None:
+        """SYS_STATUS (battery) and GPS_RAW_INT (fix) at their asked intervals (PX4 streams both unasked)."""
+        for msg_id in (1, 24, 242):
+            every = self.streams.get(msg_id)
+            if every is None or self.sim_time < self._next_status.get(msg_id, 0.0):
+                continue
+            self._next_status[msg_id] = self.sim_time + every
+            if msg_id == 1:
+                self._send(mavlink2.MAVLink_sys_status_message(
+                    0, 0, 0, 500, round(11100 + 15 * self.battery), -1, max(0, min(100, round(self.battery))),
+                    0, 0, 0, 0, 0, 0))
+            elif msg_id == 242:
+                if self.ready:  # both stacks stream HOME_POSITION when asked, once they have one
+                    self._send_home()
+            else:
+                fix = self.gps_fix if self.gps_fix is not None else (3 if self.ready else 0)
+                lat, lon, alt = self.lla()
+                self._send(mavlink2.MAVLink_gps_raw_int_message(
+                    int(self.sim_time * 1e6), fix, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                    80, 120, 0, 65535, 12 if fix >= 3 else 0))
 
     def _send_mission_current(self) -> None:
         n = len(self.plans[0])
@@ -864,15 +892,18 @@ class MockVehicle(Looping):
                 or c == mavlink2.MAV_CMD_GET_HOME_POSITION:
             self._command_ack(msg, accepted)  # both real stacks answer with their home once they have one
             if self.ready:
-                lat, lon, alt = self.home
-                self._send(mavlink2.MAVLink_home_position_message(
-                    round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
+                self._send_home()
         elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 148) or \
                 c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._command_ack(msg, accepted)
             self._send_autopilot_version()
         else:
             self._command_ack(msg, unsupported)
+
+    def _send_home(self) -> None:
+        lat, lon, alt = self.home
+        self._send(mavlink2.MAVLink_home_position_message(
+            round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0))
 
     def _send_autopilot_version(self) -> None:
         caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE

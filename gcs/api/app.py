@@ -14,13 +14,18 @@ from fastapi.openapi.utils import get_openapi
 
 from gcs.api import errors, guards
 from gcs.api.deps import Services, require_api_key
-from gcs.api.links import ConfiguredVehicles, LinkPolicy
+from gcs.api.links import LinkPolicy
 from gcs.api.metrics import ServiceMetrics
-from gcs.api.routes import health, missions, uploads, viewer
+from gcs.api.routes import flights, health, missions, uploads, viewer
+from gcs.api.routes import vehicles as vehicle_routes
 from gcs.api.streams import StatusFeed, StreamSlots
+from gcs.flights.runner import FlightRunner
+from gcs.flights.service import FleetOps
+from gcs.flights.store import FlightStore
 from gcs.jobs import PlanFunction, PlanRunner, UploadFunction, UploadRunner, default_upload_function
 from gcs.settings import ServiceSettings
 from gcs.store import Store
+from gcs.vehicles.hub import VehicleHub
 from planner.model import Mission
 from planner.validation import Limits
 
@@ -43,6 +48,7 @@ def create_app(
     settings = settings or ServiceSettings()
     settings.check_exposure()
     services = _services(settings, plan_fn, upload_fn)
+    fleet = _fleet_ops(settings, services)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -50,9 +56,12 @@ def create_app(
         resumed, failed = services.runner.start()
         if resumed or failed:
             log.warning("after restart: %d interrupted plans resumed, %d marked failed", resumed, failed)
+        if flown := fleet.start():
+            log.warning("after restart: monitoring of %d flights resumed", flown)
         try:
             yield
         finally:
+            fleet.stop()
             services.feed.close()
             services.runner.stop()
             services.uploads.stop()
@@ -60,10 +69,13 @@ def create_app(
 
     app = FastAPI(title="UAV mission planner", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.state.services = services
+    app.state.fleet_ops = fleet
     errors.install(app)
     auth = [Depends(require_api_key)]
     app.include_router(missions.router, dependencies=auth)
     app.include_router(uploads.router, dependencies=auth)
+    app.include_router(vehicle_routes.router, dependencies=auth)
+    app.include_router(flights.router, dependencies=auth)
     app.include_router(health.router)
     app.include_router(viewer.router)
     app.include_router(viewer.data_router, dependencies=auth)
@@ -87,8 +99,10 @@ def _services(settings: ServiceSettings, plan_fn: PlanFunction | None,
         planner_settings=planning.planner,
     )
     shutdown = threading.Event()
-    upload_runner = UploadRunner(
-        store, upload_fn or default_upload_function(sending.timeout, shutdown, sending.attempts, sending.home_limit),
+    vehicles = VehicleHub(settings.vehicles, settings.security.signing_keys, settings.flights.lost_after)
+    upload_runner = UploadRunner(  # an upload closes the vehicle's shared link while it talks to the vehicle itself
+        store, vehicles.releasing(
+            upload_fn or default_upload_function(sending.timeout, shutdown, sending.attempts, sending.home_limit)),
         workers=sending.workers, observer=metrics, cancel=shutdown, lease_seconds=replicas.lease_seconds,
         heartbeat_seconds=replicas.heartbeat_seconds, owner=runner.owner,
     )
@@ -96,12 +110,21 @@ def _services(settings: ServiceSettings, plan_fn: PlanFunction | None,
         max_tasks=caps.max_tasks, max_uavs=caps.max_uavs, max_obstacles=caps.max_obstacles,
         max_mesh_faces=caps.max_mesh_faces, max_request_bytes=caps.max_body_bytes,
     )
-    vehicles = ConfiguredVehicles(settings.vehicles)
     services = Services(settings, store, runner, upload_runner, metrics, limits, vehicles,
                         LinkPolicy.from_settings(settings, vehicles),
                         StatusFeed(lambda mission_ids: missions.snapshots(services, mission_ids)),
                         StreamSlots(caps.max_streams_per_client))
     return services
+
+
+def _fleet_ops(settings: ServiceSettings, services: Services) -> FleetOps:
+    """Flight operations over the service's shared vehicle links, each flight held under a replica lease."""
+    hub = services.vehicles
+    assert isinstance(hub, VehicleHub)
+    replicas = settings.replicas
+    runner = FlightRunner(FlightStore(services.store), hub, settings.flights, services.runner.owner,
+                          replicas.lease_seconds, replicas.heartbeat_seconds)
+    return FleetOps(hub, FlightStore(services.store), runner, settings.flights)
 
 
 def _add_guards(app: FastAPI, settings: ServiceSettings, metrics: ServiceMetrics) -> None:
