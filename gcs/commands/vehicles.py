@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if not vehicles:
         print("no vehicles: configure some ([vehicles] in the settings) or give --vehicle NAME=URL", file=sys.stderr)
         return 2
-    hub = VehicleHub(vehicles, settings.signing_keys, settings.flights.lost_after)
+    hub = VehicleHub(vehicles, settings.security.signing_keys, settings.flights.lost_after)
     hub.start()
     try:
         time.sleep(args.wait)
