@@ -384,6 +384,10 @@ class Spline(_Strict):
     control_points: list[Vec3]
 
 
+NO_OBSTACLE_CLEARANCE = 1e6
+"""Metres reported as a leg's clearance when no obstacle exists to measure it against."""
+
+
 class Leg(_Strict):
     """One flown node-to-node segment of a route."""
 
@@ -395,12 +399,21 @@ class Leg(_Strict):
     planned_time: float = Field(description="Matrix travel time c_u(p, q), seconds.")
     duration: float = Field(description="Time-scaled flight time of the smoothed leg, seconds.")
     max_curvature: float = Field(description="Max curvature of the flown geometry by eq. 25, 1/m.")
-    min_clearance: float = Field(description="Minimum obstacle clearance of the flown geometry, metres.")
+    min_clearance: float = Field(description="Minimum obstacle clearance of the flown geometry, metres "
+                                 f"({NO_OBSTACLE_CLEARANCE:g} where the world has no obstacle: JSON has no infinity).")
     fallback: str | None = Field(None, description="Why the leg fell back to a safer shape, if it did.")
     hold: float = Field(0.0, ge=0, description="Hover at the leg's end before the next leg, seconds: the task's "
                         "service time plus any deconfliction hold (0 back at the depot).")
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    @field_validator("min_clearance", mode="before")
+    @classmethod
+    def _no_obstacle(cls, value: object) -> object:
+        """An empty world's clearance is unbounded: reported as NO_OBSTACLE_CLEARANCE."""
+        if isinstance(value, (int, float)) and value == math.inf:
+            return NO_OBSTACLE_CLEARANCE
+        return value
 
 
 class Trajectory(_Strict):

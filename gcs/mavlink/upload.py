@@ -16,7 +16,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
-import numpy as np
 import pymap3d
 
 from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
@@ -239,12 +238,7 @@ def upload_world(mission: Mission, options: UploadOptions) -> World | None:
     """
     if not (options.build.keep_clearance and mission.obstacles):
         return None
-    world = World.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
-    # the World builds its segment index on the first segment query, and that lazy build is not thread-safe:
-    # build it here, before the upload's vehicle threads share the world
-    depot = np.asarray([mission.depot.position], dtype=np.float64)
-    world.segment_is_clear(depot, depot, 0.0)
-    return world
+    return World.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
 
 
 def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | None,
@@ -257,6 +251,8 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
     if uav_plan is None:
         raise MissionBuildError(f"{uav}: not in the plan (plan has {', '.join(u.uav for u in plan.uavs)})")
     built = build_mission(uav_plan, mission, autopilot, options.build, world=world)
+    if not (options.fence or options.rally):  # fitting a fence to a city costs seconds: only when asked for
+        return VehiclePlans(built, [], [], [], None, [], {"fence": "no fence asked for", "rally": "no rally asked for"})
     fp = build_fence(plan, mission, built.autopilot, options.fence_options)
     skipped: dict[str, str] = {}
     for name, wanted, fits in (("fence", options.fence, bool(fp.fence)), ("rally", options.rally, bool(fp.rally))):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -130,15 +131,20 @@ class World:
         # asking about points in a 5,000-footprint city never pays for them).
         self._pending_pieces: tuple[list[FloatArray], list[tuple[float, float]], list[int]] | None = (
             prism_rings, prism_z, prism_owner)
+        self._pieces_lock = threading.Lock()
         self._tri = np.concatenate([t for t, _ in meshes]) if meshes else np.zeros((0, 3, 3))
         self._scene: FclScene | None = None
         self._index_obstacles()
 
     def _ensure_pieces(self) -> None:
-        if self._pending_pieces is not None:
-            rings, pz, owner = self._pending_pieces
-            self._pending_pieces = None
-            self._build_pieces(rings, pz, owner)
+        """Build the segment index on first use, once, even when threads share the world (an upload's)."""
+        if self._pending_pieces is None:
+            return
+        with self._pieces_lock:
+            if self._pending_pieces is not None:
+                rings, pz, owner = self._pending_pieces
+                self._build_pieces(rings, pz, owner)
+                self._pending_pieces = None
 
     # ------------------------------------------------------------------------------------------
     # Construction

@@ -168,7 +168,8 @@ def start_flight(mission_id: MissionId, body: FlightRequest, services: ServicesD
     with ThreadPoolExecutor(max_workers=min(16, len(body.vehicles))) as pool:
         results = dict(zip(body.vehicles, pool.map(check, list(body.vehicles)), strict=True))
     checks = {u: r.as_dict() for u, r in results.items()}
-    request = {**body.model_dump(mode="json"), "checks": checks, "path_db_dir": str(services.settings.planning.path_db_dir)}
+    request = {**body.model_dump(mode="json"), "checks": checks,
+               "path_db_dir": str(services.settings.planning.path_db_dir)}
     chosen = {u: (body.vehicles[u].vehicle, r.autopilot or "px4") for u, r in results.items()}
     vehicles = new_vehicle_flights(plan, chosen)
     refused = [ProblemOut(path=f"vehicles.{u}", kind=f["check"], message=f"{body.vehicles[u].vehicle}: {f['message']}")
