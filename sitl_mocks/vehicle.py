@@ -1178,12 +1178,16 @@ class MockVehicle(Looping):
 
     def _land_at(self, ground: np.ndarray, h: float, advance: bool) -> None:
         """Land at ``ground`` (ENU, z ignored): ArduCopter flies there first, then descends; PX4 descends
-        while it closes on it. The descent rate is the stack's for the height (``Navigation.descent_rate``)."""
+        while it closes on it, after first flying there at its height when it is farther than its acceptance
+        radius (navigator's MOVE_TO_LAND work item, ``Mission::do_need_move_to_land``). The descent rate is the
+        stack's for the height (``Navigation.descent_rate``)."""
         nav = self.navigation()
         height = float(self.position[2])
         off = float(np.linalg.norm(self.position[:2] - ground[:2]))
-        if self.personality == "ardupilot" and self._nav_phase != "descend":
-            if off > 0.2 or float(np.linalg.norm(self.velocity)) > 0.3:
+        if self._nav_phase != "descend":
+            far = (off > 0.2 or float(np.linalg.norm(self.velocity)) > 0.3) if self.personality == "ardupilot" \
+                else off > nav.radius
+            if far:
                 self._move_towards(np.array([ground[0], ground[1], height]), h)
                 return
             self._nav_phase = "descend"

@@ -18,11 +18,17 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.mavlink.transport import Message, Transport, TransportError, mavlink2, open_transport
 from gcs.settings import ConfiguredVehicle
 from gcs.vehicles.state import LiveState
+
+if TYPE_CHECKING:
+    from gcs.jobs import UploadFunction
+    from gcs.mavlink.upload import VehicleLink
+    from gcs.store import VehicleState
+    from planner.model import Mission, Plan
 
 log = logging.getLogger("gcs.vehicles")
 
@@ -313,12 +319,13 @@ class VehicleHub:
                     stack.enter_context(link.released())
             yield
 
-    def releasing(self, upload: Callable[..., Any]) -> Any:
-        """An upload function (``gcs.jobs.UploadFunction``) that runs with the hub's links of its vehicles
-        closed: the upload opens each vehicle itself, and a vehicle answers one ground station per link."""
+    def releasing(self, upload: UploadFunction) -> UploadFunction:
+        """An upload function that runs with the hub's links of its vehicles closed: the upload opens each
+        vehicle itself, and a vehicle answers one ground station per link."""
 
-        def run(plan: Any, mission: Any, vehicles: Mapping[str, Mapping[str, Any]], on_vehicle: Any) -> Any:
-            with self.released([str(v.get("url")) for v in vehicles.values()]):
+        def run(plan: Plan, mission: Mission, vehicles: Mapping[str, VehicleLink],
+                on_vehicle: Callable[[str, VehicleState], None]) -> Mapping[str, VehicleState]:
+            with self.released([v.url for v in vehicles.values()]):
                 return upload(plan, mission, vehicles, on_vehicle)
 
         return run
