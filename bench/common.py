@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import sys
 from pathlib import Path
+from typing import Any
 
 
 def machine() -> str:
@@ -18,3 +21,12 @@ def machine() -> str:
     except OSError:
         pass
     return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
+
+
+def publish(out: Path, stem: str, text: str, command: str, result: dict[str, Any]) -> None:
+    """Write a benchmark's report as ``stem.md`` and its figures as ``stem.json`` (with the command and the
+    machine), and print the report."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{stem}.md").write_text(text)
+    (out / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine(), **result}, indent=2))
+    sys.stdout.write(text)

@@ -20,15 +20,13 @@ the one with the most unserved tasks then. Writes docs/bench/replan.md (+ .json)
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from bench.common import machine
+from bench.common import machine, publish
 from gcs.mavlink.protocol import LinkTiming
 from gcs.mavlink.upload import UploadOptions, UploadResult, upload_fleet
 from planner.model import Mission, Plan
@@ -226,12 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     if (args.preset, args.seed, args.at) != ("paper-60-6", 1, 0.4):
         command += f" --preset {args.preset} --seed {args.seed} --at {args.at:g}"
     res = run(args.preset, args.seed, args.at, 1 if args.quick else 3)
-    OUT.mkdir(parents=True, exist_ok=True)
-    stem = "replan_quick" if args.quick else "replan"
-    text = report(res, command)
-    (OUT / f"{stem}.md").write_text(text)
-    (OUT / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine(), **res}, indent=2))
-    sys.stdout.write(text)
+    publish(OUT, "replan_quick" if args.quick else "replan", report(res, command), command, res)
     return 0
 
 

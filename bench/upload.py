@@ -11,9 +11,7 @@ run of the same process. Writes docs/bench/upload.md (+ .json).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import sys
 import threading
 import time
 from collections.abc import Iterable
@@ -21,7 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from bench.common import machine
+from bench.common import machine, publish
 from gcs.mavlink.items import Autopilot, MissionItem, MissionType
 from gcs.mavlink.protocol import LinkTiming, MissionProtocolError
 from gcs.mavlink.upload import PymavlinkBackend, UploadOptions, upload_fleet, verify
@@ -184,12 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     command = "python -m bench.upload" + (" --quick" if args.quick else "")
     res = run(args.quick)
-    OUT.mkdir(parents=True, exist_ok=True)
-    stem = "upload_quick" if args.quick else "upload"
-    text = report(res, args.quick, command)
-    (OUT / f"{stem}.md").write_text(text)
-    (OUT / f"{stem}.json").write_text(json.dumps({"command": command, "machine": machine(), **res}, indent=2))
-    sys.stdout.write(text)
+    publish(OUT, "upload_quick" if args.quick else "upload", report(res, args.quick, command), command, res)
     return 0
 
 
