@@ -240,8 +240,13 @@ class TrajectoryOptions:
     stream_timeout: float = 1.0  # trajectory seconds without a sent setpoint before the watchdog acts
     failsafe: Literal["hold", "rtl"] = "hold"
     start_timeout: float = 20.0  # wall seconds to connect, arm and switch mode
-    land_timeout: float = 10.0  # trajectory seconds after the end to wait for touchdown before disarming
-    touchdown_height: float = 0.05  # metres above home (and < 0.3 m/s) that count as landed
+    # trajectory seconds to wait for touchdown, counted from when the vehicle is within land_radius (horizontally)
+    # of its last setpoint past the end (a vehicle that trails the plan gets there late); approach_timeout:
+    # trajectory seconds past the end a vehicle not yet there is waited for
+    land_timeout: float = 10.0
+    land_radius: float = 2.0
+    approach_timeout: float = 30.0
+    touchdown_height: float = 0.05  # metres above home (and < 0.3 m/s) that count as landed (no land detector)
     clock: Literal["vehicle", "wall"] = "vehicle"  # what trajectory time runs on (see VehicleClock)
     takeoff_altitude: float = 1.0  # m: both stacks climb here (ArduPilot by NAV_TAKEOFF) before the clock runs
     navigation: bool = True  # set the navigation parameters (limits of GUIDED / OFFBOARD shaping) first
@@ -384,6 +389,7 @@ class VehicleClock:
         self.last_heartbeat: Message | None = None  # the newest HEARTBEAT of the autopilot (component 1)
         self.last_heartbeat_at = time.monotonic()  # when it arrived
         self.last_position: Message | None = None  # the newest GLOBAL_POSITION_INT
+        self.landed_state: int | None = None  # the newest EXTENDED_SYS_STATE.landed_state (None: none, or 0)
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read, daemon=True, name=f"vehicle-clock-{system_id}")
         self._reader.start()
@@ -402,6 +408,8 @@ class VehicleClock:
                     self.last_heartbeat, self.last_heartbeat_at = msg, time.monotonic()
                 elif kind == "GLOBAL_POSITION_INT":
                     self.last_position = msg
+                elif kind == "EXTENDED_SYS_STATE":
+                    self.landed_state = int(msg.landed_state) or None  # 0: MAV_LANDED_STATE_UNDEFINED
                 boot = getattr(msg, "time_boot_ms", None)
                 if boot is not None:
                     now, t = time.monotonic(), boot / 1000.0
@@ -554,6 +562,7 @@ class _Stream:
         self.transport, self.link, self.autopilot, self.track = transport, link, autopilot, track
         self.frame, self.home, self.options, self.clock = frame, home, options, clock
         self.floor: tuple[float, float] | None = None  # (height above home, until trajectory time)
+        self.descent = 0.0  # m/s: past the end, the last position sinks at this rate (see message)
         self.home_local = np.zeros(3)  # PX4: ENU of its home in its local (EKF origin) frame, HOME_POSITION x, y, z
         self.stop = threading.Event()
         self.sent = 0
@@ -573,6 +582,13 @@ class _Stream:
         if self.floor is not None and tau < self.floor[1] and rel[2] < self.floor[0]:
             rel[2], vel[2], acc[2] = self.floor[0], 0.0, 0.0  # hold the take-off height until the
             pos = rel + self.home  # trajectory climbs through it
+        if self.descent > 0.0 and tau > (end := self.track.end):
+            # PX4's land detector sees ground contact only while its setpoint commands a descent
+            # (MulticopterLandDetector: low thrust and trajectory_setpoint.vz above its threshold): a still
+            # ground setpoint leaves a vehicle that reaches the pad after the plan's end never "landed"
+            rel[2] -= self.descent * (tau - end)
+            vel[2] = -self.descent
+            pos = rel + self.home
         if self.autopilot == "px4":  # local NED: the EKF origin, home at home_local in it
             loc = rel + self.home_local
             return mavlink2.MAVLink_set_position_target_local_ned_message(
@@ -829,6 +845,7 @@ class _Vehicle:
         self.client = client = connect(self.link, self.options.start_timeout, transport=self.vclock)
         if self.autopilot == "px4":
             _streams(client, PX4_QUIET, -1)
+            _streams(client, ("EXTENDED_SYS_STATE",), 1e6 / 5)  # its land detector: the touchdown (_Touchdown)
         _ask_position(client, self.options.telemetry_hz)
         if self.options.navigation:
             self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
@@ -837,6 +854,8 @@ class _Vehicle:
         self.stream = _Stream(client.transport, self.link, self.autopilot, self.track, self.flight.frame,
                               self.flight.home, self.options, self.tau)
         self.stream.hold_floor(self.options.takeoff_altitude)
+        if self.autopilot == "px4":
+            self.stream.descent = _land_speed(self.flight.mission, self.uav)
         if self.autopilot == "ardupilot":
             set_mode(client, self.autopilot, "guided")
         else:
@@ -923,28 +942,46 @@ class _Vehicle:
         raise MissionProtocolError(FailureKind.TIMEOUT, f"did not reach the take-off height {h:g} m")
 
     def _track(self) -> None:
-        """Follow the trajectory to its end, then hold the last (ground) setpoint until touchdown."""
+        """Follow the trajectory to its end, then hold the last (ground) setpoint until touchdown: up to
+        ``land_timeout`` from when the vehicle is within ``land_radius`` of it (``approach_timeout`` at most)."""
         assert self.vclock is not None and self.stream is not None and self.track is not None
         self._enter(Phase.TRACKING)
-        watch = _Watchdog(self.autopilot, self.options, self.vclock, self.stream)
-        down = _Touchdown(self.options)
+        o = self.options
+        watch = _Watchdog(self.autopilot, o, self.vclock, self.stream)
+        down = _Touchdown(o, detector=self.autopilot == "px4")
         seen: Message | None = None
-        while not (down.landed and self.tau() >= self.track.end) and self.tau() < self.track.end + \
-                self.options.land_timeout:
+        near: float | None = None  # trajectory time the vehicle was first within land_radius after the end
+        while True:
+            tau = self.tau()
+            end = self.track.end
+            if tau >= end and down.landed:
+                break
+            if tau >= (near + o.land_timeout if near is not None else end + max(o.approach_timeout, o.land_timeout)):
+                break
             self._check()
             self.vclock.drain()  # judged on the newest of each, dated on arrival: a backlog must not lag it
             time.sleep(0.02)
             watch.check()
             tau = self.tau()
-            if tau >= self.track.end and self.res.phase is Phase.TRACKING:
+            if tau >= end and self.res.phase is Phase.TRACKING:
                 self._enter(Phase.LANDING)
             pos_msg = self.vclock.last_position
             if pos_msg is not None and pos_msg is not seen:
                 seen = pos_msg
-                down.update(pos_msg, tau >= self.track.end and self.vclock.now() is not None)
+                ended = tau >= end and self.vclock.now() is not None
+                down.update(pos_msg, ended, self.vclock.landed_state)
+                if ended and near is None and self._off_the_end(pos_msg) <= o.land_radius:
+                    near = max(tau, end)
                 self._report(pos_msg, tau)
         self.res.completed = True
         self.res.landed = down.landed
+
+    def _off_the_end(self, pos_msg: Message) -> float:
+        """Horizontal metres between the vehicle and its trajectory's last position."""
+        assert self.track is not None
+        here = self.flight.frame.to_local(np.array([pos_msg.lat * 1e-7, pos_msg.lon * 1e-7,
+                                                    self.flight.mission.origin.alt]))
+        return float(np.linalg.norm(here[:2] - self.track.arrays[1][-1][:2]))
 
     def _report(self, pos_msg: Message, tau: float) -> None:
         if self.flight.on_sample is None:
@@ -965,7 +1002,8 @@ class _Vehicle:
     def _land(self) -> None:
         """Disarm after touchdown (LANDED), or report the vehicle left holding its last setpoint."""
         if not self.res.landed:
-            self.res.notes.append(f"no touchdown {self.options.land_timeout:g} s after the end: left armed, holding")
+            self.res.notes.append(f"no touchdown {self.options.land_timeout:g} s after reaching the last setpoint "
+                                  f"(or {self.options.approach_timeout:g} s after the end): left armed, holding")
             return
         self._disarm_when_landed()
         self._enter(Phase.LANDED)
@@ -1035,21 +1073,26 @@ class _Watchdog:
 
 
 class _Touchdown:
-    """Touchdown from GLOBAL_POSITION_INT: at the touchdown height and slow, or (PX4 v1.16.0, whose height on
-    the pad reads up to +0.6 m) at rest for 1.5 s of its own time after the trajectory ended on the ground."""
+    """Touchdown after the end: by the vehicle's own land detector where it reports one and the stack has one
+    that can be trusted in this mode (PX4: EXTENDED_SYS_STATE.landed_state ON_GROUND), else from
+    GLOBAL_POSITION_INT: at the touchdown height and slow, or at rest for 1.5 s of its own time (a vehicle whose
+    height on the pad reads off)."""
 
-    def __init__(self, options: TrajectoryOptions) -> None:
-        self.options = options
+    def __init__(self, options: TrajectoryOptions, detector: bool) -> None:
+        self.options, self.detector = options, detector
         self.still_since: float | None = None
         self.landed = False
 
-    def update(self, pos_msg: Message, ended: bool) -> None:
+    def update(self, pos_msg: Message, ended: bool, landed_state: int | None) -> None:
         speed = float(np.linalg.norm([pos_msg.vx, pos_msg.vy, pos_msg.vz])) / 100.0
         boot = pos_msg.time_boot_ms / 1000.0
         if speed >= 0.2:
             self.still_since = None
         elif self.still_since is None:
             self.still_since = boot
+        if self.detector and landed_state is not None:  # a hovering vehicle is at rest too: its detector decides
+            self.landed = ended and landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+            return
         at_rest = ended and self.still_since is not None and boot - self.still_since >= 1.5
         low = pos_msg.relative_alt / 1000.0 <= self.options.touchdown_height and speed < 0.3
         self.landed = low or at_rest
@@ -1105,6 +1148,13 @@ def _ask_position(client: MissionClient, rate_hz: float) -> None:
     client.transport.send(mavlink2.MAVLink_command_long_message(
         client.target_system, client.target_component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
         mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1e6 / rate_hz, 0, 0, 0, 0, 0))
+
+
+def _land_speed(mission: Mission, uav: str) -> float:
+    """PX4's landing speed for the UAV, as ``set_navigation`` sets it (MPC_LAND_SPEED; 0.7 m/s, PX4's default,
+    for a UAV not in the mission)."""
+    own = next((u for u in mission.fleet if u.id == uav), None)
+    return navigation_parameters(own, "px4")["MPC_LAND_SPEED"][0] if own is not None else 0.7
 
 
 def _in_offboard(autopilot: Autopilot, custom_mode: int) -> bool:

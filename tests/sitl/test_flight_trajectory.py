@@ -25,7 +25,8 @@ def test_trajectory_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetF
     got = fly_trajectory(fleet, mission, autopilot, SPEEDUP, BASE_PORT)
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / f"flight_trajectory_{autopilot}.json").write_text(json.dumps(got, indent=2))
-    assert got["landed"], got
+    # the GCS's verdict and the vehicle's own land detector (the harness's link) agree: down and at rest
+    assert got["landed"] and got["on_ground"], got
     misses = [f"max error {got['max_error_m']} m > 2 m"] if got["max_error_m"] > 2.0 else []
     if abs(got["duration_ratio"] - 1.0) > 0.03:
         misses.append(f"duration ratio {got['duration_ratio']} outside 1 +- 0.03")
