@@ -119,7 +119,7 @@ def run(preset: str, seed: int, cache: Path | None = None) -> dict[str, Any]:
     t2 = time.perf_counter()
     dec = res.deconfliction
     assert dec is not None
-    flying = [p for p in res.uav_plans if p.legs]
+    flying = [t for t in res.uavs if t.legs]
     return {
         "preset": preset, "seed": seed, "uavs": len(mission.fleet), "flying": len(flying),
         "min_separation_setting_m": mission.planner.smoothing.min_separation,
@@ -131,7 +131,7 @@ def run(preset: str, seed: int, cache: Path | None = None) -> dict[str, Any]:
         "max_delay_s": max(dec.delays), "delayed_uavs": sum(d > 0 for d in dec.delays),
         "holds_s": sum(map(sum, dec.holds)),
         "stage12_s": t1 - t0, "stage3_s": t2 - t1,
-        "over_budget": [p.uav for p in res.uav_plans if p.over_budget],
+        "over_budget": [mission.fleet[u].id for u in res.over_budget],
     }
 
 

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import numpy as np
 
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
-from planner.model import Mission, Plan, PlanNode, Routes, Unassigned
+from planner.model import Leg, Mission, Plan, PlanNode, Routes, UavPlan, Unassigned
 from planner.parallel import Executor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import PathStore
@@ -16,7 +17,7 @@ from planner.paths.travel import FleetProblem
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PlannerSettings, merged
-from planner.smoothing import SmoothingResult, smooth_routes
+from planner.smoothing import SmoothedLeg, SmoothingResult, smooth_routes
 from planner.world.world import World
 
 REPAIR_ROUNDS = 2
@@ -70,7 +71,7 @@ def plan_mission(
         t2 = time.perf_counter()
         smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress)
         timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t2
-        over = [p.uav for p in smoothed.uav_plans if p.over_budget]
+        over = [mission.fleet[u].id for u in smoothed.over_budget]
         if not over or attempt == REPAIR_ROUNDS:
             break
         warnings.append(
@@ -79,7 +80,7 @@ def plan_mission(
         )
         problem = problem.with_legs(smoothed.realised_leg_times)  # re-route with the realised leg times
     timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
-    return _assemble(mission, pairwise, problem, routes, smoothed, timings, warnings)
+    return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
 
 
 def _assemble(
@@ -88,15 +89,17 @@ def _assemble(
     problem: FleetProblem,
     routes: Routes,
     smoothed: SmoothingResult,
+    sample_dt: float,
     timings: dict[str, float],
     warnings: list[str],
 ) -> Plan:
+    """The contract's ``Plan``: F of eq. 6 on the last routing problem, the UAV plans from stage 3."""
     ids = mission.node_ids()
     unassigned = [
         Unassigned(task=ids[int(u.task)] if isinstance(u.task, int) else u.task, reason=u.reason)
         for u in routes.unassigned
     ]
-    over = [p.uav for p in smoothed.uav_plans if p.over_budget]
+    over = [mission.fleet[u].id for u in smoothed.over_budget]
     if over:
         warnings.append(f"still over budget after {REPAIR_ROUNDS} repair rounds: {', '.join(over)}")
     return Plan(
@@ -104,7 +107,7 @@ def _assemble(
         origin=mission.origin,
         nodes=plan_nodes(mission),
         objective=evaluate_routes(problem, routes.routes),
-        uavs=smoothed.uav_plans,
+        uavs=uav_plans(mission, pairwise.problem, smoothed, sample_dt),
         unassigned=unassigned,
         timings={
             k: round(v, 4) for k, v in ({f"stage1.{k}": v for k, v in pairwise.timings.items()} | timings).items()
@@ -112,6 +115,41 @@ def _assemble(
         min_separation=smoothed.min_separation,
         warnings=[*warnings, *smoothed.warnings],
     )
+
+
+def uav_plans(mission: Mission, problem: FleetProblem, smoothed: SmoothingResult, sample_dt: float) -> list[UavPlan]:
+    """The contract's ``UavPlan`` of every UAV from stage 3's trajectories; route cost and each leg's
+    planned time are stage 1's matrix times (eq. 4, eq. 9), the trajectory is sampled every ``sample_dt``."""
+    ids = mission.node_ids()
+    out = []
+    for u, (uav, flown) in enumerate(zip(mission.fleet, smoothed.uavs, strict=True)):
+        route, tr = flown.route, flown.timed
+        tasks = [ids[i] for i in route if i != 0]
+        cost = sum(problem.travel(u, p, q) or 0.0 for p, q in itertools.pairwise(route))
+        cost += sum(float(problem.service[i]) for i in route if i != 0)
+        if tr is None:
+            out.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost))
+            continue
+        legs = [_leg(ids[p], ids[q], leg, prof.duration, problem.travel(u, p, q) or 0.0, hold)
+                for (p, q), leg, prof, hold in zip(itertools.pairwise(route), flown.legs, tr.profiles, tr.holds,
+                                                    strict=True)]
+        out.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost, realised_duration=tr.duration,
+                           departure_delay=tr.delay, over_budget=flown.over_budget, legs=legs,
+                           trajectory=tr.sample(sample_dt)))
+    return out
+
+
+def _leg(start: str, end: str, leg: SmoothedLeg, duration: float, planned_time: float, hold: float) -> Leg:
+    """The contract's ``Leg``: the smoothed shape (a cubic spline, or the raw polyline where it is flown
+    as one) with its flown duration and the hold after it."""
+    return Leg.model_validate({
+        "from": start, "to": end,
+        "raw_path": [tuple(map(float, w)) for w in leg.raw],
+        "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
+        "length": leg.length, "planned_time": planned_time, "duration": duration,
+        "max_curvature": leg.max_curvature, "min_clearance": leg.min_clearance, "fallback": leg.fallback,
+        "hold": float(hold),
+    })
 
 
 def plan_nodes(mission: Mission) -> list[PlanNode]:

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.model import UAV, Leg, Mission, Routes, UavPlan
+from planner.model import UAV, Mission, Routes
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import SmoothingSettings
@@ -27,18 +27,49 @@ FLY_THROUGH_COS = 0.5  # a node where the raw path turns by more than 60 degrees
 
 
 @dataclass(frozen=True)
-class SmoothingResult:
-    """What stage 3 returns; ``realised_leg_times[(u, p, q)]`` is the flown time of leg p -> q of UAV u,
-    the input to re-route with (stage 2 again) when a UAV is ``over_budget``."""
+class UavTrajectory:
+    """Stage 3's result for one UAV: its route, the smoothed legs and the deconflicted timed route
+    (``None`` for an idle UAV), and whether the flown duration breaks its endurance."""
 
-    uav_plans: list[UavPlan]
+    route: list[int]
+    legs: list[SmoothedLeg]
+    timed: TimedRoute | None
+    over_budget: bool = False
+
+
+@dataclass(frozen=True)
+class SmoothingResult:
+    """What stage 3 returns: one ``UavTrajectory`` per UAV (fleet order), the closest approach, the
+    makespan increase of deconfliction and the warnings. The pipeline builds the contract from it."""
+
+    uavs: list[UavTrajectory]
     min_separation: float
     makespan_increase: float
-    realised_leg_times: dict[tuple[int, int, int], float]
     warnings: list[str]
-    legs: list[list[SmoothedLeg]] = field(default_factory=list)
-    timed: list[TimedRoute | None] = field(default_factory=list)
     deconfliction: Deconfliction | None = None
+
+    @property
+    def legs(self) -> list[list[SmoothedLeg]]:
+        return [t.legs for t in self.uavs]
+
+    @property
+    def timed(self) -> list[TimedRoute | None]:
+        return [t.timed for t in self.uavs]
+
+    @property
+    def over_budget(self) -> list[int]:
+        """Indices of the UAVs whose flown duration breaks their endurance."""
+        return [u for u, t in enumerate(self.uavs) if t.over_budget]
+
+    @property
+    def realised_leg_times(self) -> dict[tuple[int, int, int], float]:
+        """``[(u, p, q)]``: the flown time of leg p -> q of UAV u, the input to re-route with (stage 2
+        again) when a UAV is over budget."""
+        return {
+            (u, t.route[k], t.route[k + 1]): prof.duration
+            for u, t in enumerate(self.uavs) if t.timed is not None
+            for k, prof in enumerate(t.timed.profiles)
+        }
 
 
 def _direction(v: FloatArray) -> FloatArray:
@@ -161,60 +192,31 @@ def smooth_routes(
         warnings += warn
     dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt,
                      endurance=[uav.endurance for uav in mission.fleet])
-    plans: list[UavPlan] = []
-    leg_times: dict[tuple[int, int, int], float] = {}
-    for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True)):
-        if tr is not None:
-            tr = timed[u] = dec.apply(u, tr)
-        plans.append(_uav_plan(mission, pairwise, u, route, legs, tr, dec, settings, leg_times, warnings))
+    uavs = [_deconflicted(mission, u, route, legs, dec, tr, warnings)
+            for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True))]
     progress("stage3", n_legs, n_legs)
     sep = dec.min_separation if math.isfinite(dec.min_separation) else 1e9
     if dec.makespan_increase > 0:
         warnings.append(f"deconfliction: departures staggered (max delay {max(dec.delays):.1f} s) and "
                         f"{sum(h > 0 for hs in dec.holds for h in hs)} holds, makespan "
                         f"+{100 * dec.makespan_increase:.2f} %, closest approach {sep:.1f} m")
-    return SmoothingResult(plans, sep, dec.makespan_increase, leg_times, warnings, all_legs, timed, dec)
+    return SmoothingResult(uavs, sep, dec.makespan_increase, warnings, dec)
 
 
-def _uav_plan(
-    mission: Mission,
-    pairwise: PairwisePaths,
-    u: int,
-    route: list[int],
-    legs: list[SmoothedLeg],
-    tr: TimedRoute | None,
-    dec: Deconfliction,
-    settings: SmoothingSettings,
-    leg_times: dict[tuple[int, int, int], float],
-    warnings: list[str],
-) -> UavPlan:
-    """The contract's ``UavPlan`` of one (deconflicted) UAV; its flown leg times go into ``leg_times``."""
-    problem, ids, uav = pairwise.problem, mission.node_ids(), mission.fleet[u]
-    tasks = [ids[i] for i in route if i != 0]
-    cost = sum(problem.travel(u, p, q) or 0.0 for p, q in itertools.pairwise(route))
-    cost += sum(float(problem.service[i]) for i in route if i != 0)
+def _deconflicted(mission: Mission, u: int, route: list[int], legs: list[SmoothedLeg], dec: Deconfliction,
+                  tr: TimedRoute | None, warnings: list[str]) -> UavTrajectory:
+    """UAV u with its departure delay and holds applied and its endurance re-checked (eq. 5 on the
+    flown duration); its holds and a broken budget are reported in ``warnings``."""
     if tr is None:
-        return UavPlan(uav=uav.id, tasks=tasks, route_cost=cost)
+        return UavTrajectory(route, legs, None)
+    tr = dec.apply(u, tr)
+    uav, ids = mission.fleet[u], mission.node_ids()
     for k, h in enumerate(dec.holds[u]):
         if h > 0:
             warnings.append(f"deconfliction: {uav.id} holds {h:.1f} s at {ids[route[k + 1]]} before leg "
                             f"{route[k + 1]}->{route[k + 2]} (cheaper in makespan than a later departure)")
-    model_legs = []
-    for k, (leg, prof) in enumerate(zip(legs, tr.profiles, strict=True)):
-        p, q = route[k], route[k + 1]
-        leg_times[(u, p, q)] = prof.duration
-        model_legs.append(Leg.model_validate({
-            "from": ids[p], "to": ids[q],
-            "raw_path": [tuple(map(float, w)) for w in leg.raw],
-            "spline": leg.curve.to_model() if leg.curve.degree == 3 else None,
-            "length": leg.length, "planned_time": problem.travel(u, p, q) or 0.0,
-            "duration": prof.duration, "max_curvature": leg.max_curvature,
-            "min_clearance": leg.min_clearance, "fallback": leg.fallback, "hold": float(tr.holds[k]),
-        }))
     over = tr.duration > uav.endurance
     if over:
         warnings.append(f"{uav.id}: realised duration {tr.duration:.1f} s exceeds the endurance budget "
                         f"{uav.endurance:.1f} s; re-route with realised_leg_times")
-    return UavPlan(uav=uav.id, tasks=tasks, route_cost=cost, realised_duration=tr.duration,
-                   departure_delay=tr.delay, over_budget=over, legs=model_legs,
-                   trajectory=tr.sample(settings.sample_dt))
+    return UavTrajectory(route, legs, tr, over)

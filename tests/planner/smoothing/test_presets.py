@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from planner.fleet import solve_routes
+from planner.pipeline import uav_plans
 from planner.scenarios import generate
 from planner.smoothing import smooth_routes
 from planner.world.world import World
@@ -30,7 +31,7 @@ def test_preset_legs_certified_and_samples_within_limits(preset: str) -> None:
     settings = mission.planner.smoothing.model_copy(update={"sample_dt": DT})
     result = smooth_routes(mission, world, pairwise, routes, settings)
     n_legs = 0
-    for u, (legs, plan) in enumerate(zip(result.legs, result.uav_plans, strict=True)):
+    for u, (legs, plan) in enumerate(zip(result.legs, uav_plans(mission, pairwise.problem, result, DT), strict=True)):
         uav = mission.fleet[u]
         for leg in legs:
             n_legs += 1

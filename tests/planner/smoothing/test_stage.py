@@ -10,6 +10,7 @@ import pytest
 
 from planner.model import Mission, Routes, UavPlan
 from planner.paths.types import PairwisePaths
+from planner.pipeline import uav_plans
 from planner.settings import SmoothingSettings
 from planner.smoothing import SmoothingResult, smooth_routes
 from planner.smoothing.curve import Curve
@@ -24,13 +25,19 @@ def result(mission: Mission, world: World, pairwise: PairwisePaths, routes: Rout
     return smooth_routes(mission, world, pairwise, routes, SmoothingSettings(sample_dt=DT))
 
 
+@pytest.fixture(scope="module")
+def plans(mission: Mission, pairwise: PairwisePaths, result: SmoothingResult) -> list[UavPlan]:
+    """The contract's UAV plans, as the pipeline builds them from stage 3's result."""
+    return uav_plans(mission, pairwise.problem, result, DT)
+
+
 def _arrays(plan: UavPlan) -> tuple[np.ndarray, np.ndarray]:
     assert plan.trajectory is not None
     return np.asarray(plan.trajectory.t), np.asarray(plan.trajectory.position)
 
 
-def test_limits_hold_on_finite_differences_of_the_samples(mission: Mission, result: SmoothingResult) -> None:
-    for uav, plan in zip(mission.fleet, result.uav_plans, strict=True):
+def test_limits_hold_on_finite_differences_of_the_samples(mission: Mission, plans: list[UavPlan]) -> None:
+    for uav, plan in zip(mission.fleet, plans, strict=True):
         if not plan.legs:
             continue
         t, p = _arrays(plan)
@@ -50,9 +57,9 @@ def test_limits_hold_on_finite_differences_of_the_samples(mission: Mission, resu
 
 
 def test_routes_go_depot_to_depot_through_every_task(mission: Mission, routes: Routes,
-                                                       result: SmoothingResult) -> None:
+                                                       plans: list[UavPlan]) -> None:
     depot = np.asarray(mission.depot.position)
-    for route, plan in zip(routes.routes, result.uav_plans, strict=True):
+    for route, plan in zip(routes.routes, plans, strict=True):
         if not plan.legs:
             assert plan.trajectory is None and plan.tasks == []
             continue
@@ -67,9 +74,9 @@ def test_routes_go_depot_to_depot_through_every_task(mission: Mission, routes: R
             assert t[at].max() - t[at].min() >= task.service_time - 1e-6
 
 
-def test_legs_and_their_holds_add_up_to_the_flown_duration(mission: Mission, result: SmoothingResult) -> None:
+def test_legs_and_their_holds_add_up_to_the_flown_duration(mission: Mission, plans: list[UavPlan]) -> None:
     service = {t.id: t.service_time for t in mission.tasks}
-    for plan in result.uav_plans:
+    for plan in plans:
         if not plan.legs:
             continue
         assert [leg.hold >= service.get(leg.to, 0.0) for leg in plan.legs] == [True] * len(plan.legs)
@@ -86,10 +93,10 @@ def test_every_leg_is_certified(mission: Mission, world: World, result: Smoothin
             assert certify(world, pts_cert, mission.safety_margin + bound).ok
 
 
-def test_spline_in_the_plan_is_the_flown_curve(result: SmoothingResult) -> None:
+def test_spline_in_the_plan_is_the_flown_curve(result: SmoothingResult, plans: list[UavPlan]) -> None:
     from scipy.interpolate import BSpline
 
-    for plan, legs in zip(result.uav_plans, result.legs, strict=True):
+    for plan, legs in zip(plans, result.legs, strict=True):
         for model, leg in zip(plan.legs, legs, strict=True):
             if model.spline is None:
                 continue
@@ -98,8 +105,8 @@ def test_spline_in_the_plan_is_the_flown_curve(result: SmoothingResult) -> None:
             assert np.allclose(spl(xi), leg.curve.points(xi))
 
 
-def test_separation_between_airborne_uavs(mission: Mission, result: SmoothingResult) -> None:
-    flying = [p for p in result.uav_plans if p.trajectory is not None]
+def test_separation_between_airborne_uavs(result: SmoothingResult, plans: list[UavPlan]) -> None:
+    flying = [p for p in plans if p.trajectory is not None]
     assert len(flying) >= 2
     grid = np.arange(0.0, max(p.departure_delay + p.realised_duration for p in flying), DT)
     tracks = []
@@ -123,7 +130,8 @@ def test_realised_leg_times_and_endurance(mission: Mission, world: World, pairwi
     tight = mission.model_copy(deep=True)
     tight.fleet[0].endurance = 30.0
     short = smooth_routes(tight, world, pairwise, routes, SmoothingSettings())
-    assert short.uav_plans[0].over_budget and not short.uav_plans[1].over_budget
+    assert short.over_budget == [0]
+    assert [p.over_budget for p in uav_plans(tight, pairwise.problem, short, DT)][:2] == [True, False]
     assert any("endurance" in w for w in short.warnings)
 
 
