@@ -13,9 +13,18 @@ import math
 import threading
 import time
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING
 
 from gcs.mavlink.items import MissionItem, MissionType
+from gcs.mavlink.mavsdk_api import (
+    Instance,
+    MissionRawPlugin,
+    Named,
+    ParamPlugin,
+    RawMissionItem,
+    System,
+    TelemetryPlugin,
+)
 from gcs.mavlink.protocol import (
     MISSION_RESULT_TEXT,
     PARAM_TYPE_REAL32,
@@ -26,6 +35,17 @@ from gcs.mavlink.protocol import (
 )
 from gcs.mavlink.transport import parse_url
 
+if TYPE_CHECKING:
+    from gcs.mavlink.upload import VehicleLink
+
+Table = dict[str, tuple[FailureKind, str]]
+
+
+def _as(kind: FailureKind, **sentences: str) -> Table:
+    """MAVSDK result names that all mean ``kind``, each with its sentence."""
+    return {name: (kind, text) for name, text in sentences.items()}
+
+
 # MissionRawResult names that are MAV_MISSION_RESULTs: the pymavlink path's sentences (protocol.py)
 _MISSION_RESULTS: dict[str, tuple[FailureKind, int]] = {
     "ERROR": (FailureKind.NACK, 1), "TOO_MANY_MISSION_ITEMS": (FailureKind.TOO_LARGE, 4),
@@ -34,31 +54,27 @@ _MISSION_RESULTS: dict[str, tuple[FailureKind, int]] = {
     "TRANSFER_CANCELLED": (FailureKind.CANCELLED, 15),
 }
 # the link's results, shared by the MissionRaw and Param plugins
-_LINK_RESULTS: dict[str, tuple[FailureKind, str]] = {
+_LINK_RESULTS: Table = {
     "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle stopped answering"),
-    "NO_SYSTEM": (FailureKind.LINK, "no vehicle connected"),
-    "CONNECTION_ERROR": (FailureKind.LINK, "the connection failed"),
+    **_as(FailureKind.LINK, NO_SYSTEM="no vehicle connected", CONNECTION_ERROR="the connection failed"),
 }
 # MissionRawResult name -> (kind, sentence)
-_RESULTS: dict[str, tuple[FailureKind, str]] = {
+_RESULTS: Table = {
     **{name: (kind, MISSION_RESULT_TEXT[code]) for name, (kind, code) in _MISSION_RESULTS.items()},
     **_LINK_RESULTS,
-    "BUSY": (FailureKind.NACK, "the vehicle is busy with another transfer"),
-    "NO_MISSION_AVAILABLE": (FailureKind.NACK, "the vehicle has no plan of this type"),
-    "MISSION_TYPE_NOT_CONSISTENT": (FailureKind.NACK, "items of mixed mission types"),
-    "PROTOCOL_ERROR": (FailureKind.NACK, "mission protocol error"),
-    "INT_MESSAGES_NOT_SUPPORTED": (FailureKind.NACK, "the vehicle does not support MISSION_ITEM_INT"),
+    **_as(FailureKind.NACK, BUSY="the vehicle is busy with another transfer",
+          NO_MISSION_AVAILABLE="the vehicle has no plan of this type",
+          MISSION_TYPE_NOT_CONSISTENT="items of mixed mission types", PROTOCOL_ERROR="mission protocol error",
+          INT_MESSAGES_NOT_SUPPORTED="the vehicle does not support MISSION_ITEM_INT"),
 }
 # ParamResult name -> (kind, sentence)
-_PARAM_RESULTS: dict[str, tuple[FailureKind, str]] = {
+_PARAM_RESULTS: Table = {
     **_LINK_RESULTS,
     "TIMEOUT": (FailureKind.TIMEOUT, "the vehicle did not confirm the value (no PARAM_VALUE with it)"),
-    "DOES_NOT_EXIST": (FailureKind.REFUSED, "the vehicle has no such parameter"),
-    "VALUE_OUT_OF_RANGE": (FailureKind.REFUSED, "the value is out of the parameter's range"),
-    "PERMISSION_DENIED": (FailureKind.REFUSED, "the vehicle denied the change"),
-    "READ_ONLY": (FailureKind.REFUSED, "the parameter is read-only"),
-    "WRONG_TYPE": (FailureKind.REFUSED, "the parameter has another type"),
-    "TYPE_MISMATCH": (FailureKind.REFUSED, "the parameter has another type"),
+    **_as(FailureKind.REFUSED, DOES_NOT_EXIST="the vehicle has no such parameter",
+          VALUE_OUT_OF_RANGE="the value is out of the parameter's range",
+          PERMISSION_DENIED="the vehicle denied the change", READ_ONLY="the parameter is read-only",
+          WRONG_TYPE="the parameter has another type", TYPE_MISMATCH="the parameter has another type"),
 }
 
 _log = logging.getLogger("mavsdk")
@@ -74,22 +90,23 @@ def route_mavsdk_logs() -> None:
 
     levels = {"DEBUG": logging.DEBUG, "INFO": logging.INFO, "WARN": logging.WARNING, "ERROR": logging.ERROR}
 
-    def handler(level: Any, message: str, file: str | None, line: int) -> bool:
-        _log.log(levels.get(getattr(level, "name", ""), logging.INFO), "%s", message)
+    def handler(level: Named, message: str, file: str | None, line: int) -> bool:
+        _log.log(levels.get(level.name, logging.INFO), "%s", message)
         return True
 
     log_subscribe(handler)
     _routed = True
 
 
-def to_mavsdk(item: MissionItem) -> Any:
+def to_mavsdk(item: MissionItem) -> RawMissionItem:
     from mavsdk.plugins.mission_raw.mission_raw import MissionItem as RawItem
 
-    return RawItem(item.seq, item.frame, item.command, item.current, item.autocontinue, item.param1, item.param2,
-                   item.param3, item.param4, item.x, item.y, item.z, item.mission_type)
+    made: RawMissionItem = RawItem(item.seq, item.frame, item.command, item.current, item.autocontinue, item.param1,
+                                   item.param2, item.param3, item.param4, item.x, item.y, item.z, item.mission_type)
+    return made
 
 
-def from_mavsdk(raw: Any) -> MissionItem:
+def from_mavsdk(raw: RawMissionItem) -> MissionItem:
     return MissionItem(seq=int(raw.seq), frame=int(raw.frame), command=int(raw.command), current=int(raw.current),
                        autocontinue=int(raw.autocontinue), param1=float(raw.param1), param2=float(raw.param2),
                        param3=float(raw.param3), param4=float(raw.param4), x=int(raw.x), y=int(raw.y),
@@ -112,17 +129,17 @@ def _param_error(exc: Exception, what: str) -> MissionProtocolError:
 class MavsdkBackend:
     """One vehicle through MAVSDK's MissionRaw plugin (the GCS role)."""
 
-    def __init__(self, link: Any, cancel: threading.Event) -> None:
+    def __init__(self, link: VehicleLink, cancel: threading.Event) -> None:
         if link.signing_key is not None:
             raise ValueError("MAVLink signing is not available through the MAVSDK backend; use pymavlink")
         parse_url(link.url)
         self.link = link
         self.cancel = cancel
-        self._mavsdk: Any = None
-        self._raw: Any = None
-        self._system: Any = None
-        self._param: Any = None
-        self._telemetry: Any = None
+        self._mavsdk: Instance | None = None
+        self._raw: MissionRawPlugin | None = None
+        self._system: System | None = None
+        self._param: ParamPlugin | None = None
+        self._telemetry: TelemetryPlugin | None = None
         self.home_timeout = 3.0  # seconds to wait for the vehicle's HOME_POSITION (MAVSDK asks for it itself)
         self.boot_grace = 6.0  # seconds after connecting in which NO_SPACE means "still booting"
         self._boot_grace_until = 0.0
@@ -156,8 +173,9 @@ class MavsdkBackend:
 
         # MAVSDK insists on exactly one current item (CURRENT_INVALID otherwise): the first
         raw = [to_mavsdk(replace(it, seq=k, current=int(k == 0))) for k, it in enumerate(items)]
-        call = {MissionType.MISSION: self._raw.upload_mission, MissionType.FENCE: self._raw.upload_geofence,
-                MissionType.RALLY: self._raw.upload_rally_points}[MissionType(mission_type)]
+        plugin = self._mission_raw()
+        call = {MissionType.MISSION: plugin.upload_mission, MissionType.FENCE: plugin.upload_geofence,
+                MissionType.RALLY: plugin.upload_rally_points}[MissionType(mission_type)]
         if progress:
             progress(0, len(items))
         while True:
@@ -177,8 +195,9 @@ class MavsdkBackend:
     def download(self, mission_type: int, progress: Progress | None) -> list[MissionItem]:
         from mavsdk.plugins.mission_raw.mission_raw import MissionRawError
 
-        call = {MissionType.MISSION: self._raw.download_mission, MissionType.FENCE: self._raw.download_geofence,
-                MissionType.RALLY: self._raw.download_rallypoints}[MissionType(mission_type)]
+        plugin = self._mission_raw()
+        call = {MissionType.MISSION: plugin.download_mission, MissionType.FENCE: plugin.download_geofence,
+                MissionType.RALLY: plugin.download_rallypoints}[MissionType(mission_type)]
         try:
             got = [from_mavsdk(r) for r in call()]
         except MissionRawError as exc:
@@ -193,11 +212,21 @@ class MavsdkBackend:
         """MAVSDK's MissionRaw does not expose plan ids."""
         return None
 
-    def _params(self) -> Any:
+    def _vehicle(self) -> System:
+        if self._system is None:
+            raise MissionProtocolError(FailureKind.LINK, "not connected (connect() first)")
+        return self._system
+
+    def _mission_raw(self) -> MissionRawPlugin:
+        if self._raw is None:
+            raise MissionProtocolError(FailureKind.LINK, "not connected (connect() first)")
+        return self._raw
+
+    def _params(self) -> ParamPlugin:
         if self._param is None:
             from mavsdk.plugins.param import Param
 
-            self._param = Param(self._system)
+            self._param = Param(self._vehicle())
         return self._param
 
     def get_param(self, name: str, param_type: int) -> float:
@@ -237,10 +266,11 @@ class MavsdkBackend:
         if self._telemetry is None:
             from mavsdk.plugins.telemetry import Telemetry
 
-            self._telemetry = Telemetry(self._system)
+            self._telemetry = Telemetry(self._vehicle())
+        telemetry = self._telemetry
         deadline = time.monotonic() + self.home_timeout
         while not self.cancel.is_set():
-            h = self._telemetry.home()
+            h = telemetry.home()
             lat, lon, alt = float(h.latitude_deg), float(h.longitude_deg), float(h.absolute_altitude_m)
             if math.isfinite(lat) and math.isfinite(lon) and (lat, lon) != (0.0, 0.0):
                 return lat, lon, alt if math.isfinite(alt) else 0.0
