@@ -6,13 +6,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
+from gcs.commands import Subcommands
 from gcs.commands.planning import add_planning_options, prepare
 from gcs.commands.validate import EXIT_INVALID
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "matrices", help="stage 1: certified pairwise paths and per-UAV travel-time matrices"
     )
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:
         pairwise = build_pairwise_paths(
-            mission, settings.paths, progress, ready.store, ready.executor, seed=settings.seed
+            mission, settings.paths, progress, ready.store, ready.executor, seed=settings.seed, world=ready.world
         )
     args.output.write_text(pairwise.instance.model_dump_json(by_alias=True, exclude_none=True))
     if args.paths is not None:

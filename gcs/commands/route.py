@@ -6,10 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 from pydantic import ValidationError
 
+from gcs.commands import Subcommands
 from gcs.commands.validate import EXIT_INVALID
 from gcs.console import progress_bar
 from planner.fleet import InstanceError, routing_method_names, solve_routes
@@ -18,7 +18,7 @@ from planner.paths.travel import FleetProblem
 from planner.validation import format_path
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "route", help="assign and route the tasks of a fleet instance (stage 2 only)"
     )
