@@ -3,6 +3,10 @@ writes (GeoJSON, QGC plans, Plotly figures). Each is validated or built where it
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, TypeAlias
 
 JsonObject = dict[str, Any]  # Any: a JSON value of any shape (the true boundary: the wire and the files)
+
+JsonValue: TypeAlias = "str | int | float | bool | Sequence[JsonValue] | Mapping[str, JsonValue] | None"
+"""A JSON value the service builds itself (read-only views, so a ``list[float]`` is one)."""

@@ -31,6 +31,7 @@ from pydantic_settings import (
 )
 
 from gcs.flights.settings import FlightSettings
+from gcs.jsontypes import JsonObject
 from planner.settings import PlannerSettings
 
 _DATA_DIR = Path(platformdirs.user_data_dir("uav-mission-planner"))
@@ -251,14 +252,14 @@ class _Nested(PydanticBaseSettingsSource):
     def get_field_value(self, field: FieldInfo, field_name: str) -> tuple[Any, str, bool]:  # Any: pydantic's API
         return self.inner.get_field_value(field, field_name)
 
-    def __call__(self) -> dict[str, Any]:  # Any: raw configuration values, validated by the model
+    def __call__(self) -> JsonObject:  # raw configuration values, validated by the model
         return nest_legacy(self.inner())
 
 
 class _NestedToml(TomlConfigSettingsSource):
     """The TOML file, its legacy flat keys moved into their sections."""
 
-    def __call__(self) -> dict[str, Any]:  # Any: raw configuration values, validated by the model
+    def __call__(self) -> JsonObject:  # raw configuration values, validated by the model
         return nest_legacy(super().__call__())
 
 
@@ -268,7 +269,7 @@ class _LegacyEnvironment(PydanticBaseSettingsSource):
     def get_field_value(self, field: FieldInfo, field_name: str) -> tuple[Any, str, bool]:  # Any: pydantic's API
         return None, field_name, False
 
-    def __call__(self) -> dict[str, Any]:  # Any: raw environment strings (JSON for lists and tables)
+    def __call__(self) -> JsonObject:  # raw environment strings (JSON for lists and tables)
         env = {k.upper(): v for k, v in os.environ.items()}
         out: dict[str, dict[str, object]] = {}
         for old, (section, new) in LEGACY_NAMES.items():

@@ -23,6 +23,7 @@ from typing import Any, TypedDict
 from sqlalchemy import (
     JSON,
     Boolean,
+    ColumnElement,
     Float,
     ForeignKey,
     Index,
@@ -39,8 +40,10 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, aliased, mapped_column, sessionmaker
+from sqlalchemy.pool import ConnectionPoolEntry
 
 from gcs.jsontypes import JsonObject
 
@@ -289,7 +292,7 @@ def make_engine(url: str, schema: str | None = None) -> Engine:
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
 
         @event.listens_for(engine, "connect")
-        def _pragmas(dbapi_conn: Any, _record: Any) -> None:  # Any: the DB-API driver's connection
+        def _pragmas(dbapi_conn: DBAPIConnection, _record: ConnectionPoolEntry) -> None:
             cur = dbapi_conn.cursor()
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=NORMAL")
@@ -297,7 +300,7 @@ def make_engine(url: str, schema: str | None = None) -> Engine:
             cur.close()
 
         return engine
-    connect_args: dict[str, Any] = {}  # Any: driver-specific DB-API arguments
+    connect_args: dict[str, str] = {}
     if schema:
         connect_args["options"] = f"-csearch_path={schema}"
     return create_engine(url, connect_args=connect_args, pool_size=10, max_overflow=20, pool_pre_ping=True)
@@ -626,8 +629,8 @@ class Store:
         """
         return self._reclaim(at_start=False, resume=resume, max_attempts=max_attempts)
 
-    def _gone(self, s: Session, table: Any, states: Sequence[str], at_start: bool,  # Any: JobRow or UploadRow
-              now: float) -> Any:  # Any: a SQLAlchemy condition
+    def _gone(self, s: Session, table: type[JobRow] | type[UploadRow], states: Sequence[str], at_start: bool,
+              now: float) -> ColumnElement[bool]:
         from gcs.replica import gone_here
 
         cond = [table.lease_expires_at < now]

@@ -6,7 +6,6 @@ import logging
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
@@ -23,6 +22,7 @@ from gcs.flights.runner import FlightRunner
 from gcs.flights.service import FleetOps
 from gcs.flights.store import FlightStore
 from gcs.jobs import PlanFunction, PlanRunner, UploadFunction, UploadRunner, default_upload_function
+from gcs.jsontypes import JsonObject
 from gcs.settings import ServiceSettings
 from gcs.store import Store
 from gcs.vehicles.hub import VehicleHub
@@ -142,7 +142,7 @@ def _add_guards(app: FastAPI, settings: ServiceSettings, metrics: ServiceMetrics
     app.add_middleware(guards.Observed, metrics=metrics)
 
 
-def _openapi(app: FastAPI) -> dict[str, Any]:  # Any: the OpenAPI document (JSON)
+def _openapi(app: FastAPI) -> JsonObject:
     """The generated schema plus the Mission body of POST /v1/missions, with the demo mission as example."""
     if app.openapi_schema:
         return app.openapi_schema

@@ -11,7 +11,6 @@ opened or after its request began, whichever is later. (The body's deadline is t
 from __future__ import annotations
 
 import asyncio
-from typing import Any
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
@@ -55,5 +54,4 @@ class HeaderDeadline(HttpToolsProtocol):
 
 def header_deadline_protocol(header_timeout: float) -> type[HeaderDeadline]:
     """The protocol class to give uvicorn as ``http=``."""
-    attrs: dict[str, Any] = {"header_timeout": header_timeout}  # Any: the class namespace type() takes
-    return type("HeaderDeadline", (HeaderDeadline,), attrs)
+    return type("HeaderDeadline", (HeaderDeadline,), {"header_timeout": header_timeout})

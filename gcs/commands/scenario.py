@@ -7,7 +7,8 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import Any
+
+from pydantic.main import IncEx
 
 from gcs.commands import Subcommands
 from planner.model import Origin
@@ -36,7 +37,7 @@ def _preset(name: str) -> str:
 
 
 # Geographic-input fields a generated mission does not use (kept out so its bytes stay as they were).
-_UNUSED: Any = {  # Any: a pydantic exclude spec (nested sets and dicts)
+_UNUSED: dict[str, IncEx | bool] = {
     "altitude_reference": True, "geojson": True, "geojson_settings": True, "depot": {"geo"},
     "tasks": {"__all__": {"geo"}}}
 

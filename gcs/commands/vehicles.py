@@ -12,10 +12,15 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
+
+from gcs.commands import Subcommands
+
+if TYPE_CHECKING:
+    from gcs.settings import ConfiguredVehicle
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("vehicles", help="the vehicles' live state from their own messages")
     p.add_argument("--vehicle", action="append", default=[], metavar="NAME=URL[,sysid=N][,autopilot=px4|ardupilot]",
                    help="a vehicle to open besides the configured ones")
@@ -25,7 +30,7 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def parse_named(spec: str) -> tuple[str, Any]:
+def parse_named(spec: str) -> tuple[str, ConfiguredVehicle]:
     """``NAME=URL[,sysid=N][,autopilot=px4|ardupilot]`` -> (name, ConfiguredVehicle)."""
     from gcs.settings import ConfiguredVehicle
 
@@ -33,7 +38,7 @@ def parse_named(spec: str) -> tuple[str, Any]:
         raise ValueError(f"--vehicle {spec!r}: expected NAME=URL")
     name, rest = spec.split("=", 1)
     url, *opts = rest.split(",")
-    fields: dict[str, Any] = {"url": url}
+    fields: dict[str, str | int] = {"url": url}
     for opt in opts:
         key, _, value = opt.partition("=")
         if key == "sysid" and value.isdigit():
@@ -42,7 +47,7 @@ def parse_named(spec: str) -> tuple[str, Any]:
             fields["autopilot"] = value
         else:
             raise ValueError(f"--vehicle {spec!r}: bad option {opt!r} (sysid=N, autopilot=px4|ardupilot)")
-    return name, ConfiguredVehicle(**fields)
+    return name, ConfiguredVehicle.model_validate(fields)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -12,12 +12,12 @@ import csv
 import io
 import json
 import math
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
 from gcs.imports import planner_block
-from gcs.jsontypes import JsonObject
+from gcs.jsontypes import JsonObject, JsonValue
 from gcs.mavlink.builder import BuildOptions, build_mission
 from gcs.mavlink.fence import FenceOptions, build_fence, footprint, obstacle_name
 from gcs.mavlink.geodesy import LocalFrame, to_e7
@@ -166,7 +166,7 @@ def _geojson(plan: Plan, mission: Mission) -> str:
     frame = LocalFrame.of(mission.origin)
     feats: list[JsonObject] = []
 
-    def feature(geom: JsonObject, **props: Any) -> None:  # Any: GeoJSON properties (any JSON value)
+    def feature(geom: JsonObject, **props: JsonValue) -> None:
         feats.append({"type": "Feature", "geometry": geom, "properties": props})
 
     positions = {t.id: t.position for t in mission.tasks}

@@ -1,6 +1,6 @@
 """The part of MAVSDK-Python 4.x that the MAVSDK backend calls, typed.
 
-MAVSDK-Python ships no type hints (every name it exports is ``Any`` to mypy). These protocols are the
+MAVSDK-Python ships no type hints (mypy sees every name it exports as untyped). These protocols are the
 adapter's side of the seam: the backend holds MAVSDK's objects under these types, so everything it
 does with them is checked, and a MAVSDK upgrade that renames a call fails here, in one place.
 """
