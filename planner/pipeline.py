@@ -130,7 +130,7 @@ def uav_plans(mission: Mission, problem: FleetProblem, smoothed: SmoothingResult
         if tr is None:
             out.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost))
             continue
-        legs = [_leg(ids[p], ids[q], leg, prof.duration, problem.travel(u, p, q) or 0.0, hold)
+        legs = [contract_leg(ids[p], ids[q], leg, prof.duration, problem.travel(u, p, q) or 0.0, hold)
                 for (p, q), leg, prof, hold in zip(itertools.pairwise(route), flown.legs, tr.profiles, tr.holds,
                                                     strict=True)]
         out.append(UavPlan(uav=uav.id, tasks=tasks, route_cost=cost, realised_duration=tr.duration,
@@ -139,9 +139,9 @@ def uav_plans(mission: Mission, problem: FleetProblem, smoothed: SmoothingResult
     return out
 
 
-def _leg(start: str, end: str, leg: SmoothedLeg, duration: float, planned_time: float, hold: float) -> Leg:
-    """The contract's ``Leg``: the smoothed shape (a cubic spline, or the raw polyline where it is flown
-    as one) with its flown duration and the hold after it."""
+def contract_leg(start: str, end: str, leg: SmoothedLeg, duration: float, planned_time: float, hold: float) -> Leg:
+    """The contract's ``Leg`` of a smoothed leg (a cubic spline, or the raw polyline where it is flown as
+    one) with its flown duration and the hold after it; ``planner.replan`` builds its legs with it too."""
     return Leg.model_validate({
         "from": start, "to": end,
         "raw_path": [tuple(map(float, w)) for w in leg.raw],

@@ -45,6 +45,7 @@ from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import MemoryPathStore, PathStore
 from planner.paths.travel import FleetProblem, SharedTravelTimes
 from planner.paths.types import PairwisePaths
+from planner.pipeline import contract_leg
 from planner.settings import PlannerSettings, merged
 from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import _Airspace, _samples, separation
@@ -865,13 +866,8 @@ def _uav_plan(prob: _Problem, instance: FleetProblem, c: int, route: list[int], 
         }))
     for k, (leg, prof) in enumerate(zip(sm.legs, timed.profiles, strict=True)):
         p, q = sm.route[k], sm.route[k + 1]
-        legs.append(Leg.model_validate({
-            "from": sm.names[k], "to": sm.names[k + 1], "raw_path": [tuple(map(float, w)) for w in leg.raw],
-            "spline": leg.curve.to_model() if leg.curve.degree == 3 else None, "length": leg.length,
-            "planned_time": instance.travel(c, p, q) or 0.0, "duration": prof.duration,
-            "max_curvature": leg.max_curvature, "min_clearance": leg.min_clearance, "fallback": leg.fallback,
-            "hold": float(timed.holds[k]),
-        }))
+        legs.append(contract_leg(sm.names[k], sm.names[k + 1], leg, prof.duration, instance.travel(c, p, q) or 0.0,
+                                 timed.holds[k]))
     cost = sum(instance.travel(c, p, q) or 0.0 for p, q in itertools.pairwise(route))
     cost += sum(float(instance.service[x]) for x in route if x != 0)
     duration = lead + hold0 + timed.duration
