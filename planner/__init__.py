@@ -16,15 +16,16 @@ if TYPE_CHECKING:
     from planner.parallel import Executor, ProcessPool, SerialExecutor, make_executor
     from planner.paths.matrix import build_pairwise_paths
     from planner.paths.types import PairwisePaths
-    from planner.pipeline import plan_mission
+    from planner.pipeline import plan_mission, uav_plans
     from planner.progress import Progress
     from planner.settings import PlannerSettings, merged
-    from planner.smoothing import SmoothingResult, smooth_routes, smoothing_method_names
+    from planner.smoothing import SmoothingResult, UavTrajectory, smooth_routes, smoothing_method_names
     from planner.validation import Limits, Problem, ValidationReport, parse_mission_text, validate_mission
     from planner.world import ClearanceWorld, World, certify
 
 _WHERE = {
     "plan_mission": "planner.pipeline",
+    "uav_plans": "planner.pipeline",
     "Mission": "planner.model",
     "Plan": "planner.model",
     "UavPlan": "planner.model",
@@ -49,6 +50,7 @@ _WHERE = {
     "routing_method_names": "planner.fleet",
     "smooth_routes": "planner.smoothing",
     "SmoothingResult": "planner.smoothing",
+    "UavTrajectory": "planner.smoothing",
     "smoothing_method_names": "planner.smoothing",
     "Executor": "planner.parallel",
     "ProcessPool": "planner.parallel",
@@ -75,6 +77,7 @@ __all__ = [
     "SerialExecutor",
     "SmoothingResult",
     "UavPlan",
+    "UavTrajectory",
     "ValidationReport",
     "World",
     "build_pairwise_paths",
@@ -88,6 +91,7 @@ __all__ = [
     "smooth_routes",
     "smoothing_method_names",
     "solve_routes",
+    "uav_plans",
     "validate_mission",
 ]
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from planner.smoothing.curve import Curve
 from planner.smoothing.leg import smooth_leg
 from planner.smoothing.methods import METHODS, Smoother, make_smoother, smoothing_method_names
-from planner.smoothing.stage import SmoothingResult, smooth_routes
+from planner.smoothing.stage import SmoothingResult, UavTrajectory, smooth_routes
 from planner.smoothing.timescale import LegProfile, time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import SmoothedLeg
@@ -19,6 +19,7 @@ __all__ = [
     "Smoother",
     "SmoothingResult",
     "TimedRoute",
+    "UavTrajectory",
     "make_smoother",
     "smooth_leg",
     "smooth_routes",

@@ -12,7 +12,8 @@ EXPECTED = {
     "plan_mission", "Mission", "Plan", "UavPlan", "Leg", "UAV", "FleetInstance", "Routes", "PlannerSettings",
     "merged", "World", "ClearanceWorld", "certify", "validate_mission", "parse_mission_text", "ValidationReport",
     "Problem", "Limits", "build_pairwise_paths", "PairwisePaths", "solve_routes", "evaluate_routes",
-    "routing_method_names", "smooth_routes", "SmoothingResult", "smoothing_method_names", "Executor",
+    "routing_method_names", "smooth_routes", "SmoothingResult", "UavTrajectory", "uav_plans", "smoothing_method_names",
+    "Executor",
     "ProcessPool", "SerialExecutor", "make_executor", "Progress",
 }
 
