@@ -212,3 +212,122 @@ def follow_leg(body: Body, start: Vec, end: Vec, v_end: float, nav: Navigation, 
         v_want = (end - body.p) * min(1.5, 0.5 * nav.jerk / nav.accel)  # than the jerk lets it settle
     body.fly(v_want, h, nav.accel, nav.accel_z, nav.jerk)
     return left
+
+
+class SCurveLeg:
+    """One straight leg of ArduCopter's SCurve, planned rest to rest (AP_Math/SCurve): the acceleration
+    ramps in and out over ``ramp`` s (``Navigation.jerk``'s a / j), up to the leg's speed, at most
+    ``speed``, cruise, and the mirror image down to rest at ``end``."""
+
+    def __init__(self, start: Vec, end: Vec, nav: Navigation, cap: float) -> None:
+        self.start, self.end = start.copy(), end.copy()
+        leg = end - start
+        self.length = float(np.linalg.norm(leg))
+        self.u = leg / self.length if self.length > 1e-6 else np.zeros(3)
+        top = nav.leg_speed(self.u, cap) if self.length > 1e-6 else 0.0
+        ramp = nav.accel / max(nav.jerk, 1e-6)
+        self.ramp = ramp
+        self.speed = max(min(top, nav.rest_to_rest(self.length)), 1e-6)
+        self.accel_time = self.speed / nav.accel + ramp  # 0 -> speed (the trapezoid of the acceleration)
+        if self.speed < nav.accel * ramp:  # a leg too short to reach the acceleration: a triangle
+            self.speed = max(min(top, self.length / (2 * ramp)), 1e-6)
+            self.accel_time = 2 * ramp
+        self.peak = self.speed / (self.accel_time - ramp)  # the acceleration held between the ramps
+        cruise = max(0.0, self.length / self.speed - self.accel_time)
+        self.total = 2 * self.accel_time + cruise
+
+    def _rise(self, tau: float) -> tuple[float, float, float]:
+        """(distance, speed, acceleration) ``tau`` s into the acceleration from rest."""
+        r, a, ta = self.ramp, self.peak, self.accel_time
+        tau = min(max(tau, 0.0), ta)
+        if tau <= r:
+            return a * tau**3 / (6 * r), a * tau * tau / (2 * r), a * tau / r
+        s1, v1 = a * r * r / 6, a * r / 2
+        if tau <= ta - r:
+            d = tau - r
+            return s1 + v1 * d + a * d * d / 2, v1 + a * d, a
+        # the mirror image of the start: speed - rise(ta - tau)
+        back = ta - tau
+        return (self.speed * ta / 2 - (self.speed * back - a * back**3 / (6 * r)),
+                self.speed - a * back * back / (2 * r), a * back / r)
+
+    def at(self, t: float) -> tuple[float, float, float]:
+        """(distance from ``start``, speed, acceleration along the leg) ``t`` s after it started."""
+        if t >= self.total:
+            return self.length, 0.0, 0.0
+        if t <= self.accel_time:
+            return self._rise(t)
+        if t <= self.total - self.accel_time:
+            return self.speed * self.accel_time / 2 + self.speed * (t - self.accel_time), self.speed, 0.0
+        s, v, a = self._rise(self.total - t)
+        return self.length - s, v, -a
+
+    def braking(self, t: float) -> bool:
+        return t >= self.total - self.accel_time
+
+
+class SCurveChain:
+    """ArduCopter's AC_WPNav on SCurve legs (``SCurve::advance_target_along_track``): the target is this
+    leg's S-curve plus what is left of the previous one. At a pass-through ("fast") waypoint the next leg
+    starts once this one brakes, has no more time left than the next one takes to accelerate, and the
+    turn's midpoint stays within WPNAV_RADIUS at no more than the legs' speed; the two then run together
+    (the corner is cut) and the waypoint counts as reached half-way through the turn."""
+
+    def __init__(self) -> None:
+        self.this: SCurveLeg | None = None
+        self.t = 0.0
+        self.prev: tuple[SCurveLeg, float] | None = None
+        self.next: SCurveLeg | None = None
+        self.next_t = 0.0  # > 0: the next leg has started
+        self.reached = False
+
+    def set_destination(self, position: Vec, destination: Vec, nav: Navigation, cap: float) -> None:
+        """Fly to ``destination``: on from the leg just reached when it was a fast waypoint, else from rest."""
+        nxt = self.next
+        if self.reached and self.this is not None and nxt is not None and np.allclose(nxt.end, destination):
+            self.prev, self.this, self.t = (self.this, self.t), nxt, self.next_t
+        else:
+            self.prev, self.this, self.t = None, SCurveLeg(position, destination, nav, cap), 0.0
+        self.next, self.next_t, self.reached = None, 0.0, False
+
+    def set_next(self, destination: Vec, nav: Navigation, cap: float) -> None:
+        assert self.this is not None
+        self.next = SCurveLeg(self.this.end, destination, nav, cap)
+
+    def _turn_allowed(self, radius: float) -> bool:
+        """The midpoint of a turn started now: within ``radius`` of the waypoint, no faster than the legs."""
+        assert self.this is not None and self.next is not None
+        half = 0.5 * (self.this.total - self.t)
+        s, v, _ = self.this.at(self.t + half)
+        s2, v2, _ = self.next.at(half)
+        pos = (s - self.this.length) * self.this.u + s2 * self.next.u
+        vel = v * self.this.u + v2 * self.next.u
+        return float(np.linalg.norm(pos)) < radius and \
+            float(np.linalg.norm(vel)) <= 1.01 * min(self.this.speed, self.next.speed)
+
+    def step(self, h: float, radius: float) -> tuple[Vec, Vec, Vec]:
+        """Advance ``h`` s (``radius``: WPNAV_RADIUS, m): the target's position, velocity and acceleration."""
+        leg = self.this
+        assert leg is not None
+        self.t = min(self.t + h, leg.total)
+        s, v, a = leg.at(self.t)
+        p, vel, acc = leg.start + s * leg.u, v * leg.u, a * leg.u
+        if self.prev is not None:
+            old, t = self.prev
+            t = min(t + h, old.total)
+            self.prev = (old, t)
+            s, v, a = old.at(t)
+            p, vel, acc = p + (s - old.length) * old.u, vel + v * old.u, acc + a * old.u
+        remaining = leg.total - self.t
+        nxt = self.next
+        if nxt is not None and self.next_t == 0.0 and leg.braking(self.t) and remaining <= nxt.accel_time \
+                and self._turn_allowed(radius):
+            self.next_t = 1e-9
+        if nxt is not None and self.next_t > 0.0:
+            self.next_t += h
+            s, v, a = nxt.at(self.next_t)
+            p, vel, acc = p + s * nxt.u, vel + v * nxt.u, acc + a * nxt.u
+            self.reached = self.reached or self.next_t >= remaining
+        elif remaining <= 0.0:
+            self.reached = True
+        return p, vel, acc

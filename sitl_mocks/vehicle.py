@@ -25,7 +25,7 @@ import numpy as np
 
 from sitl_mocks import items as cmd
 from sitl_mocks.faults import Faults, FaultyPort
-from sitl_mocks.flight import NAVIGATION_PARAMETERS, Body, Navigation, follow_leg
+from sitl_mocks.flight import NAVIGATION_PARAMETERS, Body, Navigation, SCurveChain, follow_leg
 from sitl_mocks.geodesy import HomeFrame
 from sitl_mocks.items import Item, home_item, stored
 from sitl_mocks.items import Personality as Personality
@@ -249,6 +249,7 @@ class MockVehicle(Looping):
         self._started = False  # ArduCopter: MISSION_START received since the vehicle was last on the ground
         self.mission_finished = False
         self._nav_phase = ""
+        self._wpnav = SCurveChain()  # ArduCopter's waypoint legs in a mission
         self.setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._setpoint_times: list[float] = []
         self._last_setpoint = -1e9
@@ -920,6 +921,7 @@ class MockVehicle(Looping):
             self.events.append((self.sim_time, f"mode {mode}"))
         self.mode = mode
         self._nav_phase = ""
+        self._wpnav = SCurveChain()
         self.hold_until = None
         self._leg_start = None
         if mode == HOLD:
@@ -1141,6 +1143,10 @@ class MockVehicle(Looping):
                 self._advance_item(target)
 
     def _waypoint(self, item: Item, h: float) -> None:
+        """PX4: along the leg, through the waypoint once inside its acceptance radius at the turn's speed."""
+        if self.personality == "ardupilot":
+            self._waypoint_scurve(item, h)
+            return
         target = self._local_of(item)
         hold = float(item.param1)
         if self.hold_until is not None:
@@ -1156,25 +1162,49 @@ class MockVehicle(Looping):
         v_end = 0.0
         u_in = target - self._leg_start
         n_in = float(np.linalg.norm(u_in))
-        cap = min(self.params.max_speed, nav.rest_to_rest(n_in))
+        cap = self.params.max_speed
         if not stop and nxt is not None:
             u_out = self._local_of(nxt) - target
             n_out = float(np.linalg.norm(u_out))
             if n_in > 1e-6 and n_out > 1e-6:
-                v_end = nav.corner_speed(u_in / n_in, u_out / n_out, min(cap, nav.rest_to_rest(n_out)))
+                v_end = nav.corner_speed(u_in / n_in, u_out / n_out, cap)
         left = follow_leg(self.body, self._leg_start, target, v_end, nav, cap, h)
         if stop:
             if float(np.linalg.norm(target - self.position)) < 0.3 and float(np.linalg.norm(self.velocity)) < 0.3:
-                self.hold_until = self.sim_time + hold + (ARDUCOPTER_SETTLE if self.personality == "ardupilot" else 0)
+                self.hold_until = self.sim_time + hold
                 if hold <= 0:
                     self._advance_item(target)
             return
-        if self.personality == "px4":
-            radius = float(item.param2) if item.param2 > 0 else nav.radius
-        else:  # ArduCopter: the next leg's S-curve starts while this one still has its jerk time to run
-            radius = max(0.2, float(np.linalg.norm(self.velocity)) * nav.accel / max(nav.jerk, 1e-6))
+        radius = float(item.param2) if item.param2 > 0 else nav.radius
         if left <= radius:
             self._advance_item(target)
+
+    def _waypoint_scurve(self, item: Item, h: float) -> None:
+        """ArduCopter: the item's leg on the S-curve chain (``SCurveChain``), tracked by the position
+        controller; a hold starts when a stop's S-curve has run out."""
+        target = self._local_of(item)
+        hold = float(item.param1)
+        chain = self._wpnav
+        if self.hold_until is not None:
+            self._hover(h)
+            if self.sim_time >= self.hold_until:
+                self._advance_item(target)
+            return
+        nav = self.navigation()
+        if self._nav_phase != "leg":
+            self._nav_phase = "leg"
+            chain.set_destination(self.position.copy(), target, nav, self.params.max_speed)
+            nxt = self._next_nav()
+            if hold <= 0 and nxt is not None and not self._next_nav_stops():
+                chain.set_next(self._local_of(nxt), nav, self.params.max_speed)
+        p, v, a = chain.step(h, nav.radius)
+        self.body.p, self.body.v, self.body.a = p, v, a
+        if not chain.reached:
+            return
+        if chain.next is None and hold > 0:  # a stop with a hold: it starts once the vehicle is there
+            self.hold_until = self.sim_time + hold + ARDUCOPTER_HOLD_SETTLE
+            return
+        self._advance_item(target)
 
     def _land_at(self, ground: np.ndarray, h: float, advance: bool) -> None:
         """Land at ``ground`` (ENU, z ignored): ArduCopter flies there first, then descends; PX4 descends
@@ -1270,5 +1300,6 @@ class MockVehicle(Looping):
 SPEED_HELD = {"px4": 0.90, "ardupilot": 1.0}  # see FlightParams.speed_held
 # ArduCopter: a stop is reached when its SCurve has run out, about a second after the vehicle is there
 # (the tail of a raised-cosine jerk; city flight on 4.7.0-dev SITL: 5.7 s at a 5 s hold)
-ARDUCOPTER_SETTLE = 1.0
+ARDUCOPTER_SETTLE = 0.2
 OFFBOARD_ACCEL_ROOM = 2.0  # the position controller's acceleration limit over the waypoint navigation's
+ARDUCOPTER_HOLD_SETTLE = 0.4
