@@ -22,7 +22,8 @@ class MockFleet:
 
     ``base_port`` 0 picks free ports. With ``gcs_listens`` the vehicles send to 127.0.0.1:base_port+i
     like PX4 SITL (the GCS uses udpin://); otherwise each vehicle listens and the GCS uses udpout:// /
-    tcpout://.
+    tcpout://. ``keep_first_peer``: each UDP vehicle serves only its first ground station, as the real SITLs
+    do (``UdpPort``); off by default because the GCS's tests reconnect from new ports.
     """
 
     def __init__(
@@ -41,6 +42,7 @@ class MockFleet:
         item_retries: int = 5,
         signing_keys: Sequence[bytes | None] | None = None,
         ready_time: float = 0.0,
+        keep_first_peer: bool = False,
     ) -> None:
         if count < 1:
             raise ValueError("count must be >= 1")
@@ -61,12 +63,12 @@ class MockFleet:
             number = base_port + i if base_port else 0
             port: Port
             if gcs_listens:
-                port, url = UdpPort(listen=0, target=("127.0.0.1", number)), f"udpin://127.0.0.1:{number}"
+                port, url = UdpPort(listen=0, target=("127.0.0.1", number), keep_first=keep_first_peer), f"udpin://127.0.0.1:{number}"
             elif link == "tcp":
                 server = TcpServerPort(number)
                 port, url = server, f"tcpout://127.0.0.1:{server.local_port}"
             else:
-                udp = UdpPort(listen=number)
+                udp = UdpPort(listen=number, keep_first=keep_first_peer)
                 port, url = udp, f"udpout://127.0.0.1:{udp.local_port}"
             self.urls.append(url)
             self.vehicles.append(MockVehicle(

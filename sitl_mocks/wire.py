@@ -45,14 +45,20 @@ class Port(Protocol):
 
 
 class UdpPort:
-    """A UDP socket on 127.0.0.1: ``listen`` binds and answers whoever wrote last; else it sends to ``target``."""
+    """A UDP socket on 127.0.0.1: ``listen`` binds and answers whoever wrote last; else it sends to ``target``.
 
-    def __init__(self, listen: int | None = 0, target: tuple[str, int] | None = None) -> None:
+    ``keep_first``: the first partner (``target``, or the first to write) is the only one, what others
+    send is dropped, as both real SITLs do here (PX4 v1.16's GCS link, ArduCopter as a UDP client:
+    ``python -m tests.sitl_mocks.quirks``).
+    """
+
+    def __init__(self, listen: int | None = 0, target: tuple[str, int] | None = None, keep_first: bool = False) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if listen is not None:
             self.sock.bind(("127.0.0.1", listen))
         self.sock.setblocking(False)
         self.peer = target
+        self.keep_first = keep_first
 
     @property
     def local_port(self) -> int:
@@ -72,6 +78,8 @@ class UdpPort:
             data, addr = self.sock.recvfrom(65535)
         except (BlockingIOError, OSError, ValueError):
             return None
+        if self.keep_first and self.peer is not None and addr != self.peer:
+            return None  # a second ground station: ignored
         self.peer = addr
         return data
 
