@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import socket
 from typing import Any
 
 import pytest
 
+from sitl_mocks.wire import UdpPort
 from tests.sitl_mocks.quirks import probe
 
 # python -m tests.sitl_mocks.quirks ardupilot|px4 on 2026-12-17 13:23 UTC (ArduCopter 4.7.0-dev git
@@ -24,7 +26,19 @@ def test_the_mock_answers_an_abandoned_upload_and_a_second_station_like_the_real
     assert probe(autopilot, mock=True) == {"autopilot": autopilot, "version": "mock", **REAL[autopilot]}
 
 
-def test_without_keep_first_the_mock_answers_any_station_which_the_real_ones_do_not() -> None:
-    """The fleets' default (the GCS's tests reconnect from new ports): the difference stays visible."""
-    got = probe("px4", mock=True, keep_first_peer=False)["second_peer"]
-    assert got["second_station_answered"] and got != REAL["px4"]["second_peer"]
+@pytest.mark.parametrize("keep_first", [True, False])
+def test_a_udp_vehicle_port_keeps_its_first_partner_only_when_asked(keep_first: bool) -> None:
+    """The fleets' default answers whoever wrote last (the GCS's tests reconnect from new ports); with
+    ``keep_first`` a second station is ignored, as on the real SITLs above."""
+    port = UdpPort(listen=0, keep_first=keep_first)
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (a, b):
+            s.bind(("127.0.0.1", 0))
+            s.sendto(b"x", ("127.0.0.1", port.local_port))
+            port.read(1.0)
+        assert port.peer == (a if keep_first else b).getsockname()
+    finally:
+        port.close()
+        a.close()
+        b.close()
