@@ -12,12 +12,12 @@ import pytest
 
 from gcs.mavlink.builder import BuildOptions
 from gcs.mavlink.items import MissionItem, MissionType, compare_plans
-from gcs.mavlink.protocol import LinkTiming, MissionClient
-from gcs.mavlink.transport import open_transport
+from gcs.mavlink.protocol import LinkTiming
 from gcs.mavlink.upload import UploadOptions, UploadState, VehicleLink, plans_for, upload_fleet
 from planner.model import Mission, Plan
 from sitl_mocks.udp_proxy import LinkFaults, UdpProxy
 from tests.sitl.conftest import ARTIFACTS, FleetFactory
+from tests.sitl.test_upload import held as read_back
 from tests.support.plans import home_of
 
 pytestmark = pytest.mark.sitl
@@ -26,15 +26,6 @@ UAV = "uav01"
 UPLOADS = 20
 TIMING = LinkTiming(timeout=0.6, item_timeout=0.12, retries=8)  # loopback to a 5x SITL answers in ms
 BAD = LinkFaults(loss=0.10, duplicate=0.10, reorder=0.10, seed=12)
-
-
-def clean_download(url: str, system_id: int) -> list[MissionItem]:
-    c = MissionClient(open_transport(url), system_id)
-    try:
-        c.wait_heartbeat(20.0)
-        return c.download(MissionType.MISSION)
-    finally:
-        c.transport.close()
 
 
 def test_twenty_uploads_over_a_lossy_link_are_verified_or_honestly_failed(
@@ -55,7 +46,7 @@ def test_twenty_uploads_over_a_lossy_link_are_verified_or_honestly_failed(
             options = UploadOptions(build=variants[k % 2], fence=False, rally=False, connect_timeout=20.0)
             r = upload_fleet(plan, mission, link, options)[UAV]
             proxy.faults = LinkFaults()  # read what the vehicle holds over the same port, without faults
-            now = clean_download(proxy.gcs_url, fleet.system_ids[0])
+            now = read_back(fleet, proxy.gcs_url, (MissionType.MISSION,))[MissionType.MISSION]
             proxy.faults = replace(BAD, seed=BAD.seed + k + 1)
             outcomes.append(r.state.value)
             print(f"upload {k}: {r.state.value} in {r.seconds:.1f} s{': ' + r.error if r.error else ''}")

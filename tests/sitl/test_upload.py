@@ -35,17 +35,20 @@ def links(fleet: SitlFleet) -> dict[str, VehicleLink]:
     return {UAV: VehicleLink(fleet.urls[0], fleet.autopilot, system_id=fleet.system_ids[0])}
 
 
-def client(fleet: SitlFleet) -> MissionClient:
-    c = MissionClient(open_transport(fleet.urls[0]), fleet.system_ids[0])
+def client(fleet: SitlFleet, url: str | None = None) -> MissionClient:
+    """A plain mission client of the fleet's first vehicle (at ``url``, e.g. through a proxy, if given)."""
+    c = MissionClient(open_transport(url or fleet.urls[0]), fleet.system_ids[0])
     c.wait_heartbeat(20.0)
     return c
 
 
-def held(fleet: SitlFleet) -> dict[int, list[Any]]:
+def held(fleet: SitlFleet, url: str | None = None,
+         types: tuple[MissionType, ...] = (MissionType.MISSION, MissionType.FENCE, MissionType.RALLY)
+         ) -> dict[int, list[Any]]:
     """What the vehicle holds now, read back over a fresh link of its own."""
-    c = client(fleet)
+    c = client(fleet, url)
     try:
-        return {t: c.download(t) for t in (MissionType.MISSION, MissionType.FENCE, MissionType.RALLY)}
+        return {t: c.download(t) for t in types}
     finally:
         c.transport.close()
 

@@ -15,17 +15,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 from tests.sitl_mocks.conformance import Item, Script, Station
-from tests.sitl_mocks.record import HOME, SPEEDUP, ardupilot, px4
+from tests.sitl_mocks.record import HOME, SPEEDUP, ardupilot, in_private_network, px4
 
 
 def waypoints(script: Script, north: float) -> list[Item]:
@@ -122,10 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mock", action="store_true", help="the mock personality instead of the real SITL")
     ap.add_argument("--answer-anyone", action="store_true", help="the mock without keep_first (its default)")
     args = ap.parse_args(argv)
-    if not args.mock and os.environ.get("_QUIRKS_NETNS") != "1":
-        cmd = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh",
-               sys.executable, "-m", "tests.sitl_mocks.quirks", *(argv if argv is not None else sys.argv[1:])]
-        return subprocess.call(cmd, env={**os.environ, "_QUIRKS_NETNS": "1"})
+    if not args.mock and (code := in_private_network("tests.sitl_mocks.quirks", argv)) is not None:
+        return code
     print(json.dumps(probe(args.autopilot, args.mock, not args.answer_anyone)))
     return 0
 

@@ -101,6 +101,16 @@ def record(autopilot: str, speedup: float, out: Path, keep: bool) -> dict[str, A
     return transcript
 
 
+def in_private_network(module: str, argv: list[str] | None) -> int | None:
+    """Re-run ``python -m module argv`` inside ``unshare --net`` (loopback up) unless already there: the
+    SITLs bind their UDP ports on every interface. Returns the child's exit code, or None when inside."""
+    if os.environ.get("_SITL_NETNS") == "1":
+        return None
+    cmd = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh",
+           sys.executable, "-m", module, *(argv if argv is not None else sys.argv[1:])]
+    return subprocess.call(cmd, env={**os.environ, "_SITL_NETNS": "1"})
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("autopilot", choices=["ardupilot", "px4"])
@@ -108,11 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--keep", action="store_true", help="keep the SITL's working folder and log")
     args = ap.parse_args(argv)
-    if args.autopilot == "px4" and os.environ.get("_CONFORMANCE_NETNS") != "1":
-        # PX4 binds its UDP ports on every interface: run it and this script in a private namespace
-        cmd = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh",
-               sys.executable, "-m", "tests.sitl_mocks.record", *(argv if argv is not None else sys.argv[1:])]
-        return subprocess.call(cmd, env={**os.environ, "_CONFORMANCE_NETNS": "1"})
+    if args.autopilot == "px4" and (code := in_private_network("tests.sitl_mocks.record", argv)) is not None:
+        return code
     out = args.out or DATA / f"{args.autopilot}.json"
     record(args.autopilot, args.speedup, out, args.keep)
     print(f"wrote {out}")

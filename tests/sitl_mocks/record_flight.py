@@ -15,12 +15,11 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from tests.sitl_mocks.record import in_private_network
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "flights"
@@ -101,10 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=SPEEDUP)
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    if os.environ.get("_FLIGHT_NETNS") != "1":
-        cmd = ["unshare", "--net", "sh", "-c", 'ip link set lo up && exec "$@"', "sh",
-               sys.executable, "-m", "tests.sitl_mocks.record_flight", *(argv if argv is not None else sys.argv[1:])]
-        return subprocess.call(cmd, env={**os.environ, "_FLIGHT_NETNS": "1"})
+    if (code := in_private_network("tests.sitl_mocks.record_flight", argv)) is not None:
+        return code
     out = args.out or DATA / f"{args.autopilot}.json.gz"
     body = record(args.autopilot, args.speedup)
     out.parent.mkdir(parents=True, exist_ok=True)
