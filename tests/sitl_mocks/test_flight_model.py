@@ -14,8 +14,9 @@ from sitl_mocks.vehicle import PARAMETERS
 
 # What the model achieves today on the recorded city flights (bench.mock_calibration, docs/mocks.md):
 # the duration target (5 %) is met in both modes; the track target (2 m at every instant) is not in
-# mission mode, so the bound here guards against a regression, it does not claim the target.
-MISSION_TRACK_BOUND = {"ardupilot": 3.0, "px4": 65.0}
+# mission mode (ArduCopter 2.2-2.4 m, PX4 ~41 m), so the bound here guards against a regression, it
+# does not claim the target.
+MISSION_TRACK_BOUND = {"ardupilot": 3.0, "px4": 50.0}
 
 
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
