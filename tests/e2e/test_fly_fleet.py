@@ -265,7 +265,11 @@ def test_demo_fleet_flies_the_plan_in_trajectory_mode(tmp_path: Path) -> None:
 @pytest.mark.xfail(reason="the calibrated mock (issue 13) flies the demo mission 1.33x the plan's makespan at 40x "
                           "(229-232 s for 172 s, default and 'model' speeds alike), while the real SITLs fly their "
                           "missions within 6 % (tests/sitl/test_flight_mission.py): a mock calibration gap at high "
-                          "speed-ups, recorded, not hidden", strict=False)
+                          "speed-ups, recorded, not hidden. Not re-measured after ArduCopter's S-curve chain: on "
+                          "2026-12-17 13:15-13:51 UTC (load 8-13) 3 runs failed before the flight, twice on the "
+                          "10 %-loss link's 'no PARAM_VALUE for WPNAV_* after PARAM_REQUEST_READ (1 retries)' "
+                          "(the GCS's parameter confirmation), once 'no answer to item N after 5 retries' on all "
+                          "three uploads", strict=False)
 def test_demo_fleet_flies_the_plan_in_mission_mode(tmp_path: Path) -> None:
     fly_and_check(generate("demo", 1), tmp_path, "mission", speedup=40.0, plan_timeout=300, lossy_every=2)
 
