@@ -49,6 +49,10 @@ class BuildOptions:
     min_takeoff_altitude: float = 2.5  # metres above the depot
     land_altitude: float = 1.0  # metres above the depot: the waypoints follow the trajectory down to here
     acceptance_radius: float = 2.0  # PX4 NAV_WAYPOINT param2, metres
+    # PX4: a last waypoint at land_altitude right over the depot, accepted within this radius and held this
+    # long, when the trajectory reaches land_altitude farther from it (see _final_approach)
+    pad_acceptance_radius: float = 0.5
+    pad_hold: float = 3.0
     speeds: Literal["model", "mean"] = "mean"  # per leg the plan's mean, or per span from the navigation model
     keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
 
@@ -176,12 +180,16 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
         "MPC_Z_V_AUTO_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
         "MPC_TKO_SPEED": (clamp(uav.max_climb_rate, 1, 5), PARAM_REAL32),
         "MPC_LAND_SPEED": (min(max(LAND_SHARE * uav.max_descent_rate, 0.6), 1.0), PARAM_REAL32),
+        # NAV_LAND flies to its land point at its height first only when that is farther than NAV_ACC_RAD
+        # (default 10 m; nearer, it descends while it closes on it, docs/mavlink.md)
+        "NAV_ACC_RAD": (PX4_LAND_RADIUS, PARAM_REAL32),
     }
 
 
 LAND_SHARE = 0.5  # of the UAV's descent rate, at most 1 m/s: the final metre of NAV_LAND (0.5 / 0.7 m/s default)
 ARDUPILOT_JERK = 10.0  # m/s^3 set as WPNAV_JERK (default 1: a 10 m/s leg would spend 5 s more ramping)
 PX4_JERK = 10.0  # m/s^3 set as MPC_JERK_AUTO (default 4)
+PX4_LAND_RADIUS = 1.0  # m set as NAV_ACC_RAD: NAV_LAND descends from this close to the pad (waypoints have their own)
 
 
 MISSION_HEADROOM = 1.1  # mission mode: the vehicle's limits this far over the UAV's (see waypoint_nav)
@@ -472,6 +480,7 @@ class _Route:
     nodes: list[tuple[int, int, float, str]]  # (arrive sample, leave sample, hold, task id / "depot")
     waypoints: list[tuple[int, float, str]]  # (sample, hold, task id or "")
     connector: bool  # a waypoint where the trajectory reaches take-off height away from the depot
+    over_pad: bool = False  # PX4: the last waypoint is the final approach over the depot (see _final_approach)
     pos: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))  # take-off point + waypoints
     leave: list[int] = field(default_factory=list)  # per nav point the sample its leg starts from
 
@@ -517,9 +526,33 @@ def _route(ctx: _Context, tol: float) -> _Route:
     nodes += [(s.arrive, s.depart, s.hold, s.task) for s in stops]
     nodes.append((max(j1, nodes[-1][1]), len(p) - 1, 0.0, "depot"))
     connector = float(np.linalg.norm(p[j0, :2] - ctx.depot[:2])) > tol
-    route = _Route(takeoff_alt, j0, j1, nodes, _waypoints(ctx, nodes, j0, connector, tol), connector)
+    waypoints = _waypoints(ctx, nodes, j0, connector, tol)
+    over_pad = _final_approach(ctx, waypoints, j1)
+    route = _Route(takeoff_alt, j0, j1, nodes, waypoints, connector, over_pad)
     _place(ctx, route)
     return route
+
+
+def _final_approach(ctx: _Context, waypoints: list[tuple[int, float, str]], j1: int) -> bool:
+    """PX4: where the trajectory reaches land_altitude away from the depot, fly level to land_altitude over the
+    depot and hold there (``pad_hold``) before NAV_LAND; the last waypoint, at sample j1, becomes a pass-through
+    one. PX4 v1.16 plans its speed one waypoint ahead and takes a waypoint (or NAV_LAND's move to its land
+    point) as reached inside its radius at any speed: it came to the pad at 3-5 m/s and touched down 2.2-3.4 m
+    past it; the hold brings it back over the pad first (docs/mavlink.md). The level chord must keep what the
+    trajectory keeps there (as every chord); returns whether it was added."""
+    if ctx.ap != "px4" or not waypoints or waypoints[-1][2] != "depot":
+        return False
+    p, depot = ctx.p, ctx.depot
+    if float(np.linalg.norm(p[j1, :2] - depot[:2])) <= ctx.options.pad_acceptance_radius:
+        return False
+    if ctx.world is not None:
+        over = np.array([depot[0], depot[1], p[j1, 2]])
+        guard = _clearance_guard(ctx.world, p[j1:], ctx.mission.safety_margin)
+        if guard is not None and not guard(p[j1], over):
+            return False
+    waypoints[-1] = (j1, 0.0, "")
+    waypoints.append((j1, ctx.options.pad_hold, "depot"))
+    return True
 
 
 def _waypoints(ctx: _Context, nodes: list[tuple[int, int, float, str]], j0: int, connector: bool, tol: float
@@ -557,6 +590,8 @@ def _place(ctx: _Context, route: _Route) -> None:
     for (_i, _, tid), q in zip(route.waypoints, pos[1:], strict=True):
         if tid and tid != "depot":
             q[:] = tasks[tid].position
+    if route.over_pad:  # level over the depot at the height the trajectory reached land_altitude
+        pos[-1][:2] = depot[:2]
     route.pos = np.asarray(pos)
     route.leave = [route.j0] + [next((n[1] for n in route.nodes if n[0] == i and n[3] == tid), i)
                                 for i, _, tid in route.waypoints]
@@ -566,14 +601,22 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
     """Speeds: one per stop-to-stop span, the one at which the autopilot's own waypoint navigation
     (WaypointNav, with the parameters the GCS sets) flies the span in the plan's time (or, with
     ``speeds="mean"``, the plan's mean speed per leg); the predicted time of every leg under them."""
-    t, p, nav, depot, home_z = ctx.t, ctx.p, ctx.nav, ctx.depot, ctx.home_z
+    t, nav, depot, home_z = ctx.t, ctx.nav, ctx.depot, ctx.home_z
     waypoints, leave, pts = route.waypoints, route.leave, route.pos
     uav_speed = ctx.uav.max_speed
+
+    def planned_leg(k: int) -> float:
+        """The plan's seconds for the leg to waypoint k (the approach over the pad: its final descent's)."""
+        if route.over_pad and k == len(waypoints) - 1:
+            return max(float(t[-1] - t[route.j1]), 1e-3)
+        return max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3)
+
     speeds = [0.0] * len(waypoints)
     span_predicted: dict[int, float] = {}  # waypoint index -> predicted seconds of the leg to it
     climb = nav.takeoff + route.takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
-    landing = (max(float(p[route.j1, 2]) - home_z, 0.0) / nav.land_speed
-               + nav.span_time(np.array([[*(depot[:2] - p[route.j1, :2]), 0.0]]), nav.speed_xy))
+    last = pts[-1]  # NAV_LAND from the last nav point: level to the depot (none over the pad), then down
+    landing = (max(float(last[2]) - home_z, 0.0) / nav.land_speed
+               + nav.span_time(np.array([[*(depot[:2] - last[:2]), 0.0]]), nav.speed_xy))
     first = 0
     for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
         d = np.diff(pts[first:k_end + 2], axis=0)
@@ -585,18 +628,19 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
             planned_span -= climb - float(t[route.j0] - t[0])
         if k_end == len(waypoints) - 1:
             planned_span -= landing - float(t[-1] - t[route.j1])
+            if route.over_pad:  # the hold over the pad is the vehicle's, not the plan's
+                planned_span -= waypoints[k_end][1]
         planned_span = max(planned_span, 1e-3)
         v = nav.speed_for(d, planned_span, nav.speed_xy)
         if ctx.options.speeds == "model":
             speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
         else:  # the plan's mean speed between consecutive nav points
             for k in range(first, k_end + 1):
-                dt = max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3)
-                speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / dt, 0.5), uav_speed)
+                speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / planned_leg(k), 0.5), uav_speed)
             v = max(speeds[first:k_end + 1])
         # the span's predicted time shared among its waypoints as the plan shares its time (a task
         # flown through without a hold ends a leg but not a span)
-        dts = [max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3) for k in range(first, k_end + 1)]
+        dts = [planned_leg(k) for k in range(first, k_end + 1)]
         total = nav.span_time(d, v) + nav.settle
         for k, dt_k in zip(range(first, k_end + 1), dts, strict=True):
             span_predicted[k] = total * dt_k / sum(dts)
@@ -641,7 +685,10 @@ def _items(ctx: _Context, route: _Route, timing: _Timing) -> tuple[list[MissionI
         hold_s = _hold_seconds(hold, ap)
         xyz = (to_e7(float(lat_lon[k + 1][0])), to_e7(float(lat_lon[k + 1][1])), alt(float(pos[k + 1][2])))
         if k == len(waypoints) - 1:
-            add(Cmd.NAV_WAYPOINT, f_nav, (0, accept, 0, yaw), xyz)
+            if route.over_pad:  # the stop over the pad: held, accepted close
+                add(Cmd.NAV_WAYPOINT, f_nav, (hold_s, options.pad_acceptance_radius, 0, yaw), xyz)
+            else:
+                add(Cmd.NAV_WAYPOINT, f_nav, (0, accept, 0, yaw), xyz)
         else:
             cmd = Cmd.NAV_SPLINE_WAYPOINT if spline and not tid else Cmd.NAV_WAYPOINT
             add(cmd, f_nav, (hold_s, accept, 0, yaw), xyz)

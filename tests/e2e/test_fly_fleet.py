@@ -168,7 +168,6 @@ def _judge(mission: Mission, plan: Plan, flown: dict[str, Flown], planned_end: f
     world = World.from_mission(mission)
     depot = np.asarray(mission.depot.position)
     budget = {u.id: u.endurance for u in mission.fleet}
-    uavs = {u.id: u for u in mission.fleet}
     tasks = {t.id: t for t in mission.tasks}
     landed_at: dict[str, float] = {}
     min_clearance: dict[str, float] = {}
@@ -179,11 +178,9 @@ def _judge(mission: Mission, plan: Plan, flown: dict[str, Flown], planned_end: f
         air = np.flatnonzero(f.airborne)
         assert len(air), f"{u.uav} never took off"
         assert not f.airborne[-1], f"{u.uav} is still flying at the end, at {f.p[-1].round(2).tolist()}"
-        # PX4 descends on NAV_LAND while it closes on the pad (no MOVE_TO_LAND within NAV_ACC_RAD, 10 m): after
-        # a shallow final approach it touches down metres short (recorded on v1.16 SITL: 2.7 m from 7.3 m);
-        # docs/mavlink.md "PX4 lands short of a shallow approach"
-        land_tolerance = 3.0 if uavs[u.uav].autopilot == "ardupilot" else 6.0
-        assert np.linalg.norm(f.p[-1] - depot) < land_tolerance, f"{u.uav} did not land at the depot: {f.p[-1]}"
+        # PX4 stops and holds over the pad before NAV_LAND now (builder._final_approach; v1.16 SITL: 0.74 m at
+        # touchdown, was 2.7 m short); docs/mavlink.md "PX4 lands short of a shallow approach"
+        assert np.linalg.norm(f.p[-1] - depot) < 3.0, f"{u.uav} did not land at the depot: {f.p[-1]}"
         duration = f.t[air[-1]] - f.t[air[0]]
         assert duration <= budget[u.uav], f"{u.uav} flew {duration:.0f} s, endurance {budget[u.uav]:.0f} s"
         landed_at[u.uav] = f.t[air[-1]]

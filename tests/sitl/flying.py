@@ -134,6 +134,8 @@ def judge_mission(mission: Mission, up: UavPlan, flown: Flown) -> dict[str, Any]
         "max_deviation_m": round(float(_path_distance(air, traj).max()), 2),
         "min_clearance_m": round(float(clearance.min()), 2),  # to the real obstacles
         "margin_m": mission.safety_margin,
+        # horizontal metres from the depot at touchdown (the last airborne sample by the vehicle's land detector)
+        "land_miss_m": round(float(np.linalg.norm(flown.p[i1, :2] - np.asarray(mission.depot.position)[:2])), 2),
     }
 
 

@@ -29,6 +29,7 @@ def test_mission_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetFact
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / f"flight_mission_{autopilot}.json").write_text(json.dumps(got, indent=2))
     assert max(got["task_miss_m"].values()) <= 2.0, got
+    assert got["land_miss_m"] <= 1.0, got  # down on the pad (PX4: NAV_ACC_RAD, builder.navigation_parameters)
     assert got["min_clearance_m"] >= mission.safety_margin / 2, got  # at least half the margin from the obstacles
     misses = [f"max deviation {got['max_deviation_m']} m > 3 m"] if got["max_deviation_m"] > 3.0 else []
     if got["min_clearance_m"] < mission.safety_margin:

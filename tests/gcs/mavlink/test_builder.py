@@ -178,3 +178,30 @@ def test_bad_plans_get_clear_errors(plan: Plan, mission: Mission) -> None:
         build_mission(plan.uavs[0].model_copy(update={"tasks": ["t02"]}), mission)
     with pytest.raises(ValueError, match="chord_tolerance"):
         BuildOptions(chord_tolerance=0)
+
+
+def test_px4_stops_over_the_pad_before_landing(plan: Plan, mission: Mission) -> None:
+    """Where the trajectory reaches land_altitude away from the depot, PX4 gets a last waypoint over the depot,
+    accepted within pad_acceptance_radius and held pad_hold (NAV_LAND descends while it closes on the pad);
+    ArduCopter (whose NAV_LAND flies to the pad first) does not."""
+    options = BuildOptions()
+    x, y, z = mission.depot.position  # the example plans land vertically: their pad 5 m off makes the approach
+    mission = mission.model_copy(update={"depot": mission.depot.model_copy(update={"position": (x + 5.0, y, z)})})
+    approaches = 0
+    for up in plan.uavs:
+        px4 = build_mission(up, mission, "px4", options)
+        last_wp = [it for it in px4.items if it.command == Cmd.NAV_WAYPOINT][-1]
+        assert px4.items[-1].command == Cmd.NAV_LAND
+        end = _nav_points(px4.items, mission)[-1]
+        depot = np.asarray(mission.depot.position)
+        assert up.trajectory is not None
+        p = np.asarray(up.trajectory.position)
+        low = np.flatnonzero(p[:, 2] - depot[2] >= options.land_altitude)
+        shallow = float(np.linalg.norm(p[low[-1], :2] - depot[:2])) > options.pad_acceptance_radius
+        if shallow:
+            assert np.linalg.norm(end[:2] - depot[:2]) < 0.01, end
+            assert (last_wp.param1, last_wp.param2) == (options.pad_hold, options.pad_acceptance_radius)
+            approaches += 1
+        ardu_end = _nav_points(build_mission(up, mission, "ardupilot", options).items, mission)[-1]
+        assert np.linalg.norm(ardu_end[:2] - p[low[-1], :2]) < 0.01  # ArduCopter: where the trajectory is 1 m up
+    assert approaches  # the example plan lands on a slope somewhere
