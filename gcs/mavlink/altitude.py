@@ -95,7 +95,9 @@ def vehicle_terrain_refusal(report: Any) -> str | None:
         return ("the vehicle does not answer TERRAIN_CHECK: it has no terrain support (ArduPilot TERRAIN_ENABLE 0 "
                 "or a build without AP_Terrain), so the terrain frame is refused")
     if int(report.spacing) == 0:
-        waiting = (f"{int(report.pending)} 4x4 blocks still pending: it asks for them on links that stream its "
-                   "TERRAIN_REQUEST (ArduCopter: SRn_EXTRA3 > 0)") if int(report.pending) else "and requests none"
+        pending = int(report.pending)
+        waiting = (f"{pending} 4x4 blocks still pending: it asks for them only on a link that streams its "
+                   "TERRAIN_REQUEST, answered by gcs.mavlink.terrain_data.TerrainServer, which asks for that "
+                   "stream (ArduCopter 4.7: EXTRA3, parameter MAVn_EXTRA3)") if pending else "and requests none"
         return f"the vehicle has no terrain data at the mission ({waiting}), so the terrain frame is refused"
     return None

@@ -8,8 +8,18 @@ north, e = gridbit % 8 east, ``data[4 x + y]`` the ground (int16 metres AMSL) at
 and y spacings east of the block's corner. Offsets follow AP's ``Location::offset`` (a flat earth of
 1.1131884502145034 cm per 1e-7 degree, longitudes scaled by the cosine of the mid latitude). The
 heights sent are rounded *up* to the metre: the vehicle's ground is never below the DEM's at a grid
-point. TERRAIN_CHECK / TERRAIN_REPORT (``pending`` blocks, ``spacing`` 0 = no data) tell the GCS
+point. Points the DEM does not cover get ``outside`` (the servers built by ``TerrainServer.of`` use the
+DEM's highest ground): AP asks for whole grids (3 x 3 around the vehicle, 28 x 32 points each) and keeps
+asking for the grid it is in until every block has come, so a block left unanswered at the DEM's edge
+would stall the data the mission needs; a vehicle that strays off the DEM sees the ground high, never low.
+TERRAIN_CHECK / TERRAIN_REPORT (``pending`` blocks, ``spacing`` 0 = no data) tell the GCS
 whether the vehicle has what a mission needs (``terrain_report``).
+
+ArduPilot sends TERRAIN_REQUEST only on links that stream it (``MSG_TERRAIN``, mapped from message id
+133; on 4.7 its SRn_ stream-rate parameters are named MAVn_, so an ``SR2_EXTRA3`` is silently unknown).
+The server therefore asks for it itself, with SET_MESSAGE_INTERVAL on the link it serves, once it has
+heard the vehicle there (a ``udpin`` link drops what it sends before it knows its peer), and repeats
+the request until the vehicle's COMMAND_ACK accepts it (docs/mavlink.md, "Terrain frame").
 """
 
 from __future__ import annotations
@@ -30,6 +40,9 @@ GroundAmsl = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.flo
 
 LOCATION_SCALING_FACTOR = 0.011131884502145034  # metres per 1e-7 degree of latitude (AP_Math)
 BLOCKS_NORTH, BLOCKS_EAST, BLOCK = 7, 8, 4
+TERRAIN_REQUEST_ID = 133
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER = 6, 18
 
 
 def offset_e7(lat_e7: int, lon_e7: int, north: NDArray[np.float64], east: NDArray[np.float64]
@@ -42,8 +55,10 @@ def offset_e7(lat_e7: int, lon_e7: int, north: NDArray[np.float64], east: NDArra
     return (lat_e7 + dlat) * 1e-7, (lon_e7 + dlon) * 1e-7
 
 
-def blocks_for(ground: GroundAmsl, lat_e7: int, lon_e7: int, spacing: int, mask: int) -> list[Message]:
-    """One TERRAIN_DATA per set bit of ``mask``; bits whose block the model does not cover are skipped."""
+def blocks_for(ground: GroundAmsl, lat_e7: int, lon_e7: int, spacing: int, mask: int,
+               outside: float | None = None) -> list[Message]:
+    """One TERRAIN_DATA per set bit of ``mask``; points the model does not cover get ``outside``, or (None)
+    their block is skipped."""
     bits = [b for b in range(BLOCKS_NORTH * BLOCKS_EAST) if mask >> b & 1]
     if not bits or spacing <= 0:
         return []
@@ -54,6 +69,8 @@ def blocks_for(ground: GroundAmsl, lat_e7: int, lon_e7: int, spacing: int, mask:
         lat, lon = offset_e7(lat_e7, lon_e7, (n0 + x.ravel()).astype(np.float64) * spacing,
                              (e0 + y.ravel()).astype(np.float64) * spacing)
         h = ground(lat, lon)
+        if outside is not None:
+            h = np.where(np.isfinite(h), h, outside)
         if not np.all(np.isfinite(h)):
             continue
         data = [int(v) for v in np.clip(np.ceil(h - 1e-6), -32768, 32767)]
@@ -66,22 +83,48 @@ class TerrainServer:
     """Answers every TERRAIN_REQUEST it is shown; counts what it did (for the upload's report)."""
 
     ground: GroundAmsl
+    outside: float | None = None  # metres AMSL sent where ``ground`` has no data (None: such blocks are skipped)
+    request_interval_s: float = 0.5  # how often the vehicle is asked to send its TERRAIN_REQUEST
     requests: int = 0
     blocks_sent: int = 0
     uncovered: int = 0
     reports: list[Message] = field(default_factory=list)
+    stream_acked: bool = False  # the vehicle accepted SET_MESSAGE_INTERVAL for TERRAIN_REQUEST
+    stream_asks: int = 0
+    _last_ask: float = -1e9
+
+    @classmethod
+    def of(cls, frame: Any, heightfield: Any) -> TerrainServer:
+        """A server of the mission's DEM (``ground_of``), its highest ground sent off the DEM."""
+        top = heightfield.cell_max()
+        return cls(ground_of(frame, heightfield), outside=float(np.nanmax(top)) + float(frame.alt0))
 
     def handle(self, msg: Message, send: Callable[[Message], None]) -> None:
         kind = msg.get_type()
-        if kind == "TERRAIN_REQUEST":
+        if kind == "HEARTBEAT" and msg.type not in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
+            self._ask_stream(msg.get_srcSystem(), msg.get_srcComponent(), send)
+        elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL and msg.result == 0:
+            self.stream_acked = True
+        elif kind == "TERRAIN_REQUEST":
             self.requests += 1
-            answer = blocks_for(self.ground, msg.lat, msg.lon, msg.grid_spacing, msg.mask)
+            answer = blocks_for(self.ground, msg.lat, msg.lon, msg.grid_spacing, msg.mask, self.outside)
             self.uncovered += bin(msg.mask & (2 ** 56 - 1)).count("1") - len(answer)
             for m in answer:
                 send(m)
             self.blocks_sent += len(answer)
         elif kind == "TERRAIN_REPORT":
             self.reports = [*self.reports[-199:], msg]
+
+    def _ask_stream(self, system: int, component: int, send: Callable[[Message], None]) -> None:
+        """SET_MESSAGE_INTERVAL for TERRAIN_REQUEST to the vehicle just heard, once a second until acked."""
+        now = time.monotonic()
+        if self.stream_acked or now - self._last_ask < 1.0:
+            return
+        self._last_ask = now
+        self.stream_asks += 1
+        send(mavlink2.MAVLink_command_long_message(system, component, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                   TERRAIN_REQUEST_ID, self.request_interval_s * 1e6,
+                                                   0, 0, 0, 0, 0))
 
     def check(self, link: Transport, lat: float, lon: float, timeout: float = 3.0) -> Any:
         """TERRAIN_CHECK at (lat, lon) on a link this server serves, and the vehicle's TERRAIN_REPORT (or None)."""

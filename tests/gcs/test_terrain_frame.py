@@ -111,6 +111,34 @@ def test_the_server_answers_a_vehicles_terrain_request_over_mavlink() -> None:
     assert all(list(m.data) == [812] * 16 for m in got)
 
 
+def test_blocks_off_the_dem_are_sent_at_the_outside_height() -> None:
+    """Half a block off the model: its points there carry ``outside`` (never skipped, so AP's grid completes)."""
+    def half(la: Any, lo: Any) -> Any:
+        return np.where(np.asarray(lo) * 1e7 < 98_000_000 + 5, 1500.2, np.nan)
+
+    msgs = blocks_for(half, 468_000_000, 98_000_000, 10, 0b1, outside=1530.0)
+    assert len(msgs) == 1 and sorted(set(msgs[0].data)) == [1501, 1530]
+
+
+def test_the_server_asks_the_vehicle_it_hears_for_its_terrain_requests() -> None:
+    """ArduCopter sends TERRAIN_REQUEST only on a link that streams it: the server asks (SET_MESSAGE_INTERVAL
+    for message 133) once it hears the vehicle, again each second until the vehicle acknowledges."""
+    server = TerrainServer(lambda la, lo: np.full(np.shape(la), 812.0))
+    sent: list[Any] = []
+    beat = mavlink2.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)  # a quad running ArduPilot
+    beat._header = mavlink2.MAVLink_header(0, srcSystem=46, srcComponent=1)
+    gcs_beat = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    server.handle(gcs_beat, sent.append)
+    assert sent == []  # another GCS is not the vehicle
+    server.handle(beat, sent.append)
+    server.handle(beat, sent.append)  # within the second: not asked twice
+    assert [(m.command, m.target_system, m.param1, m.param2) for m in sent] == [(511, 46, 133, 500_000)]
+    server._last_ask -= 2.0
+    server.handle(mavlink2.MAVLink_command_ack_message(511, 0), sent.append)
+    server.handle(beat, sent.append)
+    assert server.stream_acked and len(sent) == 1 and server.stream_asks == 1
+
+
 def test_a_vehicle_without_terrain_support_is_refused() -> None:
     gcs, vehicle = memory_pair()
     assert terrain_report(gcs, 46.8, 9.8, timeout=0.3) is None

@@ -200,20 +200,18 @@ def test_mission_over_a_dem_keeps_the_margin_above_the_ground(tmp_path: Path, si
 TERRAIN_SPACING = 10  # metres: ArduPilot's terrain grid, fine enough for the 25 m wide ridge (default 100)
 
 
-@pytest.mark.xfail(reason="ArduCopter 4.7.0-dev SITL sent no TERRAIN_REQUEST in two tries (pending 336, every grid "
-                          "waiting on its disk read): the GCS refuses the frame; docs/mavlink.md 'Terrain frame'",
-                   strict=False)
 @pytest.mark.timeout(900)
 def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_path: Path,
                                                                           sitl_fleet: FleetFactory) -> None:
     """ArduCopter gets its terrain from the GCS (TERRAIN_REQUEST -> TERRAIN_DATA from the mission's DEM, on its
-    third serial port), confirms it (TERRAIN_CHECK -> TERRAIN_REPORT, nothing pending), accepts and flies the
-    items in MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: judged as above on its own GLOBAL_POSITION_INT."""
+    third serial port, the stream asked for by the server itself), confirms it (TERRAIN_CHECK -> TERRAIN_REPORT,
+    nothing pending), accepts and flies the items in MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: judged as above on its
+    own GLOBAL_POSITION_INT. Its stock parameters but TERRAIN_SPACING: no stream-rate parameter is set."""
     import threading
 
     from gcs.mavlink.altitude import TERRAIN_FRAME, describe, vehicle_terrain_refusal
-    from gcs.mavlink.terrain_data import TerrainServer, ground_of
-    from gcs.mavlink.transport import mavlink2, open_transport
+    from gcs.mavlink.terrain_data import TerrainServer
+    from gcs.mavlink.transport import open_transport
     from planner.world.terrain import Heightfield
 
     dem = write_dem(tmp_path / "ridge.tif")
@@ -229,28 +227,27 @@ def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_pa
     home = home_of(mission)
     base = BASE_PORT + 40
     fleet = sitl_fleet("ardupilot", 1, home=home, first_instance=FIRST_INSTANCE + 5, base_port=base,
-                       params={"TERRAIN_ENABLE": 1, "TERRAIN_SPACING": TERRAIN_SPACING,
-                               "SR2_EXTRA3": 2})  # TERRAIN_REQUEST is streamed in EXTRA3
+                       params={"TERRAIN_ENABLE": 1, "TERRAIN_SPACING": TERRAIN_SPACING})
     assert mission.terrain is not None and mission.terrain.grid is not None
-    server = TerrainServer(ground_of(frame, Heightfield.from_grid(mission.terrain.grid)))
+    server = TerrainServer.of(frame, Heightfield.from_grid(mission.terrain.grid))
     terrain_link = open_transport(f"udpin://127.0.0.1:{base + 2}")  # ArduCopter's --serial2 sends here
     stop = threading.Event()
     server.serve(terrain_link, stop)
     try:
-        vid = fleet.vehicles[0].system_id
-        for msg_id in (133, 136):  # TERRAIN_REQUEST, TERRAIN_REPORT on this port, 2 Hz
-            terrain_link.send(mavlink2.MAVLink_command_long_message(vid, 1, 511, 0, msg_id, 500_000, 0, 0, 0, 0, 0))
         points = [frame.to_geodetic(np.asarray(tk.position)) for tk in mission.tasks]
         reports: list[Any] = []
-        deadline = time.monotonic() + 120
+        t_wait = time.monotonic()
+        deadline = t_wait + 120
         while time.monotonic() < deadline:
             reports = [server.check(terrain_link, float(p[0]), float(p[1])) for p in points]
-            if all(r is not None and r.spacing > 0 and r.pending == 0 for r in reports):
+            if all(vehicle_terrain_refusal(r) is None for r in reports):
                 break
             time.sleep(1.0)
+        t_wait = time.monotonic() - t_wait
         refusals = [vehicle_terrain_refusal(r) for r in reports]
         got: dict[str, Any] = {
             "autopilot_build": os.environ.get("ARDUPILOT_SITL"), "terrain_spacing": TERRAIN_SPACING,
+            "stream_acked": server.stream_acked, "stream_asks": server.stream_asks, "terrain_wait_s": round(t_wait, 1),
             "requests": server.requests, "blocks_sent": server.blocks_sent, "uncovered": server.uncovered,
             "reports": [None if r is None else {"spacing": r.spacing, "pending": r.pending, "loaded": r.loaded,
                                                 "terrain_height": round(r.terrain_height, 2)} for r in reports],
