@@ -11,15 +11,27 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
+from gcs.jsontypes import JsonObject
 from planner.geo import GeoFrame, Issue, is_geo
 
+if TYPE_CHECKING:
+    from affine import Affine  # rasterio's transforms (a typed dependency of rasterio)
 
-def load_terrain(data: dict[str, Any], base_dir: Path | None = None) -> tuple[dict[str, Any], list[Issue]]:
+    from planner.validation import Limits, ValidationReport
+
+FloatArray = NDArray[np.float64]
+Band = np.ma.MaskedArray[Any, np.dtype[np.float64]]  # Any: numpy's shape parameter (a 2D raster band)
+Warp = Callable[..., tuple[list[float], list[float]]]  # rasterio.warp.transform(src_crs, dst_crs, xs, ys)
+
+
+def load_terrain(data: JsonObject, base_dir: Path | None = None) -> tuple[JsonObject, list[Issue]]:
     """The mission with ``terrain.grid`` filled from ``terrain.path``; unchanged without a DEM to read."""
     terrain = data.get("terrain")
     if not isinstance(terrain, dict) or terrain.get("kind") != "dem" or terrain.get("grid") is not None:
@@ -36,8 +48,9 @@ def load_terrain(data: dict[str, Any], base_dir: Path | None = None) -> tuple[di
 
     try:
         with rasterio.open(file) as ds:
-            band = ds.read(1, masked=True).astype(np.float64)
-            affine, crs = ds.transform, ds.crs
+            band: Band = ds.read(1, masked=True).astype(np.float64)
+            affine: Affine = ds.transform
+            crs: Any = ds.crs  # Any: a rasterio CRS (rasterio is untyped), passed back to rasterio only
             res_x, res_y = abs(ds.res[0]), abs(ds.res[1])
     except (RasterioError, OSError) as exc:
         return data, [Issue("terrain.path", "invalid_value", f"cannot read the DEM {file}: {exc}")]
@@ -46,22 +59,25 @@ def load_terrain(data: dict[str, Any], base_dir: Path | None = None) -> tuple[di
     out = copy.deepcopy(data)
     issues: list[Issue] = []
 
-    def sample(lon: Any, lat: Any) -> Any:
+    def sample(lon: ArrayLike, lat: ArrayLike) -> FloatArray:
         xs, ys = warp("EPSG:4326", crs, np.ravel(lon).tolist(), np.ravel(lat).tolist())
         col, row = pixel_of(affine, np.asarray(xs), np.asarray(ys))
         return _bilinear(band, row - 0.5, col - 0.5)
 
     origin = out.get("origin")
-    depot: Any = (out.get("depot") or {}).get("position") if isinstance(out.get("depot"), dict) else None
-    if origin is None and is_geo(depot) and depot.get("alt_ref") == "agl":
-        ground = float(sample(depot.get("lon"), depot.get("lat"))[0])
+    depot_block = out.get("depot")
+    depot = depot_block.get("position") if isinstance(depot_block, dict) else None
+    if not isinstance(depot, dict):
+        depot = None
+    if origin is None and depot is not None and is_geo(depot) and depot.get("alt_ref") == "agl":
+        ground = float(sample(float(depot["lon"]), float(depot["lat"]))[0])
         if not math.isfinite(ground):
             return data, [Issue("terrain.path", "not_covering", "the DEM does not cover the depot")]
         out["origin"] = {"lat": depot["lat"], "lon": depot["lon"], "alt": ground}
         issues.append(Issue("origin", "derived", f"origin at the depot's ground ({ground:.2f} m AMSL, from the DEM)",
                             "warning"))
         origin = out["origin"]
-    if not isinstance(origin, dict) and is_geo(depot) and depot.get("alt_ref") == "amsl":
+    if not isinstance(origin, dict) and depot is not None and is_geo(depot) and depot.get("alt_ref") == "amsl":
         origin = {"lat": depot["lat"], "lon": depot["lon"], "alt": depot["alt"]}
     bounds = out.get("bounds")
     try:
@@ -99,8 +115,9 @@ def load_terrain(data: dict[str, Any], base_dir: Path | None = None) -> tuple[di
     return out, issues
 
 
-def _cell_maxima(band: Any, affine: Any, crs: Any, frame: GeoFrame, x0: float, y0: float, spacing: float,
-                 nx: int, ny: int, warp: Any) -> Any:
+def _cell_maxima(band: Band, affine: Affine,
+                 crs: Any,  # Any: a rasterio CRS (rasterio is untyped)
+                 frame: GeoFrame, x0: float, y0: float, spacing: float, nx: int, ny: int, warp: Warp) -> FloatArray:
     """(ny - 1, nx - 1): per local cell, an upper bound of the DEM's surface over it.
 
     The raster's bilinear surface over one patch (the quad between four neighbouring pixel centres)
@@ -135,13 +152,13 @@ def _cell_maxima(band: Any, affine: Any, crs: Any, frame: GeoFrame, x0: float, y
     return out.reshape(ny - 1, nx - 1)
 
 
-def pixel_of(affine: Any, x: Any, y: Any) -> tuple[Any, Any]:
+def pixel_of(affine: Affine, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Fractional (column, row) of CRS coordinates under a raster's affine transform."""
     inv = ~affine
     return inv.a * x + inv.b * y + inv.c, inv.d * x + inv.e * y + inv.f
 
 
-def _bilinear(band: Any, row: Any, col: Any) -> Any:
+def _bilinear(band: Band, row: FloatArray, col: FloatArray) -> FloatArray:
     """Bilinear interpolation of a masked band at fractional pixel-centre coordinates; NaN outside / no data."""
     data = np.ma.filled(band, np.nan)
     h, w = data.shape
@@ -157,7 +174,7 @@ def _bilinear(band: Any, row: Any, col: Any) -> Any:
     return np.where(inside, v, np.nan)
 
 
-def parse_mission_file(text: bytes, path: Path | None, limits: Any = None) -> Any:
+def parse_mission_file(text: bytes, path: Path | None, limits: Limits | None = None) -> ValidationReport:
     """``parse_mission_text`` with the mission's DEM read first (relative to the mission's folder)."""
     import json
 

@@ -450,7 +450,14 @@ class World:
         else:
             best = np.full(n, cap, dtype=np.float64)
         radius = np.maximum(best, 0.0) + 1e-9
-        si, pj = self._tree.query(_segment_geoms(a, b), predicate="dwithin", distance=radius)
+        # Candidates by boxes: the segment's box grown by the radius against the pieces' 2D boxes, then
+        # their heights (the 2D index has none, and a DEM's stacked ground layers share footprints: an
+        # exact 2D distance test of every layer under a segment cost a valley's roadmap most of its time).
+        lo = np.minimum(a, b) - radius[:, None]
+        hi = np.maximum(a, b) + radius[:, None]
+        si, pj = self._tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+        near_z = (lo[si, 2] <= self._piece_hi[pj, 2]) & (hi[si, 2] >= self._piece_lo[pj, 2])
+        si, pj = si[near_z], pj[near_z]
         # Only where the segment passes through the piece's box grown by the radius can it come closer.
         t0, t1 = _slab(a[si], b[si], self._piece_lo[pj] - radius[si, None], self._piece_hi[pj] + radius[si, None])
         keep = t0 <= t1
@@ -626,18 +633,6 @@ def _convex_lower_bound(
     convex = np.minimum(outer, inner)
     out: FloatArray = np.maximum(lipschitz, np.where(np.isfinite(convex), convex, -np.inf))
     return out
-
-
-def _segment_geoms(a: FloatArray, b: FloatArray) -> NDArray[np.object_]:
-    """The segments' xy projections as shapely geometries (a point where the segment is vertical)."""
-    xy = np.stack([a[:, :2], b[:, :2]], axis=1)
-    flat = np.all(np.abs(xy[:, 0] - xy[:, 1]) < 1e-9, axis=1)
-    geoms = np.empty(len(a), dtype=object)
-    if np.any(~flat):
-        geoms[~flat] = shapely.linestrings(xy[~flat])
-    if np.any(flat):
-        geoms[flat] = shapely.points(xy[flat, 0])
-    return geoms
 
 
 def _slab(a: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
