@@ -25,14 +25,41 @@ from __future__ import annotations
 import copy
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, NotRequired, TypedDict
 
 import numpy as np
+
+from gcs.jsontypes import JsonObject
+
+if TYPE_CHECKING:
+    from fastkml.features import Placemark
+
+    from planner.model import Mission
 
 ALT_REF_OF_QGC_FRAME = {0: "amsl", 3: "relative", 5: "amsl", 6: "relative", 10: "agl", 11: "agl"}
 NAV_WAYPOINT, NAV_TAKEOFF, NAV_LAND, NAV_RTL, NAV_LOITER_TIME = 16, 22, 21, 20, 19
 FENCE_CEILING = 10_000.0
+
+
+class GeoPosition(TypedDict):
+    """A position as the readers write it (WGS84; ``planner.geo`` resolves it with the mission)."""
+
+    lat: float
+    lon: float
+    alt: float | None  # None: a GeoJSON point without one (the validator names it)
+    alt_ref: NotRequired[str]
+
+
+class DepotJson(TypedDict):
+    position: GeoPosition
+
+
+class TaskJson(TypedDict):
+    id: str
+    position: GeoPosition
+    service_time: float
 
 
 class ImportError_(ValueError):
@@ -43,11 +70,11 @@ class ImportError_(ValueError):
 class Imported:
     """The mission dict and what the reader decided (shown to the user)."""
 
-    mission: dict[str, Any]
+    mission: JsonObject
     notes: list[str] = field(default_factory=list)
 
 
-def _merge(base: dict[str, Any] | None, parts: dict[str, Any]) -> dict[str, Any]:
+def _merge(base: JsonObject | None, parts: JsonObject) -> JsonObject:
     out = copy.deepcopy(base) if base else {}
     for key, value in parts.items():
         if key == "tasks" and out.get("tasks"):
@@ -63,14 +90,14 @@ def _merge(base: dict[str, Any] | None, parts: dict[str, Any]) -> dict[str, Any]
 # GeoJSON
 
 
-def from_geojson(doc: object, base: dict[str, Any] | None = None) -> Imported:
+def from_geojson(doc: object, base: JsonObject | None = None) -> Imported:
     """A FeatureCollection -> mission (footprints / zones as the ``geojson`` block, nodes as positions)."""
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection" or not isinstance(doc.get("features"), list):
         raise ImportError_('not a GeoJSON FeatureCollection ({"type": "FeatureCollection", "features": [...]})')
     notes: list[str] = []
-    keep: list[Any] = []
-    depot: dict[str, Any] | None = None
-    tasks: list[dict[str, Any]] = []
+    keep: list[object] = []  # the other features, as read (validated with the mission)
+    depot: DepotJson | None = None
+    tasks: list[TaskJson] = []
     for k, f in enumerate(doc["features"]):
         props = (f.get("properties") or {}) if isinstance(f, dict) else {}
         geom = (f.get("geometry") or {}) if isinstance(f, dict) else {}
@@ -80,7 +107,7 @@ def from_geojson(doc: object, base: dict[str, Any] | None = None) -> Imported:
             if len(c) < 2:
                 raise ImportError_(f"features[{k}].geometry.coordinates: a Point is [lon, lat(, alt)]")
             alt = props.get("alt", c[2] if len(c) > 2 else None)
-            pos: dict[str, Any] = {"lat": c[1], "lon": c[0], "alt": alt}
+            pos: GeoPosition = {"lat": c[1], "lon": c[0], "alt": alt}
             if "alt_ref" in props:
                 pos["alt_ref"] = props["alt_ref"]
             if kind == "depot":
@@ -90,7 +117,7 @@ def from_geojson(doc: object, base: dict[str, Any] | None = None) -> Imported:
                               "service_time": props.get("service_time", 0.0)})
         else:
             keep.append(f)
-    parts: dict[str, Any] = {"geojson": {"type": "FeatureCollection", "features": keep}}
+    parts: JsonObject = {"geojson": {"type": "FeatureCollection", "features": keep}}
     if depot is not None:
         parts["depot"] = depot
     if tasks:
@@ -106,7 +133,7 @@ def from_geojson(doc: object, base: dict[str, Any] | None = None) -> Imported:
 # QGroundControl .plan
 
 
-def from_qgc_plan(doc: object, base: dict[str, Any] | None = None) -> Imported:
+def from_qgc_plan(doc: object, base: JsonObject | None = None) -> Imported:
     """A QGC ``.plan`` -> mission: home -> depot, waypoints -> tasks, exclusion fences -> no-fly zones."""
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise ImportError_('not a QGroundControl plan (fileType "Plan")')
@@ -119,7 +146,7 @@ def from_qgc_plan(doc: object, base: dict[str, Any] | None = None) -> Imported:
     notes: list[str] = []
     meta = doc.get("planner") if isinstance(doc.get("planner"), dict) else None
     meta_tasks = {int(t["item"]): t for t in (meta or {}).get("tasks", [])}
-    tasks: list[dict[str, Any]] = []
+    tasks: list[TaskJson] = []
     skipped: dict[int, int] = {}
     items = mission_part.get("items") or []
     for j, item in enumerate(items):
@@ -149,17 +176,19 @@ def from_qgc_plan(doc: object, base: dict[str, Any] | None = None) -> Imported:
                       "service_time": float(t_meta.get("service_time", hold))})
     if skipped:
         notes.append("not tasks: " + ", ".join(f"{n} x command {c}" for c, n in sorted(skipped.items())))
-    refs = {t["position"]["alt_ref"] for t in tasks}
+    refs = {t["position"].get("alt_ref") for t in tasks}
     if len(refs) > 1 and "agl" not in refs:
         # A mission's tasks share one altitude reference: relative-to-home becomes AMSL by the home's altitude.
         for t in tasks:
-            if t["position"]["alt_ref"] == "relative":
-                t["position"]["alt"] = float(home[2]) + t["position"]["alt"]
+            alt = t["position"]["alt"]
+            if t["position"].get("alt_ref") == "relative" and alt is not None:
+                t["position"]["alt"] = float(home[2]) + alt
                 t["position"]["alt_ref"] = "amsl"
         notes.append("waypoints mix relative and AMSL frames: all written as AMSL (home at "
                      f"{float(home[2]):g} m AMSL)")
-    depot = {"position": {"lat": float(home[0]), "lon": float(home[1]), "alt": float(home[2]), "alt_ref": "amsl"}}
-    parts: dict[str, Any] = {"depot": depot, "tasks": tasks}
+    depot: DepotJson = {"position": {"lat": float(home[0]), "lon": float(home[1]), "alt": float(home[2]),
+                                     "alt_ref": "amsl"}}
+    parts: JsonObject = {"depot": depot, "tasks": tasks}
     if meta is not None:
         for key in ("origin", "safety_margin", "bounds", "name"):
             if key in meta:
@@ -175,11 +204,11 @@ def from_qgc_plan(doc: object, base: dict[str, Any] | None = None) -> Imported:
     return Imported(mission, notes)
 
 
-def _fence_zones(fence: object, notes: list[str]) -> list[dict[str, Any]]:
+def _fence_zones(fence: object, notes: list[str]) -> list[JsonObject]:
     """Exclusion polygons and circles of a QGC geofence -> no-fly obstacles over the whole height."""
     if not isinstance(fence, dict):
         return []
-    out: list[dict[str, Any]] = []
+    out: list[JsonObject] = []
     inclusion = 0
     for k, p in enumerate(fence.get("polygons") or []):
         if p.get("inclusion", True):
@@ -207,7 +236,7 @@ def _fence_zones(fence: object, notes: list[str]) -> list[dict[str, Any]]:
     return out
 
 
-def planner_block(mission: Any, task_items: dict[str, int]) -> dict[str, Any]:
+def planner_block(mission: Mission, task_items: dict[str, int]) -> JsonObject:
     """What a QGC ``.plan`` cannot hold, for an exact re-import: task ids / service times, obstacles."""
     from gcs.mavlink.geodesy import LocalFrame
 
@@ -217,12 +246,12 @@ def planner_block(mission: Any, task_items: dict[str, int]) -> dict[str, Any]:
         g = frame.to_geodetic(np.array([x, y, 0.0]))
         return {"lat": round(float(g[0]), 10), "lon": round(float(g[1]), 10)}
 
-    def ll3(p: Any) -> dict[str, Any]:
+    def ll3(p: Sequence[float]) -> JsonObject:
         g = frame.to_geodetic(np.asarray(p, dtype=np.float64))
         return {"lat": round(float(g[0]), 10), "lon": round(float(g[1]), 10), "alt": round(float(g[2]), 4),
                 "alt_ref": "amsl"}
 
-    obstacles: list[dict[str, Any]] = []
+    obstacles: list[JsonObject] = []
     for o in mission.obstacles:
         d = o.model_dump(mode="json", exclude_none=True)
         if o.kind == "prism":
@@ -251,7 +280,7 @@ def planner_block(mission: Any, task_items: dict[str, int]) -> dict[str, Any]:
 # KML
 
 
-def from_kml(text: str, base: dict[str, Any] | None = None, storey_height: float = 3.0) -> Imported:
+def from_kml(text: str, base: JsonObject | None = None, storey_height: float = 3.0) -> Imported:
     """KML Placemarks -> mission: Point ``depot`` / tasks, Polygons (extruded: height = altitude)."""
     from fastkml import kml
     from fastkml.utils import find_all
@@ -264,30 +293,30 @@ def from_kml(text: str, base: dict[str, Any] | None = None, storey_height: float
     from fastkml.features import Placemark
 
     notes: list[str] = []
-    features: list[dict[str, Any]] = []
-    depot: dict[str, Any] | None = None
-    tasks: list[dict[str, Any]] = []
-    placemarks: list[Any] = list(find_all(doc, of_type=Placemark))
+    features: list[JsonObject] = []
+    depot: DepotJson | None = None
+    tasks: list[TaskJson] = []
+    placemarks = [pm for pm in find_all(doc, of_type=Placemark) if isinstance(pm, Placemark)]
     for k, pm in enumerate(placemarks):
         name = (pm.name or f"placemark-{k}").strip()
         data = _extended(pm)
         geom = pm.geometry
         if geom is None:
             continue
-        gi = geom.__geo_interface__
+        gi: Any = geom.__geo_interface__  # Any: a GeoJSON geometry mapping, coordinates nested by its type
         altitude_mode = str(getattr(getattr(pm, "kml_geometry", None), "altitude_mode", "") or "")
         if gi["type"] == "Point":
             c = gi["coordinates"]
             alt = float(data.get("alt", c[2] if len(c) > 2 else 0.0))
-            ref = data.get("alt_ref") or ("amsl" if "absolute" in altitude_mode else
+            ref = str(data.get("alt_ref") or "") or ("amsl" if "absolute" in altitude_mode else
                                           "agl" if "ground" in altitude_mode or not altitude_mode else "amsl")
-            pos = {"lat": float(c[1]), "lon": float(c[0]), "alt": alt, "alt_ref": ref}
+            pos: GeoPosition = {"lat": float(c[1]), "lon": float(c[0]), "alt": alt, "alt_ref": ref}
             if name.lower() == "depot":
-                depot = {"position": {**pos, "alt_ref": "amsl" if ref == "amsl" else ref}}
+                depot = {"position": pos}
             else:
                 tasks.append({"id": name, "position": pos, "service_time": float(data.get("service_time", 0.0))})
         elif gi["type"] in ("Polygon", "MultiPolygon"):
-            props: dict[str, Any] = {"id": name, **{k2: v for k2, v in data.items() if k2 != "id"}}
+            props: JsonObject = {"id": name, **{k2: v for k2, v in data.items() if k2 != "id"}}
             coords = gi["coordinates"]
             first = coords[0][0] if gi["type"] == "Polygon" else coords[0][0][0]
             extruded = bool(getattr(getattr(pm, "kml_geometry", None), "extrude", False)) or len(first) > 2
@@ -297,7 +326,7 @@ def from_kml(text: str, base: dict[str, Any] | None = None, storey_height: float
                              "geometry": {"type": gi["type"], "coordinates": _lonlat_only(coords)}})
         else:
             notes.append(f"placemark {name!r}: {gi['type']} skipped (only Points and Polygons are read)")
-    parts: dict[str, Any] = {}
+    parts: JsonObject = {}
     if features:
         parts["geojson"] = {"type": "FeatureCollection", "features": features}
         parts["geojson_settings"] = {"storey_height": storey_height}
@@ -311,14 +340,14 @@ def from_kml(text: str, base: dict[str, Any] | None = None, storey_height: float
     return Imported(mission, notes)
 
 
-def _lonlat_only(coords: Any) -> Any:
+def _lonlat_only(coords: Any) -> Any:  # Any: GeoJSON coordinate arrays nested to any depth (1-4)
     if coords and isinstance(coords[0], int | float):
         return [float(coords[0]), float(coords[1])]
     return [_lonlat_only(c) for c in coords]
 
 
-def _extended(pm: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {}
+def _extended(pm: Placemark) -> dict[str, float | str]:
+    out: dict[str, float | str] = {}
     ext = getattr(pm, "extended_data", None)
     for el in getattr(ext, "elements", None) or []:
         name, value = getattr(el, "name", None), getattr(el, "value", None)
@@ -333,7 +362,7 @@ def _extended(pm: Any) -> dict[str, Any]:
 # ----------------------------------------------------------------------------------------------
 
 
-def _derive_bounds(mission: dict[str, Any], notes: list[str]) -> None:
+def _derive_bounds(mission: JsonObject, notes: list[str]) -> None:
     """Bounds from the content where none are given: every node and footprint, 50 m around."""
     if "bounds" in mission:
         return

@@ -12,18 +12,19 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
+from gcs.commands import Subcommands
 from gcs.commands.scenario import compact_json
 from gcs.commands.validate import EXIT_INVALID, read_text
 from gcs.imports import Imported, ImportError_, from_geojson, from_kml, from_qgc_plan
+from gcs.jsontypes import JsonObject
 from planner.validation import validate_mission
 
 FORMATS = ("qgc-plan", "geojson", "kml")
 _SUFFIX = {".plan": "qgc-plan", ".geojson": "geojson", ".json": "geojson", ".kml": "kml"}
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("import", help="a mission from a QGC .plan, GeoJSON or KML file")
     p.add_argument("file", type=Path, help="the file to read (.plan, .geojson, .kml; '-' with --format)")
     p.add_argument("-o", "--output", type=Path, help="mission file to write (default: standard output)")
@@ -42,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     raw = read_text(args.file)
     if raw is None:
         return EXIT_INVALID
-    base: dict[str, Any] | None = None
+    base: JsonObject | None = None
     if args.mission is not None:
         base_raw = read_text(args.mission)
         if base_raw is None:
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def read(fmt: str, raw: bytes, base: dict[str, Any] | None, storey_height: float = 3.0) -> Imported:
+def read(fmt: str, raw: bytes, base: JsonObject | None, storey_height: float = 3.0) -> Imported:
     """Decode ``raw`` as ``fmt`` and turn it into a mission dict (raises ImportError_ with the reason)."""
     try:
         text = raw.decode("utf-8")
