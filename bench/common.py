@@ -23,6 +23,14 @@ def machine() -> str:
     return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
+def run_meta(command: str) -> dict[str, Any]:
+    """When, where and under which load a benchmark ran, and its command (the header of its report)."""
+    import datetime as dt
+
+    return {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+            "load_average": [round(v, 2) for v in os.getloadavg()], "command": command}
+
+
 def publish(out: Path, stem: str, text: str, command: str, result: dict[str, Any]) -> None:
     """Write a benchmark's report as ``stem.md`` and its figures as ``stem.json`` (with the command and the
     machine), and print the report."""

@@ -16,16 +16,13 @@ Writes docs/bench/terrain_plan.{md,json}.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import json
-import os
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from bench.common import machine
+from bench.common import publish, run_meta
 from gcs.terrain import parse_mission_file
 from planner import geo
 from planner.model import Mission
@@ -99,11 +96,7 @@ def main() -> None:
             base = rows[case]["exact"]["total_s"]
             for variant in VARIANTS:
                 rows[case][variant]["ratio_exact_over_this"] = round(base / rows[case][variant]["total_s"], 2)
-    meta = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
-            "load_average": [round(v, 2) for v in os.getloadavg()],
-            "command": ".venv/bin/python -m bench.terrain_plan" + (" --quick" if args.quick else "")}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "terrain_plan.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    meta = run_meta(".venv/bin/python -m bench.terrain_plan" + (" --quick" if args.quick else ""))
     lines = ["# Planning over a DEM: the ground's staircase", "",
              f"{meta['date']}, {meta['machine']}, load average {meta['load_average']} at the end (2 shared cores: "
              f"wall times move with the load); `{meta['command']}`", "",
@@ -113,8 +106,7 @@ def main() -> None:
         for variant, r in variants.items():
             lines.append(f"| {case} | {variant} | {r['terrain_slabs']} / {r['terrain_vertices']} | {r['stage1_s']} "
                          f"({r['roadmap_s']}) | {r['stage3_s']} | {r['total_s']} | x{r['ratio_exact_over_this']} |")
-    (args.out / "terrain_plan.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    publish(args.out, "terrain_plan", "\n".join(lines) + "\n", meta["command"], {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -18,14 +18,13 @@ Writes docs/bench/world_import.{md,json}.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import statistics
 import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import machine
+from bench.common import publish, run_meta
 from gcs.commands.import_ import read
 from planner.model import Mission
 from planner.parallel import ProcessPool
@@ -94,13 +93,7 @@ def main() -> None:
         without = _stage1(small, corridor=False)
         rows["stage1_1500"] = {"corridor": with_c, "whole_world": without,
                                "ratio_whole_over_corridor": round(without["wall_s"] / with_c["wall_s"], 2)}
-    import os
-
-    meta = {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
-            "load_average": [round(v, 2) for v in os.getloadavg()],
-            "command": ".venv/bin/python -m bench.world_import"}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "world_import.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    meta = run_meta(".venv/bin/python -m bench.world_import")
     iv, s1 = rows["import_validate"], rows["stage1_5000"]
     lines = [
         "# City districts from GeoJSON", "",
@@ -120,8 +113,7 @@ def main() -> None:
         b = rows["stage1_1500"]
         lines.append(f"| stage 1, 1,500 footprints: corridor / whole world | {b['corridor']['wall_s']} s / "
                      f"{b['whole_world']['wall_s']} s (x{b['ratio_whole_over_corridor']}) | |")
-    (args.out / "world_import.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    publish(args.out, "world_import", "\n".join(lines) + "\n", meta["command"], {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":
