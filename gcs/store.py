@@ -166,8 +166,16 @@ class MissionRecord(MissionSummary):
     body: str
 
 
+@dataclass(frozen=True, kw_only=True)
+class Leased:
+    """The lease a record of running work carries (jobs here, flights in gcs.flights.store): holder and expiry."""
+
+    lease_owner: str | None = None
+    lease_expires_at: float | None = None
+
+
 @dataclass(frozen=True)
-class JobRecord:
+class JobRecord(Leased):
     id: str
     mission_id: str
     state: str
@@ -183,8 +191,6 @@ class JobRecord:
     started_at: float | None
     finished_at: float | None
     updated_at: float
-    lease_owner: str | None = None
-    lease_expires_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -238,7 +244,8 @@ def _summary_and_job(r: Any) -> tuple[MissionSummary, JobRecord]:  # Any: a SQLA
     return m, JobRecord(
         j["id"], j["mission_id"], j["state"], j["stage"], j["stage_index"], j["done"], j["total"], j["reason"],
         j["attempts"], bool(j["cancel_requested"]), dict(j["stage_seconds"] or {}), j["created_at"],
-        j["started_at"], j["finished_at"], j["updated_at"], j["lease_owner"], j["lease_expires_at"],
+        j["started_at"], j["finished_at"], j["updated_at"], lease_owner=j["lease_owner"],
+        lease_expires_at=j["lease_expires_at"],
     )
 
 
@@ -250,7 +257,7 @@ def _job(r: JobRow) -> JobRecord:
     return JobRecord(
         r.id, r.mission_id, r.state, r.stage, r.stage_index, r.done, r.total, r.reason, r.attempts,
         r.cancel_requested, dict(r.stage_seconds or {}), r.created_at, r.started_at, r.finished_at,
-        r.updated_at, r.lease_owner, r.lease_expires_at,
+        r.updated_at, lease_owner=r.lease_owner, lease_expires_at=r.lease_expires_at,
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -70,14 +71,22 @@ def load_plan_and_mission(plan_path: Path, mission_path: Path) -> tuple[Plan, Mi
     return plan, report.mission
 
 
-def run(args: argparse.Namespace) -> int:
+def with_plan_and_mission(command: Callable[[argparse.Namespace, Plan, Mission], int]
+                          ) -> Callable[[argparse.Namespace], int]:
+    """A command of ``args.plan`` and ``args.mission``, run on them once both are valid (else EXIT_INVALID)."""
+
+    def run(args: argparse.Namespace) -> int:
+        loaded = load_plan_and_mission(args.plan, args.mission)
+        return EXIT_INVALID if loaded is None else command(args, *loaded)
+
+    return run
+
+
+@with_plan_and_mission
+def run(args: argparse.Namespace, plan: Plan, mission: Mission) -> int:
     from gcs.mavlink.builder import MissionBuildError
     from gcs.mavlink.export import PER_VEHICLE, export_plan
 
-    loaded = load_plan_and_mission(args.plan, args.mission)
-    if loaded is None:
-        return EXIT_INVALID
-    plan, mission = loaded
     try:
         options = build_options(args)
         if args.format in PER_VEHICLE:

@@ -1,7 +1,9 @@
-"""``gcs fly PLAN.json --mission MISSION.json --vehicle uav1=URL[,sysid=N][,autopilot=..] ... --mode mission``.
+"""``gcs fly PLAN.json --mission MISSION.json --vehicle uav1=URL[,sysid=N][,autopilot=..] ... --mode MODE``.
 
 The service's flight runner without the service: the same pre-flight checks (each refusal named), the
-synchronised start on one clock, monitoring until every vehicle is down, then the flown-vs-planned report.
+synchronised start on one clock (mission mode: each uploaded mission started at its departure; trajectory
+mode: the trajectories streamed as setpoints), monitoring until every vehicle is down, then the
+flown-vs-planned report.
 Ctrl-C aborts every vehicle (RTL). The flight and its tracks are kept in ``--db`` (SQLite; default a
 temporary file) and the tracks written with ``--tracks FILE.csv|FILE.geojson``.
 """
@@ -14,10 +16,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from gcs.commands.export import load_plan_and_mission
+from gcs.commands.export import with_plan_and_mission
 from gcs.commands.validate import EXIT_INVALID
+
+if TYPE_CHECKING:
+    from planner.model import Mission, Plan
 
 EXIT_REFUSED = 3
 EXIT_NOT_DONE = 1
@@ -29,8 +34,9 @@ def register(sub: Any) -> None:
     p.add_argument("--mission", type=Path, required=True, help="the mission JSON the plan was made for")
     p.add_argument("--vehicle", action="append", default=[], required=True,
                    metavar="UAV=URL[,sysid=N][,autopilot=px4|ardupilot]", help="the vehicle flying one planned UAV")
-    p.add_argument("--mode", choices=("mission",), default="mission",
-                   help="mission: each uploaded mission started at its planned departure")
+    p.add_argument("--mode", choices=("mission", "trajectory"), default="mission",
+                   help="mission: each uploaded mission started at its planned departure; trajectory: the "
+                        "trajectories streamed as setpoints on one clock (no upload needed)")
     p.add_argument("--time-scale", type=float, default=1.0, help="mission seconds per wall second (SITL speed-up)")
     p.add_argument("--speeds", choices=("mean", "model"), default="mean", help="the build option of the upload")
     p.add_argument("--db", type=Path, default=None, help="SQLite file keeping the flight (default: temporary)")
@@ -39,7 +45,8 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+@with_plan_and_mission
+def run(args: argparse.Namespace, plan: Plan, mission: Mission) -> int:
     from gcs.commands.vehicles import parse_named
     from gcs.flights.checks import check_vehicle
     from gcs.flights.report import tracks_csv, tracks_geojson
@@ -51,10 +58,6 @@ def run(args: argparse.Namespace) -> int:
     from gcs.store import Store
     from gcs.vehicles.hub import VehicleHub
 
-    loaded = load_plan_and_mission(args.plan, args.mission)
-    if loaded is None:
-        return EXIT_INVALID
-    plan, mission = loaded
     try:
         named = dict(parse_named(s) for s in args.vehicle)
     except ValueError as exc:
@@ -81,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
                 (lk := hub.link(n)) is not None and lk.connected and lk.snapshot().home for n in named):
             time.sleep(0.2)
         results = {u: check_vehicle(uavs[u], mission, u, hub.link(u), settings,  # type: ignore[arg-type]
-                                    named[u].autopilot, BuildOptions(speeds=args.speeds)) for u in named}
+                                    named[u].autopilot, BuildOptions(speeds=args.speeds), args.mode)
+                   for u in named}
         refused = False
         for u, r in results.items():
             for f in r.refusals:

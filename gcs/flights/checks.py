@@ -53,8 +53,9 @@ def items_hash(items: list[MissionItem]) -> str:
 
 
 def check_vehicle(uav: UavPlan, mission: Mission, vehicle: str, link: SharedLink, settings: FlightSettings,
-                  autopilot: Autopilot | None, build: BuildOptions) -> CheckResult:
-    """Every pre-flight check of one vehicle (all of them, so every refusal is named at once)."""
+                  autopilot: Autopilot | None, build: BuildOptions, mode: str = "mission") -> CheckResult:
+    """Every pre-flight check of one vehicle (all of them, so every refusal is named at once). Trajectory
+    mode flies no uploaded mission: there the upload is not checked."""
     state = link.snapshot()
     ap = autopilot or state.autopilot
     res = CheckResult(uav.uav, vehicle, ap)
@@ -66,6 +67,8 @@ def check_vehicle(uav: UavPlan, mission: Mission, vehicle: str, link: SharedLink
     _state_checks(res, uav, mission, state, settings)
     if ap is None:
         res.refuse("no_autopilot", "the vehicle's HEARTBEAT names no autopilot this GCS flies (PX4 / ArduPilot)")
+        return res
+    if mode == "trajectory":
         return res
     try:
         built = build_mission(uav, mission, ap, build)

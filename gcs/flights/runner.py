@@ -34,9 +34,10 @@ from planner.model import Mission, Plan, UavPlan
 
 log = logging.getLogger("gcs.flights")
 
-AbortAction = Literal["rtl", "land"]
+AbortAction = Literal["rtl", "land", "hold"]
 # the vehicle's mode names (gcs.vehicles.state.mode_name) that confirm an abort action
-CONFIRMS: dict[str, tuple[str, ...]] = {"rtl": ("rtl", "smart_rtl", "land"), "land": ("land",)}
+CONFIRMS: dict[str, tuple[str, ...]] = {"rtl": ("rtl", "smart_rtl", "land"), "land": ("land",),
+                                        "hold": ("hold", "loiter", "brake")}
 FINAL_PHASES = ("landed", "lost", "not_started", "failed")
 
 
@@ -77,6 +78,8 @@ class VehicleFlight:
 
 class MissionFlight:
     """One flight in mission mode: start (unless resumed), monitor until every vehicle is down, report."""
+
+    SWITCHED = "verified"  # what _switch answers for a vehicle now on its re-planned route
 
     def __init__(self, record: FlightRecord, plan: Plan, mission: Mission, hub: VehicleHub, fstore: FlightStore,
                  settings: FlightSettings, owner: str, resumed: bool = False,
@@ -169,7 +172,9 @@ class MissionFlight:
             if not self.resumed:
                 self._start_all()
             else:
-                self._event(None, "resumed", f"monitoring resumed by {self.owner} (nothing re-armed or restarted)")
+                self._event(None, "resumed", f"monitoring resumed by {self.owner} (nothing re-armed or restarted)"
+                            + ("; the setpoint streams ended with the service that sent them: the vehicles are on "
+                               "their own offboard-loss failsafe" if self.record.mode == "trajectory" else ""))
                 for v in self.vehicles.values():
                     if v.phase == "waiting":
                         v.phase = "not_started"
@@ -236,6 +241,7 @@ class MissionFlight:
             now = time.time()
             tau = self.mission_time(now)
             with self.lock:
+                self._take_reports(now)
                 for uav, v in self.vehicles.items():
                     self._observe(uav, v, tau, now)
                 done = all(v.phase in FINAL_PHASES for v in self.vehicles.values()) and not self._replan_lock.locked()
@@ -249,6 +255,9 @@ class MissionFlight:
             time.sleep(0.1)
         for tap in self._taps.values():
             tap.close()
+
+    def _take_reports(self, now: float) -> None:
+        """What the flight's own senders reported since the last pass (none in mission mode)."""
 
     def _observe(self, uav: str, v: VehicleFlight, tau: float, now: float) -> None:
         link = self._link(uav)
@@ -389,15 +398,7 @@ class MissionFlight:
             if link is None or not link.connected:
                 out[uav] = "no link: the command could not be sent (the vehicle's own failsafe applies)"
                 return
-            client = MissionClient(link.tap(), link.entry.spec.system_id, 1, LinkTiming(timeout=1.0, retries=3))
-            try:
-                fly.set_mode(client, v.autopilot, action)
-                v.phase = "aborting" if v.phase != "landed" else v.phase
-                out[uav] = f"{action} accepted"
-            except MissionProtocolError as exc:
-                out[uav] = f"{action} refused: {exc}"
-            finally:
-                client.transport.close()
+            out[uav] = self._command_abort(uav, link, action)
             self._event(uav, "abort", out[uav])
             deadline = time.time() + self.settings.abort_timeout
             while time.time() < deadline:
@@ -415,6 +416,19 @@ class MissionFlight:
             self._drop(set(targets), f"aborted ({action})")
         return out
 
+    def _command_abort(self, uav: str, link: SharedLink, action: AbortAction) -> str:
+        """Mission mode: the vehicle switched to ``action`` by MAV_CMD_DO_SET_MODE on its shared link."""
+        v = self.vehicles[uav]
+        client = MissionClient(link.tap(), link.entry.spec.system_id, 1, LinkTiming(timeout=1.0, retries=3))
+        try:
+            fly.set_mode(client, v.autopilot, action)
+            v.phase = "aborting" if v.phase != "landed" else v.phase
+            return f"{action} accepted"
+        except MissionProtocolError as exc:
+            return f"{action} refused: {exc}"
+        finally:
+            client.transport.close()
+
     # -- re-planning (planner.replan) --
     def _drop(self, uavs: set[str], why: str) -> None:
         """Re-plan (in a thread of its own) the unserved tasks of vehicles that dropped out, when enabled."""
@@ -431,6 +445,11 @@ class MissionFlight:
         """Re-plan synchronously (the bench and tests); returns the re-plan's record."""
         self._dropped |= dropped
         return self._replan(set(self._dropped), why, time.monotonic())
+
+    def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, Any]]:
+        """Mission time of the re-plan and every vehicle's state then (mission mode: as they report it now)."""
+        tau = self.mission_time()
+        return tau, self._states(dropped, tau)
 
     def _states(self, dropped: set[str], tau: float) -> dict[str, Any]:
         from planner.replan import VehicleState as PlanState
@@ -465,7 +484,9 @@ class MissionFlight:
                     from gcs.pathdb import open_path_store
 
                     path_store = open_path_store(self.path_dir)
-                result = replan(self.mission, self.plan, self._states(dropped, tau), dropped, path_store=path_store)
+                tau, states = self._states_for_replan(dropped)
+                record["at"] = round(tau, 2)
+                result = replan(self.mission, self.plan, states, dropped, path_store=path_store)
             except Exception as exc:
                 log.exception("flight %s: re-plan failed", self.id)
                 record["error"] = f"re-plan failed: {exc}"
@@ -484,12 +505,12 @@ class MissionFlight:
             _threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
             record["uploads"] = uploads
             record["verified_s"] = round(time.monotonic() - since, 3)
-            ok = all(s == "verified" for s in uploads.values())
+            ok = all(s == self.SWITCHED for s in uploads.values())
             with self.lock:
                 self.plan = result.plan
                 self.plans = new
                 for uav in uploads:
-                    if uploads[uav] == "verified":
+                    if uploads[uav] == self.SWITCHED:
                         up = new[uav]
                         v = self.vehicles[uav]
                         done_here = [t for t in v.tasks if t in v.reached]
@@ -505,8 +526,9 @@ class MissionFlight:
             self._persist(plan=result.plan.model_dump_json())
             self._event(None, "replanned" if ok else "replan_incomplete",
                         f"{why}: {sorted(dropped)} dropped; reassigned {record['reassigned']}; unplaceable "
-                        f"{[u['task'] for u in record['unplaceable']]}; verified on "
-                        f"{sorted(u for u, s in uploads.items() if s == 'verified')} in {record['verified_s']:.2f} s")
+                        f"{[u['task'] for u in record['unplaceable']]}; {self.SWITCHED} on "
+                        f"{sorted(u for u, s in uploads.items() if s == self.SWITCHED)} in "
+                        f"{record['verified_s']:.2f} s")
             return record
 
     def _switch(self, uav: str, up: UavPlan) -> str:
@@ -604,8 +626,11 @@ class FlightRunner:
         return n
 
     def launch(self, rec: FlightRecord, plan: Plan, mission: Mission, resumed: bool = False) -> MissionFlight:
-        flight = MissionFlight(rec, plan, mission, self.hub, self.fstore, self.settings, self.owner, resumed,
-                               on_end=self._ended)
+        from gcs.flights.trajectory import TrajectoryModeFlight
+
+        kind = TrajectoryModeFlight if rec.mode == "trajectory" else MissionFlight
+        flight = kind(rec, plan, mission, self.hub, self.fstore, self.settings, self.owner, resumed,
+                      on_end=self._ended)
         with self._lock:
             self.flights[rec.id] = flight
         return flight.start()

@@ -30,3 +30,6 @@ class FlightSettings(BaseModel):
     sample_hz: float = Field(2.0, gt=0, le=50, description="Flown-track samples stored per second per vehicle.")
     landed_height: float = Field(0.5, ge=0, le=10, description="Metres above home that count as on the ground.")
     start_timeout: float = Field(20.0, gt=0, le=600, description="Seconds for the checks and the start commands.")
+    replan_lead: float = Field(
+        10.0, ge=0, le=600, description="Trajectory mode: wall seconds after the event at which a re-planned "
+        "trajectory takes over (the re-plan starts from where the plan puts each vehicle then and is spliced in).")

@@ -16,7 +16,7 @@ from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text, delete, o
 from sqlalchemy.orm import Mapped, mapped_column
 
 from gcs import replica
-from gcs.store import Base, Store, new_id
+from gcs.store import Base, Leased, Store, new_id
 
 ACTIVE_FLIGHT_STATES = ("starting", "flying", "aborting")
 FLIGHT_STATES = ("refused", *ACTIVE_FLIGHT_STATES, "done", "aborted", "failed")
@@ -79,8 +79,8 @@ class FlightEventRow(Base):
     message: Mapped[str] = mapped_column(Text)
 
 
-@dataclass
-class FlightRecord:
+@dataclass(frozen=True)
+class FlightRecord(Leased):
     id: str
     mission_id: str
     mode: str
@@ -95,8 +95,6 @@ class FlightRecord:
     created_at: float
     updated_at: float
     finished_at: float | None
-    lease_owner: str | None = None
-    lease_expires_at: float | None = None
 
 
 @dataclass(frozen=True)
@@ -124,8 +122,8 @@ class Event:
 
 def _record(r: FlightRow) -> FlightRecord:
     return FlightRecord(r.id, r.mission_id, r.mode, r.state, r.request, dict(r.vehicles or {}), r.t0, r.time_scale,
-                        r.reason, r.report, r.plan, r.created_at, r.updated_at, r.finished_at, r.lease_owner,
-                        r.lease_expires_at)
+                        r.reason, r.report, r.plan, r.created_at, r.updated_at, r.finished_at,
+                        lease_owner=r.lease_owner, lease_expires_at=r.lease_expires_at)
 
 
 class FlightStore:

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from gcs.api.deps import ServicesDep
 from gcs.api.errors import ApiError, not_found
+from gcs.api.figure import figures_json
 from gcs.api.guards import BODY_RESPONSES
 from gcs.api.routes.missions import _ERRORS, MissionId, _plan_text, _stream_slot
 from gcs.api.schemas import ID_PATTERN, ErrorBody, ProblemOut
@@ -46,8 +47,10 @@ class FlightRequest(BaseModel):
         "examples": [{"mode": "mission", "vehicles": {"uav1": {"vehicle": "copter-1"}}}]})
 
     vehicles: dict[str, FlightVehicle] = Field(min_length=1, max_length=256, description="Planned UAV id -> vehicle.")
-    mode: Literal["mission"] = Field(
-        "mission", description="mission: each vehicle's uploaded mission started at its planned departure.")
+    mode: Literal["mission", "trajectory"] = Field(
+        "mission", description="mission: each vehicle's uploaded mission started at its planned departure; "
+        "trajectory: the plan's trajectories streamed as setpoints on one clock (its timing kept exactly; no "
+        "upload needed).")
     time_scale: float = Field(1.0, gt=0, le=100, description="Mission seconds per wall second (a sped-up SITL).")
     speeds: Literal["mean", "model"] = Field("mean", description="The build option the mission was uploaded with.")
     replan: bool | None = Field(None, description="Re-plan a dropped vehicle's tasks (default: the flights.replan "
@@ -58,7 +61,7 @@ class AbortRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     vehicles: list[str] | None = Field(None, description="UAV ids to abort (default: all).")
-    action: Literal["rtl", "land"] = "rtl"
+    action: Literal["rtl", "land", "hold"] = "rtl"
     replan: bool = Field(False, description="Re-plan the aborted vehicles' unserved tasks onto the others.")
 
 
@@ -74,6 +77,7 @@ class FlightStatus(BaseModel):
     vehicles: dict[str, Any]
     checks: dict[str, Any] | None = None
     events: list[dict[str, Any]] = Field(default_factory=list)
+    replans: int = Field(0, description="Re-plans made so far (the flight's figure shows the plan flown now).")
     created_at: float
     finished_at: float | None
     owner: str | None
@@ -89,14 +93,14 @@ def status_of(ops: FleetOps, rec: FlightRecord, events: bool = True) -> FlightSt
     if live is not None:
         with live.lock:
             vehicles = {u: v.as_dict() for u, v in live.vehicles.items()}
-        state = live.state
+        state, replans = live.state, len(live.replans)
     else:
-        vehicles, state = rec.vehicles, rec.state
+        vehicles, state, replans = rec.vehicles, rec.state, len((rec.report or {}).get("replans", []))
     evs = [{"at": e.at, "uav": e.uav, "kind": e.kind, "message": e.message} for e in ops.fstore.events(rec.id)] \
         if events else []
     return FlightStatus(id=rec.id, mission_id=rec.mission_id, mode=rec.mode, state=state, reason=rec.reason,
                         mission_time=tau, t0=rec.t0, time_scale=rec.time_scale, vehicles=vehicles,
-                        checks=rec.request.get("checks"), events=evs, created_at=rec.created_at,
+                        checks=rec.request.get("checks"), events=evs, replans=replans, created_at=rec.created_at,
                         finished_at=rec.finished_at, owner=rec.lease_owner)
 
 
@@ -163,7 +167,7 @@ def start_flight(mission_id: MissionId, body: FlightRequest, services: ServicesD
         link = ops.hub.link(fv.vehicle)
         assert link is not None
         ap = fv.autopilot or (ops.hub.get(fv.vehicle).autopilot if ops.hub.get(fv.vehicle) else None)  # type: ignore[union-attr]
-        return check_vehicle(uavs[uid], mission, fv.vehicle, link, ops.settings, ap, build)
+        return check_vehicle(uavs[uid], mission, fv.vehicle, link, ops.settings, ap, build, body.mode)
 
     with ThreadPoolExecutor(max_workers=min(16, len(body.vehicles))) as pool:
         results = dict(zip(body.vehicles, pool.map(check, list(body.vehicles)), strict=True))
@@ -243,6 +247,18 @@ def flight_report_route(mission_id: MissionId, flight_id: FlightId, ops: OpsDep)
     if rec.report is None:
         raise ApiError(409, "no_report", f"flight {flight_id} is {rec.state} and has no report")
     return {"final": True, **rec.report}
+
+
+@router.get("/{flight_id}/figure", summary="The monitor's figures (plotly JSON) of the plan this flight flies now",
+            responses=_ERRORS)
+def flight_figure(mission_id: MissionId, flight_id: FlightId, services: ServicesDep, ops: OpsDep) -> Response:
+    rec = _flight(ops, mission_id, flight_id)
+    live = ops.runner.get(flight_id)
+    plan = live.plan if live is not None else Plan.model_validate_json(rec.plan or _plan_text(services, mission_id))
+    body = services.store.get_mission(mission_id)
+    if body is None:
+        raise not_found("mission", mission_id)
+    return Response(figures_json(plan, Mission.model_validate_json(body.body)), media_type="application/json")
 
 
 @router.get("/{flight_id}/tracks", summary="The flown tracks (CSV or GeoJSON), from the vehicles' own positions",

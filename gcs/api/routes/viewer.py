@@ -5,6 +5,7 @@ from __future__ import annotations
 from functools import cache
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 from fastapi import APIRouter, Response
 from fastapi.responses import HTMLResponse
@@ -12,6 +13,7 @@ from fastapi.responses import HTMLResponse
 from gcs.api.deps import ServicesDep
 from gcs.api.errors import ApiError
 from gcs.api.figure import figures_json
+from gcs.api.routes.flights import FlightId
 from gcs.api.routes.missions import _ERRORS, MissionId, _plan_text
 from planner.model import Mission, Plan
 
@@ -39,14 +41,21 @@ def view(mission_id: MissionId) -> HTMLResponse:
     return HTMLResponse(page, headers={"Content-Security-Policy": _CSP})
 
 
+@router.get("/missions/{mission_id}/flights/{flight_id}/view", response_class=HTMLResponse)
+def flight_view(mission_id: MissionId, flight_id: FlightId) -> HTMLResponse:
+    """The live flight monitor; like the plan viewer, its script fetches everything (with the API key)."""
+    page = (_STATIC / "flight.html").read_text().replace("{{MISSION_ID}}", mission_id)
+    return HTMLResponse(page.replace("{{FLIGHT_ID}}", flight_id), headers={"Content-Security-Policy": _CSP})
+
+
 @router.get("/static/plotly.min.js")
 def plotly_js() -> Response:
     return Response(_plotly_js(), media_type="text/javascript", headers=_CACHE)
 
 
-@router.get("/static/viewer.js")
-def viewer_js() -> Response:
-    return Response((_STATIC / "viewer.js").read_bytes(), media_type="text/javascript")
+@router.get("/static/{name}.js")
+def viewer_js(name: Literal["viewer", "flight"]) -> Response:
+    return Response((_STATIC / f"{name}.js").read_bytes(), media_type="text/javascript")
 
 
 @data_router.get(
