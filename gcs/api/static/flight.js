@@ -144,34 +144,48 @@
   }
 
   async function update(st) {
+    // one restyle / extend per plot for every vehicle at once (each call redraws the plot)
     updates += 1;
-    const moved = [];
+    const live = { map: [], scene: [], x: [], y: [], z: [] };
+    const flown = { map: [], scene: [], x: [], y: [], z: [] };
+    const reachedBy = { idx: [], x: [], y: [], text: [] };
     for (const uav of Object.keys(st.vehicles)) {
       const v = st.vehicles[uav];
       const u = uavs[uav];
       if (!u) continue;
       row(uav, v);
       u.phase = v.phase;
+      const reached = v.reached || {};
+      const ts = Object.keys(reached).map(function (k) { return reached[k]; });
+      reachedBy.idx.push(u.gantt);
+      reachedBy.x.push(ts);
+      reachedBy.y.push(ts.map(function () { return uav; }));
+      reachedBy.text.push(Object.keys(reached));
       if (!v.position) continue;
       const p = v.position;
+      live.map.push(u.map.live); live.scene.push(u.scene.live);
+      live.x.push([p[0]]); live.y.push([p[1]]); live.z.push([p[2]]);
       if (!u.last || Math.hypot(p[0] - u.last[0], p[1] - u.last[1], p[2] - u.last[2]) > 0.5) {
         u.moves += 1;
         u.last = p;
-        moved.push(uav);
+        flown.map.push(u.map.flown); flown.scene.push(u.scene.flown);  // the track between stored samples
+        flown.x.push([p[0]]); flown.y.push([p[1]]); flown.z.push([p[2]]);
       }
-      await Plotly.restyle(map, { x: [[p[0]]], y: [[p[1]]] }, [u.map.live]);
-      await Plotly.restyle(scene, { x: [[p[0]]], y: [[p[1]]], z: [[p[2]]] }, [u.scene.live]);
-      if (moved.indexOf(uav) >= 0) {  // the track between stored samples, drawn as the positions arrive
-        await Plotly.extendTraces(map, { x: [[p[0]]], y: [[p[1]]] }, [u.map.flown]);
-        await Plotly.extendTraces(scene, { x: [[p[0]]], y: [[p[1]]], z: [[p[2]]] }, [u.scene.flown]);
-      }
-      const reached = v.reached || {};
-      const ts = Object.keys(reached).map(function (k) { return reached[k]; });
-      await Plotly.restyle(gantt, { x: [ts], y: [ts.map(function () { return uav; })],
-                                    text: [Object.keys(reached)] }, [u.gantt]);
     }
+    if (live.map.length) {
+      await Plotly.restyle(map, { x: live.x, y: live.y }, live.map);
+      await Plotly.restyle(scene, { x: live.x, y: live.y, z: live.z }, live.scene);
+    }
+    if (flown.map.length) {
+      await Plotly.extendTraces(map, { x: flown.x, y: flown.y }, flown.map);
+      await Plotly.extendTraces(scene, { x: flown.x, y: flown.y, z: flown.z }, flown.scene);
+    }
+    const ganttUpdate = { x: reachedBy.x, y: reachedBy.y, text: reachedBy.text };
     if (st.mission_time !== null) {
-      await Plotly.relayout(gantt, { "shapes[0].x0": st.mission_time, "shapes[0].x1": st.mission_time });
+      await Plotly.update(gantt, ganttUpdate, { "shapes[0].x0": st.mission_time, "shapes[0].x1": st.mission_time },
+                          reachedBy.idx);
+    } else if (reachedBy.idx.length) {
+      await Plotly.restyle(gantt, ganttUpdate, reachedBy.idx);
     }
     if ((st.replans || 0) > replansShown) {
       replansShown = st.replans;

@@ -3,14 +3,19 @@ flight's event stream arrives, flown tracks drawn, phases shown; a screenshot un
 
 from __future__ import annotations
 
+import base64
+import json
 import re
+import socket
 import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
+from websockets.sync.client import connect
 
 from gcs.api.app import create_app
 from gcs.settings import ConfiguredVehicle
@@ -20,7 +25,7 @@ from tests.gcs.api.test_viewer import ARTIFACTS, FLAGS, chromium_or_skip
 from tests.gcs.flights.plans import short_mission_and_plan, short_plan_fn
 from tests.support.plans import home_of
 
-SPEEDUP = 2.0  # a flight of about 15 s wall: a dozen of the stream's updates
+SPEEDUP = 1.0  # a flight of about 25 s wall: some twenty of the stream's updates
 
 
 @pytest.fixture
@@ -41,7 +46,62 @@ def served(tmp_path: Path) -> Iterator[tuple[LiveServer, str]]:
             server.stop()
 
 
-def _until(pred: object, what: str, timeout: float = 60.0) -> None:
+class Browser:
+    """Headless Chromium driven over the DevTools protocol (its debugging port on loopback): navigate, read the
+    page's body dataset while the flight runs (real time: the event stream stays open), take a screenshot."""
+
+    def __init__(self, exe: str) -> None:
+        with socket.socket() as sk:
+            sk.bind(("127.0.0.1", 0))
+            port = sk.getsockname()[1]
+        self.proc = subprocess.Popen([exe, *FLAGS[:5], f"--remote-debugging-port={port}", "--window-size=1200,1000",
+                                      "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                pages = [t for t in httpx.get(f"http://127.0.0.1:{port}/json/list").json() if t["type"] == "page"]
+                if pages:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "chromium's debugging port did not open"
+            time.sleep(0.3)
+        self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=None)
+        self.next_id = 0
+        self.console: list[str] = []
+        self.call("Runtime.enable")
+
+    def call(self, method: str, **params: Any) -> dict[str, Any]:
+        self.next_id += 1
+        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self.ws.recv(timeout=120))
+            if msg.get("method") == "Runtime.consoleAPICalled":
+                self.console.append(" ".join(str(a.get("value", a.get("description", "")))
+                                             for a in msg["params"]["args"]))
+            elif msg.get("method") == "Runtime.exceptionThrown":
+                self.console.append("uncaught " + str(msg["params"]["exceptionDetails"].get("text")))
+            if msg.get("id") == self.next_id:
+                assert "error" not in msg, msg
+                out: dict[str, Any] = msg["result"]
+                return out
+
+    def dataset(self) -> dict[str, str]:
+        got = self.call("Runtime.evaluate", expression="JSON.stringify(Object.assign({}, document.body.dataset))",
+                        returnByValue=True)
+        value = got["result"].get("value")
+        return dict(json.loads(value)) if isinstance(value, str) else {}
+
+    def __enter__(self) -> Browser:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.ws.close()
+        self.proc.terminate()
+        self.proc.wait(20)
+
+
+def _until(pred: object, what: str, timeout: float = 180.0) -> None:
     deadline = time.monotonic() + timeout
     while not pred():  # type: ignore[operator]
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
@@ -61,22 +121,23 @@ def test_live_monitor_shows_the_vehicles_moving(served: tuple[LiveServer, str]) 
     ARTIFACTS.mkdir(exist_ok=True)
     shot = ARTIFACTS / "flight-monitor.png"
     shot.unlink(missing_ok=True)
-    # virtual time stands still while the event stream is open: the page is dumped once the flight ended
-    run = subprocess.run([exe, *FLAGS, "--enable-logging=stderr", "--v=0", "--window-size=1400,1200",
-                          f"--screenshot={shot}", "--dump-dom", f"{server.url}/missions/{mid}/flights/{fid}/view"],
-                         capture_output=True, text=True, timeout=240)
-    bad = [ln for ln in run.stderr.splitlines() if "CONSOLE" in ln and
-           re.search(r"uncaught|error|failed to load", ln, re.IGNORECASE)]
-    assert not bad, bad
-    body = re.search(r"<body[^>]*>", run.stdout)
-    assert body is not None, run.stdout[:500]
-    attrs = dict(re.findall(r'data-([a-z-]+)="([^"]*)"', body.group(0)))
+    with Browser(exe) as browser:
+        browser.call("Page.enable")
+        browser.call("Page.navigate", url=f"{server.url}/missions/{mid}/flights/{fid}/view")
+        attrs: dict[str, str] = {}
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and attrs.get("state") not in ("ended", "error"):
+            time.sleep(1.0)
+            attrs = browser.dataset() or attrs
+        shot.write_bytes(base64.b64decode(browser.call("Page.captureScreenshot", format="png")["data"]))
+        console = browser.console
+    assert not [m for m in console if re.search(r"uncaught|error|failed to load", m, re.IGNORECASE)], console
     assert attrs.get("state") == "ended" and "errors" not in attrs, attrs
     assert attrs["vehicles"] == "2", attrs  # one live marker per vehicle of the flight
     moves = dict(kv.split(":") for kv in attrs["moves"].split(","))
     assert set(moves) == {"uav1", "uav2"} and all(int(n) >= 3 for n in moves.values()), attrs
     assert int(attrs["updates"]) >= 5, attrs
-    phases = dict(kv.split(":") for kv in attrs["phases"].split(","))
+    phases = dict(kv.split(":") for kv in attrs["phases"].split(","))  # as the last event showed them
     assert phases == {"uav1": "landed", "uav2": "landed"}, attrs
     flown = dict(kv.split(":") for kv in attrs["flown"].split(","))
     assert all(int(n) > 10 for n in flown.values()), attrs

@@ -1,0 +1,187 @@
+"""Flight operations through the service's flight runner: start spread and drop-out to re-plan verified.
+
+A planned mission (``paper-60-6`` by default) is flown by mock vehicles (``sitl_mocks``, one per UAV, in
+child processes, over loopback UDP) through the same parts the service uses: ``VehicleHub`` (one shared
+link per vehicle), the pre-flight checks, ``FlightRunner`` with its store, in mission mode (the missions
+uploaded and verified first) or trajectory mode. Measured from the vehicles' own telemetry:
+
+1. **Start spread**: each vehicle's departure error (its first airborne sample against its trajectory's
+   first time, the flight report's ``departure_error``); the spread is the largest minus the smallest.
+2. **Drop-out to re-plan verified**: at ``--at`` of the makespan the vehicle with the most unserved tasks
+   is aborted (RTL) and its tasks re-planned by the runner (``MissionFlight.replan_now``): seconds from
+   the event to the re-plan made (``planned_s``) and to every changed vehicle switched (mission mode: the
+   new mission uploaded, read back and its current item set, ``verified_s``; trajectory mode: spliced).
+   Target (issue 14): <= 10 s for 60 tasks and 6 UAVs. A lost link adds ``flights.lost_after`` (3 s)
+   of detection before this event.
+3. What the flight then did: tasks reached against planned, state, closest approach between vehicles.
+
+    .venv/bin/python -m bench.flights [--mode mission|trajectory] [--preset paper-60-6] [--seed 1]
+                                      [--at 0.4] [--speedup 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.common import publish
+from gcs.flights.checks import check_vehicle
+from gcs.flights.runner import FlightRunner, MissionFlight, new_vehicle_flights
+from gcs.flights.settings import FlightSettings
+from gcs.flights.store import FlightStore
+from gcs.mavlink.builder import BuildOptions
+from gcs.mavlink.upload import UploadOptions, upload_fleet
+from gcs.pathdb import open_path_store
+from gcs.replica import new_owner_id
+from gcs.settings import ConfiguredVehicle
+from gcs.store import Store
+from gcs.vehicles.hub import VehicleHub
+from planner.pipeline import plan_mission
+from planner.scenarios import generate
+from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
+from tests.support.links import vehicle_links
+from tests.support.plans import home_of
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "bench"
+TARGET_S = 10.0
+
+
+def _wait(pred: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+def _fly(flight: MissionFlight, at_s: float, timeout: float) -> dict[str, Any]:
+    """Wait for mission time ``at_s``, drop the busiest vehicle, re-plan; then fly to the end."""
+    _wait(lambda: flight.t0 is not None and flight.mission_time() >= at_s, timeout, "the drop-out time")
+    with flight.lock:
+        left = {u: [t for t in v.tasks if t not in v.reached] for u, v in flight.vehicles.items()
+                if v.phase == "airborne"}
+    dropped = max(left, key=lambda u: (len(left[u]), u))
+    event_at = flight.mission_time()
+    flight.abort({dropped}, "rtl")
+    record = flight.replan_now({dropped}, "bench: aborted")
+    _wait(lambda: not flight._thread.is_alive(), timeout, "the flight's end")
+    return {"dropped": dropped, "unserved_of_dropped": len(left[dropped]), "event_mission_time_s": event_at,
+            "replan": record}
+
+
+def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[str, Any]:
+    mission = generate(preset, seed)
+    work = Path(tempfile.mkdtemp(prefix="bench-flights-"))
+    paths = open_path_store(work / "pathdb")
+    w0 = time.perf_counter()
+    plan = plan_mission(mission, path_store=paths)
+    cold_s = time.perf_counter() - w0
+    uavs = [u.uav for u in plan.uavs if u.tasks]
+    specs = [VehicleSpec(system_id=i + 1, home=home_of(mission), speedup=speedup) for i in range(len(uavs))]
+    settings = FlightSettings(replan=True)
+    with ProcessMockFleet(specs) as fleet:
+        links = vehicle_links(fleet, uavs)
+        if mode == "mission":
+            ups = upload_fleet(plan, mission, links, UploadOptions())
+            bad = {u: r.error for u, r in ups.items() if not r.ok}
+            if bad:
+                raise RuntimeError(f"upload failed: {bad}")
+        store = Store(f"sqlite:///{work / 'gcs.sqlite3'}")
+        store.migrate()
+        mission_id = store.add_mission(mission.model_dump(mode="json", by_alias=True), mission.name)[0].id
+        fstore = FlightStore(store)
+        hub = VehicleHub({u: ConfiguredVehicle(url=lk.url, system_id=lk.system_id) for u, lk in links.items()},
+                         lost_after=settings.lost_after)
+        hub.start()
+        runner = FlightRunner(fstore, hub, settings, new_owner_id())
+        try:
+            _wait(lambda: all((lk := hub.link(u)) is not None and lk.connected and lk.snapshot().home
+                              for u in uavs), 60, "the vehicles' homes")
+            plans = {u.uav: u for u in plan.uavs}
+            checks = {u: check_vehicle(plans[u], mission, u, hub.link(u), settings, "px4",  # type: ignore[arg-type]
+                                       BuildOptions(), mode) for u in uavs}
+            refused = {u: c.refusals for u, c in checks.items() if c.refusals}
+            if refused:
+                raise RuntimeError(f"pre-flight refused: {refused}")
+            vehicles = new_vehicle_flights(plan, {u: (u, "px4") for u in uavs})
+            rec = fstore.add(mission_id, mode, {"speeds": "mean", "path_db_dir": str(work / "pathdb")}, vehicles,
+                             plan.model_dump_json(), speedup, runner.owner, 3600.0)
+            flight = runner.launch(rec, plan, mission)
+            timeout = 3 * plan.objective.makespan / speedup + 120
+            flown = _fly(flight, at * plan.objective.makespan, timeout)
+            final = fstore.get(rec.id)
+            assert final is not None
+        finally:
+            runner.stop()
+            hub.stop()
+    report = final.report or {}
+    departures = {u: e.get("departure_error") for u, e in report.get("vehicles", {}).items()}
+    known = [d for d in departures.values() if d is not None]
+    reached = {u: len(v["reached"]) for u, v in final.vehicles.items()}
+    rp = flown["replan"]
+    return {
+        "preset": preset, "seed": seed, "mode": mode, "speedup": speedup, "at": at,
+        "uavs": len(uavs), "tasks": len(mission.tasks), "cold_pipeline_s": cold_s,
+        "plan_makespan_s": plan.objective.makespan, "load": os.getloadavg(),
+        "departure_error_s": departures,
+        "start_spread_s": (max(known) - min(known)) if known else None,
+        "dropped": flown["dropped"], "unserved_of_dropped": flown["unserved_of_dropped"],
+        "event_mission_time_s": flown["event_mission_time_s"],
+        "planned_s": rp.get("planned_s"), "verified_s": rp.get("verified_s"), "uploads": rp.get("uploads"),
+        "reassigned": rp.get("reassigned"), "unplaceable": rp.get("unplaceable"), "replan_error": rp.get("error"),
+        "state": final.state, "reason": final.reason, "tasks_reached": reached,
+        "tasks_planned": sum(len(u.tasks) for u in plan.uavs),
+        "unreached": report.get("unreached"), "closest_approach": report.get("closest_approach"),
+    }
+
+
+def report_text(res: dict[str, Any], command: str) -> str:
+    v = res["verified_s"]
+    met = "met" if v is not None and v <= TARGET_S and res["replan_error"] is None else "NOT met"
+    deps = res["departure_error_s"]
+    return "\n".join([
+        "# Flight operations through the flight runner (mock fleet)",
+        "",
+        f"- command: `{command}`",
+        f"- {res['preset']} seed {res['seed']}: {res['tasks']} tasks, {res['uavs']} UAVs, makespan "
+        f"{res['plan_makespan_s']:.1f} s; {res['mode']} mode at {res['speedup']:g}x; load average "
+        f"{res['load'][0]:.1f} (machine shared)",
+        f"- start spread (departure error, largest - smallest, from the vehicles' telemetry): "
+        f"{res['start_spread_s']:.2f} s" if res["start_spread_s"] is not None else "- start spread: no samples",
+        f"  (per vehicle: {', '.join(f'{u} {d:+.2f} s' for u, d in deps.items() if d is not None)}; "
+        f"median |error| {statistics.median([abs(d) for d in deps.values() if d is not None] or [0.0]):.2f} s, "
+        f"mission seconds; telemetry sampled at 2 Hz of mission time)",
+        f"- drop-out: {res['dropped']} aborted at mission time {res['event_mission_time_s']:.1f} s with "
+        f"{res['unserved_of_dropped']} unserved tasks; re-plan made in {res['planned_s']} s, every changed vehicle "
+        f"switched in **{v} s** (target <= {TARGET_S:g} s: {met}); uploads {res['uploads']}",
+        f"- reassigned {res['reassigned']}; unplaceable {res['unplaceable']}"
+        + (f"; error: {res['replan_error']}" if res["replan_error"] else ""),
+        f"- the flight: {res['state']} ({res['reason'] or 'no reason given'}); tasks reached "
+        f"{sum(res['tasks_reached'].values())} of {res['tasks_planned']} planned; closest approach "
+        f"{res['closest_approach']}",
+        "",
+    ])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--mode", choices=("mission", "trajectory"), default="mission")
+    ap.add_argument("--preset", default="paper-60-6")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--at", type=float, default=0.4, help="drop-out time as a share of the plan's makespan")
+    ap.add_argument("--speedup", type=float, default=10.0, help="mock vehicles' (and the flight's) time scale")
+    args = ap.parse_args(argv)
+    command = (f"python -m bench.flights --mode {args.mode} --preset {args.preset} --seed {args.seed} "
+               f"--at {args.at:g} --speedup {args.speedup:g}")
+    res = run(args.preset, args.seed, args.at, args.mode, args.speedup)
+    publish(OUT, f"flights_{args.mode}", report_text(res, command), command, res)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
