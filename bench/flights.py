@@ -35,6 +35,7 @@ from gcs.flights.runner import FlightRunner, MissionFlight, new_vehicle_flights
 from gcs.flights.settings import FlightSettings
 from gcs.flights.store import FlightStore
 from gcs.mavlink.builder import BuildOptions
+from gcs.mavlink.protocol import LinkTiming
 from gcs.mavlink.upload import UploadOptions, upload_fleet
 from gcs.pathdb import open_path_store
 from gcs.replica import new_owner_id
@@ -83,11 +84,12 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[st
     cold_s = time.perf_counter() - w0
     uavs = [u.uav for u in plan.uavs if u.tasks]
     specs = [VehicleSpec(system_id=i + 1, home=home_of(mission), speedup=speedup) for i in range(len(uavs))]
-    settings = FlightSettings(replan=True)
+    settings = FlightSettings(replan=True, battery_reserve=10.0)  # paper-60-6 routes take up to 88 % of endurance
     with ProcessMockFleet(specs) as fleet:
-        links = vehicle_links(fleet, uavs)
+        # the set-up upload (not measured) with the patience of a loaded machine's mock processes
+        links = vehicle_links(fleet, uavs, timing=LinkTiming(timeout=3.0, item_timeout=1.0, retries=10))
         if mode == "mission":
-            ups = upload_fleet(plan, mission, links, UploadOptions())
+            ups = upload_fleet(plan, mission, links, UploadOptions(connect_timeout=20.0))
             bad = {u: r.error for u, r in ups.items() if not r.ok}
             if bad:
                 raise RuntimeError(f"upload failed: {bad}")
