@@ -356,11 +356,18 @@ class MissionFlight:
         lost = [u for u, v in self.vehicles.items() if v.phase == "lost"]
         served = {t for v in self.vehicles.values() for t in v.reached}
         planned = {t for u in self.record_plan.uavs if u.uav in self.vehicles for t in u.tasks}
-        failed = any(v.phase == "failed" for v in self.vehicles.values()) or (lost and not planned <= served)
+        unplaceable = {u["task"] for r in self.replans for u in r.get("unplaceable", [])}
+        missing = sorted(planned - served - unplaceable)  # neither flown nor reported unplaceable: never "done"
+        failed = any(v.phase == "failed" for v in self.vehicles.values()) or (lost and not planned <= served) or \
+            bool(self._dropped and missing)
         self.state = "aborted" if aborted and not self._dropped else ("failed" if failed else "done")
-        reason = None
+        reasons = []
         if lost:
-            reason = f"link lost to {', '.join(sorted(lost))} (left to their own failsafe)"
+            reasons.append(f"link lost to {', '.join(sorted(lost))} (left to their own failsafe)")
+        if self._dropped and missing:
+            reasons.append(f"{len(missing)} planned task(s) neither reached nor reported unplaceable: "
+                           f"{', '.join(missing)}")
+        reason = "; ".join(reasons) or None
         report = self.report()
         self._persist(report=report, finished_at=time.time(), reason=reason)
         self._event(None, "finished", f"flight {self.state}")

@@ -40,3 +40,18 @@ def test_gcs_fly_checks_starts_and_reports(tmp_path: Path, capsys: pytest.Captur
         assert out["state"] == "done"
         assert all(v["tasks_reached"] == 1 for v in out["report"]["vehicles"].values())
         assert len(json.loads((tmp_path / "t.geojson").read_text())["features"]) == 2
+
+
+def test_gcs_fly_trajectory_mode_needs_no_upload(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--mode trajectory: no mission on the vehicles, streamed on one clock, every task reached (exit 0)."""
+    mission, plan = short_mission_and_plan()
+    (tmp_path / "m.json").write_text(mission.model_dump_json(by_alias=True))
+    (tmp_path / "p.json").write_text(plan.model_dump_json())
+    with MockFleet(2, "px4", speedup=4.0, home=home_of(mission)) as fleet:
+        code = main(["fly", str(tmp_path / "p.json"), "--mission", str(tmp_path / "m.json"), "--time-scale", "4",
+                     "--mode", "trajectory", *[f"--vehicle=uav{i + 1}={url},sysid={sid}" for i, (url, sid) in
+                                               enumerate(zip(fleet.urls, fleet.system_ids, strict=True))]])
+        out = json.loads(capsys.readouterr().out)
+    assert code == 0, out
+    assert out["state"] == "done" and all(v["phase"] == "landed" for v in out["vehicles"].values()), out
+    assert all(v["tasks_reached"] == 1 for v in out["report"]["vehicles"].values())
