@@ -108,6 +108,7 @@ def _until(pred: object, what: str, timeout: float = 180.0) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.slow  # about 50 s (a 25 s flight at 1x, Chromium's start): make test-slow
 def test_live_monitor_shows_the_vehicles_moving(served: tuple[LiveServer, str]) -> None:
     exe = chromium_or_skip()
     server, mid = served

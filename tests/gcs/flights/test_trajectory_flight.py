@@ -17,17 +17,23 @@ def _flown(rig: FlightRig, fid: str, timeout: float = 120.0) -> dict[str, Any]:
     return got
 
 
-def test_trajectory_flight_to_the_end_without_an_upload(slow_rig: FlightRig) -> None:
-    rig = slow_rig
-    """No mission on the vehicles (trajectory mode needs none): streamed, every task reached, tracks and report."""
+def _airborne(rig: FlightRig) -> dict[str, Any]:
+    """A trajectory flight started (no upload) and both vehicles in the air on the stream's shared clock."""
     rig.ready()
     r = rig.fly(mode="trajectory")
     assert r.status_code == 202, r.text
-    fid = r.json()["id"]
     assert r.json()["mode"] == "trajectory"
-    seen = rig.wait(lambda: (f := rig.flight(fid))["t0"] is not None and all(
+    fid = r.json()["id"]
+    seen: dict[str, Any] = rig.wait(lambda: (f := rig.flight(fid))["t0"] is not None and all(
         v["phase"] == "airborne" for v in f["vehicles"].values()) and f, 60, "both airborne on the shared clock")
     assert seen["mission_time"] >= 0, seen
+    return seen
+
+
+def test_trajectory_flight_to_the_end_without_an_upload(slow_rig: FlightRig) -> None:
+    """No mission on the vehicles (trajectory mode needs none): streamed, every task reached, tracks and report."""
+    rig = slow_rig
+    fid = _airborne(rig)["id"]
     assert any(v.mode == "offboard" for v in rig.fleet.vehicles)
     done = _flown(rig, fid)
     assert done["state"] == "done", (done["state"], done["reason"], done["vehicles"])
@@ -49,13 +55,9 @@ def test_trajectory_flight_to_the_end_without_an_upload(slow_rig: FlightRig) -> 
 
 
 def test_trajectory_abort_is_confirmed_from_the_vehicles_modes(slow_rig: FlightRig) -> None:
-    rig = slow_rig
     """Abort (land) mid-stream: each stream stops, the vehicle's HEARTBEAT shows LAND, the flight ends aborted."""
-    rig.ready()
-    r = rig.fly(mode="trajectory")
-    assert r.status_code == 202, r.text
-    fid = r.json()["id"]
-    rig.wait(lambda: all(v["phase"] == "airborne" for v in rig.flight(fid)["vehicles"].values()), 60, "airborne")
+    rig = slow_rig
+    fid = _airborne(rig)["id"]
     r = rig.client.post(f"/v1/missions/{rig.mission_id}/flights/{fid}/abort", json={"action": "land"})
     assert r.status_code == 200, r.text
     answers = r.json()["vehicles"]
