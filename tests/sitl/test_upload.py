@@ -3,6 +3,7 @@ capacity; a plan that does not fit; a vehicle whose home is not at the depot."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import pytest
@@ -83,17 +84,30 @@ def test_city_plan_uploads_and_verifies_mission_fence_rally_and_ceiling(
 
 
 def _largest_count(c: MissionClient, mission_type: int, guess: int) -> int:
-    """The largest MISSION_COUNT the vehicle starts a transfer for (each probe cancelled at once)."""
+    """The largest MISSION_COUNT the vehicle starts a transfer for (each probe cancelled at once).
+
+    Every answer within 1 s of a probe is read: on a loaded machine the previous probe's last
+    MISSION_REQUEST can arrive after its cancel, ahead of this probe's NO_SPACE."""
+    kinds = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"})
+
+    def answers(window: float) -> list[Any]:
+        got, deadline = [], time.monotonic() + window
+        while time.monotonic() < deadline:
+            msg = c.next_message(kinds, 0.3)
+            if msg is not None:
+                got.append(msg)
+        return got
+
     def accepted(n: int) -> bool:
         c._send(mavlink2.MAVLink_mission_count_message(c.target_system, c.target_component, n, mission_type))
-        got = c.next_message(frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}), 2.0)
-        assert got is not None, f"no answer to MISSION_COUNT {n}"
-        if got.get_type() == "MISSION_ACK":
-            assert got.type == 4, f"MISSION_COUNT {n} refused with {got.type}, not NO_SPACE"
+        got = answers(1.0)
+        assert got, f"no answer to MISSION_COUNT {n}"
+        if any(m.get_type() == "MISSION_ACK" and m.type == 4 for m in got):
             return False
+        # a later ACK may be the vehicle's own timeout of the transfer it started (sim time runs 5x)
+        assert got[0].get_type() != "MISSION_ACK", f"MISSION_COUNT {n} refused with {got[0].type}, not NO_SPACE"
         c._send(mavlink2.MAVLink_mission_ack_message(c.target_system, c.target_component, 15, mission_type))
-        while c.next_message(frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}), 0.3):
-            pass
+        answers(1.0)
         return True
 
     assert accepted(guess) and not accepted(guess + 1)
