@@ -85,6 +85,13 @@ class PathSettings(_Section):
     weights: CostWeights = Field(default_factory=CostWeights)
     roadmap_altitudes: int = Field(3, ge=1, le=10, description="Altitude layers of the roadmap.")
     workers: int = Field(0, ge=0, le=256, description="Process-pool size (0: one per core).")
+    granular_neighbours: int | None = Field(
+        None,
+        ge=1,
+        description="Plan paths only between each task and its k nearest tasks (and the depot and every "
+        "task); other pairs are forbidden. None: all pairs below 300 tasks, 40 nearest from there "
+        "(docs/scale.md).",
+    )
 
 
 class FleetSettings(_Section):

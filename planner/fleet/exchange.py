@@ -19,6 +19,11 @@ from planner.fleet.instance import FleetArrays
 from planner.fleet.routing import EPS, cost_of, improve, insertion_deltas, removal_gains
 from planner.fleet.solution import Solution, delta_F
 
+BATCH_FROM = 300
+"""From this many tasks a screening round takes every improving move on routes it has not yet changed
+(moves on disjoint routes do not interact), not only the first: one O(N k) screen per batch instead
+of one per move (docs/scale.md). Below it one move a round, as the paper-size results were made."""
+
 
 def nearest_tasks(y: NDArray[np.float64], k: int) -> NDArray[np.int64]:
     """(N+1, k) the k nearest other tasks of each task in the plane (row 0, the depot, unused)."""
@@ -124,11 +129,17 @@ def exchange_refinement(
     total cost only against balance, never balance away (the paper's refinement shortens the makespan).
     """
     knn = nearest_tasks(y, neighbours)
+    batch = fa.n_tasks >= BATCH_FROM
+    if batch:
+        screened = max(screened, screened * fa.n_tasks // 240)
     taken = 0
     for _ in range(max_rounds):
-        current = sol.objective(fa.beta)
         improved = False
+        busy: set[int] = set()
         for move in _screen(fa, sol, knn, mask)[:screened]:
+            if move.a in busy or move.b in busy:
+                continue  # a route this round changed: the screened move is stale
+            current = sol.objective(fa.beta)
             result = _try(fa, sol, move)
             if result is None:
                 continue
@@ -140,7 +151,9 @@ def exchange_refinement(
                 sol.cost[move.a], sol.cost[move.b] = ca, cb
                 taken += 1
                 improved = True
-                break
+                if not batch:
+                    break
+                busy.update((move.a, move.b))
         if not improved:
             break
     return taken

@@ -50,8 +50,7 @@ class Solution:
 
 def delta_F(cost: NDArray[np.float64], beta: float, changed: dict[int, float]) -> float:
     """Change of F if the routes in ``changed`` took the given costs and the others stayed."""
-    others = np.delete(cost, list(changed))
-    rest = float(others.max()) if others.size else 0.0
+    rest = max((c for u, c in enumerate(cost.tolist()) if u not in changed), default=0.0)  # np.delete: 10x slower
     new_max = max(rest, *changed.values())
     return sum(c - float(cost[u]) for u, c in changed.items()) + beta * (new_max - float(cost.max()))
 

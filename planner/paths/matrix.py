@@ -64,8 +64,9 @@ def geometry_classes(mission: Mission) -> list[GeometryClass]:
 
 
 def settings_digest(settings: PathSettings, seed: int) -> str:
-    """What of the settings shapes a path (not the worker count); the seed matters only when random."""
-    shape = settings.model_dump(mode="json", exclude={"workers"})
+    """What of the settings shapes a path (not the worker count nor which pairs are planned); the seed
+    matters only when random."""
+    shape = settings.model_dump(mode="json", exclude={"workers", "granular_neighbours"})
     shape["seed"] = seed if settings.engine == "paper" else None
     return hashlib.sha256(json.dumps(shape, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -291,7 +292,9 @@ def build_pairwise_paths(
     seed: int | None = None,
     world: World | None = None,
 ) -> PairwisePaths:
-    """Certified paths for all ordered pairs of depot and tasks, and the per-UAV matrices (eq. 9).
+    """Certified paths for the ordered pairs of depot and tasks, and the per-UAV matrices (eq. 9).
+
+    All pairs, or at large N the granular neighbourhood of ``candidate_pairs`` (the rest NaN).
 
     ``store`` reuses and keeps paths across runs; ``executor`` fans the per-pair work out (a local
     process pool by default). ``seed`` defaults to the mission's planner seed; ``world`` is the
@@ -348,13 +351,44 @@ def _start(
     # Planning sees the corridor's obstacles only; every path is then certified against all of them.
     if corridor is not None:
         timings["corridor_obstacles"] = float(len(corridor.kept))
-    iu, ju = np.triu_indices(len(points), 1)
+    iu, ju = candidate_pairs(points, s.granular_neighbours)
     n_classes = len(dict.fromkeys(geometry_classes(mission)))
     return _Build(
         mission, world, world if corridor is None else corridor.world, corridor, points, mission.node_ids(),
         world.clearance(points), iu, ju, s, seed, settings_digest(s, seed), store,
         executor or ProcessPool(s.workers), timings, _Units(progress, n_classes * len(iu)),
     )
+
+
+DENSE_BELOW = 300
+"""Missions with fewer tasks plan every pair (all presets up to paper-240-24: plans as before)."""
+GRANULAR_NEIGHBOURS = 40
+"""Each task's nearest tasks planned at and above ``DENSE_BELOW`` tasks (docs/scale.md)."""
+
+
+def candidate_pairs(points: FloatArray, k: int | None) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The unordered pairs (i < j) stage 1 plans: all of them, or a granular neighbourhood.
+
+    The granular neighbourhood (as PyVRP / HGS restrict their moves) keeps the depot with every task
+    and each task with its ``k`` nearest tasks by straight-line distance, either way round; every
+    other pair stays NaN (forbidden), so a plan only ever flies certified paths. ``k`` None: all
+    pairs below ``DENSE_BELOW`` tasks, else ``GRANULAR_NEIGHBOURS``.
+    """
+    n = len(points)
+    if k is None:
+        k = n if n - 1 < DENSE_BELOW else GRANULAR_NEIGHBOURS
+    if k >= n - 2:
+        iu, ju = np.triu_indices(n, 1)
+        return iu.astype(np.int64), ju.astype(np.int64)
+    from scipy.spatial import cKDTree
+
+    _, nearest = cKDTree(points[1:]).query(points[1:], k=k + 1)  # itself among them
+    a = np.repeat(np.arange(1, n), k)
+    b = nearest[:, 1:].ravel().astype(np.int64) + 1
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    keep = lo < hi  # two tasks at one position may list each other before themselves
+    code = np.unique(np.concatenate([lo[keep] * n + hi[keep], np.arange(1, n)]))  # (0, j) encodes as j
+    return (code // n).astype(np.int64), (code % n).astype(np.int64)
 
 
 def _resolve_class(

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, cast, overload
+from typing import TYPE_CHECKING, TypeVar, cast, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,7 +25,28 @@ if TYPE_CHECKING:
     from planner.model import FleetInstance
 
 
-class _View:
+T = TypeVar("T")
+
+
+class _Indexed(Sequence[T]):
+    """A sequence read by index (``_at``); a slice is a list of the items."""
+
+    __slots__ = ()
+
+    def _at(self, i: int) -> T:
+        raise NotImplementedError
+
+    @overload
+    def __getitem__(self, i: int) -> T: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[T]: ...
+    def __getitem__(self, i: int | slice) -> T | list[T]:
+        if isinstance(i, slice):
+            return [self._at(j) for j in range(*i.indices(len(self)))]
+        return self._at(i)
+
+
+class _View(_Indexed[T]):
     """A read-only view of part of a shared matrix, equal to another view of equal values (NaN = NaN)."""
 
     __slots__ = ("_a",)
@@ -36,59 +57,36 @@ class _View:
     def __len__(self) -> int:
         return len(self._a)
 
-    def _same(self, other: object) -> bool | None:
-        """Equality with a view of the same type (None: not one, compare as sequences)."""
+    def __eq__(self, other: object) -> bool:
         if type(other) is type(self):
             return bool(np.array_equal(self._a, other._a, equal_nan=True))
-        return None
-
-    __hash__ = None  # type: ignore[assignment]
-
-
-class _Row(_View, Sequence[float | None]):
-    """One row c_u(p, .) of a shared matrix, read-only."""
-
-    __slots__ = ()
-
-    @overload
-    def __getitem__(self, q: int) -> float | None: ...
-    @overload
-    def __getitem__(self, q: slice) -> list[float | None]: ...
-    def __getitem__(self, q: int | slice) -> float | list[float | None] | None:
-        if isinstance(q, slice):
-            return [None if v != v else v for v in self._a[q].tolist()]
-        v = float(self._a[q])
-        return None if v != v else v
-
-    def __eq__(self, other: object) -> bool:
-        same = self._same(other)
-        return same if same is not None else isinstance(other, Sequence) and list(self) == list(other)
-
-
-class _Matrix(_View, Sequence[Sequence[float | None]]):
-    """One UAV's matrix c_u, a view of its kind's matrix."""
-
-    __slots__ = ()
-
-    @overload
-    def __getitem__(self, p: int) -> _Row: ...
-    @overload
-    def __getitem__(self, p: slice) -> list[_Row]: ...
-    def __getitem__(self, p: int | slice) -> _Row | list[_Row]:
-        if isinstance(p, slice):
-            return [_Row(r) for r in self._a[p]]
-        return _Row(self._a[p])
-
-    def __eq__(self, other: object) -> bool:
-        same = self._same(other)
-        if same is not None:
-            return same
         return isinstance(other, Sequence) and len(self) == len(other) and all(
             a == b for a, b in zip(self, other, strict=True)
         )
 
+    __hash__ = None  # type: ignore[assignment]
 
-class SharedTravelTimes(Sequence[Sequence[Sequence[float | None]]]):
+
+class _Row(_View[float | None]):
+    """One row c_u(p, .) of a shared matrix, read-only."""
+
+    __slots__ = ()
+
+    def _at(self, q: int) -> float | None:
+        v = float(self._a[q])
+        return None if v != v else v
+
+
+class _Matrix(_View[_Row]):
+    """One UAV's matrix c_u, a view of its kind's matrix."""
+
+    __slots__ = ()
+
+    def _at(self, p: int) -> _Row:
+        return _Row(self._a[p])
+
+
+class SharedTravelTimes(_Indexed[_Matrix]):
     """Per-UAV travel-time matrices (eq. 9) stored once per kind; ``times[kind[u]]`` is UAV u's."""
 
     __slots__ = ("kind", "times")
@@ -122,13 +120,7 @@ class SharedTravelTimes(Sequence[Sequence[Sequence[float | None]]]):
     def __len__(self) -> int:
         return len(self.kind)
 
-    @overload
-    def __getitem__(self, u: int) -> _Matrix: ...
-    @overload
-    def __getitem__(self, u: slice) -> list[_Matrix]: ...
-    def __getitem__(self, u: int | slice) -> _Matrix | list[_Matrix]:
-        if isinstance(u, slice):
-            return [_Matrix(self.times[k]) for k in self.kind[u]]
+    def _at(self, u: int) -> _Matrix:
         return _Matrix(self.times[self.kind[u]])
 
     def __iter__(self) -> Iterator[_Matrix]:

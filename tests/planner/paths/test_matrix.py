@@ -179,3 +179,39 @@ def test_progress_reaches_the_total() -> None:
     seen: list[tuple[str, int, int]] = []
     build_pairwise_paths(m, PathSettings(), progress=lambda s, d, t: seen.append((s, d, t)), executor=SerialExecutor())
     assert seen[-1][1] == seen[-1][2] > 0 and all(s == "stage1" for s, _, _ in seen)
+
+
+def test_candidate_pairs_dense_below_the_threshold_and_granular_above() -> None:
+    from planner.paths.matrix import DENSE_BELOW, candidate_pairs
+
+    rng = np.random.default_rng(3)
+    small = rng.uniform(0, 1000, (DENSE_BELOW, 3))  # depot + DENSE_BELOW - 1 tasks: every pair
+    iu, ju = candidate_pairs(small, None)
+    assert len(iu) == DENSE_BELOW * (DENSE_BELOW - 1) // 2
+    pts = rng.uniform(0, 1000, (401, 3))
+    iu, ju = candidate_pairs(pts, 5)
+    assert np.all(iu < ju)
+    pairs = set(zip(iu.tolist(), ju.tolist(), strict=True))
+    assert all((0, j) in pairs for j in range(1, 401))  # the depot with every task
+    d = np.linalg.norm(pts[1:, None] - pts[None, 1:], axis=2)
+    np.fill_diagonal(d, np.inf)
+    for i in range(1, 401):
+        for j in np.argsort(d[i - 1])[:5] + 1:  # each task with its 5 nearest, either way round
+            assert (min(i, j), max(i, j)) in pairs
+    assert len(pairs) <= 400 + 400 * 5
+
+
+def test_granular_pairs_outside_the_neighbourhood_are_forbidden_and_the_rest_certified() -> None:
+    m = generate("paper-60-6", 1)
+    dense = build_pairwise_paths(m, PathSettings(), executor=SerialExecutor())
+    pw = build_pairwise_paths(m, PathSettings(granular_neighbours=8), executor=SerialExecutor())
+    t, d = pw.problem.times.times, dense.problem.times.times
+    planned = ~np.isnan(t)
+    assert planned[:, 0, :].all() and planned[:, :, 0].all()
+    assert planned.sum() < 0.4 * planned.size
+    # A planned pair has the dense build's time (same engine, same seeds): only the choice of pairs differs.
+    np.testing.assert_allclose(t[planned], d[planned], rtol=1e-9)
+    world = World.from_mission(m)
+    classes = {gc.name: gc for gc in geometry_classes(m)}
+    for (name, _, _), line in list(pw.paths.items())[::7]:
+        assert certify(world, line, classes[name].margin, classes[name].ceiling).ok
