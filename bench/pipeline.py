@@ -40,7 +40,37 @@ BIG_TARGETS = {  # issue 17: seconds and MB (peak RSS, main + workers)
 WARM_TARGET = ("paper-240-24", 15.0)
 
 
-def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
+REFERENCE_SECONDS = 60.0  # issue 17: stage 2's F within 2 % of the default given 60 s
+REFERENCE_GAP = 0.02
+
+
+def _reference(mission: Any, db: str) -> dict[str, Any]:
+    """Stage 2 as the pipeline runs it against the default given ``REFERENCE_SECONDS``, same problem.
+
+    The problem is stage 1's, read back from the path database the plan has just filled (a warm
+    build: the same FleetProblem the plan solved first); both solves run in this process, one after
+    the other, so the ratio is taken in the same minutes.
+    """
+    from gcs.pathdb import open_path_store
+    from planner.fleet import solve_routes
+    from planner.fleet.search import default_time_limit
+    from planner.paths.matrix import build_pairwise_paths
+    from planner.pipeline import STAGE2_SHARE
+
+    s = mission.planner
+    problem = build_pairwise_paths(mission, s.paths, store=open_path_store(Path(db)), seed=s.seed).problem
+    fast_limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
+    out: dict[str, Any] = {}
+    for name, limit in (("fast", fast_limit), ("reference", REFERENCE_SECONDS)):
+        t = time.perf_counter()
+        routes = solve_routes(problem, s.fleet.method, s.fleet, seed=s.seed, time_limit=limit)
+        out[name] = {"time_limit": limit, "wall": time.perf_counter() - t, "F": routes.objective.F,
+                     "unassigned": len(routes.unassigned)}
+    out["ratio"] = out["fast"]["F"] / out["reference"]["F"]
+    return out
+
+
+def _child(preset: str, seed: int, db: str, dask: bool, queue: Any, reference: bool = False) -> None:
     from gcs.pathdb import open_path_store
     from planner.parallel import make_executor
     from planner.pipeline import plan_mission
@@ -75,8 +105,10 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any) -> None:
         cluster.close()
     self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    extra = {"stage2_reference": _reference(mission, db)} if reference else {}
     queue.put(
         {
+            **extra,
             "preset": preset,
             "wall": wall,
             "timings": plan.timings,
@@ -99,10 +131,10 @@ def _hwm_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def measure(preset: str, db: Path, seed: int = 1, dask: bool = False) -> dict[str, Any]:
+def measure(preset: str, db: Path, seed: int = 1, dask: bool = False, reference: bool = False) -> dict[str, Any]:
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    proc = ctx.Process(target=_child, args=(preset, seed, str(db), dask, queue))
+    proc = ctx.Process(target=_child, args=(preset, seed, str(db), dask, queue, reference))
     proc.start()
     result: dict[str, Any] = queue.get(timeout=3600)
     proc.join()
@@ -125,9 +157,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--preset", action="append", help="only these presets, one fresh process each (repeatable)")
     ap.add_argument("--warm", action="store_true", help="with --preset: a warm run after each cold one")
+    ap.add_argument(
+        "--reference",
+        action="store_true",
+        help=f"with --preset: after the cold plan, stage 2 again as the pipeline runs it and with "
+        f"{REFERENCE_SECONDS:g} s, on the same problem, and the F ratio",
+    )
     args = ap.parse_args(argv)
     if args.preset:
-        return run_presets(args.preset, args.warm)
+        return run_presets(args.preset, args.warm, args.reference)
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for preset in TARGETS:
@@ -158,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def run_presets(presets: list[str], warm: bool) -> int:
+def run_presets(presets: list[str], warm: bool, reference: bool = False) -> int:
     """Cold (and warm) runs of the given presets, one fresh process each; JSON lines and a table."""
     import os
 
@@ -167,7 +205,7 @@ def run_presets(presets: list[str], warm: bool) -> int:
         for preset in presets:
             db = Path(tmp) / preset
             for case in ("cold", "warm") if warm else ("cold",):
-                r = measure(preset, db)
+                r = measure(preset, db, reference=reference and case == "cold")
                 r["case"] = case
                 r["load_average"] = os.getloadavg()
                 rows.append(r)
@@ -191,6 +229,16 @@ def run_presets(presets: list[str], warm: bool) -> int:
             f"{at.get('stage2', 0):.0f} / {at.get('stage3', 0):.0f} / {r['peak_worker_rss_mb']:.0f} | {r['F']:.1f} | "
             f"{r['load_average'][0]:.2f} | {'; '.join(verdict)} |"
         )
+    for r in rows:
+        if "stage2_reference" in r:
+            ref = r["stage2_reference"]
+            gap = ref["ratio"] - 1.0
+            print(
+                f"\n{r['preset']}: stage 2 F {ref['fast']['F']:.1f} ({ref['fast']['time_limit']:g} s limit, "
+                f"{ref['fast']['wall']:.1f} s wall) against {ref['reference']['F']:.1f} "
+                f"({REFERENCE_SECONDS:g} s limit, {ref['reference']['wall']:.1f} s wall): {100 * gap:+.2f} % "
+                f"(target <= {100 * REFERENCE_GAP:g} %: {'met' if gap <= REFERENCE_GAP else 'NOT met'})"
+            )
     return 0
 
 
