@@ -70,6 +70,36 @@ def _reference(mission: Any, db: str) -> dict[str, Any]:
     return out
 
 
+def _plan_checks(mission: Any, plan: Any) -> dict[str, Any]:
+    """The plan checks of issue 17: every raw leg certified, flown geometry outside the margin, budgets
+    (endurance), separation; counts of what fails (0 everywhere is a pass)."""
+    import numpy as np
+
+    from planner.world import World
+    from planner.world.certify import certify_many
+
+    world = World.from_mission(mission)
+    ceiling = {u.id: mission.ceiling_of(u) for u in mission.fleet}
+    uncertified = 0
+    for up in plan.uavs:
+        lines = [np.asarray(leg.raw_path, dtype=np.float64) for leg in up.legs]
+        certs = certify_many(world, lines, mission.safety_margin, ceiling[up.uav]) if lines else []
+        uncertified += sum(not c.ok for c in certs)
+    legs = [leg for up in plan.uavs for leg in up.legs]
+    out = {
+        "legs": len(legs),
+        "uncertified_legs": uncertified,
+        "legs_inside_margin": sum(leg.min_clearance < mission.safety_margin - 1e-6 for leg in legs),
+        "over_budget": sum(up.over_budget for up in plan.uavs),
+        "separation_ok": plan.min_separation is None
+        or plan.min_separation >= mission.planner.smoothing.min_separation - 1e-6,
+    }
+    out["passed"] = not (out["uncertified_legs"] or out["legs_inside_margin"] or out["over_budget"]) and bool(
+        out["separation_ok"]
+    )
+    return out
+
+
 def _child(preset: str, seed: int, db: str, dask: bool, queue: Any, reference: bool = False) -> None:
     from gcs.pathdb import open_path_store
     from planner.parallel import make_executor
@@ -105,7 +135,9 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any, reference: b
         cluster.close()
     self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    extra = {"stage2_reference": _reference(mission, db)} if reference else {}
+    extra: dict[str, Any] = {"plan_checks": _plan_checks(mission, plan)}
+    if reference:
+        extra["stage2_reference"] = _reference(mission, db)
     queue.put(
         {
             **extra,
@@ -229,6 +261,7 @@ def run_presets(presets: list[str], warm: bool, reference: bool = False) -> int:
             f"{at.get('stage2', 0):.0f} / {at.get('stage3', 0):.0f} / {r['peak_worker_rss_mb']:.0f} | {r['F']:.1f} | "
             f"{r['load_average'][0]:.2f} | {'; '.join(verdict)} |"
         )
+        print(f"  plan checks ({r['preset']}, {r['case']}): {json.dumps(r['plan_checks'])}")
     for r in rows:
         if "stage2_reference" in r:
             ref = r["stage2_reference"]
