@@ -15,6 +15,7 @@ from gcs.api.app import create_app
 from gcs.settings import ConfiguredVehicle
 from planner.model import Mission, Plan
 from sitl_mocks.fleet import MockFleet
+from sitl_mocks.vehicle import FlightParams
 from tests.gcs.api.support import make_settings
 from tests.gcs.flights.plans import short_mission_and_plan, short_plan_fn
 from tests.support.plans import home_of
@@ -88,7 +89,10 @@ def slow_rig(tmp_path: Path) -> Iterator[FlightRig]:
 
 def _rig(tmp_path: Path, speedup: float) -> Iterator[FlightRig]:
     mission, plan = short_mission_and_plan()
-    with MockFleet(2, "px4", speedup=speedup, home=home_of(mission)) as fleet:
+    # PX4's offboard-loss time of 1 s is 0.5 wall s at 2x: a thread stall of the shared test machine outlasted
+    # it in CI (both vehicles left offboard at once); the watchdog's own test covers the failsafe
+    flight = FlightParams(offboard_timeout=3.0)
+    with MockFleet(2, "px4", speedup=speedup, home=home_of(mission), flight=flight) as fleet:
         names = {"uav1": "m1", "uav2": "m2"}
         vehicles = {n: ConfiguredVehicle(url=fleet.urls[i], system_id=fleet.system_ids[i])
                     for i, n in enumerate(names.values())}
