@@ -111,6 +111,11 @@ def _polygons(geom: object) -> list[Polygon]:
     return [g for g in shapely.get_parts(geom) if isinstance(g, Polygon) and not g.is_empty]
 
 
+_Parsed = tuple[int, str, dict[str, Any], list[list[tuple[int, int]]] | None, list[float] | None]
+"""A checked feature: (index, "circle" / "no_fly" / "building", properties, ring spans into the vertex
+lists per polygon, the [lon, lat] of a circle's centre)."""
+
+
 def obstacles_from_geojson(
     collection: object, frame: GeoFrame, settings: GeoJsonSettings | None = None, path: str = "geojson",
     ground: Heightfield | None = None,
@@ -133,70 +138,15 @@ def obstacles_from_geojson(
     # Pass 1: check every feature, gather every vertex (lon, lat) for one vectorised conversion.
     lon: list[float] = []
     lat: list[float] = []
-    parsed: list[tuple[int, str, dict[str, Any], list[list[tuple[int, int]]] | None, list[float] | None]] = []
+    parsed: list[_Parsed] = []
     for k, f in enumerate(features):
-        where = f"{path}.features[{k}]"
-        if not isinstance(f, dict) or f.get("type") != "Feature":
-            issues.append(Issue(where, "wrong_type", "each entry must be a GeoJSON Feature"))
-            continue
-        props = f.get("properties") or {}
-        geometry = f.get("geometry")
-        if not isinstance(props, dict) or not isinstance(geometry, dict):
-            issues.append(Issue(where, "wrong_type", "a feature needs a geometry object and properties"))
-            continue
-        kind = str(props.get("kind", "")).lower()
-        no_fly = kind in NO_FLY_KINDS or props.get("no_fly") is True
-        if geometry.get("type") == "Point" and no_fly:
-            c = geometry.get("coordinates")
-            if not (isinstance(c, list) and len(c) >= 2 and _ring_ok([c, c, c])):
-                issues.append(Issue(f"{where}.geometry.coordinates", "wrong_type", "a Point is [lon, lat]"))
-                continue
-            parsed.append((k, "circle", props, None, [float(c[0]), float(c[1])]))
-            continue
-        if geometry.get("type") == "Point" and kind in {"depot", "task"}:
-            continue  # nodes: read by the importer, not obstacles
-        polys = _rings_of(geometry)
-        if polys is None:
-            issues.append(Issue(f"{where}.geometry.type", "unknown_kind",
-                                f"geometry {geometry.get('type')!r} is not a footprint: use Polygon or MultiPolygon "
-                                "(or a Point with a radius for a no-fly circle)"))
-            continue
-        index: list[list[tuple[int, int]]] = []
-        bad = False
-        for pj, rings in enumerate(polys):
-            for rj, ring in enumerate(rings):
-                if not _ring_ok(ring):
-                    issues.append(Issue(f"{where}.geometry.coordinates[{pj}][{rj}]" if geometry.get("type") ==
-                                        "MultiPolygon" else f"{where}.geometry.coordinates[{rj}]", "wrong_type",
-                                        "a ring is a list of at least 3 [lon, lat] positions"))
-                    bad = True
-                    break
-                for c in ring:
-                    if not (-180 <= c[0] <= 180 and -90 <= c[1] <= 90):
-                        issues.append(Issue(f"{where}.geometry.coordinates", "out_of_range",
-                                            f"position {c[:2]} is not [lon, lat] in degrees "
-                                            "(GeoJSON order is lon, lat)"))
-                        bad = True
-                        break
-                if bad:
-                    break
-            if bad:
-                break
-            start = len(lon)
-            idx: list[tuple[int, int]] = []
-            for ring in rings:
-                r0 = len(lon)
-                lon.extend(float(c[0]) for c in ring)
-                lat.extend(float(c[1]) for c in ring)
-                idx.append((r0, len(lon)))
-            del start
-            index.append(idx)
-        if bad:
-            continue
-        parsed.append((k, "no_fly" if no_fly else "building", props, index, None))
+        entry = _check_feature(k, f, f"{path}.features[{k}]", lon, lat, issues)
+        if entry is not None:
+            parsed.append(entry)
     if any(i.severity == "error" for i in issues):
         return [], issues
 
+    # Pass 2: place each feature's solid in local metres.
     xy = frame.to_local(np.asarray(lat), np.asarray(lon), np.full(len(lat), frame.alt0))[..., :2] if lon else \
         np.zeros((0, 2))
     obstacles: list[dict[str, Any]] = []
@@ -213,52 +163,129 @@ def obstacles_from_geojson(
             continue
         if what == "circle":
             assert point is not None
-            radius = _number(props.get("radius"))
-            if radius is None or radius <= 0:
-                kind_r = "missing" if "radius" not in props else "out_of_range"
-                issues.append(Issue(f"{where}.properties.radius", kind_r,
-                                    "a no-fly circle needs a radius > 0 (metres)"))
-                continue
-            cx, cy = (float(v) for v in frame.to_local(point[1], point[0], frame.alt0)[:2])
-            placed = _placed(z, (cx - radius, cy - radius, cx + radius, cy + radius), ground, frame, where, issues)
-            if placed is None:
-                continue
-            z_min, z_max = placed
-            obstacles.append({"kind": "cylinder", "id": base, "center": [cx, cy], "radius": radius,
-                              "z_min": z_min, "z_max": z_max})
-            continue
-        assert rings_index is not None
-        shapes: list[Polygon] = []
-        for idx in rings_index:
-            rings = [xy[a:b] for a, b in idx]
-            shapes.append(Polygon(rings[0], rings[1:]))
-        geom: Polygon | MultiPolygon = shapes[0] if len(shapes) == 1 else MultiPolygon(shapes)
-        if not geom.is_valid:
-            reason = explain_validity(geom)
-            geom_parts = _polygons(shapely.make_valid(geom))
-            issues.append(Issue(f"{where}.geometry", "repaired",
-                                f"invalid footprint ({reason}) repaired with make_valid into "
-                                f"{len(geom_parts)} polygon(s)", "warning"))
+            obstacles.extend(_circle(base, props, point, z, frame, ground, where, issues))
         else:
-            geom_parts = _polygons(geom)
-        pieces: list[Polygon] = []
-        for part in geom_parts:
-            part = shapely.remove_repeated_points(part, 1e-6)
-            pieces.extend(p for p in _without_holes(part) if p.area >= s.min_area)
-        if not pieces:
-            issues.append(Issue(f"{where}.geometry", "degenerate_polygon",
-                                f"the footprint has no area (below {s.min_area} m^2) and was not added", "warning"))
-            continue
-        placed = _placed(z, shapely.MultiPolygon(pieces).bounds, ground, frame, where, issues)
-        if placed is None:
-            continue
-        z_min, z_max = placed
-        for j, piece in enumerate(pieces):
-            ring = np.asarray(piece.exterior.coords)[:-1]
-            obstacles.append({"kind": "prism", "id": base if len(pieces) == 1 else f"{base}#{j}",
-                              "polygon": [[round(float(x), 4), round(float(y), 4)] for x, y in ring],
-                              "z_min": z_min, "z_max": z_max})
+            assert rings_index is not None
+            shapes = [Polygon(rings[0], rings[1:]) for rings in ([xy[a:b] for a, b in idx] for idx in rings_index)]
+            obstacles.extend(_prisms(base, shapes, z, s, frame, ground, where, issues))
     return obstacles, issues
+
+
+def _check_feature(k: int, f: object, where: str, lon: list[float], lat: list[float],
+                   issues: list[Issue]) -> _Parsed | None:
+    """One feature checked (issues appended), its footprint's vertices appended to ``lon`` / ``lat``;
+    None when it is no obstacle or is in error."""
+    from planner.geo import Issue
+
+    if not isinstance(f, dict) or f.get("type") != "Feature":
+        issues.append(Issue(where, "wrong_type", "each entry must be a GeoJSON Feature"))
+        return None
+    props = f.get("properties") or {}
+    geometry = f.get("geometry")
+    if not isinstance(props, dict) or not isinstance(geometry, dict):
+        issues.append(Issue(where, "wrong_type", "a feature needs a geometry object and properties"))
+        return None
+    kind = str(props.get("kind", "")).lower()
+    no_fly = kind in NO_FLY_KINDS or props.get("no_fly") is True
+    if geometry.get("type") == "Point" and no_fly:
+        c = geometry.get("coordinates")
+        if not (isinstance(c, list) and len(c) >= 2 and _ring_ok([c, c, c])):
+            issues.append(Issue(f"{where}.geometry.coordinates", "wrong_type", "a Point is [lon, lat]"))
+            return None
+        return (k, "circle", props, None, [float(c[0]), float(c[1])])
+    if geometry.get("type") == "Point" and kind in {"depot", "task"}:
+        return None  # nodes: read by the importer, not obstacles
+    polys = _rings_of(geometry)
+    if polys is None:
+        issues.append(Issue(f"{where}.geometry.type", "unknown_kind",
+                            f"geometry {geometry.get('type')!r} is not a footprint: use Polygon or MultiPolygon "
+                            "(or a Point with a radius for a no-fly circle)"))
+        return None
+    multi = geometry.get("type") == "MultiPolygon"
+    index: list[list[tuple[int, int]]] = []
+    for pj, rings in enumerate(polys):
+        if not _rings_checked(rings, f"{where}.geometry.coordinates[{pj}]" if multi else
+                              f"{where}.geometry.coordinates", f"{where}.geometry.coordinates", issues):
+            return None
+        idx: list[tuple[int, int]] = []
+        for ring in rings:
+            r0 = len(lon)
+            lon.extend(float(c[0]) for c in ring)
+            lat.extend(float(c[1]) for c in ring)
+            idx.append((r0, len(lon)))
+        index.append(idx)
+    return (k, "no_fly" if no_fly else "building", props, index, None)
+
+
+def _rings_checked(rings: list[Any], ring_path: str, coords_path: str, issues: list[Issue]) -> bool:
+    """Whether every ring of one polygon is well formed with [lon, lat] positions in degrees; the first
+    fault found is appended to ``issues``."""
+    from planner.geo import Issue
+
+    for rj, ring in enumerate(rings):
+        if not _ring_ok(ring):
+            issues.append(Issue(f"{ring_path}[{rj}]", "wrong_type",
+                                "a ring is a list of at least 3 [lon, lat] positions"))
+            return False
+        for c in ring:
+            if not (-180 <= c[0] <= 180 and -90 <= c[1] <= 90):
+                issues.append(Issue(coords_path, "out_of_range",
+                                    f"position {c[:2]} is not [lon, lat] in degrees (GeoJSON order is lon, lat)"))
+                return False
+    return True
+
+
+def _circle(base: str, props: dict[str, Any], point: list[float], z: Limits, frame: GeoFrame,
+            ground: Heightfield | None, where: str, issues: list[Issue]) -> list[dict[str, Any]]:
+    """A no-fly circle's cylinder (none when its radius or limits are wrong: issue appended)."""
+    from planner.geo import Issue
+
+    radius = _number(props.get("radius"))
+    if radius is None or radius <= 0:
+        kind_r = "missing" if "radius" not in props else "out_of_range"
+        issues.append(Issue(f"{where}.properties.radius", kind_r, "a no-fly circle needs a radius > 0 (metres)"))
+        return []
+    cx, cy = (float(v) for v in frame.to_local(point[1], point[0], frame.alt0)[:2])
+    placed = _placed(z, (cx - radius, cy - radius, cx + radius, cy + radius), ground, frame, where, issues)
+    if placed is None:
+        return []
+    z_min, z_max = placed
+    return [{"kind": "cylinder", "id": base, "center": [cx, cy], "radius": radius, "z_min": z_min, "z_max": z_max}]
+
+
+def _prisms(base: str, shapes: list[Polygon], z: Limits, s: GeoJsonSettings, frame: GeoFrame,
+            ground: Heightfield | None, where: str, issues: list[Issue]) -> list[dict[str, Any]]:
+    """A footprint's prisms: repaired if invalid, holes cut out, slivers dropped (each reported)."""
+    from planner.geo import Issue
+
+    geom: Polygon | MultiPolygon = shapes[0] if len(shapes) == 1 else MultiPolygon(shapes)
+    if not geom.is_valid:
+        reason = explain_validity(geom)
+        geom_parts = _polygons(shapely.make_valid(geom))
+        issues.append(Issue(f"{where}.geometry", "repaired",
+                            f"invalid footprint ({reason}) repaired with make_valid into "
+                            f"{len(geom_parts)} polygon(s)", "warning"))
+    else:
+        geom_parts = _polygons(geom)
+    pieces: list[Polygon] = []
+    for part in geom_parts:
+        part = shapely.remove_repeated_points(part, 1e-6)
+        pieces.extend(p for p in _without_holes(part) if p.area >= s.min_area)
+    if not pieces:
+        issues.append(Issue(f"{where}.geometry", "degenerate_polygon",
+                            f"the footprint has no area (below {s.min_area} m^2) and was not added", "warning"))
+        return []
+    placed = _placed(z, shapely.MultiPolygon(pieces).bounds, ground, frame, where, issues)
+    if placed is None:
+        return []
+    z_min, z_max = placed
+    out: list[dict[str, Any]] = []
+    for j, piece in enumerate(pieces):
+        ring = np.asarray(piece.exterior.coords)[:-1]
+        out.append({"kind": "prism", "id": base if len(pieces) == 1 else f"{base}#{j}",
+                    "polygon": [[round(float(x), 4), round(float(y), 4)] for x, y in ring],
+                    "z_min": z_min, "z_max": z_max})
+    return out
 
 
 Limits = tuple[float, str, float, str]
