@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -31,6 +32,24 @@ Band = np.ma.MaskedArray[Any, np.dtype[np.float64]]  # Any: numpy's shape parame
 Warp = Callable[..., tuple[list[float], list[float]]]  # rasterio.warp.transform(src_crs, dst_crs, xs, ys)
 
 
+@dataclass(frozen=True)
+class _Dem:
+    """One GeoTIFF's first band, read: heights (masked where no data), pixel transform, CRS, pixel size."""
+
+    file: Path
+    band: Band
+    affine: Affine
+    crs: Any  # Any: a rasterio CRS (rasterio is untyped), passed back to rasterio only
+    res: tuple[float, float]
+    warp: Warp
+
+    def sample(self, lon: ArrayLike, lat: ArrayLike) -> FloatArray:
+        """Bilinear heights (AMSL, NaN where no data) at WGS84 positions."""
+        xs, ys = self.warp("EPSG:4326", self.crs, np.ravel(lon).tolist(), np.ravel(lat).tolist())
+        col, row = pixel_of(self.affine, np.asarray(xs), np.asarray(ys))
+        return _bilinear(self.band, row - 0.5, col - 0.5)
+
+
 def load_terrain(data: JsonObject, base_dir: Path | None = None) -> tuple[JsonObject, list[Issue]]:
     """The mission with ``terrain.grid`` filled from ``terrain.path``; unchanged without a DEM to read."""
     terrain = data.get("terrain")
@@ -42,6 +61,30 @@ def load_terrain(data: JsonObject, base_dir: Path | None = None) -> tuple[JsonOb
     file = Path(path)
     if not file.is_absolute() and base_dir is not None:
         file = base_dir / file
+    dem = _read_dem(file)
+    if isinstance(dem, Issue):
+        return data, [dem]
+    out = copy.deepcopy(data)
+    issues: list[Issue] = []
+    origin = _origin(out, dem, issues)
+    if isinstance(origin, Issue):
+        return data, [origin]
+    bounds = out.get("bounds")
+    try:
+        frame = GeoFrame(float(origin["lat"]), float(origin["lon"]), float(origin["alt"]))  # type: ignore[index]
+        lo, hi = bounds["min"], bounds["max"]  # type: ignore[index]
+        x_min, y_min, x_max, y_max = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+    except (TypeError, KeyError, IndexError, ValueError):
+        return data, []  # the validator reports the missing origin / bounds
+    grid = _grid(dem, frame, (x_min, y_min, x_max, y_max))
+    if isinstance(grid, Issue):
+        return data, [grid]
+    out["terrain"] = {**terrain, "grid": grid}
+    return out, issues
+
+
+def _read_dem(file: Path) -> _Dem | Issue:
+    """The DEM read from ``file``, or why it cannot be."""
     import rasterio
     from rasterio.errors import RasterioError
     from rasterio.warp import transform as warp
@@ -51,42 +94,41 @@ def load_terrain(data: JsonObject, base_dir: Path | None = None) -> tuple[JsonOb
             band: Band = ds.read(1, masked=True).astype(np.float64)
             affine: Affine = ds.transform
             crs: Any = ds.crs  # Any: a rasterio CRS (rasterio is untyped), passed back to rasterio only
-            res_x, res_y = abs(ds.res[0]), abs(ds.res[1])
+            res = (abs(ds.res[0]), abs(ds.res[1]))
     except (RasterioError, OSError) as exc:
-        return data, [Issue("terrain.path", "invalid_value", f"cannot read the DEM {file}: {exc}")]
+        return Issue("terrain.path", "invalid_value", f"cannot read the DEM {file}: {exc}")
     if crs is None:
-        return data, [Issue("terrain.path", "invalid_value", f"the DEM {file} has no coordinate reference system")]
-    out = copy.deepcopy(data)
-    issues: list[Issue] = []
+        return Issue("terrain.path", "invalid_value", f"the DEM {file} has no coordinate reference system")
+    return _Dem(file, band, affine, crs, res, warp)
 
-    def sample(lon: ArrayLike, lat: ArrayLike) -> FloatArray:
-        xs, ys = warp("EPSG:4326", crs, np.ravel(lon).tolist(), np.ravel(lat).tolist())
-        col, row = pixel_of(affine, np.asarray(xs), np.asarray(ys))
-        return _bilinear(band, row - 0.5, col - 0.5)
 
+def _origin(out: JsonObject, dem: _Dem, issues: list[Issue]) -> object:
+    """The mission's origin: given, or the depot's ground (set in ``out``, reported) for an ``agl`` depot,
+    or an ``amsl`` depot's position; an Issue when the DEM does not reach the depot."""
     origin = out.get("origin")
     depot_block = out.get("depot")
     depot = depot_block.get("position") if isinstance(depot_block, dict) else None
     if not isinstance(depot, dict):
         depot = None
     if origin is None and depot is not None and is_geo(depot) and depot.get("alt_ref") == "agl":
-        ground = float(sample(float(depot["lon"]), float(depot["lat"]))[0])
+        ground = float(dem.sample(float(depot["lon"]), float(depot["lat"]))[0])
         if not math.isfinite(ground):
-            return data, [Issue("terrain.path", "not_covering", "the DEM does not cover the depot")]
+            return Issue("terrain.path", "not_covering", "the DEM does not cover the depot")
         out["origin"] = {"lat": depot["lat"], "lon": depot["lon"], "alt": ground}
         issues.append(Issue("origin", "derived", f"origin at the depot's ground ({ground:.2f} m AMSL, from the DEM)",
                             "warning"))
         origin = out["origin"]
     if not isinstance(origin, dict) and depot is not None and is_geo(depot) and depot.get("alt_ref") == "amsl":
         origin = {"lat": depot["lat"], "lon": depot["lon"], "alt": depot["alt"]}
-    bounds = out.get("bounds")
-    try:
-        frame = GeoFrame(float(origin["lat"]), float(origin["lon"]), float(origin["alt"]))  # type: ignore[index]
-        lo, hi = bounds["min"], bounds["max"]  # type: ignore[index]
-        x_min, y_min, x_max, y_max = float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-    except (TypeError, KeyError, IndexError, ValueError):
-        return data, []  # the validator reports the missing origin / bounds
-    if crs.is_geographic:
+    return origin
+
+
+def _grid(dem: _Dem, frame: GeoFrame, bounds: tuple[float, float, float, float]) -> JsonObject | Issue:
+    """``terrain.grid``: the DEM resampled at half a pixel over the bounds (one cell outside), with each
+    cell's upper bound; an Issue where the DEM has no data."""
+    x_min, y_min, x_max, y_max = bounds
+    res_x, res_y = dem.res
+    if dem.crs.is_geographic:
         metres = min(res_x * 111_320.0 * math.cos(math.radians(frame.lat0)), res_y * 110_574.0)
     else:
         metres = min(res_x, res_y)
@@ -96,23 +138,20 @@ def load_terrain(data: JsonObject, base_dir: Path | None = None) -> tuple[JsonOb
     x0, y0 = x_min - spacing, y_min - spacing
     gx, gy = np.meshgrid(x0 + spacing * np.arange(nx), y0 + spacing * np.arange(ny))
     g = frame.to_geodetic(np.stack([gx, gy, np.zeros_like(gx)], axis=-1).reshape(-1, 3))
-    z = sample(g[:, 1], g[:, 0]).reshape(ny, nx)
+    z = dem.sample(g[:, 1], g[:, 0]).reshape(ny, nx)
     if not np.all(np.isfinite(z)):
         bad = np.argwhere(~np.isfinite(z))[0]
         where = g.reshape(ny, nx, 3)[bad[0], bad[1]]
-        return data, [Issue("terrain.path", "not_covering",
-                            f"the DEM {file.name} does not cover the mission's bounds (no data at "
-                            f"{where[0]:.6f}, {where[1]:.6f}, local x {gx[bad[0], bad[1]]:.0f} y "
-                            f"{gy[bad[0], bad[1]]:.0f} m)")]
-    cell_max = _cell_maxima(band, affine, crs, frame, x0, y0, spacing, nx, ny, warp)
+        return Issue("terrain.path", "not_covering",
+                     f"the DEM {dem.file.name} does not cover the mission's bounds (no data at "
+                     f"{where[0]:.6f}, {where[1]:.6f}, local x {gx[bad[0], bad[1]]:.0f} y "
+                     f"{gy[bad[0], bad[1]]:.0f} m)")
+    cell_max = _cell_maxima(dem.band, dem.affine, dem.crs, frame, x0, y0, spacing, nx, ny, dem.warp)
     if not np.all(np.isfinite(cell_max)):
-        return data, [Issue("terrain.path", "not_covering",
-                            f"the DEM {file.name} has no data next to the mission's bounds")]
-    out["terrain"] = {**terrain, "grid": {"x0": x0, "y0": y0, "spacing": spacing,
-                                          "heights": np.round(z - frame.alt0, 3).tolist(),
-                                          "cell_max": np.round(np.ceil((cell_max - frame.alt0) * 1000) / 1000,
-                                                               3).tolist()}}
-    return out, issues
+        return Issue("terrain.path", "not_covering",
+                     f"the DEM {dem.file.name} has no data next to the mission's bounds")
+    return {"x0": x0, "y0": y0, "spacing": spacing, "heights": np.round(z - frame.alt0, 3).tolist(),
+            "cell_max": np.round(np.ceil((cell_max - frame.alt0) * 1000) / 1000, 3).tolist()}
 
 
 def _cell_maxima(band: Band, affine: Affine,
