@@ -289,21 +289,8 @@ def replan(
     warnings: list[str] = []
     frozen: dict[int, str] = {}  # candidates kept on their old plan, and why
     while True:
-        instance = base
-        for attempt in range(REPAIR_ROUNDS + 1):
-            t = time.perf_counter()
-            routes, lost = _allocate(instance, prob, frozen, s, opts, limit if attempt == 0 else limit / 4)
-            timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t
-            t = time.perf_counter()
-            smoothed = {c: _smooth(prob, pairwise, instance, world, c, r, s)
-                        for c, r in enumerate(routes) if r != prob.warm[c]}
-            timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t
-            over = {c: sm for c, sm in smoothed.items() if sm is not None and sm.duration > instance.budget[c] + 1e-6}
-            if not over or attempt == REPAIR_ROUNDS:
-                break
-            warnings.append(f"re-plan: {', '.join(prob.candidates[c] for c in over)} broke the endurance left after "
-                            f"smoothing; re-routing with the realised leg times (round {attempt + 1})")
-            instance = _with_realised(instance, smoothed)
+        instance, routes, lost, smoothed, over = _route_and_smooth(
+            base, prob, pairwise, world, frozen, s, opts, limit, timings, warnings)
         for c, sm in over.items():
             frozen[c] = (f"the re-planned route of {prob.candidates[c]} took {sm.duration:.1f} s after smoothing, "
                          f"over its endurance left {instance.budget[c]:.1f} s")
@@ -327,6 +314,31 @@ def replan(
                   if ids[x] not in prob.states[prob.candidates[c]].remaining}
     return _finish(plan, prob, new_plans, warnings, reassigned, timings, t0, evaluate_routes(instance, routes),
                    schedule.min_separation)
+
+
+def _route_and_smooth(
+    base: FleetProblem, prob: _Problem, pairwise: _Stage1, world: World, frozen: Mapping[int, str],
+    s: PlannerSettings, opts: ReplanOptions, limit: float, timings: dict[str, float], warnings: list[str],
+) -> tuple[FleetProblem, list[list[int]], dict[int, str], dict[int, _Smoothed | None], dict[int, _Smoothed]]:
+    """Stage 2 then stage 3 of the changed routes, re-routed with the realised leg times (up to
+    ``REPAIR_ROUNDS``) while a smoothed route breaks its endurance left: (instance, routes, tasks left
+    out, smoothed routes, those still over their endurance)."""
+    instance = base
+    for attempt in range(REPAIR_ROUNDS + 1):
+        t = time.perf_counter()
+        routes, lost = _allocate(instance, prob, frozen, s, opts, limit if attempt == 0 else limit / 4)
+        timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t
+        t = time.perf_counter()
+        smoothed = {c: _smooth(prob, pairwise, instance, world, c, r, s)
+                    for c, r in enumerate(routes) if r != prob.warm[c]}
+        timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t
+        over = {c: sm for c, sm in smoothed.items() if sm is not None and sm.duration > instance.budget[c] + 1e-6}
+        if not over or attempt == REPAIR_ROUNDS:
+            break
+        warnings.append(f"re-plan: {', '.join(prob.candidates[c] for c in over)} broke the endurance left after "
+                        f"smoothing; re-routing with the realised leg times (round {attempt + 1})")
+        instance = _with_realised(instance, smoothed)
+    return instance, routes, lost, smoothed, over
 
 
 def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str], world: World,
