@@ -354,7 +354,6 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     for uid, up in by_uav.items():
         st = states.get(uid)
         served |= set(st.served) if st is not None else {x for x, _, dep in task_times(up) if dep <= now + 1e-9}
-    depot = np.asarray(mission.depot.position, dtype=np.float64)
     candidates: list[str] = []
     for u in mission.fleet:
         st = states.get(u.id)
@@ -374,24 +373,9 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     airborne: dict[str, bool] = {}
     brakes: dict[str, _Brake] = {}
     extra: list[Task] = []
-    warm: list[list[int]] = []
     for uid in candidates:
-        st = states[uid]
-        p = np.asarray(st.position, dtype=np.float64)
-        airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
-        b = _brake(st, fleet[uid], world, mission, dt) if airborne[uid] else None
-        if b is not None:
-            brakes[uid] = b
-            p = b.stop
-        at = 0 if not airborne[uid] else next(
-            (index[x] for x in pool if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
-        here = (float(p[0]), float(p[1]), float(p[2]))
-        if at is None:
-            at = len(pool) + 1 + len(extra)
-            extra.append(Task.model_construct(id=f"@{uid}", position=here, service_time=0.0,
-                                              geo=None))
-        start_node[uid] = at
-        warm.append([0, *(index[x] for x in st.remaining if x in index), 0])
+        start_node[uid] = _start(mission, states[uid], fleet[uid], world, dt, pool, uid, airborne, brakes, extra)
+    warm = [[0, *(index[x] for x in states[uid].remaining if x in index), 0] for uid in candidates]
     sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
                                      "fleet": [fleet[uid] for uid in candidates]})
     out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
@@ -400,6 +384,27 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
         for x in pool:
             out.unplaceable[x] = "no vehicle is still flying that could take it"
     return out
+
+
+def _start(mission: Mission, st: VehicleState, uav: UAV, world: World, dt: float, pool: list[str], uid: str,
+           airborne: dict[str, bool], brakes: dict[str, _Brake], extra: list[Task]) -> int:
+    """One candidate's start node: the depot (0) on the ground, else the pool task it is at after braking,
+    else a new ``@uid`` node appended to ``extra``; ``airborne`` and ``brakes`` filled in."""
+    depot = np.asarray(mission.depot.position, dtype=np.float64)
+    tasks = {t.id: t for t in mission.tasks}
+    p = np.asarray(st.position, dtype=np.float64)
+    airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
+    b = _brake(st, uav, world, mission, dt) if airborne[uid] else None
+    if b is not None:
+        brakes[uid] = b
+        p = b.stop
+    at = 0 if not airborne[uid] else next(
+        (i + 1 for i, x in enumerate(pool) if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
+    if at is None:
+        at = len(pool) + 1 + len(extra)
+        here = (float(p[0]), float(p[1]), float(p[2]))
+        extra.append(Task.model_construct(id=f"@{uid}", position=here, service_time=0.0, geo=None))
+    return at
 
 
 # ----------------------------------------------------------------------------------------------
