@@ -148,44 +148,14 @@ def from_qgc_plan(doc: object, base: JsonObject | None = None) -> Imported:
     meta_tasks = {int(t["item"]): t for t in (meta or {}).get("tasks", [])}
     tasks: list[TaskJson] = []
     skipped: dict[int, int] = {}
-    items = mission_part.get("items") or []
-    for j, item in enumerate(items):
-        where = f"mission.items[{j}]"
-        if not isinstance(item, dict) or item.get("type") != "SimpleItem":
-            what = item.get("type") if isinstance(item, dict) else "not an object"
-            raise ImportError_(f"{where}: only SimpleItems can be read ({what}: a survey / complex item has no "
-                               "single position)")
-        cmd, frame, params = item.get("command"), item.get("frame"), item.get("params") or []
-        if cmd not in (NAV_WAYPOINT, NAV_LOITER_TIME):
-            code = int(cmd) if isinstance(cmd, int) else -1
-            skipped[code] = skipped.get(code, 0) + 1
-            continue
-        jump = int(item.get("doJumpId", j + 1))
-        if meta is not None and jump not in meta_tasks:
-            continue  # a pass-through waypoint of the exported trajectory, not a task
-        ref = ALT_REF_OF_QGC_FRAME.get(int(frame) if isinstance(frame, int) else -1)
-        if ref is None:
-            raise ImportError_(f"{where}.frame: frame {frame} is not a global frame (0, 3, 10 or their _INT twins)")
-        if len(params) < 7 or params[4] is None or params[5] is None or params[6] is None:
-            raise ImportError_(f"{where}.params: a waypoint needs latitude, longitude and altitude (params 5-7)")
-        hold = float(params[0] or 0.0)
-        t_meta = meta_tasks.get(jump, {})
-        tasks.append({"id": str(t_meta.get("id", f"wp{len(tasks) + 1:02d}")),
-                      "position": {"lat": float(params[4]), "lon": float(params[5]), "alt": float(params[6]),
-                                   "alt_ref": ref},
-                      "service_time": float(t_meta.get("service_time", hold))})
+    for j, item in enumerate(mission_part.get("items") or []):
+        task = _qgc_task(item, f"mission.items[{j}]", j, meta_tasks if meta is not None else None, skipped,
+                         len(tasks))
+        if task is not None:
+            tasks.append(task)
     if skipped:
         notes.append("not tasks: " + ", ".join(f"{n} x command {c}" for c, n in sorted(skipped.items())))
-    refs = {t["position"].get("alt_ref") for t in tasks}
-    if len(refs) > 1 and "agl" not in refs:
-        # A mission's tasks share one altitude reference: relative-to-home becomes AMSL by the home's altitude.
-        for t in tasks:
-            alt = t["position"]["alt"]
-            if t["position"].get("alt_ref") == "relative" and alt is not None:
-                t["position"]["alt"] = float(home[2]) + alt
-                t["position"]["alt_ref"] = "amsl"
-        notes.append("waypoints mix relative and AMSL frames: all written as AMSL (home at "
-                     f"{float(home[2]):g} m AMSL)")
+    _one_alt_ref(tasks, float(home[2]), notes)
     depot: DepotJson = {"position": {"lat": float(home[0]), "lon": float(home[1]), "alt": float(home[2]),
                                      "alt_ref": "amsl"}}
     parts: JsonObject = {"depot": depot, "tasks": tasks}
@@ -202,6 +172,46 @@ def from_qgc_plan(doc: object, base: JsonObject | None = None) -> Imported:
     mission = _merge(base, parts)
     _derive_bounds(mission, notes)
     return Imported(mission, notes)
+
+
+def _qgc_task(item: object, where: str, j: int, meta_tasks: dict[int, JsonObject] | None, skipped: dict[int, int],
+              n_tasks: int) -> TaskJson | None:
+    """One .plan item -> a task; None for another command (counted in ``skipped``) or, with the planner
+    block's ``meta_tasks``, a pass-through waypoint of the exported trajectory."""
+    if not isinstance(item, dict) or item.get("type") != "SimpleItem":
+        what = item.get("type") if isinstance(item, dict) else "not an object"
+        raise ImportError_(f"{where}: only SimpleItems can be read ({what}: a survey / complex item has no "
+                           "single position)")
+    cmd, frame, params = item.get("command"), item.get("frame"), item.get("params") or []
+    if cmd not in (NAV_WAYPOINT, NAV_LOITER_TIME):
+        code = int(cmd) if isinstance(cmd, int) else -1
+        skipped[code] = skipped.get(code, 0) + 1
+        return None
+    jump = int(item.get("doJumpId", j + 1))
+    if meta_tasks is not None and jump not in meta_tasks:
+        return None  # a pass-through waypoint of the exported trajectory, not a task
+    ref = ALT_REF_OF_QGC_FRAME.get(int(frame) if isinstance(frame, int) else -1)
+    if ref is None:
+        raise ImportError_(f"{where}.frame: frame {frame} is not a global frame (0, 3, 10 or their _INT twins)")
+    if len(params) < 7 or params[4] is None or params[5] is None or params[6] is None:
+        raise ImportError_(f"{where}.params: a waypoint needs latitude, longitude and altitude (params 5-7)")
+    hold = float(params[0] or 0.0)
+    t_meta = (meta_tasks or {}).get(jump, {})
+    return {"id": str(t_meta.get("id", f"wp{n_tasks + 1:02d}")),
+            "position": {"lat": float(params[4]), "lon": float(params[5]), "alt": float(params[6]), "alt_ref": ref},
+            "service_time": float(t_meta.get("service_time", hold))}
+
+
+def _one_alt_ref(tasks: list[TaskJson], home_alt: float, notes: list[str]) -> None:
+    """A mission's tasks share one altitude reference: relative-to-home becomes AMSL by the home's altitude."""
+    refs = {t["position"].get("alt_ref") for t in tasks}
+    if len(refs) > 1 and "agl" not in refs:
+        for t in tasks:
+            alt = t["position"]["alt"]
+            if t["position"].get("alt_ref") == "relative" and alt is not None:
+                t["position"]["alt"] = home_alt + alt
+                t["position"]["alt_ref"] = "amsl"
+        notes.append(f"waypoints mix relative and AMSL frames: all written as AMSL (home at {home_alt:g} m AMSL)")
 
 
 def _fence_zones(fence: object, notes: list[str]) -> list[JsonObject]:
