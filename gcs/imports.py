@@ -314,26 +314,14 @@ def from_kml(text: str, base: JsonObject | None = None, storey_height: float = 3
         if geom is None:
             continue
         gi: Any = geom.__geo_interface__  # Any: a GeoJSON geometry mapping, coordinates nested by its type
-        altitude_mode = str(getattr(getattr(pm, "kml_geometry", None), "altitude_mode", "") or "")
         if gi["type"] == "Point":
-            c = gi["coordinates"]
-            alt = float(data.get("alt", c[2] if len(c) > 2 else 0.0))
-            ref = str(data.get("alt_ref") or "") or ("amsl" if "absolute" in altitude_mode else
-                                          "agl" if "ground" in altitude_mode or not altitude_mode else "amsl")
-            pos: GeoPosition = {"lat": float(c[1]), "lon": float(c[0]), "alt": alt, "alt_ref": ref}
+            pos = _kml_position(pm, gi["coordinates"], data)
             if name.lower() == "depot":
                 depot = {"position": pos}
             else:
                 tasks.append({"id": name, "position": pos, "service_time": float(data.get("service_time", 0.0))})
         elif gi["type"] in ("Polygon", "MultiPolygon"):
-            props: JsonObject = {"id": name, **{k2: v for k2, v in data.items() if k2 != "id"}}
-            coords = gi["coordinates"]
-            first = coords[0][0] if gi["type"] == "Polygon" else coords[0][0][0]
-            extruded = bool(getattr(getattr(pm, "kml_geometry", None), "extrude", False)) or len(first) > 2
-            if "height" not in props and "building:levels" not in props and extruded and len(first) > 2:
-                props["height"] = float(first[2])
-            features.append({"type": "Feature", "properties": props,
-                             "geometry": {"type": gi["type"], "coordinates": _lonlat_only(coords)}})
+            features.append(_kml_footprint(pm, name, gi, data))
         else:
             notes.append(f"placemark {name!r}: {gi['type']} skipped (only Points and Polygons are read)")
     parts: JsonObject = {}
@@ -348,6 +336,28 @@ def from_kml(text: str, base: JsonObject | None = None, storey_height: float = 3
     mission = _merge(base, parts)
     _derive_bounds(mission, notes)
     return Imported(mission, notes)
+
+
+def _kml_position(pm: Placemark, c: Sequence[float], data: dict[str, float | str]) -> GeoPosition:
+    """A Point placemark's position; its altitude reference from ``alt_ref``, else the KML altitude mode
+    (none or a ``...Ground`` mode: above ground; any other: AMSL)."""
+    altitude_mode = str(getattr(getattr(pm, "kml_geometry", None), "altitude_mode", "") or "")
+    alt = float(data.get("alt", c[2] if len(c) > 2 else 0.0))
+    ref = str(data.get("alt_ref") or "") or ("amsl" if "absolute" in altitude_mode else
+                                              "agl" if "ground" in altitude_mode or not altitude_mode else "amsl")
+    return {"lat": float(c[1]), "lon": float(c[0]), "alt": alt, "alt_ref": ref}
+
+
+def _kml_footprint(pm: Placemark, name: str, gi: JsonObject, data: dict[str, float | str]) -> JsonObject:
+    """A Polygon placemark -> a GeoJSON footprint feature; an extruded one's altitude is its height."""
+    props: JsonObject = {"id": name, **{k: v for k, v in data.items() if k != "id"}}
+    coords = gi["coordinates"]
+    first = coords[0][0] if gi["type"] == "Polygon" else coords[0][0][0]
+    extruded = bool(getattr(getattr(pm, "kml_geometry", None), "extrude", False)) or len(first) > 2
+    if "height" not in props and "building:levels" not in props and extruded and len(first) > 2:
+        props["height"] = float(first[2])
+    return {"type": "Feature", "properties": props,
+            "geometry": {"type": gi["type"], "coordinates": _lonlat_only(coords)}}
 
 
 def _lonlat_only(coords: Any) -> Any:  # Any: GeoJSON coordinate arrays nested to any depth (1-4)
