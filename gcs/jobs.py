@@ -29,7 +29,7 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
-from gcs.replica import new_owner_id
+from gcs.replica import lost_leases, new_owner_id
 from gcs.store import Store, VehicleState
 from planner.model import Mission, Plan
 from planner.parallel import Executor, make_executor
@@ -600,14 +600,9 @@ class UploadRunner:
         while not self._halt.wait(self.heartbeat_seconds):
             with self._active_lock:
                 ids = list(self._active)
-            if not ids:
-                continue
-            try:
-                held = self.store.renew_upload_leases(self.owner, ids, self.lease_seconds)
-            except Exception:
-                log.exception("could not renew upload leases")
-                continue
-            for uid in set(ids) - held:
+            lost = lost_leases(lambda held: self.store.renew_upload_leases(self.owner, held, self.lease_seconds),
+                               ids, log, "could not renew upload leases")
+            for uid in lost:
                 log.warning("upload %s is no longer held by this replica (lease taken over); its writes stop", uid)
                 with self._active_lock:
                     self._active.discard(uid)

@@ -7,9 +7,11 @@ for the lease to run out (a PID is only meaningful inside its own PID namespace,
 
 from __future__ import annotations
 
+import logging
 import os
 import secrets
 import socket
+from collections.abc import Callable, Sequence
 
 
 def _pid_namespace() -> str:
@@ -46,3 +48,17 @@ def gone_here(owner: str) -> bool:
     except PermissionError:
         return False
     return False
+
+
+def lost_leases(renew: Callable[[Sequence[str]], set[str]], ids: Sequence[str], log: logging.Logger,
+                failure: str) -> set[str]:
+    """One heartbeat of a lease holder: renew ``ids``, return those another replica took over. A failed
+    renewal is logged (``failure``) and loses nothing: the next beat tries again, the lease outlasts a miss."""
+    if not ids:
+        return set()
+    try:
+        held = renew(ids)
+    except Exception:
+        log.exception(failure)
+        return set()
+    return set(ids) - held

@@ -29,6 +29,7 @@ from gcs.mavlink.builder import BuildOptions, MissionBuildError, build_mission
 from gcs.mavlink.geodesy import LocalFrame, to_e7
 from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
+from gcs.replica import lost_leases
 from gcs.vehicles.hub import SharedLink, Tap, VehicleHub
 from planner.model import Mission, Plan, UavPlan
 
@@ -654,12 +655,9 @@ class FlightRunner:
         while not self._stop.wait(self.heartbeat_seconds):
             with self._lock:
                 ids = list(self.flights)
-            try:
-                held = self.fstore.renew(self.owner, ids, self.lease_seconds)
-            except Exception:
-                log.exception("flight lease renewal failed")
-                continue
-            for fid in set(ids) - held:
+            lost = lost_leases(lambda held: self.fstore.renew(self.owner, held, self.lease_seconds), ids, log,
+                               "flight lease renewal failed")
+            for fid in lost:
                 f = self.get(fid)
                 if f is not None:
                     f.stop.set()

@@ -3,13 +3,14 @@ writes fenced by the owner, expired leases taken over, a restart taking back its
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 import sys
 import threading
 import time
 
-from gcs.replica import gone_here, new_owner_id
+from gcs.replica import gone_here, lost_leases, new_owner_id
 from gcs.store import Store
 
 MISSION = {"name": "m", "bounds": {"min": [0, 0, 0], "max": [10, 10, 10]}, "obstacles": [], "tasks": [1]}
@@ -110,3 +111,15 @@ def test_an_upload_lease_that_runs_out_fails_it_and_fences_its_writer(store: Sto
 
 def test_pid_of_this_process_is_never_gone() -> None:
     assert not gone_here(new_owner_id()) and str(os.getpid()) in new_owner_id()
+
+
+def test_a_heartbeat_reports_the_leases_taken_over_and_a_failed_renewal_loses_none() -> None:
+    log = logging.getLogger("test.leases")
+    assert lost_leases(lambda ids: {"a"}, ["a", "b"], log, "renewal failed") == {"b"}
+    asked: list[object] = []
+    assert lost_leases(lambda ids: asked.append(ids) or set(), [], log, "renewal failed") == set() and not asked
+
+    def broken(ids: object) -> set[str]:
+        raise OSError("database gone")
+
+    assert lost_leases(broken, ["a"], log, "renewal failed") == set()
