@@ -207,7 +207,7 @@ class MissionFlight:
                 return
             clients[uav] = client
 
-        _threads(prepare, list(self.vehicles))
+        fly.in_threads(prepare, list(self.vehicles))
         self.t0 = time.time() + 1.0
         self.state = "flying"
         self._persist(t0=self.t0)
@@ -418,7 +418,7 @@ class MissionFlight:
                 time.sleep(0.1)
             out[uav] += f"; NOT confirmed within {self.settings.abort_timeout:g} s (mode {link.snapshot().mode})"
 
-        _threads(one, targets)
+        fly.in_threads(one, targets)
         self._persist()
         if replan and uavs is not None:
             self._drop(set(targets), f"aborted ({action})")
@@ -510,7 +510,7 @@ class MissionFlight:
             def send(uav: str) -> None:
                 uploads[uav] = self._switch(uav, new[uav])
 
-            _threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
+            fly.in_threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
             record["uploads"] = uploads
             record["verified_s"] = round(time.monotonic() - since, 3)
             ok = all(s == self.SWITCHED for s in uploads.values())
@@ -574,14 +574,6 @@ class MissionFlight:
         finally:
             client.transport.close()
         return "verified"
-
-
-def _threads(fn: Callable[[str], None], uavs: list[str]) -> None:
-    threads = [threading.Thread(target=fn, args=(u,), daemon=True) for u in uavs]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
 
 
 def new_vehicle_flights(plan: Plan, chosen: Mapping[str, tuple[str, Autopilot]]) -> dict[str, dict[str, Any]]:

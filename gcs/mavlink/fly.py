@@ -185,7 +185,7 @@ def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, Ve
             if notes is not None:
                 notes.setdefault(uav, []).extend(done)
 
-    _in_threads(prepare, list(vehicles))
+    in_threads(prepare, list(vehicles))
     t0 = time.monotonic() + 0.2
 
     def go(uav: str) -> None:
@@ -200,11 +200,12 @@ def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, Ve
         finally:
             client.transport.close()
 
-    _in_threads(go, list(clients))
+    in_threads(go, list(clients))
     return out
 
 
-def _in_threads(fn: Callable[[str], None], uavs: list[str]) -> None:
+def in_threads(fn: Callable[[str], None], uavs: list[str]) -> None:
+    """``fn(uav)`` for every UAV at once, one thread each; returns when all are done."""
     threads = [threading.Thread(target=fn, args=(uav,), daemon=True) for uav in uavs]
     for th in threads:
         th.start()
