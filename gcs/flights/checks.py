@@ -11,9 +11,9 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
-from typing import Any
 
 from gcs.flights.settings import FlightSettings
+from gcs.jsontypes import JsonObject
 from gcs.mavlink.builder import BuildOptions, MissionBuildError, build_mission
 from gcs.mavlink.items import Autopilot, MissionItem, MissionType, compare_plans
 from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
@@ -41,7 +41,7 @@ class CheckResult:
     def refuse(self, check: str, message: str) -> None:
         self.refusals.append({"check": check, "message": message})
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> JsonObject:
         return {"vehicle": self.vehicle, "autopilot": self.autopilot, "ok": self.ok, "refusals": self.refusals,
                 "passed": self.passed, "notes": self.notes, "plan_hash": self.plan_hash, "plan_id": self.plan_id}
 

@@ -12,12 +12,12 @@ import io
 import json
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gcs.flights.store import Sample
+from gcs.jsontypes import JsonObject
 from planner.model import Mission, Plan, Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -95,7 +95,7 @@ def _gap(grid: FloatArray, t: FloatArray) -> FloatArray:
 
 
 def flight_report(plan: Plan, mission: Mission, samples: Sequence[Sample], reached: Mapping[str, Mapping[str, float]],
-                  airborne_above: float = 1.0) -> dict[str, Any]:
+                  airborne_above: float = 1.0) -> JsonObject:
     """The report: per vehicle deviation and timing, fleet separation and obstacle clearance."""
     from planner.world import World
 
@@ -105,12 +105,12 @@ def flight_report(plan: Plan, mission: Mission, samples: Sequence[Sample], reach
         by_uav.setdefault(s.uav, []).append(s)
     tracks = {u: _track(sorted(v, key=lambda s: s.t), airborne_above, ground) for u, v in by_uav.items()}
     plans = {u.uav: u for u in plan.uavs}
-    vehicles: dict[str, Any] = {}
+    vehicles: JsonObject = {}
     world = World.from_mission(mission) if mission.obstacles else None
     worst_clear: tuple[float, str] | None = None
     for uav, (t, p) in tracks.items():
         up = plans.get(uav)
-        entry: dict[str, Any] = {"samples": len(by_uav[uav]), "airborne_samples": len(t)}
+        entry: JsonObject = {"samples": len(by_uav[uav]), "airborne_samples": len(t)}
         if up is not None and up.trajectory is not None and len(t):
             line = np.asarray(up.trajectory.position, dtype=np.float64)
             entry["max_deviation"] = round(float(polyline_distance(p, line).max()), 3)

@@ -17,13 +17,15 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from gcs.flights.report import flight_report, planned_arrivals
 from gcs.flights.settings import FlightSettings
 from gcs.flights.store import FlightRecord, FlightStore, Sample
+from gcs.jsontypes import JsonObject
 from gcs.mavlink import fly
 from gcs.mavlink.builder import BuildOptions, MissionBuildError, build_mission
 from gcs.mavlink.geodesy import LocalFrame, to_e7
@@ -32,6 +34,9 @@ from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
 from gcs.replica import lost_leases
 from gcs.vehicles.hub import SharedLink, Tap, VehicleHub
 from planner.model import Mission, Plan, UavPlan
+
+if TYPE_CHECKING:
+    from planner.replan import VehicleState as PlanState
 
 log = logging.getLogger("gcs.flights")
 
@@ -68,11 +73,11 @@ class VehicleFlight:
     airborne_seen: bool = False
     started_at: float | None = None  # mission time the start command was accepted
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> JsonObject:
         return dict(self.__dict__)
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> VehicleFlight:
+    def from_dict(cls, d: Mapping[str, Any]) -> VehicleFlight:  # Any: the flights.vehicles JSON column
         known = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in d.items() if k in known})
 
@@ -114,8 +119,9 @@ class MissionFlight:
         asked = record.request.get("replan")
         self.replan_enabled = settings.replan if asked is None else bool(asked)
         self.speeds = str(record.request.get("speeds", "mean"))
-        self.path_dir: Any = record.request.get("path_db_dir")
-        self.replans: list[dict[str, Any]] = []
+        path_dir = record.request.get("path_db_dir")
+        self.path_dir: str | None = str(path_dir) if path_dir else None
+        self.replans: list[JsonObject] = []
         self._replan_lock = threading.Lock()
         self._dropped: set[str] = set()
 
@@ -160,7 +166,7 @@ class MissionFlight:
         with contextlib.suppress(Exception):
             self.fstore.add_event(self.id, uav, kind, message)
 
-    def _persist(self, **extra: Any) -> None:
+    def _persist(self, **extra: Any) -> None:  # Any: values of FlightRow's columns, by column name
         with self.lock:
             vehicles = {u: v.as_dict() for u, v in self.vehicles.items()}
         if not self.fstore.update(self.id, owner=self.owner, vehicles=vehicles, state=self.state, **extra):
@@ -313,7 +319,8 @@ class MissionFlight:
             v.phase = "landed"
             self._event(uav, "landed", f"disarmed on the ground at mission time {tau:.1f} s")
 
-    def _position(self, uav: str, v: VehicleFlight, msg: Any, now: float) -> None:
+    def _position(self, uav: str, v: VehicleFlight,
+                  msg: Any, now: float) -> None:  # Any: a pymavlink GLOBAL_POSITION_INT (pymavlink is untyped)
         """One GLOBAL_POSITION_INT: the track (at ``sample_hz`` of mission time) and the tasks it reaches."""
         lat, lon, alt = msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0
         p = self.frame.to_local(np.asarray([lat, lon, alt], dtype=np.float64))
@@ -324,7 +331,7 @@ class MissionFlight:
         self._track(uav, tau, lat, lon, alt, p, snap.mode if snap else None, snap.armed if snap else None)
         self._tasks(uav, v, p, tau)
 
-    def _track(self, uav: str, tau: float, lat: float, lon: float, alt: float, p: Any,
+    def _track(self, uav: str, tau: float, lat: float, lon: float, alt: float, p: NDArray[np.float64],
                mode: str | None, armed: bool | None) -> None:
         if tau - self._last_sample.get(uav, -1e9) < 1.0 / self.settings.sample_hz:
             return
@@ -332,7 +339,7 @@ class MissionFlight:
         self._samples.append(Sample(uav, round(tau, 3), lat, lon, alt, float(p[0]), float(p[1]), float(p[2]),
                                     mode, armed))
 
-    def _tasks(self, uav: str, v: VehicleFlight, p: Any, tau: float) -> None:
+    def _tasks(self, uav: str, v: VehicleFlight, p: NDArray[np.float64], tau: float) -> None:
         for tid in v.tasks:
             if tid in v.reached:
                 continue
@@ -373,7 +380,7 @@ class MissionFlight:
         self._persist(report=report, finished_at=time.time(), reason=reason)
         self._event(None, "finished", f"flight {self.state}")
 
-    def report(self) -> dict[str, Any]:
+    def report(self) -> JsonObject:
         samples = [s for _, s in self.fstore.samples(self.id)]
         with self.lock:
             reached = {u: dict(v.reached) for u, v in self.vehicles.items()}
@@ -449,21 +456,21 @@ class MissionFlight:
         threading.Thread(target=self._replan, args=(set(self._dropped), why, time.monotonic()),
                          name=f"replan-{self.id[:8]}", daemon=True).start()
 
-    def replan_now(self, dropped: set[str], why: str) -> dict[str, Any]:
+    def replan_now(self, dropped: set[str], why: str) -> JsonObject:
         """Re-plan synchronously (the bench and tests); returns the re-plan's record."""
         self._dropped |= dropped
         return self._replan(set(self._dropped), why, time.monotonic())
 
-    def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, Any]]:
+    def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, PlanState]]:
         """Mission time of the re-plan and every vehicle's state then (mission mode: as they report it now)."""
         tau = self.mission_time()
         return tau, self._states(dropped, tau)
 
-    def _states(self, dropped: set[str], tau: float) -> dict[str, Any]:
+    def _states(self, dropped: set[str], tau: float) -> dict[str, PlanState]:
         from planner.replan import VehicleState as PlanState
 
         fleet = {u.id: u for u in self.mission.fleet}
-        out: dict[str, Any] = {}
+        out: dict[str, PlanState] = {}
         with self.lock:
             for uav, v in self.vehicles.items():
                 own = fleet.get(uav)
@@ -480,12 +487,12 @@ class MissionFlight:
                                      frozenset(v.reached), remaining)
         return out
 
-    def _replan(self, dropped: set[str], why: str, since: float) -> dict[str, Any]:
+    def _replan(self, dropped: set[str], why: str, since: float) -> JsonObject:
         from planner.replan import replan
 
         with self._replan_lock:
             tau = self.mission_time()
-            record: dict[str, Any] = {"at": round(tau, 2), "why": why, "dropped": sorted(dropped)}
+            record: JsonObject = {"at": round(tau, 2), "why": why, "dropped": sorted(dropped)}
             try:
                 path_store = None
                 if self.path_dir:
@@ -576,9 +583,9 @@ class MissionFlight:
         return "verified"
 
 
-def new_vehicle_flights(plan: Plan, chosen: Mapping[str, tuple[str, Autopilot]]) -> dict[str, dict[str, Any]]:
+def new_vehicle_flights(plan: Plan, chosen: Mapping[str, tuple[str, Autopilot]]) -> dict[str, JsonObject]:
     """The persisted start of each vehicle's part: departure and planned end on the mission clock, its tasks."""
-    out: dict[str, dict[str, Any]] = {}
+    out: dict[str, JsonObject] = {}
     for up in plan.uavs:
         if up.uav not in chosen:
             continue

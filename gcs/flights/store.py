@@ -16,6 +16,7 @@ from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text, delete, o
 from sqlalchemy.orm import Mapped, mapped_column
 
 from gcs import replica
+from gcs.jsontypes import JsonObject
 from gcs.store import Base, Leased, Store, new_id
 
 ACTIVE_FLIGHT_STATES = ("starting", "flying", "aborting")
@@ -26,7 +27,7 @@ class RegisteredVehicleRow(Base):
     __tablename__ = "registered_vehicles"
 
     name: Mapped[str] = mapped_column(String(64), primary_key=True)
-    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    spec: Mapped[JsonObject] = mapped_column(JSON)
     created_at: Mapped[float] = mapped_column(Float)
 
 
@@ -37,12 +38,12 @@ class FlightRow(Base):
     mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
     mode: Mapped[str] = mapped_column(String(16))
     state: Mapped[str] = mapped_column(String(16), index=True)
-    request: Mapped[dict[str, Any]] = mapped_column(JSON)
-    vehicles: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    request: Mapped[JsonObject] = mapped_column(JSON)
+    vehicles: Mapped[JsonObject] = mapped_column(JSON, default=dict)
     t0: Mapped[float | None] = mapped_column(Float, nullable=True)  # wall time (epoch s) of mission time 0
     time_scale: Mapped[float] = mapped_column(Float, default=1.0)
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
-    report: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    report: Mapped[JsonObject | None] = mapped_column(JSON, nullable=True)
     plan: Mapped[str | None] = mapped_column(Text, nullable=True)  # the plan flown now (re-plans replace it)
     created_at: Mapped[float] = mapped_column(Float)
     updated_at: Mapped[float] = mapped_column(Float)
@@ -85,12 +86,12 @@ class FlightRecord(Leased):
     mission_id: str
     mode: str
     state: str
-    request: dict[str, Any]
-    vehicles: dict[str, Any]
+    request: JsonObject
+    vehicles: JsonObject
     t0: float | None
     time_scale: float
     reason: str | None
-    report: dict[str, Any] | None
+    report: JsonObject | None
     plan: str | None
     created_at: float
     updated_at: float
@@ -117,7 +118,7 @@ class Event:
     uav: str | None
     kind: str
     message: str
-    extra: dict[str, Any] = field(default_factory=dict)
+    extra: JsonObject = field(default_factory=dict)
 
 
 def _record(r: FlightRow) -> FlightRecord:
@@ -133,16 +134,16 @@ class FlightStore:
         self.store = store
 
     # -- registered vehicles --
-    def registered_vehicles(self) -> dict[str, dict[str, Any]]:
+    def registered_vehicles(self) -> dict[str, JsonObject]:
         with self.store.session() as s:
             return {r.name: dict(r.spec) for r in s.scalars(select(RegisteredVehicleRow))}
 
-    def add_vehicle(self, name: str, spec: dict[str, Any]) -> None:
+    def add_vehicle(self, name: str, spec: JsonObject) -> None:
         with self.store.session() as s:
             s.merge(RegisteredVehicleRow(name=name, spec=spec, created_at=time.time()))
 
     # -- flights --
-    def add(self, mission_id: str, mode: str, request: dict[str, Any], vehicles: dict[str, Any], plan: str,
+    def add(self, mission_id: str, mode: str, request: JsonObject, vehicles: JsonObject, plan: str,
             time_scale: float, owner: str, lease_s: float) -> FlightRecord:
         now = time.time()
         row = FlightRow(id=new_id(), mission_id=mission_id, mode=mode, state="starting", request=request,
@@ -166,7 +167,8 @@ class FlightStore:
                              .order_by(FlightRow.created_at))
             return [_record(r) for r in rows]
 
-    def update(self, flight_id: str, owner: str | None = None, **fields: Any) -> bool:
+    def update(self, flight_id: str, owner: str | None = None,
+               **fields: Any) -> bool:  # Any: values of FlightRow's columns, by column name
         """Write ``fields``; with ``owner``, only while this replica holds the flight (a fenced write)."""
         fields["updated_at"] = time.time()
         q = update(FlightRow).where(FlightRow.id == flight_id)

@@ -14,7 +14,7 @@ import queue
 import threading
 import time
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from gcs.mavlink.transport import Transport
 from gcs.mavlink.upload import VehicleLink
 from gcs.vehicles.hub import SharedLink
 from planner.model import UavPlan
+
+if TYPE_CHECKING:
+    from planner.replan import VehicleState as PlanState
 
 # the stream's phases as the flight's vehicle phases (ABORTED: see _phase)
 PHASES: dict[Phase, str] = {
@@ -40,7 +43,7 @@ class TrajectoryModeFlight(MissionFlight):
 
     SWITCHED = "spliced"
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:  # Any: MissionFlight's parameters, passed on
         super().__init__(*args, **kwargs)
         self.tflight: TrajectoryFlight | None = None
         self._reports: queue.SimpleQueue[FlightSample | tuple[str, Phase]] = queue.SimpleQueue()
@@ -168,7 +171,8 @@ class TrajectoryModeFlight(MissionFlight):
                     snap.armed if snap else None)
         self._tasks(s.uav, v, p, s.tau)
 
-    def _position(self, uav: str, v: VehicleFlight, msg: Any, now: float) -> None:
+    def _position(self, uav: str, v: VehicleFlight,
+                  msg: Any, now: float) -> None:  # Any: a pymavlink GLOBAL_POSITION_INT (pymavlink is untyped)
         if uav not in self._streaming:  # after the stream (an abort's RTL, a failsafe): the link's positions
             super()._position(uav, v, msg, now)
 
@@ -191,7 +195,7 @@ class TrajectoryModeFlight(MissionFlight):
         return super().abort(uavs, action, replan)
 
     # -- re-planning: spliced into the streams --
-    def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, Any]]:
+    def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, PlanState]]:
         """The vehicles still streaming fly their plan's clock: their states are where the plan puts them
         ``replan_lead`` wall seconds from now, the moment the new trajectories take over."""
         from planner.replan import state_from_plan

@@ -6,7 +6,7 @@ import asyncio
 import time
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
@@ -24,6 +24,7 @@ from gcs.flights.report import tracks_csv, tracks_geojson
 from gcs.flights.runner import new_vehicle_flights
 from gcs.flights.service import FleetOps, fleet_ops
 from gcs.flights.store import ACTIVE_FLIGHT_STATES, FlightRecord
+from gcs.jsontypes import JsonObject
 from gcs.mavlink.builder import BuildOptions
 from planner.model import Mission, Plan
 
@@ -74,9 +75,9 @@ class FlightStatus(BaseModel):
     mission_time: float | None = Field(description="Seconds on the mission clock now (None before the start).")
     t0: float | None
     time_scale: float
-    vehicles: dict[str, Any]
-    checks: dict[str, Any] | None = None
-    events: list[dict[str, Any]] = Field(default_factory=list)
+    vehicles: JsonObject
+    checks: JsonObject | None = None
+    events: list[JsonObject] = Field(default_factory=list)
     replans: int = Field(0, description="Re-plans made so far (the flight's figure shows the plan flown now).")
     created_at: float
     finished_at: float | None
@@ -221,7 +222,7 @@ def get_flight(mission_id: MissionId, flight_id: FlightId, ops: OpsDep) -> Fligh
     responses={**_ERRORS, **BODY_RESPONSES,
                409: {"model": ErrorBody, "description": "The flight is not active here."}},
 )
-def abort_flight(mission_id: MissionId, flight_id: FlightId, body: AbortRequest, ops: OpsDep) -> dict[str, Any]:
+def abort_flight(mission_id: MissionId, flight_id: FlightId, body: AbortRequest, ops: OpsDep) -> JsonObject:
     rec = _flight(ops, mission_id, flight_id)
     live = ops.runner.get(flight_id)
     if live is None:
@@ -239,7 +240,7 @@ def abort_flight(mission_id: MissionId, flight_id: FlightId, body: AbortRequest,
 
 @router.get("/{flight_id}/report", summary="Flown against planned: deviation, timing, separation, clearance",
             responses=_ERRORS)
-def flight_report_route(mission_id: MissionId, flight_id: FlightId, ops: OpsDep) -> dict[str, Any]:
+def flight_report_route(mission_id: MissionId, flight_id: FlightId, ops: OpsDep) -> JsonObject:
     rec = _flight(ops, mission_id, flight_id)
     live = ops.runner.get(flight_id)
     if live is not None:
