@@ -16,8 +16,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from gcs.commands import Subcommands
 from gcs.commands.export import with_plan_and_mission
 from gcs.commands.validate import EXIT_INVALID
 
@@ -34,7 +35,7 @@ EXIT_REFUSED = 3
 EXIT_NOT_DONE = 1
 
 
-def register(sub: Any) -> None:
+def register(sub: Subcommands) -> None:
     p: argparse.ArgumentParser = sub.add_parser("fly", help="pre-flight checks, start on one clock, monitor")
     p.add_argument("plan", type=Path, help="plan JSON file")
     p.add_argument("--mission", type=Path, required=True, help="the mission JSON the plan was made for")

@@ -12,13 +12,17 @@ serve the vehicle), and by ``vehicle_terrain_refusal`` for a vehicle that report
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame
 from gcs.mavlink.items import Frame
 from planner.model import Mission
+
+if TYPE_CHECKING:
+    from gcs.mavlink.terrain_data import GroundAmsl
+    from gcs.mavlink.transport import Message
 
 AddItem = Callable[[int, int, tuple[float, float, float, float], tuple[int, int, float]], None]
 TERRAIN_FRAME = int(Frame.GLOBAL_TERRAIN_ALT_INT)
@@ -72,7 +76,7 @@ def item_writer(choice: AltitudeFrame, mission: Mission, autopilot: str, frame: 
     return TERRAIN_FRAME, lambda z: frame.alt0 + z, add_terrain
 
 
-def dem_ground_amsl(mission: Mission, frame: LocalFrame) -> Callable[[Any, Any], Any]:
+def dem_ground_amsl(mission: Mission, frame: LocalFrame) -> GroundAmsl:
     """The mission's DEM (metres AMSL) at (lat, lon) degree arrays; NaN off the grid."""
     from gcs.mavlink.terrain_data import ground_of
     from planner.world.terrain import Heightfield
@@ -89,7 +93,7 @@ def describe(mission: Mission, choice: AltitudeFrame, home_amsl: float) -> str:
     return choice.describe(home_amsl)
 
 
-def vehicle_terrain_refusal(report: Any) -> str | None:
+def vehicle_terrain_refusal(report: Message) -> str | None:
     """Why a vehicle cannot fly terrain-frame items, from its answer to TERRAIN_CHECK (None: it can)."""
     if report is None:
         return ("the vehicle does not answer TERRAIN_CHECK: it has no terrain support (ArduPilot TERRAIN_ENABLE 0 "

@@ -28,12 +28,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.transport import Message, Transport, mavlink2
+
+if TYPE_CHECKING:
+    from gcs.mavlink.geodesy import LocalFrame
+    from planner.world.terrain import Heightfield
 
 GroundAmsl = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
 """Ground (metres AMSL) at (lat, lon) degree arrays; NaN where the model has no data."""
@@ -94,7 +98,7 @@ class TerrainServer:
     _last_ask: float = -1e9
 
     @classmethod
-    def of(cls, frame: Any, heightfield: Any) -> TerrainServer:
+    def of(cls, frame: LocalFrame, heightfield: Heightfield) -> TerrainServer:
         """A server of the mission's DEM (``ground_of``), its highest ground sent off the DEM."""
         top = heightfield.cell_max()
         return cls(ground_of(frame, heightfield), outside=float(np.nanmax(top)) + float(frame.alt0))
@@ -126,7 +130,7 @@ class TerrainServer:
                                                    TERRAIN_REQUEST_ID, self.request_interval_s * 1e6,
                                                    0, 0, 0, 0, 0))
 
-    def check(self, link: Transport, lat: float, lon: float, timeout: float = 3.0) -> Any:
+    def check(self, link: Transport, lat: float, lon: float, timeout: float = 3.0) -> Message:
         """TERRAIN_CHECK at (lat, lon) on a link this server serves, and the vehicle's TERRAIN_REPORT (or None)."""
         lat_e7, lon_e7 = round(lat * 1e7), round(lon * 1e7)
         seen = len(self.reports)
@@ -154,7 +158,7 @@ class TerrainServer:
 
 
 def terrain_report(link: Transport, lat: float, lon: float, timeout: float = 3.0,
-                   on_other: Callable[[Message], None] | None = None) -> Any:
+                   on_other: Callable[[Message], None] | None = None) -> Message:
     """TERRAIN_CHECK at (lat, lon) and the vehicle's TERRAIN_REPORT for it, or None (no terrain support)."""
     lat_e7, lon_e7 = round(lat * 1e7), round(lon * 1e7)
     link.send(mavlink2.MAVLink_terrain_check_message(lat_e7, lon_e7))
@@ -170,7 +174,7 @@ def terrain_report(link: Transport, lat: float, lon: float, timeout: float = 3.0
     return None
 
 
-def ground_of(frame: Any, heightfield: Any) -> GroundAmsl:
+def ground_of(frame: LocalFrame, heightfield: Heightfield) -> GroundAmsl:
     """The mission's DEM as metres AMSL at (lat, lon): its local heightfield through the mission's frame."""
 
     def ground(lat: NDArray[np.float64], lon: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -18,8 +18,9 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from gcs.jsontypes import JsonObject
 from gcs.mavlink.transport import Message, Transport, TransportError, mavlink2, open_transport
 from gcs.settings import ConfiguredVehicle
 from gcs.vehicles.state import LiveState
@@ -330,7 +331,7 @@ class VehicleHub:
 
         return run
 
-    def describe(self, name: str) -> dict[str, Any]:
+    def describe(self, name: str) -> JsonObject:
         """One vehicle as the API shows it: its link and its live state."""
         e = self._entries[name]
         link = self._links.get(name)

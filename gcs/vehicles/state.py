@@ -8,8 +8,9 @@ AUTOPILOT_VERSION, GPS_RAW_INT (fix), HOME_POSITION, GLOBAL_POSITION_INT, SYS_ST
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
+from gcs.jsontypes import JsonObject
 from gcs.mavlink.transport import Message, mavlink2
 
 Autopilot = Literal["px4", "ardupilot"]
@@ -129,5 +130,5 @@ class LiveState:
     def connected(self, now: float, lost_after: float) -> bool:
         return self.last_heartbeat is not None and now - self.last_heartbeat <= lost_after
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> JsonObject:
         return asdict(self)

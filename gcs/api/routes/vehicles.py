@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import AsyncIterator
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Path, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
@@ -18,6 +18,7 @@ from gcs.api.schemas import ErrorBody, ProblemOut
 from gcs.api.streams import StreamSlot
 from gcs.api.text import bad_character
 from gcs.flights.service import FleetOps, fleet_ops
+from gcs.jsontypes import JsonObject
 from gcs.settings import ConfiguredVehicle
 
 router = APIRouter(prefix="/v1/vehicles", tags=["vehicles"])
@@ -35,7 +36,7 @@ class VehicleOut(BaseModel):
     status: Literal["connected", "lost", "waiting", "closed"]
     link_error: str | None
     seconds_since_heartbeat: float | None
-    state: dict[str, Any] = Field(description="Live state from the vehicle's own messages (LiveState).")
+    state: JsonObject = Field(description="Live state from the vehicle's own messages (LiveState).")
 
 
 class VehicleList(BaseModel):
