@@ -289,21 +289,8 @@ def replan(
     warnings: list[str] = []
     frozen: dict[int, str] = {}  # candidates kept on their old plan, and why
     while True:
-        instance = base
-        for attempt in range(REPAIR_ROUNDS + 1):
-            t = time.perf_counter()
-            routes, lost = _allocate(instance, prob, frozen, s, opts, limit if attempt == 0 else limit / 4)
-            timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t
-            t = time.perf_counter()
-            smoothed = {c: _smooth(prob, pairwise, instance, world, c, r, s)
-                        for c, r in enumerate(routes) if r != prob.warm[c]}
-            timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t
-            over = {c: sm for c, sm in smoothed.items() if sm is not None and sm.duration > instance.budget[c] + 1e-6}
-            if not over or attempt == REPAIR_ROUNDS:
-                break
-            warnings.append(f"re-plan: {', '.join(prob.candidates[c] for c in over)} broke the endurance left after "
-                            f"smoothing; re-routing with the realised leg times (round {attempt + 1})")
-            instance = _with_realised(instance, smoothed)
+        instance, routes, lost, smoothed, over = _route_and_smooth(
+            base, prob, pairwise, world, frozen, s, opts, limit, timings, warnings)
         for c, sm in over.items():
             frozen[c] = (f"the re-planned route of {prob.candidates[c]} took {sm.duration:.1f} s after smoothing, "
                          f"over its endurance left {instance.budget[c]:.1f} s")
@@ -329,6 +316,31 @@ def replan(
                    schedule.min_separation)
 
 
+def _route_and_smooth(
+    base: FleetProblem, prob: _Problem, pairwise: _Stage1, world: World, frozen: Mapping[int, str],
+    s: PlannerSettings, opts: ReplanOptions, limit: float, timings: dict[str, float], warnings: list[str],
+) -> tuple[FleetProblem, list[list[int]], dict[int, str], dict[int, _Smoothed | None], dict[int, _Smoothed]]:
+    """Stage 2 then stage 3 of the changed routes, re-routed with the realised leg times (up to
+    ``REPAIR_ROUNDS``) while a smoothed route breaks its endurance left: (instance, routes, tasks left
+    out, smoothed routes, those still over their endurance)."""
+    instance = base
+    for attempt in range(REPAIR_ROUNDS + 1):
+        t = time.perf_counter()
+        routes, lost = _allocate(instance, prob, frozen, s, opts, limit if attempt == 0 else limit / 4)
+        timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t
+        t = time.perf_counter()
+        smoothed = {c: _smooth(prob, pairwise, instance, world, c, r, s)
+                    for c, r in enumerate(routes) if r != prob.warm[c]}
+        timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t
+        over = {c: sm for c, sm in smoothed.items() if sm is not None and sm.duration > instance.budget[c] + 1e-6}
+        if not over or attempt == REPAIR_ROUNDS:
+            break
+        warnings.append(f"re-plan: {', '.join(prob.candidates[c] for c in over)} broke the endurance left after "
+                        f"smoothing; re-routing with the realised leg times (round {attempt + 1})")
+        instance = _with_realised(instance, smoothed)
+    return instance, routes, lost, smoothed, over
+
+
 def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str], world: World,
              dt: float) -> _Problem:
     """Who can still fly, which tasks are left, and each candidate's start node and warm route."""
@@ -342,7 +354,6 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     for uid, up in by_uav.items():
         st = states.get(uid)
         served |= set(st.served) if st is not None else {x for x, _, dep in task_times(up) if dep <= now + 1e-9}
-    depot = np.asarray(mission.depot.position, dtype=np.float64)
     candidates: list[str] = []
     for u in mission.fleet:
         st = states.get(u.id)
@@ -362,24 +373,9 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     airborne: dict[str, bool] = {}
     brakes: dict[str, _Brake] = {}
     extra: list[Task] = []
-    warm: list[list[int]] = []
     for uid in candidates:
-        st = states[uid]
-        p = np.asarray(st.position, dtype=np.float64)
-        airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
-        b = _brake(st, fleet[uid], world, mission, dt) if airborne[uid] else None
-        if b is not None:
-            brakes[uid] = b
-            p = b.stop
-        at = 0 if not airborne[uid] else next(
-            (index[x] for x in pool if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
-        here = (float(p[0]), float(p[1]), float(p[2]))
-        if at is None:
-            at = len(pool) + 1 + len(extra)
-            extra.append(Task.model_construct(id=f"@{uid}", position=here, service_time=0.0,
-                                              geo=None))
-        start_node[uid] = at
-        warm.append([0, *(index[x] for x in st.remaining if x in index), 0])
+        start_node[uid] = _start(mission, states[uid], fleet[uid], world, dt, pool, uid, airborne, brakes, extra)
+    warm = [[0, *(index[x] for x in states[uid].remaining if x in index), 0] for uid in candidates]
     sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
                                      "fleet": [fleet[uid] for uid in candidates]})
     out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
@@ -388,6 +384,27 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
         for x in pool:
             out.unplaceable[x] = "no vehicle is still flying that could take it"
     return out
+
+
+def _start(mission: Mission, st: VehicleState, uav: UAV, world: World, dt: float, pool: list[str], uid: str,
+           airborne: dict[str, bool], brakes: dict[str, _Brake], extra: list[Task]) -> int:
+    """One candidate's start node: the depot (0) on the ground, else the pool task it is at after braking,
+    else a new ``@uid`` node appended to ``extra``; ``airborne`` and ``brakes`` filled in."""
+    depot = np.asarray(mission.depot.position, dtype=np.float64)
+    tasks = {t.id: t for t in mission.tasks}
+    p = np.asarray(st.position, dtype=np.float64)
+    airborne[uid] = float(np.linalg.norm(p - depot)) > SAME_POINT
+    b = _brake(st, uav, world, mission, dt) if airborne[uid] else None
+    if b is not None:
+        brakes[uid] = b
+        p = b.stop
+    at = 0 if not airborne[uid] else next(
+        (i + 1 for i, x in enumerate(pool) if np.linalg.norm(np.asarray(tasks[x].position) - p) <= SAME_POINT), None)
+    if at is None:
+        at = len(pool) + 1 + len(extra)
+        here = (float(p[0]), float(p[1]), float(p[2]))
+        extra.append(Task.model_construct(id=f"@{uid}", position=here, service_time=0.0, geo=None))
+    return at
 
 
 # ----------------------------------------------------------------------------------------------
