@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text, delete, or_, select, update
+from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text, or_, select, update
 from sqlalchemy.orm import Mapped, mapped_column
 
 from gcs import replica
@@ -232,7 +232,3 @@ class FlightStore:
             rows = s.scalars(select(FlightEventRow).where(FlightEventRow.flight_id == flight_id)
                              .order_by(FlightEventRow.id))
             return [Event(r.at, r.uav, r.kind, r.message) for r in rows]
-
-    def delete_samples(self, flight_id: str) -> None:
-        with self.store.session() as s:
-            s.execute(delete(FlightSampleRow).where(FlightSampleRow.flight_id == flight_id))
