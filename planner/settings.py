@@ -118,6 +118,9 @@ class SmoothingSettings(_Section):
     curvature_weight: float = Field(50.0, ge=0, description="eta_2 of eq. 24 (curvature).")
     length_weight: float = Field(0.5, ge=0, description="eta_3 of eq. 24 (length).")
     clearance_weight: float = Field(100.0, ge=0, description="eta_4 of eq. 24 (clearance).")
+    clearance_buffer: float = Field(
+        1.5, ge=0, le=20, description="Metres above the safety margin that eq. 24's clearance term asks for where "
+        "the corridor allows: room for the autopilot's tracking error (docs/stage3-smoothing.md).")
     sample_dt: float = Field(0.1, gt=0, le=1, description="Trajectory sampling period, seconds.")
     min_separation: float = Field(15.0, ge=0, description="Minimum UAV-UAV separation, metres.")
 

@@ -33,9 +33,9 @@ FloatArray = NDArray[np.float64]
 SAMPLE_STEP = 2.0  # metres between raw samples
 FIT_TOLERANCE = 1.0  # metres: knot insertion / removal threshold of the least-squares fit ...
 FIT_TOLERANCE_SHARE = 0.02  # ... or this share of the raw length if larger (eq. 24 moves further anyway)
-CLEARANCE_BUFFER = 0.5  # metres above the margin that E_clr asks for
 INSERT_ROUNDS = 6
 SHORTCUT_BUFFER = 2.0  # metres above the margin that the string-pulled corridor keeps
+REPAIR_BUFFER_STEP = 0.5  # metres more clearance buffer per repair attempt
 
 
 class AdaptiveBSpline:
@@ -119,7 +119,7 @@ class AdaptiveBSpline:
         return self._minimise(problem, xi, pts, interior)
 
     def _minimise(self, problem: LegProblem, xi: FloatArray, pts: FloatArray, interior: FloatArray) -> Curve:
-        eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER)
+        eq = self._problem(problem, xi, pts, interior, self.settings.clearance_buffer)
         x = eq.minimise(eq.cons.variables(self._fit(problem, xi, pts, interior)))
         return spline_curve(eq.knots, eq.cons.control_points(x))
 
@@ -128,7 +128,7 @@ class AdaptiveBSpline:
         xi, pts = fit.resample(problem.raw, SAMPLE_STEP)
         attempt = len(failures)
         interior = spread_knots(np.concatenate([curve.spline.t[4:-4], failures]), xi)
-        eq = self._problem(problem, xi, pts, interior, CLEARANCE_BUFFER * (1 + attempt))
+        eq = self._problem(problem, xi, pts, interior, self.settings.clearance_buffer + REPAIR_BUFFER_STEP * attempt)
         for f in failures:
             near = np.abs(xi - f) <= 0.05 * attempt
             eq.fit_w[near] *= 3.0**attempt
