@@ -42,6 +42,7 @@ from gcs.replica import new_owner_id
 from gcs.settings import ConfiguredVehicle
 from gcs.store import Store
 from gcs.vehicles.hub import VehicleHub
+from planner.context import PlanContext
 from planner.pipeline import plan_mission
 from planner.scenarios import generate
 from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
@@ -80,7 +81,7 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[st
     work = Path(tempfile.mkdtemp(prefix="bench-flights-"))
     paths = open_path_store(work / "pathdb")
     w0 = time.perf_counter()
-    plan = plan_mission(mission, path_store=paths)
+    plan = plan_mission(mission, context=PlanContext(store=paths))
     cold_s = time.perf_counter() - w0
     uavs = [u.uav for u in plan.uavs if u.tasks]
     specs = [VehicleSpec(system_id=i + 1, home=home_of(mission), speedup=speedup) for i in range(len(uavs))]

@@ -20,6 +20,8 @@ import tracemalloc
 from pathlib import Path
 from typing import Any
 
+from planner.context import PlanContext
+
 
 def _rss_mb() -> tuple[float, float]:
     """(current RSS, peak RSS) of this process, MB, from /proc/self/status."""
@@ -77,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         last = (stage, done)
 
     with tempfile.TemporaryDirectory() as tmp:
-        plan = plan_mission(mission, None, progress, open_path_store(Path(tmp) / "db"), make_executor(0, None))
+        context = PlanContext(store=open_path_store(Path(tmp) / "db"), executor=make_executor(0, None))
+        plan = plan_mission(mission, None, progress, context)
     mark("end")
     print(json.dumps({"preset": args.preset, "F": plan.objective.F, "timings": plan.timings.get("total")}))
     if trace and "snap" in best:

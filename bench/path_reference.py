@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import machine
+from planner.context import PlanContext
 from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.paths.matrix import build_pairwise_paths
@@ -178,7 +179,7 @@ def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> 
     points = np.array(sub.node_positions())
 
     t = time.perf_counter()
-    product = build_pairwise_paths(sub, settings, executor=ProcessPool(0))
+    product = build_pairwise_paths(sub, settings, context=PlanContext(executor=ProcessPool(0)))
     t_product = time.perf_counter() - t
     n = len(points)
     iu, ju = np.triu_indices(n, 1)
@@ -212,7 +213,8 @@ def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> 
     # The paper's engine on the first few tasks of the same sample (seconds per pair).
     paper_sub = sub_mission(mission, keep[:n_paper])
     t = time.perf_counter()
-    paper = build_pairwise_paths(paper_sub, settings.model_copy(update={"engine": "paper"}), executor=ProcessPool(0))
+    paper_settings = settings.model_copy(update={"engine": "paper"})
+    paper = build_pairwise_paths(paper_sub, paper_settings, context=PlanContext(executor=ProcessPool(0)))
     t_paper = time.perf_counter() - t
     paper_rows: list[dict[str, Any]] = []
     lookup = {(tuple(points[i]), tuple(points[j])): k for k, (i, j) in enumerate(blocked)}

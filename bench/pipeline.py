@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from planner.context import PlanContext
+
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "bench"
 
@@ -58,7 +60,8 @@ def _reference(mission: Any, db: str) -> dict[str, Any]:
     from planner.pipeline import STAGE2_SHARE
 
     s = mission.planner
-    problem = build_pairwise_paths(mission, s.paths, store=open_path_store(Path(db)), seed=s.seed).problem
+    context = PlanContext(store=open_path_store(Path(db)))
+    problem = build_pairwise_paths(mission, s.paths, context=context, seed=s.seed).problem
     fast_limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
     out: dict[str, Any] = {}
     for name, limit in (("fast", fast_limit), ("reference", REFERENCE_SECONDS)):
@@ -126,9 +129,8 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any, reference: b
             current[0] = name
 
     started = time.perf_counter()
-    plan = plan_mission(
-        mission, None, progress, path_store=open_path_store(Path(db)), executor=make_executor(0, address)
-    )
+    context = PlanContext(store=open_path_store(Path(db)), executor=make_executor(0, address))
+    plan = plan_mission(mission, None, progress, context)
     wall = time.perf_counter() - started
     stage_peak[current[0]] = _hwm_mb()
     if cluster is not None:

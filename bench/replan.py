@@ -29,6 +29,7 @@ from typing import Any
 from bench.common import machine, publish
 from gcs.mavlink.protocol import LinkTiming
 from gcs.mavlink.upload import UploadOptions, UploadResult, upload_fleet
+from planner.context import PlanContext
 from planner.model import Mission, Plan
 from planner.paths.pathdb import MemoryPathStore
 from planner.pipeline import plan_mission
@@ -104,7 +105,7 @@ def run(preset: str, seed: int, at: float, repeats: int) -> dict[str, Any]:
     mission = generate(preset, seed)
     store = MemoryPathStore()
     w0 = time.perf_counter()
-    plan = plan_mission(mission, path_store=store)
+    plan = plan_mission(mission, context=PlanContext(store=store))
     cold_s = time.perf_counter() - w0
     now = at * plan.objective.makespan
     states = states_at(mission, plan, now)
@@ -123,7 +124,7 @@ def run(preset: str, seed: int, at: float, repeats: int) -> dict[str, Any]:
     }
     scratch_m = scratch_mission(mission, result, states, dropped)
     w0 = time.perf_counter()
-    scratch = plan_mission(scratch_m, path_store=store)
+    scratch = plan_mission(scratch_m, context=PlanContext(store=store))
     scratch_s = time.perf_counter() - w0
     e2e = [loss_to_verified(mission, plan, states, dropped, store) for _ in range(repeats)]
     return {

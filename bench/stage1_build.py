@@ -31,6 +31,7 @@ import numpy as np
 
 from bench.common import machine
 from gcs.pathdb import SqlitePathStore
+from planner.context import PlanContext
 from planner.parallel import ProcessPool
 from planner.paths.cost import PathCost
 from planner.paths.matrix import build_pairwise_paths, geometry_classes
@@ -63,11 +64,12 @@ def build(preset: str, seed: int) -> dict[str, Any]:
         store = SqlitePathStore(tmp)
         t = time.perf_counter()
         cpu = time.process_time()
-        cold = build_pairwise_paths(mission, PathSettings(), store=store, executor=ProcessPool(0))
+        cold = build_pairwise_paths(mission, PathSettings(), context=PlanContext(store=store, executor=ProcessPool(0)))
         t_cold = time.perf_counter() - t
         main_cpu = time.process_time() - cpu
         t = time.perf_counter()
-        warm = build_pairwise_paths(mission, PathSettings(), store=SqlitePathStore(tmp), executor=ProcessPool(0))
+        warm_context = PlanContext(store=SqlitePathStore(tmp), executor=ProcessPool(0))
+        warm = build_pairwise_paths(mission, PathSettings(), context=warm_context)
         t_warm = time.perf_counter() - t
         same = warm.instance.cost == cold.instance.cost
         stored = len(store)

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import machine
+from planner.context import PlanContext
 from planner.fleet import solve_routes
 from planner.model import UAV, Mission, Routes
 from planner.paths.types import PairwisePaths
@@ -87,7 +88,7 @@ def raw_routes(preset: str, seed: int, engine: str, base: tuple[Mission, Pairwis
                     continue
                 nodes = [i for i in (p, q) if i != 0]
                 sub = mission.model_copy(update={"tasks": [mission.tasks[i - 1] for i in nodes]})
-                built = build_pairwise_paths(sub, paper, store=store, executor=SerialExecutor())
+                built = build_pairwise_paths(sub, paper, context=PlanContext(store=store, executor=SerialExecutor()))
                 local = {0: 0, **{i: k + 1 for k, i in enumerate(nodes)}}
                 sub_cls = built.geometry_class[u]
                 paths[(cls, p, q)] = built.paths[(sub_cls, local[p], local[q])]

@@ -25,6 +25,7 @@ from typing import Any
 from bench.common import publish, run_meta
 from gcs.terrain import parse_mission_file
 from planner import geo
+from planner.context import PlanContext
 from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.pipeline import plan_mission
@@ -68,7 +69,7 @@ def _run(mission: Mission) -> dict[str, Any]:
     terrain = [o for o in mission.obstacles if str(o.id).startswith("terrain:")]
     vertices = sum(len(o.polygon) for o in terrain if o.kind == "prism")
     t = time.perf_counter()
-    plan = plan_mission(mission, executor=ProcessPool(2))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(2)))
     wall = time.perf_counter() - t
     assert plan.unassigned == [], plan.unassigned
     return {"obstacles": len(mission.obstacles), "terrain_slabs": len(terrain), "terrain_vertices": vertices,

@@ -26,6 +26,7 @@ from typing import Any
 
 from bench.common import publish, run_meta
 from gcs.commands.import_ import read
+from planner.context import PlanContext
 from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.paths import matrix
@@ -42,7 +43,7 @@ def _stage1(mission: Mission, corridor: bool) -> dict[str, float]:
     try:
         pool = ProcessPool(2)
         t = time.perf_counter()
-        pw = matrix.build_pairwise_paths(mission, executor=pool)
+        pw = matrix.build_pairwise_paths(mission, context=PlanContext(executor=pool))
         wall = time.perf_counter() - t
     finally:
         matrix.CORRIDOR_MIN_OBSTACLES = saved

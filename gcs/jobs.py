@@ -31,14 +31,14 @@ from typing import TYPE_CHECKING, Protocol
 
 from gcs.replica import lost_leases, new_owner_id
 from gcs.store import Store, VehicleState
+from planner.context import PlanContext
 from planner.model import Mission, Plan
-from planner.parallel import Executor, make_executor
+from planner.parallel import make_executor
 from planner.progress import Cancelled, Progress
 from planner.settings import PlannerSettings
 
 if TYPE_CHECKING:
     from gcs.mavlink.upload import UploadResult, VehicleLink
-    from planner.paths.pathdb import PathStore
 
 log = logging.getLogger("gcs.jobs")
 
@@ -54,8 +54,7 @@ class PlanFunction(Protocol):
         mission: Mission,
         settings: PlannerSettings | None = ...,
         progress: Progress = ...,
-        path_store: PathStore | None = ...,
-        executor: Executor | None = ...,
+        context: PlanContext | None = ...,
     ) -> Plan: ...
 
 
@@ -127,8 +126,8 @@ def run_plan(job: PlanJob, plan_fn: PlanFunction | None, progress: Progress) -> 
     store = open_path_store(job.path_db_dir) if job.path_db_dir else None
     fn = plan_fn or default_plan_function()
     try:
-        plan = fn(mission, settings=settings, progress=progress, path_store=store,
-                  executor=make_executor(job.stage1_workers))
+        context = PlanContext(store=store, executor=make_executor(job.stage1_workers))
+        plan = fn(mission, settings=settings, progress=progress, context=context)
     finally:
         if store is not None:
             store.close()

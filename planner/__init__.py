@@ -11,6 +11,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from planner.context import PlanContext
     from planner.fleet import evaluate_routes, routing_method_names, solve_routes
     from planner.model import UAV, FleetInstance, Leg, Mission, Plan, Routes, UavPlan
     from planner.parallel import Executor, ProcessPool, SerialExecutor, make_executor
@@ -25,6 +26,7 @@ if TYPE_CHECKING:
 
 _WHERE = {
     "plan_mission": "planner.pipeline",
+    "PlanContext": "planner.context",
     "uav_plans": "planner.pipeline",
     "Mission": "planner.model",
     "Plan": "planner.model",
@@ -69,6 +71,7 @@ __all__ = [
     "Mission",
     "PairwisePaths",
     "Plan",
+    "PlanContext",
     "PlannerSettings",
     "Problem",
     "ProcessPool",

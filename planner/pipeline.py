@@ -4,21 +4,23 @@ from __future__ import annotations
 
 import itertools
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planner.context import PlanContext
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
 from planner.model import Leg, Mission, Plan, PlanNode, Routes, UavPlan, Unassigned
-from planner.parallel import Executor
 from planner.paths.matrix import build_pairwise_paths
-from planner.paths.pathdb import PathStore
 from planner.paths.travel import FleetProblem
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PlannerSettings, merged
 from planner.smoothing import SmoothedLeg, SmoothingResult, smooth_routes
-from planner.world.world import World
+
+if TYPE_CHECKING:
+    from planner.world.world import World
 
 REPAIR_ROUNDS = 2
 """How often stage 2 is re-run with the realised (smoothed) leg times when a route breaks its budget."""
@@ -33,41 +35,47 @@ def plan_mission(
     mission: Mission,
     settings: PlannerSettings | None = None,
     progress: Progress = no_progress,
-    path_store: PathStore | None = None,
-    executor: Executor | None = None,
-    world: World | None = None,
+    context: PlanContext | None = None,
 ) -> Plan:
     """Plan a validated mission: who flies where, in what order, along which trajectory.
 
     ``settings`` are the deployment's defaults; the mission's own ``planner`` block overrides them
-    (merged here, once). ``world`` is the mission's (``World.from_mission``), built here when not
-    given, and passed to every stage.
+    (merged here, once). ``context`` carries the mission's world (built here when it has none, then
+    passed to every stage), the path store and stage 1's executor.
     """
     s = merged(settings or PlannerSettings(), mission.planner)
     timings: dict[str, float] = {}
-
     t0 = time.perf_counter()
-    world = world or World.from_mission(mission)
-    pairwise = build_pairwise_paths(
-        mission, s.paths, progress=progress, store=path_store, executor=executor, seed=s.seed, world=world
-    )
+    context = (context or PlanContext()).with_world(mission)
+    pairwise = build_pairwise_paths(mission, s.paths, progress, context, seed=s.seed)
     timings["stage1"] = time.perf_counter() - t0
+    problem, routes, smoothed, warnings = _route_and_smooth(
+        mission, context.world_of(mission), pairwise, s, progress, timings
+    )
+    timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
+    return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
 
+
+def _route_and_smooth(
+    mission: Mission,
+    world: World,
+    pairwise: PairwisePaths,
+    s: PlannerSettings,
+    progress: Progress,
+    timings: dict[str, float],
+) -> tuple[FleetProblem, Routes, SmoothingResult, list[str]]:
+    """Stages 2 and 3, re-routed with the realised leg times while a route breaks its budget
+    (at most ``REPAIR_ROUNDS`` times); the last routing problem, its routes and trajectories."""
     problem = pairwise.problem
     warnings: list[str] = []
     limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
     for attempt in range(REPAIR_ROUNDS + 1):
         t1 = time.perf_counter()
         routes = solve_routes(
-            problem,
-            s.fleet.method,
-            s.fleet,
-            seed=s.seed,
-            time_limit=limit if attempt == 0 else limit / 4,
+            problem, s.fleet.method, s.fleet, seed=s.seed, time_limit=limit if attempt == 0 else limit / 4,
             progress=progress,
         )
         timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t1
-
         t2 = time.perf_counter()
         smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress)
         timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t2
@@ -78,9 +86,8 @@ def plan_mission(
             f"routes of {', '.join(over)} broke their budgets after smoothing; re-routing with the realised "
             f"leg times (repair round {attempt + 1})"
         )
-        problem = problem.with_legs(smoothed.realised_leg_times)  # re-route with the realised leg times
-    timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
-    return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
+        problem = problem.with_legs(smoothed.realised_leg_times)
+    return problem, routes, smoothed, warnings
 
 
 def _assemble(

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import BSpline
 
+from planner.context import PlanContext
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.embedding import horizontal_positions
 from planner.fleet.feasibility import feasibility_mask
@@ -443,7 +444,7 @@ def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store:
     """
     n_pool = len(prob.pool)
     pool_mission = prob.sub.model_copy(update={"tasks": prob.sub.tasks[:n_pool]})
-    pairwise = build_pairwise_paths(pool_mission, s.paths, store=store, seed=s.seed, world=world)
+    pairwise = build_pairwise_paths(pool_mission, s.paths, seed=s.seed, context=PlanContext(world=world, store=store))
     rows: dict[int, FloatArray] = {}
     starts: dict[int, dict[int, FloatArray]] = {}
     fallback: list[int] = []
@@ -459,7 +460,7 @@ def _stage1(prob: _Problem, plan: Plan, world: World, s: PlannerSettings, store:
     if fallback:
         keep = [prob.start_node[prob.candidates[c]] - 1 for c in fallback]
         sub = prob.sub.model_copy(update={"tasks": [*prob.sub.tasks[:n_pool], *(prob.sub.tasks[k] for k in keep)]})
-        full = build_pairwise_paths(sub, s.paths, store=store, seed=s.seed, world=world)
+        full = build_pairwise_paths(sub, s.paths, seed=s.seed, context=PlanContext(world=world, store=store))
         for k, c in enumerate(fallback):
             node = n_pool + 1 + k
             rows[c] = full.problem.times.matrix(c)[node, : n_pool + 1].copy()

@@ -60,7 +60,7 @@ class ValidationReport:
     resolved: dict[str, Any] | None = None  # the decoded mission with files read in (a DEM), when any were
     world: World | None = None
     """The valid mission's ``World``, built to check its positions against the obstacles (None when it
-    has none): ``plan_mission(report.mission, world=report.world)`` plans with it, not another one."""
+    has none): ``plan_mission(report.mission, context=PlanContext(world=report.world))`` plans with it."""
 
     @property
     def errors(self) -> list[Problem]:

@@ -37,9 +37,7 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.updated({"paths": {"engine": args.engine}})
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:
-        pairwise = build_pairwise_paths(
-            mission, settings.paths, progress, ready.store, ready.executor, seed=settings.seed, world=ready.world
-        )
+        pairwise = build_pairwise_paths(mission, settings.paths, progress, ready.context, seed=settings.seed)
     args.output.write_text(pairwise.instance.model_dump_json(by_alias=True, exclude_none=True))
     if args.paths is not None:
         args.paths.write_text(to_paths_file(pairwise, mission).model_dump_json(by_alias=True))

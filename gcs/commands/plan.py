@@ -34,9 +34,7 @@ def _plan(args: argparse.Namespace, ready: Planning) -> int:
     mission = ready.mission
     started = time.perf_counter()
     with progress_bar(False if args.no_progress else None) as progress:
-        plan = plan_mission(
-            mission, ready.config, progress, path_store=ready.store, executor=ready.executor, world=ready.world
-        )
+        plan = plan_mission(mission, ready.config, progress, ready.context)
     args.output.write_text(plan.model_dump_json(by_alias=True))
     served = sum(len(u.tasks) for u in plan.uavs)
     print(

@@ -7,16 +7,11 @@ import sys
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from gcs.commands.validate import read_text
+from planner.context import PlanContext
 from planner.model import Mission
-from planner.parallel import Executor
-from planner.paths.pathdb import PathStore
 from planner.settings import PlannerSettings
-
-if TYPE_CHECKING:
-    from planner.world.world import World  # heavy (fcl, trimesh): the validated report brings one
 
 
 def add_planning_options(p: argparse.ArgumentParser) -> None:
@@ -29,14 +24,12 @@ def add_planning_options(p: argparse.ArgumentParser) -> None:
 
 @dataclass(frozen=True)
 class Planning:
-    """A validated mission and its world (built by validation, planned with), the deployment's settings,
-    path database and executor."""
+    """A validated mission, the deployment's settings, and what it is planned with: the world validation
+    built, the path database and the executor."""
 
     mission: Mission
-    world: World | None
     config: PlannerSettings  # the config file's (with --workers), NOT merged: plan_mission applies the mission's
-    store: PathStore
-    executor: Executor
+    context: PlanContext
 
     @cached_property
     def settings(self) -> PlannerSettings:
@@ -93,4 +86,4 @@ def prepare(args: argparse.Namespace) -> Planning | None:
     except OSError as exc:
         print(f"error: --dask {args.dask}: cannot reach the scheduler ({exc})", file=sys.stderr)
         return None
-    return Planning(report.mission, report.world, config, store, executor)
+    return Planning(report.mission, config, PlanContext(report.world, store, executor))

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.context import PlanContext
 from planner.model import UAV, Mission, PathRecord, PathsFile
 from planner.parallel import Executor, ProcessPool
 from planner.paths.pathdb import PathStore, StoredPath, pair_keys
@@ -287,22 +288,20 @@ def build_pairwise_paths(
     mission: Mission,
     settings: PathSettings | None = None,
     progress: Progress = no_progress,
-    store: PathStore | None = None,
-    executor: Executor | None = None,
+    context: PlanContext | None = None,
     seed: int | None = None,
-    world: World | None = None,
 ) -> PairwisePaths:
     """Certified paths for the ordered pairs of depot and tasks, and the per-UAV matrices (eq. 9).
 
     All pairs, or at large N the granular neighbourhood of ``candidate_pairs`` (the rest NaN).
 
-    ``store`` reuses and keeps paths across runs; ``executor`` fans the per-pair work out (a local
-    process pool by default). ``seed`` defaults to the mission's planner seed; ``world`` is the
-    mission's (built here when not given).
+    ``context``: the mission's world (built here when it has none), the store that reuses and keeps
+    paths across runs, and the executor the per-pair work fans out on (a local process pool by
+    default). ``seed`` defaults to the mission's planner seed.
     """
     t_start = time.perf_counter()
     s = settings or mission.planner.paths
-    build = _start(mission, s, progress, store, executor, mission.planner.seed if seed is None else seed, world)
+    build = _start(mission, s, progress, context or PlanContext(), mission.planner.seed if seed is None else seed)
     classes = geometry_classes(mission)
     motion = [motion_key(u) for u in mission.fleet]
     # One matrix per kind (geometry class, motion profile), shared by every UAV of that kind.
@@ -318,10 +317,19 @@ def build_pairwise_paths(
         _collect(build, gc, resolved, flip, [(k, mk) for k, (c, mk) in enumerate(kinds) if c == gc], out)
         build.timings["travel_time"] += time.perf_counter() - t
     build.units.add(build.units.total - build.units.done)
-    out.cost[:, np.arange(n), np.arange(n)] = 0.0
-    out.cost[~np.isfinite(out.cost)] = np.nan
-    problem = FleetProblem(
-        times=SharedTravelTimes(out.cost, kind_of),
+    problem = _fleet_problem(build, out, kind_of)
+    build.timings["total"] = time.perf_counter() - t_start
+    return PairwisePaths(problem, [c.name for c in classes], out.paths, out.reasons, build.timings)
+
+
+def _fleet_problem(build: _Build, out: _Collected, kind_of: NDArray[np.intp]) -> FleetProblem:
+    """Stage 2's input from the filled matrices: zero diagonal, NaN (forbidden) wherever no finite time."""
+    mission, cost = build.mission, out.cost
+    n = cost.shape[1]
+    cost[:, np.arange(n), np.arange(n)] = 0.0
+    cost[~np.isfinite(cost)] = np.nan
+    return FleetProblem(
+        times=SharedTravelTimes(cost, kind_of),
         service=np.asarray([0.0, *(task.service_time for task in mission.tasks)], dtype=np.float64),
         budget=np.asarray([u.endurance for u in mission.fleet], dtype=np.float64),
         beta=mission.objective.beta,
@@ -330,22 +338,12 @@ def build_pairwise_paths(
         positions=build.points,
         reasons=_reason_map(out.reasons, build.ids) or None,
     )
-    build.timings["total"] = time.perf_counter() - t_start
-    return PairwisePaths(problem, [c.name for c in classes], out.paths, out.reasons, build.timings)
 
 
-def _start(
-    mission: Mission,
-    s: PathSettings,
-    progress: Progress,
-    store: PathStore | None,
-    executor: Executor | None,
-    seed: int,
-    world: World | None,
-) -> _Build:
+def _start(mission: Mission, s: PathSettings, progress: Progress, context: PlanContext, seed: int) -> _Build:
     """The build's context: the world, its planning corridor, the nodes and their clearance."""
     timings = dict.fromkeys(TIMING_KEYS, 0.0)
-    world = world or World.from_mission(mission)
+    world = context.world_of(mission)
     points = np.asarray(mission.node_positions(), dtype=np.float64)
     corridor = Corridor.around(world, points)
     # Planning sees the corridor's obstacles only; every path is then certified against all of them.
@@ -355,8 +353,8 @@ def _start(
     n_classes = len(dict.fromkeys(geometry_classes(mission)))
     return _Build(
         mission, world, world if corridor is None else corridor.world, corridor, points, mission.node_ids(),
-        world.clearance(points), iu, ju, s, seed, settings_digest(s, seed), store,
-        executor or ProcessPool(s.workers), timings, _Units(progress, n_classes * len(iu)),
+        world.clearance(points), iu, ju, s, seed, settings_digest(s, seed), context.store,
+        context.executor or ProcessPool(s.workers), timings, _Units(progress, n_classes * len(iu)),
     )
 
 

@@ -10,6 +10,7 @@ import pytest
 
 from gcs.cli import main
 from gcs.pathdb import SqlitePathStore, default_directory, open_path_store
+from planner.context import PlanContext
 from planner.model import FleetInstance, Mission, PathsFile
 from planner.parallel import SerialExecutor
 from planner.paths.matrix import build_pairwise_paths
@@ -45,14 +46,15 @@ def test_default_location_is_under_the_user_data_dir() -> None:
 
 def test_a_second_build_over_the_same_world_plans_nothing(tmp_path: Path) -> None:
     mission = Mission.model_validate_json(EXAMPLE.read_text())
-    first = build_pairwise_paths(mission, PathSettings(), store=SqlitePathStore(tmp_path), executor=SerialExecutor())
-    second = build_pairwise_paths(mission, PathSettings(), store=SqlitePathStore(tmp_path), executor=SerialExecutor())
+    def context() -> PlanContext:
+        return PlanContext(store=SqlitePathStore(tmp_path), executor=SerialExecutor())
+
+    first = build_pairwise_paths(mission, PathSettings(), context=context())
+    second = build_pairwise_paths(mission, PathSettings(), context=context())
     assert second.instance.cost == first.instance.cost
     assert second.timings["refinement"] == 0.0 and second.timings["parallel_wall"] == 0.0
     # Different settings that shape paths are a different scope: nothing is reused.
-    other = build_pairwise_paths(
-        mission, PathSettings(extra_clearance=2.0), store=SqlitePathStore(tmp_path), executor=SerialExecutor()
-    )
+    other = build_pairwise_paths(mission, PathSettings(extra_clearance=2.0), context=context())
     assert other.timings["parallel_wall"] > 0.0
 
 

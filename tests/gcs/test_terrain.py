@@ -21,6 +21,7 @@ from rasterio.transform import from_origin
 
 from gcs.cli import main
 from gcs.terrain import _bilinear, parse_mission_file, pixel_of
+from planner.context import PlanContext
 from planner.geo import GeoFrame
 from planner.parallel import ProcessPool
 from planner.pipeline import plan_mission
@@ -160,7 +161,7 @@ def test_plan_over_a_ridge_keeps_the_margin_above_the_dem(tmp_path: Path) -> Non
     assert report.ok, [str(p) for p in report.errors]
     mission = report.mission
     assert mission is not None
-    plan = plan_mission(mission, executor=ProcessPool(1))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(1)))
     assert plan.unassigned == []
     traj = np.asarray(plan.uavs[0].trajectory.position)  # type: ignore[union-attr]
     frame = GeoFrame(mission.origin.lat, mission.origin.lon, mission.origin.alt)

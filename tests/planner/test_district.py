@@ -18,6 +18,7 @@ import pytest
 import shapely
 from shapely.geometry import Point, Polygon
 
+from planner.context import PlanContext
 from planner.parallel import ProcessPool
 from planner.pipeline import plan_mission
 from planner.scenarios import district_mission
@@ -83,7 +84,7 @@ def plan_and_certify(n_buildings: int, n_tasks: int, n_uavs: int) -> None:
     assert len(mission.obstacles) > n_buildings  # courtyards and multipolygons became several prisms
     assert any(p.kind == "repaired" for p in report.problems)  # the district's bow ties
     origin = mission.origin.model_dump()
-    plan = plan_mission(mission, executor=ProcessPool(2))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(2)))
     assert plan.unassigned == [] and sorted(t for u in plan.uavs for t in u.tasks) == sorted(
         t.id for t in mission.tasks)
     assert 0 < plan.timings["stage1.corridor_obstacles"] < len(mission.obstacles) / 2  # far footprints left out

@@ -9,7 +9,8 @@ import sys
 import planner
 
 EXPECTED = {
-    "plan_mission", "Mission", "Plan", "UavPlan", "Leg", "UAV", "FleetInstance", "Routes", "PlannerSettings",
+    "plan_mission", "PlanContext", "Mission", "Plan", "UavPlan", "Leg", "UAV", "FleetInstance", "Routes",
+    "PlannerSettings",
     "merged", "World", "ClearanceWorld", "certify", "validate_mission", "parse_mission_text", "ValidationReport",
     "Problem", "Limits", "build_pairwise_paths", "PairwisePaths", "solve_routes", "evaluate_routes",
     "routing_method_names", "smooth_routes", "SmoothingResult", "UavTrajectory", "uav_plans", "smoothing_method_names",

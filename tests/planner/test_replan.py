@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
+from planner.context import PlanContext
 from planner.model import Mission, Plan
 from planner.paths.pathdb import MemoryPathStore, StoredPath
 from planner.pipeline import plan_mission
@@ -46,7 +47,7 @@ class Planned:
     def __init__(self, mission: Mission) -> None:
         self.mission = mission
         self.store = CountingStore()
-        self.plan = plan_mission(mission, path_store=self.store)
+        self.plan = plan_mission(mission, context=PlanContext(store=self.store))
         self.world = World.from_mission(mission)
 
     def at(self, share: float) -> dict[str, VehicleState]:

@@ -30,6 +30,7 @@ from rasterio.transform import from_origin
 from shapely.geometry import Point, Polygon
 
 from gcs.terrain import parse_mission_file
+from planner.context import PlanContext
 from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.pipeline import plan_mission
@@ -208,7 +209,7 @@ def test_a_district_over_a_dem_is_planned_and_certified_independently(tmp_path: 
     # the footprints stand on the ground: a building on the ridge's flank reaches above its flat-ground height
     tops = [o.z_max for o in mission.obstacles if not str(o.id).startswith("terrain:") and o.kind == "prism"]
     assert len(tops) > 2000 and max(tops) > 60.0 + 10.0
-    plan = plan_mission(mission, executor=ProcessPool(2))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(2)))
     assert plan.unassigned == []
     got = certify(data, mission, plan, dem)
     margin = mission.safety_margin

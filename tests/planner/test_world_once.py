@@ -7,6 +7,7 @@ from typing import Any
 
 import pytest
 
+from planner.context import PlanContext
 from planner.parallel import SerialExecutor
 from planner.pipeline import plan_mission
 from planner.scenarios import generate
@@ -38,13 +39,13 @@ def test_validation_hands_the_plan_its_world(builds: list[int]) -> None:
     assert report.world.fingerprint == World.from_mission(mission).fingerprint
     assert report.world.margin == mission.safety_margin
     builds.clear()
-    plan = plan_mission(mission, executor=SerialExecutor(), world=report.world)
+    plan = plan_mission(mission, context=PlanContext(world=report.world, executor=SerialExecutor()))
     assert builds == []  # stage 1, stage 3 and the repair rounds all used the validated world
     assert plan.uavs and all(u.legs for u in plan.uavs if u.tasks)
 
 
 def test_without_a_world_the_pipeline_builds_exactly_one(builds: list[int]) -> None:
-    plan_mission(generate("demo", 1), executor=SerialExecutor())
+    plan_mission(generate("demo", 1), context=PlanContext(executor=SerialExecutor()))
     assert len(builds) == 1
 
 

@@ -23,6 +23,7 @@ import pytest
 from gcs.mavlink.builder import BuildOptions, build_mission
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame
 from gcs.mavlink.upload import UploadOptions, upload_fleet
+from planner.context import PlanContext
 from planner.parallel import ProcessPool
 from planner.pipeline import plan_mission
 from tests.planner.test_terrain_district import (
@@ -62,7 +63,7 @@ def test_a_sub_district_over_a_dem_flies_clear_of_the_ground_and_the_buildings(
     data, mission, dem = district_over_dem(tmp_path, n_buildings=2000, n_tasks=2, n_uavs=1, spread=120.0,
                                            crop=250.0, fleet=FLEET)
     margin = mission.safety_margin
-    plan = plan_mission(mission, executor=ProcessPool(1))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(1)))
     assert plan.unassigned == []
     planned = certify(data, mission, plan, dem)
     assert min(planned.values()) >= margin - 1e-6, planned

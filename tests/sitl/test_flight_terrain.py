@@ -36,6 +36,7 @@ from gcs.mavlink.builder import BuildOptions, build_mission
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame
 from gcs.mavlink.upload import UploadOptions, upload_fleet
 from gcs.terrain import _bilinear, parse_mission_file, pixel_of
+from planner.context import PlanContext
 from planner.geo import GeoFrame
 from planner.model import Mission
 from planner.parallel import ProcessPool
@@ -141,7 +142,7 @@ def test_mission_over_a_dem_keeps_the_margin_above_the_ground(tmp_path: Path, si
     mission = terrain_mission(dem)
     frame = LocalFrame.of(mission.origin)
     margin = mission.safety_margin
-    plan = plan_mission(mission, executor=ProcessPool(1))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(1)))
     assert plan.unassigned == []
     up = plan.uavs[0]
     assert up.trajectory is not None
@@ -218,7 +219,7 @@ def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_pa
     mission = terrain_mission(dem, upload_frame="terrain")
     frame = LocalFrame.of(mission.origin)
     margin = mission.safety_margin
-    plan = plan_mission(mission, executor=ProcessPool(1))
+    plan = plan_mission(mission, context=PlanContext(executor=ProcessPool(1)))
     up = plan.uavs[0]
     assert up.trajectory is not None
     build = BuildOptions(speeds="model", altitude_frame=AltitudeFrame.AMSL)

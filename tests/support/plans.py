@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.geodesy import LocalFrame
+from planner.context import PlanContext
 from planner.model import UAV, Leg, Mission, ObjectiveValue, Plan, Trajectory, UavPlan
 from planner.progress import Progress, no_progress
 from planner.scenarios import generate
@@ -158,8 +159,7 @@ def quick_plan(
     mission: Mission,
     settings: PlannerSettings | None = None,
     progress: Progress = no_progress,
-    path_store: Any = None,
-    executor: Any = None,
+    context: PlanContext | None = None,
 ) -> Plan:
     if mission.name == "crash":
         raise RuntimeError("stand-in planner asked to crash")

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from planner.context import PlanContext
 from planner.model import Mission, PathsFile
 from planner.parallel import SerialExecutor
 from planner.paths.matrix import build_pairwise_paths, geometry_classes, to_paths_file
@@ -51,7 +52,7 @@ def small_mission(tasks: list[list[float]], obstacles: list[dict[str, Any]], **e
 @pytest.fixture(scope="module")
 def demo() -> tuple[Mission, Any]:
     m = generate("demo", 1)
-    return m, build_pairwise_paths(m, PathSettings(), executor=SerialExecutor())
+    return m, build_pairwise_paths(m, PathSettings(), context=PlanContext(executor=SerialExecutor()))
 
 
 def test_every_path_is_certified_and_every_ordered_pair_present(demo: tuple[Mission, Any]) -> None:
@@ -96,7 +97,7 @@ def test_instance_is_per_uav_directed_travel_time(demo: tuple[Mission, Any]) -> 
 def test_forbidden_pairs_keep_their_reason_and_ceilings_make_classes() -> None:
     m = small_mission([[80, 300, 30], [200, 200, 50], [330, 60, 80]], COURTYARD)
     s = PathSettings(population=8, iterations=4)  # the metaheuristic fallback for the enclosed task
-    pw = build_pairwise_paths(m, s, executor=SerialExecutor())
+    pw = build_pairwise_paths(m, s, context=PlanContext(executor=SerialExecutor()))
     inst = pw.instance
     assert pw.geometry_class[0] != pw.geometry_class[1]  # uav b has a 60 m ceiling
     # t2 (node 2) is enclosed: every transition to or from it is forbidden, for both UAVs.
@@ -114,10 +115,10 @@ def test_forbidden_pairs_keep_their_reason_and_ceilings_make_classes() -> None:
 def test_a_second_run_reuses_every_path_and_new_tasks_plan_only_new_pairs() -> None:
     base = generate("demo", 2)
     store = MemoryPathStore()
-    first = build_pairwise_paths(base, PathSettings(), store=store, executor=SerialExecutor())
+    first = build_pairwise_paths(base, PathSettings(), context=PlanContext(store=store, executor=SerialExecutor()))
     n = len(base.tasks) + 1
     assert len(store.items) == n * (n - 1) // 2
-    again = build_pairwise_paths(base, PathSettings(), store=store, executor=SerialExecutor())
+    again = build_pairwise_paths(base, PathSettings(), context=PlanContext(store=store, executor=SerialExecutor()))
     assert again.instance.cost == first.instance.cost
     assert again.timings["refinement"] == 0.0 and again.timings["roadmap"] == 0.0
     before = dict(store.items)
@@ -127,7 +128,7 @@ def test_a_second_run_reuses_every_path_and_new_tasks_plan_only_new_pairs() -> N
     free = grid[world.clearance(grid) > 15.0][0]
     data["tasks"].append({"id": "extra", "position": free.tolist(), "service_time": 0.0})
     bigger = Mission.model_validate(data)
-    grown = build_pairwise_paths(bigger, PathSettings(), store=store, executor=SerialExecutor())
+    grown = build_pairwise_paths(bigger, PathSettings(), context=PlanContext(store=store, executor=SerialExecutor()))
     assert len(store.items) == (n + 1) * n // 2  # exactly the n new pairs were planned
     assert all(store.items[k] is v for k, v in before.items())  # old entries untouched
     cls = grown.geometry_class[0]
@@ -139,7 +140,7 @@ def test_a_second_run_reuses_every_path_and_new_tasks_plan_only_new_pairs() -> N
 def test_paper_engine_runs_the_metaheuristic_and_is_certified() -> None:
     m = small_mission([[380, 380, 20]], [{"kind": "box", "min": [100, 100, 0], "max": [300, 300, 100]}])
     s = PathSettings(engine="paper", population=12, iterations=10)
-    pw = build_pairwise_paths(m, s, executor=SerialExecutor())
+    pw = build_pairwise_paths(m, s, context=PlanContext(executor=SerialExecutor()))
     cls = pw.geometry_class[0]
     line = pw.paths.get((cls, 0, 1))
     if line is None:  # a tiny budget may fail; then it must say why
@@ -168,7 +169,7 @@ def test_dask_local_cluster_gives_the_same_matrices(demo: tuple[Mission, Any]) -
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
         ex = DaskExecutor(cl.scheduler_address)
         try:
-            pw = build_pairwise_paths(m, PathSettings(), executor=ex)
+            pw = build_pairwise_paths(m, PathSettings(), context=PlanContext(executor=ex))
         finally:
             ex.client.close()
     assert pw.instance.cost == serial.instance.cost
@@ -177,7 +178,9 @@ def test_dask_local_cluster_gives_the_same_matrices(demo: tuple[Mission, Any]) -
 def test_progress_reaches_the_total() -> None:
     m = small_mission([[80, 300, 30], [330, 60, 40]], [])
     seen: list[tuple[str, int, int]] = []
-    build_pairwise_paths(m, PathSettings(), progress=lambda s, d, t: seen.append((s, d, t)), executor=SerialExecutor())
+    build_pairwise_paths(
+        m, PathSettings(), lambda s, d, t: seen.append((s, d, t)), PlanContext(executor=SerialExecutor())
+    )
     assert seen[-1][1] == seen[-1][2] > 0 and all(s == "stage1" for s, _, _ in seen)
 
 
@@ -203,8 +206,8 @@ def test_candidate_pairs_dense_below_the_threshold_and_granular_above() -> None:
 
 def test_granular_pairs_outside_the_neighbourhood_are_forbidden_and_the_rest_certified() -> None:
     m = generate("paper-60-6", 1)
-    dense = build_pairwise_paths(m, PathSettings(), executor=SerialExecutor())
-    pw = build_pairwise_paths(m, PathSettings(granular_neighbours=8), executor=SerialExecutor())
+    dense = build_pairwise_paths(m, PathSettings(), context=PlanContext(executor=SerialExecutor()))
+    pw = build_pairwise_paths(m, PathSettings(granular_neighbours=8), context=PlanContext(executor=SerialExecutor()))
     t, d = pw.problem.times.times, dense.problem.times.times
     planned = ~np.isnan(t)
     assert planned[:, 0, :].all() and planned[:, :, 0].all()

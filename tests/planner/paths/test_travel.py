@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from planner.context import PlanContext
 from planner.fleet import solve_routes
 from planner.fleet.instance import to_arrays
 from planner.model import FleetInstance
@@ -39,7 +40,7 @@ def test_identical_matrices_are_stored_once_and_read_back_per_uav() -> None:
 
 def test_stage1_instance_has_one_matrix_per_kind_and_serialises_as_the_contract() -> None:
     m = generate("demo", 1)
-    pw = build_pairwise_paths(m, PathSettings(), executor=SerialExecutor())
+    pw = build_pairwise_paths(m, PathSettings(), context=PlanContext(executor=SerialExecutor()))
     cost = pw.instance.cost
     assert isinstance(cost, SharedTravelTimes)
     kinds = {(u.max_speed, u.max_accel, u.max_climb_rate, u.max_descent_rate, u.max_curvature) for u in m.fleet}
