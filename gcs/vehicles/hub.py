@@ -166,58 +166,79 @@ class SharedLink:
                 self._transport = None
 
     def _run(self) -> None:
-        next_beat = next_ask = next_home = 0.0
+        """The reader thread: (re)open the link, keep the vehicle talking, hand every message on."""
+        due = _Due()
         while not self._stop.is_set():
             if self._held.is_set():
                 self._close()
                 self._released.set()
                 time.sleep(0.05)
                 continue
-            if self._transport is None:
-                try:
-                    tr = self._open(self.entry.spec.url, self._signing_key)
-                except (TransportError, OSError, ValueError) as exc:
-                    self.error = f"cannot open {self.entry.spec.url}: {exc}"
-                    self._on_change()
-                    self._stop.wait(2.0)
-                    continue
-                with self._send_lock:
-                    self._transport = tr
-                self.error, self.opened_at = None, time.time()
-            now = time.time()
+            if self._transport is None and not self._reopen():
+                continue
             try:
-                if now >= next_beat:
-                    next_beat = now + 1.0
-                    self.send(mavlink2.MAVLink_heartbeat_message(
-                        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
-                connected = self.connected
-                if connected and (not self._was_connected or now >= next_ask):
-                    next_ask = now + 10.0  # again now and then: a rebooted vehicle forgets what it was asked
-                    self._ask_streams()
-                elif connected and self.state.home is None and now >= next_home:
-                    next_home = now + 1.0  # a vehicle without a fix yet has no home: ask until it has one
-                    self.send(mavlink2.MAVLink_command_long_message(
-                        self.entry.spec.system_id, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0))
-                if self._was_connected != connected:
-                    self._was_connected = connected
-                    self._on_change()
+                self._keep_talking(due, time.time())
                 tr = self._transport
                 msg = tr.recv(0.1) if tr is not None else None
             except (TransportError, OSError) as exc:
                 self.error = f"link error: {exc}"
                 self._close()
                 continue
-            if msg is None:
-                continue
-            with self.lock:
-                changed = self.state.apply(msg, time.time())
-            with self._taps_lock:
-                taps = list(self._taps)
-            for t in taps:
-                t.put(msg)
-            if changed:
-                self._on_change()
+            if msg is not None:
+                self._dispatch(msg)
         self._close()
+
+    def _reopen(self) -> bool:
+        """Open the link; when it cannot be opened, say why and wait 2 s (False)."""
+        try:
+            tr = self._open(self.entry.spec.url, self._signing_key)
+        except (TransportError, OSError, ValueError) as exc:
+            self.error = f"cannot open {self.entry.spec.url}: {exc}"
+            self._on_change()
+            self._stop.wait(2.0)
+            return False
+        with self._send_lock:
+            self._transport = tr
+        self.error, self.opened_at = None, time.time()
+        return True
+
+    def _keep_talking(self, due: _Due, now: float) -> None:
+        """The GCS heartbeat each second; the streams asked for on connecting and every 10 s; home until known."""
+        if now >= due.beat:
+            due.beat = now + 1.0
+            self.send(mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
+        connected = self.connected
+        if connected and (not self._was_connected or now >= due.ask):
+            due.ask = now + 10.0  # again now and then: a rebooted vehicle forgets what it was asked
+            self._ask_streams()
+        elif connected and self.state.home is None and now >= due.home:
+            due.home = now + 1.0  # a vehicle without a fix yet has no home: ask until it has one
+            self.send(mavlink2.MAVLink_command_long_message(
+                self.entry.spec.system_id, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0))
+        if self._was_connected != connected:
+            self._was_connected = connected
+            self._on_change()
+
+    def _dispatch(self, msg: Message) -> None:
+        """A received message into the live state and to every tap; listeners told when the state changed."""
+        with self.lock:
+            changed = self.state.apply(msg, time.time())
+        with self._taps_lock:
+            taps = list(self._taps)
+        for t in taps:
+            t.put(msg)
+        if changed:
+            self._on_change()
+
+
+@dataclass
+class _Due:
+    """When the reader thread next sends a heartbeat, asks for the streams, asks for home (time.time())."""
+
+    beat: float = 0.0
+    ask: float = 0.0
+    home: float = 0.0
 
 
 class VehicleHub:

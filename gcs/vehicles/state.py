@@ -7,6 +7,7 @@ AUTOPILOT_VERSION, GPS_RAW_INT (fix), HOME_POSITION, GLOBAL_POSITION_INT, SYS_ST
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
@@ -81,50 +82,66 @@ class LiveState:
         """Fold one message in; True when it was this vehicle's and changed something worth showing."""
         if msg.get_srcSystem() != self.system_id:
             return False
-        kind = msg.get_type()
         self.messages += 1
-        if kind == "HEARTBEAT":
-            if msg.type == mavlink2.MAV_TYPE_GCS or msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
-                return False  # a component that is not the autopilot (a camera, a companion, another GCS)
-            if msg.autopilot == mavlink2.MAV_AUTOPILOT_PX4:
-                self.autopilot = "px4"
-            elif msg.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
-                self.autopilot = "ardupilot"
-            self.vehicle_type = int(msg.type)
-            self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.custom_mode = int(msg.custom_mode)
-            self.mode = mode_name(self.autopilot, self.custom_mode)
-            self.system_status = int(msg.system_status)
-            self.last_heartbeat = now
-        elif kind == "AUTOPILOT_VERSION":
-            self.version = _version(int(msg.flight_sw_version))
-        elif kind == "GPS_RAW_INT":
-            self.gps_fix, self.satellites = int(msg.fix_type), int(msg.satellites_visible)
-        elif kind == "HOME_POSITION":
-            self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
-        elif kind == "GLOBAL_POSITION_INT":
-            self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0, msg.relative_alt / 1000.0,
-                                     (msg.vy / 100.0, msg.vx / 100.0, -msg.vz / 100.0), msg.time_boot_ms / 1000.0)
-        elif kind == "SYS_STATUS":
-            if msg.battery_remaining >= 0:
-                self.battery_remaining = float(msg.battery_remaining)
-            if msg.voltage_battery != 0xFFFF:
-                self.voltage = msg.voltage_battery / 1000.0
-        elif kind == "BATTERY_STATUS":
-            if msg.battery_remaining >= 0:
-                self.battery_remaining = float(msg.battery_remaining)
-            cells = [v for v in msg.voltages if v != 0xFFFF]
-            if cells:
-                self.voltage = sum(cells) / 1000.0
-        elif kind == "MISSION_CURRENT":
-            self.mission_seq = int(msg.seq)
-            self.mission_total = int(getattr(msg, "total", 0)) if getattr(msg, "total", 65535) != 65535 else None
-            self.mission_state = int(getattr(msg, "mission_state", 0)) or None
-            self.plan_id = int(getattr(msg, "mission_id", 0)) or None
-        elif kind == "MISSION_ITEM_REACHED":
-            self.reached = [*self.reached[-63:], int(msg.seq)]
-        else:
-            return False
+        fold = _FOLDS.get(msg.get_type())
+        return fold is not None and fold(self, msg, now)
+
+    def _heartbeat(self, msg: Message, now: float) -> bool:
+        if msg.type == mavlink2.MAV_TYPE_GCS or msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
+            return False  # a component that is not the autopilot (a camera, a companion, another GCS)
+        if msg.autopilot == mavlink2.MAV_AUTOPILOT_PX4:
+            self.autopilot = "px4"
+        elif msg.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            self.autopilot = "ardupilot"
+        self.vehicle_type = int(msg.type)
+        self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.custom_mode = int(msg.custom_mode)
+        self.mode = mode_name(self.autopilot, self.custom_mode)
+        self.system_status = int(msg.system_status)
+        self.last_heartbeat = now
+        return True
+
+    def _autopilot_version(self, msg: Message, now: float) -> bool:
+        self.version = _version(int(msg.flight_sw_version))
+        return True
+
+    def _gps_raw_int(self, msg: Message, now: float) -> bool:
+        self.gps_fix, self.satellites = int(msg.fix_type), int(msg.satellites_visible)
+        return True
+
+    def _home_position(self, msg: Message, now: float) -> bool:
+        self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        return True
+
+    def _global_position_int(self, msg: Message, now: float) -> bool:
+        self.position = Position(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0, msg.relative_alt / 1000.0,
+                                 (msg.vy / 100.0, msg.vx / 100.0, -msg.vz / 100.0), msg.time_boot_ms / 1000.0)
+        return True
+
+    def _sys_status(self, msg: Message, now: float) -> bool:
+        if msg.battery_remaining >= 0:
+            self.battery_remaining = float(msg.battery_remaining)
+        if msg.voltage_battery != 0xFFFF:
+            self.voltage = msg.voltage_battery / 1000.0
+        return True
+
+    def _battery_status(self, msg: Message, now: float) -> bool:
+        if msg.battery_remaining >= 0:
+            self.battery_remaining = float(msg.battery_remaining)
+        cells = [v for v in msg.voltages if v != 0xFFFF]
+        if cells:
+            self.voltage = sum(cells) / 1000.0
+        return True
+
+    def _mission_current(self, msg: Message, now: float) -> bool:
+        self.mission_seq = int(msg.seq)
+        self.mission_total = int(getattr(msg, "total", 0)) if getattr(msg, "total", 65535) != 65535 else None
+        self.mission_state = int(getattr(msg, "mission_state", 0)) or None
+        self.plan_id = int(getattr(msg, "mission_id", 0)) or None
+        return True
+
+    def _mission_item_reached(self, msg: Message, now: float) -> bool:
+        self.reached = [*self.reached[-63:], int(msg.seq)]
         return True
 
     def connected(self, now: float, lost_after: float) -> bool:
@@ -132,3 +149,17 @@ class LiveState:
 
     def as_dict(self) -> JsonObject:
         return asdict(self)
+
+
+_FOLDS: dict[str, Callable[[LiveState, Message, float], bool]] = {
+    "HEARTBEAT": LiveState._heartbeat,
+    "AUTOPILOT_VERSION": LiveState._autopilot_version,
+    "GPS_RAW_INT": LiveState._gps_raw_int,
+    "HOME_POSITION": LiveState._home_position,
+    "GLOBAL_POSITION_INT": LiveState._global_position_int,
+    "SYS_STATUS": LiveState._sys_status,
+    "BATTERY_STATUS": LiveState._battery_status,
+    "MISSION_CURRENT": LiveState._mission_current,
+    "MISSION_ITEM_REACHED": LiveState._mission_item_reached,
+}
+"""How ``LiveState.apply`` folds in each message type it reads (one method a type); others are ignored."""

@@ -36,13 +36,34 @@ def minsum_pyvrp(
 ) -> Solution:
     """Min-sum routes by PyVRP within the budgets (and ``makespan_cap`` if given)."""
     servable = [int(i) for i in np.nonzero(mask.any(axis=0))[0]]
-    n1 = fa.n_tasks + 1
     locations = [0, *servable]  # PyVRP location k is our node locations[k]
+    caps = fa.budget if makespan_cap is None else np.minimum(fa.budget, makespan_cap)
+    data = _problem_data(fa, locations, caps, optional)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # PyVRP warns while its penalties adapt; feasibility is checked below
+        result = pyvrp.solve(data, stop=MaxIterations(max(1, iterations)), seed=seed, display=False)
+    routes: list[list[int]] = [[0, 0] for _ in range(fa.n_uavs)]
+    if result.best.is_feasible():
+        for r in result.best.routes():
+            visits = [locations[int(a.idx) + 1] for a in r.schedule() if a.is_client()]
+            routes[int(r.vehicle_type())] = [0, *visits, 0]
+    sol = Solution.from_routes(fa, routes)
+    placed = {i for r in routes for i in r[1:-1]}
+    sol.unassigned = {i: FLEET_BUDGET_REASON for i in servable if i not in placed}
+    return sol
+
+
+def _problem_data(
+    fa: FleetArrays, locations: list[int], caps: NDArray[np.float64], optional: bool
+) -> pyvrp.ProblemData:
+    """PyVRP's problem on our nodes ``locations``: integer-millisecond arcs, one vehicle per UAV with
+    its budget ``caps`` as shift duration, the tasks as clients (optional, with a prize, if asked)."""
+    n1 = fa.n_tasks + 1
     sub = np.ix_(locations, locations)
     # One routing profile per kind of UAV (they share their matrix), not one per UAV.
     matrices: list[Any] = [np.ascontiguousarray(np.rint(a[sub] * MS).astype(np.int64)) for a in fa.arc.data]
     prize = int(min(np.iinfo(np.int64).max // (4 * max(n1, 1)), 1e3 * MS * (1 + float(fa.budget.max()))))
-    data = pyvrp.ProblemData(
+    return pyvrp.ProblemData(
         locations=[pyvrp.Location(x=0, y=0) for _ in locations],
         clients=[
             pyvrp.Client(location=k, prize=prize if optional else 0, required=not optional)
@@ -56,22 +77,8 @@ def minsum_pyvrp(
                 profile=int(fa.arc.kind[u]),
                 unit_distance_cost=1,
             )
-            for u, cap in enumerate(
-                fa.budget if makespan_cap is None else np.minimum(fa.budget, makespan_cap)
-            )
+            for u, cap in enumerate(caps)
         ],
         distance_matrices=matrices,
         duration_matrices=matrices,
     )
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # PyVRP warns while its penalties adapt; feasibility is checked below
-        result = pyvrp.solve(data, stop=MaxIterations(max(1, iterations)), seed=seed, display=False)
-    routes: list[list[int]] = [[0, 0] for _ in range(fa.n_uavs)]
-    if result.best.is_feasible():
-        for r in result.best.routes():
-            visits = [locations[int(a.idx) + 1] for a in r.schedule() if a.is_client()]
-            routes[int(r.vehicle_type())] = [0, *visits, 0]
-    sol = Solution.from_routes(fa, routes)
-    placed = {i for r in routes for i in r[1:-1]}
-    sol.unassigned = {i: FLEET_BUDGET_REASON for i in servable if i not in placed}
-    return sol

@@ -102,10 +102,7 @@ def weighted_partition(
     stable = 0
     t = 0
     for t in range(max_iterations):
-        dist2 = ((yt[:, None, :] - anchors[None, :, :]) ** 2).sum(axis=2)
-        score = dist2 / scale[None, :] + offsets[None, :]  # eq. 16
-        score[~feasible] = np.inf
-        choice = np.argmin(score, axis=1)  # eq. 17
+        choice, chosen = _assign(yt, anchors, scale, offsets, feasible)
         owner[tasks] = choice
         load = loads(weights, owner)
         f_bal = imbalance(load)
@@ -115,15 +112,43 @@ def weighted_partition(
         if stable >= STABLE_ROUNDS or load_cv(load) <= tolerance:
             break
         previous = choice.copy()
-        mean = load.mean()
-        eta = eta0 / (1.0 + gamma * t)
-        d_scale = float(np.median(dist2[np.arange(tasks.size), choice] / scale[choice])) or 1.0
-        offsets = offsets + eta * d_scale * (load - mean) / (mean if mean > 0 else 1.0)  # eq. 18
-        offsets -= offsets.mean()
-        for u in range(m):  # eq. 19
-            members = tasks[choice == u]
-            if members.size:
-                anchors[u] = yt[choice == u].mean(axis=0)
+        offsets = _offset_step(offsets, load, chosen, eta0 / (1.0 + gamma * t))
+        _move_anchors(anchors, yt, choice)
     assert best is not None
     _, owner, anchors, offsets = best
     return Partition(owner, anchors, scale, offsets, t + 1, loads(weights, owner))
+
+
+def _assign(
+    yt: NDArray[np.float64],
+    anchors: NDArray[np.float64],
+    scale: NDArray[np.float64],
+    offsets: NDArray[np.float64],
+    feasible: NDArray[np.bool_],
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """Each task to the feasible UAV of least scaled squared distance plus offset, and that scaled distance."""
+    dist2 = ((yt[:, None, :] - anchors[None, :, :]) ** 2).sum(axis=2)
+    score = dist2 / scale[None, :] + offsets[None, :]  # eq. 16
+    score[~feasible] = np.inf
+    choice = np.argmin(score, axis=1)  # eq. 17
+    return choice, dist2[np.arange(choice.size), choice] / scale[choice]
+
+
+def _offset_step(
+    offsets: NDArray[np.float64], load: NDArray[np.float64], chosen: NDArray[np.float64], eta: float
+) -> NDArray[np.float64]:
+    """The offsets moved by step ``eta`` against each UAV's load excess (eq. 18), centred on zero;
+    ``chosen`` (each task's scaled distance to its UAV) sets the step's scale."""
+    mean = load.mean()
+    d_scale = float(np.median(chosen)) or 1.0
+    offsets = offsets + eta * d_scale * (load - mean) / (mean if mean > 0 else 1.0)  # eq. 18
+    offsets -= offsets.mean()
+    return offsets
+
+
+def _move_anchors(anchors: NDArray[np.float64], yt: NDArray[np.float64], choice: NDArray[np.intp]) -> None:
+    """Every UAV's anchor to the centroid of its tasks, in place (eq. 19); a UAV with none keeps its own."""
+    for u in range(len(anchors)):
+        members = choice == u
+        if members.any():
+            anchors[u] = yt[members].mean(axis=0)
