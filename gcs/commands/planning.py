@@ -86,4 +86,4 @@ def prepare(args: argparse.Namespace) -> Planning | None:
     except OSError as exc:
         print(f"error: --dask {args.dask}: cannot reach the scheduler ({exc})", file=sys.stderr)
         return None
-    return Planning(report.mission, config, PlanContext(report.world, store, executor))
+    return Planning(report.mission, config, PlanContext(world=report.world, store=store, executor=executor))
