@@ -5,11 +5,12 @@ a stored path depends only on the world, the class, its endpoints and the settin
 database is keyed by). Nodes are the corners of every obstacle's footprint grown by the planning
 clearance (margin + extra clearance), at several altitudes between the obstacle's bottom and top,
 on its roof and, for an elevated obstacle, under it. Edges join each corner to its nearest
-neighbours, each certified by an exact segment-clearance query; one Dijkstra search from every
-corner (scipy.sparse.csgraph) gives all shortest corner-to-corner paths at once. A mission node is
-attached to its nearest corners by certified edges, and the seed of a pair (p, q) is the best
-p -> corner -> ... -> corner -> q chain. ``refine`` then pulls it taut against the inflated
-obstacles (a certified local shortening).
+neighbours, each certified by an exact segment-clearance query. A mission node is attached to its
+nearest corners by certified edges, and the seed of a pair (p, q) is the best
+p -> corner -> ... -> corner -> q chain: one Dijkstra search (scipy.sparse.csgraph) from each source
+node that has a blocked pair, over the corners plus the nodes' attachments, so a mission with a few
+nodes pays for a few searches, not for one from every corner. ``refine`` then pulls it taut against
+the inflated obstacles (a certified local shortening).
 """
 
 from __future__ import annotations
@@ -29,7 +30,6 @@ from planner.world import World
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-ALL_PAIRS_MAX = 3000  # corners up to which every corner-to-corner shortest path is precomputed (V x V)
 RESOLUTION = 0.01  # metres: a move or edge within 1 cm of its clearance is refused (conservative, cheap)
 
 
@@ -46,24 +46,14 @@ class RoadmapSettings:
 
 @dataclass(frozen=True)
 class Roadmap:
-    """Corner nodes (V, 3), all-pairs shortest corner distances and Dijkstra predecessors."""
+    """Corner nodes (V, 3) and the certified corner graph (edge weights: lengths)."""
 
     corners: FloatArray
     clearance: float
     ceiling: float
     settings: RoadmapSettings
-    distance: FloatArray  # (V, V); (0, 0) for a big roadmap, searched from the mission's nodes instead
-    predecessor: NDArray[np.int32]  # (V, V), -9999 where unreachable
+    graph: csr_matrix  # (V, V)
     n_edges: int
-    graph: csr_matrix | None = None  # the corner graph, kept where all pairs are not precomputed
-
-    def chain(self, c1: int, c2: int) -> list[int]:
-        """Corner indices of the shortest corner path c1 -> c2 (both included)."""
-        out = [c2]
-        pred = self.predecessor[c1]
-        while out[-1] != c1:
-            out.append(int(pred[out[-1]]))
-        return out[::-1]
 
 
 @dataclass(frozen=True)
@@ -120,15 +110,7 @@ def build_roadmap(
     corners = corner_nodes(world, clearance, ceiling, settings)
     v = len(corners)
     if v < 2:
-        return Roadmap(
-            corners,
-            clearance,
-            ceiling,
-            settings,
-            np.full((v, v), np.inf),
-            np.full((v, v), -9999, dtype=np.int32),
-            0,
-        )
+        return Roadmap(corners, clearance, ceiling, settings, csr_matrix((v, v)), 0)
     k = min(settings.neighbours + 1, v)
     _, nn = cKDTree(corners).query(corners, k=k)
     cand = np.sort(np.column_stack([np.repeat(np.arange(v), k), np.asarray(nn).reshape(-1)]), axis=1)
@@ -137,21 +119,7 @@ def build_roadmap(
     edges = cand[ok]
     length = np.maximum(np.linalg.norm(corners[edges[:, 0]] - corners[edges[:, 1]], axis=1), 1e-9)
     graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(v, v)).tocsr()
-    if v > ALL_PAIRS_MAX:
-        # A city district: V x V would not fit; seed_paths searches from the mission's nodes instead.
-        empty = np.zeros((0, 0))
-        return Roadmap(corners, clearance, ceiling, settings, empty, np.zeros((0, 0), dtype=np.int32),
-                       len(edges), graph)
-    dist, pred = dijkstra(graph, directed=False, return_predecessors=True)
-    return Roadmap(
-        corners,
-        clearance,
-        ceiling,
-        settings,
-        np.asarray(dist, dtype=np.float64),
-        np.asarray(pred, dtype=np.int32),
-        len(edges),
-    )
+    return Roadmap(corners, clearance, ceiling, settings, graph, len(edges))
 
 
 def attach(world: World, roadmap: Roadmap, points: FloatArray, point_clearance: FloatArray) -> Attachment:
@@ -180,59 +148,28 @@ def seed_paths(
 ) -> list[FloatArray | None]:
     """The shortest roadmap polyline for each pair (p, q) of point indices (None: no roadmap path).
 
-    For each source p, ``reach[c] = min over p's attachments c1 of w(p, c1) + D[c1, c]`` is one
-    (attach x V) min; the pair's best chain then is ``min over q's attachments c2 of reach[c2] + w(c2, q)``.
+    One Dijkstra search from each distinct source p, on the corner graph with every mission node added
+    twice: as a source (edges out to its attachments only) and as a sink (edges in only), so a chain
+    never passes through another node. That is the best p -> corner -> ... -> corner -> q chain,
+    ``min over p's attachments c1 and q's c2 of w(p, c1) + D[c1, c2] + w(c2, q)``, at the cost of one
+    search per source instead of one per corner.
     """
     out: list[FloatArray | None] = [None] * len(pairs)
     if att.corner.shape[1] == 0 or len(pairs) == 0:
         return out
-    if roadmap.graph is not None:
-        return _seed_paths_from_nodes(roadmap, points, att, pairs)
-    for p in np.unique(pairs[:, 0]):
-        rows = np.flatnonzero(pairs[:, 0] == p)
-        via_dist = att.weight[p][:, None] + roadmap.distance[att.corner[p]]  # (K, V)
-        via = np.argmin(via_dist, axis=0)
-        reach = via_dist[via, np.arange(via_dist.shape[1])]
-        q = pairs[rows, 1]
-        total = reach[att.corner[q]] + att.weight[q]  # (rows, K)
-        k2 = np.argmin(total, axis=1)
-        best = total[np.arange(len(rows)), k2]
-        for r, row in enumerate(rows):
-            if not math.isfinite(best[r]):
-                continue
-            c2 = int(att.corner[q[r], k2[r]])
-            c1 = int(att.corner[p, via[c2]])
-            chain = roadmap.chain(c1, c2)
-            out[row] = np.vstack([points[p], roadmap.corners[chain], points[q[r]]])
-    return out
-
-
-def _seed_paths_from_nodes(roadmap: Roadmap, points: FloatArray, att: Attachment, pairs: IntArray) -> list[
-    FloatArray | None
-]:
-    """``seed_paths`` on a big roadmap: one Dijkstra search from each source node instead of all pairs.
-
-    The graph gets every mission node twice, as a source (edges out to its attachments only) and as a
-    sink (edges in only), so a chain never passes through another node: the same best
-    p -> corner -> ... -> corner -> q chain as the all-pairs form.
-    """
-    assert roadmap.graph is not None
     v, n = len(roadmap.corners), len(points)
     g = roadmap.graph.tocoo()
-    rows, cols, w = [g.row, g.col], [g.col, g.row], [g.data, g.data]
     ok = np.isfinite(att.weight)
     node, slot = np.nonzero(ok)
     corner = att.corner[node, slot]
     weight = np.maximum(att.weight[node, slot], 1e-9)
-    rows += [v + node, corner]
-    cols += [corner, v + n + node]
-    w += [weight, weight]
+    rows = np.concatenate([g.row, g.col, v + node, corner])
+    cols = np.concatenate([g.col, g.row, corner, v + n + node])
     size = v + 2 * n
-    graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
+    graph = coo_matrix((np.concatenate([g.data, g.data, weight, weight]), (rows, cols)), shape=(size, size))
     sources = np.unique(pairs[:, 0])
     dist, pred = dijkstra(graph.tocsr(), directed=True, indices=v + sources, return_predecessors=True)
     row_of = {int(p): r for r, p in enumerate(sources)}
-    out: list[FloatArray | None] = [None] * len(pairs)
     for k, (p, q) in enumerate(pairs.tolist()):
         r = row_of[p]
         sink = v + n + q

@@ -111,3 +111,49 @@ def test_refine_never_lengthens_and_keeps_the_clearance(inner: list[tuple[float,
     assert np.array_equal(out[0], line[0]) and np.array_equal(out[-1], line[-1])
     if need > 0:
         assert w.segment_clearance(out[:-1], out[1:]).min() >= need - 1e-9
+
+
+def _all_pairs_seeds(rm: Any, points: np.ndarray, att: Any, pairs: np.ndarray) -> list[np.ndarray | None]:
+    """The seeds as they were computed before the per-source search: Dijkstra from every corner (V x V),
+    then per pair the best attachment of each end over the corner distances."""
+    from scipy.sparse.csgraph import dijkstra
+
+    dist, pred = dijkstra(rm.graph, directed=False, return_predecessors=True)
+    out: list[np.ndarray | None] = []
+    for p, q in pairs.tolist():
+        total = att.weight[p][:, None] + dist[att.corner[p]][:, att.corner[q]] + att.weight[q][None, :]
+        i, j = np.unravel_index(np.argmin(total), total.shape)
+        if not math.isfinite(total[i, j]):
+            out.append(None)
+            continue
+        c1, c2 = int(att.corner[p, i]), int(att.corner[q, j])
+        chain = [c2]
+        while chain[-1] != c1:
+            chain.append(int(pred[c1, chain[-1]]))
+        out.append(np.vstack([points[p], rm.corners[chain[::-1]], points[q]]))
+    return out
+
+
+def test_the_per_source_search_gives_the_all_pairs_seeds() -> None:
+    """Same shortest chains as Dijkstra from every corner, on a small world with every pair of 8 nodes
+    (irregular obstacles and node positions: no two chains of equal length to break a tie between)."""
+    rng = np.random.default_rng(7)
+    obstacles: list[dict[str, Any]] = [
+        {"kind": "box", "min": [120, 90, 0], "max": [170, 230, 70]},
+        {"kind": "box", "min": [230, 200, 0], "max": [290, 240, 100]},
+        {"kind": "cylinder", "center": [210, 110], "radius": 28, "z_min": 0, "z_max": 100},
+        {"kind": "prism", "polygon": [[60, 280], [140, 300], [110, 360]], "z_min": 0, "z_max": 55},
+    ]
+    nodes = [[20.0, 20.0, 10.0], *[[*rng.uniform(15, 385, 2), float(rng.uniform(5, 60))] for _ in range(7)]]
+    m = mission(obstacles, nodes)
+    w = World.from_mission(m)
+    pts = np.array(m.node_positions())
+    rm = build_roadmap(w, 6.0, 100.0)
+    att = attach(w, rm, pts, np.minimum(w.clearance(pts), 6.0))
+    pairs = np.array([(i, j) for i in range(len(pts)) for j in range(len(pts)) if i != j])
+    new, old = seed_paths(rm, pts, att, pairs), _all_pairs_seeds(rm, pts, att, pairs)
+    assert sum(s is not None and len(s) > 2 for s in new) >= 10  # pairs that really go round an obstacle
+    for a, b in zip(new, old, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None and b is not None:
+            assert a.shape == b.shape and np.allclose(a, b)
