@@ -15,6 +15,10 @@ would stall the data the mission needs; a vehicle that strays off the DEM sees t
 TERRAIN_CHECK / TERRAIN_REPORT (``pending`` blocks, ``spacing`` 0 = no data) tell the GCS
 whether the vehicle has what a mission needs (``terrain_report``).
 
+The upload of a terrain-frame mission serves the vehicle on its own link (``ServedLink``: every message
+the upload reads is shown to the server first) from connecting until the link closes, and writes
+nothing before the vehicle reports terrain data at every terrain-frame item (``ServedLink.wait_ready``).
+
 ArduPilot sends TERRAIN_REQUEST only on links that stream it (``MSG_TERRAIN``, mapped from message id
 133; on 4.7 its SRn_ stream-rate parameters are named MAVn_, so an ``SR2_EXTRA3`` is silently unknown).
 The server therefore asks for it itself, with SET_MESSAGE_INTERVAL on the link it serves, once it has
@@ -26,7 +30,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -37,6 +41,7 @@ from gcs.mavlink.transport import Message, Transport, mavlink2
 
 if TYPE_CHECKING:
     from gcs.mavlink.geodesy import LocalFrame
+    from planner.model import Mission
     from planner.world.terrain import Heightfield
 
 GroundAmsl = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
@@ -103,6 +108,17 @@ class TerrainServer:
         top = heightfield.cell_max()
         return cls(ground_of(frame, heightfield), outside=float(np.nanmax(top)) + float(frame.alt0))
 
+    @classmethod
+    def for_mission(cls, mission: Mission) -> TerrainServer | None:
+        """A server of the mission's DEM when its items go up in the terrain frame (None otherwise)."""
+        from gcs.mavlink.altitude import wants_terrain_frame
+        from gcs.mavlink.geodesy import LocalFrame
+        from planner.world.terrain import Heightfield
+
+        if not wants_terrain_frame(mission) or mission.terrain is None or mission.terrain.grid is None:
+            return None
+        return cls.of(LocalFrame.of(mission.origin), Heightfield.from_grid(mission.terrain.grid))
+
     def handle(self, msg: Message, send: Callable[[Message], None]) -> None:
         kind = msg.get_type()
         if kind == "HEARTBEAT" and msg.type not in (MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER):
@@ -143,6 +159,11 @@ class TerrainServer:
             time.sleep(0.05)
         return None
 
+    def summary(self) -> str:
+        """What the server did, for the upload's notes."""
+        return (f"terrain: {self.requests} TERRAIN_REQUESTs answered with {self.blocks_sent} TERRAIN_DATA blocks "
+                f"from the mission's DEM ({self.uncovered} blocks off it skipped)")
+
     def serve(self, link: Transport, stop: threading.Event) -> threading.Thread:
         """Serve ``link`` on a daemon thread until ``stop`` is set (the link is the caller's to close)."""
 
@@ -155,6 +176,49 @@ class TerrainServer:
         thread = threading.Thread(target=run, name="terrain-server", daemon=True)
         thread.start()
         return thread
+
+
+class ServedLink:
+    """A link with a TerrainServer on it: each message received is shown to the server (its answers go out on
+    the same link) before the caller gets it, so the vehicle is served while the upload reads its link."""
+
+    def __init__(self, inner: Transport, server: TerrainServer) -> None:
+        self.inner, self.server = inner, server
+
+    def send(self, msg: Message) -> None:
+        self.inner.send(msg)
+
+    def recv(self, timeout: float) -> Message | None:
+        msg = self.inner.recv(timeout)
+        if msg is not None:
+            self.server.handle(msg, self.inner.send)
+        return msg
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def wait_ready(self, points: Sequence[tuple[float, float]], timeout: float,
+                   cancel: threading.Event | None = None) -> str | None:
+        """TERRAIN_CHECK at every (lat, lon) once a second, serving meanwhile, until the vehicle reports terrain data
+        at each; None then, else why not (``vehicle_terrain_refusal`` of a point still without data)."""
+        from gcs.mavlink.altitude import vehicle_terrain_refusal
+
+        want = sorted({(round(lat * 1e7), round(lon * 1e7)) for lat, lon in points})
+        latest: dict[tuple[int, int], Message] = {}
+        deadline, next_check = time.monotonic() + timeout, 0.0
+        while missing := [p for p in want if vehicle_terrain_refusal(latest.get(p)) is not None]:
+            now = time.monotonic()
+            if now >= deadline or (cancel is not None and cancel.is_set()):
+                why = vehicle_terrain_refusal(latest.get(missing[0]))
+                return f"after {timeout:g} s, {len(missing)} of {len(want)} terrain-frame item positions: {why}"
+            if now >= next_check:
+                next_check = now + 1.0
+                for lat_e7, lon_e7 in missing:
+                    self.send(mavlink2.MAVLink_terrain_check_message(lat_e7, lon_e7))
+            msg = self.recv(min(0.2, deadline - now))
+            if msg is not None and msg.get_type() == "TERRAIN_REPORT":
+                latest[(int(msg.lat), int(msg.lon))] = msg
+        return None
 
 
 def terrain_report(link: Transport, lat: float, lon: float, timeout: float = 3.0,

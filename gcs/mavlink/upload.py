@@ -18,6 +18,7 @@ from typing import Literal, Protocol
 
 import pymap3d
 
+from gcs.mavlink.altitude import TERRAIN_FRAME
 from gcs.mavlink.builder import BuildOptions, BuiltMission, LegTiming, MissionBuildError, build_mission
 from gcs.mavlink.fence import FenceDecision, FenceOptions, build_fence
 from gcs.mavlink.geodesy import AltitudeFrame
@@ -34,6 +35,7 @@ from gcs.mavlink.protocol import (
 )
 from gcs.mavlink.states import PartResult as PartResult  # re-exported: one definition, in gcs.mavlink.states
 from gcs.mavlink.states import UploadState as UploadState
+from gcs.mavlink.terrain_data import ServedLink, TerrainServer
 from gcs.mavlink.transport import Transport, TransportError, mavlink2, open_transport
 from planner.model import Mission, Plan
 from planner.world.world import World
@@ -70,6 +72,7 @@ class UploadOptions:
     # metres: with altitudes relative to home, the home's AMSL altitude must be this close to the depot's
     # (else every waypoint flies that much off); None: not checked. AMSL uploads do not depend on it.
     home_alt_limit: float | None = 10.0
+    terrain_timeout: float = 60.0  # seconds the vehicle gets to load a terrain-frame mission's DEM, served to it
 
     def __post_init__(self) -> None:
         if self.home_limit is not None and not self.home_limit > 0:
@@ -199,6 +202,14 @@ class PymavlinkBackend:
         assert self.client is not None
         return self.client.set_param(name, value, param_type, self._bytewise())
 
+    def serve_terrain(self, server: TerrainServer, points: list[tuple[float, float]], timeout: float) -> str | None:
+        """Serve the vehicle's TERRAIN_REQUESTs on this link until it closes; None once the vehicle has terrain
+        data at every point, else why not."""
+        assert self.client is not None and self._transport is not None
+        link = ServedLink(self._transport, server)
+        self._transport = self.client.transport = link
+        return link.wait_ready(points, timeout, self.cancel)
+
     def close(self) -> None:
         if self._transport is not None:
             self._transport.close()
@@ -224,6 +235,7 @@ class VehiclePlans:
     ceiling: tuple[str, float] | None = None
     notes: list[str] = field(default_factory=list)  # how the fence and rally were fitted to the vehicle
     skipped: dict[str, str] = field(default_factory=dict)  # plan type -> why it is not uploaded
+    terrain: TerrainServer | None = None  # a terrain-frame mission: serves the vehicle's terrain from its DEM
 
     def parts(self) -> list[tuple[MissionType, list[MissionItem]]]:
         """The plan types in upload order, each with its items (mission first: the fence belongs to it)."""
@@ -251,8 +263,10 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
     if uav_plan is None:
         raise MissionBuildError(f"{uav}: not in the plan (plan has {', '.join(u.uav for u in plan.uavs)})")
     built = build_mission(uav_plan, mission, autopilot, options.build, world=world)
+    terrain = TerrainServer.for_mission(mission) if any(it.frame == TERRAIN_FRAME for it in built.items) else None
     if not (options.fence or options.rally):  # fitting a fence to a city costs seconds: only when asked for
-        return VehiclePlans(built, [], [], [], None, [], {"fence": "no fence asked for", "rally": "no rally asked for"})
+        return VehiclePlans(built, [], [], [], None, [], {"fence": "no fence asked for", "rally": "no rally asked for"},
+                            terrain)
     fp = build_fence(plan, mission, built.autopilot, options.fence_options)
     skipped: dict[str, str] = {}
     for name, wanted, fits in (("fence", options.fence, bool(fp.fence)), ("rally", options.rally, bool(fp.rally))):
@@ -262,7 +276,7 @@ def plans_for(plan: Plan, mission: Mission, uav: str, autopilot: Autopilot | Non
             skipped[name] = "it does not fit the vehicle"
     return VehiclePlans(built, fp.fence if options.fence else [], fp.rally if options.rally else [],
                         fp.decisions, fp.ceiling if options.fence and fp.fence else None,
-                        fp.notes if options.fence else [], skipped)
+                        fp.notes if options.fence else [], skipped, terrain)
 
 
 def home_distance(home: tuple[float, float, float], depot: tuple[float, float, float]) -> float:
@@ -466,7 +480,7 @@ class _VehicleRun:
 
     def run(self) -> None:
         """Every step in order; the result says where it stopped and why."""
-        if not (self.connect() and self.home_allows()):
+        if not (self.connect() and self.home_allows() and self.terrain_ready()):
             return
         for mtype, items in self.plans.parts():
             if mtype == MissionType.RALLY and self.plans.ceiling is not None and self.options.ceiling:
@@ -494,6 +508,22 @@ class _VehicleRun:
             refusal = check_home_altitude(self.result, home, options.build.altitude_frame, options.home_alt_limit)
         if refusal is not None:
             self.result.state, self.result.error = UploadState.REFUSED, refusal
+        return refusal is None
+
+    def terrain_ready(self) -> bool:
+        """A terrain-frame mission: its DEM served on the link, and loaded by the vehicle at every terrain-frame
+        item before anything is written (else refused, with the vehicle's own TERRAIN_REPORT as the reason)."""
+        server = self.plans.terrain
+        if server is None:
+            return True
+        points = [(it.x * 1e-7, it.y * 1e-7) for it in self.plans.built.items if it.frame == TERRAIN_FRAME]
+        if isinstance(self.backend, PymavlinkBackend):
+            refusal = self.backend.serve_terrain(server, points, self.options.terrain_timeout)
+        else:
+            refusal = "the GCS serves terrain data on pymavlink links only (--backend pymavlink)"
+        if refusal is not None:
+            self.result.state, self.result.error = UploadState.REFUSED, f"terrain frame refused: {refusal}"
+            self.result.notes.append(server.summary())
         return refusal is None
 
     def write_ceiling(self, value: tuple[str, float]) -> None:
@@ -556,6 +586,8 @@ class _VehicleRun:
             result.state, result.error = UploadState.FAILED, result.ceiling_error
             return
         result.notes += getattr(self.backend, "id_notes", [])
+        if self.plans.terrain is not None:
+            result.notes.append(self.plans.terrain.summary())
         result.state = UploadState.VERIFIED
         self.report("verified")(result.items_verified, result.items_sent)
 
