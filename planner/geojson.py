@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import shapely
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 from shapely.geometry import LineString, MultiPolygon, Polygon
 from shapely.ops import split
@@ -146,12 +147,16 @@ def obstacles_from_geojson(
     if any(i.severity == "error" for i in issues):
         return [], issues
 
-    # Pass 2: place each feature's solid in local metres.
+    # Pass 2: every footprint built at once, the simple ones (one valid polygon, no hole) read at once.
     xy = frame.to_local(np.asarray(lat), np.asarray(lon), np.full(len(lat), frame.alt0))[..., :2] if lon else \
         np.zeros((0, 2))
+    footprints = _footprints(xy, parsed)
+    simple = _simple_rings(footprints)
+
+    # Pass 3: place each feature's solid in local metres.
     obstacles: list[dict[str, Any]] = []
     used_ids: set[str] = set()
-    for k, what, props, rings_index, point in parsed:
+    for k, what, props, _, point in parsed:
         where = f"{path}.features[{k}]"
         fid = props.get("id", props.get("@id", None))
         base = str(fid) if fid is not None else f"geojson[{k}]"
@@ -164,11 +169,69 @@ def obstacles_from_geojson(
         if what == "circle":
             assert point is not None
             obstacles.extend(_circle(base, props, point, z, frame, ground, where, issues))
+        elif k in simple:
+            obstacles.extend(_simple_prism(base, simple[k], z, s, frame, ground, where, issues))
         else:
-            assert rings_index is not None
-            shapes = [Polygon(rings[0], rings[1:]) for rings in ([xy[a:b] for a, b in idx] for idx in rings_index)]
-            obstacles.extend(_prisms(base, shapes, z, s, frame, ground, where, issues))
+            obstacles.extend(_prisms(base, footprints[k], z, s, frame, ground, where, issues))
     return obstacles, issues
+
+
+def _footprints(xy: NDArray[np.float64], parsed: list[_Parsed]) -> dict[int, list[Polygon]]:
+    """Each footprint feature's polygons (feature index -> polygons), built by one vectorised shapely call:
+    the features' rings are consecutive spans of ``xy``, each polygon's shell first, then its holes."""
+    spans = [(k, rings) for k, _, _, index, _ in parsed if index is not None for rings in index]
+    if not spans:
+        return {}
+    lengths = np.array([b - a for _, rings in spans for a, b in rings], dtype=np.int64)
+    starts = np.array([a for _, rings in spans for a, _ in rings], dtype=np.int64)
+    vertex = np.repeat(starts - np.cumsum(np.r_[0, lengths[:-1]]), lengths) + np.arange(int(lengths.sum()))
+    rings = shapely.linearrings(xy[vertex], indices=np.repeat(np.arange(len(lengths)), lengths))
+    polygon_of_ring = np.repeat(np.arange(len(spans)), [len(r) for _, r in spans])
+    polygons = shapely.polygons(rings, indices=polygon_of_ring)
+    out: dict[int, list[Polygon]] = {}
+    for (k, _), poly in zip(spans, polygons, strict=True):
+        out.setdefault(k, []).append(poly)
+    return out
+
+
+_Simple = tuple[NDArray[np.float64], float, tuple[float, float, float, float]]
+"""A simple footprint, read: its ring (open, local metres, repeated points removed), area and bounds."""
+
+
+def _simple_rings(footprints: dict[int, list[Polygon]]) -> dict[int, _Simple]:
+    """The footprints that are one valid polygon without holes (most buildings), read by vectorised calls; what
+    ``_prisms`` would make of them, without its per-polygon repairs and cuts."""
+    keys = [k for k, polys in footprints.items() if len(polys) == 1]
+    if not keys:
+        return {}
+    geoms = np.array([footprints[k][0] for k in keys], dtype=object)
+    ok = shapely.is_valid(geoms) & ~shapely.is_empty(geoms) & (shapely.get_num_interior_rings(geoms) == 0)
+    kept = shapely.remove_repeated_points(geoms[ok], 1e-6)
+    if len(kept) == 0:
+        return {}
+    coords, owner = shapely.get_coordinates(shapely.get_exterior_ring(kept), return_index=True)
+    cut = np.searchsorted(owner, np.arange(1, len(kept)))
+    area, bounds = shapely.area(kept), shapely.bounds(kept)
+    return {k: (ring[:-1], float(a), (b[0], b[1], b[2], b[3]))
+            for k, ring, a, b in zip(np.asarray(keys)[ok].tolist(), np.split(coords, cut), area, bounds.tolist(),
+                                     strict=True)}
+
+
+def _simple_prism(base: str, simple: _Simple, z: Limits, s: GeoJsonSettings, frame: GeoFrame,
+                  ground: Heightfield | None, where: str, issues: list[Issue]) -> list[dict[str, Any]]:
+    """``_prisms`` of a simple footprint: its one prism, or none when it has no area (reported)."""
+    from planner.geo import Issue
+
+    ring, area, bounds = simple
+    if area < s.min_area:
+        issues.append(Issue(f"{where}.geometry", "degenerate_polygon",
+                            f"the footprint has no area (below {s.min_area} m^2) and was not added", "warning"))
+        return []
+    placed = _placed(z, bounds, ground, frame, where, issues)
+    if placed is None:
+        return []
+    return [{"kind": "prism", "id": base, "polygon": [[round(float(x), 4), round(float(y), 4)] for x, y in ring],
+             "z_min": placed[0], "z_max": placed[1]}]
 
 
 def _check_feature(k: int, f: object, where: str, lon: list[float], lat: list[float],

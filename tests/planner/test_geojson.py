@@ -196,3 +196,25 @@ def test_holes_split_into_simple_pieces_whose_union_is_the_footprint(holes: list
         assert all(not p.interiors and p.is_valid and p.exterior.is_simple for p in pieces)
         assert shapely.union_all(pieces).symmetric_difference(part).area < 1e-6 * max(part.area, 1.0)
         assert sum(p.area for p in pieces) == pytest.approx(part.area, rel=1e-9)
+
+
+def test_the_vectorised_simple_footprints_match_the_per_feature_path() -> None:
+    """A generated district (courtyards, multipolygons, bow-ties, slivers): every obstacle and issue is what the
+    per-feature path (``_prisms`` on each feature's own shapely polygons) gives, in the same order."""
+    from planner import geojson
+    from planner.scenarios import SCENARIO_ORIGIN, district_geojson
+
+    fc = district_geojson(3, n_buildings=400)
+    frame = GeoFrame(SCENARIO_ORIGIN.lat, SCENARIO_ORIGIN.lon, SCENARIO_ORIGIN.alt)
+    fc["features"].append(feature(poly(square(0, 0, 0.001, 0.001)), height=5))  # a sliver: dropped, reported
+    fast, fast_issues = obstacles_from_geojson(fc, frame)
+    saved = geojson._simple_rings
+    geojson._simple_rings = lambda footprints: {}  # type: ignore[assignment]
+    try:
+        slow, slow_issues = obstacles_from_geojson(fc, frame)
+    finally:
+        geojson._simple_rings = saved
+    assert sum(1 for i in fast_issues if i.kind == "repaired") > 0 and len(fast) > 400
+    assert fast == slow and [(i.path, i.kind, i.message) for i in fast_issues] == [
+        (i.path, i.kind, i.message) for i in slow_issues]
+    assert any(i.kind == "degenerate_polygon" for i in fast_issues)
