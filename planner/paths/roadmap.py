@@ -7,10 +7,10 @@ clearance (margin + extra clearance), at several altitudes between the obstacle'
 on its roof and, for an elevated obstacle, under it. Edges join each corner to its nearest
 neighbours, each certified by an exact segment-clearance query. A mission node is attached to its
 nearest corners by certified edges, and the seed of a pair (p, q) is the best
-p -> corner -> ... -> corner -> q chain: one Dijkstra search (scipy.sparse.csgraph) from each source
-node that has a blocked pair, over the corners plus the nodes' attachments, so a mission with a few
-nodes pays for a few searches, not for one from every corner. ``refine`` then pulls it taut against
-the inflated obstacles (a certified local shortening).
+p -> corner -> ... -> corner -> q chain, from Dijkstra searches (scipy.sparse.csgraph) started only
+at the corners the pairs' sources attach to (a mission with a few nodes pays for a few hundred
+searches, not one from every corner). ``refine`` then pulls it taut against the inflated obstacles
+(a certified local shortening).
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from planner.world import World
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+ALL_PAIRS_MAX = 3000  # corners up to which the seeds search from the sources' attached corners (K x V rows)
 RESOLUTION = 0.01  # metres: a move or edge within 1 cm of its clearance is refused (conservative, cheap)
 
 
@@ -100,7 +101,9 @@ def corner_nodes(world: World, clearance: float, ceiling: float, settings: Roadm
     lo, hi = world.bounds_min.copy(), world.bounds_max.copy()
     hi[2] = min(hi[2], ceiling)
     nodes = nodes[np.all((nodes >= lo) & (nodes <= hi), axis=1)]
-    return nodes[world.clearance(nodes) >= clearance]
+    # Each node as a zero-length segment: the capped query looks only at pieces within the clearance, where
+    # ``clearance`` would search for the nearest one (over a DEM's ground layers, 8x the CPU for the same nodes).
+    return nodes[world.segment_is_clear(nodes, nodes, clearance)]
 
 
 def build_roadmap(
@@ -148,15 +151,60 @@ def seed_paths(
 ) -> list[FloatArray | None]:
     """The shortest roadmap polyline for each pair (p, q) of point indices (None: no roadmap path).
 
-    One Dijkstra search from each distinct source p, on the corner graph with every mission node added
-    twice: as a source (edges out to its attachments only) and as a sink (edges in only), so a chain
-    never passes through another node. That is the best p -> corner -> ... -> corner -> q chain,
-    ``min over p's attachments c1 and q's c2 of w(p, c1) + D[c1, c2] + w(c2, q)``, at the cost of one
-    search per source instead of one per corner.
+    For each source p, ``reach[c] = min over p's attachments c1 of w(p, c1) + D[c1, c]`` is one
+    (attach x V) min; the pair's best chain then is ``min over q's attachments c2 of reach[c2] + w(c2, q)``.
+    D's rows are searched only from the corners the sources attach to (Dijkstra from each, the same rows
+    as from every corner, ties included); on a big roadmap, from the sources themselves.
     """
     out: list[FloatArray | None] = [None] * len(pairs)
     if att.corner.shape[1] == 0 or len(pairs) == 0:
         return out
+    if len(roadmap.corners) > ALL_PAIRS_MAX:
+        return _seed_paths_from_nodes(roadmap, points, att, pairs)
+    sources = np.unique(pairs[:, 0])
+    starts = np.unique(att.corner[sources][np.isfinite(att.weight[sources])])
+    dist, pred = dijkstra(roadmap.graph, directed=False, indices=starts, return_predecessors=True)
+    row = np.full(len(roadmap.corners), -1, dtype=np.int64)
+    row[starts] = np.arange(len(starts))
+    for p in sources:
+        rows = np.flatnonzero(pairs[:, 0] == p)
+        reach_from = np.full((att.corner.shape[1], len(roadmap.corners)), np.inf)
+        finite = np.isfinite(att.weight[p])
+        reach_from[finite] = dist[row[att.corner[p, finite]]]
+        via_dist = att.weight[p][:, None] + reach_from  # (K, V)
+        via = np.argmin(via_dist, axis=0)
+        reach = via_dist[via, np.arange(via_dist.shape[1])]
+        q = pairs[rows, 1]
+        total = reach[att.corner[q]] + att.weight[q]  # (rows, K)
+        k2 = np.argmin(total, axis=1)
+        best = total[np.arange(len(rows)), k2]
+        for r, k in enumerate(rows):
+            if not math.isfinite(best[r]):
+                continue
+            c2 = int(att.corner[q[r], k2[r]])
+            c1 = int(att.corner[p, via[c2]])
+            chain = _chain(pred[row[c1]], c1, c2)
+            out[k] = np.vstack([points[p], roadmap.corners[chain], points[q[r]]])
+    return out
+
+
+def _chain(pred: NDArray[np.int32], c1: int, c2: int) -> list[int]:
+    """Corner indices of the shortest corner path c1 -> c2 (both included), from c1's predecessor row."""
+    out = [c2]
+    while out[-1] != c1:
+        out.append(int(pred[out[-1]]))
+    return out[::-1]
+
+
+def _seed_paths_from_nodes(roadmap: Roadmap, points: FloatArray, att: Attachment, pairs: IntArray) -> list[
+    FloatArray | None
+]:
+    """``seed_paths`` on a big roadmap: one Dijkstra search from each source node instead of its attachments.
+
+    The graph gets every mission node twice, as a source (edges out to its attachments only) and as a
+    sink (edges in only), so a chain never passes through another node: the same best
+    p -> corner -> ... -> corner -> q chain (a tie between equal chains may be broken otherwise).
+    """
     v, n = len(roadmap.corners), len(points)
     g = roadmap.graph.tocoo()
     ok = np.isfinite(att.weight)
@@ -170,6 +218,7 @@ def seed_paths(
     sources = np.unique(pairs[:, 0])
     dist, pred = dijkstra(graph.tocsr(), directed=True, indices=v + sources, return_predecessors=True)
     row_of = {int(p): r for r, p in enumerate(sources)}
+    out: list[FloatArray | None] = [None] * len(pairs)
     for k, (p, q) in enumerate(pairs.tolist()):
         r = row_of[p]
         sink = v + n + q
@@ -256,29 +305,12 @@ def _move_vertices(
 
     Returns which paths moved; updates ``stuck`` (vertex, move) flags.
     """
-    v = np.arange(x.shape[1])
-    mask = (
-        (v[None, :] >= 1)
-        & (v[None, :] <= count[:, None] - 2)
-        & (v[None, :] % 2 == parity)
-        & active[:, None]
-        & ~stuck[:, :, mode]
-    )
-    pk, pv = np.nonzero(mask)
     moved = np.zeros(len(x), dtype=bool)
+    pk, pv = _movable(x, count, active, stuck, parity, mode)
     if len(pk) == 0:
         return moved
     prev, cur, nxt = x[pk, pv - 1], x[pk, pv], x[pk, pv + 1]
-    if mode == 0:
-        h1 = np.linalg.norm(cur[:, :2] - prev[:, :2], axis=1)
-        h2 = np.linalg.norm(nxt[:, :2] - cur[:, :2], axis=1)
-        w = np.where(h1 + h2 > 1e-9, h1 / np.maximum(h1 + h2, 1e-9), 0.5)
-        target = cur.copy()
-        target[:, 2] = prev[:, 2] + w * (nxt[:, 2] - prev[:, 2])
-    else:
-        chord = nxt - prev
-        t = np.einsum("ij,ij->i", cur - prev, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-18)
-        target = prev + np.clip(t, 0.0, 1.0)[:, None] * chord
+    target = _target(prev, cur, nxt, mode)
     step = target - cur
     gain = _two(prev, cur, nxt) - _two(prev, target, nxt)
     pending = np.flatnonzero(gain > 1e-3)  # moves worth less than a millimetre are not tried
@@ -287,11 +319,7 @@ def _move_vertices(
         if len(pending) == 0:
             break
         cand = np.clip(cur[pending] + scale * step[pending], lo, hi)
-        a = np.concatenate([prev[pending], cand])
-        b = np.concatenate([cand, nxt[pending]])
-        req = need[pk[pending]]
-        ok2 = world.segment_is_clear(a, b, np.concatenate([req, req]), resolution=RESOLUTION)
-        ok = ok2[: len(pending)] & ok2[len(pending) :]
+        ok = _both_clear(world, prev[pending], cand, nxt[pending], need[pk[pending]])
         done = pending[ok]
         x[pk[done], pv[done]] = cand[ok]
         moved[pk[done]] = True
@@ -301,6 +329,47 @@ def _move_vertices(
         scale /= 4.0
     stuck[pk[pending], pv[pending], mode] = True
     return moved
+
+
+def _movable(x: FloatArray, count: IntArray, active: NDArray[np.bool_], stuck: NDArray[np.bool_], parity: int,
+             mode: int) -> tuple[IntArray, IntArray]:
+    """(path, vertex) indices of the interior vertices of one parity on active paths, not stuck for this move."""
+    v = np.arange(x.shape[1])
+    mask = (
+        (v[None, :] >= 1)
+        & (v[None, :] <= count[:, None] - 2)
+        & (v[None, :] % 2 == parity)
+        & active[:, None]
+        & ~stuck[:, :, mode]
+    )
+    pk, pv = np.nonzero(mask)
+    return pk, pv
+
+
+def _target(prev: FloatArray, cur: FloatArray, nxt: FloatArray, mode: int) -> FloatArray:
+    """Where each vertex would go: (0) the altitude on the line between its neighbours at its horizontal
+    position's share of the way, or (1) the closest point of the chord between its neighbours."""
+    if mode == 0:
+        h1 = np.linalg.norm(cur[:, :2] - prev[:, :2], axis=1)
+        h2 = np.linalg.norm(nxt[:, :2] - cur[:, :2], axis=1)
+        w = np.where(h1 + h2 > 1e-9, h1 / np.maximum(h1 + h2, 1e-9), 0.5)
+        target = cur.copy()
+        target[:, 2] = prev[:, 2] + w * (nxt[:, 2] - prev[:, 2])
+        return target
+    chord = nxt - prev
+    t = np.einsum("ij,ij->i", cur - prev, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-18)
+    out: FloatArray = prev + np.clip(t, 0.0, 1.0)[:, None] * chord
+    return out
+
+
+def _both_clear(world: World, prev: FloatArray, cand: FloatArray, nxt: FloatArray,
+                need: FloatArray) -> NDArray[np.bool_]:
+    """Whether both segments through each candidate vertex keep their clearance (one certified query)."""
+    n = len(cand)
+    ok2 = world.segment_is_clear(np.concatenate([prev, cand]), np.concatenate([cand, nxt]),
+                                 np.concatenate([need, need]), resolution=RESOLUTION)
+    out: NDArray[np.bool_] = ok2[:n] & ok2[n:]
+    return out
 
 
 def _two(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:

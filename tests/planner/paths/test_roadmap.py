@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -114,29 +115,36 @@ def test_refine_never_lengthens_and_keeps_the_clearance(inner: list[tuple[float,
 
 
 def _all_pairs_seeds(rm: Any, points: np.ndarray, att: Any, pairs: np.ndarray) -> list[np.ndarray | None]:
-    """The seeds as they were computed before the per-source search: Dijkstra from every corner (V x V),
-    then per pair the best attachment of each end over the corner distances."""
+    """The seeds as they were computed before the search from the attached corners: Dijkstra from every
+    corner (V x V), then per source the best attachment to each corner, per pair the best attachment of q."""
     from scipy.sparse.csgraph import dijkstra
 
     dist, pred = dijkstra(rm.graph, directed=False, return_predecessors=True)
-    out: list[np.ndarray | None] = []
-    for p, q in pairs.tolist():
-        total = att.weight[p][:, None] + dist[att.corner[p]][:, att.corner[q]] + att.weight[q][None, :]
-        i, j = np.unravel_index(np.argmin(total), total.shape)
-        if not math.isfinite(total[i, j]):
-            out.append(None)
-            continue
-        c1, c2 = int(att.corner[p, i]), int(att.corner[q, j])
-        chain = [c2]
-        while chain[-1] != c1:
-            chain.append(int(pred[c1, chain[-1]]))
-        out.append(np.vstack([points[p], rm.corners[chain[::-1]], points[q]]))
+    out: list[np.ndarray | None] = [None] * len(pairs)
+    for p in np.unique(pairs[:, 0]):
+        rows = np.flatnonzero(pairs[:, 0] == p)
+        via_dist = att.weight[p][:, None] + dist[att.corner[p]]
+        via = np.argmin(via_dist, axis=0)
+        reach = via_dist[via, np.arange(via_dist.shape[1])]
+        q = pairs[rows, 1]
+        total = reach[att.corner[q]] + att.weight[q]
+        k2 = np.argmin(total, axis=1)
+        for r, k in enumerate(rows):
+            if not math.isfinite(total[r, k2[r]]):
+                continue
+            c2 = int(att.corner[q[r], k2[r]])
+            c1 = int(att.corner[p, via[c2]])
+            chain = [c2]
+            while chain[-1] != c1:
+                chain.append(int(pred[c1, chain[-1]]))
+            out[k] = np.vstack([points[p], rm.corners[chain[::-1]], points[q[r]]])
     return out
 
 
-def test_the_per_source_search_gives_the_all_pairs_seeds() -> None:
-    """Same shortest chains as Dijkstra from every corner, on a small world with every pair of 8 nodes
-    (irregular obstacles and node positions: no two chains of equal length to break a tie between)."""
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_the_search_from_the_attached_corners_gives_the_all_pairs_seeds(symmetric: bool) -> None:
+    """Same seeds as Dijkstra from every corner, for every pair of 8 nodes: among irregular obstacles, and
+    around symmetric boxes where equal chains tie (the tie broken the same way)."""
     rng = np.random.default_rng(7)
     obstacles: list[dict[str, Any]] = [
         {"kind": "box", "min": [120, 90, 0], "max": [170, 230, 70]},
@@ -145,6 +153,9 @@ def test_the_per_source_search_gives_the_all_pairs_seeds() -> None:
         {"kind": "prism", "polygon": [[60, 280], [140, 300], [110, 360]], "z_min": 0, "z_max": 55},
     ]
     nodes = [[20.0, 20.0, 10.0], *[[*rng.uniform(15, 385, 2), float(rng.uniform(5, 60))] for _ in range(7)]]
+    if symmetric:
+        obstacles = [{"kind": "box", "min": [180, 100 + 80 * i, 0], "max": [220, 140 + 80 * i, 100]} for i in range(3)]
+        nodes = [[100.0, 120.0 + 40 * i, 30.0] for i in range(4)] + [[300.0, 120.0 + 40 * i, 30.0] for i in range(4)]
     m = mission(obstacles, nodes)
     w = World.from_mission(m)
     pts = np.array(m.node_positions())
@@ -156,4 +167,4 @@ def test_the_per_source_search_gives_the_all_pairs_seeds() -> None:
     for a, b in zip(new, old, strict=True):
         assert (a is None) == (b is None)
         if a is not None and b is not None:
-            assert a.shape == b.shape and np.allclose(a, b)
+            assert a.shape == b.shape and np.array_equal(a, b)
