@@ -203,13 +203,16 @@ TERRAIN_SPACING = 10  # metres: ArduPilot's terrain grid, fine enough for the 25
 @pytest.mark.timeout(900)
 def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_path: Path,
                                                                           sitl_fleet: FleetFactory) -> None:
-    """ArduCopter gets its terrain from the GCS (TERRAIN_REQUEST -> TERRAIN_DATA from the mission's DEM, on its
-    third serial port, the stream asked for by the server itself), confirms it (TERRAIN_CHECK -> TERRAIN_REPORT,
-    nothing pending), accepts and flies the items in MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: judged as above on its
-    own GLOBAL_POSITION_INT. Its stock parameters but TERRAIN_SPACING: no stream-rate parameter is set."""
+    """ArduCopter gets its terrain from the product's upload (``upload_fleet`` of a terrain-frame mission: the
+    TerrainServer of the mission's DEM on the upload's own link, the TERRAIN_REQUEST stream asked for by the
+    server itself, nothing written before TERRAIN_CHECK -> TERRAIN_REPORT shows data at every item), accepts and
+    flies the items in MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: judged as above on its own GLOBAL_POSITION_INT. Its stock
+    parameters but TERRAIN_SPACING: no stream-rate parameter is set. The upload's link closes when it is done; the
+    flight's terrain is served as ``gcs fly`` would have to (not wired yet): by hand, on the third serial port,
+    started only after the upload so the upload's own serving is what the vehicle's data came from."""
     import threading
 
-    from gcs.mavlink.altitude import TERRAIN_FRAME, describe, vehicle_terrain_refusal
+    from gcs.mavlink.altitude import TERRAIN_FRAME, describe
     from gcs.mavlink.terrain_data import TerrainServer
     from gcs.mavlink.transport import open_transport
     from planner.world.terrain import Heightfield
@@ -228,38 +231,27 @@ def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_pa
     base = BASE_PORT + 40
     fleet = sitl_fleet("ardupilot", 1, home=home, first_instance=FIRST_INSTANCE + 5, base_port=base,
                        params={"TERRAIN_ENABLE": 1, "TERRAIN_SPACING": TERRAIN_SPACING})
+    links = {up.uav: link_of(fleet, 0, "ardupilot", base)}
+    t_upload = time.monotonic()
+    res = upload_fleet(plan, mission, links, UploadOptions(build=build, fence=False, rally=False, ceiling=False,
+                                                           terrain_timeout=120.0))[up.uav]
+    t_upload = time.monotonic() - t_upload
+    got: dict[str, Any] = {
+        "autopilot_build": os.environ.get("ARDUPILOT_SITL"), "terrain_spacing": TERRAIN_SPACING,
+        "upload": {"state": res.state.value, "error": res.error, "seconds": round(t_upload, 1),
+                   "terrain_notes": [n for n in res.notes if n.startswith("terrain:")]},
+        "altitude_reference": describe(mission, build.altitude_frame, home[2]),
+    }
+    print(json.dumps(got))
+    assert res.ok, (res.state, res.error, got)
+    served = got["upload"]["terrain_notes"]
+    assert served and " 0 TERRAIN_DATA blocks" not in served[0], got  # the upload itself served the DEM
     assert mission.terrain is not None and mission.terrain.grid is not None
     server = TerrainServer.of(frame, Heightfield.from_grid(mission.terrain.grid))
     terrain_link = open_transport(f"udpin://127.0.0.1:{base + 2}")  # ArduCopter's --serial2 sends here
     stop = threading.Event()
     server.serve(terrain_link, stop)
     try:
-        points = [frame.to_geodetic(np.asarray(tk.position)) for tk in mission.tasks]
-        reports: list[Any] = []
-        t_wait = time.monotonic()
-        deadline = t_wait + 120
-        while time.monotonic() < deadline:
-            reports = [server.check(terrain_link, float(p[0]), float(p[1])) for p in points]
-            if all(vehicle_terrain_refusal(r) is None for r in reports):
-                break
-            time.sleep(1.0)
-        t_wait = time.monotonic() - t_wait
-        refusals = [vehicle_terrain_refusal(r) for r in reports]
-        got: dict[str, Any] = {
-            "autopilot_build": os.environ.get("ARDUPILOT_SITL"), "terrain_spacing": TERRAIN_SPACING,
-            "stream_acked": server.stream_acked, "stream_asks": server.stream_asks, "terrain_wait_s": round(t_wait, 1),
-            "requests": server.requests, "blocks_sent": server.blocks_sent, "uncovered": server.uncovered,
-            "reports": [None if r is None else {"spacing": r.spacing, "pending": r.pending, "loaded": r.loaded,
-                                                "terrain_height": round(r.terrain_height, 2)} for r in reports],
-            "dem_at_tasks": [round(float(server.ground(np.array([p[0]]), np.array([p[1]]))[0]), 2) for p in points],
-            "altitude_reference": describe(mission, build.altitude_frame, home[2]),
-        }
-        print(json.dumps(got))
-        assert refusals == [None] * len(points), (refusals, got)
-        links = {up.uav: link_of(fleet, 0, "ardupilot", base)}
-        res = upload_fleet(plan, mission, links, UploadOptions(build=build, fence=False, rally=False,
-                                                               ceiling=False))[up.uav]
-        assert res.ok, (res.state, res.error)
         start_when_ready(plan, mission, links, SPEEDUP)
         vehicle = fleet.vehicles[0]
         wait_landed(vehicle, 1.6 * up.trajectory.t[-1] / SPEEDUP + 60)
@@ -274,7 +266,7 @@ def test_the_terrain_frame_is_flown_with_terrain_data_served_from_the_dem(tmp_pa
     got.update({"flown": height_above_dem(dem, mission, lla[air]),
                 "task_miss_m": {tid: round(float(np.linalg.norm(local - tasks[tid], axis=1).min()), 2)
                                 for tid in up.tasks},
-                "requests_after_flight": server.requests, "blocks_sent_after_flight": server.blocks_sent})
+                "flight_requests_served": server.requests, "flight_blocks_sent": server.blocks_sent})
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / "flight_terrain_frame_ardupilot.json").write_text(json.dumps(got, indent=2))
     print(json.dumps(got))
