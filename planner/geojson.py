@@ -87,9 +87,13 @@ def _rings_of(geometry: dict[str, Any]) -> list[list[Any]] | None:
 
 def _ring_ok(ring: object) -> bool:
     return isinstance(ring, list) and len(ring) >= 3 and all(
-        isinstance(c, list) and len(c) >= 2 and all(_number(v) is not None and not isinstance(v, str) for v in c[:2])
-        for c in ring
+        isinstance(c, list) and len(c) >= 2 and _coordinate(c[0]) and _coordinate(c[1]) for c in ring
     )
+
+
+def _coordinate(v: object) -> bool:
+    """A JSON number (not a bool, not a string), finite: what a GeoJSON position holds."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _without_holes(poly: Polygon) -> list[Polygon]:
