@@ -5,11 +5,12 @@ a stored path depends only on the world, the class, its endpoints and the settin
 database is keyed by). Nodes are the corners of every obstacle's footprint grown by the planning
 clearance (margin + extra clearance), at several altitudes between the obstacle's bottom and top,
 on its roof and, for an elevated obstacle, under it. Edges join each corner to its nearest
-neighbours, each certified by an exact segment-clearance query; one Dijkstra search from every
-corner (scipy.sparse.csgraph) gives all shortest corner-to-corner paths at once. A mission node is
-attached to its nearest corners by certified edges, and the seed of a pair (p, q) is the best
-p -> corner -> ... -> corner -> q chain. ``refine`` then pulls it taut against the inflated
-obstacles (a certified local shortening).
+neighbours, each certified by an exact segment-clearance query. A mission node is attached to its
+nearest corners by certified edges, and the seed of a pair (p, q) is the best
+p -> corner -> ... -> corner -> q chain, from Dijkstra searches (scipy.sparse.csgraph) started only
+at the corners the pairs' sources attach to (a mission with a few nodes pays for a few hundred
+searches, not one from every corner). ``refine`` then pulls it taut against the inflated obstacles
+(a certified local shortening).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from planner.world import World
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-ALL_PAIRS_MAX = 3000  # corners up to which every corner-to-corner shortest path is precomputed (V x V)
+ALL_PAIRS_MAX = 3000  # corners up to which the seeds search from the sources' attached corners (K x V rows)
 RESOLUTION = 0.01  # metres: a move or edge within 1 cm of its clearance is refused (conservative, cheap)
 
 
@@ -46,24 +47,14 @@ class RoadmapSettings:
 
 @dataclass(frozen=True)
 class Roadmap:
-    """Corner nodes (V, 3), all-pairs shortest corner distances and Dijkstra predecessors."""
+    """Corner nodes (V, 3) and the certified corner graph (edge weights: lengths)."""
 
     corners: FloatArray
     clearance: float
     ceiling: float
     settings: RoadmapSettings
-    distance: FloatArray  # (V, V); (0, 0) for a big roadmap, searched from the mission's nodes instead
-    predecessor: NDArray[np.int32]  # (V, V), -9999 where unreachable
+    graph: csr_matrix  # (V, V)
     n_edges: int
-    graph: csr_matrix | None = None  # the corner graph, kept where all pairs are not precomputed
-
-    def chain(self, c1: int, c2: int) -> list[int]:
-        """Corner indices of the shortest corner path c1 -> c2 (both included)."""
-        out = [c2]
-        pred = self.predecessor[c1]
-        while out[-1] != c1:
-            out.append(int(pred[out[-1]]))
-        return out[::-1]
 
 
 @dataclass(frozen=True)
@@ -110,7 +101,9 @@ def corner_nodes(world: World, clearance: float, ceiling: float, settings: Roadm
     lo, hi = world.bounds_min.copy(), world.bounds_max.copy()
     hi[2] = min(hi[2], ceiling)
     nodes = nodes[np.all((nodes >= lo) & (nodes <= hi), axis=1)]
-    return nodes[world.clearance(nodes) >= clearance]
+    # Each node as a zero-length segment: the capped query looks only at pieces within the clearance, where
+    # ``clearance`` would search for the nearest one (over a DEM's ground layers, 8x the CPU for the same nodes).
+    return nodes[world.segment_is_clear(nodes, nodes, clearance)]
 
 
 def build_roadmap(
@@ -120,15 +113,7 @@ def build_roadmap(
     corners = corner_nodes(world, clearance, ceiling, settings)
     v = len(corners)
     if v < 2:
-        return Roadmap(
-            corners,
-            clearance,
-            ceiling,
-            settings,
-            np.full((v, v), np.inf),
-            np.full((v, v), -9999, dtype=np.int32),
-            0,
-        )
+        return Roadmap(corners, clearance, ceiling, settings, csr_matrix((v, v)), 0)
     k = min(settings.neighbours + 1, v)
     _, nn = cKDTree(corners).query(corners, k=k)
     cand = np.sort(np.column_stack([np.repeat(np.arange(v), k), np.asarray(nn).reshape(-1)]), axis=1)
@@ -137,21 +122,7 @@ def build_roadmap(
     edges = cand[ok]
     length = np.maximum(np.linalg.norm(corners[edges[:, 0]] - corners[edges[:, 1]], axis=1), 1e-9)
     graph = coo_matrix((length, (edges[:, 0], edges[:, 1])), shape=(v, v)).tocsr()
-    if v > ALL_PAIRS_MAX:
-        # A city district: V x V would not fit; seed_paths searches from the mission's nodes instead.
-        empty = np.zeros((0, 0))
-        return Roadmap(corners, clearance, ceiling, settings, empty, np.zeros((0, 0), dtype=np.int32),
-                       len(edges), graph)
-    dist, pred = dijkstra(graph, directed=False, return_predecessors=True)
-    return Roadmap(
-        corners,
-        clearance,
-        ceiling,
-        settings,
-        np.asarray(dist, dtype=np.float64),
-        np.asarray(pred, dtype=np.int32),
-        len(edges),
-    )
+    return Roadmap(corners, clearance, ceiling, settings, graph, len(edges))
 
 
 def attach(world: World, roadmap: Roadmap, points: FloatArray, point_clearance: FloatArray) -> Attachment:
@@ -182,53 +153,68 @@ def seed_paths(
 
     For each source p, ``reach[c] = min over p's attachments c1 of w(p, c1) + D[c1, c]`` is one
     (attach x V) min; the pair's best chain then is ``min over q's attachments c2 of reach[c2] + w(c2, q)``.
+    D's rows are searched only from the corners the sources attach to (Dijkstra from each, the same rows
+    as from every corner, ties included); on a big roadmap, from the sources themselves.
     """
     out: list[FloatArray | None] = [None] * len(pairs)
     if att.corner.shape[1] == 0 or len(pairs) == 0:
         return out
-    if roadmap.graph is not None:
+    if len(roadmap.corners) > ALL_PAIRS_MAX:
         return _seed_paths_from_nodes(roadmap, points, att, pairs)
-    for p in np.unique(pairs[:, 0]):
+    sources = np.unique(pairs[:, 0])
+    starts = np.unique(att.corner[sources][np.isfinite(att.weight[sources])])
+    dist, pred = dijkstra(roadmap.graph, directed=False, indices=starts, return_predecessors=True)
+    row = np.full(len(roadmap.corners), -1, dtype=np.int64)
+    row[starts] = np.arange(len(starts))
+    for p in sources:
         rows = np.flatnonzero(pairs[:, 0] == p)
-        via_dist = att.weight[p][:, None] + roadmap.distance[att.corner[p]]  # (K, V)
+        reach_from = np.full((att.corner.shape[1], len(roadmap.corners)), np.inf)
+        finite = np.isfinite(att.weight[p])
+        reach_from[finite] = dist[row[att.corner[p, finite]]]
+        via_dist = att.weight[p][:, None] + reach_from  # (K, V)
         via = np.argmin(via_dist, axis=0)
         reach = via_dist[via, np.arange(via_dist.shape[1])]
         q = pairs[rows, 1]
         total = reach[att.corner[q]] + att.weight[q]  # (rows, K)
         k2 = np.argmin(total, axis=1)
         best = total[np.arange(len(rows)), k2]
-        for r, row in enumerate(rows):
+        for r, k in enumerate(rows):
             if not math.isfinite(best[r]):
                 continue
             c2 = int(att.corner[q[r], k2[r]])
             c1 = int(att.corner[p, via[c2]])
-            chain = roadmap.chain(c1, c2)
-            out[row] = np.vstack([points[p], roadmap.corners[chain], points[q[r]]])
+            chain = _chain(pred[row[c1]], c1, c2)
+            out[k] = np.vstack([points[p], roadmap.corners[chain], points[q[r]]])
     return out
+
+
+def _chain(pred: NDArray[np.int32], c1: int, c2: int) -> list[int]:
+    """Corner indices of the shortest corner path c1 -> c2 (both included), from c1's predecessor row."""
+    out = [c2]
+    while out[-1] != c1:
+        out.append(int(pred[out[-1]]))
+    return out[::-1]
 
 
 def _seed_paths_from_nodes(roadmap: Roadmap, points: FloatArray, att: Attachment, pairs: IntArray) -> list[
     FloatArray | None
 ]:
-    """``seed_paths`` on a big roadmap: one Dijkstra search from each source node instead of all pairs.
+    """``seed_paths`` on a big roadmap: one Dijkstra search from each source node instead of its attachments.
 
     The graph gets every mission node twice, as a source (edges out to its attachments only) and as a
     sink (edges in only), so a chain never passes through another node: the same best
-    p -> corner -> ... -> corner -> q chain as the all-pairs form.
+    p -> corner -> ... -> corner -> q chain (a tie between equal chains may be broken otherwise).
     """
-    assert roadmap.graph is not None
     v, n = len(roadmap.corners), len(points)
     g = roadmap.graph.tocoo()
-    rows, cols, w = [g.row, g.col], [g.col, g.row], [g.data, g.data]
     ok = np.isfinite(att.weight)
     node, slot = np.nonzero(ok)
     corner = att.corner[node, slot]
     weight = np.maximum(att.weight[node, slot], 1e-9)
-    rows += [v + node, corner]
-    cols += [corner, v + n + node]
-    w += [weight, weight]
+    rows = np.concatenate([g.row, g.col, v + node, corner])
+    cols = np.concatenate([g.col, g.row, corner, v + n + node])
     size = v + 2 * n
-    graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
+    graph = coo_matrix((np.concatenate([g.data, g.data, weight, weight]), (rows, cols)), shape=(size, size))
     sources = np.unique(pairs[:, 0])
     dist, pred = dijkstra(graph.tocsr(), directed=True, indices=v + sources, return_predecessors=True)
     row_of = {int(p): r for r, p in enumerate(sources)}
@@ -319,29 +305,12 @@ def _move_vertices(
 
     Returns which paths moved; updates ``stuck`` (vertex, move) flags.
     """
-    v = np.arange(x.shape[1])
-    mask = (
-        (v[None, :] >= 1)
-        & (v[None, :] <= count[:, None] - 2)
-        & (v[None, :] % 2 == parity)
-        & active[:, None]
-        & ~stuck[:, :, mode]
-    )
-    pk, pv = np.nonzero(mask)
     moved = np.zeros(len(x), dtype=bool)
+    pk, pv = _movable(x, count, active, stuck, parity, mode)
     if len(pk) == 0:
         return moved
     prev, cur, nxt = x[pk, pv - 1], x[pk, pv], x[pk, pv + 1]
-    if mode == 0:
-        h1 = np.linalg.norm(cur[:, :2] - prev[:, :2], axis=1)
-        h2 = np.linalg.norm(nxt[:, :2] - cur[:, :2], axis=1)
-        w = np.where(h1 + h2 > 1e-9, h1 / np.maximum(h1 + h2, 1e-9), 0.5)
-        target = cur.copy()
-        target[:, 2] = prev[:, 2] + w * (nxt[:, 2] - prev[:, 2])
-    else:
-        chord = nxt - prev
-        t = np.einsum("ij,ij->i", cur - prev, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-18)
-        target = prev + np.clip(t, 0.0, 1.0)[:, None] * chord
+    target = _target(prev, cur, nxt, mode)
     step = target - cur
     gain = _two(prev, cur, nxt) - _two(prev, target, nxt)
     pending = np.flatnonzero(gain > 1e-3)  # moves worth less than a millimetre are not tried
@@ -350,11 +319,7 @@ def _move_vertices(
         if len(pending) == 0:
             break
         cand = np.clip(cur[pending] + scale * step[pending], lo, hi)
-        a = np.concatenate([prev[pending], cand])
-        b = np.concatenate([cand, nxt[pending]])
-        req = need[pk[pending]]
-        ok2 = world.segment_is_clear(a, b, np.concatenate([req, req]), resolution=RESOLUTION)
-        ok = ok2[: len(pending)] & ok2[len(pending) :]
+        ok = _both_clear(world, prev[pending], cand, nxt[pending], need[pk[pending]])
         done = pending[ok]
         x[pk[done], pv[done]] = cand[ok]
         moved[pk[done]] = True
@@ -364,6 +329,47 @@ def _move_vertices(
         scale /= 4.0
     stuck[pk[pending], pv[pending], mode] = True
     return moved
+
+
+def _movable(x: FloatArray, count: IntArray, active: NDArray[np.bool_], stuck: NDArray[np.bool_], parity: int,
+             mode: int) -> tuple[IntArray, IntArray]:
+    """(path, vertex) indices of the interior vertices of one parity on active paths, not stuck for this move."""
+    v = np.arange(x.shape[1])
+    mask = (
+        (v[None, :] >= 1)
+        & (v[None, :] <= count[:, None] - 2)
+        & (v[None, :] % 2 == parity)
+        & active[:, None]
+        & ~stuck[:, :, mode]
+    )
+    pk, pv = np.nonzero(mask)
+    return pk, pv
+
+
+def _target(prev: FloatArray, cur: FloatArray, nxt: FloatArray, mode: int) -> FloatArray:
+    """Where each vertex would go: (0) the altitude on the line between its neighbours at its horizontal
+    position's share of the way, or (1) the closest point of the chord between its neighbours."""
+    if mode == 0:
+        h1 = np.linalg.norm(cur[:, :2] - prev[:, :2], axis=1)
+        h2 = np.linalg.norm(nxt[:, :2] - cur[:, :2], axis=1)
+        w = np.where(h1 + h2 > 1e-9, h1 / np.maximum(h1 + h2, 1e-9), 0.5)
+        target = cur.copy()
+        target[:, 2] = prev[:, 2] + w * (nxt[:, 2] - prev[:, 2])
+        return target
+    chord = nxt - prev
+    t = np.einsum("ij,ij->i", cur - prev, chord) / np.maximum(np.einsum("ij,ij->i", chord, chord), 1e-18)
+    out: FloatArray = prev + np.clip(t, 0.0, 1.0)[:, None] * chord
+    return out
+
+
+def _both_clear(world: World, prev: FloatArray, cand: FloatArray, nxt: FloatArray,
+                need: FloatArray) -> NDArray[np.bool_]:
+    """Whether both segments through each candidate vertex keep their clearance (one certified query)."""
+    n = len(cand)
+    ok2 = world.segment_is_clear(np.concatenate([prev, cand]), np.concatenate([cand, nxt]),
+                                 np.concatenate([need, need]), resolution=RESOLUTION)
+    out: NDArray[np.bool_] = ok2[:n] & ok2[n:]
+    return out
 
 
 def _two(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:

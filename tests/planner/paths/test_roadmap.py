@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -111,3 +112,59 @@ def test_refine_never_lengthens_and_keeps_the_clearance(inner: list[tuple[float,
     assert np.array_equal(out[0], line[0]) and np.array_equal(out[-1], line[-1])
     if need > 0:
         assert w.segment_clearance(out[:-1], out[1:]).min() >= need - 1e-9
+
+
+def _all_pairs_seeds(rm: Any, points: np.ndarray, att: Any, pairs: np.ndarray) -> list[np.ndarray | None]:
+    """The seeds as they were computed before the search from the attached corners: Dijkstra from every
+    corner (V x V), then per source the best attachment to each corner, per pair the best attachment of q."""
+    from scipy.sparse.csgraph import dijkstra
+
+    dist, pred = dijkstra(rm.graph, directed=False, return_predecessors=True)
+    out: list[np.ndarray | None] = [None] * len(pairs)
+    for p in np.unique(pairs[:, 0]):
+        rows = np.flatnonzero(pairs[:, 0] == p)
+        via_dist = att.weight[p][:, None] + dist[att.corner[p]]
+        via = np.argmin(via_dist, axis=0)
+        reach = via_dist[via, np.arange(via_dist.shape[1])]
+        q = pairs[rows, 1]
+        total = reach[att.corner[q]] + att.weight[q]
+        k2 = np.argmin(total, axis=1)
+        for r, k in enumerate(rows):
+            if not math.isfinite(total[r, k2[r]]):
+                continue
+            c2 = int(att.corner[q[r], k2[r]])
+            c1 = int(att.corner[p, via[c2]])
+            chain = [c2]
+            while chain[-1] != c1:
+                chain.append(int(pred[c1, chain[-1]]))
+            out[k] = np.vstack([points[p], rm.corners[chain[::-1]], points[q[r]]])
+    return out
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_the_search_from_the_attached_corners_gives_the_all_pairs_seeds(symmetric: bool) -> None:
+    """Same seeds as Dijkstra from every corner, for every pair of 8 nodes: among irregular obstacles, and
+    around symmetric boxes where equal chains tie (the tie broken the same way)."""
+    rng = np.random.default_rng(7)
+    obstacles: list[dict[str, Any]] = [
+        {"kind": "box", "min": [120, 90, 0], "max": [170, 230, 70]},
+        {"kind": "box", "min": [230, 200, 0], "max": [290, 240, 100]},
+        {"kind": "cylinder", "center": [210, 110], "radius": 28, "z_min": 0, "z_max": 100},
+        {"kind": "prism", "polygon": [[60, 280], [140, 300], [110, 360]], "z_min": 0, "z_max": 55},
+    ]
+    nodes = [[20.0, 20.0, 10.0], *[[*rng.uniform(15, 385, 2), float(rng.uniform(5, 60))] for _ in range(7)]]
+    if symmetric:
+        obstacles = [{"kind": "box", "min": [180, 100 + 80 * i, 0], "max": [220, 140 + 80 * i, 100]} for i in range(3)]
+        nodes = [[100.0, 120.0 + 40 * i, 30.0] for i in range(4)] + [[300.0, 120.0 + 40 * i, 30.0] for i in range(4)]
+    m = mission(obstacles, nodes)
+    w = World.from_mission(m)
+    pts = np.array(m.node_positions())
+    rm = build_roadmap(w, 6.0, 100.0)
+    att = attach(w, rm, pts, np.minimum(w.clearance(pts), 6.0))
+    pairs = np.array([(i, j) for i in range(len(pts)) for j in range(len(pts)) if i != j])
+    new, old = seed_paths(rm, pts, att, pairs), _all_pairs_seeds(rm, pts, att, pairs)
+    assert sum(s is not None and len(s) > 2 for s in new) >= 10  # pairs that really go round an obstacle
+    for a, b in zip(new, old, strict=True):
+        assert (a is None) == (b is None)
+        if a is not None and b is not None:
+            assert a.shape == b.shape and np.array_equal(a, b)
