@@ -267,53 +267,75 @@ def replan(
 
     ``states`` holds the vehicles' current states on the mission clock; every changed flight starts
     at the latest state time. A vehicle with no state, or one that has landed, keeps its plan and
-    takes no new task. ``path_store`` should be the one the plan was made with (then only the pairs
-    from the new start nodes are planned). Deterministic for the settings' seed.
+    takes no new task. A dropped vehicle's unserved tasks are those of its plan and its state's
+    ``remaining`` (a plan re-planned before has it idle). ``path_store`` should be the one the plan
+    was made with (then only the pairs from the new start nodes are planned). Every unserved task of
+    the pool ends on a route or in ``unplaceable`` with its reason. Deterministic for the settings' seed.
     """
     s = merged(settings or PlannerSettings(), mission.planner)
-    opts = options or ReplanOptions()
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     world = World.from_mission(mission)
     prob = _problem(mission, plan, states, dropped, world, s.smoothing.sample_dt)
     if not prob.candidates or not prob.pool:
         return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
-
     t = time.perf_counter()
-    store = path_store if path_store is not None else MemoryPathStore()
-    pairwise = _stage1(prob, plan, world, s, store)
+    pairwise = _stage1(prob, plan, world, s, path_store if path_store is not None else MemoryPathStore())
     timings["stage1"] = time.perf_counter() - t
-    base = _instance(prob, pairwise)
-    limit = opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
-
-    warnings: list[str] = []
-    frozen: dict[int, str] = {}  # candidates kept on their old plan, and why
-    while True:
-        instance, routes, lost, smoothed, over = _route_and_smooth(
-            base, prob, pairwise, world, frozen, s, opts, limit, timings, warnings)
-        for c, sm in over.items():
-            frozen[c] = (f"the re-planned route of {prob.candidates[c]} took {sm.duration:.1f} s after smoothing, "
-                         f"over its endurance left {instance.budget[c]:.1f} s")
-        if over:
-            continue
-        t = time.perf_counter()
-        schedule = _deconflict(plan, prob, smoothed, s.smoothing.min_separation, s.smoothing.sample_dt,
-                               [float(b) for b in instance.budget])
-        timings["deconfliction"] = timings.get("deconfliction", 0.0) + time.perf_counter() - t
-        if not schedule.failed:
-            break
-        frozen.update(schedule.failed)
-    for c, why in frozen.items():
-        warnings.append(f"re-plan: {prob.candidates[c]} keeps its plan: {why}")
-    ids = prob.ids
+    rounds = _Rounds(plan, prob, pairwise, world, s, options or ReplanOptions(), timings)
+    instance, routes, lost, smoothed, schedule = rounds.settle()
     for x, why in lost.items():
-        prob.unplaceable[ids[x]] = why
+        prob.unplaceable[prob.ids[x]] = why
     new_plans = {prob.candidates[c]: _uav_plan(prob, instance, c, routes[c], sm, schedule.wait.get(c, 0.0),
                                                  s.smoothing.sample_dt) for c, sm in smoothed.items()}
-    reassigned = {ids[x]: prob.candidates[c] for c, r in enumerate(routes) for x in r[1:-1]
-                  if ids[x] not in prob.states[prob.candidates[c]].remaining}
-    return _finish(plan, prob, new_plans, warnings, reassigned, timings, t0, evaluate_routes(instance, routes),
-                   schedule.min_separation)
+    reassigned = {prob.ids[x]: prob.candidates[c] for c, r in enumerate(routes) for x in r[1:-1]
+                  if prob.ids[x] not in prob.states[prob.candidates[c]].remaining}
+    return _finish(plan, prob, new_plans, rounds.warnings, reassigned, timings, t0,
+                   evaluate_routes(instance, routes), schedule.min_separation)
+
+
+@dataclass
+class _Rounds:
+    """Stage 2, stage 3 and deconfliction of the changed routes, again with more vehicles kept on their
+    plans (``frozen``) while a changed route breaks its endurance left or finds no separation-keeping wait."""
+
+    plan: Plan
+    prob: _Problem
+    pairwise: _Stage1
+    world: World
+    s: PlannerSettings
+    opts: ReplanOptions
+    timings: dict[str, float]
+    warnings: list[str] = field(default_factory=list)
+    frozen: dict[int, str] = field(default_factory=dict)  # candidates kept on their old plan, and why
+
+    def settle(self) -> tuple[FleetProblem, list[list[int]], dict[int, str], dict[int, _Smoothed | None], _Schedule]:
+        """(instance, routes, tasks left out with why, smoothed changed routes, their schedule)."""
+        base = _instance(self.prob, self.pairwise)
+        limit = self.opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
+        while True:
+            instance, routes, lost, smoothed, over = _route_and_smooth(
+                base, self.prob, self.pairwise, self.world, self.frozen, self.s, self.opts, limit, self.timings,
+                self.warnings)
+            for c, sm in over.items():
+                self.frozen[c] = (f"the re-planned route of {self.prob.candidates[c]} took {sm.duration:.1f} s "
+                                  f"after smoothing, over its endurance left {instance.budget[c]:.1f} s")
+            if over:
+                continue
+            schedule = self._deconflict(smoothed, [float(b) for b in instance.budget])
+            if not schedule.failed:
+                break
+            self.frozen.update(schedule.failed)
+        for c, why in self.frozen.items():
+            self.warnings.append(f"re-plan: {self.prob.candidates[c]} keeps its plan: {why}")
+        return instance, routes, lost, smoothed, schedule
+
+    def _deconflict(self, smoothed: Mapping[int, _Smoothed | None], budget: list[float]) -> _Schedule:
+        t = time.perf_counter()
+        out = _deconflict(self.plan, self.prob, smoothed, self.s.smoothing.min_separation,
+                          self.s.smoothing.sample_dt, budget)
+        self.timings["deconfliction"] = self.timings.get("deconfliction", 0.0) + time.perf_counter() - t
+        return out
 
 
 def _route_and_smooth(
@@ -365,7 +387,9 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
             continue
         candidates.append(u.id)
     owners = [*candidates, *sorted(dropped)]
-    wanted = {x for uid in owners if uid in by_uav for x in by_uav[uid].tasks if x not in served}
+    wanted = {x for uid in owners for x in (*(by_uav[uid].tasks if uid in by_uav else ()),
+                                            *(states[uid].remaining if uid in states else ()))
+              if x not in served}
     pool = [t.id for t in mission.tasks if t.id in wanted]
     index = {x: i + 1 for i, x in enumerate(pool)}
     tasks = {t.id: t for t in mission.tasks}
@@ -908,6 +932,10 @@ def _finish(plan: Plan, prob: _Problem, new_plans: dict[str, UavPlan], warnings:
             notes.append(f"re-plan: {up.uav} dropped out at t = {prob.now:.1f} s")
         else:
             uavs.append(up)
+    placed = {x for up in uavs if up.uav not in prob.dropped for x in up.tasks}
+    for x in prob.pool:  # every unserved task is on a route or reported: never lost in silence
+        if x not in placed:
+            prob.unplaceable.setdefault(x, "re-plan: on no vehicle's route after stage 2 (no reason given)")
     unplaceable = [Unassigned(task=x, reason=prob.unplaceable[x]) for x in prob.pool if x in prob.unplaceable]
     timings["total"] = time.perf_counter() - t0
     out = plan.model_copy(update={

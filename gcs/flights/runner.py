@@ -36,6 +36,7 @@ from gcs.vehicles.hub import SharedLink, Tap, VehicleHub
 from planner.model import Mission, Plan, UavPlan
 
 if TYPE_CHECKING:
+    from planner.replan import Replan
     from planner.replan import VehicleState as PlanState
 
 log = logging.getLogger("gcs.flights")
@@ -124,6 +125,8 @@ class MissionFlight:
         self.replans: list[JsonObject] = []
         self._replan_lock = threading.Lock()
         self._dropped: set[str] = set()
+        self._pending: list[tuple[set[str], str, float]] = []  # drops waiting for the re-plan worker's next round
+        self._replanning = False
 
     def _task_items(self, uav: str, autopilot: Autopilot, speeds: str) -> dict[str, int]:
         """Task id -> the seq of its mission item (the built mission the checks verified on the vehicle)."""
@@ -251,7 +254,8 @@ class MissionFlight:
                 self._take_reports(now)
                 for uav, v in self.vehicles.items():
                     self._observe(uav, v, tau, now)
-                done = all(v.phase in FINAL_PHASES for v in self.vehicles.values()) and not self._replan_lock.locked()
+                done = (all(v.phase in FINAL_PHASES for v in self.vehicles.values()) and not self._replanning
+                        and not self._replan_lock.locked())
             if now - last_persist >= 1.0 or done:
                 last_persist = now
                 self._flush()
@@ -292,6 +296,9 @@ class MissionFlight:
             self._lost_reported.discard(uav)
             v.phase = "airborne" if st.armed else "landed"
             self._event(uav, "link_back", "HEARTBEAT again")
+            if uav in self._dropped and st.armed and v.abort is None:
+                v.abort = "rtl"
+                threading.Thread(target=self._recall, args=(uav, link), daemon=True).start()
         v.mode, v.armed, v.battery, v.mission_seq = st.mode, st.armed, st.battery_remaining, st.mission_seq
         if (st.battery_remaining is not None and st.battery_remaining < self.settings.battery_reserve
                 and v.phase == "airborne" and v.abort is None and self.replan_enabled):
@@ -431,6 +438,12 @@ class MissionFlight:
             self._drop(set(targets), f"aborted ({action})")
         return out
 
+    def _recall(self, uav: str, link: SharedLink) -> None:
+        """A dropped vehicle heard again in the air: its tasks are on the others' routes now, and their
+        deconfliction left it out, so it is sent home (RTL) rather than left to fly its old route."""
+        out = self._command_abort(uav, link, "rtl")
+        self._event(uav, "recalled", f"link back after its tasks were re-planned onto the others: {out}")
+
     def _command_abort(self, uav: str, link: SharedLink, action: AbortAction) -> str:
         """Mission mode: the vehicle switched to ``action`` by MAV_CMD_DO_SET_MODE on its shared link."""
         v = self.vehicles[uav]
@@ -446,20 +459,37 @@ class MissionFlight:
 
     # -- re-planning (planner.replan) --
     def _drop(self, uavs: set[str], why: str) -> None:
-        """Re-plan (in a thread of its own) the unserved tasks of vehicles that dropped out, when enabled."""
+        """Re-plan the unserved tasks of vehicles that dropped out, when enabled: in one worker thread, which
+        takes every drop that arrives while it re-plans into its next round (never a queue of stale re-plans)."""
         if not self.replan_enabled:
             return
-        new = uavs - self._dropped
-        if not new:
-            return
-        self._dropped |= new
-        threading.Thread(target=self._replan, args=(set(self._dropped), why, time.monotonic()),
-                         name=f"replan-{self.id[:8]}", daemon=True).start()
+        with self.lock:
+            new = uavs - self._dropped
+            if not new:
+                return
+            self._dropped |= new
+            self._pending.append((new, why, time.monotonic()))
+            if self._replanning:
+                return
+            self._replanning = True
+        threading.Thread(target=self._replan_rounds, name=f"replan-{self.id[:8]}", daemon=True).start()
+
+    def _replan_rounds(self) -> None:
+        while True:
+            with self.lock:
+                if not self._pending:
+                    self._replanning = False
+                    return
+                pending, self._pending = self._pending, []
+            new = set().union(*(p[0] for p in pending))
+            self._replan(new, "; ".join(dict.fromkeys(p[1] for p in pending)), min(p[2] for p in pending))
 
     def replan_now(self, dropped: set[str], why: str) -> JsonObject:
         """Re-plan synchronously (the bench and tests); returns the re-plan's record."""
-        self._dropped |= dropped
-        return self._replan(set(self._dropped), why, time.monotonic())
+        with self.lock:
+            new = dropped - self._dropped
+            self._dropped |= dropped
+        return self._replan(new, why, time.monotonic())
 
     def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, PlanState]]:
         """Mission time of the re-plan and every vehicle's state then (mission mode: as they report it now)."""
@@ -467,32 +497,42 @@ class MissionFlight:
         return tau, self._states(dropped, tau)
 
     def _states(self, dropped: set[str], tau: float) -> dict[str, PlanState]:
+        """The planner's view of every vehicle still flying and of every dropped one. A dropped vehicle is
+        always there (where it was last seen, else the depot): its ``remaining`` are the tasks it leaves."""
         from planner.replan import VehicleState as PlanState
 
         fleet = {u.id: u for u in self.mission.fleet}
+        depot = tuple(float(c) for c in self.mission.depot.position)
         out: dict[str, PlanState] = {}
         with self.lock:
             for uav, v in self.vehicles.items():
                 own = fleet.get(uav)
-                if own is None or v.position is None:
+                if own is None:
                     continue
-                if uav not in dropped and v.phase not in ("started", "airborne"):
+                if uav not in dropped and (v.position is None or v.phase not in ("started", "airborne")):
                     continue
+                p = v.position or list(depot)
                 used = max(0.0, tau - v.departure)
                 left = own.endurance - used
                 if v.battery is not None:
                     left = min(left, own.endurance * max(0.0, v.battery - self.settings.battery_reserve) / 100.0)
                 remaining = tuple(t for t in v.tasks if t not in v.reached)
-                out[uav] = PlanState(uav, (v.position[0], v.position[1], v.position[2]), tau, max(0.0, left),
-                                     frozenset(v.reached), remaining)
+                out[uav] = PlanState(uav, (p[0], p[1], p[2]), tau, max(0.0, left), frozenset(v.reached), remaining)
         return out
 
-    def _replan(self, dropped: set[str], why: str, since: float) -> JsonObject:
+    def _replan(self, new: set[str], why: str, since: float) -> JsonObject:
+        """One re-plan: every dropped vehicle out, the unserved tasks of the ``new`` ones re-placed; each changed
+        vehicle switched; every task left unflown by it (the planner's unplaceable, a failed switch) reported."""
         from planner.replan import replan
 
         with self._replan_lock:
-            tau = self.mission_time()
-            record: JsonObject = {"at": round(tau, 2), "why": why, "dropped": sorted(dropped)}
+            c0 = time.thread_time()
+            with self.lock:
+                dropped = set(self._dropped)
+                before = self._unserved()
+                orphaned = sorted(t for u in new for t in self.vehicles[u].tasks if t not in self.vehicles[u].reached)
+            record: JsonObject = {"at": round(self.mission_time(), 2), "why": why, "dropped": sorted(dropped),
+                                  "newly_dropped": sorted(new), "orphaned": orphaned}
             try:
                 path_store = None
                 if self.path_dir:
@@ -505,46 +545,84 @@ class MissionFlight:
             except Exception as exc:
                 log.exception("flight %s: re-plan failed", self.id)
                 record["error"] = f"re-plan failed: {exc}"
+                record["unplaceable"] = [{"task": t, "reason": record["error"]} for t in orphaned]
                 self._event(None, "replan_failed", record["error"])
                 self.replans.append(record)
                 return record
-            record.update(planned_s=round(time.monotonic() - since, 3), changed=list(result.changed),
-                          reassigned=dict(result.reassigned),
-                          unplaceable=[{"task": u.task, "reason": u.reason} for u in result.unplaceable])
-            new = {u.uav: u for u in result.plan.uavs}
+            record.update(planned_s=round(time.monotonic() - since, 3), timings=dict(result.timings),
+                          changed=list(result.changed))
+            new_plans = {u.uav: u for u in result.plan.uavs}
             uploads: dict[str, str] = {}
 
             def send(uav: str) -> None:
-                uploads[uav] = self._switch(uav, new[uav])
+                uploads[uav] = self._switch(uav, new_plans[uav])
 
             fly.in_threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
             record["uploads"] = uploads
             record["verified_s"] = round(time.monotonic() - since, 3)
-            ok = all(s == self.SWITCHED for s in uploads.values())
             with self.lock:
-                self.plan = result.plan
-                self.plans = new
-                for uav in uploads:
-                    if uploads[uav] == self.SWITCHED:
-                        up = new[uav]
-                        v = self.vehicles[uav]
-                        done_here = [t for t in v.tasks if t in v.reached]
-                        v.tasks = [*done_here, *[t for t in up.tasks if t not in v.reached]]
-                        if up.trajectory is not None:
-                            v.planned_end = float(up.trajectory.t[-1])
-                            self.arrivals[uav] = planned_arrivals(up.trajectory, self.mission, up.tasks)
-                            self.task_seq[uav] = self._task_items(uav, v.autopilot, self.speeds)
-                for uav in dropped:
+                self._take_replan(result.plan, uploads, dropped, why)
+                unplaced = self._unplaced(before, result, uploads)
+                for uav in dropped:  # what a dropped vehicle leaves: the tasks it reached, and the ones nobody took
                     v = self.vehicles[uav]
-                    v.notes.append(f"its unserved tasks were re-planned ({why})")
+                    v.tasks = [t for t in v.tasks if t in v.reached or t in unplaced]
+            record["reassigned"] = {t: u for t, u in result.reassigned.items() if uploads.get(u) == self.SWITCHED}
+            record["unplaceable"] = [{"task": t, "reason": r} for t, r in sorted(unplaced.items())]
+            record["cpu_s"] = round(time.thread_time() - c0, 3)
             self.replans.append(record)
-            self._persist(plan=result.plan.model_dump_json())
+            self._persist(plan=self.plan.model_dump_json())
+            ok = all(s == self.SWITCHED for s in uploads.values())
             self._event(None, "replanned" if ok else "replan_incomplete",
                         f"{why}: {sorted(dropped)} dropped; reassigned {record['reassigned']}; unplaceable "
                         f"{[u['task'] for u in record['unplaceable']]}; {self.SWITCHED} on "
                         f"{sorted(u for u, s in uploads.items() if s == self.SWITCHED)} in "
                         f"{record['verified_s']:.2f} s")
             return record
+
+    def _unserved(self) -> set[str]:
+        """Every task some vehicle (flying or dropped) is responsible for and has not reached."""
+        return {t for v in self.vehicles.values() for t in v.tasks if t not in v.reached}
+
+    def _take_replan(self, plan: Plan, uploads: Mapping[str, str], dropped: set[str], why: str) -> None:
+        """The re-planned plan as flown: a vehicle now on its new route takes it (its tasks, arrivals, mission
+        items); one whose switch failed keeps the plan it flies."""
+        mine = {u.uav: u for u in plan.uavs}
+        for uav, status in uploads.items():
+            if status != self.SWITCHED:
+                mine[uav] = self.plans[uav]
+                continue
+            up = mine[uav]
+            v = self.vehicles[uav]
+            v.tasks = [*(t for t in v.tasks if t in v.reached), *(t for t in up.tasks if t not in v.reached)]
+            if up.trajectory is not None:
+                v.planned_end = float(up.trajectory.t[-1])
+                self.arrivals[uav] = planned_arrivals(up.trajectory, self.mission, up.tasks)
+        self.plan = plan.model_copy(update={"uavs": [mine[u.uav] for u in plan.uavs]})
+        self.plans = {u.uav: u for u in self.plan.uavs}
+        for uav in uploads:
+            if uploads[uav] == self.SWITCHED:
+                self.task_seq[uav] = self._task_items(uav, self.vehicles[uav].autopilot, self.speeds)
+        for uav in dropped:
+            note = f"its unserved tasks were re-planned ({why})"
+            if note not in self.vehicles[uav].notes:
+                self.vehicles[uav].notes.append(note)
+
+    def _unplaced(self, before: set[str], result: Replan, uploads: Mapping[str, str]) -> dict[str, str]:
+        """The tasks unserved before the re-plan that no vehicle still flying now has on the route it flies,
+        each with why: the planner's reason, or the failed switch of the vehicle it was given to."""
+        flown = {t for u, v in self.vehicles.items() if u not in self._dropped for t in v.tasks}
+        reached = {t for v in self.vehicles.values() for t in v.reached}
+        given = {t: up.uav for up in result.plan.uavs for t in up.tasks}
+        planner = {u.task: u.reason for u in result.unplaceable}
+        out: dict[str, str] = {}
+        for t in sorted(before - flown - reached):
+            if t in planner:
+                out[t] = planner[t]
+            elif t in given and uploads.get(given[t], self.SWITCHED) != self.SWITCHED:
+                out[t] = f"re-planned onto {given[t]}, whose new route was not switched to: {uploads[given[t]]}"
+            else:
+                out[t] = "no vehicle still flying has it on the route it flies after the re-plan"
+        return out
 
     def _switch(self, uav: str, up: UavPlan) -> str:
         """Upload a vehicle's new mission in flight, verify it, and set its current item to the new route's first
