@@ -42,7 +42,7 @@ from sqlalchemy import (
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import DeclarativeBase, Mapped, Session, aliased, mapped_column, sessionmaker
+from sqlalchemy.orm import DeclarativeBase, Mapped, MappedColumn, Session, aliased, mapped_column, sessionmaker
 from sqlalchemy.pool import ConnectionPoolEntry
 
 from gcs.jsontypes import JsonObject
@@ -82,6 +82,16 @@ class VehicleState(TypedDict, total=False):
 
 class Base(DeclarativeBase):
     pass
+
+
+def log_key() -> MappedColumn[Any]:
+    """A log table's own counter (a job run, a flight sample or event), as ``migrations.columns.log_of``."""
+    return mapped_column(Integer, primary_key=True, autoincrement=True)
+
+
+def owned_by(parent: str) -> MappedColumn[Any]:
+    """The indexed key of the ``parent`` row a row belongs to, deleted with it (``migrations.columns.owned``)."""
+    return mapped_column(ForeignKey(f"{parent}.id", ondelete="CASCADE"), index=True)
 
 
 class MissionRow(Base):
@@ -130,8 +140,8 @@ class JobRunRow(Base):
 
     __tablename__ = "job_runs"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = log_key()
+    job_id: Mapped[str] = owned_by("jobs")
     attempt: Mapped[int] = mapped_column(Integer)
     owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
     started_at: Mapped[float] = mapped_column(Float)

@@ -12,12 +12,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import JSON, Float, ForeignKey, Integer, String, Text, or_, select, update
+from sqlalchemy import JSON, Float, ForeignKey, String, Text, or_, select, update
 from sqlalchemy.orm import Mapped, mapped_column
 
 from gcs import replica
 from gcs.jsontypes import JsonObject
-from gcs.store import Base, Leased, Store, new_id
+from gcs.store import Base, Leased, Store, log_key, new_id, owned_by
 
 ACTIVE_FLIGHT_STATES = ("starting", "flying", "aborting")
 FLIGHT_STATES = ("refused", *ACTIVE_FLIGHT_STATES, "done", "aborted", "failed")
@@ -55,8 +55,8 @@ class FlightRow(Base):
 class FlightSampleRow(Base):
     __tablename__ = "flight_samples"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    flight_id: Mapped[str] = mapped_column(ForeignKey("flights.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = log_key()
+    flight_id: Mapped[str] = owned_by("flights")
     uav: Mapped[str] = mapped_column(String(64))
     t: Mapped[float] = mapped_column(Float)  # mission clock, s
     lat: Mapped[float] = mapped_column(Float)
@@ -72,8 +72,8 @@ class FlightSampleRow(Base):
 class FlightEventRow(Base):
     __tablename__ = "flight_events"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    flight_id: Mapped[str] = mapped_column(ForeignKey("flights.id", ondelete="CASCADE"), index=True)
+    id: Mapped[int] = log_key()
+    flight_id: Mapped[str] = owned_by("flights")
     at: Mapped[float] = mapped_column(Float)
     uav: Mapped[str | None] = mapped_column(String(64), nullable=True)
     kind: Mapped[str] = mapped_column(String(32))
