@@ -50,7 +50,7 @@ from planner.settings import PlannerSettings, merged
 from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import _Airspace, _samples, separation
 from planner.smoothing.leg import leg_problem, smooth_legs
-from planner.smoothing.stage import smooth_uav
+from planner.smoothing.stage import _fly_through_tangents
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import SmoothedLeg
@@ -232,7 +232,7 @@ class _Problem:
     brakes: dict[str, _Brake]  # the candidates that are moving: where and when they come to rest
     warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
     sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
-    flown_legs: dict[tuple[str, str, float, float], Leg]  # the plan's legs stage 3 may reuse (_flown_legs)
+    legs: dict[_LegKey, SmoothedLeg]  # every leg smoothed so far, by its smoothing problem (_flown_legs)
     unplaceable: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -688,7 +688,8 @@ class _Smoothed:
 
 def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: World, c: int,
             route: list[int], s: PlannerSettings) -> _Smoothed | None:
-    """Stage 3 of one changed route from the vehicle's start (``smooth_uav`` on the route's own paths).
+    """Stage 3 of one changed route from the vehicle's start, as ``smooth_uav`` smooths a route (stops where
+    a node has a service time, tangents through the others), each leg smoothed once (``_smooth_legs``).
 
     None for a vehicle on the ground at the depot that is left with nothing to fly.
     """
@@ -703,44 +704,47 @@ def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: Worl
             return None
         pre_hold = float(instance.service[route[1]])
         nodes, flown, names = nodes[1:], flown[1:], names[1:]
-    cls = f"replan:{uid}"
-    paths = {(cls, k, k + 1): stage1.path(c, p, q) for k, (p, q) in enumerate(itertools.pairwise(nodes))}
+    raw = [np.asarray(stage1.path(c, p, q), dtype=np.float64) for p, q in itertools.pairwise(nodes)]
     service = [0.0] + [float(instance.service[q]) for q in nodes[1:]]
-    if all(v > 0 for v in service[1:-1]):  # a stop at every node: each leg is smoothed on its own
-        legs_fast, timed_fast = _smooth_reusing(prob, world, c, [paths[(cls, k, k + 1)] for k in range(len(nodes) - 1)],
-                                                names, service, s)
-        leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed_fast.profiles,
-                                                           strict=True)}
-        return _Smoothed(legs_fast, timed_fast, pre_hold, flown, names, leg_times)
-    chain = FleetProblem(times=SharedTravelTimes(np.zeros((1, len(nodes), len(nodes))), np.zeros(1, dtype=np.intp)),
-                         service=np.asarray(service), budget=instance.budget[c : c + 1].copy(), beta=instance.beta)
-    one = prob.sub.model_copy(update={"fleet": [prob.sub.fleet[c]]})
-    legs, timed, _ = smooth_uav(one, world, PairwisePaths(chain, [cls], paths), 0, list(range(len(nodes))),
-                                s.smoothing)
-    assert timed is not None
+    legs, timed = _smooth_legs(prob, world, prob.sub.fleet[c], raw, service, s)
     leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed.profiles, strict=True)}
     return _Smoothed(legs, timed, pre_hold, flown, names, leg_times)
 
 
-def _smooth_reusing(prob: _Problem, world: World, c: int, raw: list[FloatArray], names: list[str],
-                    service: list[float], s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
-    """Stage 3 of a route that stops at every node: a leg the plan already flew smoothed (same nodes, same
-    curvature limit and ceiling, so the same stored path and the same smoothing problem) is taken from
-    the plan, certified as it was; only the new legs are smoothed. Then time scaling over all of them."""
-    uav = prob.sub.fleet[c]
+_LegKey = tuple[bytes, bytes, bytes, float, float]
+
+
+def _leg_key(raw: FloatArray, start: FloatArray | None, end: FloatArray | None, uav: UAV, ceiling: float) -> _LegKey:
+    """What a leg's smoothing problem is made of: its raw path, its end tangents, the UAV's limits."""
+    none = b""
+    return (np.ascontiguousarray(raw).tobytes(), none if start is None else start.tobytes(),
+            none if end is None else end.tobytes(), uav.max_curvature, ceiling)
+
+
+def _smooth_legs(prob: _Problem, world: World, uav: UAV, raw: list[FloatArray], service: list[float],
+                 s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
+    """``smooth_uav``'s stage 3 of one route (stops, fly-through tangents, time scaling), where a leg whose
+    smoothing problem (raw path, end tangents, curvature limit, ceiling) was solved before, by the plan or
+    by an earlier round of this re-plan, is taken as it is (certified as it was); only new legs are smoothed."""
     mission = prob.mission
     ceiling = mission.ceiling_of(uav)
-    key = (uav.max_curvature, ceiling)
-    fresh = [k for k in range(len(raw)) if (names[k], names[k + 1], *key) not in prob.flown_legs]
+    stops = [k == 0 or k == len(raw) or service[k] > 0 for k in range(len(raw) + 1)]
+    tangents = _fly_through_tangents(raw, stops)
+    keys = [_leg_key(raw[k], tangents[k], tangents[k + 1], uav, ceiling) for k in range(len(raw))]
+    fresh = [k for k in range(len(raw)) if keys[k] not in prob.legs]
     lo = np.asarray(mission.bounds.min, dtype=np.float64)
     hi = np.asarray(mission.bounds.max, dtype=np.float64)
     hi[2] = ceiling
     problems = [leg_problem(raw[k], world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
-                            bounds=(lo, hi)) for k in fresh]
-    made = dict(zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True))
-    legs = [made[k] if k in made else _as_smoothed(prob.flown_legs[(names[k], names[k + 1], *key)], uav,
-                                                   mission.safety_margin) for k in range(len(raw))]
-    profiles = time_scale([leg.curve for leg in legs], uav, [True] * (len(legs) + 1))
+                            start_tangent=tangents[k], end_tangent=tangents[k + 1], bounds=(lo, hi)) for k in fresh]
+    for k, leg in zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True):
+        prob.legs[keys[k]] = leg
+    legs = [prob.legs[key] for key in keys]
+    for k in range(1, len(raw)):  # as smooth_uav: a node is flown through only where both legs kept its tangent
+        if not stops[k] and (not (legs[k - 1].tangents_kept and legs[k].tangents_kept) or float(
+                legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9):
+            stops[k] = True
+    profiles = time_scale([leg.curve for leg in legs], uav, stops)
     return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
 
 
@@ -757,18 +761,25 @@ def _as_smoothed(leg: Leg, uav: UAV, margin: float) -> SmoothedLeg:
                        tangents_kept=True, compute_time=0.0)
 
 
-def _flown_legs(mission: Mission, plan: Plan) -> dict[tuple[str, str, float, float], Leg]:
-    """The plan's smoothed legs between nodes, by (from, to, curvature limit, ceiling) of their UAV:
-    the ones a re-planned route may take as they are (cubic, certified, no fallback shape)."""
+def _flown_legs(mission: Mission, plan: Plan) -> dict[_LegKey, SmoothedLeg]:
+    """The plan's smoothed legs by their smoothing problem (``_leg_key``: the tangents come from the plan's
+    raw paths as in ``smooth_uav``): the ones a re-planned route may take as they are (cubic, certified,
+    no fallback shape, tangents kept)."""
     fleet = {u.id: u for u in mission.fleet}
-    out: dict[tuple[str, str, float, float], Leg] = {}
+    service = {t.id: t.service_time for t in mission.tasks}
+    out: dict[_LegKey, SmoothedLeg] = {}
     for up in plan.uavs:
         uav = fleet.get(up.uav)
-        for leg in up.legs:
-            if (uav is None or leg.spline is None or leg.spline.degree != 3 or leg.fallback
-                    or leg.from_.startswith("@") or leg.to.startswith("@")):
+        if uav is None or not up.legs or any(leg.from_.startswith("@") or leg.to.startswith("@") for leg in up.legs):
+            continue
+        raw = [np.asarray(leg.raw_path, dtype=np.float64) for leg in up.legs]
+        stops = [k == 0 or k == len(raw) or service.get(up.legs[k - 1].to, 0.0) > 0 for k in range(len(raw) + 1)]
+        tangents = _fly_through_tangents(raw, stops)
+        for k, leg in enumerate(up.legs):
+            if leg.spline is None or leg.spline.degree != 3 or leg.fallback:
                 continue
-            out.setdefault((leg.from_, leg.to, uav.max_curvature, mission.ceiling_of(uav)), leg)
+            key = _leg_key(raw[k], tangents[k], tangents[k + 1], uav, mission.ceiling_of(uav))
+            out.setdefault(key, _as_smoothed(leg, uav, mission.safety_margin))
     return out
 
 
