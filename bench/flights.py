@@ -11,7 +11,7 @@ uploaded and verified first) or trajectory mode. Measured from the vehicles' own
    is aborted (RTL) and its tasks re-planned by the runner (``MissionFlight.replan_now``): seconds from
    the event to the re-plan made (``planned_s``) and to every changed vehicle switched (mission mode: the
    new mission uploaded, read back and its current item set, ``verified_s``; trajectory mode: spliced).
-   Target (issue 14): <= 10 s for 60 tasks and 6 UAVs. A lost link adds ``flights.lost_after`` (3 s)
+   Target (issue 14): <= 10 s for 60 tasks and 6 UAVs. A lost link adds ``flights.lost_after`` (LOST_AFTER here)
    of detection before this event.
 3. What the flight then did: tasks reached against planned, state, closest approach between vehicles.
 
@@ -50,6 +50,7 @@ from tests.support.plans import home_of
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "bench"
 TARGET_S = 10.0
+LOST_AFTER = 15.0
 
 
 def _wait(pred: Any, timeout: float, what: str) -> None:
@@ -72,10 +73,10 @@ def _fly(flight: MissionFlight, at_s: float, timeout: float) -> dict[str, Any]:
     record = flight.replan_now({dropped}, "bench: aborted")
     _wait(lambda: not flight._thread.is_alive(), timeout, "the flight's end")
     return {"dropped": dropped, "unserved_of_dropped": len(left[dropped]), "event_mission_time_s": event_at,
-            "replan": record}
+            "replan": record, "replans": list(flight.replans)}
 
 
-def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[str, Any]:
+def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bool = True) -> dict[str, Any]:
     mission = generate(preset, seed)
     work = Path(tempfile.mkdtemp(prefix="bench-flights-"))
     paths = open_path_store(work / "pathdb")
@@ -84,7 +85,10 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[st
     cold_s = time.perf_counter() - w0
     uavs = [u.uav for u in plan.uavs if u.tasks]
     specs = [VehicleSpec(system_id=i + 1, home=home_of(mission), speedup=speedup) for i in range(len(uavs))]
-    settings = FlightSettings(replan=True, battery_reserve=10.0)  # paper-60-6 routes take up to 88 % of endurance
+    # paper-60-6 routes take up to 88 % of endurance (the 20 % default reserve refuses them); links lost only after
+    # LOST_AFTER s: at 3 s the six mock processes' HEARTBEATs, starved on a loaded 2-core machine, flapped and every
+    # flap dropped a vehicle (measured: 30 losses in one run, each a re-plan)
+    settings = FlightSettings(replan=True, battery_reserve=10.0, lost_after=LOST_AFTER, replan_worker=worker)
     with ProcessMockFleet(specs) as fleet:
         # the set-up upload (not measured) with the patience of a loaded machine's mock processes
         links = vehicle_links(fleet, uavs, timing=LinkTiming(timeout=3.0, item_timeout=1.0, retries=10))
@@ -127,7 +131,7 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[st
     reached = {u: len(v["reached"]) for u, v in final.vehicles.items()}
     rp = flown["replan"]
     return {
-        "preset": preset, "seed": seed, "mode": mode, "speedup": speedup, "at": at,
+        "preset": preset, "seed": seed, "mode": mode, "speedup": speedup, "at": at, "replan_worker": worker,
         "uavs": len(uavs), "tasks": len(mission.tasks), "cold_pipeline_s": cold_s,
         "plan_makespan_s": plan.objective.makespan, "load": os.getloadavg(),
         "departure_error_s": departures,
@@ -136,6 +140,9 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float) -> dict[st
         "event_mission_time_s": flown["event_mission_time_s"],
         "planned_s": rp.get("planned_s"), "verified_s": rp.get("verified_s"), "uploads": rp.get("uploads"),
         "reassigned": rp.get("reassigned"), "unplaceable": rp.get("unplaceable"), "replan_error": rp.get("error"),
+        "replan_cpu_s": rp.get("cpu_s"), "orphaned": rp.get("orphaned"), "replan_timings": rp.get("timings"),
+        "replans": [{k: r.get(k) for k in ("at", "why", "newly_dropped", "orphaned", "reassigned", "unplaceable",
+                                           "uploads", "planned_s", "verified_s", "cpu_s")} for r in flown["replans"]],
         "state": final.state, "reason": final.reason, "tasks_reached": reached,
         "tasks_planned": sum(len(u.tasks) for u in plan.uavs),
         "unreached": report.get("unreached"), "closest_approach": report.get("closest_approach"),
@@ -161,7 +168,9 @@ def report_text(res: dict[str, Any], command: str) -> str:
         f"- drop-out: {res['dropped']} aborted at mission time {res['event_mission_time_s']:.1f} s with "
         f"{res['unserved_of_dropped']} unserved tasks; re-plan made in {res['planned_s']} s, every changed vehicle "
         f"switched in **{v} s** (target <= {TARGET_S:g} s: {met}); uploads {res['uploads']}",
-        f"- reassigned {res['reassigned']}; unplaceable {res['unplaceable']}"
+        f"- its orphaned tasks {res['orphaned']}; reassigned {res['reassigned']}; unplaceable {res['unplaceable']}; "
+        f"CPU of the re-plan thread {res['replan_cpu_s']} s (wall figures are the shared machine's)"
+        + f"; every re-plan of the flight: {res['replans']}"
         + (f"; error: {res['replan_error']}" if res["replan_error"] else ""),
         f"- the flight: {res['state']} ({res['reason'] or 'no reason given'}); tasks reached "
         f"{sum(res['tasks_reached'].values())} of {res['tasks_planned']} planned; closest approach "
@@ -177,11 +186,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--at", type=float, default=0.4, help="drop-out time as a share of the plan's makespan")
     ap.add_argument("--speedup", type=float, default=10.0, help="mock vehicles' (and the flight's) time scale")
+    ap.add_argument("--in-process", action="store_true", help="re-plan in the service's process (the old way)")
     args = ap.parse_args(argv)
     command = (f"python -m bench.flights --mode {args.mode} --preset {args.preset} --seed {args.seed} "
-               f"--at {args.at:g} --speedup {args.speedup:g}")
-    res = run(args.preset, args.seed, args.at, args.mode, args.speedup)
-    publish(OUT, f"flights_{args.mode}", report_text(res, command), command, res)
+               f"--at {args.at:g} --speedup {args.speedup:g}" + (" --in-process" if args.in_process else ""))
+    res = run(args.preset, args.seed, args.at, args.mode, args.speedup, worker=not args.in_process)
+    publish(OUT, f"flights_{args.mode}" + ("_in_process" if args.in_process else ""), report_text(res, command),
+            command, res)
     return 0
 
 

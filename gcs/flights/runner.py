@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.flights.replanner import Replanner, replan_here
 from gcs.flights.report import flight_report, planned_arrivals
 from gcs.flights.settings import FlightSettings
 from gcs.flights.store import FlightRecord, FlightStore, Sample
@@ -125,6 +126,7 @@ class MissionFlight:
         self.replans: list[JsonObject] = []
         self._replan_lock = threading.Lock()
         self._dropped: set[str] = set()
+        self._worker: Replanner | None = None  # the re-plans' process, started with the flight
         self._pending: list[tuple[set[str], str, float]] = []  # drops waiting for the re-plan worker's next round
         self._replanning = False
 
@@ -179,6 +181,8 @@ class MissionFlight:
     # -- the run --
     def _run(self) -> None:
         try:
+            if self.replan_enabled and self.settings.replan_worker:
+                self._worker = Replanner()
             if not self.resumed:
                 self._start_all()
             else:
@@ -195,6 +199,8 @@ class MissionFlight:
             self.state = "failed"
             self._persist(reason=f"internal error: {exc!r}", finished_at=time.time())
         finally:
+            if self._worker is not None:
+                self._worker.close()
             self._on_end(self.id)
 
     def _start_all(self) -> None:
@@ -523,25 +529,20 @@ class MissionFlight:
     def _replan(self, new: set[str], why: str, since: float) -> JsonObject:
         """One re-plan: every dropped vehicle out, the unserved tasks of the ``new`` ones re-placed; each changed
         vehicle switched; every task left unflown by it (the planner's unplaceable, a failed switch) reported."""
-        from planner.replan import replan
-
         with self._replan_lock:
-            c0 = time.thread_time()
             with self.lock:
                 dropped = set(self._dropped)
-                before = self._unserved()
-                orphaned = sorted(t for u in new for t in self.vehicles[u].tasks if t not in self.vehicles[u].reached)
+                before = self._unserved(dropped - new)
+                orphaned = sorted({t for u in new for t in self.vehicles[u].tasks if t not in self.vehicles[u].reached})
             record: JsonObject = {"at": round(self.mission_time(), 2), "why": why, "dropped": sorted(dropped),
                                   "newly_dropped": sorted(new), "orphaned": orphaned}
             try:
-                path_store = None
-                if self.path_dir:
-                    from gcs.pathdb import open_path_store
-
-                    path_store = open_path_store(self.path_dir)
                 tau, states = self._states_for_replan(dropped)
                 record["at"] = round(tau, 2)
-                result = replan(self.mission, self.plan, states, dropped, path_store=path_store)
+                if self._worker is not None:
+                    result, cpu = self._worker.replan(self.mission, self.plan, states, dropped, self.path_dir)
+                else:
+                    result, cpu = replan_here(self.mission, self.plan, states, dropped, self.path_dir)
             except Exception as exc:
                 log.exception("flight %s: re-plan failed", self.id)
                 record["error"] = f"re-plan failed: {exc}"
@@ -562,13 +563,14 @@ class MissionFlight:
             record["verified_s"] = round(time.monotonic() - since, 3)
             with self.lock:
                 self._take_replan(result.plan, uploads, dropped, why)
-                unplaced = self._unplaced(before, result, uploads)
+                flown = {t for u, v in self.vehicles.items() if u not in dropped for t in v.tasks}
+                unplaced = self._unplaced(before - flown, result, uploads)
                 for uav in dropped:  # what a dropped vehicle leaves: the tasks it reached, and the ones nobody took
                     v = self.vehicles[uav]
-                    v.tasks = [t for t in v.tasks if t in v.reached or t in unplaced]
+                    v.tasks = [t for t in v.tasks if t in v.reached or t not in flown]
             record["reassigned"] = {t: u for t, u in result.reassigned.items() if uploads.get(u) == self.SWITCHED}
             record["unplaceable"] = [{"task": t, "reason": r} for t, r in sorted(unplaced.items())]
-            record["cpu_s"] = round(time.thread_time() - c0, 3)
+            record["cpu_s"] = round(cpu, 3)
             self.replans.append(record)
             self._persist(plan=self.plan.model_dump_json())
             ok = all(s == self.SWITCHED for s in uploads.values())
@@ -579,9 +581,10 @@ class MissionFlight:
                         f"{record['verified_s']:.2f} s")
             return record
 
-    def _unserved(self) -> set[str]:
-        """Every task some vehicle (flying or dropped) is responsible for and has not reached."""
-        return {t for v in self.vehicles.values() for t in v.tasks if t not in v.reached}
+    def _unserved(self, left_before: set[str]) -> set[str]:
+        """Every task a vehicle is responsible for and has not reached, but for what the vehicles dropped in an
+        earlier re-plan left (reported then; a later re-plan may still place them)."""
+        return {t for u, v in self.vehicles.items() if u not in left_before for t in v.tasks if t not in v.reached}
 
     def _take_replan(self, plan: Plan, uploads: Mapping[str, str], dropped: set[str], why: str) -> None:
         """The re-planned plan as flown: a vehicle now on its new route takes it (its tasks, arrivals, mission
@@ -607,15 +610,15 @@ class MissionFlight:
             if note not in self.vehicles[uav].notes:
                 self.vehicles[uav].notes.append(note)
 
-    def _unplaced(self, before: set[str], result: Replan, uploads: Mapping[str, str]) -> dict[str, str]:
-        """The tasks unserved before the re-plan that no vehicle still flying now has on the route it flies,
-        each with why: the planner's reason, or the failed switch of the vehicle it was given to."""
-        flown = {t for u, v in self.vehicles.items() if u not in self._dropped for t in v.tasks}
+    def _unplaced(self, left: set[str], result: Replan, uploads: Mapping[str, str]) -> dict[str, str]:
+        """Of the tasks unserved before the re-plan that no vehicle still flying now has on the route it flies
+        (``left``), those not reached meanwhile, each with why: the planner's reason, or the failed switch of
+        the vehicle it was given to."""
         reached = {t for v in self.vehicles.values() for t in v.reached}
         given = {t: up.uav for up in result.plan.uavs for t in up.tasks}
         planner = {u.task: u.reason for u in result.unplaceable}
         out: dict[str, str] = {}
-        for t in sorted(before - flown - reached):
+        for t in sorted(left - reached):
             if t in planner:
                 out[t] = planner[t]
             elif t in given and uploads.get(given[t], self.SWITCHED) != self.SWITCHED:

@@ -33,3 +33,6 @@ class FlightSettings(BaseModel):
     replan_lead: float = Field(
         10.0, ge=0, le=600, description="Trajectory mode: wall seconds after the event at which a re-planned "
         "trajectory takes over (the re-plan starts from where the plan puts each vehicle then and is spliced in).")
+    replan_worker: bool = Field(
+        True, description="Re-plan in a worker process of the flight's own (started with it), not in the service's "
+        "process, where the re-plan competes with every link's reader thread for the interpreter.")

@@ -65,7 +65,7 @@ def test_a_vehicle_dropped_again_loses_nothing_and_its_record_says_so(slow_rig: 
     assert [r["newly_dropped"] for r in records] == [["uav2"]], records
     (rp,) = records
     assert rp["orphaned"] == ["near-north"] and rp["reassigned"] == {"near-north": "uav1"}, rp
-    assert set(done["vehicles"]["uav1"]["reached"]) == {"near-east", "near-north"}, done["vehicles"]["uav1"]
+    assert set(done["vehicles"]["uav1"]["reached"]) == {"near-east", "near-north"}, (done["vehicles"]["uav1"], rp)
     assert done["state"] == "done", (done["state"], done["reason"])
 
 
