@@ -556,7 +556,14 @@ class MissionFlight:
             uploads: dict[str, str] = {}
 
             def send(uav: str) -> None:
-                uploads[uav] = self._switch(uav, new_plans[uav])
+                phase = self.vehicles[uav].phase
+                if phase not in ("started", "airborne"):  # landed (or going home) while the re-plan was made
+                    uploads[uav] = f"not switched: the vehicle is {phase} (a flight never re-arms a vehicle)"
+                    return
+                status = self._switch(uav, new_plans[uav])
+                if status == self.SWITCHED and self.vehicles[uav].phase == "landed":
+                    status = "switched, but the vehicle had landed: its new route is not flown (never re-armed)"
+                uploads[uav] = status
 
             fly.in_threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
             record["uploads"] = uploads
