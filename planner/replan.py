@@ -51,7 +51,7 @@ from planner.settings import PlannerSettings, merged
 from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import _Airspace, _samples, separation
 from planner.smoothing.leg import leg_problem, smooth_legs
-from planner.smoothing.stage import smooth_uav
+from planner.smoothing.stage import _fly_through_tangents
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import SmoothedLeg
@@ -233,7 +233,7 @@ class _Problem:
     brakes: dict[str, _Brake]  # the candidates that are moving: where and when they come to rest
     warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
     sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
-    flown_legs: dict[tuple[str, str, float, float], Leg]  # the plan's legs stage 3 may reuse (_flown_legs)
+    legs: dict[_LegKey, SmoothedLeg]  # every leg smoothed so far, by its smoothing problem (_flown_legs)
     unplaceable: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -268,53 +268,75 @@ def replan(
 
     ``states`` holds the vehicles' current states on the mission clock; every changed flight starts
     at the latest state time. A vehicle with no state, or one that has landed, keeps its plan and
-    takes no new task. ``path_store`` should be the one the plan was made with (then only the pairs
-    from the new start nodes are planned). Deterministic for the settings' seed.
+    takes no new task. A dropped vehicle's unserved tasks are those of its plan and its state's
+    ``remaining`` (a plan re-planned before has it idle). ``path_store`` should be the one the plan
+    was made with (then only the pairs from the new start nodes are planned). Every unserved task of
+    the pool ends on a route or in ``unplaceable`` with its reason. Deterministic for the settings' seed.
     """
     s = merged(settings or PlannerSettings(), mission.planner)
-    opts = options or ReplanOptions()
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     world = World.from_mission(mission)
     prob = _problem(mission, plan, states, dropped, world, s.smoothing.sample_dt)
     if not prob.candidates or not prob.pool:
         return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
-
     t = time.perf_counter()
-    store = path_store if path_store is not None else MemoryPathStore()
-    pairwise = _stage1(prob, plan, world, s, store)
+    pairwise = _stage1(prob, plan, world, s, path_store if path_store is not None else MemoryPathStore())
     timings["stage1"] = time.perf_counter() - t
-    base = _instance(prob, pairwise)
-    limit = opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
-
-    warnings: list[str] = []
-    frozen: dict[int, str] = {}  # candidates kept on their old plan, and why
-    while True:
-        instance, routes, lost, smoothed, over = _route_and_smooth(
-            base, prob, pairwise, world, frozen, s, opts, limit, timings, warnings)
-        for c, sm in over.items():
-            frozen[c] = (f"the re-planned route of {prob.candidates[c]} took {sm.duration:.1f} s after smoothing, "
-                         f"over its endurance left {instance.budget[c]:.1f} s")
-        if over:
-            continue
-        t = time.perf_counter()
-        schedule = _deconflict(plan, prob, smoothed, s.smoothing.min_separation, s.smoothing.sample_dt,
-                               [float(b) for b in instance.budget])
-        timings["deconfliction"] = timings.get("deconfliction", 0.0) + time.perf_counter() - t
-        if not schedule.failed:
-            break
-        frozen.update(schedule.failed)
-    for c, why in frozen.items():
-        warnings.append(f"re-plan: {prob.candidates[c]} keeps its plan: {why}")
-    ids = prob.ids
+    rounds = _Rounds(plan, prob, pairwise, world, s, options or ReplanOptions(), timings)
+    instance, routes, lost, smoothed, schedule = rounds.settle()
     for x, why in lost.items():
-        prob.unplaceable[ids[x]] = why
+        prob.unplaceable[prob.ids[x]] = why
     new_plans = {prob.candidates[c]: _uav_plan(prob, instance, c, routes[c], sm, schedule.wait.get(c, 0.0),
                                                  s.smoothing.sample_dt) for c, sm in smoothed.items()}
-    reassigned = {ids[x]: prob.candidates[c] for c, r in enumerate(routes) for x in r[1:-1]
-                  if ids[x] not in prob.states[prob.candidates[c]].remaining}
-    return _finish(plan, prob, new_plans, warnings, reassigned, timings, t0, evaluate_routes(instance, routes),
-                   schedule.min_separation)
+    reassigned = {prob.ids[x]: prob.candidates[c] for c, r in enumerate(routes) for x in r[1:-1]
+                  if prob.ids[x] not in prob.states[prob.candidates[c]].remaining}
+    return _finish(plan, prob, new_plans, rounds.warnings, reassigned, timings, t0,
+                   evaluate_routes(instance, routes), schedule.min_separation)
+
+
+@dataclass
+class _Rounds:
+    """Stage 2, stage 3 and deconfliction of the changed routes, again with more vehicles kept on their
+    plans (``frozen``) while a changed route breaks its endurance left or finds no separation-keeping wait."""
+
+    plan: Plan
+    prob: _Problem
+    pairwise: _Stage1
+    world: World
+    s: PlannerSettings
+    opts: ReplanOptions
+    timings: dict[str, float]
+    warnings: list[str] = field(default_factory=list)
+    frozen: dict[int, str] = field(default_factory=dict)  # candidates kept on their old plan, and why
+
+    def settle(self) -> tuple[FleetProblem, list[list[int]], dict[int, str], dict[int, _Smoothed | None], _Schedule]:
+        """(instance, routes, tasks left out with why, smoothed changed routes, their schedule)."""
+        base = _instance(self.prob, self.pairwise)
+        limit = self.opts.time_limit or STAGE2_SHARE * default_time_limit(base.n_tasks)
+        while True:
+            instance, routes, lost, smoothed, over = _route_and_smooth(
+                base, self.prob, self.pairwise, self.world, self.frozen, self.s, self.opts, limit, self.timings,
+                self.warnings)
+            for c, sm in over.items():
+                self.frozen[c] = (f"the re-planned route of {self.prob.candidates[c]} took {sm.duration:.1f} s "
+                                  f"after smoothing, over its endurance left {instance.budget[c]:.1f} s")
+            if over:
+                continue
+            schedule = self._deconflict(smoothed, [float(b) for b in instance.budget])
+            if not schedule.failed:
+                break
+            self.frozen.update(schedule.failed)
+        for c, why in self.frozen.items():
+            self.warnings.append(f"re-plan: {self.prob.candidates[c]} keeps its plan: {why}")
+        return instance, routes, lost, smoothed, schedule
+
+    def _deconflict(self, smoothed: Mapping[int, _Smoothed | None], budget: list[float]) -> _Schedule:
+        t = time.perf_counter()
+        out = _deconflict(self.plan, self.prob, smoothed, self.s.smoothing.min_separation,
+                          self.s.smoothing.sample_dt, budget)
+        self.timings["deconfliction"] = self.timings.get("deconfliction", 0.0) + time.perf_counter() - t
+        return out
 
 
 def _route_and_smooth(
@@ -366,7 +388,9 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
             continue
         candidates.append(u.id)
     owners = [*candidates, *sorted(dropped)]
-    wanted = {x for uid in owners if uid in by_uav for x in by_uav[uid].tasks if x not in served}
+    wanted = {x for uid in owners for x in (*(by_uav[uid].tasks if uid in by_uav else ()),
+                                            *(states[uid].remaining if uid in states else ()))
+              if x not in served}
     pool = [t.id for t in mission.tasks if t.id in wanted]
     index = {x: i + 1 for i, x in enumerate(pool)}
     tasks = {t.id: t for t in mission.tasks}
@@ -665,7 +689,8 @@ class _Smoothed:
 
 def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: World, c: int,
             route: list[int], s: PlannerSettings) -> _Smoothed | None:
-    """Stage 3 of one changed route from the vehicle's start (``smooth_uav`` on the route's own paths).
+    """Stage 3 of one changed route from the vehicle's start, as ``smooth_uav`` smooths a route (stops where
+    a node has a service time, tangents through the others), each leg smoothed once (``_smooth_legs``).
 
     None for a vehicle on the ground at the depot that is left with nothing to fly.
     """
@@ -680,44 +705,47 @@ def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: Worl
             return None
         pre_hold = float(instance.service[route[1]])
         nodes, flown, names = nodes[1:], flown[1:], names[1:]
-    cls = f"replan:{uid}"
-    paths = {(cls, k, k + 1): stage1.path(c, p, q) for k, (p, q) in enumerate(itertools.pairwise(nodes))}
+    raw = [np.asarray(stage1.path(c, p, q), dtype=np.float64) for p, q in itertools.pairwise(nodes)]
     service = [0.0] + [float(instance.service[q]) for q in nodes[1:]]
-    if all(v > 0 for v in service[1:-1]):  # a stop at every node: each leg is smoothed on its own
-        legs_fast, timed_fast = _smooth_reusing(prob, world, c, [paths[(cls, k, k + 1)] for k in range(len(nodes) - 1)],
-                                                names, service, s)
-        leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed_fast.profiles,
-                                                           strict=True)}
-        return _Smoothed(legs_fast, timed_fast, pre_hold, flown, names, leg_times)
-    chain = FleetProblem(times=SharedTravelTimes(np.zeros((1, len(nodes), len(nodes))), np.zeros(1, dtype=np.intp)),
-                         service=np.asarray(service), budget=instance.budget[c : c + 1].copy(), beta=instance.beta)
-    one = prob.sub.model_copy(update={"fleet": [prob.sub.fleet[c]]})
-    legs, timed, _ = smooth_uav(one, world, PairwisePaths(chain, [cls], paths), 0, list(range(len(nodes))),
-                                s.smoothing)
-    assert timed is not None
+    legs, timed = _smooth_legs(prob, world, prob.sub.fleet[c], raw, service, s)
     leg_times = {pq: prof.duration for pq, prof in zip(itertools.pairwise(flown), timed.profiles, strict=True)}
     return _Smoothed(legs, timed, pre_hold, flown, names, leg_times)
 
 
-def _smooth_reusing(prob: _Problem, world: World, c: int, raw: list[FloatArray], names: list[str],
-                    service: list[float], s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
-    """Stage 3 of a route that stops at every node: a leg the plan already flew smoothed (same nodes, same
-    curvature limit and ceiling, so the same stored path and the same smoothing problem) is taken from
-    the plan, certified as it was; only the new legs are smoothed. Then time scaling over all of them."""
-    uav = prob.sub.fleet[c]
+_LegKey = tuple[bytes, bytes, bytes, float, float]
+
+
+def _leg_key(raw: FloatArray, start: FloatArray | None, end: FloatArray | None, uav: UAV, ceiling: float) -> _LegKey:
+    """What a leg's smoothing problem is made of: its raw path, its end tangents, the UAV's limits."""
+    none = b""
+    return (np.ascontiguousarray(raw).tobytes(), none if start is None else start.tobytes(),
+            none if end is None else end.tobytes(), uav.max_curvature, ceiling)
+
+
+def _smooth_legs(prob: _Problem, world: World, uav: UAV, raw: list[FloatArray], service: list[float],
+                 s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
+    """``smooth_uav``'s stage 3 of one route (stops, fly-through tangents, time scaling), where a leg whose
+    smoothing problem (raw path, end tangents, curvature limit, ceiling) was solved before, by the plan or
+    by an earlier round of this re-plan, is taken as it is (certified as it was); only new legs are smoothed."""
     mission = prob.mission
     ceiling = mission.ceiling_of(uav)
-    key = (uav.max_curvature, ceiling)
-    fresh = [k for k in range(len(raw)) if (names[k], names[k + 1], *key) not in prob.flown_legs]
+    stops = [k == 0 or k == len(raw) or service[k] > 0 for k in range(len(raw) + 1)]
+    tangents = _fly_through_tangents(raw, stops)
+    keys = [_leg_key(raw[k], tangents[k], tangents[k + 1], uav, ceiling) for k in range(len(raw))]
+    fresh = [k for k in range(len(raw)) if keys[k] not in prob.legs]
     lo = np.asarray(mission.bounds.min, dtype=np.float64)
     hi = np.asarray(mission.bounds.max, dtype=np.float64)
     hi[2] = ceiling
     problems = [leg_problem(raw[k], world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
-                            bounds=(lo, hi)) for k in fresh]
-    made = dict(zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True))
-    legs = [made[k] if k in made else _as_smoothed(prob.flown_legs[(names[k], names[k + 1], *key)], uav,
-                                                   mission.safety_margin) for k in range(len(raw))]
-    profiles = time_scale([leg.curve for leg in legs], uav, [True] * (len(legs) + 1))
+                            start_tangent=tangents[k], end_tangent=tangents[k + 1], bounds=(lo, hi)) for k in fresh]
+    for k, leg in zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True):
+        prob.legs[keys[k]] = leg
+    legs = [prob.legs[key] for key in keys]
+    for k in range(1, len(raw)):  # as smooth_uav: a node is flown through only where both legs kept its tangent
+        if not stops[k] and (not (legs[k - 1].tangents_kept and legs[k].tangents_kept) or float(
+                legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9):
+            stops[k] = True
+    profiles = time_scale([leg.curve for leg in legs], uav, stops)
     return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
 
 
@@ -734,18 +762,25 @@ def _as_smoothed(leg: Leg, uav: UAV, margin: float) -> SmoothedLeg:
                        tangents_kept=True, compute_time=0.0)
 
 
-def _flown_legs(mission: Mission, plan: Plan) -> dict[tuple[str, str, float, float], Leg]:
-    """The plan's smoothed legs between nodes, by (from, to, curvature limit, ceiling) of their UAV:
-    the ones a re-planned route may take as they are (cubic, certified, no fallback shape)."""
+def _flown_legs(mission: Mission, plan: Plan) -> dict[_LegKey, SmoothedLeg]:
+    """The plan's smoothed legs by their smoothing problem (``_leg_key``: the tangents come from the plan's
+    raw paths as in ``smooth_uav``): the ones a re-planned route may take as they are (cubic, certified,
+    no fallback shape, tangents kept)."""
     fleet = {u.id: u for u in mission.fleet}
-    out: dict[tuple[str, str, float, float], Leg] = {}
+    service = {t.id: t.service_time for t in mission.tasks}
+    out: dict[_LegKey, SmoothedLeg] = {}
     for up in plan.uavs:
         uav = fleet.get(up.uav)
-        for leg in up.legs:
-            if (uav is None or leg.spline is None or leg.spline.degree != 3 or leg.fallback
-                    or leg.from_.startswith("@") or leg.to.startswith("@")):
+        if uav is None or not up.legs or any(leg.from_.startswith("@") or leg.to.startswith("@") for leg in up.legs):
+            continue
+        raw = [np.asarray(leg.raw_path, dtype=np.float64) for leg in up.legs]
+        stops = [k == 0 or k == len(raw) or service.get(up.legs[k - 1].to, 0.0) > 0 for k in range(len(raw) + 1)]
+        tangents = _fly_through_tangents(raw, stops)
+        for k, leg in enumerate(up.legs):
+            if leg.spline is None or leg.spline.degree != 3 or leg.fallback:
                 continue
-            out.setdefault((leg.from_, leg.to, uav.max_curvature, mission.ceiling_of(uav)), leg)
+            key = _leg_key(raw[k], tangents[k], tangents[k + 1], uav, mission.ceiling_of(uav))
+            out.setdefault(key, _as_smoothed(leg, uav, mission.safety_margin))
     return out
 
 
@@ -909,6 +944,10 @@ def _finish(plan: Plan, prob: _Problem, new_plans: dict[str, UavPlan], warnings:
             notes.append(f"re-plan: {up.uav} dropped out at t = {prob.now:.1f} s")
         else:
             uavs.append(up)
+    placed = {x for up in uavs if up.uav not in prob.dropped for x in up.tasks}
+    for x in prob.pool:  # every unserved task is on a route or reported: never lost in silence
+        if x not in placed:
+            prob.unplaceable.setdefault(x, "re-plan: on no vehicle's route after stage 2 (no reason given)")
     unplaceable = [Unassigned(task=x, reason=prob.unplaceable[x]) for x in prob.pool if x in prob.unplaceable]
     timings["total"] = time.perf_counter() - t0
     out = plan.model_copy(update={
