@@ -10,7 +10,7 @@ import numpy as np
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
 from planner.model import Leg, Mission, Plan, PlanNode, Routes, UavPlan, Unassigned
-from planner.parallel import Executor
+from planner.parallel import Executor, make_executor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import PathStore
 from planner.paths.travel import FleetProblem
@@ -18,6 +18,7 @@ from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PlannerSettings, merged
 from planner.smoothing import SmoothedLeg, SmoothingResult, smooth_routes
+from planner.smoothing.batch import LegCache
 from planner.world.world import World
 
 REPAIR_ROUNDS = 2
@@ -56,6 +57,8 @@ def plan_mission(
     problem = pairwise.problem
     warnings: list[str] = []
     limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
+    stage3_executor = executor or make_executor(s.paths.workers)
+    legs = LegCache()  # a repair round smooths only the legs it has not flown before
     for attempt in range(REPAIR_ROUNDS + 1):
         t1 = time.perf_counter()
         routes = solve_routes(
@@ -69,7 +72,8 @@ def plan_mission(
         timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t1
 
         t2 = time.perf_counter()
-        smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress)
+        smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress,
+                                 executor=stage3_executor, cache=legs)
         timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t2
         over = [mission.fleet[u].id for u in smoothed.over_budget]
         if not over or attempt == REPAIR_ROUNDS:

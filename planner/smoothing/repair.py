@@ -47,16 +47,20 @@ def check(curve: Curve, problem: LegProblem) -> Checked:
 
 
 def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[Checked]:
-    """``check`` for many legs: legs of one world, margin and ceiling go to stage 1 in one batch,
-    certified at the margin plus the largest distance bound of the batch (<= CERT_TOLERANCE)."""
+    """``check`` for many legs: legs of one world, margin and ceiling go to stage 1 in one batch.
+
+    A curved leg's polyline is certified at margin + CERT_TOLERANCE (its distance bound is at most
+    that by construction), a polyline flown as such at the margin: a verdict depends on the leg
+    alone, never on which legs share its batch, so legs can be smoothed in any chunks or cached.
+    """
     polys = [c.certification_polyline(CERT_TOLERANCE) for c in curves]
     groups: dict[tuple[int, float, float | None], list[int]] = {}
     for i, p in enumerate(problems):
-        groups.setdefault((id(p.world), p.margin, p.ceiling), []).append(i)
+        need = p.margin + (CERT_TOLERANCE if polys[i][2] > 0 else 0.0)
+        groups.setdefault((id(p.world), need, p.ceiling), []).append(i)
     out: list[Checked | None] = [None] * len(curves)
-    for (_, margin, ceiling), idx in groups.items():
+    for (_, need, ceiling), idx in groups.items():
         world = problems[idx[0]].world
-        need = margin + max(polys[i][2] for i in idx)
         certs = certify_many(world, [polys[i][0] for i in idx], need, ceiling)
         for i, cert in zip(idx, certs, strict=True):
             xi = polys[i][1]
@@ -81,7 +85,7 @@ def check_many(curves: Sequence[Curve], problems: Sequence[LegProblem]) -> list[
                 at = float((xi[j] + xi[j + 1]) / 2.0)
             elif not cert.ok:
                 at = 0.5
-            out[i] = Checked(curves[i], bool(cert.ok), float(cert.min_clearance) - (need - margin), at, need,
+            out[i] = Checked(curves[i], bool(cert.ok), float(cert.min_clearance) - polys[i][2], at, need,
                              cert.reason)
     return [c for c in out if c is not None]
 

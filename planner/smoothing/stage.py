@@ -11,14 +11,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.model import UAV, Mission, Routes
+from planner.parallel import Executor
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import SmoothingSettings
+from planner.smoothing.batch import LegCache, smooth_all
 from planner.smoothing.deconflict import Deconfliction, deconflict
 from planner.smoothing.leg import leg_problem, smooth_legs
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
-from planner.smoothing.types import SmoothedLeg
+from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
@@ -119,19 +121,20 @@ def _validate(mission: Mission, pairwise: PairwisePaths, routes: Routes) -> None
             raise ValueError(f"routes[{u}]: node indices {bad} outside 0..{n}")
 
 
-def smooth_uav(
-    mission: Mission,
-    world: ClearanceWorld,
-    pairwise: PairwisePaths,
-    u: int,
-    route: list[int],
-    settings: SmoothingSettings,
-    progress: Progress = no_progress,
-) -> tuple[list[SmoothedLeg], TimedRoute | None, list[str]]:
-    """Smooth and time-scale one UAV's route; idle UAVs ([0, 0]) have no legs."""
-    uav: UAV = mission.fleet[u]
+@dataclass(frozen=True)
+class _RouteLegs:
+    """One UAV's legs to smooth and where it must stop (node k: ``stops[k]``), before smoothing."""
+
+    problems: list[LegProblem]
+    stops: list[bool]
+
+
+def _route_legs(mission: Mission, world: ClearanceWorld, pairwise: PairwisePaths, u: int,
+                route: list[int]) -> _RouteLegs | None:
+    """The leg problems of UAV u's route (eq. 22's raw paths, fly-through tangents); None if idle."""
     if all(i == 0 for i in route):
-        return [], None, []
+        return None
+    uav: UAV = mission.fleet[u]
     service = pairwise.problem.service
     paths = route_paths(pairwise, u, route)
     stops = [k == 0 or k == len(route) - 1 or service[route[k]] > 0 for k in range(len(route))]
@@ -143,7 +146,16 @@ def smooth_uav(
     problems = [leg_problem(path, world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
                             start_tangent=tangents[k], end_tangent=tangents[k + 1], bounds=(lo, hi))
                 for k, path in enumerate(paths)]
-    legs = smooth_legs(problems, settings.method, settings)
+    return _RouteLegs(problems, stops)
+
+
+def _timed(mission: Mission, pairwise: PairwisePaths, u: int, route: list[int], plan: _RouteLegs,
+           legs: list[SmoothedLeg]) -> tuple[TimedRoute, list[str]]:
+    """UAV u's smoothed legs time-scaled into its route (stops where a fly-through was not kept),
+    and the warnings of its legs."""
+    uav: UAV = mission.fleet[u]
+    service = pairwise.problem.service
+    stops = list(plan.stops)
     warnings: list[str] = []
     for k, leg in enumerate(legs):
         where = f"{uav.id} leg {route[k]}->{route[k + 1]}"
@@ -152,17 +164,35 @@ def smooth_uav(
         if leg.curvature_over_limit:
             warnings.append(f"{where}: the corridor forces curvature {leg.max_curvature:.3f} 1/m above the "
                             f"UAV's limit {uav.max_curvature} 1/m (flown slower there)")
-    progress("stage3", len(paths), len(paths))
-    for k in range(1, len(paths)):
+    for k in range(1, len(legs)):
         if stops[k]:
             continue
         joined = legs[k - 1].tangents_kept and legs[k].tangents_kept
         if not joined or float(legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9:
             stops[k] = True
     profiles = time_scale([leg.curve for leg in legs], uav, stops)
-    holds = [float(service[route[k + 1]]) for k in range(len(paths))]
+    holds = [float(service[route[k + 1]]) for k in range(len(legs))]
     holds[-1] = 0.0
-    return legs, TimedRoute(profiles, holds), warnings
+    return TimedRoute(profiles, holds), warnings
+
+
+def smooth_uav(
+    mission: Mission,
+    world: ClearanceWorld,
+    pairwise: PairwisePaths,
+    u: int,
+    route: list[int],
+    settings: SmoothingSettings,
+    progress: Progress = no_progress,
+) -> tuple[list[SmoothedLeg], TimedRoute | None, list[str]]:
+    """Smooth and time-scale one UAV's route; idle UAVs ([0, 0]) have no legs."""
+    plan = _route_legs(mission, world, pairwise, u, route)
+    if plan is None:
+        return [], None, []
+    legs = smooth_legs(plan.problems, settings.method, settings)
+    progress("stage3", len(legs), len(legs))
+    timed, warnings = _timed(mission, pairwise, u, route, plan, legs)
+    return legs, timed, warnings
 
 
 def smooth_routes(
@@ -172,21 +202,31 @@ def smooth_routes(
     routes: Routes,
     settings: SmoothingSettings,
     progress: Progress = no_progress,
+    executor: Executor | None = None,
+    cache: LegCache | None = None,
 ) -> SmoothingResult:
-    """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route."""
+    """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route.
+
+    The legs of all routes are smoothed by ``smooth_all``: on ``executor`` in chunks when given (the
+    same plan as in this process), each leg once, and none again that ``cache`` holds (a pipeline's
+    repair rounds pass one cache).
+    """
     _validate(mission, pairwise, routes)
+    plans = [_route_legs(mission, world, pairwise, u, route) for u, route in enumerate(routes.routes)]
+    problems = [p for plan in plans if plan is not None for p in plan.problems]
+    flat = smooth_all(problems, settings, executor, cache, progress)
     all_legs: list[list[SmoothedLeg]] = []
     timed: list[TimedRoute | None] = []
     warnings: list[str] = []
-    n_legs = sum(len(r) - 1 for r in routes.routes if any(r))
-    legs_done = 0
-
-    def leg_progress(stage: str, done: int, total: int) -> None:
-        progress(stage, min(legs_done + done, n_legs), n_legs)
-
-    for u, route in enumerate(routes.routes):
-        legs, tr, warn = smooth_uav(mission, world, pairwise, u, route, settings, leg_progress)
-        legs_done += len(route) - 1
+    at = 0
+    for u, (route, plan) in enumerate(zip(routes.routes, plans, strict=True)):
+        if plan is None:
+            all_legs.append([])
+            timed.append(None)
+            continue
+        legs = flat[at : at + len(plan.problems)]
+        at += len(plan.problems)
+        tr, warn = _timed(mission, pairwise, u, route, plan, legs)
         all_legs.append(legs)
         timed.append(tr)
         warnings += warn
@@ -194,6 +234,7 @@ def smooth_routes(
                      endurance=[uav.endurance for uav in mission.fleet])
     uavs = [_deconflicted(mission, u, route, legs, dec, tr, warnings)
             for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True))]
+    n_legs = len(problems)
     progress("stage3", n_legs, n_legs)
     sep = dec.min_separation if math.isfinite(dec.min_separation) else 1e9
     if dec.makespan_increase > 0:

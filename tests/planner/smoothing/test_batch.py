@@ -1,0 +1,107 @@
+"""Stage 3 fanned out: the plan of a parallel run is the serial run's, and cached legs are reused."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from typing import TypeVar
+
+import numpy as np
+import pytest
+
+from planner.model import Mission, Routes
+from planner.parallel import ProcessPool
+from planner.paths.types import PairwisePaths
+from planner.settings import SmoothingSettings
+from planner.smoothing import batch
+from planner.smoothing.batch import LegCache, leg_key, smooth_all
+from planner.smoothing.leg import leg_problem
+from planner.smoothing.stage import SmoothingResult, smooth_routes
+from planner.smoothing.types import SmoothedLeg
+from planner.world.world import World
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def _same_plan(a: SmoothingResult, b: SmoothingResult) -> None:
+    assert len(a.uavs) == len(b.uavs)
+    for x, y in zip(a.uavs, b.uavs, strict=True):
+        assert x.route == y.route and x.over_budget == y.over_budget
+        assert len(x.legs) == len(y.legs)
+        for p, q in zip(x.legs, y.legs, strict=True):
+            assert np.array_equal(p.curve.spline.t, q.curve.spline.t)
+            assert np.array_equal(p.curve.control_points, q.curve.control_points)
+            assert (p.fallback, p.repairs, p.tangents_kept) == (q.fallback, q.repairs, q.tangents_kept)
+            # the reported clearance is a vectorised query's minimum: its last bits follow the batch
+            assert p.min_clearance == pytest.approx(q.min_clearance, abs=1e-9)
+        if x.timed is None or y.timed is None:
+            assert x.timed is None and y.timed is None
+            continue
+        assert x.timed.delay == y.timed.delay and list(x.timed.holds) == list(y.timed.holds)
+        assert x.timed.duration == y.timed.duration
+    assert a.min_separation == b.min_separation and a.warnings == b.warnings
+
+
+class _Recording:
+    """A process pool that keeps what it was given (to show the legs really went to the workers)."""
+
+    def __init__(self) -> None:
+        self.chunks: list[batch._Chunk] = []
+
+    def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+        work = list(items)
+        self.chunks += [c for c in work if isinstance(c, batch._Chunk)]
+        return ProcessPool(2).map(fn, work)
+
+
+def test_parallel_stage3_gives_the_serial_plan(mission: Mission, world: World, pairwise: PairwisePaths,
+                                               routes: Routes, monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = SmoothingSettings()
+    serial = smooth_routes(mission, world, pairwise, routes, settings)
+    monkeypatch.setattr(batch, "LEGS_PER_CHUNK", 1)  # one leg a chunk: no leg keeps its route's company
+    pool = _Recording()
+    parallel = smooth_routes(mission, world, pairwise, routes, settings, executor=pool)
+    assert [len(c.problems) for c in pool.chunks] == [1] * sum(len(r) - 1 for r in routes.routes if any(r))
+    _same_plan(serial, parallel)
+
+
+def test_cached_legs_are_reused_and_give_the_same_plan(mission: Mission, world: World, pairwise: PairwisePaths,
+                                                      routes: Routes, monkeypatch: pytest.MonkeyPatch) -> None:
+    settings = SmoothingSettings()
+    cache = LegCache()
+    first = smooth_routes(mission, world, pairwise, routes, settings, cache=cache)
+    n_legs = sum(len(r) - 1 for r in routes.routes if any(r))
+    assert len(cache) == n_legs
+
+    def refuse(chunk: batch._Chunk) -> list[SmoothedLeg]:
+        raise AssertionError(f"{len(chunk.problems)} legs smoothed again")
+
+    monkeypatch.setattr(batch, "_smooth_chunk", refuse)
+    again = smooth_routes(mission, world, pairwise, routes, settings, cache=cache)
+    _same_plan(first, again)
+
+
+def test_leg_key_tells_apart_what_changes_the_shape(mission: Mission, world: World) -> None:
+    raw = np.array([[0.0, 0.0, 30.0], [40.0, 5.0, 30.0], [80.0, 0.0, 35.0]])
+    base = leg_problem(raw, world, 5.0, 120.0)
+    s = SmoothingSettings()
+    assert leg_key(base, s) == leg_key(leg_problem(raw.copy(), world, 5.0, 120.0), s)
+    others = [
+        leg_problem(raw + np.array([0.0, 0.0, 1e-6]), world, 5.0, 120.0),
+        leg_problem(raw, world, 5.5, 120.0),
+        leg_problem(raw, world, 5.0, 110.0),
+        leg_problem(raw, world, 5.0, 120.0, max_curvature=0.2),
+        leg_problem(raw, world, 5.0, 120.0, end_tangent=np.array([1.0, 0.0, 0.0])),
+    ]
+    assert len({leg_key(p, s) for p in [base, *others]}) == 1 + len(others)
+    assert leg_key(base, s) != leg_key(base, s.model_copy(update={"clearance_weight": 1.0}))
+    assert leg_key(base, s) == leg_key(base, s.model_copy(update={"sample_dt": 0.05}))
+
+
+def test_a_cache_refuses_another_worlds_legs(mission: Mission, world: World, pairwise: PairwisePaths) -> None:
+    raw = pairwise.paths[("c0", 0, 1)]
+    cache = LegCache()
+    smooth_all([leg_problem(raw, world, 5.0, 120.0)], SmoothingSettings(), cache=cache)
+    other = World.from_mission(mission)
+    with pytest.raises(ValueError, match="one world"):
+        smooth_all([leg_problem(raw, other, 5.0, 120.0)], SmoothingSettings(), cache=cache)
