@@ -32,6 +32,8 @@ FloatArray = NDArray[np.float64]
 
 CHUNK = 512  # time steps per vectorised block of the dense all-pairs check
 BLOCK = 64  # samples per bounding-box block of the placement checks
+CANDIDATES = 32  # departure delays screened together on their take-off and landing samples ...
+TAIL = 128  # ... the first BLOCK and the last TAIL samples of the flight
 ORDERS = 8  # placement orders tried when staggering costs makespan (longest first + seeded shuffles) ...
 ORDER_BUDGET = 64  # ... at most this many UAV placements per plan kind, so big fleets try fewer
 
@@ -126,6 +128,39 @@ class _Airspace:
                     return i + int(np.argmax(hit))
             i = j
         return None
+
+    def earliest(self, n: int, others: list[int], own: FloatArray, radius: FloatArray, step: int) -> int:
+        """The first departure n + k step (k >= 0) at which ``own`` keeps ``radius`` from ``others``.
+
+        The answer of trying the delays one by one with ``first_conflict``, found faster: at a shared
+        depot nearly every conflict is at take-off or landing, so the delays are screened
+        ``CANDIDATES`` at a time on their first ``BLOCK`` and last ``TAIL`` samples in one vectorised
+        pass, and only a delay that passes both is checked in full.
+        """
+        cols = np.asarray(others, dtype=np.intp)
+        head, tail = np.arange(min(BLOCK, len(own))), np.arange(max(len(own) - TAIL, 0), len(own))
+        ends = np.unique(np.concatenate([head, tail]))
+        window = own[ends]
+        lo, hi = window.min(axis=0), window.max(axis=0)
+        while True:
+            cands = n + step * np.arange(CANDIDATES)
+            self.ensure(int(cands[-1]) + len(own))
+            reach = radius[:, None]
+            near = np.zeros(len(cols), dtype=bool)
+            for first, last in ((ends[0], ends[len(head) - 1]), (ends[-len(tail)], ends[-1])):  # in time
+                b0, b1 = (int(cands[0]) + first) // BLOCK, (int(cands[-1]) + last) // BLOCK + 1
+                near |= np.all((self.lo[b0:b1, cols].min(axis=0) - reach <= hi)
+                               & (self.hi[b0:b1, cols].max(axis=0) + reach >= lo), axis=1)
+            hit = np.zeros(len(cands), dtype=bool)
+            if np.any(near):
+                at = (cands[:, None] + ends[None, :])[:, :, None]  # (K, W, 1) sample indices
+                diff = self.grid[at, cols[near][None, None, :]] - window[None, :, None]  # (K, W, P, 3)
+                close = np.einsum("kwpc,kwpc->kwp", diff, diff) < radius[near][None, None, :] ** 2
+                hit = np.any(close, axis=(1, 2))
+            for c in cands[~hit]:
+                if self.first_conflict(int(c), others, own, radius) is None:
+                    return int(c)
+            n = int(cands[-1]) + step
 
     def closest(self, speed: FloatArray, dt: float) -> tuple[float, float]:
         """Closest sampled approach of two present UAVs, and the least of distance - (v_i + v_j) dt / 2
@@ -258,9 +293,7 @@ class _Plan:
             route = self.routes[u]
             assert route is not None
             radius = self._radius(u, placed)
-            n = 0
-            while placed and air.first_conflict(n, placed, own, radius) is not None:
-                n += self.step_n
+            n = air.earliest(0, placed, own, radius, self.step_n) if placed else 0
             if holds and placed and n + len(own) > makespan_n:  # staggering alone would cost makespan
                 held = _with_holds(air, placed, route, own, radius, self.step_n, self.dt, n + len(own),
                                    self.budget[u])
