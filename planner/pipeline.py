@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 
@@ -83,6 +84,8 @@ def plan_mission(
             f"leg times (repair round {attempt + 1})"
         )
         problem = problem.with_legs(smoothed.realised_leg_times)  # re-route with the realised leg times
+        # and leave stage 2 the slack stage 3 lacked: its other legs are still stage 1's estimates
+        problem = dataclasses.replace(problem, budget=problem.budget * (1.0 - smoothed.overrun))
     timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
     return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
 

@@ -37,6 +37,7 @@ class UavTrajectory:
     legs: list[SmoothedLeg]
     timed: TimedRoute | None
     over_budget: bool = False
+    budget: float = math.inf  # the UAV's endurance, seconds
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,12 @@ class SmoothingResult:
     def over_budget(self) -> list[int]:
         """Indices of the UAVs whose flown duration breaks their endurance."""
         return [u for u, t in enumerate(self.uavs) if t.over_budget]
+
+    @property
+    def overrun(self) -> float:
+        """The largest share by which a UAV's flown duration breaks its endurance (0: none does)."""
+        return max((t.timed.duration / t.budget - 1.0 for t in self.uavs if t.over_budget and t.timed is not None),
+                   default=0.0)
 
     @property
     def realised_leg_times(self) -> dict[tuple[int, int, int], float]:
@@ -249,7 +256,7 @@ def _deconflicted(mission: Mission, u: int, route: list[int], legs: list[Smoothe
     """UAV u with its departure delay and holds applied and its endurance re-checked (eq. 5 on the
     flown duration); its holds and a broken budget are reported in ``warnings``."""
     if tr is None:
-        return UavTrajectory(route, legs, None)
+        return UavTrajectory(route, legs, None, budget=mission.fleet[u].endurance)
     tr = dec.apply(u, tr)
     uav, ids = mission.fleet[u], mission.node_ids()
     for k, h in enumerate(dec.holds[u]):
@@ -260,4 +267,4 @@ def _deconflicted(mission: Mission, u: int, route: list[int], legs: list[Smoothe
     if over:
         warnings.append(f"{uav.id}: realised duration {tr.duration:.1f} s exceeds the endurance budget "
                         f"{uav.endurance:.1f} s; re-route with realised_leg_times")
-    return UavTrajectory(route, legs, tr, over)
+    return UavTrajectory(route, legs, tr, over, uav.endurance)

@@ -133,6 +133,9 @@ def test_realised_leg_times_and_endurance(mission: Mission, world: World, pairwi
     assert short.over_budget == [0]
     assert [p.over_budget for p in uav_plans(tight, pairwise.problem, short, DT)][:2] == [True, False]
     assert any("endurance" in w for w in short.warnings)
+    flown = short.uavs[0].timed
+    assert flown is not None and short.overrun == pytest.approx(flown.duration / 30.0 - 1.0)
+    assert result.overrun == 0.0  # nobody over budget: stage 2's budgets stay as they are
 
 
 def test_bad_routes_are_clear_errors(mission: Mission, world: World, pairwise: PairwisePaths,
