@@ -11,20 +11,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.model import UAV, Mission, Routes
-from planner.parallel import Executor
+from planner.parallel import Executor, SerialExecutor
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import SmoothingSettings
 from planner.smoothing.batch import LegCache, smooth_all
+from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import Deconfliction, deconflict
 from planner.smoothing.leg import leg_problem, smooth_legs
-from planner.smoothing.timescale import time_scale
+from planner.smoothing.timescale import LegProfile, time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 
+UAVS_PER_CHUNK = 8  # UAVs per unit of parallel time scaling
 FLY_THROUGH_COS = 0.5  # a node where the raw path turns by more than 60 degrees is a stop
 
 
@@ -156,12 +158,10 @@ def _route_legs(mission: Mission, world: ClearanceWorld, pairwise: PairwisePaths
     return _RouteLegs(problems, stops)
 
 
-def _timed(mission: Mission, pairwise: PairwisePaths, u: int, route: list[int], plan: _RouteLegs,
-           legs: list[SmoothedLeg]) -> tuple[TimedRoute, list[str]]:
-    """UAV u's smoothed legs time-scaled into its route (stops where a fly-through was not kept),
-    and the warnings of its legs."""
+def _stops(mission: Mission, u: int, route: list[int], plan: _RouteLegs,
+           legs: list[SmoothedLeg]) -> tuple[list[bool], list[str]]:
+    """Where UAV u stops (also where a fly-through was not kept) and the warnings of its legs."""
     uav: UAV = mission.fleet[u]
-    service = pairwise.problem.service
     stops = list(plan.stops)
     warnings: list[str] = []
     for k, leg in enumerate(legs):
@@ -177,10 +177,38 @@ def _timed(mission: Mission, pairwise: PairwisePaths, u: int, route: list[int], 
         joined = legs[k - 1].tangents_kept and legs[k].tangents_kept
         if not joined or float(legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9:
             stops[k] = True
-    profiles = time_scale([leg.curve for leg in legs], uav, stops)
-    holds = [float(service[route[k + 1]]) for k in range(len(legs))]
+    return stops, warnings
+
+
+def _holds(pairwise: PairwisePaths, route: list[int]) -> list[float]:
+    """The hold after each leg: the service time of the node it ends at (none at the depot)."""
+    holds = [float(pairwise.problem.service[q]) for q in route[1:]]
     holds[-1] = 0.0
-    return TimedRoute(profiles, holds), warnings
+    return holds
+
+
+@dataclass(frozen=True)
+class _Scaling:
+    """One UAV's time scaling as a unit of parallel work: its legs' curves, its limits, its stops."""
+
+    uav: UAV
+    curves: tuple[Curve, ...]
+    stops: tuple[bool, ...]
+
+
+Profile = tuple[FloatArray, FloatArray, FloatArray]
+
+
+def _scale(jobs: list[_Scaling]) -> list[list[Profile]]:
+    """Top-level (picklable) worker: (s, v, t) of every leg profile of each job (``time_scale``)."""
+    return [[(p.s, p.v, p.t) for p in time_scale(j.curves, j.uav, j.stops)] for j in jobs]
+
+
+def _time_scale_all(jobs: list[_Scaling], executor: Executor | None) -> list[list[Profile]]:
+    """Every job's profiles (input order), in chunks of ``UAVS_PER_CHUNK`` on ``executor``."""
+    chunks = [jobs[c : c + UAVS_PER_CHUNK] for c in range(0, len(jobs), UAVS_PER_CHUNK)]
+    runner = executor if executor is not None and len(chunks) > 1 else SerialExecutor()
+    return [profiles for chunk in runner.map(_scale, chunks) for profiles in chunk]
 
 
 def smooth_uav(
@@ -198,8 +226,9 @@ def smooth_uav(
         return [], None, []
     legs = smooth_legs(plan.problems, settings.method, settings)
     progress("stage3", len(legs), len(legs))
-    timed, warnings = _timed(mission, pairwise, u, route, plan, legs)
-    return legs, timed, warnings
+    stops, warnings = _stops(mission, u, route, plan, legs)
+    profiles = time_scale([leg.curve for leg in legs], mission.fleet[u], stops)
+    return legs, TimedRoute(profiles, _holds(pairwise, route)), warnings
 
 
 def smooth_routes(
@@ -223,20 +252,25 @@ def smooth_routes(
     problems = [p for plan in plans if plan is not None for p in plan.problems]
     flat = smooth_all(problems, settings, executor, cache, progress)
     all_legs: list[list[SmoothedLeg]] = []
-    timed: list[TimedRoute | None] = []
     warnings: list[str] = []
+    jobs: list[_Scaling] = []
     at = 0
     for u, (route, plan) in enumerate(zip(routes.routes, plans, strict=True)):
+        legs = [] if plan is None else flat[at : at + len(plan.problems)]
+        at += len(legs)
+        all_legs.append(legs)
+        if plan is not None:
+            stops, warn = _stops(mission, u, route, plan, legs)
+            warnings += warn
+            jobs.append(_Scaling(mission.fleet[u], tuple(leg.curve for leg in legs), tuple(stops)))
+    scaled = iter(_time_scale_all(jobs, executor))
+    timed: list[TimedRoute | None] = []
+    for route, plan, legs in zip(routes.routes, plans, all_legs, strict=True):
         if plan is None:
-            all_legs.append([])
             timed.append(None)
             continue
-        legs = flat[at : at + len(plan.problems)]
-        at += len(plan.problems)
-        tr, warn = _timed(mission, pairwise, u, route, plan, legs)
-        all_legs.append(legs)
-        timed.append(tr)
-        warnings += warn
+        profiles = [LegProfile(leg.curve, sv, v, t) for leg, (sv, v, t) in zip(legs, next(scaled), strict=True)]
+        timed.append(TimedRoute(profiles, _holds(pairwise, route)))
     dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt,
                      endurance=[uav.endurance for uav in mission.fleet])
     uavs = [_deconflicted(mission, u, route, legs, dec, tr, warnings)

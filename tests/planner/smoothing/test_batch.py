@@ -12,7 +12,7 @@ from planner.model import Mission, Routes
 from planner.parallel import ProcessPool
 from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
-from planner.smoothing import batch
+from planner.smoothing import batch, stage
 from planner.smoothing.batch import LegCache, leg_key, smooth_all
 from planner.smoothing.leg import leg_problem
 from planner.smoothing.stage import SmoothingResult, smooth_routes
@@ -47,10 +47,12 @@ class _Recording:
 
     def __init__(self) -> None:
         self.chunks: list[batch._Chunk] = []
+        self.scalings: list[list[stage._Scaling]] = []
 
     def map(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
         work = list(items)
         self.chunks += [c for c in work if isinstance(c, batch._Chunk)]
+        self.scalings += [c for c in work if isinstance(c, list)]
         return ProcessPool(2).map(fn, work)
 
 
@@ -59,9 +61,11 @@ def test_parallel_stage3_gives_the_serial_plan(mission: Mission, world: World, p
     settings = SmoothingSettings()
     serial = smooth_routes(mission, world, pairwise, routes, settings)
     monkeypatch.setattr(batch, "LEGS_PER_CHUNK", 1)  # one leg a chunk: no leg keeps its route's company
+    monkeypatch.setattr(stage, "UAVS_PER_CHUNK", 1)  # and each UAV's time scaling a chunk of its own
     pool = _Recording()
     parallel = smooth_routes(mission, world, pairwise, routes, settings, executor=pool)
     assert [len(c.problems) for c in pool.chunks] == [1] * sum(len(r) - 1 for r in routes.routes if any(r))
+    assert [len(c) for c in pool.scalings] == [1] * sum(1 for r in routes.routes if any(r))
     _same_plan(serial, parallel)
 
 
