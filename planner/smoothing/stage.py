@@ -245,7 +245,7 @@ def smooth_routes(
 
     The legs of all routes are smoothed by ``smooth_all``: on ``executor`` in chunks when given (the
     same plan as in this process), each leg once, and none again that ``cache`` holds (a pipeline's
-    repair rounds pass one cache).
+    repair rounds pass one cache); the routes are then time-scaled on ``executor`` as well.
     """
     _validate(mission, pairwise, routes)
     plans = [_route_legs(mission, world, pairwise, u, route) for u, route in enumerate(routes.routes)]
