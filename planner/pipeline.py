@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from typing import TYPE_CHECKING
@@ -12,12 +13,14 @@ from planner.context import PlanContext
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
 from planner.model import Leg, Mission, Plan, PlanNode, Routes, UavPlan, Unassigned
+from planner.parallel import Executor, make_executor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.travel import FleetProblem
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import PlannerSettings, merged
 from planner.smoothing import SmoothedLeg, SmoothingResult, smooth_routes
+from planner.smoothing.batch import LegCache
 
 if TYPE_CHECKING:
     from planner.world.world import World
@@ -50,7 +53,7 @@ def plan_mission(
     pairwise = build_pairwise_paths(mission, s.paths, progress, context, seed=s.seed)
     timings["stage1"] = time.perf_counter() - t0
     problem, routes, smoothed, warnings = _route_and_smooth(
-        mission, context.world_of(mission), pairwise, s, progress, timings
+        mission, context.world_of(mission), pairwise, s, progress, timings, context.executor
     )
     timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
     return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
@@ -63,12 +66,16 @@ def _route_and_smooth(
     s: PlannerSettings,
     progress: Progress,
     timings: dict[str, float],
+    executor: Executor | None,
 ) -> tuple[FleetProblem, Routes, SmoothingResult, list[str]]:
     """Stages 2 and 3, re-routed with the realised leg times while a route breaks its budget
-    (at most ``REPAIR_ROUNDS`` times); the last routing problem, its routes and trajectories."""
+    (at most ``REPAIR_ROUNDS`` times); the last routing problem, its routes and trajectories.
+    Stage 3 fans out on ``executor`` (default: the settings' workers)."""
     problem = pairwise.problem
     warnings: list[str] = []
     limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
+    stage3_executor = executor or make_executor(s.paths.workers)
+    legs = LegCache()  # a repair round smooths only the legs it has not flown before
     for attempt in range(REPAIR_ROUNDS + 1):
         t1 = time.perf_counter()
         routes = solve_routes(
@@ -77,7 +84,8 @@ def _route_and_smooth(
         )
         timings["stage2"] = timings.get("stage2", 0.0) + time.perf_counter() - t1
         t2 = time.perf_counter()
-        smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress)
+        smoothed = smooth_routes(mission, world, pairwise, routes, s.smoothing, progress=progress,
+                                 executor=stage3_executor, cache=legs)
         timings["stage3"] = timings.get("stage3", 0.0) + time.perf_counter() - t2
         over = [mission.fleet[u].id for u in smoothed.over_budget]
         if not over or attempt == REPAIR_ROUNDS:
@@ -86,7 +94,9 @@ def _route_and_smooth(
             f"routes of {', '.join(over)} broke their budgets after smoothing; re-routing with the realised "
             f"leg times (repair round {attempt + 1})"
         )
-        problem = problem.with_legs(smoothed.realised_leg_times)
+        problem = problem.with_legs(smoothed.realised_leg_times)  # re-route with the realised leg times
+        # and leave stage 2 the slack stage 3 lacked: its other legs are still stage 1's estimates
+        problem = dataclasses.replace(problem, budget=problem.budget * (1.0 - smoothed.overrun))
     return problem, routes, smoothed, warnings
 
 

@@ -11,18 +11,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.model import UAV, Mission, Routes
+from planner.parallel import Executor, SerialExecutor
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
 from planner.settings import SmoothingSettings
+from planner.smoothing.batch import LegCache, smooth_all
+from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import Deconfliction, deconflict
 from planner.smoothing.leg import leg_problem, smooth_legs
-from planner.smoothing.timescale import time_scale
+from planner.smoothing.timescale import LegProfile, time_scale
 from planner.smoothing.trajectory import TimedRoute
-from planner.smoothing.types import SmoothedLeg
+from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.protocol import ClearanceWorld
 
 FloatArray = NDArray[np.float64]
 
+UAVS_PER_CHUNK = 8  # UAVs per unit of parallel time scaling
 FLY_THROUGH_COS = 0.5  # a node where the raw path turns by more than 60 degrees is a stop
 
 
@@ -35,6 +39,7 @@ class UavTrajectory:
     legs: list[SmoothedLeg]
     timed: TimedRoute | None
     over_budget: bool = False
+    budget: float = math.inf  # the UAV's endurance, seconds
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,12 @@ class SmoothingResult:
     def over_budget(self) -> list[int]:
         """Indices of the UAVs whose flown duration breaks their endurance."""
         return [u for u, t in enumerate(self.uavs) if t.over_budget]
+
+    @property
+    def overrun(self) -> float:
+        """The largest share by which a UAV's flown duration breaks its endurance (0: none does)."""
+        return max((t.timed.duration / t.budget - 1.0 for t in self.uavs if t.over_budget and t.timed is not None),
+                   default=0.0)
 
     @property
     def realised_leg_times(self) -> dict[tuple[int, int, int], float]:
@@ -119,19 +130,20 @@ def _validate(mission: Mission, pairwise: PairwisePaths, routes: Routes) -> None
             raise ValueError(f"routes[{u}]: node indices {bad} outside 0..{n}")
 
 
-def smooth_uav(
-    mission: Mission,
-    world: ClearanceWorld,
-    pairwise: PairwisePaths,
-    u: int,
-    route: list[int],
-    settings: SmoothingSettings,
-    progress: Progress = no_progress,
-) -> tuple[list[SmoothedLeg], TimedRoute | None, list[str]]:
-    """Smooth and time-scale one UAV's route; idle UAVs ([0, 0]) have no legs."""
-    uav: UAV = mission.fleet[u]
+@dataclass(frozen=True)
+class _RouteLegs:
+    """One UAV's legs to smooth and where it must stop (node k: ``stops[k]``), before smoothing."""
+
+    problems: list[LegProblem]
+    stops: list[bool]
+
+
+def _route_legs(mission: Mission, world: ClearanceWorld, pairwise: PairwisePaths, u: int,
+                route: list[int]) -> _RouteLegs | None:
+    """The leg problems of UAV u's route (eq. 22's raw paths, fly-through tangents); None if idle."""
     if all(i == 0 for i in route):
-        return [], None, []
+        return None
+    uav: UAV = mission.fleet[u]
     service = pairwise.problem.service
     paths = route_paths(pairwise, u, route)
     stops = [k == 0 or k == len(route) - 1 or service[route[k]] > 0 for k in range(len(route))]
@@ -143,7 +155,14 @@ def smooth_uav(
     problems = [leg_problem(path, world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
                             start_tangent=tangents[k], end_tangent=tangents[k + 1], bounds=(lo, hi))
                 for k, path in enumerate(paths)]
-    legs = smooth_legs(problems, settings.method, settings)
+    return _RouteLegs(problems, stops)
+
+
+def _stops(mission: Mission, u: int, route: list[int], plan: _RouteLegs,
+           legs: list[SmoothedLeg]) -> tuple[list[bool], list[str]]:
+    """Where UAV u stops (also where a fly-through was not kept) and the warnings of its legs."""
+    uav: UAV = mission.fleet[u]
+    stops = list(plan.stops)
     warnings: list[str] = []
     for k, leg in enumerate(legs):
         where = f"{uav.id} leg {route[k]}->{route[k + 1]}"
@@ -152,17 +171,64 @@ def smooth_uav(
         if leg.curvature_over_limit:
             warnings.append(f"{where}: the corridor forces curvature {leg.max_curvature:.3f} 1/m above the "
                             f"UAV's limit {uav.max_curvature} 1/m (flown slower there)")
-    progress("stage3", len(paths), len(paths))
-    for k in range(1, len(paths)):
+    for k in range(1, len(legs)):
         if stops[k]:
             continue
         joined = legs[k - 1].tangents_kept and legs[k].tangents_kept
         if not joined or float(legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9:
             stops[k] = True
-    profiles = time_scale([leg.curve for leg in legs], uav, stops)
-    holds = [float(service[route[k + 1]]) for k in range(len(paths))]
+    return stops, warnings
+
+
+def _holds(pairwise: PairwisePaths, route: list[int]) -> list[float]:
+    """The hold after each leg: the service time of the node it ends at (none at the depot)."""
+    holds = [float(pairwise.problem.service[q]) for q in route[1:]]
     holds[-1] = 0.0
-    return legs, TimedRoute(profiles, holds), warnings
+    return holds
+
+
+@dataclass(frozen=True)
+class _Scaling:
+    """One UAV's time scaling as a unit of parallel work: its legs' curves, its limits, its stops."""
+
+    uav: UAV
+    curves: tuple[Curve, ...]
+    stops: tuple[bool, ...]
+
+
+Profile = tuple[FloatArray, FloatArray, FloatArray]
+
+
+def _scale(jobs: list[_Scaling]) -> list[list[Profile]]:
+    """Top-level (picklable) worker: (s, v, t) of every leg profile of each job (``time_scale``)."""
+    return [[(p.s, p.v, p.t) for p in time_scale(j.curves, j.uav, j.stops)] for j in jobs]
+
+
+def _time_scale_all(jobs: list[_Scaling], executor: Executor | None) -> list[list[Profile]]:
+    """Every job's profiles (input order), in chunks of ``UAVS_PER_CHUNK`` on ``executor``."""
+    chunks = [jobs[c : c + UAVS_PER_CHUNK] for c in range(0, len(jobs), UAVS_PER_CHUNK)]
+    runner = executor if executor is not None and len(chunks) > 1 else SerialExecutor()
+    return [profiles for chunk in runner.map(_scale, chunks) for profiles in chunk]
+
+
+def smooth_uav(
+    mission: Mission,
+    world: ClearanceWorld,
+    pairwise: PairwisePaths,
+    u: int,
+    route: list[int],
+    settings: SmoothingSettings,
+    progress: Progress = no_progress,
+) -> tuple[list[SmoothedLeg], TimedRoute | None, list[str]]:
+    """Smooth and time-scale one UAV's route; idle UAVs ([0, 0]) have no legs."""
+    plan = _route_legs(mission, world, pairwise, u, route)
+    if plan is None:
+        return [], None, []
+    legs = smooth_legs(plan.problems, settings.method, settings)
+    progress("stage3", len(legs), len(legs))
+    stops, warnings = _stops(mission, u, route, plan, legs)
+    profiles = time_scale([leg.curve for leg in legs], mission.fleet[u], stops)
+    return legs, TimedRoute(profiles, _holds(pairwise, route)), warnings
 
 
 def smooth_routes(
@@ -172,28 +238,44 @@ def smooth_routes(
     routes: Routes,
     settings: SmoothingSettings,
     progress: Progress = no_progress,
+    executor: Executor | None = None,
+    cache: LegCache | None = None,
 ) -> SmoothingResult:
-    """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route."""
+    """Stage 3: the certified, time-scaled and deconflicted trajectories of every UAV's route.
+
+    The legs of all routes are smoothed by ``smooth_all``: on ``executor`` in chunks when given (the
+    same plan as in this process), each leg once, and none again that ``cache`` holds (a pipeline's
+    repair rounds pass one cache); the routes are then time-scaled on ``executor`` as well.
+    """
     _validate(mission, pairwise, routes)
+    plans = [_route_legs(mission, world, pairwise, u, route) for u, route in enumerate(routes.routes)]
+    problems = [p for plan in plans if plan is not None for p in plan.problems]
+    flat = smooth_all(problems, settings, executor, cache, progress)
     all_legs: list[list[SmoothedLeg]] = []
-    timed: list[TimedRoute | None] = []
     warnings: list[str] = []
-    n_legs = sum(len(r) - 1 for r in routes.routes if any(r))
-    legs_done = 0
-
-    def leg_progress(stage: str, done: int, total: int) -> None:
-        progress(stage, min(legs_done + done, n_legs), n_legs)
-
-    for u, route in enumerate(routes.routes):
-        legs, tr, warn = smooth_uav(mission, world, pairwise, u, route, settings, leg_progress)
-        legs_done += len(route) - 1
+    jobs: list[_Scaling] = []
+    at = 0
+    for u, (route, plan) in enumerate(zip(routes.routes, plans, strict=True)):
+        legs = [] if plan is None else flat[at : at + len(plan.problems)]
+        at += len(legs)
         all_legs.append(legs)
-        timed.append(tr)
-        warnings += warn
+        if plan is not None:
+            stops, warn = _stops(mission, u, route, plan, legs)
+            warnings += warn
+            jobs.append(_Scaling(mission.fleet[u], tuple(leg.curve for leg in legs), tuple(stops)))
+    scaled = iter(_time_scale_all(jobs, executor))
+    timed: list[TimedRoute | None] = []
+    for route, plan, legs in zip(routes.routes, plans, all_legs, strict=True):
+        if plan is None:
+            timed.append(None)
+            continue
+        profiles = [LegProfile(leg.curve, sv, v, t) for leg, (sv, v, t) in zip(legs, next(scaled), strict=True)]
+        timed.append(TimedRoute(profiles, _holds(pairwise, route)))
     dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt,
                      endurance=[uav.endurance for uav in mission.fleet])
     uavs = [_deconflicted(mission, u, route, legs, dec, tr, warnings)
             for u, (route, legs, tr) in enumerate(zip(routes.routes, all_legs, timed, strict=True))]
+    n_legs = len(problems)
     progress("stage3", n_legs, n_legs)
     sep = dec.min_separation if math.isfinite(dec.min_separation) else 1e9
     if dec.makespan_increase > 0:
@@ -208,7 +290,7 @@ def _deconflicted(mission: Mission, u: int, route: list[int], legs: list[Smoothe
     """UAV u with its departure delay and holds applied and its endurance re-checked (eq. 5 on the
     flown duration); its holds and a broken budget are reported in ``warnings``."""
     if tr is None:
-        return UavTrajectory(route, legs, None)
+        return UavTrajectory(route, legs, None, budget=mission.fleet[u].endurance)
     tr = dec.apply(u, tr)
     uav, ids = mission.fleet[u], mission.node_ids()
     for k, h in enumerate(dec.holds[u]):
@@ -219,4 +301,4 @@ def _deconflicted(mission: Mission, u: int, route: list[int], legs: list[Smoothe
     if over:
         warnings.append(f"{uav.id}: realised duration {tr.duration:.1f} s exceeds the endurance budget "
                         f"{uav.endurance:.1f} s; re-route with realised_leg_times")
-    return UavTrajectory(route, legs, tr, over)
+    return UavTrajectory(route, legs, tr, over, uav.endurance)
