@@ -31,9 +31,9 @@ def _stages_1_and_2(preset: str, work: Path) -> tuple[Any, Any, Any]:
         pairwise, routes = pickle.loads(cache.read_bytes())
         return mission, pairwise, routes
     from gcs.pathdb import open_path_store
+    from planner.context import PlanContext
     from planner.fleet import solve_routes
     from planner.fleet.search import default_time_limit
-    from planner.context import PlanContext
     from planner.parallel import make_executor
     from planner.paths.matrix import build_pairwise_paths
     from planner.pipeline import STAGE2_SHARE
