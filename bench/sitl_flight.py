@@ -40,7 +40,7 @@ TODAY = {  # the issue's figures before this work (mission mode, fence left out)
 def fly(autopilot: str, speedup: float) -> dict[str, Any]:
     """Both modes on one autopilot, each on a fresh SITL; returns what was measured (or the error)."""
     from sitl_mocks.sitl import SitlFleet
-    from tests.sitl.flying import SITL_PARAMS, city_mission, fly_mission, fly_trajectory
+    from tests.sitl.flying import city_mission, fly_mission, fly_trajectory
     from tests.support.plans import home_of
 
     mission = city_mission(autopilot)  # type: ignore[arg-type]
@@ -49,7 +49,7 @@ def fly(autopilot: str, speedup: float) -> dict[str, Any]:
         started = time.monotonic()
         try:
             with SitlFleet(1, autopilot, home=home_of(mission), first_instance=INSTANCE,  # type: ignore[arg-type]
-                           base_port=BASE_PORT, speedup=speedup, params=SITL_PARAMS[autopilot],
+                           base_port=BASE_PORT, speedup=speedup,
                            artifacts=ROOT / "artifacts" / "sitl" / f"bench_{autopilot}_{mode}") as fleet:
                 fn = fly_mission if mode == "mission" else fly_trajectory
                 out[mode] = fn(fleet, mission, autopilot, speedup, BASE_PORT)  # type: ignore[arg-type]

@@ -48,7 +48,7 @@ _REAL32, _INT8, _INT32 = 9, 2, 6  # MAV_PARAM_TYPE
 # A few parameters per personality: name -> (MAV_PARAM_TYPE, default), the stacks' own defaults.
 PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
     "px4": {"GF_MAX_VER_DIST": (_REAL32, 0.0), "GF_MAX_HOR_DIST": (_REAL32, 0.0), "GF_ACTION": (_INT32, 2.0),
-            "COM_OF_LOSS_T": (_REAL32, 5.0), "MIS_TAKEOFF_ALT": (_REAL32, 2.5)},
+            "COM_OF_LOSS_T": (_REAL32, 1.0), "MIS_TAKEOFF_ALT": (_REAL32, 2.5)},  # COM_OF_LOSS_T: see FlightParams
     "ardupilot": {"FENCE_ENABLE": (_INT8, 0.0), "FENCE_TYPE": (_INT8, 7.0), "FENCE_ACTION": (_INT8, 1.0),
                   "FENCE_ALT_MAX": (_REAL32, 100.0), "FENCE_MARGIN": (_REAL32, 2.0)},
 }
@@ -93,7 +93,10 @@ class FlightParams:
     max_speed: float = 20.0
     max_accel: float = 6.0
     climb_rate: float = 8.0  # the airframe's vertical speed, either way
-    offboard_timeout: float = 1.0  # sim s without setpoints before the failsafe (PX4 COM_OF_LOSS_T; SIH reports 5)
+    # PX4's COM_OF_LOSS_T at boot (sim s without setpoints before its offboard failsafe; a PARAM_SET changes
+    # it, as on the real one). None: what PX4 v1.16.0's SITL start script sets, PX4_SIM_SPEED_FACTOR x 1 s
+    # (etc/init.d-posix/rcS; recorded 5 at 5x)
+    offboard_timeout: float | None = None
     # the share of its navigation's speed the airframe holds in steady flight: PX4 v1.16's SIH quadcopter
     # flies 0.90 of MPC_XY_CRUISE / DO_CHANGE_SPEED (7.2 m/s of 8 on the city flight, 4.2 of 5 on the
     # conformance flight); ArduCopter's SITL copter its WPNAV_SPEED (None: the personality's)
@@ -186,6 +189,9 @@ class MockVehicle(Looping):
         self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
         self.param_types = {name: t for name, (t, _) in PARAMETERS[personality].items()}
         self.param_values = {name: v for name, (_, v) in PARAMETERS[personality].items()}
+        if personality == "px4":
+            loss = self.params.offboard_timeout
+            self.param_values["COM_OF_LOSS_T"] = float(np.float32(loss if loss is not None else speedup * 1.0))
         self.transfer: _Transfer | None = None
         self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
         self.log: list[TelemetrySample] = []
@@ -1272,7 +1278,7 @@ class MockVehicle(Looping):
                            self.params.max_speed, h)
                 return
             self._guided_takeoff = None
-        timeout = self.params.offboard_timeout if self.personality == "px4" else self.param("GUID_TIMEOUT")
+        timeout = self.param("COM_OF_LOSS_T" if self.personality == "px4" else "GUID_TIMEOUT")
         if self.setpoint is None or self.sim_time - self._last_setpoint > timeout:
             if self.personality == "px4":  # PX4 leaves offboard (COM_OBL_RC_ACT-like failsafe: hold)
                 self.events.append((self.sim_time, "setpoint stream lost: hold"))

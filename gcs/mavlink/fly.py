@@ -272,6 +272,21 @@ class TrajectoryOptions:
 # the median lag of each stack behind the plan at 5x (docs/mavlink.md, session 4), in wall seconds
 LATENCY: dict[str, float] = {"px4": 0.045, "ardupilot": 0.02}
 
+OFFBOARD_LOSS = "COM_OF_LOSS_T"  # PX4's offboard-loss timeout parameter (s; COM_OBL_RC_ACT says what it does)
+OFFBOARD_GRACE = 1.0  # wall s the vehicle's own offboard-loss failsafe waits past the GCS's stream watchdog
+COM_OF_LOSS_T_MAX = 60.0  # s, the parameter's range in PX4 v1.16.0
+
+
+def offboard_loss_time(options: TrajectoryOptions) -> float:
+    """PX4's offboard-loss timeout (COM_OF_LOSS_T, the vehicle's seconds) for a flight with ``options``.
+
+    The vehicle's failsafe is the second line behind the GCS's watchdog (``stream_timeout``, trajectory seconds
+    = the vehicle's), so it waits that long plus ``OFFBOARD_GRACE`` wall seconds at ``time_scale`` for the
+    watchdog's own switch to hold: a wall-clock stall of the GCS costs ``time_scale`` times as much vehicle
+    time (PX4's SITL start script scales its 1 s default by the speed factor for the same reason).
+    """
+    return min(options.stream_timeout + OFFBOARD_GRACE * options.time_scale, COM_OF_LOSS_T_MAX)
+
 
 class Phase(Enum):
     """Where one vehicle's trajectory flight is (``VehicleResult.phase``, reported through ``on_phase``)."""
@@ -753,6 +768,7 @@ class _Vehicle:
         self.vclock: VehicleClock | None = None
         self.stream: _Stream | None = None
         self.own_start: float | None = None  # the vehicle's clock at the fleet's trajectory time 0
+        self.offboard_loss_was: float | None = None  # PX4's COM_OF_LOSS_T before the flight set it
         self.armed = self.arrived = False
         self._abort: AbortAction | None = None
         self._lock = threading.Lock()
@@ -811,6 +827,7 @@ class _Vehicle:
                 if self.autopilot == "px4":
                     with contextlib.suppress(OSError):
                         _streams(self.client, PX4_QUIET, 0)
+                    self._restore_offboard_loss()
                 self.res.notes.append(self.vclock.summary() if self.vclock is not None else "")
                 self.client.transport.close()
 
@@ -852,6 +869,8 @@ class _Vehicle:
             self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
                                              self.options.headroom)
         self._check()
+        if self.autopilot == "px4":
+            self._set_offboard_loss()
         self.stream = _Stream(client.transport, self.link, self.autopilot, self.track, self.flight.frame,
                               self.flight.home, self.options, self.tau)
         self.stream.hold_floor(self.options.takeoff_altitude)
@@ -864,6 +883,39 @@ class _Vehicle:
             lead_end = time.monotonic() + self.options.lead_in / self.options.time_scale  # stream before the switch
             while time.monotonic() < lead_end:
                 client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
+
+    def _set_offboard_loss(self) -> None:
+        """Set PX4's offboard-loss timeout to ``offboard_loss_time`` and confirm it by reading it back (PX4 may
+        clamp a confirmed value a moment later), before any OFFBOARD: at PX4's default a GCS stall shorter than
+        its own watchdog's would throw the vehicle out of offboard. The old value is noted and put back after
+        the flight (``_restore_offboard_loss``); one the vehicle does not take fails the flight before arming."""
+        assert self.client is not None
+        want = float32(offboard_loss_time(self.options))
+        try:
+            old, _ = self.client.read_param(OFFBOARD_LOSS)
+            if old != want:
+                self.client.set_param(OFFBOARD_LOSS, want)
+            got, _ = self.client.read_param(OFFBOARD_LOSS)
+        except MissionProtocolError as exc:
+            raise MissionProtocolError(exc.kind, f"{OFFBOARD_LOSS} (offboard-loss failsafe): {exc}", exc.code) from exc
+        if got != want:
+            raise MissionProtocolError(FailureKind.REFUSED, f"{OFFBOARD_LOSS} (offboard-loss failsafe): vehicle "
+                                                            f"changed it to {got:g} after confirming {want:g}")
+        self.offboard_loss_was = old
+        self.res.notes.append(f"{OFFBOARD_LOSS} {old:g} -> {got:g} s (the {self.options.stream_timeout:g} s stream "
+                              f"watchdog plus {OFFBOARD_GRACE:g} wall s at {self.options.time_scale:g}x)")
+
+    def _restore_offboard_loss(self) -> None:
+        """Put the vehicle's own offboard-loss timeout back as it was before the flight, and say so."""
+        old = self.offboard_loss_was
+        if old is None or self.client is None or old == float32(offboard_loss_time(self.options)):
+            return
+        try:
+            self.client.set_param(OFFBOARD_LOSS, old)
+            self.res.notes.append(f"{OFFBOARD_LOSS} restored to {old:g} s")
+        except (MissionProtocolError, OSError) as exc:
+            self.res.notes.append(f"{OFFBOARD_LOSS} left at {offboard_loss_time(self.options):g} s, not restored "
+                                  f"to {old:g}: {exc}")
 
     def _start_with_the_fleet(self) -> None:
         """Meet the others at the gate; trajectory time 0 is when the last arrived (on each vehicle's clock)."""

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.builder import BuildOptions
-from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, sample, start_fleet_missions
+from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, offboard_loss_time, sample, start_fleet_missions
 from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.upload import UploadOptions, VehicleLink, upload_fleet
 from planner.model import Mission, Plan, Trajectory, UavPlan
@@ -192,10 +192,6 @@ def sitl_dirs() -> tuple[Path | None, Path | None]:
     return (Path(a) if a else None), (Path(p) if p else None)
 
 
-# PX4's offboard-loss failsafe (COM_OF_LOSS_T, default 1 s) at the SITL speed-up: see fly_trajectory
-SITL_PARAMS: dict[str, dict[str, float]] = {"px4": {"COM_OF_LOSS_T": 3.0}, "ardupilot": {}}
-
-
 def city_mission(autopilot: Autopilot) -> Mission:
     """One UAV, three tasks over a 36-obstacle city (``paper-3-5`` seed 1) with short holds, so a flight
     takes about 3 simulated minutes; the UAV flies 8 m/s, 2.5 m/s^2 (the SITL airframes top out near 12 m/s:
@@ -260,7 +256,8 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     assert up.trajectory is not None
     links = {up.uav: link_of(fleet, 0, autopilot, base_port)}
     # at 5x a 0.2 s wall-clock stall of this shared machine is 1 s of vehicle time: the watchdog waits
-    # 3 vehicle seconds (ArduCopter's own GUID_TIMEOUT), PX4's offboard-loss timeout is raised to match
+    # 3 vehicle seconds (ArduCopter's own GUID_TIMEOUT); the GCS sets PX4's offboard-loss timeout above it
+    # (fly.offboard_loss_time) and the test checks the vehicle said so
     options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=8.0, stream_timeout=3.0,
                                 start_timeout=60.0)
     deadline = time.monotonic() + 90.0
@@ -277,6 +274,7 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     out["landed"] = res.landed
     out["on_ground"] = not last.airborne
     out["notes"] = res.notes
+    out["offboard_loss_s"] = offboard_loss_time(options) if autopilot == "px4" else None
     return out
 
 

@@ -21,7 +21,7 @@ from gcs.mavlink.upload import VehicleLink
 from gcs.settings import ServiceSettings
 from planner.model import Plan
 from tests.sitl.conftest import ARTIFACTS, SPEEDUP, FleetFactory, need
-from tests.sitl.flying import SITL_PARAMS, Flown, closest_approach, fleet_mission, judge_trajectory, samples_of
+from tests.sitl.flying import Flown, closest_approach, fleet_mission, judge_trajectory, samples_of
 from tests.support.plans import home_of
 
 FIRST_INSTANCE = 14  # this branch's SITL instances and ports (TEAM.md): 10-19, 14700-14799
@@ -56,7 +56,7 @@ def test_mixed_fleet_through_the_service_keeps_separation(sitl_fleet: FleetFacto
         plan = Plan.model_validate(client.get(f"/v1/missions/{mid}/plan").json())
         home = home_of(mission)
         fleets = {ap: sitl_fleet(ap, 2, home=home, first_instance=FIRST_INSTANCE + 2 * k,
-                                 base_port=BASE_PORT + 20 * k, params=SITL_PARAMS[ap])
+                                 base_port=BASE_PORT + 20 * k)
                   for k, ap in enumerate(("ardupilot", "px4"))}
         links: dict[str, VehicleLink] = {}
         vehicles = {}

@@ -27,6 +27,12 @@ def test_trajectory_mode_flies_the_plan(autopilot: Autopilot, sitl_fleet: FleetF
     (ARTIFACTS / f"flight_trajectory_{autopilot}.json").write_text(json.dumps(got, indent=2))
     # the GCS's verdict and the vehicle's own land detector (the harness's link) agree: down and at rest
     assert got["landed"] and got["on_ground"], got
+    if autopilot == "px4":  # the GCS set PX4's own offboard-loss failsafe past its watchdog, read it back, put it back
+        want = f" -> {got['offboard_loss_s']:g} s ("
+        set_note = [n for n in got["notes"] if n.startswith("COM_OF_LOSS_T ") and want in n]
+        assert set_note, got["notes"]
+        was = set_note[0].split()[1]
+        assert f"COM_OF_LOSS_T restored to {was} s" in got["notes"], got["notes"]
     misses = [f"max error {got['max_error_m']} m > 2 m"] if got["max_error_m"] > 2.0 else []
     if abs(got["duration_ratio"] - 1.0) > 0.03:
         misses.append(f"duration ratio {got['duration_ratio']} outside 1 +- 0.03")

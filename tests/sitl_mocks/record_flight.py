@@ -49,7 +49,7 @@ def record(autopilot: str, speedup: float) -> dict[str, Any]:
     from gcs.mavlink.fly import TrajectoryOptions
     from planner.pipeline import plan_mission
     from sitl_mocks.sitl import SitlFleet
-    from tests.sitl.flying import SITL_PARAMS, city_mission, fly_mission, fly_trajectory
+    from tests.sitl.flying import city_mission, fly_mission, fly_trajectory
     from tests.support.plans import home_of
 
     mission = city_mission(autopilot)  # type: ignore[arg-type]
@@ -75,7 +75,7 @@ def record(autopilot: str, speedup: float) -> dict[str, Any]:
     for mode in ("mission", "trajectory"):
         t0 = time.monotonic()
         with SitlFleet(1, autopilot, home=home, first_instance=INSTANCE, base_port=BASE_PORT,  # type: ignore[arg-type]
-                       speedup=speedup, params=SITL_PARAMS[autopilot]) as fleet:
+                       speedup=speedup) as fleet:
             if mode == "mission":
                 judged = fly_mission(fleet, mission, autopilot, speedup, BASE_PORT, build=build)  # type: ignore[arg-type]
                 params = navigation_parameters(uav, autopilot)  # type: ignore[arg-type]
@@ -88,7 +88,7 @@ def record(autopilot: str, speedup: float) -> dict[str, Any]:
                 extra = {"headroom": headroom}
             track = track_of(fleet.vehicles[0], home)
         out[mode] = {"params": {k: [v, t] for k, (v, t) in params.items()}, **extra, "judged": judged,
-                     "sitl_params": SITL_PARAMS[autopilot], "wall_s": round(time.monotonic() - t0, 1),
+                     "wall_s": round(time.monotonic() - t0, 1),
                      "track": track}
         print(mode, {k: v for k, v in judged.items() if not isinstance(v, list | dict)}, flush=True)
     return out

@@ -8,8 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from gcs.mavlink.fly import FlightSample, Phase, TrajectoryFlight, TrajectoryOptions, _Track
+from gcs.mavlink.fly import FlightSample, Phase, TrajectoryFlight, TrajectoryOptions, _Track, offboard_loss_time
 from planner.model import Mission, Plan, Trajectory
+from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
 from tests.support.links import vehicle_links
 from tests.support.plans import example_mission, home_of
@@ -57,6 +58,36 @@ def test_a_flight_goes_through_its_phases_and_reports_samples(short: tuple[Missi
     assert float(np.median([s.error for s in airborne])) < 1.5
     with pytest.raises(RuntimeError):
         flight.run()
+
+
+def test_px4s_offboard_loss_is_set_past_the_watchdog_confirmed_and_put_back(short: tuple[Mission, Plan]) -> None:
+    mission, plan = short
+    options = TrajectoryOptions(time_scale=SPEEDUP, stream_timeout=2.0)
+    want = offboard_loss_time(options)
+    assert want == 2.0 + SPEEDUP  # the watchdog's 2 s, then a wall second at 4x
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission)) as fleet:
+        vehicle = fleet.vehicles[0]
+        before = vehicle.param("COM_OF_LOSS_T")  # PX4's SITL start: the speed factor x 1 s
+        assert before == SPEEDUP
+        r = TrajectoryFlight(plan, mission, vehicle_links(fleet, ["uav1"]), options).run()["uav1"]
+        events = list(vehicle.events)
+        assert vehicle.param("COM_OF_LOSS_T") == before
+    assert r.completed and r.landed, r
+    when = {e: t for t, e in reversed(events)}  # the first time of each
+    assert when[f"param COM_OF_LOSS_T = {want:g}"] < when["armed"] < when["mode offboard"]
+    assert f"param COM_OF_LOSS_T = {before:g}" in [e for t, e in events if t > when["mode offboard"]]
+    assert any(n.startswith(f"COM_OF_LOSS_T {before:g} -> {want:g} s") for n in r.notes), r.notes
+    assert f"COM_OF_LOSS_T restored to {before:g} s" in r.notes
+
+
+def test_a_px4_that_keeps_its_offboard_loss_time_is_not_flown(short: tuple[Mission, Plan]) -> None:
+    mission, plan = short
+    faults = Faults(param_refuse=frozenset({"COM_OF_LOSS_T"}))
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission), faults=faults) as fleet:
+        r = TrajectoryFlight(plan, mission, vehicle_links(fleet, ["uav1"]), TrajectoryOptions(time_scale=SPEEDUP)
+                             ).run()["uav1"]
+        assert not fleet.vehicles[0].armed and "armed" not in [e for _, e in fleet.vehicles[0].events]
+    assert r.phase is Phase.FAILED and r.error is not None and "COM_OF_LOSS_T" in r.error, r
 
 
 def test_abort_lands_the_vehicle_where_it_is(short: tuple[Mission, Plan]) -> None:
