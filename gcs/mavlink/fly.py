@@ -261,16 +261,23 @@ class TrajectoryOptions:
     # the stacks trailed the plan by a steady 0.15 (ArduCopter) / 0.3 s (PX4) at 5x: the clock is the newest
     # message's boot time, already old on arrival
     latency: float | None = None
+    # 1/s: the airframe's linear air drag per unit of mass, fed forward as the acceleration that holds the planned
+    # velocity against it (drag x velocity). PX4's position controller otherwise carries the drag in its velocity
+    # integrator, which lags every change of speed: PX4 v1.16.0's SIH quadcopter (SIH_KDV 1 N s/m, SIH_MASS 1 kg)
+    # overshot each stop by 4-5 m and fell 8-12 m behind after it (docs/mavlink.md, session 6). 0: none
+    drag: float = 0.0
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
             raise ValueError("rate_hz must be >= 10 setpoints per second")
+        if not 0.0 <= self.drag <= 10.0:
+            raise ValueError("drag must be within 0-10 per second")
         if self.time_scale <= 0:
             raise ValueError("time_scale must be > 0")
 
 
 # the median lag of each stack behind the plan at 5x (docs/mavlink.md, session 4), in wall seconds
-LATENCY: dict[str, float] = {"px4": 0.045, "ardupilot": 0.02}
+LATENCY: dict[str, float] = {"px4": 0.01, "ardupilot": 0.02}
 
 OFFBOARD_LOSS = "COM_OF_LOSS_T"  # PX4's offboard-loss timeout parameter (s; COM_OBL_RC_ACT says what it does)
 OFFBOARD_GRACE = 1.0  # wall s the vehicle's own offboard-loss failsafe waits past the GCS's stream watchdog
@@ -605,6 +612,7 @@ class _Stream:
             rel[2] -= self.descent * (tau - end)
             vel[2] = -self.descent
             pos = rel + self.home
+        acc = acc + self.options.drag * vel  # the drag the vehicle must overcome to hold vel (see TrajectoryOptions)
         if self.autopilot == "px4":  # local NED: the EKF origin, home at home_local in it
             loc = rel + self.home_local
             return mavlink2.MAVLink_set_position_target_local_ned_message(
@@ -863,7 +871,7 @@ class _Vehicle:
         self.client = client = connect(self.link, self.options.start_timeout, transport=self.vclock)
         if self.autopilot == "px4":
             _streams(client, PX4_QUIET, -1)
-            _streams(client, ("EXTENDED_SYS_STATE",), 1e6 / 5)  # its land detector: the touchdown (_Touchdown)
+            _streams(client, ("EXTENDED_SYS_STATE",), 1e6 / 2)  # its land detector: the touchdown (_Touchdown)
         _ask_position(client, self.options.telemetry_hz)
         if self.options.navigation:
             self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
@@ -1182,7 +1190,11 @@ def fly_trajectories(
 PX4_QUIET = ("ATTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ODOMETRY", "TIMESYNC",
              "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT", "SERVO_OUTPUT_RAW",
              "VFR_HUD", "ALTITUDE", "DISTANCE_SENSOR", "SYS_STATUS", "ESTIMATOR_STATUS", "VIBRATION",
-             "ACTUATOR_OUTPUT_STATUS", "SCALED_IMU", "SCALED_PRESSURE", "UTM_GLOBAL_POSITION", "BATTERY_STATUS")
+             "ACTUATOR_OUTPUT_STATUS", "SCALED_IMU", "SCALED_PRESSURE", "UTM_GLOBAL_POSITION", "BATTERY_STATUS",
+             # what was left on v1.16.0 at 5x on the ground (203 a wall second: GLOBAL_POSITION_INT 97, GPS_RAW_INT
+             # 39, EXTENDED_SYS_STATE 24, these 5 each): none read in flight
+             "GPS_RAW_INT", "OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "PING", "SYSTEM_TIME", "LINK_NODE_STATUS",
+             "TIME_ESTIMATE_TO_TARGET")
 
 
 def _streams(client: MissionClient, names: tuple[str, ...], interval_us: float) -> None:

@@ -18,7 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.builder import BuildOptions
-from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, offboard_loss_time, sample, start_fleet_missions
+from gcs.mavlink.fly import (
+    TrajectoryOptions,
+    connect,
+    fly_trajectories,
+    offboard_loss_time,
+    sample,
+    start_fleet_missions,
+)
 from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.upload import UploadOptions, VehicleLink, upload_fleet
 from planner.model import Mission, Plan, Trajectory, UavPlan
@@ -258,8 +265,10 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     # at 5x a 0.2 s wall-clock stall of this shared machine is 1 s of vehicle time: the watchdog waits
     # 3 vehicle seconds (ArduCopter's own GUID_TIMEOUT); the GCS sets PX4's offboard-loss timeout above it
     # (fly.offboard_loss_time) and the test checks the vehicle said so
+    # PX4's SIH airframe has a linear air drag its velocity integrator would otherwise carry: fed forward
+    drag = sih_drag(links[up.uav]) if autopilot == "px4" else 0.0
     options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=8.0, stream_timeout=3.0,
-                                start_timeout=60.0)
+                                start_timeout=60.0, drag=drag)
     deadline = time.monotonic() + 90.0
     while True:  # arming is refused until the EKF uses GPS, some seconds after the harness saw a fix
         res = fly_trajectories(plan, mission, links, options)[up.uav]
@@ -275,7 +284,19 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     out["on_ground"] = not last.airborne
     out["notes"] = res.notes
     out["offboard_loss_s"] = offboard_loss_time(options) if autopilot == "px4" else None
+    out["drag"] = drag
     return out
+
+
+def sih_drag(link: VehicleLink) -> float:
+    """PX4 SIH's linear air drag per unit of mass (SIH_KDV / SIH_MASS, 1/s), read from the vehicle itself."""
+    client = connect(link, 30.0)
+    try:
+        kdv, _ = client.read_param("SIH_KDV")
+        mass, _ = client.read_param("SIH_MASS")
+    finally:
+        client.transport.close()
+    return round(kdv / mass, 4)
 
 
 def fleet_mission() -> Mission:
