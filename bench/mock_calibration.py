@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_mocks.vehicle import MockVehicle, Personality, TelemetrySample
+from sitl_mocks.vehicle import FlightParams, MockVehicle, Personality, TelemetrySample
 from sitl_mocks.wire import UdpPort
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +36,9 @@ OUT = ROOT / "docs" / "bench" / "mock_calibration.md"
 SPEEDUP = 10.0
 TRAJECTORY_SPEEDUP = 5.0  # the setpoint stream runs on the GCS's wall clock: the real flights' speed-up
 AIRBORNE = 0.5  # m above home: the height whose crossings mark takeoff and touchdown
+# the PX4 SITL's airframe drag per unit of mass (SIH_KDV / SIH_MASS of v1.16.0's SIH quadcopter, as
+# tests/sitl/flying.sih_drag reads it from the vehicle): the mock's PX4 flies with it (FlightParams.drag)
+PX4_SIH_DRAG = 1.0
 
 
 def recording(autopilot: str) -> dict[str, Any]:
@@ -156,9 +159,12 @@ def fly_trajectory(rec: dict[str, Any], speedup: float = SPEEDUP) -> NDArray[np.
         assert abs(planned - rec["trajectory"]["judged"]["planned_s"]) < 0.01, "not the recorded plan"
     # as the real flight (tests/sitl/flying.py), but a longer link watchdog: on a loaded machine a mock's
     # heartbeat can be late
+    # the drag the GCS fed forward in the recorded flight (none before it did)
+    gcs_drag = float(rec["trajectory"]["judged"].get("drag") or 0.0)
     options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=20.0, stream_timeout=3.0,
-                                start_timeout=60.0)
-    spec = VehicleSpec(1, rec["autopilot"], tuple(rec["home"]), speedup)
+                                start_timeout=60.0, drag=gcs_drag)
+    flight = FlightParams(drag=PX4_SIH_DRAG) if rec["autopilot"] == "px4" else None
+    spec = VehicleSpec(1, rec["autopilot"], tuple(rec["home"]), speedup, flight=flight)
     with ProcessMockFleet([spec], processes=1) as fleet:  # its own process: the GCS's streams keep the GIL
         link = VehicleLink(fleet.urls[0], rec["autopilot"], system_id=fleet.system_ids[0])
         res = fly_trajectories(plan, mission, {uav: link}, options)[uav]

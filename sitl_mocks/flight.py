@@ -51,7 +51,8 @@ NAVIGATION_PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
         "MPC_TKO_SPEED": (_REAL32, 1.5), "MPC_TKO_RAMP_T": (_REAL32, 3.0), "MPC_LAND_SPEED": (_REAL32, 0.7),
         "MPC_LAND_ALT1": (_REAL32, 10.0), "MPC_LAND_ALT2": (_REAL32, 5.0), "NAV_ACC_RAD": (_REAL32, 10.0),
         "MPC_XY_P": (_REAL32, 0.95), "MPC_Z_P": (_REAL32, 1.0), "MPC_ACC_UP_MAX": (_REAL32, 4.0),
-        "MPC_ACC_DOWN_MAX": (_REAL32, 3.0),
+        "MPC_ACC_DOWN_MAX": (_REAL32, 3.0), "MPC_XY_VEL_P_ACC": (_REAL32, 1.8), "MPC_XY_VEL_I_ACC": (_REAL32, 0.4),
+        "MPC_Z_VEL_P_ACC": (_REAL32, 4.0), "MPC_Z_VEL_I_ACC": (_REAL32, 2.0), "MPC_TILTMAX_AIR": (_REAL32, 45.0),
     },
 }
 

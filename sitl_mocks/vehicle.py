@@ -19,6 +19,7 @@ import struct
 import threading
 import time
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -102,6 +103,11 @@ class FlightParams:
     # conformance flight); ArduCopter's SITL copter its WPNAV_SPEED (None: the personality's)
     speed_held: float | None = None
     battery_drain: float = 0.02  # percent of the battery per simulated second armed
+    # PX4: the airframe's linear air drag per unit of mass (1/s; PX4 v1.16.0's SIH quadcopter: SIH_KDV 1 N s/m
+    # over SIH_MASS 1 kg), reported as SIH_KDV / SIH_MASS. With drag the mock flies OFFBOARD through PX4's own
+    # position / velocity PID (``px4_offboard_step``): the velocity integrator carries the drag, as on the SITL.
+    # 0: a drag-free airframe, flown by the plain position loop
+    drag: float = 0.0
 
 
 @dataclass
@@ -192,6 +198,8 @@ class MockVehicle(Looping):
         if personality == "px4":
             loss = self.params.offboard_timeout
             self.param_values["COM_OF_LOSS_T"] = float(np.float32(loss if loss is not None else speedup * 1.0))
+            self.param_types.update({"SIH_KDV": _REAL32, "SIH_MASS": _REAL32})
+            self.param_values.update({"SIH_KDV": float(np.float32(self.params.drag)), "SIH_MASS": 1.0})
         self.transfer: _Transfer | None = None
         self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
         self.log: list[TelemetrySample] = []
@@ -264,6 +272,7 @@ class MockVehicle(Looping):
         self._offsets: list[tuple[float, float]] = []  # (receipt sim time, receipt - stamp)
         self.setpoint_offset: float | None = None  # sim time - sender's stamp, least-delayed estimate
         self.hold_position = np.zeros(3)
+        self._vel_int = np.zeros(3)  # PX4 OFFBOARD with drag: the velocity PID's integral (m/s^2)
 
     def reboot(self) -> None:
         """Restart: transfers and flight state are lost, stored plans survive, time_boot_ms restarts."""
@@ -1287,12 +1296,22 @@ class MockVehicle(Looping):
                 self._hover(h)
             return
         nav = self.navigation()
-        target, v_target, _ = self._setpoint_at(self.sim_time)
+        target, v_target, a_target = self._setpoint_at(self.sim_time)
+        if self.personality == "px4" and self.params.drag > 0:
+            if self.landed:
+                self._vel_int = np.zeros(3)  # PX4 resets its integrators on the ground
+            self._vel_int = px4_offboard_step(self.body, self._vel_int, target, v_target, a_target, self.param_values,
+                                              self.params.drag, h)
+            self._ground_contact(target)
+            return
         v_cmd = v_target + nav.position_gain * (target - self.position)
         speed = float(np.linalg.norm(v_cmd))
         if speed > self.params.max_speed:
             v_cmd *= self.params.max_speed / speed
         self.body.fly(v_cmd, h, nav.accel * OFFBOARD_ACCEL_ROOM, nav.accel_z * OFFBOARD_ACCEL_ROOM, nav.offboard_jerk)
+        self._ground_contact(target)
+
+    def _ground_contact(self, target: np.ndarray) -> None:
         # ground contact: below 0, or within 5 cm of it with the target on the ground (a land detector)
         if self.position[2] <= 0.0 or (self.position[2] < 0.05 and target[2] <= 0.05 and self.velocity[2] <= 0.0):
             self.position[2] = 0.0
@@ -1304,6 +1323,40 @@ class MockVehicle(Looping):
 
 
 SPEED_HELD = {"px4": 0.90, "ardupilot": 1.0}  # see FlightParams.speed_held
+GRAVITY = 9.80665
+ATTITUDE_LAG = 0.1  # s: the acceleration a multicopter achieves follows the commanded one this late (its tilt)
+
+
+def px4_offboard_step(body: Body, vel_int: np.ndarray, pos_sp: np.ndarray, vel_sp_ff: np.ndarray,
+                      acc_ff: np.ndarray, p: Mapping[str, float], drag: float, h: float) -> np.ndarray:
+    """One step of PX4 v1.16's multicopter position control (PositionControl.cpp) on an airframe with linear
+    drag, as its SIH simulates it; returns the velocity integral.
+
+    velocity setpoint = feed-forward + MPC_XY_P / MPC_Z_P x position error (horizontally at most MPC_XY_VEL_MAX);
+    acceleration setpoint = feed-forward + MPC_*_VEL_P_ACC x velocity error + the integral of MPC_*_VEL_I_ACC x
+    it, horizontally within MPC_TILTMAX_AIR; the body's acceleration follows it (``ATTITUDE_LAG``) minus the drag.
+    """
+    gain = np.array([p["MPC_XY_P"], p["MPC_XY_P"], p["MPC_Z_P"]])
+    vel_sp = vel_sp_ff + gain * (pos_sp - body.p)
+    xy = float(np.hypot(vel_sp[0], vel_sp[1]))
+    if xy > p["MPC_XY_VEL_MAX"]:
+        vel_sp[:2] *= p["MPC_XY_VEL_MAX"] / xy
+    vel_sp[2] = float(np.clip(vel_sp[2], -p["MPC_Z_VEL_MAX_DN"], p["MPC_Z_VEL_MAX_UP"]))
+    err = vel_sp - body.v
+    kp = np.array([p["MPC_XY_VEL_P_ACC"], p["MPC_XY_VEL_P_ACC"], p["MPC_Z_VEL_P_ACC"]])
+    ki = np.array([p["MPC_XY_VEL_I_ACC"], p["MPC_XY_VEL_I_ACC"], p["MPC_Z_VEL_I_ACC"]])
+    acc_sp = acc_ff + kp * err + vel_int
+    tilt = GRAVITY * math.tan(math.radians(p["MPC_TILTMAX_AIR"]))
+    horiz = float(np.hypot(acc_sp[0], acc_sp[1]))
+    if horiz > tilt:  # saturated: PX4 stops integrating horizontally (its anti-windup)
+        acc_sp[:2] *= tilt / horiz
+    else:
+        vel_int = vel_int + np.array([1.0, 1.0, 0.0]) * ki * err * h
+    vel_int[2] = float(np.clip(vel_int[2] + ki[2] * err[2] * h, -GRAVITY, GRAVITY))
+    body.a = body.a + (acc_sp - body.a) * min(1.0, h / ATTITUDE_LAG)
+    body.v = body.v + (body.a - drag * body.v) * h
+    body.p = body.p + body.v * h
+    return vel_int
 # ArduCopter: a stop is reached when its SCurve has run out, about a second after the vehicle is there
 # (the tail of a raised-cosine jerk; city flight on 4.7.0-dev SITL: 5.7 s at a 5 s hold)
 ARDUCOPTER_SETTLE = 0.2

@@ -122,14 +122,16 @@ def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot:
     if own is None:
         return []
     wanted = navigation_parameters(own, autopilot, headroom)
+    # short waits (a vehicle without these parameters costs seconds, not minutes), but the link's retries: on
+    # a lossy link (10 %) one retry lost a set and its answer for about one flight in three (12 parameters)
     probe = MissionClient(client.transport, client.target_system, client.target_component,
-                          LinkTiming(timeout=0.5, retries=1), client.cancel)
+                          LinkTiming(timeout=0.5, retries=max(client.timing.retries, 3)), client.cancel)
     bytewise = autopilot == "px4"
     done: list[str] = []
     kept: dict[str, float] = {}
     silent = 0
     for name, (value, ptype) in wanted.items():
-        if silent >= 2:  # two unanswered in a row: a vehicle without these parameters, not a lost message
+        if silent >= 2:  # two unanswered after all retries: a vehicle without these parameters, not a lost message
             done.append(f"{name} not set: the vehicle has no navigation parameters of this stack")
             continue
         try:

@@ -242,7 +242,12 @@ def fly_mission(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedu
     # these flights measure the navigation, not the fence (tests/sitl/test_upload.py covers it)
     # speeds="model": the spans' speeds from the autopilot's own waypoint navigation (see docs/mavlink.md)
     options = UploadOptions(build=build or BuildOptions(speeds="model"), fence=False, rally=False, ceiling=False)
-    res = upload_fleet(plan, mission, links, options)[up.uav]
+    deadline = time.monotonic() + 60.0
+    while True:  # PX4 v1.16.0 answers a MISSION_COUNT MAV_MISSION_ERROR while its navigator is busy (seen
+        res = upload_fleet(plan, mission, links, options)[up.uav]  # after boot): a failed upload keeps nothing
+        if res.ok or "not accepting mission commands" not in (res.error or "") or time.monotonic() > deadline:
+            break
+        time.sleep(2.0)
     assert res.ok, (res.state, res.error)
     notes: dict[str, list[str]] = {}
     start_when_ready(plan, mission, links, speedup, notes=notes)

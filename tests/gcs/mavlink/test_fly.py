@@ -8,7 +8,16 @@ import time
 import numpy as np
 import pytest
 
-from gcs.mavlink.fly import FlightSample, Phase, TrajectoryFlight, TrajectoryOptions, _Track, offboard_loss_time
+from gcs.mavlink.fly import (
+    FlightSample,
+    Phase,
+    TrajectoryFlight,
+    TrajectoryOptions,
+    _Track,
+    connect,
+    offboard_loss_time,
+    set_navigation,
+)
 from planner.model import Mission, Plan, Trajectory
 from sitl_mocks.faults import Faults
 from sitl_mocks.fleet import MockFleet
@@ -88,6 +97,20 @@ def test_a_px4_that_keeps_its_offboard_loss_time_is_not_flown(short: tuple[Missi
                              ).run()["uav1"]
         assert not fleet.vehicles[0].armed and "armed" not in [e for _, e in fleet.vehicles[0].events]
     assert r.phase is Phase.FAILED and r.error is not None and "COM_OF_LOSS_T" in r.error, r
+
+
+def test_navigation_parameters_are_confirmed_through_lost_answers(short: tuple[Mission, Plan]) -> None:
+    """A lossy link swallows answers: each parameter is re-sent until confirmed (it once gave up after one retry)."""
+    mission, _ = short
+    with MockFleet(1, "px4", speedup=SPEEDUP, home=home_of(mission), faults=Faults(param_value_drop=3)) as fleet:
+        client = connect(vehicle_links(fleet, ["uav1"])["uav1"])
+        try:
+            done = set_navigation(client, mission, "uav1", "px4")
+        finally:
+            client.transport.close()
+        swallowed = [e for _, e in fleet.vehicles[0].events if e.endswith("swallowed")]
+    assert len(swallowed) == 3
+    assert done and all(" = " in d for d in done), done
 
 
 def test_abort_lands_the_vehicle_where_it_is(short: tuple[Mission, Plan]) -> None:
