@@ -122,14 +122,16 @@ def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot:
     if own is None:
         return []
     wanted = navigation_parameters(own, autopilot, headroom)
+    # short waits (a vehicle without these parameters costs seconds, not minutes), but the link's retries: on
+    # a lossy link (10 %) one retry lost a set and its answer for about one flight in three (12 parameters)
     probe = MissionClient(client.transport, client.target_system, client.target_component,
-                          LinkTiming(timeout=0.5, retries=1), client.cancel)
+                          LinkTiming(timeout=0.5, retries=max(client.timing.retries, 3)), client.cancel)
     bytewise = autopilot == "px4"
     done: list[str] = []
     kept: dict[str, float] = {}
     silent = 0
     for name, (value, ptype) in wanted.items():
-        if silent >= 2:  # two unanswered in a row: a vehicle without these parameters, not a lost message
+        if silent >= 2:  # two unanswered after all retries: a vehicle without these parameters, not a lost message
             done.append(f"{name} not set: the vehicle has no navigation parameters of this stack")
             continue
         try:
@@ -261,16 +263,38 @@ class TrajectoryOptions:
     # the stacks trailed the plan by a steady 0.15 (ArduCopter) / 0.3 s (PX4) at 5x: the clock is the newest
     # message's boot time, already old on arrival
     latency: float | None = None
+    # 1/s: the airframe's linear air drag per unit of mass, fed forward as the acceleration that holds the planned
+    # velocity against it (drag x velocity). PX4's position controller otherwise carries the drag in its velocity
+    # integrator, which lags every change of speed: PX4 v1.16.0's SIH quadcopter (SIH_KDV 1 N s/m, SIH_MASS 1 kg)
+    # overshot each stop by 4-5 m and fell 8-12 m behind after it (docs/mavlink.md, session 6). 0: none
+    drag: float = 0.0
 
     def __post_init__(self) -> None:
         if self.rate_hz < 10:
             raise ValueError("rate_hz must be >= 10 setpoints per second")
+        if not 0.0 <= self.drag <= 10.0:
+            raise ValueError("drag must be within 0-10 per second")
         if self.time_scale <= 0:
             raise ValueError("time_scale must be > 0")
 
 
 # the median lag of each stack behind the plan at 5x (docs/mavlink.md, session 4), in wall seconds
-LATENCY: dict[str, float] = {"px4": 0.045, "ardupilot": 0.02}
+LATENCY: dict[str, float] = {"px4": 0.01, "ardupilot": 0.02}
+
+OFFBOARD_LOSS = "COM_OF_LOSS_T"  # PX4's offboard-loss timeout parameter (s; COM_OBL_RC_ACT says what it does)
+OFFBOARD_GRACE = 1.0  # wall s the vehicle's own offboard-loss failsafe waits past the GCS's stream watchdog
+COM_OF_LOSS_T_MAX = 60.0  # s, the parameter's range in PX4 v1.16.0
+
+
+def offboard_loss_time(options: TrajectoryOptions) -> float:
+    """PX4's offboard-loss timeout (COM_OF_LOSS_T, the vehicle's seconds) for a flight with ``options``.
+
+    The vehicle's failsafe is the second line behind the GCS's watchdog (``stream_timeout``, trajectory seconds
+    = the vehicle's), so it waits that long plus ``OFFBOARD_GRACE`` wall seconds at ``time_scale`` for the
+    watchdog's own switch to hold: a wall-clock stall of the GCS costs ``time_scale`` times as much vehicle
+    time (PX4's SITL start script scales its 1 s default by the speed factor for the same reason).
+    """
+    return min(options.stream_timeout + OFFBOARD_GRACE * options.time_scale, COM_OF_LOSS_T_MAX)
 
 
 class Phase(Enum):
@@ -590,6 +614,7 @@ class _Stream:
             rel[2] -= self.descent * (tau - end)
             vel[2] = -self.descent
             pos = rel + self.home
+        acc = acc + self.options.drag * vel  # the drag the vehicle must overcome to hold vel (see TrajectoryOptions)
         if self.autopilot == "px4":  # local NED: the EKF origin, home at home_local in it
             loc = rel + self.home_local
             return mavlink2.MAVLink_set_position_target_local_ned_message(
@@ -753,6 +778,7 @@ class _Vehicle:
         self.vclock: VehicleClock | None = None
         self.stream: _Stream | None = None
         self.own_start: float | None = None  # the vehicle's clock at the fleet's trajectory time 0
+        self.offboard_loss_was: float | None = None  # PX4's COM_OF_LOSS_T before the flight set it
         self.armed = self.arrived = False
         self._abort: AbortAction | None = None
         self._lock = threading.Lock()
@@ -811,6 +837,7 @@ class _Vehicle:
                 if self.autopilot == "px4":
                     with contextlib.suppress(OSError):
                         _streams(self.client, PX4_QUIET, 0)
+                    self._restore_offboard_loss()
                 self.res.notes.append(self.vclock.summary() if self.vclock is not None else "")
                 self.client.transport.close()
 
@@ -846,12 +873,14 @@ class _Vehicle:
         self.client = client = connect(self.link, self.options.start_timeout, transport=self.vclock)
         if self.autopilot == "px4":
             _streams(client, PX4_QUIET, -1)
-            _streams(client, ("EXTENDED_SYS_STATE",), 1e6 / 5)  # its land detector: the touchdown (_Touchdown)
+            _streams(client, ("EXTENDED_SYS_STATE",), 1e6 / 2)  # its land detector: the touchdown (_Touchdown)
         _ask_position(client, self.options.telemetry_hz)
         if self.options.navigation:
             self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
                                              self.options.headroom)
         self._check()
+        if self.autopilot == "px4":
+            self._set_offboard_loss()
         self.stream = _Stream(client.transport, self.link, self.autopilot, self.track, self.flight.frame,
                               self.flight.home, self.options, self.tau)
         self.stream.hold_floor(self.options.takeoff_altitude)
@@ -864,6 +893,39 @@ class _Vehicle:
             lead_end = time.monotonic() + self.options.lead_in / self.options.time_scale  # stream before the switch
             while time.monotonic() < lead_end:
                 client.next_message(frozenset({"HEARTBEAT"}), max(0.0, lead_end - time.monotonic()))
+
+    def _set_offboard_loss(self) -> None:
+        """Set PX4's offboard-loss timeout to ``offboard_loss_time`` and confirm it by reading it back (PX4 may
+        clamp a confirmed value a moment later), before any OFFBOARD: at PX4's default a GCS stall shorter than
+        its own watchdog's would throw the vehicle out of offboard. The old value is noted and put back after
+        the flight (``_restore_offboard_loss``); one the vehicle does not take fails the flight before arming."""
+        assert self.client is not None
+        want = float32(offboard_loss_time(self.options))
+        try:
+            old, _ = self.client.read_param(OFFBOARD_LOSS)
+            if old != want:
+                self.client.set_param(OFFBOARD_LOSS, want)
+            got, _ = self.client.read_param(OFFBOARD_LOSS)
+        except MissionProtocolError as exc:
+            raise MissionProtocolError(exc.kind, f"{OFFBOARD_LOSS} (offboard-loss failsafe): {exc}", exc.code) from exc
+        if got != want:
+            raise MissionProtocolError(FailureKind.REFUSED, f"{OFFBOARD_LOSS} (offboard-loss failsafe): vehicle "
+                                                            f"changed it to {got:g} after confirming {want:g}")
+        self.offboard_loss_was = old
+        self.res.notes.append(f"{OFFBOARD_LOSS} {old:g} -> {got:g} s (the {self.options.stream_timeout:g} s stream "
+                              f"watchdog plus {OFFBOARD_GRACE:g} wall s at {self.options.time_scale:g}x)")
+
+    def _restore_offboard_loss(self) -> None:
+        """Put the vehicle's own offboard-loss timeout back as it was before the flight, and say so."""
+        old = self.offboard_loss_was
+        if old is None or self.client is None or old == float32(offboard_loss_time(self.options)):
+            return
+        try:
+            self.client.set_param(OFFBOARD_LOSS, old)
+            self.res.notes.append(f"{OFFBOARD_LOSS} restored to {old:g} s")
+        except (MissionProtocolError, OSError) as exc:
+            self.res.notes.append(f"{OFFBOARD_LOSS} left at {offboard_loss_time(self.options):g} s, not restored "
+                                  f"to {old:g}: {exc}")
 
     def _start_with_the_fleet(self) -> None:
         """Meet the others at the gate; trajectory time 0 is when the last arrived (on each vehicle's clock)."""
@@ -1130,7 +1192,11 @@ def fly_trajectories(
 PX4_QUIET = ("ATTITUDE", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "ODOMETRY", "TIMESYNC",
              "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT", "SERVO_OUTPUT_RAW",
              "VFR_HUD", "ALTITUDE", "DISTANCE_SENSOR", "SYS_STATUS", "ESTIMATOR_STATUS", "VIBRATION",
-             "ACTUATOR_OUTPUT_STATUS", "SCALED_IMU", "SCALED_PRESSURE", "UTM_GLOBAL_POSITION", "BATTERY_STATUS")
+             "ACTUATOR_OUTPUT_STATUS", "SCALED_IMU", "SCALED_PRESSURE", "UTM_GLOBAL_POSITION", "BATTERY_STATUS",
+             # what was left on v1.16.0 at 5x on the ground (203 a wall second: GLOBAL_POSITION_INT 97, GPS_RAW_INT
+             # 39, EXTENDED_SYS_STATE 24, these 5 each): none read in flight
+             "GPS_RAW_INT", "OPEN_DRONE_ID_LOCATION", "OPEN_DRONE_ID_SYSTEM", "PING", "SYSTEM_TIME", "LINK_NODE_STATUS",
+             "TIME_ESTIMATE_TO_TARGET")
 
 
 def _streams(client: MissionClient, names: tuple[str, ...], interval_us: float) -> None:

@@ -18,7 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs.mavlink.builder import BuildOptions
-from gcs.mavlink.fly import TrajectoryOptions, fly_trajectories, sample, start_fleet_missions
+from gcs.mavlink.fly import (
+    TrajectoryOptions,
+    connect,
+    fly_trajectories,
+    offboard_loss_time,
+    sample,
+    start_fleet_missions,
+)
 from gcs.mavlink.geodesy import LocalFrame
 from gcs.mavlink.upload import UploadOptions, VehicleLink, upload_fleet
 from planner.model import Mission, Plan, Trajectory, UavPlan
@@ -192,10 +199,6 @@ def sitl_dirs() -> tuple[Path | None, Path | None]:
     return (Path(a) if a else None), (Path(p) if p else None)
 
 
-# PX4's offboard-loss failsafe (COM_OF_LOSS_T, default 1 s) at the SITL speed-up: see fly_trajectory
-SITL_PARAMS: dict[str, dict[str, float]] = {"px4": {"COM_OF_LOSS_T": 3.0}, "ardupilot": {}}
-
-
 def city_mission(autopilot: Autopilot) -> Mission:
     """One UAV, three tasks over a 36-obstacle city (``paper-3-5`` seed 1) with short holds, so a flight
     takes about 3 simulated minutes; the UAV flies 8 m/s, 2.5 m/s^2 (the SITL airframes top out near 12 m/s:
@@ -239,7 +242,12 @@ def fly_mission(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, speedu
     # these flights measure the navigation, not the fence (tests/sitl/test_upload.py covers it)
     # speeds="model": the spans' speeds from the autopilot's own waypoint navigation (see docs/mavlink.md)
     options = UploadOptions(build=build or BuildOptions(speeds="model"), fence=False, rally=False, ceiling=False)
-    res = upload_fleet(plan, mission, links, options)[up.uav]
+    deadline = time.monotonic() + 60.0
+    while True:  # PX4 v1.16.0 answers a MISSION_COUNT MAV_MISSION_ERROR while its navigator is busy (seen
+        res = upload_fleet(plan, mission, links, options)[up.uav]  # after boot): a failed upload keeps nothing
+        if res.ok or "not accepting mission commands" not in (res.error or "") or time.monotonic() > deadline:
+            break
+        time.sleep(2.0)
     assert res.ok, (res.state, res.error)
     notes: dict[str, list[str]] = {}
     start_when_ready(plan, mission, links, speedup, notes=notes)
@@ -260,9 +268,12 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     assert up.trajectory is not None
     links = {up.uav: link_of(fleet, 0, autopilot, base_port)}
     # at 5x a 0.2 s wall-clock stall of this shared machine is 1 s of vehicle time: the watchdog waits
-    # 3 vehicle seconds (ArduCopter's own GUID_TIMEOUT), PX4's offboard-loss timeout is raised to match
+    # 3 vehicle seconds (ArduCopter's own GUID_TIMEOUT); the GCS sets PX4's offboard-loss timeout above it
+    # (fly.offboard_loss_time) and the test checks the vehicle said so
+    # PX4's SIH airframe has a linear air drag its velocity integrator would otherwise carry: fed forward
+    drag = sih_drag(links[up.uav]) if autopilot == "px4" else 0.0
     options = TrajectoryOptions(time_scale=speedup, lead_in=3.0, link_timeout=8.0, stream_timeout=3.0,
-                                start_timeout=60.0)
+                                start_timeout=60.0, drag=drag)
     deadline = time.monotonic() + 90.0
     while True:  # arming is refused until the EKF uses GPS, some seconds after the harness saw a fix
         res = fly_trajectories(plan, mission, links, options)[up.uav]
@@ -277,7 +288,20 @@ def fly_trajectory(fleet: SitlFleet, mission: Mission, autopilot: Autopilot, spe
     out["landed"] = res.landed
     out["on_ground"] = not last.airborne
     out["notes"] = res.notes
+    out["offboard_loss_s"] = offboard_loss_time(options) if autopilot == "px4" else None
+    out["drag"] = drag
     return out
+
+
+def sih_drag(link: VehicleLink) -> float:
+    """PX4 SIH's linear air drag per unit of mass (SIH_KDV / SIH_MASS, 1/s), read from the vehicle itself."""
+    client = connect(link, 30.0)
+    try:
+        kdv, _ = client.read_param("SIH_KDV")
+        mass, _ = client.read_param("SIH_MASS")
+    finally:
+        client.transport.close()
+    return round(kdv / mass, 4)
 
 
 def fleet_mission() -> Mission:
