@@ -51,7 +51,7 @@ from planner.settings import PlannerSettings, merged
 from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import _Airspace, _samples, separation
 from planner.smoothing.leg import leg_problem, smooth_legs
-from planner.smoothing.stage import _fly_through_tangents
+from planner.smoothing.stage import flown_through_stops, fly_through_tangents
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
 from planner.smoothing.types import SmoothedLeg
@@ -730,7 +730,7 @@ def _smooth_legs(prob: _Problem, world: World, uav: UAV, raw: list[FloatArray], 
     mission = prob.mission
     ceiling = mission.ceiling_of(uav)
     stops = [k == 0 or k == len(raw) or service[k] > 0 for k in range(len(raw) + 1)]
-    tangents = _fly_through_tangents(raw, stops)
+    tangents = fly_through_tangents(raw, stops)
     keys = [_leg_key(raw[k], tangents[k], tangents[k + 1], uav, ceiling) for k in range(len(raw))]
     fresh = [k for k in range(len(raw)) if keys[k] not in prob.legs]
     lo = np.asarray(mission.bounds.min, dtype=np.float64)
@@ -741,11 +741,7 @@ def _smooth_legs(prob: _Problem, world: World, uav: UAV, raw: list[FloatArray], 
     for k, leg in zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True):
         prob.legs[keys[k]] = leg
     legs = [prob.legs[key] for key in keys]
-    for k in range(1, len(raw)):  # as smooth_uav: a node is flown through only where both legs kept its tangent
-        if not stops[k] and (not (legs[k - 1].tangents_kept and legs[k].tangents_kept) or float(
-                legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9):
-            stops[k] = True
-    profiles = time_scale([leg.curve for leg in legs], uav, stops)
+    profiles = time_scale([leg.curve for leg in legs], uav, flown_through_stops(legs, stops))
     return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
 
 
@@ -775,7 +771,7 @@ def _flown_legs(mission: Mission, plan: Plan) -> dict[_LegKey, SmoothedLeg]:
             continue
         raw = [np.asarray(leg.raw_path, dtype=np.float64) for leg in up.legs]
         stops = [k == 0 or k == len(raw) or service.get(up.legs[k - 1].to, 0.0) > 0 for k in range(len(raw) + 1)]
-        tangents = _fly_through_tangents(raw, stops)
+        tangents = fly_through_tangents(raw, stops)
         for k, leg in enumerate(up.legs):
             if leg.spline is None or leg.spline.degree != 3 or leg.fallback:
                 continue

@@ -24,18 +24,19 @@ from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.protocol import ClearanceWorld
 
 LEGS_PER_CHUNK = 24  # legs per unit of parallel work: a few dozen chunks at 1,000 legs
-SMOOTHING_FIELDS = ("method", "fit_weight", "curvature_weight", "length_weight", "clearance_weight")
+TIMING_FIELDS = {"sample_dt", "min_separation"}  # settings of time scaling and deconfliction, not of shapes
 
 
 def leg_key(problem: LegProblem, settings: SmoothingSettings) -> bytes:
-    """What a leg's shape depends on (its problem less the world, the method and eq. 24's weights)."""
+    """What a leg's shape depends on (its problem less the world, and every smoothing
+    setting but those of time scaling and deconfliction)."""
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(problem.raw, dtype=np.float64).tobytes())
     scalars = [problem.margin, np.nan if problem.ceiling is None else problem.ceiling, problem.max_curvature]
     h.update(np.asarray(scalars, dtype=np.float64).tobytes())
     for v in (problem.start_tangent, problem.end_tangent, *(problem.bounds or (None, None))):
         h.update(b"-" if v is None else np.asarray(v, dtype=np.float64).tobytes())
-    h.update(repr([getattr(settings, f) for f in SMOOTHING_FIELDS]).encode())
+    h.update(settings.model_dump_json(exclude=TIMING_FIELDS).encode())
     return h.digest()
 
 

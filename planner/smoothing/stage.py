@@ -101,7 +101,7 @@ def route_paths(pairwise: PairwisePaths, u: int, route: list[int]) -> list[Float
     return out
 
 
-def _fly_through_tangents(paths: list[FloatArray], stops: list[bool]) -> list[FloatArray | None]:
+def fly_through_tangents(paths: list[FloatArray], stops: list[bool]) -> list[FloatArray | None]:
     """Per node, the common tangent where the UAV flies through (bisector of the raw directions)."""
     tangents: list[FloatArray | None] = [None] * (len(paths) + 1)
     for k in range(1, len(paths)):
@@ -147,7 +147,7 @@ def _route_legs(mission: Mission, world: ClearanceWorld, pairwise: PairwisePaths
     service = pairwise.problem.service
     paths = route_paths(pairwise, u, route)
     stops = [k == 0 or k == len(route) - 1 or service[route[k]] > 0 for k in range(len(route))]
-    tangents = _fly_through_tangents(paths, stops)
+    tangents = fly_through_tangents(paths, stops)
     ceiling = mission.ceiling_of(uav)
     lo = np.asarray(mission.bounds.min, dtype=np.float64)
     hi = np.asarray(mission.bounds.max, dtype=np.float64)
@@ -171,13 +171,20 @@ def _stops(mission: Mission, u: int, route: list[int], plan: _RouteLegs,
         if leg.curvature_over_limit:
             warnings.append(f"{where}: the corridor forces curvature {leg.max_curvature:.3f} 1/m above the "
                             f"UAV's limit {uav.max_curvature} 1/m (flown slower there)")
+    return flown_through_stops(legs, stops), warnings
+
+
+def flown_through_stops(legs: list[SmoothedLeg], stops: list[bool]) -> list[bool]:
+    """``stops`` with every fly-through node whose two smoothed legs did not both keep its tangent made a
+    stop (the curve is only C1 there when they did)."""
+    out = list(stops)
     for k in range(1, len(legs)):
-        if stops[k]:
+        if out[k]:
             continue
         joined = legs[k - 1].tangents_kept and legs[k].tangents_kept
         if not joined or float(legs[k - 1].curve.end_tangent() @ legs[k].curve.start_tangent()) < 1.0 - 1e-9:
-            stops[k] = True
-    return stops, warnings
+            out[k] = True
+    return out
 
 
 def _holds(pairwise: PairwisePaths, route: list[int]) -> list[float]:
