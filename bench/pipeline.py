@@ -7,6 +7,8 @@ docs/bench/pipeline.{md,json} and docs/bench/pipeline_scaling.png.
     .venv/bin/python -m bench.pipeline            # targets + scaling curve up to 960 tasks
     .venv/bin/python -m bench.pipeline --quick    # targets at 60 and 240 tasks only
     .venv/bin/python -m bench.pipeline --preset paper-1000-100 --warm   # one preset, cold then warm
+    .venv/bin/python -m bench.pipeline --preset paper-1000-100 --warm --db /tmp/db   # keep the database ...
+    .venv/bin/python -m bench.pipeline --preset paper-1000-100 --warm-only --db /tmp/db   # ... warm again
 
 Peak RSS is reported per stage (the main process's high-water mark when the stage ended, from
 /proc/self/status) and for the stage-1 workers (the largest child's ``ru_maxrss``).
@@ -197,9 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         help=f"with --preset: after the cold plan, stage 2 again as the pipeline runs it and with "
         f"{REFERENCE_SECONDS:g} s, on the same problem, and the F ratio",
     )
+    ap.add_argument("--db", type=Path, help="with --preset: keep the path databases in DB/PRESET (default: temporary)")
+    ap.add_argument("--warm-only", action="store_true", help="with --preset --db: a warm run on the kept database")
     args = ap.parse_args(argv)
     if args.preset:
-        return run_presets(args.preset, args.warm, args.reference)
+        cases = ("warm",) if args.warm_only else ("cold", "warm") if args.warm else ("cold",)
+        return run_presets(args.preset, cases, args.reference, args.db)
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for preset in TARGETS:
@@ -230,15 +235,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def run_presets(presets: list[str], warm: bool, reference: bool = False) -> int:
-    """Cold (and warm) runs of the given presets, one fresh process each; JSON lines and a table."""
+def run_presets(
+    presets: list[str], cases: tuple[str, ...], reference: bool = False, keep: Path | None = None
+) -> int:
+    """The given runs ("cold", "warm") of the given presets, one fresh process each; JSON lines and a table.
+    The path databases live in ``keep`` (``keep/PRESET``) when given, else in a temporary directory."""
     import os
 
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for preset in presets:
-            db = Path(tmp) / preset
-            for case in ("cold", "warm") if warm else ("cold",):
+            db = (keep or Path(tmp)) / preset
+            if "cold" in cases and db.exists():
+                raise SystemExit(f"{db} exists: a cold run needs a new path database")
+            for case in cases:
                 r = measure(preset, db, reference=reference and case == "cold")
                 r["case"] = case
                 r["load_average"] = os.getloadavg()

@@ -3,7 +3,9 @@
 Implements ``planner.paths.pathdb.PathStore``. Keys already encode world, geometry class, settings and
 endpoints, so the table is a plain key -> (waypoints, reason, cached travel times) map; waypoints are
 little-endian float64 triples in a BLOB, times float64 (forward, backward) pairs, one per motion class
-named in ``motions`` ('|'-separated). WAL mode and a busy timeout let several planning processes share one database.
+named in ``motions`` ('|'-separated). It is a ``LegStore`` too: stage 3's smoothed legs in a second table,
+key -> ``planner.smoothing.stored.encode_leg`` bytes. WAL mode and a busy timeout let several planning
+processes share one database.
 """
 
 from __future__ import annotations
@@ -17,10 +19,13 @@ import numpy as np
 import platformdirs
 
 from planner.paths.pathdb import StoredPath
+from planner.smoothing.stored import decode_leg, encode_leg
+from planner.smoothing.types import SmoothedLeg
 
 APP_NAME = "uav-mission-planner"
 FILE_NAME = "paths.sqlite3"
 TABLE = "paths_v2"  # v1 had no cached times; its rows are simply not read
+LEG_TABLE = "legs_v1"  # keys name the leg format (planner.smoothing.stored.LEG_FORMAT)
 _BATCH = 900  # SQLite's default limit on bound parameters is 999
 
 
@@ -45,6 +50,7 @@ class SqlitePathStore:
             f"CREATE TABLE IF NOT EXISTS {TABLE} (key TEXT PRIMARY KEY, waypoints BLOB, reason TEXT, motions TEXT,"
             " times BLOB) WITHOUT ROWID"
         )
+        self._db.execute(f"CREATE TABLE IF NOT EXISTS {LEG_TABLE} (key TEXT PRIMARY KEY, leg BLOB) WITHOUT ROWID")
         self._db.commit()
 
     def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
@@ -81,6 +87,21 @@ class SqlitePathStore:
                 f"INSERT OR REPLACE INTO {TABLE} (key, waypoints, reason, motions, times) VALUES (?, ?, ?, ?, ?)",
                 rows,
             )
+
+    def get_legs(self, keys: Sequence[str]) -> dict[str, SmoothedLeg]:
+        out: dict[str, SmoothedLeg] = {}
+        with self._lock:
+            for s in range(0, len(keys), _BATCH):
+                part = list(keys[s : s + _BATCH])
+                marks = ",".join("?" * len(part))
+                for key, blob in self._db.execute(f"SELECT key, leg FROM {LEG_TABLE} WHERE key IN ({marks})", part):
+                    out[key] = decode_leg(blob)
+        return out
+
+    def put_legs(self, items: Mapping[str, SmoothedLeg]) -> None:
+        rows = [(key, encode_leg(leg)) for key, leg in items.items()]
+        with self._lock, self._db:
+            self._db.executemany(f"INSERT OR REPLACE INTO {LEG_TABLE} (key, leg) VALUES (?, ?)", rows)
 
     def __len__(self) -> int:
         (count,) = self._db.execute(f"SELECT COUNT(*) FROM {TABLE}").fetchone()

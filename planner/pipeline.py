@@ -13,8 +13,9 @@ from planner.context import PlanContext
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.search import default_time_limit
 from planner.model import Leg, Mission, Plan, PlanNode, Routes, UavPlan, Unassigned
-from planner.parallel import Executor, make_executor
+from planner.parallel import make_executor
 from planner.paths.matrix import build_pairwise_paths
+from planner.paths.pathdb import LegStore, PathStore
 from planner.paths.travel import FleetProblem
 from planner.paths.types import PairwisePaths
 from planner.progress import Progress, no_progress
@@ -52,30 +53,28 @@ def plan_mission(
     context = (context or PlanContext()).with_world(mission)
     pairwise = build_pairwise_paths(mission, s.paths, progress, context, seed=s.seed)
     timings["stage1"] = time.perf_counter() - t0
-    problem, routes, smoothed, warnings = _route_and_smooth(
-        mission, context.world_of(mission), pairwise, s, progress, timings, context.executor
-    )
+    problem, routes, smoothed, warnings = _route_and_smooth(mission, context, pairwise, s, progress, timings)
     timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
     return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
 
 
 def _route_and_smooth(
     mission: Mission,
-    world: World,
+    context: PlanContext,
     pairwise: PairwisePaths,
     s: PlannerSettings,
     progress: Progress,
     timings: dict[str, float],
-    executor: Executor | None,
 ) -> tuple[FleetProblem, Routes, SmoothingResult, list[str]]:
     """Stages 2 and 3, re-routed with the realised leg times while a route breaks its budget
     (at most ``REPAIR_ROUNDS`` times); the last routing problem, its routes and trajectories.
-    Stage 3 fans out on ``executor`` (default: the settings' workers)."""
+    Stage 3 fans out on the context's executor (default: the settings' workers)."""
     problem = pairwise.problem
     warnings: list[str] = []
     limit = s.fleet.time_limit or STAGE2_SHARE * default_time_limit(problem.n_tasks)
-    stage3_executor = executor or make_executor(s.paths.workers)
-    legs = LegCache()  # a repair round smooths only the legs it has not flown before
+    stage3_executor = context.executor or make_executor(s.paths.workers)
+    world = context.world_of(mission)
+    legs = leg_cache(world, context.store)
     for attempt in range(REPAIR_ROUNDS + 1):
         t1 = time.perf_counter()
         routes = solve_routes(
@@ -98,6 +97,13 @@ def _route_and_smooth(
         # and leave stage 2 the slack stage 3 lacked: its other legs are still stage 1's estimates
         problem = dataclasses.replace(problem, budget=problem.budget * (1.0 - smoothed.overrun))
     return problem, routes, smoothed, warnings
+
+
+def leg_cache(world: World, store: PathStore | None) -> LegCache:
+    """Stage 3's leg cache for a plan: a repair round smooths only the legs it has not flown before,
+    and with a store that keeps legs (``LegStore``) no leg an earlier run over this world smoothed."""
+    kept = store if isinstance(store, LegStore) else None
+    return LegCache(kept, scope=f"{world.fingerprint}|{world.margin!r}")
 
 
 def _assemble(

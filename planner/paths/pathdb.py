@@ -5,6 +5,10 @@ A stored path is keyed by the world (a fingerprint of bounds and obstacles), the
 run over the same world reuses every path and a mission with more tasks plans only the new pairs.
 Keys are unordered: the path is stored from the endpoint that sorts first, and reversed on use.
 ``gcs.pathdb`` is the on-disk (SQLite) implementation; ``MemoryPathStore`` keeps them in a dict.
+
+A store may also keep stage 3's smoothed legs (``LegStore``): keyed by ``planner.smoothing.batch``'s
+store keys (world, margin and everything the leg's shape depends on), so a warm run smooths only the
+legs no run has smoothed before.
 """
 
 from __future__ import annotations
@@ -12,10 +16,13 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from planner.smoothing.types import SmoothedLeg
 
 FloatArray = NDArray[np.float64]
 
@@ -54,17 +61,33 @@ class PathStore(Protocol):
     def put_many(self, items: Mapping[str, StoredPath]) -> None: ...
 
 
+@runtime_checkable
+class LegStore(Protocol):
+    """Read and write smoothed legs in batches: a path store that also keeps stage 3's work."""
+
+    def get_legs(self, keys: Sequence[str]) -> dict[str, SmoothedLeg]: ...
+
+    def put_legs(self, items: Mapping[str, SmoothedLeg]) -> None: ...
+
+
 class MemoryPathStore:
-    """A PathStore in a dict: for tests and for reuse within one process."""
+    """A PathStore (and LegStore) in dicts: for tests and for reuse within one process."""
 
     def __init__(self) -> None:
         self.items: dict[str, StoredPath] = {}
+        self.legs: dict[str, SmoothedLeg] = {}
 
     def get_many(self, keys: Sequence[str]) -> dict[str, StoredPath]:
         return {k: self.items[k] for k in keys if k in self.items}
 
     def put_many(self, items: Mapping[str, StoredPath]) -> None:
         self.items.update(items)
+
+    def get_legs(self, keys: Sequence[str]) -> dict[str, SmoothedLeg]:
+        return {k: self.legs[k] for k in keys if k in self.legs}
+
+    def put_legs(self, items: Mapping[str, SmoothedLeg]) -> None:
+        self.legs.update(items)
 
 
 def _endpoint(p: FloatArray) -> tuple[float, float, float]:

@@ -5,21 +5,25 @@ limit, end tangents, region) and the method and its settings: certification does
 which other legs share its batch (``planner.smoothing.repair.check_many``). So a leg can be smoothed
 in any process and in any company and give the same shape, which makes both the cache and the
 parallel map exact: the pipeline's repair rounds reuse every leg they flew before, and a chunked
-run on a process pool or a Dask cluster gives the plan the serial run gives.
+run on a process pool or a Dask cluster gives the plan the serial run gives. A cache backed by a
+``LegStore`` (the pipeline passes the plan's path store) reads what earlier runs smoothed and keeps
+what this one smooths, so a warm run over the same world smooths only new legs.
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from planner.parallel import Executor, SerialExecutor
+from planner.paths.pathdb import LegStore
 from planner.progress import Progress, no_progress
 from planner.settings import SmoothingSettings
 from planner.smoothing.leg import smooth_legs
+from planner.smoothing.stored import LEG_FORMAT
 from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.protocol import ClearanceWorld
 
@@ -44,11 +48,15 @@ class LegCache:
     """Smoothed legs of one world by ``leg_key``: a plan's repair rounds smooth each leg once.
 
     A cache belongs to the world of the first leg it stores (a leg of another world is refused).
+    With a ``store`` it also reads and writes the legs there under ``store_key`` (``scope`` names
+    the world: its fingerprint and margin, as stage 1's path keys do), in one batch per plan round.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, store: LegStore | None = None, scope: str = "") -> None:
         self._legs: dict[bytes, SmoothedLeg] = {}
         self._world: ClearanceWorld | None = None
+        self.store = store
+        self.scope = scope
 
     def __len__(self) -> int:
         return len(self._legs)
@@ -66,6 +74,27 @@ class LegCache:
     def put(self, key: bytes, problem: LegProblem, leg: SmoothedLeg) -> None:
         self._same_world(problem)
         self._legs[key] = leg
+
+    def store_key(self, key: bytes) -> str:
+        """The key of a leg in the store: its ``leg_key`` within this cache's world and the leg format."""
+        return hashlib.sha256(f"leg{LEG_FORMAT}|{self.scope}|{key.hex()}".encode()).hexdigest()[:40]
+
+    def load(self, keys: Iterable[bytes]) -> int:
+        """Read the legs of ``keys`` this cache lacks from the store (one batch); how many it found."""
+        if self.store is None:
+            return 0
+        wanted = {self.store_key(k): k for k in keys if k not in self._legs}
+        found = self.store.get_legs(list(wanted)) if wanted else {}
+        for name, leg in found.items():
+            self._legs[wanted[name]] = leg
+        return len(found)
+
+    def save(self, keys: Iterable[bytes]) -> None:
+        """Write the legs of ``keys`` (held by this cache) to the store, one batch."""
+        if self.store is not None:
+            items = {self.store_key(k): self._legs[k] for k in keys}
+            if items:
+                self.store.put_legs(items)
 
 
 @dataclass(frozen=True)
@@ -89,9 +118,11 @@ def smooth_all(
     progress: Progress = no_progress,
 ) -> list[SmoothedLeg]:
     """The smoothed leg of every problem (input order): cached legs reused, equal legs smoothed once,
-    the rest in chunks of ``LEGS_PER_CHUNK`` on ``executor`` (in this process when ``None``)."""
+    the rest in chunks of ``LEGS_PER_CHUNK`` on ``executor`` (in this process when ``None``); a cache
+    with a store reads the legs it lacks from there first and writes the new ones back."""
     cache = cache if cache is not None else LegCache()
     keys = [leg_key(p, settings) for p in problems]
+    cache.load(keys)
     todo: dict[bytes, LegProblem] = {}
     for k, p in zip(keys, problems, strict=True):
         if cache.get(k, p) is None and k not in todo:
@@ -109,6 +140,7 @@ def smooth_all(
             at += 1
         done += len(legs)
         progress("stage3", done, len(problems))
+    cache.save(order)
     out: list[SmoothedLeg] = []
     for k, p in zip(keys, problems, strict=True):
         got = cache.get(k, p)

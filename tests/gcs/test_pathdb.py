@@ -11,11 +11,14 @@ import pytest
 from gcs.cli import main
 from gcs.pathdb import SqlitePathStore, default_directory, open_path_store
 from planner.context import PlanContext
-from planner.model import FleetInstance, Mission, PathsFile
+from planner.model import FleetInstance, Mission, PathsFile, Plan
 from planner.parallel import SerialExecutor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import StoredPath
-from planner.settings import PathSettings
+from planner.pipeline import plan_mission
+from planner.settings import PathSettings, SmoothingSettings
+from planner.smoothing import batch
+from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world import World
 from planner.world.certify import certify
 
@@ -111,3 +114,27 @@ def test_one_store_is_usable_from_several_threads(tmp_path: Path) -> None:
 
     with ThreadPoolExecutor(4) as pool:
         assert sum(pool.map(work, range(40))) == 40
+
+
+def test_a_second_plan_on_the_path_db_smooths_no_leg_and_gives_the_same_plan(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    mission = Mission.model_validate_json(EXAMPLE.read_text())
+    calls: list[int] = []
+    real = batch.smooth_legs
+
+    def counted(problems: tuple[LegProblem, ...], method: str, settings: SmoothingSettings) -> list[SmoothedLeg]:
+        calls.append(len(problems))
+        return real(problems, method, settings)
+
+    monkeypatch.setattr(batch, "smooth_legs", counted)
+
+    def plan() -> Plan:  # a new store object each time: what is reused is on disk
+        return plan_mission(mission, context=PlanContext(store=SqlitePathStore(tmp_path), executor=SerialExecutor()))
+
+    first = plan()
+    assert sum(calls) > 0
+    smoothed = sum(calls)
+    second = plan()
+    assert sum(calls) == smoothed
+    assert second.model_dump(exclude={"timings"}) == first.model_dump(exclude={"timings"})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterable, Iterator
 from typing import TypeVar
 
@@ -10,13 +11,15 @@ import pytest
 
 from planner.model import Mission, Routes
 from planner.parallel import ProcessPool
+from planner.paths.pathdb import MemoryPathStore
 from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
 from planner.smoothing import batch, stage
 from planner.smoothing.batch import LegCache, leg_key, smooth_all
 from planner.smoothing.leg import leg_problem
 from planner.smoothing.stage import SmoothingResult, smooth_routes
-from planner.smoothing.types import SmoothedLeg
+from planner.smoothing.stored import decode_leg, encode_leg
+from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.world import World
 
 T = TypeVar("T")
@@ -109,3 +112,48 @@ def test_a_cache_refuses_another_worlds_legs(mission: Mission, world: World, pai
     other = World.from_mission(mission)
     with pytest.raises(ValueError, match="one world"):
         smooth_all([leg_problem(raw, other, 5.0, 120.0)], SmoothingSettings(), cache=cache)
+
+
+def _counting_smoother(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Count the legs handed to the smoother (``batch.smooth_legs``) from here on."""
+    calls: list[int] = []
+    real = batch.smooth_legs
+
+    def counted(problems: tuple[LegProblem, ...], method: str, settings: SmoothingSettings) -> list[SmoothedLeg]:
+        calls.append(len(problems))
+        return real(problems, method, settings)
+
+    monkeypatch.setattr(batch, "smooth_legs", counted)
+    return calls
+
+
+def test_a_store_backed_cache_smooths_no_leg_of_an_earlier_run(mission: Mission, world: World,
+                                                               pairwise: PairwisePaths, routes: Routes,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    settings, store = SmoothingSettings(), MemoryPathStore()
+    calls = _counting_smoother(monkeypatch)
+    first = smooth_routes(mission, world, pairwise, routes, settings, cache=LegCache(store, "w|5.0"))
+    n_legs = sum(len(r) - 1 for r in routes.routes if any(r))
+    assert 0 < sum(calls) <= n_legs and len(store.legs) == sum(calls)
+    smoothed = sum(calls)
+    again = smooth_routes(mission, world, pairwise, routes, settings, cache=LegCache(store, "w|5.0"))
+    assert sum(calls) == smoothed  # a new cache on the same store: every leg read back, none smoothed
+    _same_plan(first, again)
+    # another world's scope (fingerprint, margin) reads none of them
+    smooth_routes(mission, world, pairwise, routes, settings, cache=LegCache(store, "w|6.0"))
+    assert sum(calls) == 2 * smoothed
+
+
+def test_stored_legs_decode_to_the_same_leg(world: World, pairwise: PairwisePaths) -> None:
+    problems = [leg_problem(pairwise.paths[("c0", 0, q)], world, 5.0, 120.0) for q in (1, 2, 3)]
+    for leg in smooth_all(problems, SmoothingSettings()):
+        back = decode_leg(encode_leg(leg))
+        assert back.curve.degree == leg.curve.degree
+        assert np.array_equal(back.curve.spline.t, leg.curve.spline.t)
+        assert np.array_equal(back.curve.control_points, leg.curve.control_points)
+        assert np.array_equal(back.curve.corners, leg.curve.corners) and np.array_equal(back.raw, leg.raw)
+        assert back.curve.length == leg.curve.length
+        assert dataclasses.replace(back, curve=leg.curve, raw=leg.raw) == leg  # every scalar, exactly
+    blob = encode_leg(leg).replace(b'"format": 1', b'"format": 9')
+    with pytest.raises(ValueError, match="format 9"):
+        decode_leg(blob)
