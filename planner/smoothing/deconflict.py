@@ -32,6 +32,7 @@ FloatArray = NDArray[np.float64]
 
 CHUNK = 512  # time steps per vectorised block of the dense all-pairs check
 BLOCK = 64  # samples per bounding-box block of the placement checks
+SCREEN = 16  # blocks whose boxes a full check compares at once
 CANDIDATES = 32  # departure delays screened together on their take-off and landing samples ...
 TAIL = 128  # ... the first BLOCK and the last TAIL samples of the flight
 ORDERS = 8  # placement orders tried when staggering costs makespan (longest first + seeded shuffles) ...
@@ -109,24 +110,31 @@ class _Airspace:
         """First i >= start where own[i] comes within radius (P,) of UAV others[j] at sample n + i.
 
         Block by block with early exit (most candidate delays fail in the first block, near the
-        depot); squared distances of the UAVs whose block box is within reach only.
+        depot); the block boxes are compared ``SCREEN`` blocks at a time, and squared distances
+        taken only in blocks where some UAV's box is within reach, and of those UAVs only.
         """
         self.ensure(n + len(own))
         cols = np.asarray(others, dtype=np.intp)
-        i = start
-        while i < len(own):
-            b = (n + i) // BLOCK
-            j = min(len(own), (b + 1) * BLOCK - n)
-            seg = own[i:j]
-            reach = radius[:, None]
-            near = np.all((self.lo[b, cols] - reach <= seg.max(axis=0)) & (self.hi[b, cols] + reach >= seg.min(axis=0)),
-                          axis=1)
-            if np.any(near):
-                diff = self.grid[n + i : n + j][:, cols[near]] - seg[:, None, :]
-                hit = np.any(np.einsum("tpk,tpk->tp", diff, diff) < radius[near][None, :] ** 2, axis=1)
+        reach = radius[:, None]
+        b_first, b_last = (n + start) // BLOCK, (n + len(own) - 1) // BLOCK
+        for c0 in range(b_first, b_last + 1, SCREEN):
+            blocks = np.arange(c0, min(c0 + SCREEN, b_last + 1))
+            edges = np.maximum(blocks * BLOCK - n, start)  # own index where each block starts
+            if edges[0] >= len(own):
+                break
+            part = own[: min(len(own), int(blocks[-1] + 1) * BLOCK - n)]
+            seg_lo = np.minimum.reduceat(part, edges, axis=0)[:, None]  # (B, 1, 3): own's box per block
+            seg_hi = np.maximum.reduceat(part, edges, axis=0)[:, None]
+            lo, hi = self.lo[c0 : blocks[-1] + 1][:, cols], self.hi[c0 : blocks[-1] + 1][:, cols]  # (B, P, 3)
+            near = np.all((lo - reach <= seg_hi) & (hi + reach >= seg_lo), axis=2)
+            for k in np.flatnonzero(near.any(axis=1)).tolist():
+                i = int(edges[k])
+                j = min(len(own), int(blocks[k] + 1) * BLOCK - n)
+                seg, nk = own[i:j], near[k]
+                diff = self.grid[n + i : n + j][:, cols[nk]] - seg[:, None, :]
+                hit = np.any(np.einsum("tpk,tpk->tp", diff, diff) < radius[nk][None, :] ** 2, axis=1)
                 if np.any(hit):
                     return i + int(np.argmax(hit))
-            i = j
         return None
 
     def earliest(self, n: int, others: list[int], own: FloatArray, radius: FloatArray, step: int) -> int:
@@ -134,33 +142,42 @@ class _Airspace:
 
         The answer of trying the delays one by one with ``first_conflict``, found faster: at a shared
         depot nearly every conflict is at take-off or landing, so the delays are screened
-        ``CANDIDATES`` at a time on their first ``BLOCK`` and last ``TAIL`` samples in one vectorised
-        pass, and only a delay that passes both is checked in full.
+        ``CANDIDATES`` at a time on their first ``BLOCK`` samples, those left on their last ``TAIL``
+        (a sampled conflict anywhere rules a delay out, so the screen is exact), and only a delay
+        that passes both is checked in full.
         """
         cols = np.asarray(others, dtype=np.intp)
-        head, tail = np.arange(min(BLOCK, len(own))), np.arange(max(len(own) - TAIL, 0), len(own))
-        ends = np.unique(np.concatenate([head, tail]))
-        window = own[ends]
-        lo, hi = window.min(axis=0), window.max(axis=0)
+        windows = [(0, min(BLOCK, len(own))), (max(len(own) - TAIL, 0), len(own))]  # take-off, landing
         while True:
             cands = n + step * np.arange(CANDIDATES)
             self.ensure(int(cands[-1]) + len(own))
-            reach = radius[:, None]
-            near = np.zeros(len(cols), dtype=bool)
-            for first, last in ((ends[0], ends[len(head) - 1]), (ends[-len(tail)], ends[-1])):  # in time
-                b0, b1 = (int(cands[0]) + first) // BLOCK, (int(cands[-1]) + last) // BLOCK + 1
-                near |= np.all((self.lo[b0:b1, cols].min(axis=0) - reach <= hi)
-                               & (self.hi[b0:b1, cols].max(axis=0) + reach >= lo), axis=1)
-            hit = np.zeros(len(cands), dtype=bool)
-            if np.any(near):
-                at = (cands[:, None] + ends[None, :])[:, :, None]  # (K, W, 1) sample indices
-                diff = self.grid[at, cols[near][None, None, :]] - window[None, :, None]  # (K, W, P, 3)
-                close = np.einsum("kwpc,kwpc->kwp", diff, diff) < radius[near][None, None, :] ** 2
-                hit = np.any(close, axis=(1, 2))
-            for c in cands[~hit]:
+            alive = np.ones(len(cands), dtype=bool)
+            for a, b in windows:
+                if alive.any():
+                    alive[alive] = ~self._window_hits(cands[alive], a, own[a:b], cols, radius)
+            for c in cands[alive]:
                 if self.first_conflict(int(c), others, own, radius) is None:
                     return int(c)
             n = int(cands[-1]) + step
+
+    def _window_hits(self, cands: NDArray[np.int64], a: int, part: FloatArray, cols: NDArray[np.intp],
+                     radius: FloatArray) -> NDArray[np.bool_]:
+        """Per departure ``cands[k]``, whether samples a.. of the flight (``part``) come within ``radius``
+        of a placed UAV ``cols`` at those times (UAVs whose boxes stay out of reach are skipped)."""
+        lo, hi = part.min(axis=0), part.max(axis=0)
+        b0, b1 = (int(cands[0]) + a) // BLOCK, (int(cands[-1]) + a + len(part) - 1) // BLOCK + 1
+        reach = radius[:, None]
+        near = np.all((self.lo[b0:b1, cols].min(axis=0) - reach <= hi)
+                      & (self.hi[b0:b1, cols].max(axis=0) + reach >= lo), axis=1)
+        if not np.any(near):
+            return np.zeros(len(cands), dtype=bool)
+        first = int(cands[0]) + a
+        rows = self.grid[first : int(cands[-1]) + a + len(part), cols[near]]  # (R, P, 3)
+        view = np.lib.stride_tricks.sliding_window_view(rows, len(part), axis=0)[cands - cands[0]]  # (K, P, 3, W)
+        diff = view - part.T[None, None]
+        close = np.einsum("kpcw,kpcw->kpw", diff, diff) < radius[near][None, :, None] ** 2
+        hits: NDArray[np.bool_] = np.any(close, axis=(1, 2))
+        return hits
 
     def closest(self, speed: FloatArray, dt: float) -> tuple[float, float]:
         """Closest sampled approach of two present UAVs, and the least of distance - (v_i + v_j) dt / 2

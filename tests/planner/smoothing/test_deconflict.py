@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bench.deconfliction import congested_depot
 from planner.model import Mission, Routes
 from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
+from planner.smoothing import deconflict as deconflict_module
 from planner.smoothing.deconflict import deconflict, separation
 from planner.smoothing.stage import smooth_uav
 from planner.smoothing.trajectory import TimedRoute
@@ -87,3 +90,34 @@ def test_no_holds_without_endurance_to_spare() -> None:
     dec = deconflict(timed, speeds, 15.0, 0.1, endurance=[r.duration for r in timed if r])
     assert sum(map(sum, dec.holds)) == 0.0
     assert dec.makespan_after <= deconflict(timed, speeds, 15.0, 0.1, holds=False, orders=1).makespan_after
+
+
+def _brute_first(grid: np.ndarray, n: int, others: list[int], own: np.ndarray, radius: np.ndarray,
+                 start: int = 0) -> int | None:
+    """First sample i >= start where own comes within radius of a placed UAV: every distance, no screen."""
+    rows = grid[n + start : n + len(own), others]  # (T, P, 3), NaN where absent
+    d2 = np.sum((rows - own[start:, None, :]) ** 2, axis=2)
+    hit = np.any(np.where(np.isnan(d2), np.inf, d2) < radius[None, :] ** 2, axis=1)
+    return start + int(np.argmax(hit)) if hit.any() else None
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), screen=st.sampled_from([1, 2, 16]))
+def test_placement_checks_find_what_checking_every_sample_finds(seed: int, screen: int) -> None:
+    rng = np.random.default_rng(seed)
+    m = 5
+    air = deconflict_module._Airspace(4000, m)
+    for u in range(m - 1):  # random walks from a shared depot, placed at random departures
+        walk = np.cumsum(rng.normal(0.0, 1.5, size=(int(rng.integers(50, 900)), 3)), axis=0)
+        air.put(u, int(rng.integers(0, 300)), walk)
+    own = np.cumsum(rng.normal(0.0, 1.5, size=(int(rng.integers(30, 700)), 3)), axis=0)
+    others, radius = list(range(m - 1)), np.full(m - 1, float(rng.uniform(1.0, 12.0)))
+    start = int(rng.integers(0, len(own)))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(deconflict_module, "SCREEN", screen)
+        for n in (0, 37, 250):
+            assert air.first_conflict(n, others, own, radius, start) == _brute_first(air.grid, n, others, own, radius,
+                                                                                     start)
+        got = air.earliest(0, others, own, radius, 5)
+    want = next(c for c in range(0, 10**6, 5) if _brute_first(air.grid, c, others, own, radius) is None)
+    assert got == want
