@@ -43,11 +43,13 @@ def dedupe(points: FloatArray, tol: float = 1e-9) -> FloatArray:
 class Curve:
     """A leg's geometry: a B-spline of degree 1 or 3 over xi in [0, 1] with 3-D control points."""
 
-    def __init__(self, spline: BSpline, corners: FloatArray | None = None) -> None:
+    def __init__(self, spline: BSpline, corners: FloatArray | None = None,
+                 arc: tuple[FloatArray, FloatArray] | None = None) -> None:
+        """``arc``: the curve's ``arc_table()`` when known already (a stored leg keeps it), else built on first use."""
         self.spline = spline
         self.degree = int(spline.k)
         self.corners: FloatArray = np.zeros(0) if corners is None else np.asarray(corners, dtype=np.float64)
-        self._arc: tuple[FloatArray, FloatArray] | None = None
+        self._arc: tuple[FloatArray, FloatArray] | None = arc
         self._inverse: CubicHermiteSpline | None = None
 
     # -- construction ------------------------------------------------------------------------

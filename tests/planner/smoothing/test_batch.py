@@ -16,9 +16,10 @@ from planner.paths.types import PairwisePaths
 from planner.settings import SmoothingSettings
 from planner.smoothing import batch, stage
 from planner.smoothing.batch import LegCache, leg_key, smooth_all
+from planner.smoothing.curve import Curve
 from planner.smoothing.leg import leg_problem
 from planner.smoothing.stage import SmoothingResult, smooth_routes
-from planner.smoothing.stored import decode_leg, encode_leg
+from planner.smoothing.stored import LEG_FORMAT, decode_leg, encode_leg
 from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world.world import World
 
@@ -153,7 +154,9 @@ def test_stored_legs_decode_to_the_same_leg(world: World, pairwise: PairwisePath
         assert np.array_equal(back.curve.control_points, leg.curve.control_points)
         assert np.array_equal(back.curve.corners, leg.curve.corners) and np.array_equal(back.raw, leg.raw)
         assert back.curve.length == leg.curve.length
+        assert all(np.array_equal(a, b) for a, b in zip(back.curve.arc_table(), leg.curve.arc_table(), strict=True))
+        assert Curve(leg.curve.spline, leg.curve.corners).arc_table()[1][-1] == back.curve.length  # as rebuilt
         assert dataclasses.replace(back, curve=leg.curve, raw=leg.raw) == leg  # every scalar, exactly
-    blob = encode_leg(leg).replace(b'"format": 1', b'"format": 9')
+    blob = encode_leg(leg).replace(f'"format": {LEG_FORMAT}'.encode(), b'"format": 9')
     with pytest.raises(ValueError, match="format 9"):
         decode_leg(blob)
