@@ -140,33 +140,17 @@ def obstacles_from_geojson(
     if not isinstance(features, list):
         return [], [Issue(f"{path}.features", "wrong_type", "features must be a list")]
 
-    # Pass 1: check every feature, gather every vertex (lon, lat) for one vectorised conversion.
-    lon: list[float] = []
-    lat: list[float] = []
-    parsed: list[_Parsed] = []
-    for k, f in enumerate(features):
-        entry = _check_feature(k, f, f"{path}.features[{k}]", lon, lat, issues)
-        if entry is not None:
-            parsed.append(entry)
+    parsed, lon, lat = _checked_features(features, path, issues)
     if any(i.severity == "error" for i in issues):
         return [], issues
-
-    # Pass 2: every footprint built at once, the simple ones (one valid polygon, no hole) read at once.
+    # Every footprint built at once, the simple ones (one valid polygon, no hole) read at once.
     xy = frame.to_local(np.asarray(lat), np.asarray(lon), np.full(len(lat), frame.alt0))[..., :2] if lon else \
         np.zeros((0, 2))
     footprints = _footprints(xy, parsed)
     simple = _simple_rings(footprints)
-
-    # Pass 3: place each feature's solid in local metres.
     obstacles: list[dict[str, Any]] = []
-    used_ids: set[str] = set()
-    for k, what, props, _, point in parsed:
+    for (k, what, props, _, point), base in zip(parsed, _obstacle_ids(parsed), strict=True):
         where = f"{path}.features[{k}]"
-        fid = props.get("id", props.get("@id", None))
-        base = str(fid) if fid is not None else f"geojson[{k}]"
-        if base in used_ids:
-            base = f"{base}@{k}"
-        used_ids.add(base)
         z = _heights(where, what, props, s, issues)
         if z is None:
             continue
@@ -178,6 +162,34 @@ def obstacles_from_geojson(
         else:
             obstacles.extend(_prisms(base, footprints[k], z, s, frame, ground, where, issues))
     return obstacles, issues
+
+
+def _checked_features(
+    features: list[Any], path: str, issues: list[Issue]
+) -> tuple[list[_Parsed], list[float], list[float]]:
+    """Every feature checked (problems into ``issues``), and every vertex (lon, lat) for one conversion."""
+    lon: list[float] = []
+    lat: list[float] = []
+    parsed: list[_Parsed] = []
+    for k, f in enumerate(features):
+        entry = _check_feature(k, f, f"{path}.features[{k}]", lon, lat, issues)
+        if entry is not None:
+            parsed.append(entry)
+    return parsed, lon, lat
+
+
+def _obstacle_ids(parsed: list[_Parsed]) -> list[str]:
+    """Each feature's obstacle id: its ``id`` / ``@id`` (``@k`` appended to a repeat), else ``geojson[k]``."""
+    used: set[str] = set()
+    out: list[str] = []
+    for k, _, props, _, _ in parsed:
+        fid = props.get("id", props.get("@id", None))
+        base = str(fid) if fid is not None else f"geojson[{k}]"
+        if base in used:
+            base = f"{base}@{k}"
+        used.add(base)
+        out.append(base)
+    return out
 
 
 def _footprints(xy: NDArray[np.float64], parsed: list[_Parsed]) -> dict[int, list[Polygon]]:

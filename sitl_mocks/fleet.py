@@ -48,28 +48,14 @@ class MockFleet:
             raise ValueError("count must be >= 1")
         if gcs_listens and base_port == 0:
             raise ValueError("gcs_listens needs a base_port (the GCS listens on base_port + i)")
-        if isinstance(faults, Faults) or faults is None:
-            per = [replace(faults, seed=faults.seed + i) if faults else Faults() for i in range(count)]
-        else:
-            per = list(faults)
-            if len(per) != count:
-                raise ValueError(f"faults has {len(per)} entries for {count} vehicles")
+        per = _faults_per_vehicle(faults, count)
         self.autopilot = autopilot
         self.vehicles: list[MockVehicle] = []
         self.urls: list[str] = []
         self.system_ids = [first_system_id + i for i in range(count)]
         keys = list(signing_keys) if signing_keys is not None else [None] * count
         for i in range(count):
-            number = base_port + i if base_port else 0
-            port: Port
-            if gcs_listens:
-                port, url = UdpPort(listen=0, target=("127.0.0.1", number), keep_first=keep_first_peer), f"udpin://127.0.0.1:{number}"
-            elif link == "tcp":
-                server = TcpServerPort(number)
-                port, url = server, f"tcpout://127.0.0.1:{server.local_port}"
-            else:
-                udp = UdpPort(listen=number, keep_first=keep_first_peer)
-                port, url = udp, f"udpout://127.0.0.1:{udp.local_port}"
+            port, url = _vehicle_port(base_port + i if base_port else 0, gcs_listens, link, keep_first_peer)
             self.urls.append(url)
             self.vehicles.append(MockVehicle(
                 port, self.system_ids[i], autopilot, home=home, speedup=speedup, faults=per[i],
@@ -96,3 +82,25 @@ class MockFleet:
         v = self.vehicles[index]
         with v._lock:
             return list(v.log)
+
+
+def _faults_per_vehicle(faults: Faults | Sequence[Faults] | None, count: int) -> list[Faults]:
+    """One ``Faults`` per vehicle: a single one repeated with its seed offset by the index, or one each."""
+    if isinstance(faults, Faults) or faults is None:
+        return [replace(faults, seed=faults.seed + i) if faults else Faults() for i in range(count)]
+    per = list(faults)
+    if len(per) != count:
+        raise ValueError(f"faults has {len(per)} entries for {count} vehicles")
+    return per
+
+
+def _vehicle_port(number: int, gcs_listens: bool, link: Literal["udp", "tcp"], keep_first: bool) -> tuple[Port, str]:
+    """The vehicle's transport on port ``number`` (0: a free one) and the URL the GCS connects with."""
+    if gcs_listens:
+        target = ("127.0.0.1", number)
+        return UdpPort(listen=0, target=target, keep_first=keep_first), f"udpin://127.0.0.1:{number}"
+    if link == "tcp":
+        server = TcpServerPort(number)
+        return server, f"tcpout://127.0.0.1:{server.local_port}"
+    udp = UdpPort(listen=number, keep_first=keep_first)
+    return udp, f"udpout://127.0.0.1:{udp.local_port}"

@@ -350,6 +350,22 @@ class SitlVehicle:
                                      "fields": r.fields}, default=str) + "\n")
 
 
+def _check_fleet(
+    count: int, autopilot: str, homes: Sequence[Home] | None, first_instance: int, speedup: float
+) -> None:
+    """``ValueError`` naming the first argument of a ``SitlFleet`` that cannot be."""
+    if count < 1:
+        raise ValueError("count must be >= 1")
+    if autopilot not in ("ardupilot", "px4"):
+        raise ValueError(f"autopilot must be ardupilot or px4, not {autopilot!r}")
+    if homes is not None and len(homes) != count:
+        raise ValueError(f"homes has {len(homes)} entries for {count} vehicles")
+    if first_instance < 0 or first_instance + count - 1 > 254:
+        raise ValueError("instances must be 0..254 (system id = instance + 1)")
+    if speedup <= 0:
+        raise ValueError("speedup must be positive")
+
+
 class SitlFleet:
     """``count`` real SITL vehicles of one autopilot, instances ``first_instance`` onwards (see the module doc)."""
 
@@ -368,16 +384,7 @@ class SitlFleet:
         ready_timeout: float = 120.0,
         params: Mapping[str, float] | None = None,
     ) -> None:
-        if count < 1:
-            raise ValueError("count must be >= 1")
-        if autopilot not in ("ardupilot", "px4"):
-            raise ValueError(f"autopilot must be ardupilot or px4, not {autopilot!r}")
-        if homes is not None and len(homes) != count:
-            raise ValueError(f"homes has {len(homes)} entries for {count} vehicles")
-        if first_instance < 0 or first_instance + count - 1 > 254:
-            raise ValueError("instances must be 0..254 (system id = instance + 1)")
-        if speedup <= 0:
-            raise ValueError("speedup must be positive")
+        _check_fleet(count, autopilot, homes, first_instance, speedup)
         self.autopilot: Autopilot = autopilot
         self.build = sitl_build(autopilot)
         if autopilot == "px4" and not in_private_netns():
@@ -391,21 +398,22 @@ class SitlFleet:
         self._own_root = workdir is None
         self.root = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix=f"sitl-{autopilot}-"))
         self.root.mkdir(parents=True, exist_ok=True)
-        self.vehicles: list[SitlVehicle] = []
-        for i in range(count):
-            n = first_instance + i
-            where = tuple(homes[i]) if homes is not None else tuple(home)
-            work = self.root / f"{autopilot}-{n}"
-            if work.exists():
-                shutil.rmtree(work)  # a fresh folder: an old eeprom.bin / parameters.bson keeps old parameters
-            work.mkdir(parents=True)
-            if autopilot == "ardupilot":
-                url, tport = f"udpin://127.0.0.1:{base_port + 4 * i}", base_port + 4 * i + 1
-            else:
-                url, tport = f"udpin://127.0.0.1:{PX4_API_REMOTE + n}", PX4_GCS_LINK + n
-            self.vehicles.append(SitlVehicle(autopilot, n, n + 1, (float(where[0]), float(where[1]),
-                                             float(where[2])), work, url, tport))
+        self.vehicles = [self._vehicle(i, first_instance + i, tuple(homes[i]) if homes is not None else tuple(home),
+                                       base_port) for i in range(count)]
         self._base_port = base_port
+
+    def _vehicle(self, i: int, n: int, where: tuple[float, ...], base_port: int) -> SitlVehicle:
+        """Vehicle ``i`` (instance ``n``, system id n + 1) in a fresh work folder, with its link's ports."""
+        work = self.root / f"{self.autopilot}-{n}"
+        if work.exists():
+            shutil.rmtree(work)  # a fresh folder: an old eeprom.bin / parameters.bson keeps old parameters
+        work.mkdir(parents=True)
+        if self.autopilot == "ardupilot":
+            url, tport = f"udpin://127.0.0.1:{base_port + 4 * i}", base_port + 4 * i + 1
+        else:
+            url, tport = f"udpin://127.0.0.1:{PX4_API_REMOTE + n}", PX4_GCS_LINK + n
+        home = (float(where[0]), float(where[1]), float(where[2]))
+        return SitlVehicle(self.autopilot, n, n + 1, home, work, url, tport)
 
     @property
     def urls(self) -> list[str]:

@@ -19,7 +19,7 @@ import struct
 import threading
 import time
 import zlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -45,6 +45,7 @@ _APM_MODES = {HOLD: 5, MISSION: 3, OFFBOARD: 4, RTL: 6, LAND: 9}  # LOITER, AUTO
 _APM_OTHER_MODES = {0, 2, 16, 17}
 _PX4_OTHER_MODES = {(4, 2), (3, 0), (2, 0), (1, 0)}
 
+_ACCEPTED, _DENIED, _UNSUPPORTED = 0, 2, 3  # MAV_RESULT
 _REAL32, _INT8, _INT32 = 9, 2, 6  # MAV_PARAM_TYPE
 # A few parameters per personality: name -> (MAV_PARAM_TYPE, default), the stacks' own defaults.
 PARAMETERS: dict[str, dict[str, tuple[int, float]]] = {
@@ -180,6 +181,13 @@ class MockVehicle(Looping):
         self.item_retries = item_retries
         self.boot_time = boot_time if boot_time is not None else (2.5 if personality == "ardupilot" else 0.5)
         self.ready_time = max(ready_time, self.boot_time)
+        self._init_protocol()
+        self._init_parameters()
+        self._init_runtime()
+
+    def _init_protocol(self) -> None:
+        """The stored plans, the transfer in progress and the streams, as a freshly booted stack has them."""
+        personality, home = self.personality, self.home
         # a fresh ArduPilot holds its home as a one-item mission (count 1); after a clear it holds nothing
         self.plans: dict[int, list[Item]] = {0: [home_item(*home)] if personality == "ardupilot" else [], 1: [], 2: []}
         self._reading: dict[int, bool] = {}  # PX4: a download session is open for that plan type
@@ -193,15 +201,22 @@ class MockVehicle(Looping):
         self._next_status: dict[int, float] = {}
         self._int_mode = False  # PX4: MISSION_*_INT seen last from the GCS (else legacy MISSION_REQUEST / ITEM)
         self.plan_ids: dict[int, int] = {0: 0, 1: 0, 2: 0}
+        self.transfer: _Transfer | None = None
+        self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
+
+    def _init_parameters(self) -> None:
+        """The stack's parameters; PX4's offboard timeout and SIH airframe follow ``FlightParams``."""
+        personality = self.personality
         self.param_types = {name: t for name, (t, _) in PARAMETERS[personality].items()}
         self.param_values = {name: v for name, (_, v) in PARAMETERS[personality].items()}
         if personality == "px4":
             loss = self.params.offboard_timeout
-            self.param_values["COM_OF_LOSS_T"] = float(np.float32(loss if loss is not None else speedup * 1.0))
+            self.param_values["COM_OF_LOSS_T"] = float(np.float32(loss if loss is not None else self.speedup * 1.0))
             self.param_types.update({"SIH_KDV": _REAL32, "SIH_MASS": _REAL32})
             self.param_values.update({"SIH_KDV": float(np.float32(self.params.drag)), "SIH_MASS": 1.0})
-        self.transfer: _Transfer | None = None
-        self._last_done: dict[int, tuple[int, tuple[int, int]]] = {}  # type -> (count, partner)
+
+    def _init_runtime(self) -> None:
+        """Logs, the thread, the flight state and the simulated clock at boot."""
         self.log: list[TelemetrySample] = []
         self.setpoint_log: list[tuple[float, float]] = []  # (sim time received, sender's time stamp s)
         self.events: list[tuple[float, str]] = []
@@ -530,52 +545,66 @@ class MockVehicle(Looping):
         if msg.seq > t.expected:
             self._request(t)  # out of sequence: ask for the one we need
             return
-        f = self.faults
-        if f.drop_at_item is not None and msg.seq == f.drop_at_item:
-            f.drop_at_item = None
-            self.port.silent_until = time.monotonic() + f.drop_for
-            self.events.append((self.sim_time, f"connection dropped at item {msg.seq}"))
-            return
-        if f.stall_at_item is not None and msg.seq == f.stall_at_item:
-            f.stall_at_item = None
-            self.stalled_until = time.monotonic() + f.stall_for
-            self._deferred.append(msg)  # handled when the stall is over, like a queued frame
-            self.events.append((self.sim_time, f"stalled at item {msg.seq}"))
-            return
-        if f.reboot_at_item is not None and msg.seq == f.reboot_at_item:
-            f.reboot_at_item = None
-            self.reboot()
+        if self._item_fault(msg):
             return
         item = Item.decode(msg)
-        code = f.nack_items.get(msg.seq)
+        code = self.faults.nack_items.get(msg.seq)
         if code is None:
             code = self._validate(item)
         if code:
             self.transfer = None
             self._ack(partner, code, mtype)
             return
+        self._accept_item(t, item, msg.seq)
+
+    def _item_fault(self, msg: Message) -> bool:
+        """Whether an injected fault (``Faults``: drop, stall, reboot at an item) takes this item."""
+        f = self.faults
+        if f.drop_at_item is not None and msg.seq == f.drop_at_item:
+            f.drop_at_item = None
+            self.port.silent_until = time.monotonic() + f.drop_for
+            self.events.append((self.sim_time, f"connection dropped at item {msg.seq}"))
+            return True
+        if f.stall_at_item is not None and msg.seq == f.stall_at_item:
+            f.stall_at_item = None
+            self.stalled_until = time.monotonic() + f.stall_for
+            self._deferred.append(msg)  # handled when the stall is over, like a queued frame
+            self.events.append((self.sim_time, f"stalled at item {msg.seq}"))
+            return True
+        if f.reboot_at_item is not None and msg.seq == f.reboot_at_item:
+            f.reboot_at_item = None
+            self.reboot()
+            return True
+        return False
+
+    def _accept_item(self, t: _Transfer, item: Item, seq: int) -> None:
+        """Keep a valid item, then ask for the next one or end the transfer."""
         t.items.append(item)
-        if self.personality == "ardupilot" and mtype == cmd.MISSION and msg.seq > 0:
-            kept = self._store(item, msg.seq)
-            plan = self.plans[0]
-            if not plan:
-                plan.append(home_item(*self.home))
-            if msg.seq < len(plan):
-                plan[msg.seq] = kept
-            else:
-                plan.append(kept)
+        if self.personality == "ardupilot" and t.mission_type == cmd.MISSION and seq > 0:
+            self._write_through(item, seq)
         t.expected += 1
         t.retries = 0
         if t.expected < t.count:
             self._request(t)
             return
         self.transfer = None
-        if self.personality == "ardupilot" and mtype == cmd.FENCE and fence_bytes(t.items) > AP_FENCE_STORAGE:
-            self._ack(partner, 1, mtype)  # ArduCopter (recorded): "Fence exceeds storage size", after the transfer
+        if self.personality == "ardupilot" and t.mission_type == cmd.FENCE and fence_bytes(t.items) > AP_FENCE_STORAGE:
+            self._ack(t.partner, 1, t.mission_type)  # ArduCopter (recorded): "Fence exceeds storage size"
             return
-        self._commit(mtype, t.items)
-        self._last_done[mtype] = (t.count, partner)
-        self._ack(partner, 0, mtype)
+        self._commit(t.mission_type, t.items)
+        self._last_done[t.mission_type] = (t.count, t.partner)
+        self._ack(t.partner, 0, t.mission_type)
+
+    def _write_through(self, item: Item, seq: int) -> None:
+        """ArduCopter writes each mission item into storage as it arrives (see ``_on_count``)."""
+        kept = self._store(item, seq)
+        plan = self.plans[0]
+        if not plan:
+            plan.append(home_item(*self.home))
+        if seq < len(plan):
+            plan[seq] = kept
+        else:
+            plan.append(kept)
 
     def _validate(self, item: Item) -> int:
         """0 when the vehicle accepts the item, else the MAV_MISSION_RESULT it answers."""
@@ -819,102 +848,142 @@ class MockVehicle(Looping):
         return self.booted and self.sim_time - self._boot_sim >= self.ready_time
 
     def _on_command(self, msg: Message) -> None:
-        c = msg.command
-        accepted, denied, unsupported = 0, 2, 3
-        if c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-            if msg.param1 >= 0.5:
-                refusal = self._arming_refusal()
-                if refusal is not None:
-                    code, text = refusal
-                    self._command_ack(msg, code)
-                    if text:
-                        self._statustext(text)
-                    return
-                self.armed = True
-                self.events.append((self.sim_time, "armed"))
-            elif self.position[2] > 0.1 and int(msg.param2) != 21196:
-                self._command_ack(msg, denied)  # both stacks refuse to disarm in the air (21196: force)
-                return
-            else:
-                self.armed = False
-                self.position[2], self.velocity = 0.0, np.zeros(3)  # on the ground: at rest on it
-                self.landed = True
-                self.events.append((self.sim_time, "disarmed"))
-            self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_DO_SET_MODE:
-            found = self._mode_from(msg.param1, msg.param2, msg.param3)
-            if found is None:
-                # recorded: ArduCopter answers an unknown mode FAILED; PX4 accepts it and stays where it is
-                self._command_ack(msg, 4 if self.personality == "ardupilot" else accepted)
-                return
-            mode, custom = found
-            if mode == OFFBOARD and self.personality == "px4" and self.armed \
-                    and not self._setpoint_stream_ok(need=1.0):
-                self._command_ack(msg, denied)  # PX4: in the air the setpoint stream must run before the switch
-                return
-            self._enter_mode(mode)
-            self.custom_mode = custom
-            self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_MISSION_START:
-            if not self.armed or not self.plans[0]:
-                self._command_ack(msg, denied)
-                return
-            if self.personality == "ardupilot" and self.mode == MISSION and not self.mission_finished:
-                if not self._started:  # in AUTO on the ground: this starts the mission it holds
-                    self._started = True
-                    self._set_current(1)
-                self._command_ack(msg, accepted)  # ArduCopter: start_or_resume only when not running
-                return
-            self._started = True
-            first = int(msg.param1) if msg.param1 >= 1 or self.personality == "px4" else 1
-            self._set_current(max(first, 1 if self.personality == "ardupilot" else 0))
-            self._enter_mode(MISSION)
-            self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT:
-            if self.personality == "px4":
-                self._command_ack(msg, unsupported)  # PX4 v1.16 (recorded): UNSUPPORTED; MISSION_SET_CURRENT works
-                return
-            seq = int(msg.param1)
-            if not 0 <= seq < max(1, len(self.plans[0])):
-                self._command_ack(msg, denied)
-                return
-            self._command_ack(msg, accepted)  # the answer first, then the MISSION_CURRENT (recorded)
-            self._set_current(seq)
-        elif c == mavlink2.MAV_CMD_NAV_TAKEOFF and self.personality == "ardupilot":
-            # ArduCopter 4.7 in GUIDED, armed: climbs to param7 m above home (and stays on the ground on
-            # position targets alone); elsewhere refused
-            if not (self.armed and self.mode == OFFBOARD and self.landed):
-                self._command_ack(msg, 4)
-                return
-            self._guided_takeoff = max(float(msg.param7), 0.5)
-            self.landed = False
-            self._leg_start = self.position.copy()
-            self._phase_since = self.sim_time
-            self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._enter_mode(RTL)
-            self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_NAV_LAND:
-            self._enter_mode(LAND)
-            self._command_ack(msg, accepted)
-        elif c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
-            msg_id, interval_us = int(msg.param1), msg.param2
-            if interval_us < 0:
-                self.streams.pop(msg_id, None)
-            else:
-                self.streams[msg_id] = max(interval_us / 1e6, 0.02) if interval_us > 0 else {33: 0.1}.get(msg_id, 1.0)
-            self._command_ack(msg, accepted)
-        elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mavlink2.MAVLINK_MSG_ID_HOME_POSITION) \
-                or c == mavlink2.MAV_CMD_GET_HOME_POSITION:
-            self._command_ack(msg, accepted)  # both real stacks answer with their home once they have one
-            if self.ready:
-                self._send_home()
-        elif (c == mavlink2.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == 148) or \
-                c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._command_ack(msg, accepted)
-            self._send_autopilot_version()
+        """COMMAND_LONG: the handler of its command (``_command_handlers``), else UNSUPPORTED."""
+        self._command_handlers.get(msg.command, self._cmd_unsupported)(msg)
+
+    @property
+    def _command_handlers(self) -> dict[int, Callable[[Message], None]]:
+        return {
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            mavlink2.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink2.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
+            mavlink2.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_return,
+            mavlink2.MAV_CMD_NAV_LAND: self._cmd_land,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
+            mavlink2.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink2.MAV_CMD_GET_HOME_POSITION: self._cmd_home,
+            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_version,
+        }
+
+    def _cmd_unsupported(self, msg: Message) -> None:
+        self._command_ack(msg, _UNSUPPORTED)
+
+    def _cmd_arm_disarm(self, msg: Message) -> None:
+        if msg.param1 >= 0.5:
+            self._cmd_arm(msg)
+        elif self.position[2] > 0.1 and int(msg.param2) != 21196:
+            self._command_ack(msg, _DENIED)  # both stacks refuse to disarm in the air (21196: force)
         else:
-            self._command_ack(msg, unsupported)
+            self.armed = False
+            self.position[2], self.velocity = 0.0, np.zeros(3)  # on the ground: at rest on it
+            self.landed = True
+            self.events.append((self.sim_time, "disarmed"))
+            self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_arm(self, msg: Message) -> None:
+        refusal = self._arming_refusal()
+        if refusal is not None:
+            code, text = refusal
+            self._command_ack(msg, code)
+            if text:
+                self._statustext(text)
+            return
+        self.armed = True
+        self.events.append((self.sim_time, "armed"))
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_set_mode(self, msg: Message) -> None:
+        found = self._mode_from(msg.param1, msg.param2, msg.param3)
+        if found is None:
+            # recorded: ArduCopter answers an unknown mode FAILED; PX4 accepts it and stays where it is
+            self._command_ack(msg, 4 if self.personality == "ardupilot" else _ACCEPTED)
+            return
+        mode, custom = found
+        if mode == OFFBOARD and self.personality == "px4" and self.armed \
+                and not self._setpoint_stream_ok(need=1.0):
+            self._command_ack(msg, _DENIED)  # PX4: in the air the setpoint stream must run before the switch
+            return
+        self._enter_mode(mode)
+        self.custom_mode = custom
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_mission_start(self, msg: Message) -> None:
+        if not self.armed or not self.plans[0]:
+            self._command_ack(msg, _DENIED)
+            return
+        if self.personality == "ardupilot" and self.mode == MISSION and not self.mission_finished:
+            if not self._started:  # in AUTO on the ground: this starts the mission it holds
+                self._started = True
+                self._set_current(1)
+            self._command_ack(msg, _ACCEPTED)  # ArduCopter: start_or_resume only when not running
+            return
+        self._started = True
+        first = int(msg.param1) if msg.param1 >= 1 or self.personality == "px4" else 1
+        self._set_current(max(first, 1 if self.personality == "ardupilot" else 0))
+        self._enter_mode(MISSION)
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_set_mission_current(self, msg: Message) -> None:
+        if self.personality == "px4":
+            self._command_ack(msg, _UNSUPPORTED)  # PX4 v1.16 (recorded): UNSUPPORTED; MISSION_SET_CURRENT works
+            return
+        seq = int(msg.param1)
+        if not 0 <= seq < max(1, len(self.plans[0])):
+            self._command_ack(msg, _DENIED)
+            return
+        self._command_ack(msg, _ACCEPTED)  # the answer first, then the MISSION_CURRENT (recorded)
+        self._set_current(seq)
+
+    def _cmd_takeoff(self, msg: Message) -> None:
+        # ArduCopter 4.7 in GUIDED, armed: climbs to param7 m above home (and stays on the ground on
+        # position targets alone); elsewhere refused. PX4 takes off by its own modes: UNSUPPORTED
+        if self.personality != "ardupilot":
+            self._command_ack(msg, _UNSUPPORTED)
+            return
+        if not (self.armed and self.mode == OFFBOARD and self.landed):
+            self._command_ack(msg, 4)
+            return
+        self._guided_takeoff = max(float(msg.param7), 0.5)
+        self.landed = False
+        self._leg_start = self.position.copy()
+        self._phase_since = self.sim_time
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_return(self, msg: Message) -> None:
+        self._enter_mode(RTL)
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_land(self, msg: Message) -> None:
+        self._enter_mode(LAND)
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_message_interval(self, msg: Message) -> None:
+        msg_id, interval_us = int(msg.param1), msg.param2
+        if interval_us < 0:
+            self.streams.pop(msg_id, None)
+        else:
+            self.streams[msg_id] = max(interval_us / 1e6, 0.02) if interval_us > 0 else {33: 0.1}.get(msg_id, 1.0)
+        self._command_ack(msg, _ACCEPTED)
+
+    def _cmd_request_message(self, msg: Message) -> None:
+        wanted = int(msg.param1)
+        if wanted == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
+            self._cmd_home(msg)
+        elif wanted == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._cmd_version(msg)
+        else:
+            self._command_ack(msg, _UNSUPPORTED)
+
+    def _cmd_home(self, msg: Message) -> None:
+        self._command_ack(msg, _ACCEPTED)  # both real stacks answer with their home once they have one
+        if self.ready:
+            self._send_home()
+
+    def _cmd_version(self, msg: Message) -> None:
+        self._command_ack(msg, _ACCEPTED)
+        self._send_autopilot_version()
 
     def _send_home(self) -> None:
         lat, lon, alt = self.home

@@ -56,49 +56,50 @@ def certify_many(
     the certified lower bound ``margin`` (the search stops as soon as a segment is proven safe).
     """
     margin = world.margin if margin is None else margin
-    shaped: list[FloatArray | None] = []
-    verdict: list[Certification | None] = []
-    for line in polylines:
-        p = np.asarray(line, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
-            verdict.append(
-                Certification(False, -math.inf, f"polyline must be (k>=2, 3), got {p.shape}", None)
-            )
-            shaped.append(None)
-        elif not np.all(np.isfinite(p)):
-            verdict.append(Certification(False, -math.inf, "polyline has non-finite coordinates", None))
-            shaped.append(None)
-        else:
-            verdict.append(None)
-            shaped.append(p)
-    starts = [p[:-1] for p in shaped if p is not None]
-    ends = [p[1:] for p in shaped if p is not None]
-    if starts:
-        a, b = np.concatenate(starts), np.concatenate(ends)
-        if exact:
-            clear, owner = world.segment_clearance_with_owner(a, b)
-        else:
-            safe = world.segment_is_clear(a, b, margin)
-            clear = np.full(len(a), float(margin))
-            owner = np.full(len(a), -1, dtype=np.int64)
-            if not np.all(safe):
-                clear[~safe], owner[~safe] = world.segment_clearance_with_owner(a[~safe], b[~safe])
+    shaped = [_shaped(line) for line in polylines]
+    lines = [p for p in shaped if not isinstance(p, Certification)]
+    if lines:
+        a, b = np.concatenate([p[:-1] for p in lines]), np.concatenate([p[1:] for p in lines])
+        clear, owner = _segment_clearance(world, a, b, margin, exact)
     else:
         a = b = clear = np.zeros((0, 3))
         owner = np.zeros(0, dtype=np.int64)
     fcl_hits = world.scene.capsule_hits(a, b, margin) if len(a) else np.zeros(0, dtype=bool)
     out: list[Certification] = []
     offset = 0
-    for line_or_none, v in zip(shaped, verdict, strict=True):
-        if line_or_none is None:
-            assert v is not None
-            out.append(v)
+    for p in shaped:
+        if isinstance(p, Certification):
+            out.append(p)
             continue
-        k = len(line_or_none) - 1
+        k = len(p) - 1
         c, o, hits = clear[offset : offset + k], owner[offset : offset + k], fcl_hits[offset : offset + k]
         offset += k
-        out.append(_judge(world, line_or_none, c, o, hits, margin, ceiling))
+        out.append(_judge(world, p, c, o, hits, margin, ceiling))
     return out
+
+
+def _shaped(line: FloatArray) -> FloatArray | Certification:
+    """The polyline as a (k >= 2, 3) finite array, or the failed verdict saying why it is not one."""
+    p = np.asarray(line, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
+        return Certification(False, -math.inf, f"polyline must be (k>=2, 3), got {p.shape}", None)
+    if not np.all(np.isfinite(p)):
+        return Certification(False, -math.inf, "polyline has non-finite coordinates", None)
+    return p
+
+
+def _segment_clearance(
+    world: ClearanceWorld, a: FloatArray, b: FloatArray, margin: float, exact: bool
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Each segment's clearance and nearest obstacle; not ``exact``: ``margin`` for a segment proven safe."""
+    if exact:
+        return world.segment_clearance_with_owner(a, b)
+    safe = world.segment_is_clear(a, b, margin)
+    clear = np.full(len(a), float(margin))
+    owner = np.full(len(a), -1, dtype=np.int64)
+    if not np.all(safe):
+        clear[~safe], owner[~safe] = world.segment_clearance_with_owner(a[~safe], b[~safe])
+    return clear, owner
 
 
 def _judge(

@@ -23,6 +23,7 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 from shapely.geometry import Point, Polygon
+from shapely.geometry.base import BaseGeometry
 
 FloatArray = NDArray[np.float64]
 
@@ -167,10 +168,7 @@ def terrain_layers(
     hole of that radius. ``far``: where the staircase may be coarser (``FarField``). ``outline`` > 0:
     each layer's outline is simplified outwards within that many metres (``_outer_outline``).
     """
-    from planner.geojson import _without_holes
-
     levels, base = staircase_levels(hf, step, far)
-    top = levels
     n_layers = round((float(levels.max()) - base) / step)
     pad_disc: Polygon | None = None
     pad_floor = math.inf
@@ -179,29 +177,40 @@ def terrain_layers(
         pad_disc = Point(x, y).buffer(r, quad_segs=16)
         pad_floor = float(hf.ground(x, y)) - margin
     out: list[dict[str, Any]] = []
-    ny, nx = top.shape
     for k in range(1, n_layers + 1):
         z_top = base + k * step
-        cells = np.argwhere(levels >= z_top - 1e-9)
-        if len(cells) == 0:
+        region = _layer_region(hf, levels, z_top, outline)
+        if region is None:
             continue
-        boxes = shapely.box(hf.x0 + cells[:, 1] * hf.spacing, hf.y0 + cells[:, 0] * hf.spacing,
-                            hf.x0 + (cells[:, 1] + 1) * hf.spacing, hf.y0 + (cells[:, 0] + 1) * hf.spacing)
-        region = shapely.simplify(shapely.union_all(boxes), 0.0)  # drops collinear stair vertices only
-        if outline > 0:
-            region = _outer_outline(region, outline)
         if pad_disc is not None and z_top > pad_floor:
             region = region.difference(pad_disc)
-        pieces: list[Polygon] = []
-        for part in shapely.get_parts(region):
-            if isinstance(part, Polygon) and part.area > 1e-6:
-                pieces.extend(p for p in _without_holes(part) if p.area > 1e-6)
-        for j, piece in enumerate(pieces):
+        for j, piece in enumerate(_simple_pieces(region)):
             ring = np.asarray(shapely.simplify(piece, 0.0).exterior.coords)[:-1]
             # Stacked slabs: slab k sits on slab k - 1, which covers a superset, so their union is the
             # staircase (and no slab reaches far underground, where roadmap corners would be wasted).
             out.append({"kind": "prism", "id": f"terrain:{k}.{j}",
                         "polygon": [[float(a), float(b)] for a, b in ring],
                         "z_min": z_top - step - (step if k == 1 else 0.0), "z_max": z_top})
-    del ny, nx
     return out
+
+
+def _layer_region(hf: Heightfield, levels: NDArray[np.float64], z_top: float, outline: float) -> BaseGeometry | None:
+    """The ground's plan at height ``z_top``: the union of the cells at or above it (None: no cell)."""
+    cells = np.argwhere(levels >= z_top - 1e-9)
+    if len(cells) == 0:
+        return None
+    boxes = shapely.box(hf.x0 + cells[:, 1] * hf.spacing, hf.y0 + cells[:, 0] * hf.spacing,
+                        hf.x0 + (cells[:, 1] + 1) * hf.spacing, hf.y0 + (cells[:, 0] + 1) * hf.spacing)
+    region = shapely.simplify(shapely.union_all(boxes), 0.0)  # drops collinear stair vertices only
+    return _outer_outline(region, outline) if outline > 0 else region
+
+
+def _simple_pieces(region: BaseGeometry) -> list[Polygon]:
+    """A layer's polygons, each cut into pieces without holes (prisms have none), slivers dropped."""
+    from planner.geojson import _without_holes
+
+    pieces: list[Polygon] = []
+    for part in shapely.get_parts(region):
+        if isinstance(part, Polygon) and part.area > 1e-6:
+            pieces.extend(p for p in _without_holes(part) if p.area > 1e-6)
+    return pieces

@@ -83,12 +83,55 @@ def _convex_pieces(poly: Polygon) -> list[Polygon]:
     return [t for t in tris if t.area > 0.0]
 
 
+def _prism_pieces(
+    rings: list[FloatArray], pz: list[tuple[float, float]], owner: list[int]
+) -> tuple[list[FloatArray], list[tuple[float, float]], list[int]]:
+    """Each prism cut into convex pieces (counter-clockwise rings), with its heights and obstacle."""
+    piece_rings: list[FloatArray] = []
+    z: list[tuple[float, float]] = []
+    piece_owner: list[int] = []
+    for ring, zr, k in zip(rings, pz, owner, strict=True):
+        for piece in _convex_pieces(Polygon(ring)):
+            piece_rings.append(_ring(shapely.orient_polygons(piece)))
+            z.append(zr)
+            piece_owner.append(k)
+    return piece_rings, z, piece_owner
+
+
 def _footprint(vertices: list[tuple[float, float]], where: str) -> Polygon:
     poly = Polygon(vertices)
     if not poly.is_valid or poly.area <= 0.0:
         raise ValueError(f"{where}.polygon: not a simple polygon with positive area ({shapely.is_valid_reason(poly)})")
     oriented: Polygon = shapely.orient_polygons(poly)
     return oriented
+
+
+# A golden-section bracket per search: lo, x1, x2, hi and the distances f_lo, f1, f2, f_hi at them.
+_Bracket = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
+
+
+def _undecided(
+    bracket: _Bracket, active: IntArray, best: FloatArray, threshold: FloatArray, seg_len: FloatArray
+) -> tuple[IntArray, _Bracket]:
+    """The searches still open: decided ones (already too close, or provably far enough) leave."""
+    lo, x1, x2, hi, f_lo, f1, f2, f_hi = bracket
+    lower = _convex_lower_bound(lo, x1, x2, hi, f_lo, f1, f2, f_hi, seg_len[active])
+    undecided = (best[active] >= threshold[active]) & (lower < threshold[active])
+    if np.all(undecided):
+        return active, bracket
+    lo, x1, x2, hi, f_lo, f1, f2, f_hi = (x[undecided] for x in bracket)
+    return active[undecided], (lo, x1, x2, hi, f_lo, f1, f2, f_hi)
+
+
+def _keep_nearest(best: FloatArray, who: IntArray, rows: IntArray, values: FloatArray, owners: IntArray) -> None:
+    """best[i] = min(best[i], the smallest of ``values`` given for row i), ``who`` its owner (first on ties)."""
+    order = np.lexsort((values, rows))
+    rows_o, v_o, owners_o = rows[order], values[order], owners[order]
+    first = np.unique(rows_o, return_index=True)[1]
+    r, v, o = rows_o[first], v_o[first], owners_o[first]
+    better = v < best[r]
+    best[r[better]] = v[better]
+    who[r[better]] = o[better]
 
 
 class World:
@@ -212,56 +255,43 @@ class World:
         return _rebuilt, (self.bounds, self.margin, self.obstacles, self.fingerprint)
 
     def _build_pieces(self, rings: list[FloatArray], pz: list[tuple[float, float]], owner: list[int]) -> None:
-        """Convex pieces for segment queries and their 2D index (axis-aligned boxes in an STRtree)."""
-        piece_rings: list[FloatArray] = []
-        z: list[tuple[float, float]] = []
-        piece_owner: list[int] = []
-        boxes: list[tuple[float, float, float, float]] = []
-        for ring, zr, k in zip(rings, pz, owner, strict=True):
-            for piece in _convex_pieces(Polygon(ring)):
-                piece_rings.append(_ring(shapely.orient_polygons(piece)))
-                z.append(zr)
-                piece_owner.append(k)
-                boxes.append(piece.bounds)
+        """Convex pieces for segment queries and their 2D index (axis-aligned boxes in an STRtree).
+
+        Pieces are numbered prisms' convex pieces first, then cylinders, then mesh triangles; each has
+        a kind (0, 1, 2), its index among its kind (``local``), its obstacle, and a 3D box."""
+        piece_rings, z, piece_owner = _prism_pieces(rings, pz, owner)
         self._n_prism_pieces = len(piece_rings)
         self._qa, self._qb, self._q_mid, self._q_half = _prism_arrays(piece_rings, z)
         qz = np.asarray(z, dtype=np.float64).reshape(-1, 2)
-        zlo = [*qz[:, 0]]
-        zhi = [*qz[:, 1]]
-        kinds = [0] * len(piece_rings)
-        local = list(range(len(piece_rings)))
-        owners = list(piece_owner)
-        for i in range(len(self._c_radius)):
-            cx, cy = self._c_center[i]
-            r = self._c_radius[i]
-            boxes.append((cx - r, cy - r, cx + r, cy + r))
-            zlo.append(self._c_mid[i] - self._c_half[i])
-            zhi.append(self._c_mid[i] + self._c_half[i])
-            kinds.append(1)
-            local.append(i)
-            owners.append(int(self._c_owner[i]))
+        xy = [np.asarray([r.min(axis=0) for r in piece_rings]).reshape(-1, 2),
+              np.asarray([r.max(axis=0) for r in piece_rings]).reshape(-1, 2)]
+        lo_parts = [np.column_stack([xy[0], qz[:, 0]])]
+        hi_parts = [np.column_stack([xy[1], qz[:, 1]])]
+        kinds = [np.zeros(len(piece_rings), dtype=np.int64)]
+        local = [np.arange(len(piece_rings))]
+        owners = [np.asarray(piece_owner, dtype=np.int64)]
+        c_lo = np.column_stack([self._c_center - self._c_radius[:, None], self._c_mid - self._c_half])
+        c_hi = np.column_stack([self._c_center + self._c_radius[:, None], self._c_mid + self._c_half])
+        lo_parts.append(c_lo)
+        hi_parts.append(c_hi)
+        kinds.append(np.ones(len(c_lo), dtype=np.int64))
+        local.append(np.arange(len(c_lo)))
+        owners.append(self._c_owner)
         tri_list = [t for t, _ in self._meshes]
         self._tri = np.concatenate(tri_list) if tri_list else np.zeros((0, 3, 3))
-        offset = 0
-        for tri, k in self._meshes:
-            for j in range(len(tri)):
-                lo, hi = tri[j].min(axis=0), tri[j].max(axis=0)
-                boxes.append((lo[0], lo[1], hi[0], hi[1]))
-                zlo.append(lo[2])
-                zhi.append(hi[2])
-                kinds.append(2)
-                local.append(offset + j)
-                owners.append(k)
-            offset += len(tri)
-        self._piece_kind = np.asarray(kinds, dtype=np.int64)
-        self._piece_local = np.asarray(local, dtype=np.int64)
-        self._piece_owner = np.asarray(owners, dtype=np.int64)
-        xy = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-        self._piece_lo = np.column_stack([xy[:, 0], xy[:, 1], np.asarray(zlo, dtype=np.float64)])
-        self._piece_hi = np.column_stack([xy[:, 2], xy[:, 3], np.asarray(zhi, dtype=np.float64)])
+        lo_parts.append(self._tri.min(axis=1))
+        hi_parts.append(self._tri.max(axis=1))
+        kinds.append(np.full(len(self._tri), 2, dtype=np.int64))
+        local.append(np.arange(len(self._tri)))
+        owners.append(np.asarray([k for t, k in self._meshes for _ in range(len(t))], dtype=np.int64))
+        self._piece_kind = np.concatenate(kinds)
+        self._piece_local = np.concatenate(local).astype(np.int64)
+        self._piece_owner = np.concatenate(owners)
+        self._piece_lo = np.concatenate(lo_parts).astype(np.float64)
+        self._piece_hi = np.concatenate(hi_parts).astype(np.float64)
         pad = 1e-6
-        geoms = [shapely.box(x0 - pad, y0 - pad, x1 + pad, y1 + pad) for x0, y0, x1, y1 in boxes]
-        self._tree = shapely.STRtree(geoms) if geoms else None
+        lo, hi = self._piece_lo - pad, self._piece_hi + pad
+        self._tree = shapely.STRtree(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1])) if len(lo) else None
 
     # ------------------------------------------------------------------------------------------
     # Point queries
@@ -353,13 +383,7 @@ class World:
         for mesh in np.unique(loc[m]) if np.any(m) else []:
             rows = np.flatnonzero(m & (loc == mesh))
             d[rows] = self._mesh_sdf(p[si[rows]], self._meshes[int(mesh)][0])
-        order = np.lexsort((d, si))
-        si_o, d_o, oj_o = si[order], d[order], oj[order]
-        first = np.unique(si_o, return_index=True)[1]
-        rows_i, vals, owners = si_o[first], d_o[first], oj_o[first]
-        better = vals < best[rows_i]
-        best[rows_i[better]] = vals[better]
-        who[rows_i[better]] = owners[better]
+        _keep_nearest(best, who, si, d, oj)
 
     @staticmethod
     def _keep_min(best: FloatArray, who: IntArray, start: int, d: FloatArray, owner: IntArray) -> None:
@@ -439,17 +463,40 @@ class World:
         who = np.full(n, -1, dtype=np.int64)
         if self._tree is None or n == 0:
             return np.full(n, cap, dtype=np.float64), who
+        best = self._segment_upper_bound(a, b, cap, threshold)
+        si, pj, t0, t1 = self._segment_candidates(a, b, np.maximum(best, 0.0) + 1e-9)
+        if len(si):
+            seg_len = np.linalg.norm(b - a, axis=1)
+            span = float(np.max((t1 - t0) * seg_len[si]))
+            iters = int(np.clip(math.ceil(math.log(tolerance / max(span, tolerance)) / math.log(_GOLDEN)), 2, 90))
+            need = None if threshold is None else threshold[si]
+            vals = self._golden(a[si], b[si], pj, seg_len[si], t0, t1, iters, need)
+            _keep_nearest(best, who, si, vals, self._piece_owner[pj])
+        if self._meshes:
+            self._mesh_endpoint_sign(a, b, best, who)
+        return np.minimum(best, cap), who
+
+    def _segment_upper_bound(
+        self, a: FloatArray, b: FloatArray, cap: float, threshold: FloatArray | None
+    ) -> FloatArray:
+        """What each segment's clearance is known to be at most, which bounds the search radius."""
+        assert self._tree is not None
         if threshold is not None:
-            best = threshold.astype(np.float64, copy=True)
-        elif math.isinf(cap):
-            # An upper bound from the 2D-nearest pieces at both endpoints limits the search radius.
-            best = np.full(n, np.inf)
-            for end in (a, b):
-                si, pj = self._tree.query_nearest(shapely.points(end[:, :2]))
-                np.minimum.at(best, si, self._piece_sdf(pj, end[si]))
-        else:
-            best = np.full(n, cap, dtype=np.float64)
-        radius = np.maximum(best, 0.0) + 1e-9
+            return threshold.astype(np.float64, copy=True)
+        if not math.isinf(cap):
+            return np.full(len(a), cap, dtype=np.float64)
+        # An upper bound from the 2D-nearest pieces at both endpoints limits the search radius.
+        best = np.full(len(a), np.inf)
+        for end in (a, b):
+            si, pj = self._tree.query_nearest(shapely.points(end[:, :2]))
+            np.minimum.at(best, si, self._piece_sdf(pj, end[si]))
+        return best
+
+    def _segment_candidates(
+        self, a: FloatArray, b: FloatArray, radius: FloatArray
+    ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+        """(segment, piece) pairs that may come within ``radius``, and the parameter span [t0, t1] where."""
+        assert self._tree is not None
         # Candidates by boxes: the segment's box grown by the radius against the pieces' 2D boxes, then
         # their heights (the 2D index has none, and a DEM's stacked ground layers share footprints: an
         # exact 2D distance test of every layer under a segment cost a valley's roadmap most of its time).
@@ -461,23 +508,7 @@ class World:
         # Only where the segment passes through the piece's box grown by the radius can it come closer.
         t0, t1 = _slab(a[si], b[si], self._piece_lo[pj] - radius[si, None], self._piece_hi[pj] + radius[si, None])
         keep = t0 <= t1
-        si, pj, t0, t1 = si[keep], pj[keep], t0[keep], t1[keep]
-        if len(si):
-            seg_len = np.linalg.norm(b - a, axis=1)
-            span = float(np.max((t1 - t0) * seg_len[si]))
-            iters = int(np.clip(math.ceil(math.log(tolerance / max(span, tolerance)) / math.log(_GOLDEN)), 2, 90))
-            need = None if threshold is None else threshold[si]
-            vals = self._golden(a[si], b[si], pj, seg_len[si], t0, t1, iters, need)
-            order = np.argsort(vals, kind="stable")
-            si_o, v_o, pj_o = si[order], vals[order], pj[order]
-            first = np.unique(si_o, return_index=True)[1]
-            rows = si_o[first]
-            better = v_o[first] < best[rows]
-            best[rows[better]] = v_o[first][better]
-            who[rows[better]] = self._piece_owner[pj_o[first][better]]
-        if self._meshes:
-            self._mesh_endpoint_sign(a, b, best, who)
-        return np.minimum(best, cap), who
+        return si[keep], pj[keep], t0[keep], t1[keep]
 
     def _mesh_endpoint_sign(self, a: FloatArray, b: FloatArray, best: FloatArray, who: IntArray) -> None:
         """Triangle distances are unsigned: a segment starting or ending inside a mesh is negative."""
@@ -527,36 +558,39 @@ class World:
         f = self._piece_sdf(np.tile(piece, 4), np.tile(a, (4, 1)) + ts[:, None] * np.tile(d, (4, 1)))
         f_lo, f_hi, f1, f2 = f[:m], f[m : 2 * m], f[2 * m : 3 * m], f[3 * m :]
         best = np.minimum(np.minimum(f_lo, f_hi), np.minimum(f1, f2))
+        bracket: _Bracket = (lo, x1, x2, hi, f_lo, f1, f2, f_hi)
         active = np.arange(m)
         for _ in range(iters):
             if threshold is not None:
-                # Decided pieces leave the search: already too close, or provably far enough.
-                lower = _convex_lower_bound(lo, x1, x2, hi, f_lo, f1, f2, f_hi, seg_len[active])
-                undecided = (best[active] >= threshold[active]) & (lower < threshold[active])
-                if not np.all(undecided):
-                    active = active[undecided]
-                    lo, hi, x1, x2 = lo[undecided], hi[undecided], x1[undecided], x2[undecided]
-                    f_lo, f_hi, f1, f2 = f_lo[undecided], f_hi[undecided], f1[undecided], f2[undecided]
+                active, bracket = _undecided(bracket, active, best, threshold, seg_len)
                 if len(active) == 0:
                     break
-            left = f1 < f2
-            f_hi = np.where(left, f2, f_hi)
-            f_lo = np.where(left, f_lo, f1)
-            hi = np.where(left, x2, hi)
-            lo = np.where(left, lo, x1)
-            new_x = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
-            f_new = self._piece_sdf(piece[active], a[active] + new_x[:, None] * d[active])
-            x2, f2, x1, f1 = (
-                np.where(left, x1, new_x),
-                np.where(left, f1, f_new),
-                np.where(left, new_x, x2),
-                np.where(left, f_new, f2),
-            )
+            bracket, f_new = self._golden_step(bracket, piece[active], a[active], d[active])
             best[active] = np.minimum(best[active], f_new)
         if threshold is not None and len(active):
             # Still undecided at the resolution: report it blocked (conservative).
             best[active] = np.minimum(best[active], np.nextafter(threshold[active], -np.inf))
         return best
+
+    def _golden_step(
+        self, bracket: _Bracket, piece: IntArray, a: FloatArray, d: FloatArray
+    ) -> tuple[_Bracket, FloatArray]:
+        """One golden-section step: the bracket shrinks to the side of the lower inner value."""
+        lo, x1, x2, hi, f_lo, f1, f2, f_hi = bracket
+        left = f1 < f2
+        f_hi = np.where(left, f2, f_hi)
+        f_lo = np.where(left, f_lo, f1)
+        hi = np.where(left, x2, hi)
+        lo = np.where(left, lo, x1)
+        new_x = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
+        f_new = self._piece_sdf(piece, a + new_x[:, None] * d)
+        x2, f2, x1, f1 = (
+            np.where(left, x1, new_x),
+            np.where(left, f1, f_new),
+            np.where(left, new_x, x2),
+            np.where(left, f_new, f2),
+        )
+        return (lo, x1, x2, hi, f_lo, f1, f2, f_hi), f_new
 
     # ------------------------------------------------------------------------------------------
     # The fcl scene (certification's second opinion, ``planner.world.certify``)
