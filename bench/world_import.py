@@ -10,7 +10,7 @@
    (the whole world in the roadmap); the ratio is the corridor's gain. (5,000 footprints without the
    corridor take minutes and gigabytes on this machine: not run.)
 
-    .venv/bin/python -m bench.world_import [--repeats 3] [--skip-baseline]
+    .venv/bin/python -m bench.world_import [--repeats 3] [--skip-baseline] [--skip-stage1]
 
 Writes docs/bench/world_import.{md,json}.
 """
@@ -52,13 +52,9 @@ def _stage1(mission: Mission, corridor: bool) -> dict[str, float]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--skip-baseline", action="store_true")
-    ap.add_argument("--out", type=Path, default=OUT)
-    args = ap.parse_args()
-
+def _district_file() -> tuple[bytes, dict[str, Any], int]:
+    """The 5,000-footprint district as one GeoJSON file (depot and tasks as points), the mission's other
+    fields, and the number of features of the footprint collection."""
     data = district_mission(1, n_buildings=5000, n_tasks=12, n_uavs=3)
     fc = data.pop("geojson")
     base = {k: v for k, v in data.items() if k not in ("depot", "tasks")}
@@ -68,10 +64,15 @@ def main() -> None:
                              **({"id": d["id"], "service_time": d["service_time"]} if kind == "task" else {})}}
              for kind, d in [("depot", data["depot"]), *(("task", t) for t in data["tasks"])]]
     raw = json.dumps({"type": "FeatureCollection", "features": [*nodes, *fc["features"]]}).encode()
+    return raw, base, len(fc["features"])
+
+
+def _import_validate(raw: bytes, base: dict[str, Any], features: int, repeats: int) -> tuple[dict[str, Any], Mission]:
+    """``gcs import`` + validation of the file ``repeats`` times: wall and CPU seconds, and the mission."""
     times: list[float] = []
     cpu: list[float] = []
     report = None
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
         imported = read("geojson", raw, base)
         report = validate_mission(imported.mission)
@@ -80,22 +81,25 @@ def main() -> None:
     assert report is not None and report.ok and report.mission is not None, report
     mission = report.mission
     repaired = sum(1 for p in report.problems if p.kind == "repaired")
-    rows: dict[str, Any] = {
-        "import_validate": {"footprints": 5000, "features": len(fc["features"]), "obstacles": len(mission.obstacles),
-                            "repaired": repaired, "file_mb": round(len(raw) / 1e6, 2),
-                            "median_s": round(statistics.median(times), 3), "runs_s": [round(x, 3) for x in times],
-                            "median_cpu_s": round(statistics.median(cpu), 3),
-                            "target_s": 5.0},
-        "stage1_5000": _stage1(mission, corridor=True),
-    }
-    if not args.skip_baseline:
-        small = Mission.model_validate(district_mission(1, n_buildings=1500, n_tasks=12, n_uavs=3))
-        with_c = _stage1(small, corridor=True)
-        without = _stage1(small, corridor=False)
-        rows["stage1_1500"] = {"corridor": with_c, "whole_world": without,
-                               "ratio_whole_over_corridor": round(without["wall_s"] / with_c["wall_s"], 2)}
-    meta = run_meta(".venv/bin/python -m bench.world_import")
-    iv, s1 = rows["import_validate"], rows["stage1_5000"]
+    row = {"footprints": 5000, "features": features, "obstacles": len(mission.obstacles),
+           "repaired": repaired, "file_mb": round(len(raw) / 1e6, 2),
+           "median_s": round(statistics.median(times), 3), "runs_s": [round(x, 3) for x in times],
+           "median_cpu_s": round(statistics.median(cpu), 3), "runs_cpu_s": [round(x, 3) for x in cpu],
+           "target_s": 5.0}
+    return row, mission
+
+
+def _baseline() -> dict[str, Any]:
+    """Stage 1 on a 1,500-footprint district with and without the corridor."""
+    small = Mission.model_validate(district_mission(1, n_buildings=1500, n_tasks=12, n_uavs=3))
+    with_c = _stage1(small, corridor=True)
+    without = _stage1(small, corridor=False)
+    return {"corridor": with_c, "whole_world": without,
+            "ratio_whole_over_corridor": round(without["wall_s"] / with_c["wall_s"], 2)}
+
+
+def _markdown(rows: dict[str, Any], meta: dict[str, Any]) -> str:
+    iv = rows["import_validate"]
     lines = [
         "# City districts from GeoJSON", "",
         f"{meta['date']}, {meta['machine']}, load average {meta['load_average']} at the end "
@@ -105,16 +109,38 @@ def main() -> None:
         f"| import + validate, {iv['footprints']} footprints ({iv['features']} features, {iv['file_mb']} MB, "
         f"{iv['obstacles']} obstacles, {iv['repaired']} rings repaired) | median {iv['median_s']} s wall of "
         f"{iv['runs_s']}, {iv['median_cpu_s']} s CPU | <= 5 s: {'met' if iv['median_s'] <= 5 else 'NOT met'} |",
-        f"| stage 1, 12 tasks, 3 UAVs, {int(s1['corridor_obstacles'])} of {iv['obstacles']} obstacles in the "
-        f"corridor | {s1['wall_s']} s (roadmap {s1['roadmap']}, search {s1['search']}, refinement "
-        f"{s1['refinement']}, certification {s1['certification']}) | <= 60 s: "
-        f"{'met' if s1['wall_s'] <= 60 else 'NOT met'} |",
     ]
+    if "stage1_5000" in rows:
+        s1 = rows["stage1_5000"]
+        lines.append(
+            f"| stage 1, 12 tasks, 3 UAVs, {int(s1['corridor_obstacles'])} of {iv['obstacles']} obstacles in the "
+            f"corridor | {s1['wall_s']} s (roadmap {s1['roadmap']}, search {s1['search']}, refinement "
+            f"{s1['refinement']}, certification {s1['certification']}) | <= 60 s: "
+            f"{'met' if s1['wall_s'] <= 60 else 'NOT met'} |")
     if "stage1_1500" in rows:
         b = rows["stage1_1500"]
         lines.append(f"| stage 1, 1,500 footprints: corridor / whole world | {b['corridor']['wall_s']} s / "
                      f"{b['whole_world']['wall_s']} s (x{b['ratio_whole_over_corridor']}) | |")
-    publish(args.out, "world_import", "\n".join(lines) + "\n", meta["command"], {"meta": meta, "rows": rows})
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-baseline", action="store_true")
+    ap.add_argument("--skip-stage1", action="store_true", help="import + validate only (implies --skip-baseline)")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args()
+
+    raw, base, features = _district_file()
+    import_row, mission = _import_validate(raw, base, features, args.repeats)
+    rows: dict[str, Any] = {"import_validate": import_row}
+    if not args.skip_stage1:
+        rows["stage1_5000"] = _stage1(mission, corridor=True)
+        if not args.skip_baseline:
+            rows["stage1_1500"] = _baseline()
+    meta = run_meta(".venv/bin/python -m bench.world_import")
+    publish(args.out, "world_import", _markdown(rows, meta), meta["command"], {"meta": meta, "rows": rows})
 
 
 if __name__ == "__main__":

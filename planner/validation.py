@@ -16,12 +16,12 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, TypeAdapter, ValidationError
-from shapely.geometry import LinearRing, Polygon
 from shapely.validation import explain_validity
 
 from planner.model import UAV, Bounds, Depot, MeshObstacle, Mission, Obstacle, PrismObstacle, Task
 
 if TYPE_CHECKING:
+    from planner.world.footprints import Footprints
     from planner.world.world import World
 
 Severity = Literal["error", "warning"]
@@ -339,12 +339,15 @@ def _semantic_problems(parts: _Parts, worlds: list[World]) -> Iterable[Problem]:
     yield from _duplicates("tasks", parts.tasks)
     yield from _duplicates("fleet", parts.fleet)
     yield from _duplicates("obstacles", [(i, o) for i, o in parts.obstacles if o.id is not None])
-    shapes_ok: list[tuple[int, Obstacle]] = []
-    for i, obstacle in parts.obstacles:
-        found = list(_shape_problems(i, obstacle))
+    from planner.world.footprints import prism_footprints  # loads the world package: not at import time
+
+    prints = prism_footprints([o for _, o in parts.obstacles])
+    ok_rows: list[int] = []
+    for row, (i, obstacle) in enumerate(parts.obstacles):
+        found = list(_shape_problems(i, obstacle, prints, row))
         yield from found
         if not found:
-            shapes_ok.append((i, obstacle))
+            ok_rows.append(row)
     points: list[tuple[str, tuple[float, float, float]]] = []
     if parts.depot is not None:
         points.append(("depot.position", parts.depot.position))
@@ -352,8 +355,8 @@ def _semantic_problems(parts: _Parts, worlds: list[World]) -> Iterable[Problem]:
     found_geometry: list[Problem] = []
     if parts.bounds is not None:
         found_geometry += _bounds_problems(parts.bounds, points, parts.fleet)
-    if shapes_ok and points:
-        found_geometry += _obstacle_problems(parts, [o for _, o in shapes_ok], points, worlds)
+    if ok_rows and points:
+        found_geometry += _obstacle_problems(parts, ok_rows, prints.take(ok_rows), points, worlds)
     yield from found_geometry
     depot_ok = parts.depot is not None and not any(p.path == "depot.position" for p in found_geometry)
     if depot_ok and parts.fleet:
@@ -371,16 +374,14 @@ def _duplicates(section: str, items: Sequence[tuple[int, Any]]) -> Iterable[Prob
             first[item.id] = i
 
 
-def _shape_problems(i: int, o: Obstacle) -> Iterable[Problem]:
+def _shape_problems(i: int, o: Obstacle, prints: Footprints, row: int) -> Iterable[Problem]:
+    """A prism's footprint (``prints[row]``, built with every other) that crosses itself or has no area."""
     path = f"obstacles[{i}]"
     if isinstance(o, PrismObstacle):
-        pts = np.asarray(o.polygon, dtype=float)
-        poly = Polygon(pts)
-        flat = len(set(o.polygon)) < 3 or poly.convex_hull.area < 1e-6
-        if not flat and not LinearRing(pts).is_simple:
-            why = explain_validity(poly)
+        if prints.crossing(row):
+            why = explain_validity(prints.polygons[row])
             yield Problem(f"{path}.polygon", "self_intersecting", f"the footprint crosses itself ({why})")
-        elif flat or poly.area < 1e-6:
+        elif prints.degenerate(row):
             yield Problem(f"{path}.polygon", "degenerate_polygon", "the footprint has no area")
     elif isinstance(o, MeshObstacle):
         yield from _mesh_problems(path, o)
@@ -431,15 +432,18 @@ def _bounds_problems(
 
 def _obstacle_problems(
     parts: _Parts,
-    obstacles: list[Obstacle],
+    rows: list[int],
+    prints: Footprints,
     points: list[tuple[str, tuple[float, float, float]]],
     worlds: list[World],
 ) -> Iterable[Problem]:
+    """Depot and tasks too close to the obstacles ``parts.obstacles[rows]`` (``prints``: their footprints)."""
     from planner.world.world import World  # heavy: loaded only when there are points to check
 
     far = 1e9
     bounds = parts.bounds or Bounds.model_construct(min=(-far, -far, -far), max=(far, far, far))
-    world = World.from_geometry(bounds, parts.margin, obstacles)
+    obstacles = [parts.obstacles[r][1] for r in rows]
+    world = World.from_geometry(bounds, parts.margin, obstacles, prints)
     if parts.bounds is not None and len(obstacles) == len(parts.obstacles):
         worlds.append(world)  # the mission's own world (every obstacle, its bounds and margin)
     xyz = np.asarray([p for _, p in points], dtype=float)

@@ -18,7 +18,7 @@ import json
 import math
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -27,6 +27,7 @@ from shapely.geometry import Polygon
 
 from planner.model import Bounds, BoxObstacle, CylinderObstacle, MeshObstacle, Mission, Obstacle, PrismObstacle
 from planner.world import kernels
+from planner.world.footprints import Footprints, footprint, prism_footprints
 from planner.world.scene import FclScene
 
 FloatArray = NDArray[np.float64]
@@ -49,16 +50,15 @@ class Solid:
 
 
 def _padded_edges(rings: list[FloatArray]) -> tuple[FloatArray, FloatArray]:
-    """Edge arrays (K, E, 2) of closed rings (each (k, 2), not repeating the first vertex)."""
-    width = max(len(r) for r in rings)
-    a = np.empty((len(rings), width, 2))
-    b = np.empty((len(rings), width, 2))
-    for i, ring in enumerate(rings):
-        k = len(ring)
-        a[i, :k] = ring
-        b[i, :k] = np.roll(ring, -1, axis=0)
-        a[i, k:] = ring[0]
-        b[i, k:] = ring[0]
+    """Edge arrays (K, E, 2) of closed rings (each (k, 2), not repeating the first vertex); a ring with
+    fewer than E edges is padded with zero-length edges at its first vertex."""
+    counts = np.asarray([len(r) for r in rings])
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])[:, None]
+    j = np.arange(int(counts.max()))[None, :]
+    k = counts[:, None]
+    vertices = np.concatenate(rings)
+    a = vertices[np.where(j < k, first + j, first)]
+    b = vertices[np.where(j < k, first + (j + 1) % k, first)]
     return a, b
 
 
@@ -98,14 +98,6 @@ def _prism_pieces(
     return piece_rings, z, piece_owner
 
 
-def _footprint(vertices: list[tuple[float, float]], where: str) -> Polygon:
-    poly = Polygon(vertices)
-    if not poly.is_valid or poly.area <= 0.0:
-        raise ValueError(f"{where}.polygon: not a simple polygon with positive area ({shapely.is_valid_reason(poly)})")
-    oriented: Polygon = shapely.orient_polygons(poly)
-    return oriented
-
-
 # A golden-section bracket per search: lo, x1, x2, hi and the distances f_lo, f1, f2, f_hi at them.
 _Bracket = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
 
@@ -132,6 +124,67 @@ def _keep_nearest(best: FloatArray, who: IntArray, rows: IntArray, values: Float
     better = v < best[r]
     best[r[better]] = v[better]
     who[r[better]] = o[better]
+
+
+@dataclass
+class _Assembly:
+    """What ``World.from_geometry`` gathers, obstacle by obstacle: solids, prisms (boxes are prisms),
+    cylinders and meshes, each with its index in the mission's obstacles."""
+
+    solids: list[Solid] = field(default_factory=list)
+    extruded: list[Polygon] = field(default_factory=list)  # boxes' and prisms' footprints, counter-clockwise
+    pz: list[tuple[float, float]] = field(default_factory=list)
+    owner: list[int] = field(default_factory=list)
+    cylinders: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
+    meshes: list[tuple[FloatArray, int]] = field(default_factory=list)
+
+    def add(self, k: int, ob: Obstacle, prints: Footprints) -> None:
+        where = f"obstacles[{k}]"
+        name = ob.id or where
+        if isinstance(ob, BoxObstacle):
+            (x0, y0, z0), (x1, y1, z1) = ob.min, ob.max
+            self._extruded(k, Solid(name, "box", shapely.box(x0, y0, x1, y1, ccw=True), z0, z1))
+        elif isinstance(ob, PrismObstacle):
+            self._extruded(k, Solid(name, "prism", footprint(prints, k, where), ob.z_min, ob.z_max))
+        elif isinstance(ob, CylinderObstacle):
+            cx, cy = ob.center
+            self.cylinders.append((cx, cy, ob.radius, ob.z_min, ob.z_max, k))
+            # The roadmap's footprint must contain the disc: a circumscribed 32-gon.
+            circ = shapely.Point(cx, cy).buffer(ob.radius / math.cos(math.pi / 32), quad_segs=8)
+            self.solids.append(Solid(name, "cylinder", circ, ob.z_min, ob.z_max))
+        elif isinstance(ob, MeshObstacle):
+            tri = _mesh_triangles(ob, where)
+            self.meshes.append((tri, k))
+            hull = shapely.MultiPoint(tri.reshape(-1, 3)[:, :2]).convex_hull
+            if not isinstance(hull, Polygon):
+                hull = hull.buffer(1e-3)
+            self.solids.append(Solid(name, "mesh", hull, float(tri[..., 2].min()), float(tri[..., 2].max())))
+
+    def _extruded(self, k: int, solid: Solid) -> None:
+        self.solids.append(solid)
+        self.extruded.append(solid.footprint)
+        self.pz.append((solid.z_min, solid.z_max))
+        self.owner.append(k)
+
+
+def _rings(polys: list[Polygon]) -> list[FloatArray]:
+    """Each polygon's exterior ring (k, 2), not repeating the first vertex, read in one call."""
+    if not polys:
+        return []
+    xy, which = shapely.get_coordinates(shapely.get_exterior_ring(polys), return_index=True)
+    return [r[:-1] for r in np.split(xy, np.flatnonzero(np.diff(which)) + 1)]
+
+
+def _fingerprint(bounds: Bounds, obstacles: Sequence[Obstacle]) -> str:
+    """A key of the geometry: the bounds and the obstacles, not their names."""
+    payload = json.dumps(
+        {
+            "bounds": bounds.model_dump(mode="json"),
+            "obstacles": [o.model_dump(mode="json", exclude={"id"}) for o in obstacles],
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()[:32]
 
 
 class World:
@@ -198,53 +251,22 @@ class World:
         return cls.from_geometry(mission.bounds, mission.safety_margin, mission.obstacles)
 
     @classmethod
-    def from_geometry(cls, bounds: Bounds, margin: float, obstacles: Sequence[Obstacle]) -> World:
-        """The world of a flight region, a safety margin and obstacles (``ValueError`` naming a bad one)."""
-        solids: list[Solid] = []
-        rings: list[FloatArray] = []
-        pz: list[tuple[float, float]] = []
-        owner: list[int] = []
-        cylinders: list[tuple[float, float, float, float, float, int]] = []
-        meshes: list[tuple[FloatArray, int]] = []
+    def from_geometry(
+        cls, bounds: Bounds, margin: float, obstacles: Sequence[Obstacle], footprints: Footprints | None = None
+    ) -> World:
+        """The world of a flight region, a safety margin and obstacles (``ValueError`` naming a bad one).
+
+        ``footprints``: the obstacles' ``prism_footprints`` where the caller has built them (validation).
+        """
+        prints = footprints if footprints is not None else prism_footprints(obstacles)
+        if len(prints) != len(obstacles):
+            raise ValueError(f"{len(prints)} footprints for {len(obstacles)} obstacles")
+        parts = _Assembly()
         for k, ob in enumerate(obstacles):
-            where = f"obstacles[{k}]"
-            name = ob.id or where
-            if isinstance(ob, BoxObstacle):
-                x0, y0, z0 = ob.min
-                x1, y1, z1 = ob.max
-                poly = shapely.box(x0, y0, x1, y1, ccw=True)
-                rings.append(_ring(poly))
-                pz.append((z0, z1))
-                owner.append(k)
-                solids.append(Solid(name, "box", poly, z0, z1))
-            elif isinstance(ob, PrismObstacle):
-                poly = _footprint(list(ob.polygon), where)
-                rings.append(_ring(poly))
-                pz.append((ob.z_min, ob.z_max))
-                owner.append(k)
-                solids.append(Solid(name, "prism", poly, ob.z_min, ob.z_max))
-            elif isinstance(ob, CylinderObstacle):
-                cx, cy = ob.center
-                cylinders.append((cx, cy, ob.radius, ob.z_min, ob.z_max, k))
-                # The roadmap's footprint must contain the disc: a circumscribed 32-gon.
-                circ = shapely.Point(cx, cy).buffer(ob.radius / math.cos(math.pi / 32), quad_segs=8)
-                solids.append(Solid(name, "cylinder", circ, ob.z_min, ob.z_max))
-            elif isinstance(ob, MeshObstacle):
-                tri = _mesh_triangles(ob, where)
-                meshes.append((tri, k))
-                hull = shapely.MultiPoint(tri.reshape(-1, 3)[:, :2]).convex_hull
-                if not isinstance(hull, Polygon):
-                    hull = hull.buffer(1e-3)
-                solids.append(Solid(name, "mesh", hull, float(tri[..., 2].min()), float(tri[..., 2].max())))
-        payload = json.dumps(
-            {
-                "bounds": bounds.model_dump(mode="json"),
-                "obstacles": [o.model_dump(mode="json", exclude={"id"}) for o in obstacles],
-            },
-            sort_keys=True,
-        )
-        fingerprint = hashlib.sha256(payload.encode()).hexdigest()[:32]
-        return cls(bounds, margin, solids, rings, pz, owner, cylinders, meshes, fingerprint, obstacles)
+            parts.add(k, ob, prints)
+        rings = _rings(parts.extruded)
+        return cls(bounds, margin, parts.solids, rings, parts.pz, parts.owner, parts.cylinders, parts.meshes,
+                   _fingerprint(bounds, obstacles), obstacles)
 
     def restricted_to(self, kept: Sequence[int]) -> World:
         """The world of the obstacles ``kept`` only (same region and margin): a planning corridor."""
