@@ -33,6 +33,7 @@ from pydantic_settings import (
 from gcs.flights.settings import FlightSettings
 from gcs.jsontypes import JsonObject
 from planner.settings import PlannerSettings
+from planner.validation import Limits
 
 _DATA_DIR = Path(platformdirs.user_data_dir("uav-mission-planner"))
 
@@ -119,14 +120,19 @@ class UploadSettings(_Section):
     )
 
 
+def _validator_limit(name: str, description: str) -> Any:
+    """A limit the validator enforces, with the default and bound of ``planner.validation.Limits`` (one source)."""
+    return FieldInfo.merge_field_infos(Limits.model_fields[name], description=description)
+
+
 class LimitSettings(_Section):
     """What one request or client may ask of the service."""
 
     max_body_bytes: int = Field(8 * 1024 * 1024, ge=1024, description="Largest accepted request body.")
-    max_tasks: int = Field(2000, ge=1, description="Largest mission accepted: tasks (the validator's Limits).")
-    max_uavs: int = Field(200, ge=1, description="Largest fleet accepted.")
-    max_obstacles: int = Field(5000, ge=0, description="Most obstacles accepted.")
-    max_mesh_faces: int = Field(200_000, ge=0, description="Most mesh faces accepted over all meshes.")
+    max_tasks: int = _validator_limit("max_tasks", "Largest mission accepted: tasks.")
+    max_uavs: int = _validator_limit("max_uavs", "Largest fleet accepted.")
+    max_obstacles: int = _validator_limit("max_obstacles", "Most obstacles accepted.")
+    max_mesh_faces: int = _validator_limit("max_mesh_faces", "Most mesh faces accepted over all meshes.")
     max_streams_per_client: int = Field(
         32, ge=1, le=100_000, description="Event streams open at once per client (API key, else address); then 429."
     )

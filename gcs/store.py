@@ -94,6 +94,11 @@ def owned_by(parent: str) -> MappedColumn[Any]:
     return mapped_column(ForeignKey(f"{parent}.id", ondelete="CASCADE"), index=True)
 
 
+def optional(kind: Any) -> MappedColumn[Any]:
+    """A column that may be NULL (a value not known yet: a lease's holder, when a run ended, ...)."""
+    return mapped_column(kind, nullable=True)
+
+
 class MissionRow(Base):
     __tablename__ = "missions"
 
@@ -112,25 +117,25 @@ class _MissionWork:
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     mission_id: Mapped[str] = mapped_column(ForeignKey("missions.id", ondelete="CASCADE"), index=True)
     state: Mapped[str] = mapped_column(String(16), index=True)
-    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    reason: Mapped[str | None] = optional(Text)
     created_at: Mapped[float] = mapped_column(Float)
-    finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    finished_at: Mapped[float | None] = optional(Float)
     updated_at: Mapped[float] = mapped_column(Float)
-    lease_owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
-    lease_expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    lease_owner: Mapped[str | None] = optional(String(160))
+    lease_expires_at: Mapped[float | None] = optional(Float)
 
 
 class JobRow(_MissionWork, Base):
     __tablename__ = "jobs"
 
-    stage: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    stage: Mapped[str | None] = optional(String(32))
     stage_index: Mapped[int] = mapped_column(Integer, default=0)
     done: Mapped[int] = mapped_column(Integer, default=0)
     total: Mapped[int] = mapped_column(Integer, default=0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     stage_seconds: Mapped[dict[str, float]] = mapped_column(JSON, default=dict)
-    started_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    started_at: Mapped[float | None] = optional(Float)
 
     __table_args__ = (Index("ix_jobs_state_created_at", "state", "created_at"),)
 
@@ -143,10 +148,10 @@ class JobRunRow(Base):
     id: Mapped[int] = log_key()
     job_id: Mapped[str] = owned_by("jobs")
     attempt: Mapped[int] = mapped_column(Integer)
-    owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
+    owner: Mapped[str | None] = optional(String(160))
     started_at: Mapped[float] = mapped_column(Float)
-    ended_at: Mapped[float | None] = mapped_column(Float, nullable=True)
-    outcome: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    ended_at: Mapped[float | None] = optional(Float)
+    outcome: Mapped[str | None] = optional(String(16))
 
 
 class PlanRow(Base):

@@ -103,27 +103,15 @@ def _segment_clearance(
 
 
 def _judge(
-    world: ClearanceWorld,
-    p: FloatArray,
-    clear: FloatArray,
-    owner: NDArray[np.int64],
-    fcl_hits: NDArray[np.bool_],
-    margin: float,
-    ceiling: float | None,
+    world: ClearanceWorld, p: FloatArray, clear: FloatArray, owner: NDArray[np.int64], fcl_hits: NDArray[np.bool_],
+    margin: float, ceiling: float | None,
 ) -> Certification:
+    """One polyline's verdict from its segments' clearances, nearest obstacles and fcl hits."""
     worst = int(np.argmin(clear))
     min_c = float(clear[worst])
-    outside = np.flatnonzero(~world.inside_bounds(p, _TOL))
-    if len(outside):
-        i = int(outside[0])
-        return Certification(False, min_c, f"vertex {i} {p[i].round(3).tolist()} is outside the bounds", i)
-    if ceiling is not None:
-        high = np.flatnonzero(p[:, 2] > ceiling + _TOL)
-        if len(high):
-            i = int(high[0])
-            return Certification(
-                False, min_c, f"vertex {i} at z={p[i, 2]:.3f} is above the ceiling {ceiling}", i
-            )
+    vertex = _vertex_problem(world, p, ceiling)
+    if vertex is not None:
+        return Certification(False, min_c, vertex[1], vertex[0])
     if min_c < margin:
         name = world.obstacle_name(int(owner[worst]))
         return Certification(
@@ -133,3 +121,17 @@ def _judge(
         i = int(np.flatnonzero(fcl_hits)[0])
         return Certification(False, min_c, f"segment {i}: fcl finds it within the margin {margin} m", i)
     return Certification(True, min_c, None, None)
+
+
+def _vertex_problem(world: ClearanceWorld, p: FloatArray, ceiling: float | None) -> tuple[int, str] | None:
+    """The first vertex outside the bounds, else the first above the ceiling, and why (None: all fine)."""
+    outside = np.flatnonzero(~world.inside_bounds(p, _TOL))
+    if len(outside):
+        i = int(outside[0])
+        return i, f"vertex {i} {p[i].round(3).tolist()} is outside the bounds"
+    if ceiling is not None:
+        high = np.flatnonzero(p[:, 2] > ceiling + _TOL)
+        if len(high):
+            i = int(high[0])
+            return i, f"vertex {i} at z={p[i, 2]:.3f} is above the ceiling {ceiling}"
+    return None
