@@ -135,20 +135,8 @@ def run(preset: str, seed: int, cache: Path | None = None) -> dict[str, Any]:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="paper-60-6 only")
-    ap.add_argument("--presets", nargs="*", default=None)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--cache", type=Path, default=None, help="stage 1-2 cache shared with bench.table2_smoothing")
-    args = ap.parse_args(argv)
-    presets = args.presets or (["paper-60-6"] if args.quick else ["paper-60-6", "paper-120-12", "paper-240-24"])
-    command = ("python -m bench.deconfliction " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
-    date = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-    rows = []
-    for preset in presets:
-        rows.append(run(preset, args.seed, args.cache))
-        print(json.dumps(rows[-1]), flush=True)
+def _presets_report(rows: list[dict[str, Any]], command: str, date: str) -> list[str]:
+    """The header, each preset's separation and makespan, and the verdict on the targets."""
     md = ["# Stage 3: deconfliction", "", f"Command: `{command}`  ", f"Machine: {machine()}  ", f"Date: {date}", "",
           "| Preset | UAVs flying | Min separation (m) | Check at 0.05 s (m) | Guaranteed (m) | Makespan before (s) "
           "| after (s) | Increase | Max delay (s) | Holds (s) | Stage 3 (s) |", "|" + "---|" * 11]
@@ -163,8 +151,12 @@ def main(argv: list[str] | None = None) -> int:
         ok_ms = r["makespan_increase_pct"] <= 5.0
         md.append(f"- {r['preset']}: separation >= {r['min_separation_setting_m']} m {'met' if ok_sep else 'NOT met'}; "
                   f"makespan increase <= 5 % {'met' if ok_ms else 'NOT met'}")
-    jam = [congested(k) for k in range(1, 4 if args.quick else 11)]
-    md += ["", "Congested depot (`congested_depot`: 8 UAVs, one or two 5 s tasks each within 150 m of the depot, "
+    return md
+
+
+def _congested_report(jam: list[dict[str, Any]]) -> list[str]:
+    """The congested depot's layouts: makespan increase by staggering, holds and the kept plan."""
+    md = ["", "Congested depot (`congested_depot`: 8 UAVs, one or two 5 s tasks each within 150 m of the depot, "
            "15 m separation, 0.1 s samples): makespan increase with staggered departures alone (longest route "
            "first), with holds allowed (longest first), and of the plan stage 3 keeps (staggering or holds, in "
            "the longest-first order or one of 7 seeded shuffles, the smallest makespan). Separation and time of "
@@ -182,6 +174,26 @@ def main(argv: list[str] | None = None) -> int:
            f"{sum(j['holds_increase_pct'] < j['stagger_increase_pct'] - 1e-9 for j in jam)} of {len(jam)} layouts), "
            f"{mean['chosen_increase_pct']:.1f} % for the kept plan; the 5 % target is for the presets, a depot "
            "this congested queues its take-offs and landings whatever the plan."]
+    return md
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="paper-60-6 only")
+    ap.add_argument("--presets", nargs="*", default=None)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cache", type=Path, default=None, help="stage 1-2 cache shared with bench.table2_smoothing")
+    args = ap.parse_args(argv)
+    presets = args.presets or (["paper-60-6"] if args.quick else ["paper-60-6", "paper-120-12", "paper-240-24"])
+    command = ("python -m bench.deconfliction " + " ".join(argv if argv is not None else sys.argv[1:])).strip()
+    date = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    rows = []
+    for preset in presets:
+        rows.append(run(preset, args.seed, args.cache))
+        print(json.dumps(rows[-1]), flush=True)
+    md = _presets_report(rows, command, date)
+    jam = [congested(k) for k in range(1, 4 if args.quick else 11)]
+    md += _congested_report(jam)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "deconfliction.md").write_text("\n".join(md) + "\n")
     (OUT / "deconfliction.json").write_text(json.dumps({"command": command, "machine": machine(), "date": date,

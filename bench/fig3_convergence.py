@@ -28,7 +28,7 @@ import numpy as np
 from bench.common import machine
 from planner.model import Mission
 from planner.paths.cost import PathCost
-from planner.paths.metaheuristics import optimise
+from planner.paths.metaheuristics import OptimiseResult, optimise
 from planner.scenarios import generate
 from planner.settings import PathSettings
 from planner.world import World
@@ -115,40 +115,39 @@ def run(
             for name in algorithms:
                 params = {**params_of(name, settings), **(overrides or {}).get(name, {})}
                 rng = np.random.default_rng([seed, w_idx, p_idx])  # same initial population for all
-                t0 = time.perf_counter()
-                res = optimise(name, cost, population, iterations, rng, None, **params)
-                elapsed = time.perf_counter() - t0
-                line = cost.decode(res.best_x)
-                ok = (
-                    bool(res.best_cost < cost.penalty_base)
-                    and certify(world, line, mission.safety_margin, mission.bounds.max[2]).ok
-                )
-                records.append(
-                    {
-                        "algorithm": name,
-                        "pair": len(pairs) - 1,
-                        "history": res.history.tolist(),
-                        "final": res.best_cost,
-                        "feasible": ok,
-                        "seconds": elapsed,
-                        "evaluations": res.evaluations,
-                        "length": float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()),
-                    }
-                )
+                record, res = _one_run(name, cost, mission, world, population, iterations, rng, params)
+                records.append({"algorithm": name, "pair": len(pairs) - 1, **record})
                 if name == "de_ewoa" and equal_evaluations:
                     # SOS spends 4 P evaluations per iteration: give it the hybrid's evaluations instead
                     its = max(1, round((res.evaluations - population) / (4 * population)))
                     sos = optimise("sos", cost, population, its, np.random.default_rng([seed, w_idx, p_idx]))
-                    equal.append(
-                        {
-                            "pair": len(pairs) - 1,
-                            "iterations": its,
-                            "final": sos.best_cost,
-                            "evaluations": sos.evaluations,
-                            "hybrid_evaluations": res.evaluations,
-                        }
-                    )
+                    equal.append({"pair": len(pairs) - 1, "iterations": its, "final": sos.best_cost,
+                                  "evaluations": sos.evaluations, "hybrid_evaluations": res.evaluations})
     return {"pairs": [p.__dict__ for p in pairs], "records": records, "sos_equal_evaluations": equal}
+
+
+def _one_run(
+    name: str, cost: PathCost, mission: Mission, world: World, population: int, iterations: int,
+    rng: np.random.Generator, params: dict[str, float],
+) -> tuple[dict[str, Any], OptimiseResult]:
+    """One algorithm's run on one pair, and its record (history, final cost, certified or not, time, length)."""
+    t0 = time.perf_counter()
+    res = optimise(name, cost, population, iterations, rng, None, **params)
+    elapsed = time.perf_counter() - t0
+    line = cost.decode(res.best_x)
+    ok = (
+        bool(res.best_cost < cost.penalty_base)
+        and certify(world, line, mission.safety_margin, mission.bounds.max[2]).ok
+    )
+    record = {
+        "history": res.history.tolist(),
+        "final": res.best_cost,
+        "feasible": ok,
+        "seconds": elapsed,
+        "evaluations": res.evaluations,
+        "length": float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()),
+    }
+    return record, res
 
 
 def summarise(raw: dict[str, Any], algorithms: list[str]) -> dict[str, dict[str, Any]]:
@@ -205,18 +204,7 @@ def plot(summary: dict[str, dict[str, Any]], algorithms: list[str], path: Path, 
 
 
 def markdown(summary: dict[str, dict[str, Any]], algorithms: list[str], meta: dict[str, Any]) -> str:
-    rows = [
-        "| algorithm | final cost mean +- std | median | mean ratio to best on pair | best on pair | "
-        "feasible | s / run (mean) | evaluations / run |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for name in sorted(algorithms, key=lambda a: summary[a]["final_mean"]):
-        s = summary[name]
-        rows.append(
-            f"| {LABEL[name]} | {s['final_mean']:.1f} +- {s['final_std']:.1f} | {s['final_median']:.1f} | "
-            f"{s['ratio_to_best_mean']:.3f} | {s['wins']}/{meta['n_pairs']} | {100 * s['feasible']:.0f} % | "
-            f"{s['seconds_mean']:.2f} | {s['evaluations_mean']:.0f} |"
-        )
+    rows = _final_cost_table(summary, algorithms, meta)
     lowest = min(algorithms, key=lambda a: summary[a]["final_mean"])
     paper = summary.get("de_ewoa")
     lines = [
@@ -245,6 +233,29 @@ def markdown(summary: dict[str, dict[str, Any]], algorithms: list[str], meta: di
         "![convergence](fig3_convergence.png)",
         "",
     ]
+    return "\n".join([*lines, *_paper_sections(paper, meta)])
+
+
+def _final_cost_table(summary: dict[str, dict[str, Any]], algorithms: list[str], meta: dict[str, Any]) -> list[str]:
+    """Every algorithm's final cost, lowest mean first."""
+    rows = [
+        "| algorithm | final cost mean +- std | median | mean ratio to best on pair | best on pair | "
+        "feasible | s / run (mean) | evaluations / run |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in sorted(algorithms, key=lambda a: summary[a]["final_mean"]):
+        s = summary[name]
+        rows.append(
+            f"| {LABEL[name]} | {s['final_mean']:.1f} +- {s['final_std']:.1f} | {s['final_median']:.1f} | "
+            f"{s['ratio_to_best_mean']:.3f} | {s['wins']}/{meta['n_pairs']} | {100 * s['feasible']:.0f} % | "
+            f"{s['seconds_mean']:.2f} | {s['evaluations_mean']:.0f} |"
+        )
+    return rows
+
+
+def _paper_sections(paper: dict[str, Any] | None, meta: dict[str, Any]) -> list[str]:
+    """SOS at the hybrid's evaluations, and the paper's approach's time per pair (where they ran)."""
+    lines: list[str] = []
     equal = meta.get("sos_equal")
     if equal:
         lines += [
@@ -267,7 +278,20 @@ def markdown(summary: dict[str, dict[str, Any]], algorithms: list[str], meta: di
             f"({57840 * paper['seconds_mean'] / 3600 / 2:.1f} h on this machine's 2 cores).",
             "",
         ]
-    return "\n".join(lines)
+    return lines
+
+
+def _sos_equal(eq: list[dict[str, Any]]) -> dict[str, float] | None:
+    """The means of SOS's runs at the hybrid's evaluations (None: not run)."""
+    if not eq:
+        return None
+    return {
+        "iterations": float(np.mean([e["iterations"] for e in eq])),
+        "evaluations": float(np.mean([e["evaluations"] for e in eq])),
+        "hybrid_evaluations": float(np.mean([e["hybrid_evaluations"] for e in eq])),
+        "final_mean": float(np.mean([e["final"] for e in eq])),
+        "final_std": float(np.std([e["final"] for e in eq])),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -284,18 +308,9 @@ def main(argv: list[str] | None = None) -> int:
         args.pairs_per_world, args.population, args.iterations = 2, 20, 20
     settings = PathSettings()
     t0 = time.perf_counter()
-    raw = run(
-        args.worlds,
-        args.pairs_per_world,
-        args.population,
-        args.iterations,
-        args.seed,
-        ORDER,
-        settings,
-        equal_evaluations=True,
-    )
+    raw = run(args.worlds, args.pairs_per_world, args.population, args.iterations, args.seed, ORDER, settings,
+              equal_evaluations=True)
     summary = summarise(raw, ORDER)
-    eq = raw["sos_equal_evaluations"]
     meta = {
         "command": ".venv/bin/python -m bench.fig3_convergence"
         + (" " + " ".join(argv if argv is not None else sys.argv[1:])).rstrip(),
@@ -308,27 +323,15 @@ def main(argv: list[str] | None = None) -> int:
         "n_pairs": len(raw["pairs"]),
         "elapsed": time.perf_counter() - t0,
         "seed": args.seed,
-        "sos_equal": {
-            "iterations": float(np.mean([e["iterations"] for e in eq])),
-            "evaluations": float(np.mean([e["evaluations"] for e in eq])),
-            "hybrid_evaluations": float(np.mean([e["hybrid_evaluations"] for e in eq])),
-            "final_mean": float(np.mean([e["final"] for e in eq])),
-            "final_std": float(np.std([e["final"] for e in eq])),
-        }
-        if eq
-        else None,
+        "sos_equal": _sos_equal(raw["sos_equal_evaluations"]),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     name = "fig3_convergence" if not args.quick else "fig3_convergence_quick"
     if args.seed != 1:
         name += f"_seed{args.seed}"
     (args.out / f"{name}.json").write_text(json.dumps({"meta": meta, "summary": summary, **raw}, indent=1))
-    plot(
-        summary,
-        ORDER,
-        args.out / f"{name}.png",
-        f"{meta['n_pairs']} blocked pairs, {args.population} x {args.iterations}",
-    )
+    title = f"{meta['n_pairs']} blocked pairs, {args.population} x {args.iterations}"
+    plot(summary, ORDER, args.out / f"{name}.png", title)
     text = markdown(summary, ORDER, meta).replace("fig3_convergence.png", f"{name}.png")
     (args.out / f"{name}.md").write_text(text)
     print(text)

@@ -50,42 +50,51 @@ def main(argv: list[str] | None = None) -> int:
     trace = not args.no_trace
     if trace:
         tracemalloc.start(4)
-    events: list[dict[str, Any]] = []
-    best: dict[str, Any] = {"traced": -1.0}
-    last: tuple[str, int] = ("", -1)
-    started = time.perf_counter()
-
-    def mark(label: str) -> None:
-        rss, hwm = _rss_mb()
-        ev: dict[str, Any] = {"at": label, "t": round(time.perf_counter() - started, 2), "rss_mb": round(rss, 1),
-                              "peak_rss_mb": round(hwm, 1)}
-        if trace:
-            cur, peak = tracemalloc.get_traced_memory()
-            ev |= {"traced_mb": round(cur / 2**20, 1), "traced_peak_mb": round(peak / 2**20, 1)}
-            if cur > best["traced"]:
-                best.update(traced=cur, at=label, snap=tracemalloc.take_snapshot())
-                _print_top(best, args.top)  # printed as it happens: a long run can be read before it ends
-        events.append(ev)
-        print(json.dumps(ev), flush=True)
-
-    def progress(stage: str, done: int, total: int) -> None:
-        nonlocal last
-        if stage == "stage1" and done == total and last != ("stage1", total):
-            mark("stage1 done")
-        elif stage == "stage2" and done in (1, 3) and last != (stage, done):
-            mark(f"stage2 step {done}/4")
-        elif stage.startswith("stage3") and not last[0].startswith("stage3"):
-            mark("stage3 start")
-        last = (stage, done)
-
+    rec = _Recorder(trace, args.top)
     with tempfile.TemporaryDirectory() as tmp:
         context = PlanContext(store=open_path_store(Path(tmp) / "db"), executor=make_executor(0, None))
-        plan = plan_mission(mission, None, progress, context)
-    mark("end")
+        plan = plan_mission(mission, None, rec.progress, context)
+    rec.mark("end")
     print(json.dumps({"preset": args.preset, "F": plan.objective.F, "timings": plan.timings.get("total")}))
-    if trace and "snap" in best:
-        _print_top(best, args.top)
+    if trace and "snap" in rec.best:
+        _print_top(rec.best, args.top)
     return 0
+
+
+class _Recorder:
+    """Memory at the stage boundaries, from the plan's progress: RSS, its peak and (traced) the Python heap,
+    with the allocation sites of the largest heap printed as it grows."""
+
+    def __init__(self, trace: bool, top: int) -> None:
+        self.trace = trace
+        self.top = top
+        self.events: list[dict[str, Any]] = []
+        self.best: dict[str, Any] = {"traced": -1.0}
+        self.last: tuple[str, int] = ("", -1)
+        self.started = time.perf_counter()
+
+    def mark(self, label: str) -> None:
+        rss, hwm = _rss_mb()
+        ev: dict[str, Any] = {"at": label, "t": round(time.perf_counter() - self.started, 2),
+                              "rss_mb": round(rss, 1), "peak_rss_mb": round(hwm, 1)}
+        if self.trace:
+            cur, peak = tracemalloc.get_traced_memory()
+            ev |= {"traced_mb": round(cur / 2**20, 1), "traced_peak_mb": round(peak / 2**20, 1)}
+            if cur > self.best["traced"]:
+                self.best.update(traced=cur, at=label, snap=tracemalloc.take_snapshot())
+                _print_top(self.best, self.top)  # printed as it happens: a long run can be read before it ends
+        self.events.append(ev)
+        print(json.dumps(ev), flush=True)
+
+    def progress(self, stage: str, done: int, total: int) -> None:
+        last = self.last
+        if stage == "stage1" and done == total and last != ("stage1", total):
+            self.mark("stage1 done")
+        elif stage == "stage2" and done in (1, 3) and last != (stage, done):
+            self.mark(f"stage2 step {done}/4")
+        elif stage.startswith("stage3") and not last[0].startswith("stage3"):
+            self.mark("stage3 start")
+        self.last = (stage, done)
 
 
 def _print_top(best: dict[str, Any], top: int) -> None:

@@ -24,14 +24,42 @@ MS = 1000  # time unit: milliseconds
 def solve_ortools(instance: FleetInstance, time_limit: float) -> Routes:
     """OR-Tools GLS for ``time_limit`` seconds; returns routes in the contract form with their F."""
     started = time.perf_counter()
-    n1, m = instance.n_tasks + 1, instance.n_uavs
-    beta = Fraction(instance.beta).limit_denominator(100)
-    arc_scale, span_coef = beta.denominator, beta.numerator  # F * denominator = arc + numerator * span
-    big = int(max(instance.budget) * MS) + 1
-    manager = pywrapcp.RoutingIndexManager(n1, m, 0)
+    manager = pywrapcp.RoutingIndexManager(instance.n_tasks + 1, instance.n_uavs, 0)
     routing = pywrapcp.RoutingModel(manager)
+    _add_costs(instance, manager, routing)
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
+    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
+    params.time_limit.FromMilliseconds(max(1, int(time_limit * 1000)))
+    solution = routing.SolveWithParameters(params)
+    if solution is None:
+        raise RuntimeError("OR-Tools found no feasible solution")
+    routes = []
+    for u in range(instance.n_uavs):
+        index, route = routing.Start(u), [0]
+        index = solution.Value(routing.NextVar(index))
+        while not routing.IsEnd(index):
+            route.append(manager.IndexToNode(index))
+            index = solution.Value(routing.NextVar(index))
+        routes.append([*route, 0])
+    return Routes(
+        routes=routes,
+        objective=evaluate_routes(instance, routes),
+        method=f"ortools-{time_limit:g}s",
+        runtime_s=time.perf_counter() - started,
+    )
+
+
+def _add_costs(
+    instance: FleetInstance, manager: pywrapcp.RoutingIndexManager, routing: pywrapcp.RoutingModel
+) -> None:
+    """Each UAV's arc costs and the time dimension (budgets as capacities, beta x makespan as the span cost),
+    in integer milliseconds: F x denominator(beta) = arc + numerator(beta) x span."""
+    beta = Fraction(instance.beta).limit_denominator(100)
+    arc_scale, span_coef = beta.denominator, beta.numerator
+    big = int(max(instance.budget) * MS) + 1
     callbacks = []
-    for u in range(m):
+    for u in range(instance.n_uavs):
         matrix = [
             [
                 0 if p == q else (big if c is None else round((c + instance.service_time[p]) * MS))
@@ -53,24 +81,3 @@ def solve_ortools(instance: FleetInstance, time_limit: float) -> Routes:
     capacities = [int(b * MS) for b in instance.budget]
     routing.AddDimensionWithVehicleTransitAndCapacity(callbacks, 0, capacities, True, "time")
     routing.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(span_coef)
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = routing_enums_pb2.FirstSolutionStrategy.PATH_CHEAPEST_ARC
-    params.local_search_metaheuristic = routing_enums_pb2.LocalSearchMetaheuristic.GUIDED_LOCAL_SEARCH
-    params.time_limit.FromMilliseconds(max(1, int(time_limit * 1000)))
-    solution = routing.SolveWithParameters(params)
-    if solution is None:
-        raise RuntimeError("OR-Tools found no feasible solution")
-    routes = []
-    for u in range(m):
-        index, route = routing.Start(u), [0]
-        index = solution.Value(routing.NextVar(index))
-        while not routing.IsEnd(index):
-            route.append(manager.IndexToNode(index))
-            index = solution.Value(routing.NextVar(index))
-        routes.append([*route, 0])
-    return Routes(
-        routes=routes,
-        objective=evaluate_routes(instance, routes),
-        method=f"ortools-{time_limit:g}s",
-        runtime_s=time.perf_counter() - started,
-    )

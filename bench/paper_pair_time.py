@@ -16,11 +16,14 @@ import datetime as dt
 import json
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from bench.common import machine
+from planner.model import Mission
 from planner.paths.cost import PathCost
 from planner.paths.metaheuristics import optimise
 from planner.scenarios import generate
@@ -28,6 +31,73 @@ from planner.settings import PathSettings
 from planner.world import World
 
 OUT = Path("docs/bench")
+
+
+@dataclass
+class _Runs:
+    """Per sampled pair: the run's seconds and candidate evaluations, and one population evaluation's seconds."""
+
+    seconds: list[float] = field(default_factory=list)
+    evaluations: list[int] = field(default_factory=list)
+    per_eval: list[float] = field(default_factory=list)
+    feasible: int = 0
+
+
+def _time_pairs(mission: Mission, world: World, settings: PathSettings, classes: list[tuple[float, float]],
+                pairs: int, seed: int) -> _Runs:
+    """One metaheuristic run per random ordered pair (geometry classes in turn), timed."""
+    pos = np.array(mission.node_positions())
+    rng = np.random.default_rng(seed)
+    runs = _Runs()
+    for k in range(pairs):
+        i, j = (int(v) for v in rng.choice(len(pos), 2, replace=False))
+        margin, ceiling = classes[k % len(classes)]
+        cost = PathCost(world, pos[i], pos[j], margin + settings.extra_clearance, ceiling, mission.bounds,
+                        settings.weights, settings.waypoints, settings.risk_distance)
+        t0 = time.perf_counter()
+        res = optimise(settings.algorithm, cost, settings.population, settings.iterations,
+                       np.random.default_rng([seed, k]), None, scale=settings.de_scale,
+                       crossover=settings.de_crossover, de_fraction=settings.de_fraction)
+        runs.seconds.append(time.perf_counter() - t0)
+        runs.evaluations.append(res.evaluations)
+        runs.feasible += int(res.best_cost < cost.penalty_base)
+        # the same process's baseline: one vectorised evaluation of a population (the unit of work)
+        pop = cost.lower + np.random.default_rng(k).random((settings.population, cost.dim)) * (cost.upper - cost.lower)
+        t0 = time.perf_counter()
+        cost.evaluate(pop)
+        runs.per_eval.append(time.perf_counter() - t0)
+    return runs
+
+
+def _markdown(result: dict[str, Any]) -> str:
+    r = result
+    per_pair, total, pairs, population = (r["seconds_per_pair_mean"], r["estimated_total_core_seconds"],
+                                          r["pairs_sampled"], r["population"])
+    return "\n".join([
+        "# The paper's approach: one 50 x 50 DE + E-WOA run per pair",
+        "",
+        f"Command: `{r['command']}`  ",
+        f"Machine: {r['machine']}  ",
+        f"Date: {r['date']}",
+        "",
+        f"{pairs} random ordered pairs of {r['preset']} (seed {r['seed']}), random initialisation, "
+        f"population {population}, {r['iterations']} iterations, one process:",
+        "",
+        "| seconds per pair (mean +- std) | median | runs ending feasible | ordered pairs | geometry classes "
+        "| estimated total |",
+        "|---|---|---|---|---|---|",
+        f"| {per_pair:.2f} +- {r['seconds_per_pair_std']:.2f} | {r['seconds_per_pair_median']:.2f} | "
+        f"{100 * r['feasible_share']:.0f} % | {r['ordered_pairs']:,} | {r['geometry_classes']} | "
+        f"{total / 3600:.1f} core-hours ({total / 3600 / 2:.1f} h on 2 cores) |",
+        "",
+        "The estimate is seconds per pair x ordered pairs x geometry classes (the metaheuristic is run once per "
+        "class, the time per UAV then comes from the motion model). The machine is shared, so as a same-process "
+        f"baseline: one evaluation of {population} candidates takes "
+        f"{1000 * r['seconds_per_population_evaluation_median']:.1f} ms (median) and a run uses "
+        f"{r['evaluations_per_pair_mean']:.0f} candidate evaluations, i.e. "
+        f"{r['evaluations_per_pair_mean'] / population:.0f} population evaluations.",
+        "",
+    ])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,71 +115,24 @@ def main(argv: list[str] | None = None) -> int:
     t_world = time.perf_counter()
     world = World.from_mission(mission)
     t_world = time.perf_counter() - t_world
-    pos = np.array(mission.node_positions())
-    n = len(pos)
+    n = len(mission.node_positions())
     classes = sorted({(mission.safety_margin, mission.ceiling_of(u)) for u in mission.fleet})
-    rng = np.random.default_rng(args.seed)
-    seconds: list[float] = []
-    evaluations: list[int] = []
-    per_eval: list[float] = []
-    feasible = 0
-    for k in range(args.pairs):
-        i, j = (int(v) for v in rng.choice(n, 2, replace=False))
-        margin, ceiling = classes[k % len(classes)]
-        cost = PathCost(world, pos[i], pos[j], margin + settings.extra_clearance, ceiling, mission.bounds,
-                        settings.weights, settings.waypoints, settings.risk_distance)
-        t0 = time.perf_counter()
-        res = optimise(settings.algorithm, cost, settings.population, settings.iterations,
-                       np.random.default_rng([args.seed, k]), None, scale=settings.de_scale,
-                       crossover=settings.de_crossover, de_fraction=settings.de_fraction)
-        seconds.append(time.perf_counter() - t0)
-        evaluations.append(res.evaluations)
-        feasible += int(res.best_cost < cost.penalty_base)
-        # the same process's baseline: one vectorised evaluation of a population (the unit of work)
-        pop = cost.lower + np.random.default_rng(k).random((settings.population, cost.dim)) * (cost.upper - cost.lower)
-        t0 = time.perf_counter()
-        cost.evaluate(pop)
-        per_eval.append(time.perf_counter() - t0)
-    per_pair = float(np.mean(seconds))
+    runs = _time_pairs(mission, world, settings, classes, args.pairs, args.seed)
+    per_pair = float(np.mean(runs.seconds))
     ordered = n * (n - 1)
-    total = per_pair * ordered * len(classes)
     result = {
         "command": ".venv/bin/python -m bench.paper_pair_time" + "".join(f" {a}" for a in (argv or sys.argv[1:])),
         "machine": machine(), "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "preset": args.preset, "seed": args.seed, "pairs_sampled": args.pairs,
         "population": settings.population, "iterations": settings.iterations,
-        "seconds_per_pair_mean": per_pair, "seconds_per_pair_median": float(np.median(seconds)),
-        "seconds_per_pair_std": float(np.std(seconds)), "feasible_share": feasible / args.pairs,
+        "seconds_per_pair_mean": per_pair, "seconds_per_pair_median": float(np.median(runs.seconds)),
+        "seconds_per_pair_std": float(np.std(runs.seconds)), "feasible_share": runs.feasible / args.pairs,
         "ordered_pairs": ordered, "geometry_classes": len(classes),
-        "estimated_total_core_seconds": total, "world_build_seconds": t_world,
-        "evaluations_per_pair_mean": float(np.mean(evaluations)),
-        "seconds_per_population_evaluation_median": float(np.median(per_eval)),
+        "estimated_total_core_seconds": per_pair * ordered * len(classes), "world_build_seconds": t_world,
+        "evaluations_per_pair_mean": float(np.mean(runs.evaluations)),
+        "seconds_per_population_evaluation_median": float(np.median(runs.per_eval)),
     }
-    text = "\n".join([
-        "# The paper's approach: one 50 x 50 DE + E-WOA run per pair",
-        "",
-        f"Command: `{result['command']}`  ",
-        f"Machine: {result['machine']}  ",
-        f"Date: {result['date']}",
-        "",
-        f"{args.pairs} random ordered pairs of {args.preset} (seed {args.seed}), random initialisation, "
-        f"population {settings.population}, {settings.iterations} iterations, one process:",
-        "",
-        "| seconds per pair (mean +- std) | median | runs ending feasible | ordered pairs | geometry classes "
-        "| estimated total |",
-        "|---|---|---|---|---|---|",
-        f"| {per_pair:.2f} +- {result['seconds_per_pair_std']:.2f} | {result['seconds_per_pair_median']:.2f} | "
-        f"{100 * feasible / args.pairs:.0f} % | {ordered:,} | {len(classes)} | {total / 3600:.1f} core-hours "
-        f"({total / 3600 / 2:.1f} h on 2 cores) |",
-        "",
-        "The estimate is seconds per pair x ordered pairs x geometry classes (the metaheuristic is run once per "
-        "class, the time per UAV then comes from the motion model). The machine is shared, so as a same-process "
-        f"baseline: one evaluation of {settings.population} candidates takes "
-        f"{1000 * result['seconds_per_population_evaluation_median']:.1f} ms (median) and a run uses "
-        f"{result['evaluations_per_pair_mean']:.0f} candidate evaluations, i.e. "
-        f"{result['evaluations_per_pair_mean'] / settings.population:.0f} population evaluations.",
-        "",
-    ])
+    text = _markdown(result)
     args.out.mkdir(parents=True, exist_ok=True)
     name = "paper_pair_time" + ("_quick" if args.quick else "")
     (args.out / f"{name}.json").write_text(json.dumps(result, indent=1))

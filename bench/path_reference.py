@@ -28,10 +28,12 @@ import datetime as dt
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bench.common import machine
 from planner.context import PlanContext
@@ -39,6 +41,7 @@ from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.roadmap import RoadmapSettings, attach, build_roadmap, path_length, refine, seed_paths
+from planner.paths.types import PairwisePaths
 from planner.scenarios import generate
 from planner.settings import PathSettings
 from planner.world import World
@@ -165,91 +168,109 @@ def _halves(p: np.ndarray) -> np.ndarray:
     return np.stack([p[:-1], mids], axis=1).reshape(-1, 3)
 
 
-def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Sample:
+    """The sampled tasks of one world and what every planner compared on it shares."""
+
+    mission: Mission  # the whole generated world
+    keep: list[int]  # the sampled tasks
+    sub: Mission
+    world: World
+    settings: PathSettings
+    clearance: float
+    ceiling: float
+    cls: str  # the geometry class of the product's paths
+    points: NDArray[np.float64]
+
+
+def _sample(spec: str, n_tasks: int, seed: int) -> _Sample:
     preset, world_seed = spec.split(":")
     mission = generate(preset, int(world_seed))
     rng = np.random.default_rng(seed)
     keep = sorted(rng.choice(len(mission.tasks), size=min(n_tasks, len(mission.tasks)), replace=False).tolist())
     sub = sub_mission(mission, keep)
-    world = World.from_mission(sub)
     settings = PathSettings()
-    clearance = sub.safety_margin + settings.extra_clearance
     ceiling = sub.ceiling_of(sub.fleet[0])
-    cls = f"margin{sub.safety_margin:g}-ceiling{ceiling:g}"
-    points = np.array(sub.node_positions())
+    return _Sample(mission, keep, sub, World.from_mission(sub), settings, sub.safety_margin + settings.extra_clearance,
+                   ceiling, f"margin{sub.safety_margin:g}-ceiling{ceiling:g}", np.array(sub.node_positions()))
 
+
+def run_world(spec: str, n_tasks: int, n_paper: int, n_ompl: int, seed: int) -> dict[str, Any]:
+    s = _sample(spec, n_tasks, seed)
     t = time.perf_counter()
-    product = build_pairwise_paths(sub, settings, context=PlanContext(executor=ProcessPool(0)))
+    product = build_pairwise_paths(s.sub, s.settings, context=PlanContext(executor=ProcessPool(0)))
     t_product = time.perf_counter() - t
-    n = len(points)
-    iu, ju = np.triu_indices(n, 1)
-    blocked = [
-        (int(i), int(j))
-        for i, j in zip(iu, ju, strict=True)
-        if (cls, int(i), int(j)) in product.paths and len(product.paths[(cls, int(i), int(j))]) > 2
-    ]
+    iu, ju = np.triu_indices(len(s.points), 1)
+    blocked = [(i, j) for i, j in zip(iu.tolist(), ju.tolist(), strict=True)
+               if (s.cls, i, j) in product.paths and len(product.paths[(s.cls, i, j)]) > 2]
     pairs = np.array(blocked, dtype=np.int64).reshape(-1, 2)
     t = time.perf_counter()
-    ref = reference(world, points, pairs, clearance, ceiling, [product.paths[(cls, i, j)] for i, j in blocked])
+    seeds = [product.paths[(s.cls, i, j)] for i, j in blocked]
+    ref = reference(s.world, s.points, pairs, s.clearance, s.ceiling, seeds)
     t_ref = time.perf_counter() - t
-
     rows: list[dict[str, Any]] = []
     for k, (i, j) in enumerate(blocked):
-        mine = path_length(product.paths[(cls, i, j)])
+        mine = path_length(product.paths[(s.cls, i, j)])
         found = ref[k]
         best = path_length(found) if found is not None else float("inf")
         rows.append({"pair": [i, j], "roadmap": mine, "reference": min(mine, best)})
-
     # Cross-check of the reference with a sampling planner (1 s a pair) on the first few blocked pairs.
     sample = blocked[:n_ompl]
     t = time.perf_counter()
-    ompl = ompl_lengths(world, points, sample, clearance, ceiling, 1.0)
+    ompl = ompl_lengths(s.world, s.points, sample, s.clearance, s.ceiling, 1.0)
     t_ompl = time.perf_counter() - t
     ompl_rows = [
         {"pair": [i, j], "ompl": length, "reference": rows[k]["reference"]}
         for k, ((i, j), length) in enumerate(zip(sample, ompl, strict=True))
     ]
-
-    # The paper's engine on the first few tasks of the same sample (seconds per pair).
-    paper_sub = sub_mission(mission, keep[:n_paper])
-    t = time.perf_counter()
-    paper_settings = settings.model_copy(update={"engine": "paper"})
-    paper = build_pairwise_paths(paper_sub, paper_settings, context=PlanContext(executor=ProcessPool(0)))
-    t_paper = time.perf_counter() - t
-    paper_rows: list[dict[str, Any]] = []
-    lookup = {(tuple(points[i]), tuple(points[j])): k for k, (i, j) in enumerate(blocked)}
-    ppts = np.array(paper_sub.node_positions())
-    for (c, i, j), line in paper.paths.items():
-        if c != cls or i >= j or len(line) <= 2:
-            continue
-        hit = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
-        if hit is not None:
-            i0, j0 = rows[hit]["pair"]
-            seeded = seeded_de_ewoa(world, product.paths[(cls, i0, j0)], clearance, ceiling, sub, settings, seed)
-            paper_rows.append(
-                {
-                    "pair": rows[hit]["pair"],
-                    "paper": path_length(line),
-                    "seeded": path_length(seeded) if seeded is not None else float("nan"),
-                    "reference": rows[hit]["reference"],
-                }
-            )
-    n_paper_blocked = sum(1 for (c, i, j), line in paper.paths.items() if c == cls and i < j and len(line) > 2)
+    paper, t_paper, paper_rows = _paper_rows(s, n_paper, product, blocked, rows, seed)
     return {
         "world": spec,
-        "tasks": len(keep),
+        "tasks": len(s.keep),
         "blocked_pairs": len(blocked),
         "all_pairs": len(iu),
         "product_seconds": t_product,
         "reference_seconds": t_ref,
         "paper_seconds": t_paper,
-        "paper_blocked_pairs": n_paper_blocked,
+        "paper_blocked_pairs": sum(1 for (c, i, j), ln in paper.paths.items() if c == s.cls and i < j and len(ln) > 2),
         "paper_forbidden": len([k for k in paper.reasons if k[1] < k[2]]),
         "ompl_seconds": t_ompl,
         "rows": rows,
         "paper_rows": paper_rows,
         "ompl_rows": ompl_rows,
     }
+
+
+def _paper_rows(
+    s: _Sample, n_paper: int, product: PairwisePaths, blocked: list[tuple[int, int]], rows: list[dict[str, Any]],
+    seed: int,
+) -> tuple[PairwisePaths, float, list[dict[str, Any]]]:
+    """The paper's engine on the first ``n_paper`` sampled tasks (and its seconds), and on each pair it shares
+    with the product's blocked pairs its length, the seeded DE + E-WOA's and the reference."""
+    paper_sub = sub_mission(s.mission, s.keep[:n_paper])
+    t = time.perf_counter()
+    paper_settings = s.settings.model_copy(update={"engine": "paper"})
+    paper = build_pairwise_paths(paper_sub, paper_settings, context=PlanContext(executor=ProcessPool(0)))
+    seconds = time.perf_counter() - t
+    out: list[dict[str, Any]] = []
+    lookup = {(tuple(s.points[i]), tuple(s.points[j])): k for k, (i, j) in enumerate(blocked)}
+    ppts = np.array(paper_sub.node_positions())
+    for (c, i, j), line in paper.paths.items():
+        if c != s.cls or i >= j or len(line) <= 2:
+            continue
+        hit = lookup.get((tuple(ppts[i]), tuple(ppts[j])))
+        if hit is None:
+            continue
+        i0, j0 = rows[hit]["pair"]
+        seeded = seeded_de_ewoa(s.world, product.paths[(s.cls, i0, j0)], s.clearance, s.ceiling, s.sub, s.settings,
+                                seed)
+        out.append({
+            "pair": rows[hit]["pair"],
+            "paper": path_length(line),
+            "seeded": path_length(seeded) if seeded is not None else float("nan"),
+            "reference": rows[hit]["reference"],
+        })
+    return paper, seconds, out
 
 
 def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -277,8 +298,36 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
     return {"roadmap": stats(ratio), "paper": stats(pr), "seeded": stats(sr), "ompl": stats(om), "ompl_tried": tried}
 
 
+def _ratio_rows(summary: dict[str, Any]) -> list[str]:
+    """One row per engine that ran: its length ratios to the reference."""
+    r, p, sd, o = summary["roadmap"], summary["paper"], summary["seeded"], summary["ompl"]
+    out: list[str] = []
+    if r["n"]:
+        out.append(
+            f"| roadmap (default) | {r['n']} | {r['median']:.4f} | {r['p90']:.4f} | {r['max']:.4f} "
+            "| median <= 1.01, p90 <= 1.03 |"
+        )
+    if sd["n"]:
+        out.append(
+            f"| roadmap path seeding a 50 x 50 DE+E-WOA on eq. 8 (same pairs as paper) | {sd['n']} "
+            f"| {sd['median']:.4f} | {sd['p90']:.4f} | {sd['max']:.4f} "
+            "| eq. 8 trades length for clearance and smoothness |"
+        )
+    if o["n"]:
+        out.append(
+            f"| cross-check: OMPL InformedRRT*, 1 s a pair ({o['n']} solved of {summary['ompl_tried']}) | {o['n']} "
+            f"| {o['median']:.4f} | {o['p90']:.4f} | {o['max']:.4f} | >= 1 if the reference is near-optimal "
+            f"(min {o['min']:.4f}) |"
+        )
+    if p["n"]:
+        out.append(
+            f"| paper (50 x 50 DE+E-WOA, random init) | {p['n']} | {p['median']:.4f} | {p['p90']:.4f} "
+            f"| {p['max']:.4f} | (paper: ~1.09) |"
+        )
+    return out
+
+
 def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
-    r, p = summary["roadmap"], summary["paper"]
     lines = [
         "# Stage 1: path length against a near-optimal reference",
         "",
@@ -293,30 +342,7 @@ def markdown(summary: dict[str, Any], results: list[dict[str, Any]], meta: dict[
         "| engine | pairs | median | p90 | max | target |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
-    if r["n"]:
-        lines.append(
-            f"| roadmap (default) | {r['n']} | {r['median']:.4f} | {r['p90']:.4f} | {r['max']:.4f} "
-            "| median <= 1.01, p90 <= 1.03 |"
-        )
-    sd = summary["seeded"]
-    if sd["n"]:
-        lines.append(
-            f"| roadmap path seeding a 50 x 50 DE+E-WOA on eq. 8 (same pairs as paper) | {sd['n']} "
-            f"| {sd['median']:.4f} | {sd['p90']:.4f} | {sd['max']:.4f} "
-            "| eq. 8 trades length for clearance and smoothness |"
-        )
-    o = summary["ompl"]
-    if o["n"]:
-        lines.append(
-            f"| cross-check: OMPL InformedRRT*, 1 s a pair ({o['n']} solved of {summary['ompl_tried']}) | {o['n']} "
-            f"| {o['median']:.4f} | {o['p90']:.4f} | {o['max']:.4f} | >= 1 if the reference is near-optimal "
-            f"(min {o['min']:.4f}) |"
-        )
-    if p["n"]:
-        lines.append(
-            f"| paper (50 x 50 DE+E-WOA, random init) | {p['n']} | {p['median']:.4f} | {p['p90']:.4f} "
-            f"| {p['max']:.4f} | (paper: ~1.09) |"
-        )
+    lines += _ratio_rows(summary)
     lines += [
         "",
         "| world | tasks sampled | blocked pairs / all | product s | reference s | paper engine s (blocked pairs) |",

@@ -247,7 +247,6 @@ def streams_phase(svc: Service, quick: bool) -> dict[str, Any]:
 
 def run(quick: bool, only: str | None = None, root: Path = ROOT) -> dict[str, Any]:
     secs = 3.0 if quick else 8.0
-    n_missions = 6 if quick else 20
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="service_load_") as tmpdir:
         svc = Service(Path(tmpdir), root)
@@ -265,51 +264,58 @@ def run(quick: bool, only: str | None = None, root: Path = ROOT) -> dict[str, An
             }
             results["baseline"] = {name: wrk(url, secs, 4) for name, url in reads.items()}
             results["baseline_1"] = wrk(reads["GET /v1/missions/{id}"], secs, 1)
-
-            # two plans in flight: keep the queue fed so both workers stay busy through the wrk run
-            feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(10 if quick else 40)]
-            deadline = time.monotonic() + 60
-            while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            before = svc.counts()
-            probes = _probes(svc.url, warm, 5.0 if quick else 20.0)
-            route = "/v1/missions/{mission_id}"
-            h0 = svc.server_histogram(route)
-            busy = {str(c): wrk(reads["GET /v1/missions/{id}"], secs, c) for c in (1, 4)}
-            h1 = svc.server_histogram(route)
-            after = svc.counts()
-            delta = {le: h1.get(le, 0.0) - h0.get(le, 0.0) for le in h1}
-            total = delta.get(float("inf"), 0.0)
-            results["two_plans"] = {
-                "planning_before": before["planning"], "planning_after": after["planning"], "by_connections": busy,
-                "probes": probes,
-                "server_side": {"requests": int(total),
-                                "within_ms": {f"{le * 1e3:g}": round(n / total, 4)
-                                              for le, n in sorted(delta.items()) if le != float("inf") and total}},
-            }
-            svc.wait_all(feed, 900)
-
-            # N missions at once
-            bodies = [_mission(seed, f"load-{seed}") for seed in range(1, n_missions + 1)]
-            t0 = time.perf_counter()
-            with ThreadPoolExecutor(max_workers=n_missions) as pool:
-                posted = list(pool.map(svc.post, bodies))
-            accept_ms = sorted(ms for _, ms in posted)
-            ids = [i for i, _ in posted]
-            under_load = {name: wrk(url, secs, 4) for name, url in reads.items()}
-            states = svc.wait_all(ids, 1800)
-            wall = time.perf_counter() - t0
-            done = sum(1 for s in states.values() if s == "done")
-            results["burst"] = {
-                "missions": n_missions, "done": done, "states": sorted(set(states.values())),
-                "wall_s": round(wall, 2), "missions_per_min": round(60 * done / wall, 2),
-                "accept_ms_p50": round(accept_ms[len(accept_ms) // 2], 1), "accept_ms_max": round(accept_ms[-1], 1),
-                "reads_under_load": under_load,
-            }
+            results["two_plans"] = _two_plans_phase(svc, warm, reads, secs, quick)
+            results["burst"] = _burst_phase(svc, reads, secs, 6 if quick else 20)
             results["streams"] = streams_phase(svc, quick)
         finally:
             svc.stop()
     return results
+
+
+def _two_plans_phase(svc: Service, warm: str, reads: dict[str, str], secs: float, quick: bool) -> dict[str, Any]:
+    """Reads while two plans are in flight: the queue kept fed so both workers stay busy through the wrk run."""
+    feed = [svc.post(_mission(200 + k, f"busy-{k}"))[0] for k in range(10 if quick else 40)]
+    deadline = time.monotonic() + 60
+    while svc.counts()["planning"] < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    before = svc.counts()
+    probes = _probes(svc.url, warm, 5.0 if quick else 20.0)
+    route = "/v1/missions/{mission_id}"
+    h0 = svc.server_histogram(route)
+    busy = {str(c): wrk(reads["GET /v1/missions/{id}"], secs, c) for c in (1, 4)}
+    h1 = svc.server_histogram(route)
+    after = svc.counts()
+    delta = {le: h1.get(le, 0.0) - h0.get(le, 0.0) for le in h1}
+    total = delta.get(float("inf"), 0.0)
+    out = {
+        "planning_before": before["planning"], "planning_after": after["planning"], "by_connections": busy,
+        "probes": probes,
+        "server_side": {"requests": int(total),
+                        "within_ms": {f"{le * 1e3:g}": round(n / total, 4)
+                                      for le, n in sorted(delta.items()) if le != float("inf") and total}},
+    }
+    svc.wait_all(feed, 900)
+    return out
+
+
+def _burst_phase(svc: Service, reads: dict[str, str], secs: float, n_missions: int) -> dict[str, Any]:
+    """``n_missions`` missions posted at once, reads while they plan, and how long until all are planned."""
+    bodies = [_mission(seed, f"load-{seed}") for seed in range(1, n_missions + 1)]
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=n_missions) as pool:
+        posted = list(pool.map(svc.post, bodies))
+    accept_ms = sorted(ms for _, ms in posted)
+    ids = [i for i, _ in posted]
+    under_load = {name: wrk(url, secs, 4) for name, url in reads.items()}
+    states = svc.wait_all(ids, 1800)
+    wall = time.perf_counter() - t0
+    done = sum(1 for s in states.values() if s == "done")
+    return {
+        "missions": n_missions, "done": done, "states": sorted(set(states.values())),
+        "wall_s": round(wall, 2), "missions_per_min": round(60 * done / wall, 2),
+        "accept_ms_p50": round(accept_ms[len(accept_ms) // 2], 1), "accept_ms_max": round(accept_ms[-1], 1),
+        "reads_under_load": under_load,
+    }
 
 
 def _row(name: str, r: dict[str, float], base: dict[str, float] | None = None) -> str:
@@ -347,42 +353,35 @@ def streams_report(st: dict[str, Any]) -> list[str]:
     ]
 
 
+_HEAD = "| endpoint | req/s | p50 ms | p90 ms | p99 ms | p99 vs idle | non-2xx |\n|---|---|---|---|---|---|---|"
+
+
 def report(results: dict[str, Any], quick: bool, command: str) -> str:
-    if "baseline" not in results:
-        return "\n".join([
-            "# Service load: event streams",
-            "",
-            f"- command: `{command}`" + (" (quick)" if quick else ""),
-            f"- machine: {machine()}",
-            f"- date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
-            "",
-            *streams_report(results["streams"]),
-        ])
-    base = results["baseline"]
-    head = "| endpoint | req/s | p50 ms | p90 ms | p99 ms | p99 vs idle | non-2xx |\n|---|---|---|---|---|---|---|"
-    two = results["two_plans"]
-    burst = results["burst"]
-    probes = two["probes"]
-    target = probes["status"]["p99_ms"]
-    server_ok = two["server_side"]["within_ms"].get("50", 0) >= 0.99
-    lines = [
-        "# Service load (wrk)",
-        "",
+    header = [
         f"- command: `{command}`" + (" (quick)" if quick else ""),
         f"- machine: {machine()}",
         f"- date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
+    ]
+    if "baseline" not in results:
+        return "\n".join(["# Service load: event streams", "", *header, "", *streams_report(results["streams"])])
+    base = results["baseline"]
+    two = results["two_plans"]
+    lines = [
+        "# Service load (wrk)",
+        "",
+        *header,
         "- service: `gcs serve` in its own process, SQLite, 2 planning worker processes, real pipeline, "
         "`demo` missions; wrk on loopback, 2 threads, bounded runs",
         "",
         "## Idle baseline (4 connections)",
         "",
-        head,
+        _HEAD,
         *(_row(k, v) for k, v in base.items()),
         "",
         f"## GET /v1/missions/{{id}} while two plans run (planning jobs: {two['planning_before']} before, "
         f"{two['planning_after']} after)",
         "",
-        head.replace("endpoint", "connections"),
+        _HEAD.replace("endpoint", "connections"),
         _row("1 (idle baseline)", results["baseline_1"]),
         *(_row(c, v, results["baseline_1"] if c == "1" else base["GET /v1/missions/{id}"])
           for c, v in two["by_connections"].items()),
@@ -391,6 +390,19 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
         "(thousands of requests a second): every pause of the machine is counted once per request wrk would "
         "have sent during it. The polling client below is the target's client.",
         "",
+        *_probes_report(two),
+        *_burst_report(results["burst"], base),
+        *streams_report(results["streams"]),
+    ]
+    return "\n".join(lines)
+
+
+def _probes_report(two: dict[str, Any]) -> list[str]:
+    """The polling client's latencies while two plans run, the machine's stalls, and the target's verdict."""
+    probes = two["probes"]
+    target = probes["status"]["p99_ms"]
+    server_ok = two["server_side"]["within_ms"].get("50", 0) >= 0.99
+    return [
         f"### One client polling at {PROBE_HZ:g} Hz ({probes['status']['requests']} requests, latency from the "
         "intended send time; `bench/latency_probe.py`)",
         "",
@@ -415,6 +427,11 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
                     if float(k) in (5, 10, 25, 50, 100))
         + f" — p99 under 50 ms server-side: **{'yes' if server_ok else 'no'}**.",
         "",
+    ]
+
+
+def _burst_report(burst: dict[str, Any], base: dict[str, Any]) -> list[str]:
+    return [
         f"## {burst['missions']} missions posted at once",
         "",
         f"- finished: {burst['done']} / {burst['missions']} done (states seen: {', '.join(burst['states'])})",
@@ -424,12 +441,10 @@ def report(results: dict[str, Any], quick: bool, command: str) -> str:
         "",
         "Read endpoints while the missions were queued and planning (4 connections):",
         "",
-        head,
+        _HEAD,
         *(_row(k, v, base[k]) for k, v in burst["reads_under_load"].items()),
         "",
-        *streams_report(results["streams"]),
     ]
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,10 +32,12 @@ import numpy as np
 from bench.common import machine
 from gcs.pathdb import SqlitePathStore
 from planner.context import PlanContext
+from planner.model import Mission
 from planner.parallel import ProcessPool
 from planner.paths.cost import PathCost
 from planner.paths.matrix import build_pairwise_paths, geometry_classes
 from planner.paths.metaheuristics import optimise
+from planner.paths.types import PairwisePaths
 from planner.scenarios import generate
 from planner.settings import PathSettings
 from planner.world import World
@@ -73,16 +75,7 @@ def build(preset: str, seed: int) -> dict[str, Any]:
         t_warm = time.perf_counter() - t
         same = warm.instance.cost == cold.instance.cost
         stored = len(store)
-    world = World.from_mission(mission)
-    classes = {c.name: c for c in geometry_classes(mission)}
-    t = time.perf_counter()
-    n_ok = n_all = 0
-    for name, gc in classes.items():
-        lines = [p for (c, i, j), p in cold.paths.items() if c == name and i < j]
-        certs = certify_many(world, lines, gc.margin, gc.ceiling, exact=False)
-        n_ok += sum(c.ok for c in certs)
-        n_all += len(certs)
-    t_cert = time.perf_counter() - t
+    n_classes, n_ok, n_all, t_cert = _recertified(mission, cold)
     n = len(mission.tasks) + 1
     straight = sum(1 for (c, i, j), p in cold.paths.items() if i < j and len(p) == 2)
     return {
@@ -91,7 +84,7 @@ def build(preset: str, seed: int) -> dict[str, Any]:
         "nodes": n,
         "uavs": len(mission.fleet),
         "ordered_pairs": n * (n - 1),
-        "geometry_classes": len(classes),
+        "geometry_classes": n_classes,
         "distinct_paths": n_all,
         "straight_paths": straight,
         "forbidden_ordered": len(cold.reasons),
@@ -108,6 +101,20 @@ def build(preset: str, seed: int) -> dict[str, Any]:
         "mission": mission,
         "pairwise": cold,
     }
+
+
+def _recertified(mission: Mission, cold: PairwisePaths) -> tuple[int, int, int, float]:
+    """Every distinct path certified again on a fresh world: geometry classes, paths passing, paths, seconds."""
+    world = World.from_mission(mission)
+    classes = {c.name: c for c in geometry_classes(mission)}
+    t = time.perf_counter()
+    n_ok = n_all = 0
+    for name, gc in classes.items():
+        lines = [p for (c, i, j), p in cold.paths.items() if c == name and i < j]
+        certs = certify_many(world, lines, gc.margin, gc.ceiling, exact=False)
+        n_ok += sum(c.ok for c in certs)
+        n_all += len(certs)
+    return len(classes), n_ok, n_all, time.perf_counter() - t
 
 
 def paper_sample(mission_result: dict[str, Any], pairs: int, seed: int) -> dict[str, Any]:
@@ -156,6 +163,12 @@ def paper_sample(mission_result: dict[str, Any], pairs: int, seed: int) -> dict[
 
 
 def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    return "\n".join([*_times_table(rows, meta), *_paths_table(rows), *_cpu_table(rows), *_targets(rows),
+                      *_paper_table(rows)]) + "\n"
+
+
+def _times_table(rows: list[dict[str, Any]], meta: dict[str, Any]) -> list[str]:
+    """The header and the build times with their split."""
     out = [
         "# Stage 1: matrix build time",
         "",
@@ -180,7 +193,12 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             f"| {s['travel_time_workers']:.1f} | {s['parallel_wall']:.1f} | {s['travel_time']:.2f} "
             f"| {s['store_read']:.2f} | {s['store_write']:.2f} |"
         )
-    out += [
+    return out
+
+
+def _paths_table(rows: list[dict[str, Any]]) -> list[str]:
+    """How many distinct paths, straight and certified, and whether warm gave the cold result."""
+    out = [
         "",
         "| preset | distinct paths (class x unordered pair) | straight | certified | rate | forbidden (ordered) "
         "| warm = cold |",
@@ -192,7 +210,12 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             f"| {r['preset']} | {r['distinct_paths']} | {r['straight_paths']} | {r['certified']} | {rate:.2f} % "
             f"| {r['forbidden_ordered']} | {r['warm_identical']} |"
         )
-    out += [
+    return out
+
+
+def _cpu_table(rows: list[dict[str, Any]]) -> list[str]:
+    """CPU seconds of the cold build, main process and workers."""
+    out = [
         "",
         "CPU seconds of the cold build, to separate the method's cost from the machine's load: main process",
         "(serial) and pool workers (parallel); on an otherwise idle 2-core machine the wall time would be",
@@ -206,15 +229,25 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             f"| {r['preset']} | {r['main_cpu']:.1f} | {r['worker_cpu']:.1f} "
             f"| {r['main_cpu'] + r['worker_cpu'] / 2:.1f} | {r['cold_seconds']:.1f} |"
         )
+    return out
+
+
+def _targets(rows: list[dict[str, Any]]) -> list[str]:
+    """The verdict on the targets (paper-240-24), when that preset ran."""
     big = next((r for r in rows if r["preset"] == "paper-240-24"), None)
-    if big is not None:
-        out += [
-            "",
-            f"Targets (paper-240-24): cold <= {TARGET_COLD:.0f} s: **{big['cold_seconds']:.1f} s "
-            f"({'met' if big['cold_seconds'] <= TARGET_COLD else 'NOT met'})**; warm <= {TARGET_WARM:.0f} s: "
-            f"**{big['warm_seconds']:.2f} s ({'met' if big['warm_seconds'] <= TARGET_WARM else 'NOT met'})**.",
-        ]
-    out += [
+    if big is None:
+        return []
+    return [
+        "",
+        f"Targets (paper-240-24): cold <= {TARGET_COLD:.0f} s: **{big['cold_seconds']:.1f} s "
+        f"({'met' if big['cold_seconds'] <= TARGET_COLD else 'NOT met'})**; warm <= {TARGET_WARM:.0f} s: "
+        f"**{big['warm_seconds']:.2f} s ({'met' if big['warm_seconds'] <= TARGET_WARM else 'NOT met'})**.",
+    ]
+
+
+def _paper_table(rows: list[dict[str, Any]]) -> list[str]:
+    """The paper's approach timed on a sample of pairs."""
+    out = [
         "",
         "The paper's approach (one random-init 50 x 50 DE + E-WOA run per pair), timed on a sample:",
         "",
@@ -230,7 +263,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                 f"| {p['paper_as_stated_seconds'] / 3600:.1f} h | {p['shared_geometry_seconds'] / 3600:.1f} h "
                 f"| {p['ratio_as_stated']:.0f}x / {p['ratio_shared']:.0f}x |"
             )
-    return "\n".join(out) + "\n"
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,13 +21,66 @@ import resource
 import sys
 import time
 import tracemalloc
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from planner.model import FleetInstance, Mission
 
 
 def _hwm_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _straight_times(mission: Mission, pos: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """Straight-line travel times (K, N+1, N+1), one matrix per kind of UAV, and each UAV's kind."""
+    from planner.paths.matrix import motion_key
+
+    keys = [motion_key(u) for u in mission.fleet]
+    kinds = list(dict.fromkeys(keys))
+    kind = np.array([kinds.index(k) for k in keys], dtype=np.intp)
+    first = [keys.index(k) for k in kinds]
+    horiz = np.linalg.norm(pos[None, :, :2] - pos[:, None, :2], axis=2)
+    dz = pos[None, :, 2] - pos[:, None, 2]
+    times = np.stack([
+        horiz / u.max_speed + np.where(dz > 0, dz / u.max_climb_rate, -dz / u.max_descent_rate)
+        for u in (mission.fleet[f] for f in first)
+    ])
+    return times, kind
+
+
+def _instance(
+    mission: Mission, pos: NDArray[np.float64], times: NDArray[np.float64], kind: NDArray[np.intp], layout: str
+) -> FleetInstance:
+    """Stage 2's instance with its cost as one dense matrix per UAV (nested lists, before issue 17) or shared."""
+    from planner.model import FleetInstance
+    from planner.paths.travel import SharedTravelTimes
+
+    if layout == "per-uav":  # what build_pairwise_paths handed stage 2 before issue 17
+        dense = times[kind]
+        cost: Any = dense.tolist()
+        del dense
+    else:
+        cost = cast(Any, SharedTravelTimes(times, kind))
+    return FleetInstance.model_construct(
+        n_tasks=len(mission.tasks), n_uavs=len(mission.fleet), beta=mission.objective.beta,
+        service_time=[0.0, *(t.service_time for t in mission.tasks)], budget=[u.endurance for u in mission.fleet],
+        cost=cost, nodes=mission.node_ids(), uavs=[u.id for u in mission.fleet],
+        positions=[tuple(p) for p in pos.tolist()], reasons=None,
+    )
+
+
+def _print_trace() -> None:
+    """What tracemalloc holds now, the top 8 lines, and stop tracing."""
+    cur, _ = tracemalloc.get_traced_memory()
+    print(f"tracemalloc: {cur / 2**20:.0f} MB traced with the instance and stage 2's arrays built; top 8:")
+    for stat in tracemalloc.take_snapshot().statistics("lineno")[:8]:
+        frame = stat.traceback[0]
+        print(f"  {stat.size / 2**20:8.1f} MB  {stat.count:>9} blocks  {frame.filename.split('/work/')[-1]}:"
+              f"{frame.lineno}", flush=True)
+    tracemalloc.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,52 +93,23 @@ def main(argv: list[str] | None = None) -> int:
 
     from planner.fleet import solve_routes
     from planner.fleet.search import default_time_limit
-    from planner.model import FleetInstance
-    from planner.paths.matrix import motion_key
-    from planner.paths.travel import SharedTravelTimes
     from planner.pipeline import STAGE2_SHARE
     from planner.scenarios import generate
 
     mission = generate(args.preset, args.seed)
     pos = np.asarray(mission.node_positions(), dtype=np.float64)
     n = len(pos)
-    keys = [motion_key(u) for u in mission.fleet]
-    kinds = list(dict.fromkeys(keys))
-    kind = np.array([kinds.index(k) for k in keys], dtype=np.intp)
-    first = [keys.index(k) for k in kinds]
-    horiz = np.linalg.norm(pos[None, :, :2] - pos[:, None, :2], axis=2)
-    dz = pos[None, :, 2] - pos[:, None, 2]
-    times = np.stack([
-        horiz / u.max_speed + np.where(dz > 0, dz / u.max_climb_rate, -dz / u.max_descent_rate)
-        for u in (mission.fleet[f] for f in first)
-    ])
+    times, kind = _straight_times(mission, pos)
     base = _hwm_mb()
     if args.trace:
         tracemalloc.start(4)
     t0 = time.perf_counter()
-    if args.layout == "per-uav":  # what build_pairwise_paths handed stage 2 before issue 17
-        dense = times[kind]
-        cost: Any = dense.tolist()
-        del dense
-    else:
-        cost = cast(Any, SharedTravelTimes(times, kind))
-    instance = FleetInstance.model_construct(
-        n_tasks=len(mission.tasks), n_uavs=len(mission.fleet), beta=mission.objective.beta,
-        service_time=[0.0, *(t.service_time for t in mission.tasks)], budget=[u.endurance for u in mission.fleet],
-        cost=cost, nodes=mission.node_ids(), uavs=[u.id for u in mission.fleet],
-        positions=[tuple(p) for p in pos.tolist()], reasons=None,
-    )
+    instance = _instance(mission, pos, times, kind, args.layout)
     from planner.fleet.instance import to_arrays
 
     fa = to_arrays(instance)  # stage 2's arrays, as solve_routes builds them first
     if args.trace:  # the search itself is traced far too slowly; the memory is in the arrays
-        cur, _ = tracemalloc.get_traced_memory()
-        print(f"tracemalloc: {cur / 2**20:.0f} MB traced with the instance and stage 2's arrays built; top 8:")
-        for stat in tracemalloc.take_snapshot().statistics("lineno")[:8]:
-            frame = stat.traceback[0]
-            print(f"  {stat.size / 2**20:8.1f} MB  {stat.count:>9} blocks  {frame.filename.split('/work/')[-1]}:"
-                  f"{frame.lineno}", flush=True)
-        tracemalloc.stop()
+        _print_trace()
     del fa
     built = _hwm_mb()
     t1 = time.perf_counter()
@@ -93,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
                           time_limit=STAGE2_SHARE * default_time_limit(instance.n_tasks))
     t2 = time.perf_counter()
     out = {"preset": args.preset, "layout": args.layout, "n_nodes": n, "n_uavs": len(mission.fleet),
-           "kinds": len(kinds), "peak_rss_mb_before_instance": round(base, 1),
+           "kinds": len(times), "peak_rss_mb_before_instance": round(base, 1),
            "peak_rss_mb_after_instance": round(built, 1), "peak_rss_mb_after_stage2": round(_hwm_mb(), 1),
            "build_s": round(t1 - t0, 2), "stage2_s": round(t2 - t1, 2), "F": routes.objective.F}
     print(json.dumps(out), flush=True)

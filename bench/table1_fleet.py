@@ -175,12 +175,26 @@ def targets(summary: dict[tuple[str, str], dict[str, Any]], presets: list[str]) 
     return checks
 
 
+_METHODS = [*PAPER_METHODS, "default", "ortools-same", "ortools-long"]
+
+
 def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
     rows = result["rows"]
     presets = list(dict.fromkeys(r["preset"] for r in rows))
     summary = summarise(rows)
+    lines = [*_method_table(result, meta, summary, presets), *_paper_full_table(summary, presets)]
+    lines += ["", "Targets of issue 4:", "", "| target | met | figures |", "| --- | --- | --- |"]
+    lines += [f"| {name} | {'yes' if ok else 'NO'} | {figures} |" for name, ok, figures in targets(summary, presets)]
+    return "\n".join([*lines, *_per_instance_table(rows, presets)]) + "\n"
+
+
+def _method_table(result: dict[str, Any], meta: dict[str, Any], summary: dict[tuple[str, str], Any],
+                  presets: list[str]) -> list[str]:
+    """The header and Table 1: every method's mean figures per instance."""
+    rows = result["rows"]
     sources = sorted({r["source"] for r in rows})
     n_seeds = len({r["seed"] for r in rows})
+    methods = _METHODS
     lines = [
         "# Stage 2: fleet planning (paper Table 1) with OR-Tools",
         "",
@@ -200,7 +214,6 @@ def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
         "| runtime wall | runtime CPU |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    methods = [*PAPER_METHODS, "default", "ortools-same", "ortools-long"]
     for p in presets:
         for m in methods:
             c = summary.get((p, m))
@@ -214,7 +227,12 @@ def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
                 f"{_ms(c['imbalance_cv'], '.3f')} | {statistics.mean(c['gap']):+.2%} | {sum(c['unassigned'])} | "
                 f"{c['wall_median']:.3f} | {c['cpu_median']:.3f} |"
             )
-    lines += [
+    return lines
+
+
+def _paper_full_table(summary: dict[tuple[str, str], Any], presets: list[str]) -> list[str]:
+    """Paper-full's change against partition-only, ours beside the paper's."""
+    lines = [
         "",
         "Paper-full against partition-only (ours and the paper's):",
         "",
@@ -229,10 +247,13 @@ def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
             f"{statistics.mean(pf['F']) / statistics.mean(po['F']) - 1:+.1%} | "
             f"{pm1 / pm0 - 1:+.1%} | {pf1 / pf0 - 1:+.1%} |"
         )
-    lines += ["", "Targets of issue 4:", "", "| target | met | figures |", "| --- | --- | --- |"]
-    for name, ok, figures in targets(summary, presets):
-        lines.append(f"| {name} | {'yes' if ok else 'NO'} | {figures} |")
-    lines += [
+    return lines
+
+
+def _per_instance_table(rows: list[dict[str, Any]], presets: list[str]) -> list[str]:
+    """F of every method on every instance."""
+    methods = _METHODS
+    lines = [
         "",
         "Per instance F (every method):",
         "",
@@ -243,7 +264,7 @@ def markdown(result: dict[str, Any], meta: dict[str, Any]) -> str:
         for s in sorted({r["seed"] for r in rows if r["preset"] == p}):
             by = {r["method"]: r["F"] for r in rows if r["preset"] == p and r["seed"] == s}
             lines.append(f"| {p} | {s} | " + " | ".join(f"{by[m]:.1f}" for m in methods if m in by) + " |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,6 +41,7 @@ from planner.smoothing import METHODS
 from planner.smoothing.metrics import estimated_max_curvature
 from planner.smoothing.stage import smooth_uav
 from planner.smoothing.trajectory import TimedRoute
+from planner.smoothing.types import SmoothedLeg
 from planner.world.world import World
 
 OUT = Path("docs/bench")
@@ -131,11 +132,27 @@ def limit_violations(route: TimedRoute, uav: UAV) -> int:
     return bad
 
 
+def _leg_checks(mission: Mission, world: World, uav: UAV, legs: list[SmoothedLeg]) -> tuple[list[float], int, int, int]:
+    """Each leg's exact minimum clearance over 20,000 samples, and how many legs keep the margin in the region,
+    exceed the UAV's curvature limit, and fell back to another method."""
+    clear: list[float] = []
+    certified = 0
+    for leg in legs:
+        pts = leg.curve.at_s(np.linspace(0.0, leg.curve.length, 20000))
+        c = float(world.clearance(pts).min())
+        inside = bool(np.all(pts[:, 2] <= mission.ceiling_of(uav) + 1e-9) and np.all(pts[:, 2] >= -1e-9))
+        certified += int(c >= mission.safety_margin and inside)
+        clear.append(c)
+    over_limit = sum(int(leg.max_curvature > uav.max_curvature * (1 + 1e-9)) for leg in legs)
+    fallbacks = sum(int(leg.fallback is not None) for leg in legs)
+    return clear, certified, over_limit, fallbacks
+
+
 def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Routes, method: str,
              settings: PlannerSettings) -> dict[str, Any]:
     s = settings.smoothing.model_copy(update={"method": method})
     lengths, kappas, times, straight, clear, scale_times = [], [], [], [], [], []
-    legs_total = certified = over_limit = fallbacks = violations = 0
+    certified = over_limit = fallbacks = violations = 0
     leg_lengths: list[float] = []
     nodes = np.asarray(mission.node_positions())
     for u, route in enumerate(routes.routes):
@@ -154,20 +171,14 @@ def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Ro
         straight.append(length / direct)
         kappas.append(max(estimated_max_curvature(leg.curve) for leg in legs))
         leg_lengths += [leg.length for leg in legs]
-        for leg in legs:
-            legs_total += 1
-            pts = leg.curve.at_s(np.linspace(0.0, leg.curve.length, 20000))
-            c = float(world.clearance(pts).min())
-            inside = bool(np.all(pts[:, 2] <= mission.ceiling_of(uav) + 1e-9) and np.all(pts[:, 2] >= -1e-9))
-            certified += int(c >= mission.safety_margin and inside)
-            clear.append(c)
-            over_limit += int(leg.max_curvature > uav.max_curvature * (1 + 1e-9))
-            fallbacks += int(leg.fallback is not None)
+        leg_clear, leg_certified, leg_over, leg_fallbacks = _leg_checks(mission, world, uav, legs)
+        clear += leg_clear
+        certified, over_limit, fallbacks = certified + leg_certified, over_limit + leg_over, fallbacks + leg_fallbacks
         violations += limit_violations(timed, uav)
     return {
         "method": method,
         "routes": len(lengths),
-        "legs": legs_total,
+        "legs": len(leg_lengths),
         "length_m": statistics.fmean(lengths),
         "max_curvature": statistics.fmean(kappas),
         "max_curvature_worst": max(kappas),
@@ -176,7 +187,7 @@ def evaluate(mission: Mission, world: World, pairwise: PairwisePaths, routes: Ro
         "time_scaling_s_per_route": statistics.fmean(scale_times),
         "straightness": statistics.fmean(straight),
         "min_clearance_m": min(clear),
-        "certified_pct": 100.0 * certified / legs_total,
+        "certified_pct": 100.0 * certified / len(leg_lengths),
         "legs_over_curvature_limit": over_limit,
         "fallbacks": fallbacks,
         "limit_violations": violations,
