@@ -27,7 +27,7 @@ from planner.context import PlanContext
 from planner.fleet import evaluate_routes, solve_routes
 from planner.fleet.embedding import horizontal_positions
 from planner.fleet.feasibility import feasibility_mask
-from planner.fleet.instance import to_arrays
+from planner.fleet.instance import FleetArrays, to_arrays
 from planner.fleet.routing import improve
 from planner.fleet.search import default_time_limit, ruin_and_recreate, work_budget
 from planner.fleet.solution import Solution, insert_unassigned, repair_budgets
@@ -47,14 +47,15 @@ from planner.paths.pathdb import MemoryPathStore, PathStore
 from planner.paths.travel import FleetProblem, SharedTravelTimes
 from planner.paths.types import PairwisePaths
 from planner.pipeline import contract_leg
-from planner.settings import PlannerSettings, merged
+from planner.settings import PlannerSettings, SmoothingSettings, merged
+from planner.smoothing.batch import LegCache, leg_key, smooth_all
 from planner.smoothing.curve import Curve
 from planner.smoothing.deconflict import _Airspace, _samples, separation
-from planner.smoothing.leg import leg_problem, smooth_legs
+from planner.smoothing.leg import leg_problem
 from planner.smoothing.stage import flown_through_stops, fly_through_tangents
 from planner.smoothing.timescale import time_scale
 from planner.smoothing.trajectory import TimedRoute
-from planner.smoothing.types import SmoothedLeg
+from planner.smoothing.types import LegProblem, SmoothedLeg
 from planner.world import World, certify, certify_many
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +81,12 @@ class VehicleState:
     served: frozenset[str]  # task ids already served
     remaining: tuple[str, ...]  # its remaining planned task ids, in order
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # where on its own plan's clock it is (None: at ``time``): a vehicle behind its plan (mission mode) flies
+    # the rest of its plan from there, so an unchanged vehicle's remaining trajectory is shifted by time - plan_time
+    plan_time: float | None = None
+    # seconds it holds where it is before it goes on (mission mode: the GCS releases the fleet so that every
+    # unchanged vehicle is as late on its plan as the latest one); its remaining trajectory starts that much later
+    hold: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -104,6 +111,9 @@ class ReplanOptions:
 
     change_cost: float = 30.0
     time_limit: float | None = None
+    timing_tolerance: float = 0.0
+    """Seconds either way a flight may run off its re-planned clock (mission mode): each changed flight keeps
+    the separation from every other flight's positions over that window, not only at the same instant."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -233,7 +243,8 @@ class _Problem:
     brakes: dict[str, _Brake]  # the candidates that are moving: where and when they come to rest
     warm: list[list[int]]  # per candidate: [0, remaining..., 0] in pool nodes
     sub: Mission  # depot, pool tasks, then one pseudo task per candidate start not at a node
-    legs: dict[_LegKey, SmoothedLeg]  # every leg smoothed so far, by its smoothing problem (_flown_legs)
+    legs: LegCache  # every leg smoothed so far (the plan's own legs first, ``_flown_legs``)
+    shift: dict[str, float]  # per vehicle with a ``plan_time``: seconds it will be behind its plan (with its hold)
     unplaceable: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -277,7 +288,7 @@ def replan(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     world = World.from_mission(mission)
-    prob = _problem(mission, plan, states, dropped, world, s.smoothing.sample_dt)
+    prob = _problem(mission, plan, states, dropped, world, s.smoothing)
     if not prob.candidates or not prob.pool:
         return _finish(plan, prob, {}, [], {}, timings, t0, None, None)
     t = time.perf_counter()
@@ -334,7 +345,7 @@ class _Rounds:
     def _deconflict(self, smoothed: Mapping[int, _Smoothed | None], budget: list[float]) -> _Schedule:
         t = time.perf_counter()
         out = _deconflict(self.plan, self.prob, smoothed, self.s.smoothing.min_separation,
-                          self.s.smoothing.sample_dt, budget)
+                          self.s.smoothing.sample_dt, budget, self.opts.timing_tolerance)
         self.timings["deconfliction"] = self.timings.get("deconfliction", 0.0) + time.perf_counter() - t
         return out
 
@@ -365,7 +376,7 @@ def _route_and_smooth(
 
 
 def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str], world: World,
-             dt: float) -> _Problem:
+             settings: SmoothingSettings) -> _Problem:
     """Who can still fly, which tasks are left, and each candidate's start node and warm route."""
     fleet = {u.id: u for u in mission.fleet}
     unknown = sorted((set(states) | set(dropped)) - set(fleet))
@@ -399,12 +410,14 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     brakes: dict[str, _Brake] = {}
     extra: list[Task] = []
     for uid in candidates:
-        start_node[uid] = _start(mission, states[uid], fleet[uid], world, dt, pool, uid, airborne, brakes, extra)
+        start_node[uid] = _start(mission, states[uid], fleet[uid], world, settings.sample_dt, pool, uid, airborne,
+                                 brakes, extra)
     warm = [[0, *(index[x] for x in states[uid].remaining if x in index), 0] for uid in candidates]
     sub = mission.model_copy(update={"tasks": [tasks[x] for x in pool] + extra,
                                      "fleet": [fleet[uid] for uid in candidates]})
     out = _Problem(mission, now, pool, candidates, set(dropped), {uid: states[uid] for uid in candidates},
-                   start_node, airborne, brakes, warm, sub, _flown_legs(mission, plan))
+                   start_node, airborne, brakes, warm, sub, _flown_legs(mission, plan, world, settings),
+                   {uid: st.time - st.plan_time + st.hold for uid, st in states.items() if st.plan_time is not None})
     if not candidates:
         for x in pool:
             out.unplaceable[x] = "no vehicle is still flying that could take it"
@@ -506,7 +519,9 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
     n1 = len(prob.pool) + 1
     index = {x: i + 1 for i, x in enumerate(prob.pool)}
     nxt = next((index[x] for x in st.remaining if x in index), 0)
-    lead = _lead(up, prob.origin(uid), prob.now + prob.lead_time(uid), nxt, prob)
+    st0 = prob.states[uid]
+    behind = st0.time - st0.plan_time if st0.plan_time is not None else 0.0
+    lead = _lead(up, prob.origin(uid), prob.now + prob.lead_time(uid) - behind, nxt, prob)
     if lead is None:
         return None
     uav = prob.sub.fleet[c]
@@ -629,29 +644,11 @@ def _allocate(instance: FleetProblem, prob: _Problem, frozen: Mapping[int, str],
     warm_routes = [[local[x] for x in prob.warm[c]] for c in free]
     fa = to_arrays(sub)
     mask = feasibility_mask(fa)
-    beta = fa.beta
-    kept = {x for r in warm_routes for x in r[1:-1]}
-    warm = Solution.from_routes(fa, warm_routes)
-    warm.unassigned = {x: ORPHANED for x in fa.tasks if x not in kept}
-    insert_unassigned(fa, warm, beta, mask)
-    for k, r in enumerate(warm.routes):
-        if r != warm_routes[k]:
-            warm.set_route(fa, k, improve(fa.arc[k], r))
-    repair_budgets(fa, warm, beta, mask)
-    options = [warm]
-    if fa.n_tasks > 1:
-        rng = np.random.default_rng(s.seed)
-        y = horizontal_positions(sub, fa)
-        iterations = work_budget(fa, limit).search_iterations
-        options.append(ruin_and_recreate(fa, warm, y, mask, rng, iterations, lambda *_: None))
-        cold = solve_routes(sub, "paper-full", s.fleet, seed=s.seed)  # from scratch (no search: cheap)
-        cold_sol = Solution.from_routes(fa, cold.routes)
-        cold_sol.unassigned = {int(u.task): u.reason for u in cold.unassigned}
-        options.append(cold_sol)
+    options = _allocations(sub, fa, mask, warm_routes, s, limit)
 
     def key(sol: Solution) -> tuple[int, float]:
         changed = sum(r != w for r, w in zip(sol.routes, warm_routes, strict=True))
-        return len(sol.unassigned), sol.objective(beta) + opts.change_cost * changed
+        return len(sol.unassigned), sol.objective(fa.beta) + opts.change_cost * changed
 
     best = min(options, key=key)
     for k, c in enumerate(free):
@@ -662,6 +659,37 @@ def _allocate(instance: FleetProblem, prob: _Problem, frozen: Mapping[int, str],
             lost[nodes[x]] = ("no vehicle still flying can serve it within its endurance left (its cheapest "
                               "sortie from a vehicle's position to it and home is longer)")
     return routes, lost
+
+
+def _allocations(sub: FleetProblem, fa: FleetArrays, mask: NDArray[np.bool_], warm_routes: list[list[int]],
+                 s: PlannerSettings, limit: float) -> list[Solution]:
+    """The candidate allocations of ``_allocate``: the warm start repaired, it searched, stage 2 from scratch."""
+    warm = _warm_start(fa, mask, warm_routes)
+    options = [warm]
+    if fa.n_tasks > 1:
+        rng = np.random.default_rng(s.seed)
+        y = horizontal_positions(sub, fa)
+        iterations = work_budget(fa, limit).search_iterations
+        options.append(ruin_and_recreate(fa, warm, y, mask, rng, iterations, lambda *_: None))
+        cold = solve_routes(sub, "paper-full", s.fleet, seed=s.seed)  # from scratch (no search: cheap)
+        cold_sol = Solution.from_routes(fa, cold.routes)
+        cold_sol.unassigned = {int(u.task): u.reason for u in cold.unassigned}
+        options.append(cold_sol)
+    return options
+
+
+def _warm_start(fa: FleetArrays, mask: NDArray[np.bool_], warm_routes: list[list[int]]) -> Solution:
+    """Every candidate's remaining route, the orphaned tasks inserted where F grows least, touched routes
+    improved by the directed local search, budgets repaired."""
+    kept = {x for r in warm_routes for x in r[1:-1]}
+    warm = Solution.from_routes(fa, warm_routes)
+    warm.unassigned = {x: ORPHANED for x in fa.tasks if x not in kept}
+    insert_unassigned(fa, warm, fa.beta, mask)
+    for k, r in enumerate(warm.routes):
+        if r != warm_routes[k]:
+            warm.set_route(fa, k, improve(fa.arc[k], r))
+    repair_budgets(fa, warm, fa.beta, mask)
+    return warm
 
 
 ORPHANED = "no vehicle still flying can add it to its route within its endurance left"
@@ -712,37 +740,28 @@ def _smooth(prob: _Problem, stage1: _Stage1, instance: FleetProblem, world: Worl
     return _Smoothed(legs, timed, pre_hold, flown, names, leg_times)
 
 
-_LegKey = tuple[bytes, bytes, bytes, float, float]
-
-
-def _leg_key(raw: FloatArray, start: FloatArray | None, end: FloatArray | None, uav: UAV, ceiling: float) -> _LegKey:
-    """What a leg's smoothing problem is made of: its raw path, its end tangents, the UAV's limits."""
-    none = b""
-    return (np.ascontiguousarray(raw).tobytes(), none if start is None else start.tobytes(),
-            none if end is None else end.tobytes(), uav.max_curvature, ceiling)
-
-
 def _smooth_legs(prob: _Problem, world: World, uav: UAV, raw: list[FloatArray], service: list[float],
                  s: PlannerSettings) -> tuple[list[SmoothedLeg], TimedRoute]:
-    """``smooth_uav``'s stage 3 of one route (stops, fly-through tangents, time scaling), where a leg whose
-    smoothing problem (raw path, end tangents, curvature limit, ceiling) was solved before, by the plan or
-    by an earlier round of this re-plan, is taken as it is (certified as it was); only new legs are smoothed."""
-    mission = prob.mission
-    ceiling = mission.ceiling_of(uav)
+    """``smooth_uav``'s stage 3 of one route (stops, fly-through tangents, time scaling), each leg through the
+    re-plan's ``LegCache`` (``planner.smoothing.batch``): a leg the plan or an earlier round of this re-plan
+    smoothed with the same problem is taken as it was certified; only new legs are smoothed."""
     stops = [k == 0 or k == len(raw) or service[k] > 0 for k in range(len(raw) + 1)]
     tangents = fly_through_tangents(raw, stops)
-    keys = [_leg_key(raw[k], tangents[k], tangents[k + 1], uav, ceiling) for k in range(len(raw))]
-    fresh = [k for k in range(len(raw)) if keys[k] not in prob.legs]
+    problems = [_leg_problem(prob.mission, world, uav, raw[k], tangents[k], tangents[k + 1]) for k in range(len(raw))]
+    legs = smooth_all(problems, s.smoothing, cache=prob.legs)
+    profiles = time_scale([leg.curve for leg in legs], uav, flown_through_stops(legs, stops))
+    return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
+
+
+def _leg_problem(mission: Mission, world: World, uav: UAV, raw: FloatArray, start: FloatArray | None,
+                 end: FloatArray | None) -> LegProblem:
+    """One leg's smoothing problem as stage 3 poses it (the UAV's curvature limit and ceiling, the mission's bounds)."""
+    ceiling = mission.ceiling_of(uav)
     lo = np.asarray(mission.bounds.min, dtype=np.float64)
     hi = np.asarray(mission.bounds.max, dtype=np.float64)
     hi[2] = ceiling
-    problems = [leg_problem(raw[k], world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
-                            start_tangent=tangents[k], end_tangent=tangents[k + 1], bounds=(lo, hi)) for k in fresh]
-    for k, leg in zip(fresh, smooth_legs(problems, s.smoothing.method, s.smoothing), strict=True):
-        prob.legs[keys[k]] = leg
-    legs = [prob.legs[key] for key in keys]
-    profiles = time_scale([leg.curve for leg in legs], uav, flown_through_stops(legs, stops))
-    return legs, TimedRoute(profiles, [*service[1:-1], 0.0])
+    return leg_problem(raw, world, mission.safety_margin, ceiling, max_curvature=uav.max_curvature,
+                       start_tangent=start, end_tangent=end, bounds=(lo, hi))
 
 
 def _as_smoothed(leg: Leg, uav: UAV, margin: float) -> SmoothedLeg:
@@ -758,13 +777,13 @@ def _as_smoothed(leg: Leg, uav: UAV, margin: float) -> SmoothedLeg:
                        tangents_kept=True, compute_time=0.0)
 
 
-def _flown_legs(mission: Mission, plan: Plan) -> dict[_LegKey, SmoothedLeg]:
-    """The plan's smoothed legs by their smoothing problem (``_leg_key``: the tangents come from the plan's
-    raw paths as in ``smooth_uav``): the ones a re-planned route may take as they are (cubic, certified,
-    no fallback shape, tangents kept)."""
+def _flown_legs(mission: Mission, plan: Plan, world: World, settings: SmoothingSettings) -> LegCache:
+    """A ``LegCache`` holding the plan's smoothed legs under their smoothing problems (the tangents from the
+    plan's raw paths as in ``smooth_uav``): the ones a re-planned route may take as they are (cubic,
+    certified, no fallback shape, tangents kept)."""
     fleet = {u.id: u for u in mission.fleet}
     service = {t.id: t.service_time for t in mission.tasks}
-    out: dict[_LegKey, SmoothedLeg] = {}
+    out = LegCache()
     for up in plan.uavs:
         uav = fleet.get(up.uav)
         if uav is None or not up.legs or any(leg.from_.startswith("@") or leg.to.startswith("@") for leg in up.legs):
@@ -775,8 +794,10 @@ def _flown_legs(mission: Mission, plan: Plan) -> dict[_LegKey, SmoothedLeg]:
         for k, leg in enumerate(up.legs):
             if leg.spline is None or leg.spline.degree != 3 or leg.fallback:
                 continue
-            key = _leg_key(raw[k], tangents[k], tangents[k + 1], uav, mission.ceiling_of(uav))
-            out.setdefault(key, _as_smoothed(leg, uav, mission.safety_margin))
+            problem = _leg_problem(mission, world, uav, raw[k], tangents[k], tangents[k + 1])
+            key = leg_key(problem, settings)
+            if out.get(key, problem) is None:
+                out.put(key, problem, _as_smoothed(leg, uav, mission.safety_margin))
     return out
 
 
@@ -791,15 +812,17 @@ class _Schedule:
     min_separation: float  # from now on, over every flight still in the air (inf: never two airborne)
 
 
-def _fixed_grid(plan: Plan, keep: Sequence[str], t0: float, dt: float, length: int) -> FloatArray:
-    """(length, len(keep), 3) positions of the unchanged flights every dt from t0 (NaN: on the ground)."""
+def _fixed_grid(plan: Plan, keep: Sequence[str], t0: float, dt: float, length: int,
+                shift: Mapping[str, float]) -> FloatArray:
+    """(length, len(keep), 3) positions of the unchanged flights every dt from t0 (NaN: on the ground), each
+    ``shift[uav]`` seconds behind its plan (a vehicle that is late flies the rest of its plan late)."""
     by_uav = {up.uav: up for up in plan.uavs}
-    t = t0 + np.arange(length) * dt
     grid = np.full((length, len(keep), 3), np.nan)
     for j, uid in enumerate(keep):
         tr = by_uav[uid].trajectory
         if tr is None or len(tr.t) < 2:
             continue
+        t = t0 + np.arange(length) * dt - shift.get(uid, 0.0)
         ts = np.asarray(tr.t)
         pos = np.asarray(tr.position)
         inside = (t >= ts[0]) & (t <= ts[-1])
@@ -808,49 +831,93 @@ def _fixed_grid(plan: Plan, keep: Sequence[str], t0: float, dt: float, length: i
     return grid
 
 
+def _offsets(tolerance: float, dt: float) -> tuple[list[int], float]:
+    """The time offsets (in samples) at which each flight is kept clear for a ``tolerance`` of timing error
+    either way, at most 1 s apart, and that spacing in seconds (0: the same instant only)."""
+    if tolerance <= 0:
+        return [0], 0.0
+    n = math.ceil(tolerance - 1e-9)
+    step = max(1, round(tolerance / n / dt))
+    return [k * step for k in range(-n, n + 1)], step * dt
+
+
+def _shifted(track: FloatArray, k: int) -> FloatArray:
+    """A flight's samples ``k`` samples late (k > 0: it holds its first position longer) or early (k < 0)."""
+    if k >= 0:
+        return np.concatenate([track[:1].repeat(k, axis=0), track])
+    return track[-k:]
+
+
 def _deconflict(plan: Plan, prob: _Problem, smoothed: Mapping[int, _Smoothed | None], min_sep: float,
-                dt: float, budget: Sequence[float]) -> _Schedule:
+                dt: float, budget: Sequence[float], tolerance: float = 0.0) -> _Schedule:
     """Each changed flight, longest first, waits where it is the least multiple of 0.5 s at which it keeps
     ``min_sep`` from every unchanged flight and every changed one placed before it, at every instant
-    (samples every dt keep ``min_sep + (v_i + v_j) dt / 2``, as in stage 3's deconfliction)."""
+    (samples every dt keep ``min_sep + (v_i + v_j) dt / 2``, as in stage 3's deconfliction), and over
+    ``tolerance`` seconds of timing error either way (each other flight placed at offsets up to 1 s apart,
+    the radius grown by the distance it covers between two)."""
     flights = {c: sm for c, sm in smoothed.items() if sm is not None}
     changed = sorted(flights, key=lambda c: (-flights[c].duration, c))
     moving = {prob.candidates[c] for c in smoothed}
     keep = [up.uav for up in plan.uavs if up.uav not in moving and up.uav not in prob.dropped]
     own = {c: _own_samples(flights[c], dt) for c in changed}
     head = {c: _brake_samples(prob, prob.candidates[c]) for c in changed}
-    length = max([len(o) + len(head[c]) for c, o in own.items()] + [1]) + int(MAX_WAIT / dt) + 1
+    offsets, spacing = _offsets(tolerance, dt)
+    length = max([len(o) + len(head[c]) for c, o in own.items()] + [1]) + int(MAX_WAIT / dt) + 1 + offsets[-1]
     speeds = {u.id: u.max_speed for u in prob.mission.fleet}
-    air = _Airspace(length, len(keep) + len(changed))
-    fixed = _fixed_grid(plan, keep, prob.now, dt, length)
-    for j in range(len(keep)):
-        air.put(j, 0, fixed[:, j])
-    speed = np.array([speeds[u] for u in keep] + [speeds[prob.candidates[c]] for c in changed])
-    placed = list(range(len(keep)))
+    air = _Airspace(length, (len(keep) + len(changed)) * len(offsets))
+    slots = itertools.count()
+    placed: list[int] = []
+    speed: list[float] = []
+    for k in offsets:
+        fixed = _fixed_grid(plan, keep, prob.now, dt, length, {u: prob.shift.get(u, 0.0) + k * dt for u in keep})
+        for j, uid in enumerate(keep):
+            placed.append(next(slots))
+            air.put(placed[-1], 0, fixed[:, j])
+            speed.append(speeds[uid])
     wait: dict[int, float] = {}
     failed: dict[int, str] = {}
-    step = max(1, round(0.5 / dt))
-    for slot, c in enumerate(changed, start=len(keep)):
-        sm, samples = flights[c], own[c]
-        aloft = prob.airborne[prob.candidates[c]]
-        radius = min_sep + (speed[slot] + speed[placed]) * dt / 2.0
-        n = 0
-        while True:
-            hover = samples[:1].repeat(n, axis=0) if aloft else np.full((n, 3), np.nan)
-            track = np.concatenate([head[c], hover, samples])
-            if not placed or air.first_conflict(0, placed, np.nan_to_num(track, nan=1e12), radius) is None:
-                break
-            n += step
-            if n * dt > MAX_WAIT or sm.duration + n * dt > budget[c] + 1e-6:
-                break
-        if placed and (n * dt > MAX_WAIT or sm.duration + n * dt > budget[c] + 1e-6):
-            failed[c] = (f"no separation-keeping schedule for {prob.candidates[c]} within its endurance left "
-                         f"(it would have to wait {n * dt:.1f} s)")
+    for c in changed:
+        v = speeds[prob.candidates[c]]
+        radius = min_sep + (v + np.asarray(speed)) * dt / 2.0 + np.asarray(speed) * spacing / 2.0
+        got = _wait(prob, c, flights[c], head[c], own[c], air, placed, radius, dt, budget[c])
+        if isinstance(got, str):
+            failed[c] = got
             continue
-        air.put(slot, 0, track)
-        placed.append(slot)
+        n, track = got
+        for k in offsets:
+            placed.append(next(slots))
+            air.put(placed[-1], 0, _shifted(track, k))
+            speed.append(v)
         wait[c] = n * dt
-    return _Schedule(wait, failed, separation(air.grid[:, placed]))
+    return _Schedule(wait, failed, separation(air.grid[:, _same_instant(offsets, len(keep), changed, failed)]))
+
+
+def _same_instant(offsets: list[int], n_keep: int, changed: list[int], failed: Mapping[int, str]) -> list[int]:
+    """The slots holding each placed flight at offset 0 (its re-planned clock): the unchanged flights are
+    placed offset by offset, each changed one at all its offsets in a row."""
+    zero = offsets.index(0)
+    fixed = [zero * n_keep + j for j in range(n_keep)]
+    start = len(offsets) * n_keep
+    ok = [c for c in changed if c not in failed]
+    return fixed + [start + i * len(offsets) + zero for i in range(len(ok))]
+
+
+def _wait(prob: _Problem, c: int, sm: _Smoothed, head: FloatArray, samples: FloatArray, air: _Airspace,
+          placed: list[int], radius: FloatArray, dt: float, budget: float) -> tuple[int, FloatArray] | str:
+    """(samples waited, the flight's track from now) of the least hover (in the air) or wait (on the ground),
+    in steps of 0.5 s, at which the changed flight keeps ``radius`` from every placed one; else why not."""
+    aloft = prob.airborne[prob.candidates[c]]
+    step = max(1, round(0.5 / dt))
+    n = 0
+    while True:
+        hover = samples[:1].repeat(n, axis=0) if aloft else np.full((n, 3), np.nan)
+        track = np.concatenate([head, hover, samples])
+        if not placed or air.first_conflict(0, placed, np.nan_to_num(track, nan=1e12), radius) is None:
+            return n, track
+        n += step
+        if n * dt > MAX_WAIT or sm.duration + n * dt > budget + 1e-6:
+            return (f"no separation-keeping schedule for {prob.candidates[c]} within its endurance left "
+                    f"(it would have to wait {n * dt:.1f} s)")
 
 
 def _brake_samples(prob: _Problem, uid: str) -> FloatArray:
