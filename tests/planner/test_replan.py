@@ -257,3 +257,67 @@ def test_moving_vehicle_brakes_into_its_new_flight(city16: Planned) -> None:
     v = np.asarray(up.trajectory.velocity[:20])
     acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / np.diff(t)
     assert acc.max() <= city16.mission.fleet[1].max_accel * (1 + 1e-6)
+
+
+def _closest_over_offsets(plan: Plan, changed: Sequence[str], others: Sequence[str], now: float,
+                          offsets: Sequence[float], shift: Mapping[str, float]) -> float:
+    """Closest approach of each changed flight to each other flight run ``offset`` + ``shift`` seconds late."""
+    t = now + np.arange(0.0, 2000.0, 0.05)
+    own = _positions(plan, changed, t)
+    best = np.inf
+    for off in offsets:
+        for u in others:
+            other = _positions(plan, [u], t - off - shift.get(u, 0.0))[:, 0]
+            d = np.linalg.norm(own - other[:, None, :], axis=2)
+            if np.isfinite(d).any():
+                best = min(best, float(np.nanmin(d)))
+    return best
+
+
+def test_timing_tolerance_keeps_the_separation_off_the_clock(city16: Planned) -> None:
+    """uav01 lost at 25 %, every vehicle free to change: without a tolerance a changed flight passes 1.7 m from
+    an unchanged one run a few seconds off its clock (measured); with a 6 s tolerance every changed flight keeps
+    the separation from every other run up to 6 s early or late, and the re-plan has every property."""
+    states = city16.at(0.25)
+    now = max(s.time for s in states.values())
+    sep = city16.mission.planner.smoothing.min_separation
+    offsets = np.arange(-6.0, 6.01, 0.5)
+    closest = {}
+    for tol in (0.0, 6.0):
+        r = replan(city16.mission, city16.plan, states, {"uav01"}, path_store=city16.store,
+                   options=ReplanOptions(change_cost=0.0, timing_tolerance=tol))
+        check(city16, states, {"uav01"}, r)
+        others = [u.uav for u in r.plan.uavs if u.uav not in r.changed and u.uav != "uav01"]
+        closest[tol] = min(_closest_over_offsets(r.plan, r.changed, others, now, offsets, {}),
+                           _closest_between_changed(r.plan, r.changed, now, offsets))
+    assert closest[0.0] < sep, closest  # the case is one where timing error matters
+    assert closest[6.0] >= sep - 1e-6, closest
+
+
+def _closest_between_changed(plan: Plan, changed: Sequence[str], now: float, offsets: Sequence[float]) -> float:
+    """Closest approach of two changed flights, one of them run ``offset`` seconds late."""
+    return min([_closest_over_offsets(plan, [a], [b], now, offsets, {}) for a in changed for b in changed if a < b],
+               default=np.inf)
+
+
+def test_a_vehicle_late_on_its_plan_is_deconflicted_where_it_is(city16: Planned) -> None:
+    """Every vehicle 15 s behind its plan when uav02 is lost at 30 %: given where each is on its plan
+    (``plan_time``), the changed flights keep the separation from the unchanged one flying the rest of its plan
+    15 s late; taken at the plan's clock they pass 11.8 m from it (measured)."""
+    now = 0.3 * city16.plan.objective.makespan
+    late = 15.0
+    states = states_at(city16.mission, city16.plan, now)
+    sep = city16.mission.planner.smoothing.min_separation
+    closest = {}
+    for known in (False, True):
+        moved = {up.uav: replace(state_from_plan(city16.mission, up, now - late), time=now,
+                                 plan_time=now - late if known else None)
+                 for up in city16.plan.uavs if up.uav != "uav02"}
+        moved["uav02"] = states["uav02"]
+        r = replan(city16.mission, city16.plan, moved, {"uav02"}, path_store=city16.store,
+                   options=ReplanOptions(change_cost=0.0))
+        assert r.changed
+        others = [u.uav for u in r.plan.uavs if u.uav not in r.changed and u.uav != "uav02"]
+        closest[known] = _closest_over_offsets(r.plan, r.changed, others, now, [0.0], dict.fromkeys(others, late))
+    assert closest[False] < sep, closest  # the case is one where the delay matters
+    assert closest[True] >= sep - 1e-6, closest
