@@ -22,6 +22,7 @@ uploaded and verified first) or trajectory mode. Measured from the vehicles' own
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import tempfile
@@ -72,9 +73,45 @@ def _fly(flight: MissionFlight, at_s: float, timeout: float) -> dict[str, Any]:
     event_at = flight.mission_time()
     flight.abort({dropped}, "rtl")
     record = flight.replan_now({dropped}, "bench: aborted")
+    with flight.lock:  # where and when each switched vehicle's new flight leaves its start, as re-planned
+        takeover = {u: (up.departure_delay, list(up.trajectory.position[0])) for u, up in flight.plans.items()
+                    if record.get("uploads", {}).get(u) == flight.SWITCHED and up.trajectory is not None}
     _wait(lambda: not flight._thread.is_alive(), timeout, "the flight's end")
     return {"dropped": dropped, "unserved_of_dropped": len(left[dropped]), "event_mission_time_s": event_at,
-            "replan": record, "replans": list(flight.replans)}
+            "replan": record, "replans": list(flight.replans), "takeover": takeover}
+
+
+def _closest_after(fstore: FlightStore, flight_id: str, at: float, mission: Any, dropped: str) -> dict[str, Any]:
+    """Closest approach of two airborne vehicles from mission time ``at`` on (their own telemetry, as the
+    report's), among the vehicles still flying and with the dropped one (on its RTL, not deconflicted)."""
+    from gcs.flights.report import _track, closest_between
+
+    ground = float(mission.depot.position[2])
+    by_uav: dict[str, list[Any]] = {}
+    for _, smp in fstore.samples(flight_id):
+        if smp.t >= at:
+            by_uav.setdefault(smp.uav, []).append(smp)
+    tracks = {u: _track(sorted(v, key=lambda x: x.t), 1.0, ground) for u, v in by_uav.items()}
+
+    def fmt(got: tuple[float | None, Any, float | None]) -> dict[str, Any] | None:
+        d, pair, t = got
+        return None if d is None else {"distance": round(d, 3), "uavs": list(pair), "t": t}
+
+    return {"closest_after_replan": fmt(closest_between({u: tr for u, tr in tracks.items() if u != dropped})),
+            "closest_after_replan_with_dropped": fmt(closest_between(tracks))}
+
+
+def _takeover_errors(fstore: FlightStore, flight_id: str, takeover: dict[str, tuple[float, list[float]]]
+                     ) -> dict[str, float | None]:
+    """Per switched vehicle, metres from its first telemetry sample at or after its new departure (mission time)
+    to where the re-plan starts its new flight: the re-plan's deconfliction holds only if this is small."""
+    first: dict[str, tuple[float, float]] = {}
+    for _, smp in fstore.samples(flight_id):
+        if smp.uav in takeover:
+            at, p = takeover[smp.uav]
+            if smp.t >= at - 0.25 and (smp.uav not in first or smp.t < first[smp.uav][0]):
+                first[smp.uav] = (smp.t, math.dist((smp.x, smp.y, smp.z), p))
+    return {u: (round(first[u][1], 2) if u in first else None) for u in takeover}
 
 
 def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bool = True) -> dict[str, Any]:
@@ -127,6 +164,8 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bo
             runner.stop()
             hub.stop()
     report = final.report or {}
+    after = _closest_after(fstore, rec.id, flown["event_mission_time_s"], mission, flown["dropped"])
+    takeover = _takeover_errors(fstore, rec.id, flown["takeover"])
     departures = {u: e.get("departure_error") for u, e in report.get("vehicles", {}).items()}
     known = [d for d in departures.values() if d is not None]
     reached = {u: len(v["reached"]) for u, v in final.vehicles.items()}
@@ -147,6 +186,7 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bo
         "state": final.state, "reason": final.reason, "tasks_reached": reached,
         "tasks_planned": sum(len(u.tasks) for u in plan.uavs),
         "unreached": report.get("unreached"), "closest_approach": report.get("closest_approach"),
+        "min_separation": plan.min_separation, **after, "takeover_error_m": takeover,
     }
 
 
@@ -175,7 +215,10 @@ def report_text(res: dict[str, Any], command: str) -> str:
         + (f"; error: {res['replan_error']}" if res["replan_error"] else ""),
         f"- the flight: {res['state']} ({res['reason'] or 'no reason given'}); tasks reached "
         f"{sum(res['tasks_reached'].values())} of {res['tasks_planned']} planned; closest approach "
-        f"{res['closest_approach']}",
+        f"{res['closest_approach']}; after the re-plan (t >= {res['event_mission_time_s']:.1f} s) between the "
+        f"vehicles still flying {res['closest_after_replan']}, with the dropped one on its RTL "
+        f"{res['closest_after_replan_with_dropped']} (the plan's separation {res['min_separation']}); each "
+        f"switched vehicle's distance at its new departure from its re-planned start {res['takeover_error_m']}",
         "",
     ])
 

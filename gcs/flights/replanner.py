@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 from planner.model import Mission, Plan
 
 if TYPE_CHECKING:
-    from planner.replan import Replan, VehicleState
+    from planner.replan import Replan, ReplanOptions, VehicleState
 
 log = logging.getLogger("gcs.flights")
 
@@ -31,7 +31,7 @@ def _warm() -> None:
 
 
 def replan_here(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str],
-                path_dir: str | None) -> tuple[Replan, float]:
+                path_dir: str | None, options: ReplanOptions | None = None) -> tuple[Replan, float]:
     """The re-plan with the flight's path database (warm: the plan's pairs are in it), and its CPU seconds
     (of the thread it runs on: the worker's, or the flight's re-plan thread)."""
     from gcs.pathdb import open_path_store
@@ -39,7 +39,7 @@ def replan_here(mission: Mission, plan: Plan, states: Mapping[str, VehicleState]
 
     c0 = time.thread_time()
     store = open_path_store(path_dir) if path_dir else None
-    out = replan(mission, plan, states, dropped, path_store=store)
+    out = replan(mission, plan, states, dropped, path_store=store, options=options)
     return out, time.thread_time() - c0
 
 
@@ -51,15 +51,16 @@ class Replanner:
         self._warm: Future[None] = self._pool.submit(_warm)
 
     def replan(self, mission: Mission, plan: Plan, states: Mapping[str, VehicleState], dropped: set[str],
-               path_dir: str | None) -> tuple[Replan, float]:
+               path_dir: str | None, options: ReplanOptions | None = None) -> tuple[Replan, float]:
         """(the re-plan, its CPU seconds): in the worker once it is warm, before that here (never waiting for it)."""
         if not self._warm.done():
-            return replan_here(mission, plan, states, dropped, path_dir)
+            return replan_here(mission, plan, states, dropped, path_dir, options)
         try:
-            return self._pool.submit(replan_here, mission, plan, dict(states), set(dropped), path_dir).result()
+            return self._pool.submit(replan_here, mission, plan, dict(states), set(dropped), path_dir,
+                                     options).result()
         except BrokenProcessPool as exc:
             log.warning("re-plan worker died (%s): re-planning in the service's process", exc)
-            return replan_here(mission, plan, states, dropped, path_dir)
+            return replan_here(mission, plan, states, dropped, path_dir, options)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

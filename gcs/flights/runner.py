@@ -16,7 +16,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -34,6 +34,7 @@ from gcs.mavlink.items import Autopilot
 from gcs.mavlink.protocol import LinkTiming, MissionClient, MissionProtocolError
 from gcs.replica import lost_leases
 from gcs.vehicles.hub import SharedLink, Tap, VehicleHub
+from gcs.vehicles.state import LiveState
 from planner.model import Mission, Plan, UavPlan
 
 if TYPE_CHECKING:
@@ -47,6 +48,7 @@ AbortAction = Literal["rtl", "land", "hold"]
 CONFIRMS: dict[str, tuple[str, ...]] = {"rtl": ("rtl", "smart_rtl", "land"), "land": ("land",),
                                         "hold": ("hold", "loiter", "brake")}
 FINAL_PHASES = ("landed", "lost", "not_started", "failed")
+REST_SPEED = 0.5  # m/s: a holding vehicle slower than this is at rest where it holds
 
 
 @dataclass
@@ -129,6 +131,11 @@ class MissionFlight:
         self._worker: Replanner | None = None  # the re-plans' process, started with the flight
         self._pending: list[tuple[set[str], str, float]] = []  # drops waiting for the re-plan worker's next round
         self._replanning = False
+        self._seq_guard: dict[str, int] = {}  # uav -> the first item of its new mission, until it reports it
+        self._frozen: float | None = None  # the mission time the clock stands at while the fleet holds
+        self._paused = 0.0  # mission seconds the clock stood still (the fleet holding for re-plans)
+        self._frozen_wall = 0.0
+        self._holding = False  # the fleet holds for a re-plan: no departure starts meanwhile
 
     def _task_items(self, uav: str, autopilot: Autopilot, speeds: str) -> dict[str, int]:
         """Task id -> the seq of its mission item (the built mission the checks verified on the vehicle)."""
@@ -152,9 +159,29 @@ class MissionFlight:
 
     # -- the clock --
     def mission_time(self, wall: float | None = None) -> float:
+        """Seconds on the plan's clock; it stands still while the fleet holds for a re-plan (``_freeze``)."""
         if self.t0 is None:
             return 0.0
+        if self._frozen is not None:
+            return self._frozen
         return ((wall or time.time()) - self.t0) * self.time_scale
+
+    def _freeze(self) -> None:
+        """Stop the mission clock: every vehicle is holding (or waiting for its departure)."""
+        with self.lock:
+            self._frozen = self.mission_time()
+            self._frozen_wall = time.time()
+
+    def _thaw(self) -> None:
+        """Run the clock again from where it stood (t0 moved on by the hold, and stored: a restart resumes it)."""
+        with self.lock:
+            if self._frozen is None or self.t0 is None:
+                return
+            held = time.time() - self._frozen_wall
+            self.t0 += held
+            self._paused += held * self.time_scale
+            self._frozen = None
+        self._persist(t0=self.t0)
 
     def start(self) -> MissionFlight:
         self._thread.start()
@@ -231,8 +258,10 @@ class MissionFlight:
             v = self.vehicles[uav]
             client = clients[uav]
             try:
-                while not self.stop.is_set() and self.mission_time() < v.departure and v.abort is None:
-                    time.sleep(min(0.05, max(0.0, (v.departure - self.mission_time()) / self.time_scale)))
+                while not self.stop.is_set() and v.abort is None and (self._holding or
+                                                                       self.mission_time() < v.departure):
+                    time.sleep(0.05 if self._holding else
+                               min(0.05, max(0.0, (v.departure - self.mission_time()) / self.time_scale)))
                 if self.stop.is_set() or v.abort is not None:
                     v.phase = "not_started"
                     v.notes.append("not started: aborted before its departure")
@@ -277,6 +306,7 @@ class MissionFlight:
         """What the flight's own senders reported since the last pass (none in mission mode)."""
 
     def _observe(self, uav: str, v: VehicleFlight, tau: float, now: float) -> None:
+        """One pass over one vehicle: its positions since the last pass, its link, then its own state."""
         link = self._link(uav)
         if link is None or v.phase in ("landed", "not_started", "failed"):
             return
@@ -287,37 +317,11 @@ class MissionFlight:
             if msg.get_type() == "GLOBAL_POSITION_INT" and msg.get_srcSystem() == link.entry.spec.system_id:
                 self._position(uav, v, msg, now)
         st = link.snapshot()
-        if not st.connected(now, self.settings.lost_after):
-            if st.last_heartbeat is None and now - (link.opened_at or now) < max(10.0, 3 * self.settings.lost_after):
-                return  # a link just (re)opened, after a restart: not heard yet is not lost yet
-            if v.phase in ("started", "airborne", "aborting") and uav not in self._lost_reported:
-                self._lost_reported.add(uav)
-                v.notes.append(f"link lost at mission time {tau:.1f} s: left to the vehicle's own failsafe")
-                self._event(uav, "lost", f"no HEARTBEAT for {self.settings.lost_after:g} s; action: "
-                            f"{self.settings.on_lost} (the vehicle's own failsafe)")
-                v.phase = "lost"
-                self._drop({uav}, "link lost")
+        if not self._heard(uav, v, link, st, tau, now):
             return
-        if v.phase == "lost":  # it came back: follow it again
-            self._lost_reported.discard(uav)
-            v.phase = "airborne" if st.armed else "landed"
-            self._event(uav, "link_back", "HEARTBEAT again")
-            if uav in self._dropped and st.armed and v.abort is None:
-                v.abort = "rtl"
-                threading.Thread(target=self._recall, args=(uav, link), daemon=True).start()
         v.mode, v.armed, v.battery, v.mission_seq = st.mode, st.armed, st.battery_remaining, st.mission_seq
-        if (st.battery_remaining is not None and st.battery_remaining < self.settings.battery_reserve
-                and v.phase == "airborne" and v.abort is None and self.replan_enabled):
-            self._event(uav, "battery_low", f"battery {st.battery_remaining:.0f} % below the reserve "
-                        f"{self.settings.battery_reserve:g} %: RTL and re-plan its tasks")
-            threading.Thread(target=self.abort, args=({uav}, "rtl", True), daemon=True).start()
-        if st.mission_seq is not None and st.mission_seq > 0 and v.phase in ("started", "airborne", "aborting"):
-            for tid, seq in self.task_seq.get(uav, {}).items():
-                if tid not in v.reached and seq < st.mission_seq:
-                    v.reached[tid] = round(tau, 2)
-                    v.notes.append(f"{tid}: counted reached by the vehicle's mission progress (current item "
-                                   f"{st.mission_seq} past its item {seq}), not seen by position")
-                    self._event(uav, "task_passed", f"{tid} passed (mission item {st.mission_seq} > {seq})")
+        self._battery(uav, v, st)
+        self._progress(uav, v, st, tau)
         if st.armed and st.position is not None and st.position.relative_alt > self.settings.landed_height:
             if v.phase == "started":
                 v.phase = "airborne"
@@ -331,6 +335,64 @@ class MissionFlight:
         if v.phase in ("started", "airborne", "aborting") and settled and st.armed is False:
             v.phase = "landed"
             self._event(uav, "landed", f"disarmed on the ground at mission time {tau:.1f} s")
+
+    def _heard(self, uav: str, v: VehicleFlight, link: SharedLink, st: LiveState, tau: float, now: float) -> bool:
+        """Whether the link is up: a vehicle silent for ``lost_after`` is lost (and dropped); one heard again is
+        followed again (and sent home if its tasks were re-planned onto the others meanwhile)."""
+        if not st.connected(now, self.settings.lost_after):
+            if st.last_heartbeat is None and now - (link.opened_at or now) < max(10.0, 3 * self.settings.lost_after):
+                return False  # a link just (re)opened, after a restart: not heard yet is not lost yet
+            if v.phase in ("started", "airborne", "aborting") and uav not in self._lost_reported:
+                self._lost_reported.add(uav)
+                v.notes.append(f"link lost at mission time {tau:.1f} s: left to the vehicle's own failsafe")
+                self._event(uav, "lost", f"no HEARTBEAT for {self.settings.lost_after:g} s; action: "
+                            f"{self.settings.on_lost} (the vehicle's own failsafe)")
+                v.phase = "lost"
+                self._drop({uav}, "link lost")
+            return False
+        if v.phase == "lost":  # it came back: follow it again
+            self._lost_reported.discard(uav)
+            v.phase = "airborne" if st.armed else "landed"
+            self._event(uav, "link_back", "HEARTBEAT again")
+            if uav in self._dropped and st.armed and v.abort is None:
+                v.abort = "rtl"
+                threading.Thread(target=self._recall, args=(uav, link), daemon=True).start()
+        return True
+
+    def _battery(self, uav: str, v: VehicleFlight, st: LiveState) -> None:
+        """Below its battery reserve in the air: RTL, and its tasks re-planned (when re-planning is on)."""
+        if (st.battery_remaining is not None and st.battery_remaining < self.settings.battery_reserve
+                and v.phase == "airborne" and v.abort is None and self.replan_enabled):
+            self._event(uav, "battery_low", f"battery {st.battery_remaining:.0f} % below the reserve "
+                        f"{self.settings.battery_reserve:g} %: RTL and re-plan its tasks")
+            threading.Thread(target=self.abort, args=({uav}, "rtl", True), daemon=True).start()
+
+    def _progress(self, uav: str, v: VehicleFlight, st: LiveState, tau: float) -> None:
+        """Tasks passed by the vehicle's mission progress (its current item past the task's item). Right after a
+        switch the vehicle may still report its old mission's item: ignored until it reports the new one."""
+        guard = self._seq_guard.get(uav)
+        if guard is not None and st.mission_seq is not None and st.mission_seq <= guard:
+            del self._seq_guard[uav]
+        if st.mission_seq is None or st.mission_seq <= 0 or uav in self._seq_guard \
+                or v.phase not in ("started", "airborne", "aborting"):
+            return
+        for tid, seq in self.task_seq.get(uav, {}).items():
+            if tid not in v.reached and seq < st.mission_seq and self._counted(uav, v, tid):
+                v.reached[tid] = round(tau, 2)
+                v.notes.append(f"{tid}: counted reached by the vehicle's mission progress (current item "
+                               f"{st.mission_seq} past its item {seq}), not seen by position")
+                self._event(uav, "task_passed", f"{tid} passed (mission item {st.mission_seq} > {seq})")
+
+    def _counted(self, uav: str, v: VehicleFlight, tid: str) -> bool:
+        """Whether ``uav`` reaching ``tid`` counts: not when another vehicle reached it first (each task is counted
+        once, for the first vehicle there; a later pass is noted, not counted)."""
+        first = next((u for u, o in self.vehicles.items() if u != uav and tid in o.reached), None)
+        if first is None:
+            return True
+        note = f"{tid}: passed again, already reached by {first} (not counted twice)"
+        if note not in v.notes:
+            v.notes.append(note)
+        return False
 
     def _position(self, uav: str, v: VehicleFlight,
                   msg: Any, now: float) -> None:  # Any: a pymavlink GLOBAL_POSITION_INT (pymavlink is untyped)
@@ -356,7 +418,8 @@ class MissionFlight:
         for tid in v.tasks:
             if tid in v.reached:
                 continue
-            if float(np.linalg.norm(p - self.task_pos[tid])) <= self.settings.task_radius:
+            if float(np.linalg.norm(p - self.task_pos[tid])) <= self.settings.task_radius \
+                    and self._counted(uav, v, tid):
                 v.reached[tid] = round(tau, 2)
                 planned = self.arrivals.get(uav, {}).get(tid)
                 if planned is not None:
@@ -453,15 +516,10 @@ class MissionFlight:
     def _command_abort(self, uav: str, link: SharedLink, action: AbortAction) -> str:
         """Mission mode: the vehicle switched to ``action`` by MAV_CMD_DO_SET_MODE on its shared link."""
         v = self.vehicles[uav]
-        client = MissionClient(link.tap(), link.entry.spec.system_id, 1, LinkTiming(timeout=1.0, retries=3))
-        try:
-            fly.set_mode(client, v.autopilot, action)
-            v.phase = "aborting" if v.phase != "landed" else v.phase
-            return f"{action} accepted"
-        except MissionProtocolError as exc:
-            return f"{action} refused: {exc}"
-        finally:
-            client.transport.close()
+        out = self._command_mode(uav, action)
+        if out == f"{action} accepted" and v.phase != "landed":
+            v.phase = "aborting"
+        return out
 
     # -- re-planning (planner.replan) --
     def _drop(self, uavs: set[str], why: str) -> None:
@@ -498,19 +556,22 @@ class MissionFlight:
         return self._replan(new, why, time.monotonic())
 
     def _states_for_replan(self, dropped: set[str]) -> tuple[float, dict[str, PlanState]]:
-        """Mission time of the re-plan and every vehicle's state then (mission mode: as they report it now)."""
+        """Mission time of the re-plan and every vehicle's state then (mission mode: as they report it now,
+        holding where they are, the clock stopped)."""
         tau = self.mission_time()
-        return tau, self._states(dropped, tau)
+        return tau, self._synchronised(self._states(dropped, tau), dropped)
 
     def _states(self, dropped: set[str], tau: float) -> dict[str, PlanState]:
         """The planner's view of every vehicle still flying and of every dropped one. A dropped vehicle is
-        always there (where it was last seen, else the depot): its ``remaining`` are the tasks it leaves."""
+        always there (where it was last seen, else the depot): its ``remaining`` are the tasks it leaves. A task
+        any vehicle reached is served for all (never re-assigned); ``plan_time`` is where on its plan each one is."""
         from planner.replan import VehicleState as PlanState
 
         fleet = {u.id: u for u in self.mission.fleet}
         depot = tuple(float(c) for c in self.mission.depot.position)
         out: dict[str, PlanState] = {}
         with self.lock:
+            served = frozenset(t for v in self.vehicles.values() for t in v.reached)
             for uav, v in self.vehicles.items():
                 own = fleet.get(uav)
                 if own is None:
@@ -518,75 +579,226 @@ class MissionFlight:
                 if uav not in dropped and (v.position is None or v.phase not in ("started", "airborne")):
                     continue
                 p = v.position or list(depot)
-                used = max(0.0, tau - v.departure)
-                left = own.endurance - used
+                left = own.endurance - max(0.0, tau - v.departure) - self._paused
                 if v.battery is not None:
                     left = min(left, own.endurance * max(0.0, v.battery - self.settings.battery_reserve) / 100.0)
-                remaining = tuple(t for t in v.tasks if t not in v.reached)
-                out[uav] = PlanState(uav, (p[0], p[1], p[2]), tau, max(0.0, left), frozenset(v.reached), remaining)
+                remaining = tuple(t for t in v.tasks if t not in served)
+                out[uav] = PlanState(uav, (p[0], p[1], p[2]), tau, max(0.0, left), served, remaining,
+                                     plan_time=None if uav in dropped else self._plan_time(uav, p, tau))
         return out
 
+    def _synchronised(self, states: dict[str, PlanState], dropped: set[str]) -> dict[str, PlanState]:
+        """Each vehicle still flying holds until it is as late on its plan as the latest one (``hold``): the
+        unchanged ones then fly the rest of the plan on one clock again, their plan's separation with it."""
+        late = {u: st.time - st.plan_time for u, st in states.items() if u not in dropped and st.plan_time is not None}
+        worst = max(late.values(), default=0.0)
+        return {u: replace(st, hold=worst - late[u]) if u in late else st for u, st in states.items()}
+
+    def _plan_time(self, uav: str, p: list[float], tau: float) -> float | None:
+        """The time on the vehicle's plan of the planned point nearest its position (after its last task
+        reached; of equally near points the one nearest ``tau``): a vehicle in mission mode keeps its
+        route, not the plan's clock, so its delay is measured where it is."""
+        up = self.plans.get(uav)
+        if up is None or up.trajectory is None or len(up.trajectory.t) < 2:
+            return None
+        ts = np.asarray(up.trajectory.t)
+        pos = np.asarray(up.trajectory.position)
+        arrivals = self.arrivals.get(uav, {})
+        after = max((arrivals[t] for t in self.vehicles[uav].reached if t in arrivals), default=float(ts[0]))
+        window = ts >= after - 1e-9
+        if not window.any():
+            return None
+        d = np.linalg.norm(pos[window] - np.asarray(p, dtype=np.float64), axis=1)
+        near = np.flatnonzero(d <= float(d.min()) + 2.0)
+        return float(ts[window][near[np.argmin(np.abs(ts[window][near] - tau))]])
+
     def _replan(self, new: set[str], why: str, since: float) -> JsonObject:
-        """One re-plan: every dropped vehicle out, the unserved tasks of the ``new`` ones re-placed; each changed
-        vehicle switched; every task left unflown by it (the planner's unplaceable, a failed switch) reported."""
+        """One re-plan: every dropped vehicle out, the unserved tasks of the ``new`` ones re-placed; the fleet
+        holding meanwhile (mission mode); each changed vehicle switched; every task left unflown reported."""
         with self._replan_lock:
-            with self.lock:
-                dropped = set(self._dropped)
-                before = self._unserved(dropped - new)
-                orphaned = sorted({t for u in new for t in self.vehicles[u].tasks if t not in self.vehicles[u].reached})
-            record: JsonObject = {"at": round(self.mission_time(), 2), "why": why, "dropped": sorted(dropped),
-                                  "newly_dropped": sorted(new), "orphaned": orphaned}
+            record, before = self._replan_record(new, why)
+            held = self._hold_fleet(set(record["dropped"]))
             try:
-                tau, states = self._states_for_replan(dropped)
-                record["at"] = round(tau, 2)
-                if self._worker is not None:
-                    result, cpu = self._worker.replan(self.mission, self.plan, states, dropped, self.path_dir)
-                else:
-                    result, cpu = replan_here(self.mission, self.plan, states, dropped, self.path_dir)
+                result = self._plan_replan(record, since)
             except Exception as exc:
                 log.exception("flight %s: re-plan failed", self.id)
-                record["error"] = f"re-plan failed: {exc}"
-                record["unplaceable"] = [{"task": t, "reason": record["error"]} for t in orphaned]
-                self._event(None, "replan_failed", record["error"])
-                self.replans.append(record)
-                return record
-            record.update(planned_s=round(time.monotonic() - since, 3), timings=dict(result.timings),
-                          changed=list(result.changed))
-            new_plans = {u.uav: u for u in result.plan.uavs}
-            uploads: dict[str, str] = {}
-
-            def send(uav: str) -> None:
-                phase = self.vehicles[uav].phase
-                if phase not in ("started", "airborne"):  # landed (or going home) while the re-plan was made
-                    uploads[uav] = f"not switched: the vehicle is {phase} (a flight never re-arms a vehicle)"
-                    return
-                status = self._switch(uav, new_plans[uav])
-                if status == self.SWITCHED and self.vehicles[uav].phase == "landed":
-                    status = "switched, but the vehicle had landed: its new route is not flown (never re-armed)"
-                uploads[uav] = status
-
-            fly.in_threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
+                self._release(held, None, {})
+                return self._replan_failed(record, exc)
+            uploads = self._switch_changed(result, set(record["dropped"]))
             record["uploads"] = uploads
             record["verified_s"] = round(time.monotonic() - since, 3)
-            with self.lock:
-                self._take_replan(result.plan, uploads, dropped, why)
-                flown = {t for u, v in self.vehicles.items() if u not in dropped for t in v.tasks}
-                unplaced = self._unplaced(before - flown, result, uploads)
-                for uav in dropped:  # what a dropped vehicle leaves: the tasks it reached, and the ones nobody took
-                    v = self.vehicles[uav]
-                    v.tasks = [t for t in v.tasks if t in v.reached or t not in flown]
-            record["reassigned"] = {t: u for t, u in result.reassigned.items() if uploads.get(u) == self.SWITCHED}
-            record["unplaceable"] = [{"task": t, "reason": r} for t, r in sorted(unplaced.items())]
-            record["cpu_s"] = round(cpu, 3)
+            self._release(held, result, uploads, record.get("holds"))
+            self._account(record, result, uploads, before, why)
             self.replans.append(record)
             self._persist(plan=self.plan.model_dump_json())
             ok = all(s == self.SWITCHED for s in uploads.values())
             self._event(None, "replanned" if ok else "replan_incomplete",
-                        f"{why}: {sorted(dropped)} dropped; reassigned {record['reassigned']}; unplaceable "
+                        f"{why}: {record['dropped']} dropped; reassigned {record['reassigned']}; unplaceable "
                         f"{[u['task'] for u in record['unplaceable']]}; {self.SWITCHED} on "
                         f"{sorted(u for u, s in uploads.items() if s == self.SWITCHED)} in "
                         f"{record['verified_s']:.2f} s")
             return record
+
+    def _replan_record(self, new: set[str], why: str) -> tuple[JsonObject, set[str]]:
+        """The re-plan's record as it starts (who dropped, what they leave) and the tasks unserved before it."""
+        with self.lock:
+            dropped = set(self._dropped)
+            before = self._unserved(dropped - new)
+            orphaned = sorted({t for u in new for t in self.vehicles[u].tasks if t not in self.vehicles[u].reached})
+        return {"at": round(self.mission_time(), 2), "why": why, "dropped": sorted(dropped),
+                "newly_dropped": sorted(new), "orphaned": orphaned}, before
+
+    def _plan_replan(self, record: JsonObject, since: float) -> Replan:
+        """``planner.replan`` from the vehicles' states (in the worker once warm); the record gets its times."""
+        from planner.replan import ReplanOptions
+
+        dropped = set(record["dropped"])
+        tau, states = self._states_for_replan(dropped)
+        record["at"] = round(tau, 2)
+        record["holds"] = {u: round(st.hold, 2) for u, st in states.items() if st.hold > 0}
+        options = ReplanOptions(timing_tolerance=self._timing_tolerance())
+        if self._worker is not None:
+            result, cpu = self._worker.replan(self.mission, self.plan, states, dropped, self.path_dir, options)
+        else:
+            result, cpu = replan_here(self.mission, self.plan, states, dropped, self.path_dir, options)
+        record.update(planned_s=round(time.monotonic() - since, 3), timings=dict(result.timings),
+                      changed=list(result.changed), cpu_s=round(cpu, 3))
+        return result
+
+    def _timing_tolerance(self) -> float:
+        """Mission mode: the vehicles fly their routes at the mission's speeds, not the plan's clock."""
+        return self.settings.replan_timing_tolerance
+
+    def _replan_failed(self, record: JsonObject, exc: Exception) -> JsonObject:
+        record["error"] = f"re-plan failed: {exc}"
+        record["unplaceable"] = [{"task": t, "reason": record["error"]} for t in record["orphaned"]]
+        self._event(None, "replan_failed", record["error"])
+        self.replans.append(record)
+        return record
+
+    def _switch_changed(self, result: Replan, dropped: set[str]) -> dict[str, str]:
+        """Every changed vehicle still flying switched to its new route (retried ``switch_attempts`` times)."""
+        new_plans = {u.uav: u for u in result.plan.uavs}
+        uploads: dict[str, str] = {}
+
+        def send(uav: str) -> None:
+            phase = self.vehicles[uav].phase
+            if phase not in ("started", "airborne"):  # landed (or going home) while the re-plan was made
+                uploads[uav] = f"not switched: the vehicle is {phase} (a flight never re-arms a vehicle)"
+                return
+            status = self._switch_retried(uav, new_plans[uav])
+            if status == self.SWITCHED and self.vehicles[uav].phase == "landed":
+                status = "switched, but the vehicle had landed: its new route is not flown (never re-armed)"
+            uploads[uav] = status
+
+        fly.in_threads(send, [u for u in result.changed if u in self.vehicles and u not in dropped])
+        return uploads
+
+    def _switch_retried(self, uav: str, up: UavPlan) -> str:
+        """``_switch``, again after a failure of the link (not after a refusal), ``switch_attempts`` times at most."""
+        attempts = self.settings.switch_attempts
+        failures: list[str] = []
+        for k in range(attempts):
+            status = self._switch(uav, up)
+            if status == self.SWITCHED:
+                if failures:
+                    self._event(uav, "switch_retried", f"verified at attempt {k + 1}; before: {'; '.join(failures)}")
+                return status
+            failures.append(status)
+            if status.startswith(("refused", "no trajectory", "not spliced", "no setpoint")):
+                break
+        return failures[-1] + (f" (after {len(failures)} attempts)" if len(failures) > 1 else "")
+
+    def _account(self, record: JsonObject, result: Replan, uploads: Mapping[str, str], before: set[str],
+                 why: str) -> None:
+        """The re-plan taken as flown, and in the record: what moved onto a switched vehicle, what nobody flies."""
+        dropped = set(record["dropped"])
+        with self.lock:
+            self._take_replan(result.plan, uploads, dropped, why)
+            flown = {t for u, v in self.vehicles.items() if u not in dropped for t in v.tasks}
+            unplaced = self._unplaced(before - flown, result, uploads)
+            for uav in dropped:  # what a dropped vehicle leaves: the tasks it reached, and the ones nobody took
+                v = self.vehicles[uav]
+                v.tasks = [t for t in v.tasks if t in v.reached or t not in flown]
+        record["reassigned"] = {t: u for t, u in result.reassigned.items() if uploads.get(u) == self.SWITCHED}
+        record["unplaceable"] = [{"task": t, "reason": r} for t, r in sorted(unplaced.items())]
+
+    # -- the fleet holding while it re-plans (mission mode) --
+    def _hold_fleet(self, dropped: set[str]) -> list[str]:
+        """Every vehicle still flying its mission holds where it is and the mission clock stops, so the re-plan
+        starts from where the vehicles are, at rest, and stays true however long it takes (docs/replanning.md)."""
+        with self.lock:
+            flying = [u for u, v in self.vehicles.items()
+                      if u not in dropped and v.phase in ("started", "airborne") and v.abort is None]
+            self._holding = True
+        answers: dict[str, str] = {}
+        fly.in_threads(lambda u: answers.__setitem__(u, self._command_mode(u, "hold")), flying)
+        held = [u for u in flying if answers[u] == "hold accepted"]
+        for u in flying:
+            if u not in held:
+                self._event(u, "hold_refused", answers[u])
+        self._await_rest(held)
+        self._freeze()
+        return held
+
+    def _await_rest(self, uavs: list[str]) -> None:
+        """Until every holding vehicle reports its hold mode and (nearly) no speed, ``abort_timeout`` at most."""
+        deadline = time.time() + self.settings.abort_timeout
+        while time.time() < deadline:
+            still = []
+            for u in uavs:
+                link = self._link(u)
+                st = link.snapshot() if link is not None else None
+                if st is not None and (st.mode not in CONFIRMS["hold"] or st.position is None
+                                       or float(np.linalg.norm(st.position.velocity)) > REST_SPEED):
+                    still.append(u)
+            if not still:
+                return
+            time.sleep(0.05)
+
+    def _release(self, held: list[str], result: Replan | None, uploads: Mapping[str, str],
+                 holds: Mapping[str, float] | None = None) -> None:
+        """The clock runs again; every held vehicle goes on with its mission: an unchanged one after its ``hold``
+        (as late on its plan as the latest), a switched one at its new departure (the re-plan's wait where it
+        is, flown here by the clock)."""
+        holds = holds or {}
+        start = self.mission_time()
+        self._thaw()
+        new = {u.uav: u for u in result.plan.uavs} if result is not None else {}
+        service = {t.id: t.service_time for t in self.mission.tasks}
+        with self.lock:
+            self._holding = False
+
+        def go(uav: str) -> None:
+            up = new.get(uav)
+            if self.vehicles[uav].abort is not None:
+                return  # aborted while it held: the abort stands
+            at = start + holds.get(uav, 0.0)
+            if up is not None and uploads.get(uav) == self.SWITCHED:
+                first = up.legs[0].from_ if up.legs else ""
+                at = up.departure_delay - service.get(first, 0.0)  # a task it is at: its mission holds there
+            while not self.stop.is_set() and self.mission_time() < at:
+                time.sleep(0.05)
+            out = self._command_mode(uav, "mission") if self.vehicles[uav].abort is None else "aborted"
+            if out not in ("mission accepted", "aborted"):
+                self._event(uav, "resume_refused", out)
+
+        for uav in held:
+            threading.Thread(target=go, args=(uav,), name=f"release-{uav}", daemon=True).start()
+
+    def _command_mode(self, uav: str, mode: AbortAction | Literal["mission"]) -> str:
+        """MAV_CMD_DO_SET_MODE on the vehicle's shared link: '<mode> accepted' or why not."""
+        link = self._link(uav)
+        if link is None:
+            return f"{mode}: no link"
+        client = MissionClient(link.tap(), link.entry.spec.system_id, 1, LinkTiming(timeout=1.0, retries=3))
+        try:
+            fly.set_mode(client, self.vehicles[uav].autopilot, mode)
+            return f"{mode} accepted"
+        except MissionProtocolError as exc:
+            return f"{mode} refused: {exc}"
+        finally:
+            client.transport.close()
 
     def _unserved(self, left_before: set[str]) -> set[str]:
         """Every task a vehicle is responsible for and has not reached, but for what the vehicles dropped in an
@@ -603,7 +815,8 @@ class MissionFlight:
                 continue
             up = mine[uav]
             v = self.vehicles[uav]
-            v.tasks = [*(t for t in v.tasks if t in v.reached), *(t for t in up.tasks if t not in v.reached)]
+            served = {t for o in self.vehicles.values() for t in o.reached}
+            v.tasks = [*(t for t in v.tasks if t in v.reached), *(t for t in up.tasks if t not in served)]
             if up.trajectory is not None:
                 v.planned_end = float(up.trajectory.t[-1])
                 self.arrivals[uav] = planned_arrivals(up.trajectory, self.mission, up.tasks)
@@ -668,6 +881,8 @@ class MissionFlight:
             return f"verified, but the current item was not set: {exc}"
         finally:
             client.transport.close()
+        with self.lock:
+            self._seq_guard[uav] = first
         return "verified"
 
 

@@ -33,6 +33,13 @@ class FlightSettings(BaseModel):
     replan_lead: float = Field(
         10.0, ge=0, le=600, description="Trajectory mode: wall seconds after the event at which a re-planned "
         "trajectory takes over (the re-plan starts from where the plan puts each vehicle then and is spliced in).")
+    replan_timing_tolerance: float = Field(
+        10.0, ge=0, le=120, description="Mission mode: seconds either way a vehicle may run off its re-planned "
+        "clock (it flies its route at the mission's speeds, not the plan's clock); a re-planned flight keeps the "
+        "separation from every other over that window.")
+    switch_attempts: int = Field(
+        3, ge=1, le=10, description="Tries of a re-planned vehicle's in-flight upload and switch before its "
+        "failure is reported (a refusal is not tried again).")
     replan_worker: bool = Field(
         True, description="Re-plan in a worker process of the flight's own (started with it), not in the service's "
         "process, where the re-plan competes with every link's reader thread for the interpreter.")

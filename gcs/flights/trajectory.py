@@ -214,6 +214,13 @@ class TrajectoryModeFlight(MissionFlight):
                                       endurance_left=min(st.endurance_left, states[uav].endurance_left))
         return at, states
 
+    def _hold_fleet(self, dropped: set[str]) -> list[str]:
+        """The streams fly the plan's clock: nobody holds, the clock runs on (the splice takes over later)."""
+        return []
+
+    def _timing_tolerance(self) -> float:
+        return 0.0  # the setpoint streams fly the plan's clock
+
     def _switch(self, uav: str, up: UavPlan) -> str:
         if self.tflight is None or up.trajectory is None:
             return "no setpoint stream" if self.tflight is None else "no trajectory"
