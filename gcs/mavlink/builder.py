@@ -10,6 +10,7 @@ reported next to the planned one so an operator sees how well a mission keeps th
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable
@@ -51,8 +52,9 @@ class BuildOptions:
     acceptance_radius: float = 2.0  # PX4 NAV_WAYPOINT param2, metres
     # PX4: a last waypoint at land_altitude right over the depot, accepted within this radius and held this
     # long, when the trajectory reaches land_altitude farther from it (see _final_approach)
-    pad_acceptance_radius: float = 0.5
-    pad_hold: float = 3.0
+    pad_acceptance_radius: float = 1.0  # = NAV_ACC_RAD (PX4_LAND_RADIUS)
+    pad_hold: float = 2.0
+    pad_approach_speed: float = 2.0  # m/s
     speeds: Literal["model", "mean"] = "mean"  # per leg the plan's mean, or per span from the navigation model
     keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
 
@@ -61,6 +63,8 @@ class BuildOptions:
             raise ValueError("chord_tolerance must be > 0 metres")
         if self.item_limit is not None and self.item_limit < 4:
             raise ValueError("item_limit must be >= 4")
+        if not self.pad_approach_speed > 0:
+            raise ValueError("pad_approach_speed must be > 0 m/s")
 
 
 PARAM_REAL32 = 9  # MAV_PARAM_TYPE_REAL32
@@ -90,7 +94,15 @@ class WaypointNav:
     settle: float
     takeoff: float
     land_speed: float
+    land_detect: float = 0.0  # s from touching down to the land detector's "landed" (PX4; measured)
     leg_reach: bool = False  # ArduCopter: a leg's S-curve is rest to rest over its own length (see below)
+    # PX4: the height of every waypoint is reached at zero vertical speed (PositionSmoothing's z speed plans a
+    # stop at each target's altitude), so a climbing or descending segment takes at least its own z ramp
+    z_stops: bool = False
+    # PX4: pass-through waypoints are flown at most at the corner speed of FlightTaskAuto
+    # (TrajectoryConstraints::computeMaxSpeedInWaypoint: sqrt(MPC_XY_TRAJ_P a r tan(alpha / 2)), alpha the angle
+    # at the waypoint, r its acceptance radius); 0: no corner slow-down modelled
+    corner_radius: float = 0.0
 
     def track_speed(self, d: NDArray[np.float64], v: float) -> NDArray[np.float64]:
         """The speed along each segment ``d`` [K, 3] (ENU deltas) when ``v`` is commanded horizontally."""
@@ -111,6 +123,10 @@ class WaypointNav:
             out = np.minimum(out, reach)
         return out
 
+    def brake_distance(self, v_from: float, v_to: float) -> float:
+        """Metres a jerk-limited deceleration from ``v_from`` to ``v_to`` takes."""
+        return (v_from ** 2 - v_to ** 2) / (2.0 * self.accel) + (v_from + v_to) * self.accel / (2.0 * self.jerk)
+
     def ramp(self, v: float) -> float:
         """Extra seconds of one jerk-limited start from rest to ``v`` and stop (over ``L / v``)."""
         a, j = self.accel, self.jerk
@@ -122,7 +138,35 @@ class WaypointNav:
             return 0.0
         lengths = np.linalg.norm(d, axis=1)
         speeds = self.track_speed(d, v)
-        return float(np.sum(lengths / speeds)) + self.ramp(float(np.max(np.minimum(speeds, v))))
+        seconds = lengths / speeds
+        if self.z_stops:
+            seconds = np.maximum(seconds, self.z_times(d[:, 2]))
+        return float(np.sum(seconds)) + self.ramp(float(np.max(np.minimum(speeds, v)))) + self.corner_loss(d, v)
+
+    def corner_loss(self, d: NDArray[np.float64], v: float) -> float:
+        """Seconds lost slowing to each pass-through waypoint's corner speed and back to ``v`` (PX4)."""
+        if self.corner_radius <= 0.0 or len(d) < 2:
+            return 0.0
+        a = d[:-1, :2]
+        b = d[1:, :2]
+        na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+        ok = (na > 1e-6) & (nb > 1e-6)
+        cos_turn = np.einsum("ij,ij->i", a, b) / np.maximum(na * nb, 1e-12)
+        alpha = math.pi - np.arccos(np.clip(cos_turn, -1.0, 1.0))  # the angle at the waypoint (pi: straight on)
+        half = np.minimum(alpha, math.pi - 1e-6) / 2
+        v_corner = np.sqrt(PX4_TRAJ_P * self.accel * self.corner_radius * np.tan(half))
+        cruise = min(v, self.speed_xy)
+        slow = np.clip(cruise - v_corner, 0.0, cruise)
+        return float(np.sum(np.where(ok, slow * slow / (self.accel * cruise), 0.0)))
+
+    def z_times(self, dz: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Seconds of each height change ``dz`` from and to a vertical stop (jerk-limited, ``accel_z``)."""
+        a, j = self.accel_z, self.jerk
+        vz = np.where(dz > 0, self.speed_up, self.speed_down)
+        h = np.abs(dz)
+        full = h >= vz * vz / a + vz * a / j
+        out: NDArray[np.float64] = np.where(full, h / vz + vz / a + a / j, 2.0 * np.sqrt(h / a) + a / j)
+        return np.where(h > 1e-6, out, 0.0)
 
     def speed_for(self, d: NDArray[np.float64], seconds: float, v_max: float) -> float:
         """The commanded speed that flies ``d`` stop to stop in ``seconds`` (the slowest such; capped)."""
@@ -140,7 +184,8 @@ class WaypointNav:
         return hi
 
 
-def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0) -> dict[str, tuple[float, int]]:
+def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0, drag: float = 0.0
+                          ) -> dict[str, tuple[float, int]]:
     """The autopilot parameters that make its waypoint navigation fly the UAV's limits (name -> value, type).
 
     The planner profiles every leg to ``max_speed`` / ``max_accel`` / climb and descent rates; the stacks'
@@ -150,6 +195,8 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
     ``headroom`` scales the limits: trajectory mode shapes the motion on the GCS and the vehicle's
     controller needs room above the plan to correct its errors (at the plan's own limits a vehicle that
     fell behind never catches up: seen on both stacks, 150 m behind after two minutes).
+    ``drag`` (1/s, trajectory mode's ``TrajectoryOptions.drag``): PX4's tilt limit is raised (never lowered below its
+    45 degree default) to what the UAV's acceleration plus the drag at its top speed need, with the headroom.
     """
     def clamp(x: float, lo: float, hi: float) -> float:
         return float(min(max(x * headroom, lo), hi))
@@ -180,10 +227,28 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0)
         "MPC_Z_V_AUTO_DN": (clamp(uav.max_descent_rate, 0.5, 4), PARAM_REAL32),
         "MPC_TKO_SPEED": (clamp(uav.max_climb_rate, 1, 5), PARAM_REAL32),
         "MPC_LAND_SPEED": (min(max(LAND_SHARE * uav.max_descent_rate, 0.6), 1.0), PARAM_REAL32),
+        # mission mode's NAV_LAND: below MPC_LAND_ALT3 (1 m) over a distance sensor PX4 descends at MPC_LAND_CRWL
+        # (0.3 m/s default): SIH has one, and the last metre took 6-7 s (docs/mavlink.md)
+        **({"MPC_LAND_CRWL": (min(max(LAND_SHARE * uav.max_descent_rate, 0.6), 1.0), PARAM_REAL32)}
+           if headroom <= MISSION_HEADROOM else {}),
         # NAV_LAND flies to its land point at its height first only when that is farther than NAV_ACC_RAD
         # (default 10 m; nearer, it descends while it closes on it, docs/mavlink.md)
         "NAV_ACC_RAD": (PX4_LAND_RADIUS, PARAM_REAL32),
+        **({"MPC_TILTMAX_AIR": (_tilt_for(uav, headroom, drag), PARAM_REAL32)} if drag > 0 else {}),
     }
+
+
+def _tilt_for(uav: UAV, headroom: float, drag: float) -> float:
+    """PX4's MPC_TILTMAX_AIR (degrees, 45-60) for the UAV's acceleration plus the drag at its top speed: PX4
+    v1.16.0 SIH (drag 1/s) at 8 m/s needs 7.9 m/s^2 to hold its speed, 10.2 with the plan's 2.35 on top, more
+    than the 9.8 of PX4's default 45 degrees (docs/mavlink.md)."""
+    need = headroom * (uav.max_accel + drag * uav.max_speed) / GRAVITY
+    return round(min(max(math.degrees(math.atan(need)), PX4_TILT_DEFAULT), PX4_TILT_MAX), 1)
+
+
+GRAVITY = 9.80665
+PX4_TILT_DEFAULT = 45.0  # MPC_TILTMAX_AIR's default, degrees
+PX4_TILT_MAX = 60.0  # degrees: the most the GCS asks for
 
 
 LAND_SHARE = 0.5  # of the UAV's descent rate, at most 1 m/s: the final metre of NAV_LAND (0.5 / 0.7 m/s default)
@@ -210,14 +275,18 @@ def waypoint_nav(uav: UAV, autopilot: Autopilot, headroom: float = MISSION_HEADR
                            settle=ARDUPILOT_SETTLE, takeoff=ARDUPILOT_TAKEOFF, land_speed=par["LAND_SPEED"] / 100,
                            leg_reach=True)
     return WaypointNav(par["MPC_XY_VEL_MAX"], par["MPC_Z_V_AUTO_UP"], par["MPC_Z_V_AUTO_DN"], par["MPC_ACC_HOR"],
-                       par["MPC_ACC_HOR"], par["MPC_JERK_AUTO"], settle=PX4_SETTLE, takeoff=PX4_TAKEOFF,
-                       land_speed=par["MPC_LAND_SPEED"])
+                       PX4_ACCEL_Z, par["MPC_JERK_AUTO"], settle=PX4_SETTLE, takeoff=PX4_TAKEOFF,
+                       land_speed=par["MPC_LAND_SPEED"], land_detect=PX4_LAND_DETECT, z_stops=True)
 
 
 ARDUPILOT_SETTLE = 1.0  # s a stop costs before the hold timer runs (measured on 4.7.0-dev SITL)
 ARDUPILOT_TAKEOFF = 1.0  # s spool-up before the take-off climb (measured)
-PX4_SETTLE = 1.0  # s (measured on v1.16.0 SIH)
+PX4_SETTLE = 2.5  # s (measured on v1.16.0 SIH: 2.3-2.5 s more than the hold within 1 m of a task)
 PX4_TAKEOFF = 1.0  # s (measured)
+PX4_LAND_DETECT = 3.3  # s from touching down to PX4's landed_state ON_GROUND (measured on v1.16.0 SIH)
+PX4_APPROACH_TIME = 5.0  # s at pad_approach_speed before the pad: the velocity integrator unwinds (see _final_approach)
+PX4_TRAJ_P = 0.5  # MPC_XY_TRAJ_P's default: the share of MPC_ACC_HOR PX4 turns a corner with
+PX4_ACCEL_Z = 3.0  # m/s^2: MPC_ACC_DOWN_MAX's default (MPC_ACC_UP_MAX's is 4), not set by the GCS
 
 
 @dataclass(frozen=True)
@@ -433,6 +502,11 @@ def build_mission(plan: UavPlan, mission: Mission, autopilot: Autopilot | None =
     raise MissionTooLarge(f"{plan.uav}: cannot thin the mission under {limit} items")
 
 
+def _navigation_model(uav: UAV, ap: Autopilot, options: BuildOptions) -> WaypointNav:
+    nav = waypoint_nav(uav, ap)
+    return dataclasses.replace(nav, corner_radius=options.acceptance_radius) if ap == "px4" else nav
+
+
 @dataclass(frozen=True)
 class _Context:
     """What every step of one UAV's build reads: its trajectory, the frame, the depot, its navigation model."""
@@ -457,7 +531,7 @@ class _Context:
             raise MissionBuildError(f"{plan.uav}: the plan has no sampled trajectory to build a mission from")
         return cls(plan, mission, uav, ap, options, world, np.asarray(traj.t, dtype=np.float64),
                    np.asarray(traj.position, dtype=np.float64), LocalFrame.of(mission.origin),
-                   np.asarray(mission.depot.position, dtype=np.float64), waypoint_nav(uav, ap))
+                   np.asarray(mission.depot.position, dtype=np.float64), _navigation_model(uav, ap, options))
 
     @property
     def home_z(self) -> float:
@@ -481,6 +555,7 @@ class _Route:
     waypoints: list[tuple[int, float, str]]  # (sample, hold, task id or "")
     connector: bool  # a waypoint where the trajectory reaches take-off height away from the depot
     over_pad: bool = False  # PX4: the last waypoint is the final approach over the depot (see _final_approach)
+    approach_speed: float | None = None  # PX4: the last leg's own speed (None: its span's)
     pos: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))  # take-off point + waypoints
     leave: list[int] = field(default_factory=list)  # per nav point the sample its leg starts from
 
@@ -527,32 +602,50 @@ def _route(ctx: _Context, tol: float) -> _Route:
     nodes.append((max(j1, nodes[-1][1]), len(p) - 1, 0.0, "depot"))
     connector = float(np.linalg.norm(p[j0, :2] - ctx.depot[:2])) > tol
     waypoints = _waypoints(ctx, nodes, j0, connector, tol)
-    over_pad = _final_approach(ctx, waypoints, j1)
-    route = _Route(takeoff_alt, j0, j1, nodes, waypoints, connector, over_pad)
+    over_pad, approach_speed = _final_approach(ctx, waypoints, j1, last_departure)
+    route = _Route(takeoff_alt, j0, j1, nodes, waypoints, connector, over_pad, approach_speed)
     _place(ctx, route)
     return route
 
 
-def _final_approach(ctx: _Context, waypoints: list[tuple[int, float, str]], j1: int) -> bool:
-    """PX4: where the trajectory reaches land_altitude away from the depot, fly level to land_altitude over the
-    depot and hold there (``pad_hold``) before NAV_LAND; the last waypoint, at sample j1, becomes a pass-through
-    one. PX4 v1.16 plans its speed one waypoint ahead and takes a waypoint (or NAV_LAND's move to its land
-    point) as reached inside its radius at any speed: it came to the pad at 3-5 m/s and touched down 2.2-3.4 m
-    past it; the hold brings it back over the pad first (docs/mavlink.md). The level chord must keep what the
-    trajectory keeps there (as every chord); returns whether it was added."""
+def _final_approach(ctx: _Context, waypoints: list[tuple[int, float, str]], j1: int, last_departure: int
+                    ) -> tuple[bool, float | None]:
+    """PX4: where the trajectory reaches land_altitude away from the depot, stop at land_altitude over the depot
+    and hold there (``pad_hold``) before NAV_LAND, the last leg flown at ``pad_approach_speed`` from a pass-through
+    waypoint on the trajectory far enough out to brake to it and fly ``PX4_APPROACH_TIME`` at it
+    (``_approach_start``). PX4 v1.16 plans its speed one waypoint ahead, takes a waypoint (or NAV_LAND's move to
+    its land point) as reached inside its radius at any speed, and its SIH airframe's drag sits in its velocity
+    integrator: braked from 8.8 m/s it passed the pad at 3 m/s, stopped 2.4-3.3 m past it and crept back at
+    0.2-0.5 m/s for 6-10 s (docs/mavlink.md). Every chord keeps what the trajectory keeps there (else the level
+    leg from where the trajectory is land_altitude up, at the span's speed). Returns whether the stop over the pad
+    was added and the last leg's own speed (None: its span's)."""
     if ctx.ap != "px4" or not waypoints or waypoints[-1][2] != "depot":
-        return False
+        return False, None
     p, depot = ctx.p, ctx.depot
     if float(np.linalg.norm(p[j1, :2] - depot[:2])) <= ctx.options.pad_acceptance_radius:
-        return False
-    if ctx.world is not None:
-        over = np.array([depot[0], depot[1], p[j1, 2]])
-        guard = _clearance_guard(ctx.world, p[j1:], ctx.mission.safety_margin)
-        if guard is not None and not guard(p[j1], over):
-            return False
-    waypoints[-1] = (j1, 0.0, "")
-    waypoints.append((j1, ctx.options.pad_hold, "depot"))
-    return True
+        return False, None
+    over = np.array([depot[0], depot[1], p[j1, 2]])
+    start = _approach_start(ctx, j1, last_departure)
+    for k in ([start] if start is not None else []) + [j1]:
+        guard = _clearance_guard(ctx.world, p[k:], ctx.mission.safety_margin)
+        if guard is not None and not guard(p[k], over):
+            continue
+        while len(waypoints) > 1 and waypoints[-2][0] >= k and not waypoints[-2][2]:
+            waypoints.pop(-2)  # the pass-through waypoints the approach chord replaces
+        waypoints[-1] = (k, 0.0, "")
+        waypoints.append((j1, ctx.options.pad_hold, "depot"))
+        return True, (min(ctx.options.pad_approach_speed, ctx.nav.speed_xy) if k == start else None)
+    return False, None
+
+
+def _approach_start(ctx: _Context, j1: int, last_departure: int) -> int | None:
+    """The last trajectory sample after the last task at least the braking distance from the top speed to
+    ``pad_approach_speed`` plus ``PX4_APPROACH_TIME`` at it horizontally from the depot, or None."""
+    v_app = min(ctx.options.pad_approach_speed, ctx.nav.speed_xy)
+    need = ctx.nav.brake_distance(ctx.nav.speed_xy, v_app) + v_app * PX4_APPROACH_TIME
+    h = np.linalg.norm(ctx.p[last_departure:j1 + 1, :2] - ctx.depot[:2], axis=1)
+    far = np.flatnonzero(h[1:] >= need)  # after the stop: its waypoint is the task's
+    return last_departure + 1 + int(far[-1]) if len(far) else None
 
 
 def _waypoints(ctx: _Context, nodes: list[tuple[int, int, float, str]], j0: int, connector: bool, tol: float
@@ -608,41 +701,57 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
     def planned_leg(k: int) -> float:
         """The plan's seconds for the leg to waypoint k (the approach over the pad: its final descent's)."""
         if route.over_pad and k == len(waypoints) - 1:
-            return max(float(t[-1] - t[route.j1]), 1e-3)
+            return max(float(t[-1] - t[leave[k]]), 1e-3)
         return max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3)
 
     speeds = [0.0] * len(waypoints)
     span_predicted: dict[int, float] = {}  # waypoint index -> predicted seconds of the leg to it
     climb = nav.takeoff + route.takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
     last = pts[-1]  # NAV_LAND from the last nav point: level to the depot (none over the pad), then down
-    landing = (max(float(last[2]) - home_z, 0.0) / nav.land_speed
+    landing = (max(float(last[2]) - home_z, 0.0) / nav.land_speed + nav.land_detect
                + nav.span_time(np.array([[*(depot[:2] - last[:2]), 0.0]]), nav.speed_xy))
+    # PX4's slow last leg to the pad (its own DO_CHANGE_SPEED), not part of the span's speed: braked from the
+    # span's speed (its ramp's stop), the rest at the approach speed, its own stop
+    v_app = route.approach_speed
+    approach = 0.0
+    if v_app is not None:
+        rest = float(np.linalg.norm(pts[-1] - pts[-2])) - nav.brake_distance(nav.speed_xy, v_app)
+        approach = max(rest, 0.0) / v_app + nav.ramp(v_app) / 2
     first = 0
     for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
-        d = np.diff(pts[first:k_end + 2], axis=0)
+        final = k_end == len(waypoints) - 1
+        own = final and v_app is not None  # the last leg is flown at its own speed
+        d = np.diff(pts[first:k_end + (1 if own else 2)], axis=0)
         planned_span = float(t[waypoints[k_end][0]] - t[leave[first]])
         # what the vehicle spends beyond the plan around the span is made up for on it: the stop's
         # settling, a hold rounded up to whole seconds, the vertical take-off and the landing
         planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ctx.ap) - waypoints[k_end][1]
         if first == 0:
             planned_span -= climb - float(t[route.j0] - t[0])
-        if k_end == len(waypoints) - 1:
-            planned_span -= landing - float(t[-1] - t[route.j1])
+        if final:
+            planned_span -= landing - float(t[-1] - t[route.j1]) + approach
             if route.over_pad:  # the hold over the pad is the vehicle's, not the plan's
                 planned_span -= waypoints[k_end][1]
         planned_span = max(planned_span, 1e-3)
-        v = nav.speed_for(d, planned_span, nav.speed_xy)
+        v = nav.speed_for(d, planned_span, nav.speed_xy) if len(d) else nav.speed_xy
         if ctx.options.speeds == "model":
             speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
         else:  # the plan's mean speed between consecutive nav points
             for k in range(first, k_end + 1):
                 speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / planned_leg(k), 0.5), uav_speed)
             v = max(speeds[first:k_end + 1])
+        total = nav.span_time(d, v) + nav.settle
+        shared = range(first, k_end + 1)
+        if own:
+            assert v_app is not None
+            speeds[k_end] = v_app
+            span_predicted[k_end] = approach + nav.settle
+            total -= nav.settle
+            shared = range(first, k_end)
         # the span's predicted time shared among its waypoints as the plan shares its time (a task
         # flown through without a hold ends a leg but not a span)
-        dts = [planned_leg(k) for k in range(first, k_end + 1)]
-        total = nav.span_time(d, v) + nav.settle
-        for k, dt_k in zip(range(first, k_end + 1), dts, strict=True):
+        dts = [planned_leg(k) for k in shared]
+        for k, dt_k in zip(shared, dts, strict=True):
             span_predicted[k] = total * dt_k / sum(dts)
         first = k_end + 1
     return _Timing(speeds, span_predicted, climb, landing)

@@ -110,7 +110,7 @@ def _set_current_px4(client: MissionClient, seq: int) -> None:
 
 
 def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot: Autopilot,
-                   headroom: float = MISSION_HEADROOM) -> list[str]:
+                   headroom: float = MISSION_HEADROOM, drag: float = 0.0) -> list[str]:
     """Set (and confirm by PARAM_VALUE) the waypoint-navigation parameters the mission's timing was built
     for (``builder.navigation_parameters``); returns what was done, for the operator.
 
@@ -121,7 +121,7 @@ def set_navigation(client: MissionClient, mission: Mission, uav: str, autopilot:
     own = next((u for u in mission.fleet if u.id == uav), None)
     if own is None:
         return []
-    wanted = navigation_parameters(own, autopilot, headroom)
+    wanted = navigation_parameters(own, autopilot, headroom, drag)
     # short waits (a vehicle without these parameters costs seconds, not minutes), but the link's retries: on
     # a lossy link (10 %) one retry lost a set and its answer for about one flight in three (12 parameters)
     probe = MissionClient(client.transport, client.target_system, client.target_component,
@@ -877,7 +877,7 @@ class _Vehicle:
         _ask_position(client, self.options.telemetry_hz)
         if self.options.navigation:
             self.res.notes += set_navigation(client, self.flight.mission, self.uav, self.autopilot,
-                                             self.options.headroom)
+                                             self.options.headroom, self.options.drag)
         self._check()
         if self.autopilot == "px4":
             self._set_offboard_loss()

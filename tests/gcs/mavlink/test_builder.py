@@ -16,6 +16,7 @@ from gcs.mavlink.builder import (
     build_mission,
     polyline_deviation,
     simplify,
+    waypoint_nav,
 )
 from gcs.mavlink.geodesy import AltitudeFrame, LocalFrame
 from gcs.mavlink.items import Cmd
@@ -139,8 +140,10 @@ def test_speeds_keep_the_planned_timing(plan: Plan, mission: Mission) -> None:
         assert speeds and max(speeds) <= MISSION_HEADROOM * uav.max_speed + 1e-9 and min(speeds) > 0
         assert all(it.param1 == 1 and it.param3 == -1 for it in built.items if it.command == Cmd.DO_CHANGE_SPEED)
         assert [leg.to for leg in built.legs] == [*up.tasks, "depot"]
-        for leg in built.legs:
-            assert leg.predicted == pytest.approx(leg.planned, rel=0.08), leg
+        # every task reached on the plan's clock: a span's landing or stop made up on its earlier legs too
+        planned = np.cumsum([leg.planned for leg in built.legs])
+        predicted = np.cumsum([leg.predicted for leg in built.legs])
+        assert predicted == pytest.approx(planned, rel=0.08), built.legs
         assert built.predicted_duration == pytest.approx(up.trajectory.t[-1], rel=0.05)  # type: ignore[union-attr]
 
 
@@ -182,12 +185,13 @@ def test_bad_plans_get_clear_errors(plan: Plan, mission: Mission) -> None:
 
 def test_px4_stops_over_the_pad_before_landing(plan: Plan, mission: Mission) -> None:
     """Where the trajectory reaches land_altitude away from the depot, PX4 gets a last waypoint over the depot,
-    accepted within pad_acceptance_radius and held pad_hold (NAV_LAND descends while it closes on the pad);
-    ArduCopter (whose NAV_LAND flies to the pad first) does not."""
+    accepted within pad_acceptance_radius and held pad_hold (NAV_LAND descends while it closes on the pad), its
+    last leg at pad_approach_speed from where the vehicle can brake to it; ArduCopter (whose NAV_LAND flies to
+    the pad first) does not."""
     options = BuildOptions()
     x, y, z = mission.depot.position  # the example plans land vertically: their pad 5 m off makes the approach
     mission = mission.model_copy(update={"depot": mission.depot.model_copy(update={"position": (x + 5.0, y, z)})})
-    approaches = 0
+    approaches = slow = 0
     for up in plan.uavs:
         px4 = build_mission(up, mission, "px4", options)
         last_wp = [it for it in px4.items if it.command == Cmd.NAV_WAYPOINT][-1]
@@ -202,6 +206,15 @@ def test_px4_stops_over_the_pad_before_landing(plan: Plan, mission: Mission) -> 
             assert np.linalg.norm(end[:2] - depot[:2]) < 0.01, end
             assert (last_wp.param1, last_wp.param2) == (options.pad_hold, options.pad_acceptance_radius)
             approaches += 1
+            # flown slowly from where the vehicle can brake to the approach speed (else from where it is 1 m up)
+            k = px4.items.index(last_wp)
+            if px4.items[k - 1].command == Cmd.DO_CHANGE_SPEED:
+                assert px4.items[k - 1].param2 == options.pad_approach_speed
+                nav = waypoint_nav(next(u for u in mission.fleet if u.id == up.uav), "px4")
+                start = _nav_points(px4.items, mission)[-2]
+                need = nav.brake_distance(nav.speed_xy, options.pad_approach_speed)
+                assert np.linalg.norm(start[:2] - depot[:2]) >= need
+                slow += 1
         ardu_end = _nav_points(build_mission(up, mission, "ardupilot", options).items, mission)[-1]
         assert np.linalg.norm(ardu_end[:2] - p[low[-1], :2]) < 0.01  # ArduCopter: where the trajectory is 1 m up
-    assert approaches  # the example plan lands on a slope somewhere
+    assert approaches and slow  # the example plan lands on a slope somewhere
