@@ -53,7 +53,7 @@ class BuildOptions:
     # PX4: a last waypoint at land_altitude right over the depot, accepted within this radius and held this
     # long, when the trajectory reaches land_altitude farther from it (see _final_approach)
     pad_acceptance_radius: float = 1.0  # = NAV_ACC_RAD (PX4_LAND_RADIUS)
-    pad_hold: float = 2.0
+    pad_hold: float = 3.0
     pad_approach_speed: float = 2.0  # m/s
     speeds: Literal["model", "mean"] = "mean"  # per leg the plan's mean, or per span from the navigation model
     keep_clearance: bool = True  # never let a chord come closer to an obstacle than margin / the trajectory
@@ -284,7 +284,7 @@ ARDUPILOT_TAKEOFF = 1.0  # s spool-up before the take-off climb (measured)
 PX4_SETTLE = 2.5  # s (measured on v1.16.0 SIH: 2.3-2.5 s more than the hold within 1 m of a task)
 PX4_TAKEOFF = 1.0  # s (measured)
 PX4_LAND_DETECT = 3.3  # s from touching down to PX4's landed_state ON_GROUND (measured on v1.16.0 SIH)
-PX4_APPROACH_TIME = 5.0  # s at pad_approach_speed before the pad: the velocity integrator unwinds (see _final_approach)
+PX4_APPROACH_TIME = 3.0  # s at pad_approach_speed before a stop: the velocity integrator unwinds (_final_approach)
 PX4_TRAJ_P = 0.5  # MPC_XY_TRAJ_P's default: the share of MPC_ACC_HOR PX4 turns a corner with
 PX4_ACCEL_Z = 3.0  # m/s^2: MPC_ACC_DOWN_MAX's default (MPC_ACC_UP_MAX's is 4), not set by the GCS
 
@@ -555,7 +555,7 @@ class _Route:
     waypoints: list[tuple[int, float, str]]  # (sample, hold, task id or "")
     connector: bool  # a waypoint where the trajectory reaches take-off height away from the depot
     over_pad: bool = False  # PX4: the last waypoint is the final approach over the depot (see _final_approach)
-    approach_speed: float | None = None  # PX4: the last leg's own speed (None: its span's)
+    approach: dict[int, float] = field(default_factory=dict)  # PX4: waypoint index -> its leg's own (slow) speed
     pos: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))  # take-off point + waypoints
     leave: list[int] = field(default_factory=list)  # per nav point the sample its leg starts from
 
@@ -602,8 +602,12 @@ def _route(ctx: _Context, tol: float) -> _Route:
     nodes.append((max(j1, nodes[-1][1]), len(p) - 1, 0.0, "depot"))
     connector = float(np.linalg.norm(p[j0, :2] - ctx.depot[:2])) > tol
     waypoints = _waypoints(ctx, nodes, j0, connector, tol)
-    over_pad, approach_speed = _final_approach(ctx, waypoints, j1, last_departure)
-    route = _Route(takeoff_alt, j0, j1, nodes, waypoints, connector, over_pad, approach_speed)
+    over_pad, pad_speed = _final_approach(ctx, waypoints, j1, last_departure)
+    slow = _reversal_approaches(ctx, waypoints, nodes)
+    approach = {k: v for k, w in enumerate(waypoints) if (v := slow.get((w[0], w[2]))) is not None}
+    if pad_speed is not None:
+        approach[len(waypoints) - 1] = pad_speed
+    route = _Route(takeoff_alt, j0, j1, nodes, waypoints, connector, over_pad, approach)
     _place(ctx, route)
     return route
 
@@ -646,6 +650,43 @@ def _approach_start(ctx: _Context, j1: int, last_departure: int) -> int | None:
     h = np.linalg.norm(ctx.p[last_departure:j1 + 1, :2] - ctx.depot[:2], axis=1)
     far = np.flatnonzero(h[1:] >= need)  # after the stop: its waypoint is the task's
     return last_departure + 1 + int(far[-1]) if len(far) else None
+
+
+def _reversal_approaches(ctx: _Context, waypoints: list[tuple[int, float, str]],
+                         nodes: list[tuple[int, int, float, str]]) -> dict[tuple[int, str], float]:
+    """PX4: a held task the route leaves backwards (a turn over 90 degrees) gets the pad's slow last leg too
+    (``_final_approach``): the vehicle stopped 2.9-3.3 m past such a task, off the path both ways (the largest
+    deviation of every PX4 v1.16 SIH mission flight, docs/mavlink.md). Returns (stop sample, task) -> speed."""
+    out: dict[tuple[int, str], float] = {}
+    if ctx.ap != "px4":
+        return out
+    p = ctx.p
+    v_app = min(ctx.options.pad_approach_speed, ctx.nav.speed_xy)
+    need = ctx.nav.brake_distance(ctx.nav.speed_xy, v_app) + v_app * PX4_APPROACH_TIME
+    departs = {n[3]: n for n in nodes}
+    for i in range(len(waypoints) - 2, 0, -1):
+        arrive, hold, tid = waypoints[i]
+        if not tid or tid == "depot" or hold <= 0:
+            continue
+        before, after = p[arrive] - p[waypoints[i - 1][0]], p[waypoints[i + 1][0]] - p[departs[tid][1]]
+        if float(before[:2] @ after[:2]) >= 0.0:
+            continue  # not a reversal
+        start = waypoints[i - 1][0] if waypoints[i - 1][2] else next(
+            (n[1] for n in reversed(nodes) if n[1] < arrive), 0)  # after the previous stop
+        h = np.linalg.norm(p[start:arrive + 1, :2] - p[arrive, :2], axis=1)
+        far = np.flatnonzero(h[1:] >= need)
+        if not len(far):
+            continue
+        k = start + 1 + int(far[-1])
+        guard = _clearance_guard(ctx.world, p[k:arrive + 1], ctx.mission.safety_margin)
+        if guard is not None and not guard(p[k], p[arrive]):
+            continue
+        while i > 0 and waypoints[i - 1][0] >= k and not waypoints[i - 1][2]:
+            waypoints.pop(i - 1)
+            i -= 1
+        waypoints.insert(i, (k, 0.0, ""))
+        out[(arrive, tid)] = v_app
+    return out
 
 
 def _waypoints(ctx: _Context, nodes: list[tuple[int, int, float, str]], j0: int, connector: bool, tol: float
@@ -710,17 +751,18 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
     last = pts[-1]  # NAV_LAND from the last nav point: level to the depot (none over the pad), then down
     landing = (max(float(last[2]) - home_z, 0.0) / nav.land_speed + nav.land_detect
                + nav.span_time(np.array([[*(depot[:2] - last[:2]), 0.0]]), nav.speed_xy))
-    # PX4's slow last leg to the pad (its own DO_CHANGE_SPEED), not part of the span's speed: braked from the
-    # span's speed (its ramp's stop), the rest at the approach speed, its own stop
-    v_app = route.approach_speed
-    approach = 0.0
-    if v_app is not None:
-        rest = float(np.linalg.norm(pts[-1] - pts[-2])) - nav.brake_distance(nav.speed_xy, v_app)
-        approach = max(rest, 0.0) / v_app + nav.ramp(v_app) / 2
+    # PX4's slow last legs into the pad and reversing stops (their own DO_CHANGE_SPEED), not part of the span's
+    # speed: braked from the top speed (the span's ramp's stop), the rest at the approach speed, its own stop
+    def approach_time(k: int) -> float:
+        v_app = route.approach[k]
+        rest = float(np.linalg.norm(pts[k + 1] - pts[k])) - nav.brake_distance(nav.speed_xy, v_app)
+        return max(rest, 0.0) / v_app + nav.ramp(v_app) / 2
+
     first = 0
     for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
         final = k_end == len(waypoints) - 1
-        own = final and v_app is not None  # the last leg is flown at its own speed
+        own = k_end in route.approach  # the last leg is flown at its own speed
+        approach = approach_time(k_end) if own else 0.0
         d = np.diff(pts[first:k_end + (1 if own else 2)], axis=0)
         planned_span = float(t[waypoints[k_end][0]] - t[leave[first]])
         # what the vehicle spends beyond the plan around the span is made up for on it: the stop's
@@ -728,8 +770,9 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
         planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ctx.ap) - waypoints[k_end][1]
         if first == 0:
             planned_span -= climb - float(t[route.j0] - t[0])
+        planned_span -= approach
         if final:
-            planned_span -= landing - float(t[-1] - t[route.j1]) + approach
+            planned_span -= landing - float(t[-1] - t[route.j1])
             if route.over_pad:  # the hold over the pad is the vehicle's, not the plan's
                 planned_span -= waypoints[k_end][1]
         planned_span = max(planned_span, 1e-3)
@@ -743,8 +786,7 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
         total = nav.span_time(d, v) + nav.settle
         shared = range(first, k_end + 1)
         if own:
-            assert v_app is not None
-            speeds[k_end] = v_app
+            speeds[k_end] = route.approach[k_end]
             span_predicted[k_end] = approach + nav.settle
             total -= nav.settle
             shared = range(first, k_end)

@@ -218,3 +218,29 @@ def test_px4_stops_over_the_pad_before_landing(plan: Plan, mission: Mission) -> 
         ardu_end = _nav_points(build_mission(up, mission, "ardupilot", options).items, mission)[-1]
         assert np.linalg.norm(ardu_end[:2] - p[low[-1], :2]) < 0.01  # ArduCopter: where the trajectory is 1 m up
     assert approaches and slow  # the example plan lands on a slope somewhere
+
+
+def test_px4_comes_slowly_into_a_task_it_leaves_backwards() -> None:
+    """PX4 overshoots a stop by ~3 m (SIH v1.16): a held task the route leaves backwards gets a slow last leg
+    (pad_approach_speed, from where the vehicle can brake to it); ArduCopter's mission is unchanged by it."""
+    from planner.pipeline import plan_mission
+    from tests.sitl.flying import city_mission
+
+    options = BuildOptions(speeds="model")
+    for ap in ("px4", "ardupilot"):
+        mission = city_mission(ap)  # t002 and t001 are out-and-back tasks
+        up = plan_mission(mission).uavs[0]
+        items = build_mission(up, mission, ap, options).items
+        tasks = {t.id: np.asarray(t.position) for t in mission.tasks}
+        points = _nav_points(items, mission)
+        navs = [i for i, it in enumerate(items)  # the items _nav_points decodes, in order
+                if it.command in (Cmd.NAV_WAYPOINT, Cmd.NAV_SPLINE_WAYPOINT, Cmd.NAV_TAKEOFF) and it.frame != 0]
+        slow = []
+        for tid, pos in tasks.items():
+            k = int(np.argmin([np.linalg.norm(q - pos) for q in points]))
+            before = items[navs[k] - 1]
+            if before.command == Cmd.DO_CHANGE_SPEED and before.param2 == options.pad_approach_speed:
+                slow.append(tid)
+                nav = waypoint_nav(next(u for u in mission.fleet if u.id == up.uav), "px4")
+                assert np.linalg.norm(points[k - 1][:2] - pos[:2]) >= nav.brake_distance(nav.speed_xy, 2.0)
+        assert sorted(slow) == (["t001", "t002"] if ap == "px4" else []), (ap, slow)
