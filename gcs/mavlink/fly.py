@@ -1158,7 +1158,7 @@ class _Touchdown:
             return
         at_rest = ended and self.still_since is not None and boot - self.still_since >= 1.5
         low = pos_msg.relative_alt / 1000.0 <= self.options.touchdown_height and speed < 0.3
-        self.landed = low or at_rest
+        self.landed = ended and (low or at_rest)
 
 
 def fly_trajectories(

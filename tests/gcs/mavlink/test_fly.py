@@ -110,8 +110,7 @@ def test_navigation_parameters_are_confirmed_through_lost_answers(short: tuple[M
             client.transport.close()
         swallowed = [e for _, e in fleet.vehicles[0].events if e.endswith("swallowed")]
     assert len(swallowed) == 3
-    # the mock PX4 (sitl_mocks/flight.py) has no MPC_LAND_CRWL yet (issue 12, session 7: reported to the mocks' owner)
-    assert done and all(" = " in d or d.startswith("MPC_LAND_CRWL not set") for d in done), done
+    assert done and all(" = " in d for d in done), done
 
 
 def test_abort_lands_the_vehicle_where_it_is(short: tuple[Mission, Plan]) -> None:
