@@ -39,10 +39,11 @@ HOLD, MISSION, OFFBOARD, RTL, LAND = "hold", "mission", "offboard", "rtl", "land
 _PX4_MODES = {  # (main mode, sub mode); custom_mode = main << 16 | sub << 24
     HOLD: (4, 3), MISSION: (4, 4), OFFBOARD: (6, 0), RTL: (4, 5), LAND: (4, 6),
 }
-_APM_MODES = {HOLD: 5, MISSION: 3, OFFBOARD: 4, RTL: 6, LAND: 9}  # LOITER, AUTO, GUIDED, RTL, LAND
-# other modes the stacks accept and report, flown here as a hold: ArduCopter STABILIZE, ALT_HOLD, POSHOLD,
-# BRAKE; PX4 AUTO.TAKEOFF, POSCTL, ALTCTL, MANUAL
-_APM_OTHER_MODES = {0, 2, 16, 17}
+_APM_MODES = {HOLD: 17, MISSION: 3, OFFBOARD: 4, RTL: 6, LAND: 9}  # BRAKE, AUTO, GUIDED, RTL, LAND
+# other modes the stacks accept and report, flown here as a hold: ArduCopter STABILIZE, ALT_HOLD, LOITER,
+# POSHOLD (the pilot's modes: the mock's pilot holds the sticks centred; a real SITL without RC input sinks
+# in them); PX4 AUTO.TAKEOFF, POSCTL, ALTCTL, MANUAL
+_APM_OTHER_MODES = {0, 2, 5, 16}
 _PX4_OTHER_MODES = {(4, 2), (3, 0), (2, 0), (1, 0)}
 
 _ACCEPTED, _DENIED, _UNSUPPORTED = 0, 2, 3  # MAV_RESULT

@@ -37,10 +37,12 @@ from planner.model import Mission, Plan, Trajectory, UavPlan
 log = logging.getLogger(__name__)
 
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-# (param2, param3) of MAV_CMD_DO_SET_MODE per autopilot and mode
+# (param2, param3) of MAV_CMD_DO_SET_MODE per autopilot and mode. ArduCopter's hold is BRAKE (17), not LOITER
+# (5): LOITER follows the pilot's throttle, and with none (a GCS-flown fleet; ArduCopter 4.7.0-dev SITL) it
+# sank to the ground (docs/mavlink.md).
 MODES: dict[str, dict[str, tuple[float, float]]] = {
     "px4": {"mission": (4, 4), "hold": (4, 3), "rtl": (4, 5), "offboard": (6, 0), "land": (4, 6)},
-    "ardupilot": {"mission": (3, 0), "hold": (5, 0), "rtl": (6, 0), "offboard": (4, 0), "land": (9, 0),
+    "ardupilot": {"mission": (3, 0), "hold": (17, 0), "rtl": (6, 0), "offboard": (4, 0), "land": (9, 0),
                   "guided": (4, 0)},
 }
 # position, velocity and acceleration feed-forward; yaw and yaw rate ignored (POSITION_TARGET_TYPEMASK)

@@ -201,20 +201,12 @@ def test_abort_mid_flight_is_confirmed_and_flown_down(sitl_fleet: FleetFactory, 
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(reason="NOT met (5 of 5 runs, 17 Dec 20:08-20:16 UTC): at uav2's loss the runner holds uav1 in "
-                          "ArduCopter LOITER (gcs/mavlink/fly.py: ArduPilot 'hold' = custom mode 5), which follows the "
-                          "SITL's low RC throttle down ('SIM Hit ground'); from there planner.replan raises "
-                          "KeyError: 0 (planner/replan.py:464, _Stage1.path: starts[c][q], q = 0, the depot) and the "
-                          "resume to AUTO is refused on the ground ('Auto: Missing Takeoff Cmd'): uav2's tasks are "
-                          "reported unplaceable ('re-plan failed: 0') but uav1's own east-3 / east-4 are neither "
-                          "flown nor reported. With the throttle held at 1500 by RC override (a diagnostic run, not "
-                          "kept) the same test passed: both tasks re-planned onto uav1, verified in 1.28 s, all 6 "
-                          "reached",
-                   strict=False)
 def test_a_killed_sitl_has_its_tasks_replanned_and_flown(sitl_fleet: FleetFactory, tmp_path: Path) -> None:
     """uav2's ArduCopter process is killed (SIGKILL by its PID) while it flies its mission: the runner reports it
     lost, re-plans its unserved tasks onto uav1, which flies them (each within the task radius in uav1's own
-    telemetry); every task is reached or reported unplaceable with a reason, none lost in silence."""
+    telemetry); every task is reached or reported unplaceable with a reason, none lost in silence. uav1 holds in
+    BRAKE meanwhile: in LOITER, the link's hold until session 7, it sank to the ground on the SITL's low throttle
+    (docs/mavlink.md, quirks)."""
     with ops_rig(sitl_fleet, tmp_path) as ops:
         fid = ops.fly(replan=True)
         ops.wait(lambda: all(v["phase"] == "airborne" for v in ops.flight(fid)["vehicles"].values()), 90,
