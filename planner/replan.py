@@ -461,6 +461,9 @@ class _Stage1:
     def path(self, c: int, p: int, q: int) -> FloatArray:
         """Candidate c's raw path p -> q (p beyond the pool's nodes: from its start)."""
         if p >= self.pool.problem.n_tasks + 1:
+            if q not in self.starts[c]:
+                raise ValueError(f"candidate {c} has no certified path from where it is to node {q} (0 = the depot): "
+                                 "its start is inside the margin-inflated obstacles or the ground's margin")
             return self.starts[c][q]
         return self.pool.paths[(self.pool.geometry_class[c], p, q)]
 
