@@ -16,6 +16,7 @@ from sitl_mocks.fleet import MockFleet
 from tests.e2e.test_service_restart import Service
 from tests.gcs.flights.plans import short_mission_and_plan
 from tests.support.plans import home_of
+from tests.support.waiting import wait_for
 
 LAUNCHER = """
 import uvicorn
@@ -27,13 +28,7 @@ uvicorn.run(create_app(ServiceSettings(), plan_fn=short_plan_fn), host="127.0.0.
 
 
 def _wait(predicate: Any, timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        got = predicate()
-        if got:
-            return got
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_for(predicate, timeout, what, poll=0.2)
 
 
 def test_kill9_mid_flight_resumes_monitoring_only(tmp_path: Path, monkeypatch: Any) -> None:

@@ -16,11 +16,10 @@ from planner.parallel import SerialExecutor
 from planner.paths.matrix import build_pairwise_paths
 from planner.paths.pathdb import StoredPath
 from planner.pipeline import plan_mission
-from planner.settings import PathSettings, SmoothingSettings
-from planner.smoothing import batch
-from planner.smoothing.types import LegProblem, SmoothedLeg
+from planner.settings import PathSettings
 from planner.world import World
 from planner.world.certify import certify
+from tests.support.counting import counting_smoother
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "configs" / "missions" / "example.json"
 
@@ -120,14 +119,7 @@ def test_a_second_plan_on_the_path_db_smooths_no_leg_and_gives_the_same_plan(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     mission = Mission.model_validate_json(EXAMPLE.read_text())
-    calls: list[int] = []
-    real = batch.smooth_legs
-
-    def counted(problems: tuple[LegProblem, ...], method: str, settings: SmoothingSettings) -> list[SmoothedLeg]:
-        calls.append(len(problems))
-        return real(problems, method, settings)
-
-    monkeypatch.setattr(batch, "smooth_legs", counted)
+    calls = counting_smoother(monkeypatch)
 
     def plan() -> Plan:  # a new store object each time: what is reused is on disk
         return plan_mission(mission, context=PlanContext(store=SqlitePathStore(tmp_path), executor=SerialExecutor()))

@@ -33,6 +33,7 @@ from tests.gcs.api.support import make_settings
 from tests.sitl.conftest import SPEEDUP, FleetFactory
 from tests.sitl.flying import Flown, samples_of
 from tests.support.plans import example_mission, home_of, straight_plan
+from tests.support.waiting import wait_for
 
 FIRST_INSTANCE = 17  # this branch's SITL instances and ports (TEAM.md): 10-19, 14700-14799
 BASE_PORT = 14780
@@ -73,13 +74,7 @@ class Ops:
     names: dict[str, str]  # uav -> vehicle name
 
     def wait(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            got = predicate()
-            if got:
-                return got
-            time.sleep(0.25)
-        raise AssertionError(f"timed out waiting for {what}")
+        return wait_for(predicate, timeout, what, poll=0.25)
 
     def flight(self, fid: str) -> dict[str, Any]:
         r = self.client.get(f"/v1/missions/{self.mid}/flights/{fid}")

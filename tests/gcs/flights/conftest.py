@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from sitl_mocks.vehicle import FlightParams
 from tests.gcs.api.support import make_settings
 from tests.gcs.flights.plans import short_mission_and_plan, short_plan_fn
 from tests.support.plans import home_of
+from tests.support.waiting import wait_for
 
 SPEEDUP = 10.0
 
@@ -34,13 +34,7 @@ class FlightRig:
     speedup: float = SPEEDUP
 
     def wait(self, predicate: Callable[[], Any], timeout: float = 30.0, what: str = "condition") -> Any:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            got = predicate()
-            if got:
-                return got
-            time.sleep(0.1)
-        raise AssertionError(f"timed out waiting for {what}")
+        return wait_for(predicate, timeout, what)
 
     def vehicle(self, name: str) -> dict[str, Any]:
         r = self.client.get(f"/v1/vehicles/{name}")

@@ -20,8 +20,9 @@ from planner.smoothing.curve import Curve
 from planner.smoothing.leg import leg_problem
 from planner.smoothing.stage import SmoothingResult, smooth_routes
 from planner.smoothing.stored import LEG_FORMAT, decode_leg, encode_leg
-from planner.smoothing.types import LegProblem, SmoothedLeg
+from planner.smoothing.types import SmoothedLeg
 from planner.world.world import World
+from tests.support.counting import counting_smoother
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -115,24 +116,11 @@ def test_a_cache_refuses_another_worlds_legs(mission: Mission, world: World, pai
         smooth_all([leg_problem(raw, other, 5.0, 120.0)], SmoothingSettings(), cache=cache)
 
 
-def _counting_smoother(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Count the legs handed to the smoother (``batch.smooth_legs``) from here on."""
-    calls: list[int] = []
-    real = batch.smooth_legs
-
-    def counted(problems: tuple[LegProblem, ...], method: str, settings: SmoothingSettings) -> list[SmoothedLeg]:
-        calls.append(len(problems))
-        return real(problems, method, settings)
-
-    monkeypatch.setattr(batch, "smooth_legs", counted)
-    return calls
-
-
 def test_a_store_backed_cache_smooths_no_leg_of_an_earlier_run(mission: Mission, world: World,
                                                                pairwise: PairwisePaths, routes: Routes,
                                                                monkeypatch: pytest.MonkeyPatch) -> None:
     settings, store = SmoothingSettings(), MemoryPathStore()
-    calls = _counting_smoother(monkeypatch)
+    calls = counting_smoother(monkeypatch)
     first = smooth_routes(mission, world, pairwise, routes, settings, cache=LegCache(store, "w|5.0"))
     n_legs = sum(len(r) - 1 for r in routes.routes if any(r))
     assert 0 < sum(calls) <= n_legs and len(store.legs) == sum(calls)
