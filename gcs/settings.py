@@ -120,7 +120,7 @@ class UploadSettings(_Section):
     )
 
 
-def _validator_limit(name: str, description: str) -> Any:
+def _validator_limit(name: str, description: str) -> Any:  # Any: pydantic's Field() returns Any, as this does
     """A limit the validator enforces, with the default and bound of ``planner.validation.Limits`` (one source)."""
     return FieldInfo.merge_field_infos(Limits.model_fields[name], description=description)
 

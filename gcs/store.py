@@ -84,17 +84,17 @@ class Base(DeclarativeBase):
     pass
 
 
-def log_key() -> MappedColumn[Any]:
+def log_key() -> MappedColumn[Any]:  # Any: the column's Python type is the annotation it is assigned to
     """A log table's own counter (a job run, a flight sample or event), as ``migrations.columns.log_of``."""
     return mapped_column(Integer, primary_key=True, autoincrement=True)
 
 
-def owned_by(parent: str) -> MappedColumn[Any]:
+def owned_by(parent: str) -> MappedColumn[Any]:  # Any: as log_key
     """The indexed key of the ``parent`` row a row belongs to, deleted with it (``migrations.columns.owned``)."""
     return mapped_column(ForeignKey(f"{parent}.id", ondelete="CASCADE"), index=True)
 
 
-def optional(kind: Any) -> MappedColumn[Any]:
+def optional(kind: Any) -> MappedColumn[Any]:  # Any: a SQLAlchemy column type (class or instance), as log_key
     """A column that may be NULL (a value not known yet: a lease's holder, when a run ended, ...)."""
     return mapped_column(kind, nullable=True)
 
