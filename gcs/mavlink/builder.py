@@ -198,23 +198,41 @@ def navigation_parameters(uav: UAV, autopilot: Autopilot, headroom: float = 1.0,
     ``drag`` (1/s, trajectory mode's ``TrajectoryOptions.drag``): PX4's tilt limit is raised (never lowered below its
     45 degree default) to what the UAV's acceleration plus the drag at its top speed need, with the headroom.
     """
-    def clamp(x: float, lo: float, hi: float) -> float:
-        return float(min(max(x * headroom, lo), hi))
+    if autopilot == "ardupilot":
+        return _ardupilot_parameters(uav, headroom)
+    return _px4_parameters(uav, headroom, drag)
 
-    if autopilot == "ardupilot":  # centimetres (AC_WPNav.cpp parameter table)
-        return {
-            "WPNAV_SPEED": (clamp(100 * uav.max_speed, 10, 2000), PARAM_REAL32),
-            "WPNAV_ACCEL": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
-            "WPNAV_ACCEL_Z": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
-            "WPNAV_SPEED_UP": (clamp(100 * uav.max_climb_rate, 10, 1000), PARAM_REAL32),
-            "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
-            "WPNAV_JERK": (min(max(ARDUPILOT_JERK, 1.0), 20.0), PARAM_REAL32),
-            "LAND_SPEED": (min(max(100 * LAND_SHARE * uav.max_descent_rate, 30.0), 100.0), PARAM_REAL32),
-            # the position controller's own jerk shaping of GUIDED targets (default 5 m/s^3) lags a plan
-            # whose acceleration steps; with headroom (trajectory mode) the GCS's trajectory is the shape
-            **({"PSC_JERK_XY": (20.0, PARAM_REAL32), "PSC_JERK_Z": (20.0, PARAM_REAL32)}
-               if headroom > MISSION_HEADROOM else {}),
-        }
+
+def _clamp(x: float, lo: float, hi: float, headroom: float) -> float:
+    """``x`` scaled by the headroom, clamped to a parameter's documented range."""
+    return float(min(max(x * headroom, lo), hi))
+
+
+def _ardupilot_parameters(uav: UAV, headroom: float) -> dict[str, tuple[float, int]]:
+    """ArduCopter's waypoint-navigation parameters, in centimetres (AC_WPNav.cpp parameter table)."""
+    def clamp(x: float, lo: float, hi: float) -> float:
+        return _clamp(x, lo, hi, headroom)
+
+    return {
+        "WPNAV_SPEED": (clamp(100 * uav.max_speed, 10, 2000), PARAM_REAL32),
+        "WPNAV_ACCEL": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
+        "WPNAV_ACCEL_Z": (clamp(100 * uav.max_accel, 50, 500), PARAM_REAL32),
+        "WPNAV_SPEED_UP": (clamp(100 * uav.max_climb_rate, 10, 1000), PARAM_REAL32),
+        "WPNAV_SPEED_DN": (clamp(100 * uav.max_descent_rate, 10, 500), PARAM_REAL32),
+        "WPNAV_JERK": (min(max(ARDUPILOT_JERK, 1.0), 20.0), PARAM_REAL32),
+        "LAND_SPEED": (min(max(100 * LAND_SHARE * uav.max_descent_rate, 30.0), 100.0), PARAM_REAL32),
+        # the position controller's own jerk shaping of GUIDED targets (default 5 m/s^3) lags a plan
+        # whose acceleration steps; with headroom (trajectory mode) the GCS's trajectory is the shape
+        **({"PSC_JERK_XY": (20.0, PARAM_REAL32), "PSC_JERK_Z": (20.0, PARAM_REAL32)}
+           if headroom > MISSION_HEADROOM else {}),
+    }
+
+
+def _px4_parameters(uav: UAV, headroom: float, drag: float) -> dict[str, tuple[float, int]]:
+    """PX4's multicopter position-controller and navigator parameters."""
+    def clamp(x: float, lo: float, hi: float) -> float:
+        return _clamp(x, lo, hi, headroom)
+
     return {  # each maximum before the value it bounds: PX4 clamps MPC_Z_V_AUTO_UP to MPC_Z_VEL_MAX_UP (etc.)
         "MPC_XY_VEL_MAX": (clamp(uav.max_speed, 0, 20), PARAM_REAL32),
         "MPC_XY_CRUISE": (clamp(uav.max_speed, 3, 20), PARAM_REAL32),
@@ -735,68 +753,93 @@ def _timing(ctx: _Context, route: _Route) -> _Timing:
     """Speeds: one per stop-to-stop span, the one at which the autopilot's own waypoint navigation
     (WaypointNav, with the parameters the GCS sets) flies the span in the plan's time (or, with
     ``speeds="mean"``, the plan's mean speed per leg); the predicted time of every leg under them."""
-    t, nav, depot, home_z = ctx.t, ctx.nav, ctx.depot, ctx.home_z
-    waypoints, leave, pts = route.waypoints, route.leave, route.pos
-    uav_speed = ctx.uav.max_speed
-
-    def planned_leg(k: int) -> float:
-        """The plan's seconds for the leg to waypoint k (the approach over the pad: its final descent's)."""
-        if route.over_pad and k == len(waypoints) - 1:
-            return max(float(t[-1] - t[leave[k]]), 1e-3)
-        return max(float(t[waypoints[k][0]] - t[leave[k]]), 1e-3)
-
+    waypoints = route.waypoints
     speeds = [0.0] * len(waypoints)
     span_predicted: dict[int, float] = {}  # waypoint index -> predicted seconds of the leg to it
-    climb = nav.takeoff + route.takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
-    last = pts[-1]  # NAV_LAND from the last nav point: level to the depot (none over the pad), then down
-    landing = (max(float(last[2]) - home_z, 0.0) / nav.land_speed + nav.land_detect
-               + nav.span_time(np.array([[*(depot[:2] - last[:2]), 0.0]]), nav.speed_xy))
-    # PX4's slow last legs into the pad and reversing stops (their own DO_CHANGE_SPEED), not part of the span's
-    # speed: braked from the top speed (the span's ramp's stop), the rest at the approach speed, its own stop
-    def approach_time(k: int) -> float:
-        v_app = route.approach[k]
-        rest = float(np.linalg.norm(pts[k + 1] - pts[k])) - nav.brake_distance(nav.speed_xy, v_app)
-        return max(rest, 0.0) / v_app + nav.ramp(v_app) / 2
-
+    climb, landing = _climb_and_landing(ctx, route)
     first = 0
     for k_end in [k for k, w in enumerate(waypoints) if w[1] > 0 or k == len(waypoints) - 1]:
-        final = k_end == len(waypoints) - 1
-        own = k_end in route.approach  # the last leg is flown at its own speed
-        approach = approach_time(k_end) if own else 0.0
-        d = np.diff(pts[first:k_end + (1 if own else 2)], axis=0)
-        planned_span = float(t[waypoints[k_end][0]] - t[leave[first]])
-        # what the vehicle spends beyond the plan around the span is made up for on it: the stop's
-        # settling, a hold rounded up to whole seconds, the vertical take-off and the landing
-        planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ctx.ap) - waypoints[k_end][1]
-        if first == 0:
-            planned_span -= climb - float(t[route.j0] - t[0])
-        planned_span -= approach
-        if final:
-            planned_span -= landing - float(t[-1] - t[route.j1])
-            if route.over_pad:  # the hold over the pad is the vehicle's, not the plan's
-                planned_span -= waypoints[k_end][1]
-        planned_span = max(planned_span, 1e-3)
-        v = nav.speed_for(d, planned_span, nav.speed_xy) if len(d) else nav.speed_xy
-        if ctx.options.speeds == "model":
-            speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
-        else:  # the plan's mean speed between consecutive nav points
-            for k in range(first, k_end + 1):
-                speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / planned_leg(k), 0.5), uav_speed)
-            v = max(speeds[first:k_end + 1])
-        total = nav.span_time(d, v) + nav.settle
-        shared = range(first, k_end + 1)
-        if own:
-            speeds[k_end] = route.approach[k_end]
-            span_predicted[k_end] = approach + nav.settle
-            total -= nav.settle
-            shared = range(first, k_end)
-        # the span's predicted time shared among its waypoints as the plan shares its time (a task
-        # flown through without a hold ends a leg but not a span)
-        dts = [planned_leg(k) for k in shared]
-        for k, dt_k in zip(shared, dts, strict=True):
-            span_predicted[k] = total * dt_k / sum(dts)
+        _time_span(ctx, route, (first, k_end), (climb, landing), speeds, span_predicted)
         first = k_end + 1
     return _Timing(speeds, span_predicted, climb, landing)
+
+
+def _climb_and_landing(ctx: _Context, route: _Route) -> tuple[float, float]:
+    """Predicted seconds of the vertical take-off and of NAV_LAND from the last nav point: level to the
+    depot (none over the pad), then down."""
+    nav, depot, last = ctx.nav, ctx.depot, route.pos[-1]
+    climb = nav.takeoff + route.takeoff_alt / nav.speed_up + nav.ramp(nav.speed_up) / 2
+    landing = (max(float(last[2]) - ctx.home_z, 0.0) / nav.land_speed + nav.land_detect
+               + nav.span_time(np.array([[*(depot[:2] - last[:2]), 0.0]]), nav.speed_xy))
+    return climb, landing
+
+
+def _planned_leg(ctx: _Context, route: _Route, k: int) -> float:
+    """The plan's seconds for the leg to waypoint k (the approach over the pad: its final descent's)."""
+    t, leave = ctx.t, route.leave
+    if route.over_pad and k == len(route.waypoints) - 1:
+        return max(float(t[-1] - t[leave[k]]), 1e-3)
+    return max(float(t[route.waypoints[k][0]] - t[leave[k]]), 1e-3)
+
+
+def _approach_time(ctx: _Context, route: _Route, k: int) -> float:
+    """PX4's slow last legs into the pad and reversing stops (their own DO_CHANGE_SPEED), not part of the span's
+    speed: braked from the top speed (the span's ramp's stop), the rest at the approach speed, its own stop."""
+    nav, pts = ctx.nav, route.pos
+    v_app = route.approach[k]
+    rest = float(np.linalg.norm(pts[k + 1] - pts[k])) - nav.brake_distance(nav.speed_xy, v_app)
+    return max(rest, 0.0) / v_app + nav.ramp(v_app) / 2
+
+
+def _span_budget(ctx: _Context, route: _Route, span: tuple[int, int], climb_landing: tuple[float, float],
+                 approach: float) -> float:
+    """The plan's seconds for the span's flight at its speed: what the vehicle spends beyond the plan around
+    the span is made up for on it (the stop's settling, a hold rounded up to whole seconds, the vertical
+    take-off and the landing)."""
+    t, nav, waypoints = ctx.t, ctx.nav, route.waypoints
+    (first, k_end), (climb, landing) = span, climb_landing
+    planned_span = float(t[waypoints[k_end][0]] - t[route.leave[first]])
+    planned_span -= nav.settle + _hold_seconds(waypoints[k_end][1], ctx.ap) - waypoints[k_end][1]
+    if first == 0:
+        planned_span -= climb - float(t[route.j0] - t[0])
+    planned_span -= approach
+    if k_end == len(waypoints) - 1:
+        planned_span -= landing - float(t[-1] - t[route.j1])
+        if route.over_pad:  # the hold over the pad is the vehicle's, not the plan's
+            planned_span -= waypoints[k_end][1]
+    return max(planned_span, 1e-3)
+
+
+def _time_span(ctx: _Context, route: _Route, span: tuple[int, int], climb_landing: tuple[float, float],
+               speeds: list[float], span_predicted: dict[int, float]) -> None:
+    """The speed of one stop-to-stop span (waypoints ``first..k_end``) into ``speeds`` and its legs' predicted
+    seconds into ``span_predicted``."""
+    nav, pts = ctx.nav, route.pos
+    first, k_end = span
+    own = k_end in route.approach  # the last leg is flown at its own speed
+    approach = _approach_time(ctx, route, k_end) if own else 0.0
+    d = np.diff(pts[first:k_end + (1 if own else 2)], axis=0)
+    planned_span = _span_budget(ctx, route, span, climb_landing, approach)
+    v = nav.speed_for(d, planned_span, nav.speed_xy) if len(d) else nav.speed_xy
+    if ctx.options.speeds == "model":
+        speeds[first:k_end + 1] = [v] * (k_end + 1 - first)
+    else:  # the plan's mean speed between consecutive nav points
+        for k in range(first, k_end + 1):
+            speeds[k] = min(max(float(np.linalg.norm(pts[k + 1] - pts[k])) / _planned_leg(ctx, route, k), 0.5),
+                            ctx.uav.max_speed)
+        v = max(speeds[first:k_end + 1])
+    total = nav.span_time(d, v) + nav.settle
+    shared = range(first, k_end + 1)
+    if own:
+        speeds[k_end] = route.approach[k_end]
+        span_predicted[k_end] = approach + nav.settle
+        total -= nav.settle
+        shared = range(first, k_end)
+    # the span's predicted time shared among its waypoints as the plan shares its time (a task
+    # flown through without a hold ends a leg but not a span)
+    dts = [_planned_leg(ctx, route, k) for k in shared]
+    for k, dt_k in zip(shared, dts, strict=True):
+        span_predicted[k] = total * dt_k / sum(dts)
 
 
 def _items(ctx: _Context, route: _Route, timing: _Timing) -> tuple[list[MissionItem], list[float]]:
@@ -820,8 +863,6 @@ def _items(ctx: _Context, route: _Route, timing: _Timing) -> tuple[list[MissionI
         add(Cmd.NAV_WAYPOINT, Frame.GLOBAL, (0, 0, 0, 0), (*home_xy, home[2]))  # seq 0: home
     add(Cmd.NAV_TAKEOFF, f_nav, (0, 0, 0, yaw), (*home_xy, alt(home_z + route.takeoff_alt)))
     current_speed = -1.0
-    spline = options.splines and ap == "ardupilot"
-    accept = options.acceptance_radius if ap == "px4" else 0.0
     predicted_segments: list[float] = []
 
     def change_speed(v: float) -> None:
@@ -835,19 +876,29 @@ def _items(ctx: _Context, route: _Route, timing: _Timing) -> tuple[list[MissionI
             change_speed(timing.speeds[k])
         hold_s = _hold_seconds(hold, ap)
         xyz = (to_e7(float(lat_lon[k + 1][0])), to_e7(float(lat_lon[k + 1][1])), alt(float(pos[k + 1][2])))
-        if k == len(waypoints) - 1:
-            if route.over_pad:  # the stop over the pad: held, accepted close
-                add(Cmd.NAV_WAYPOINT, f_nav, (hold_s, options.pad_acceptance_radius, 0, yaw), xyz)
-            else:
-                add(Cmd.NAV_WAYPOINT, f_nav, (0, accept, 0, yaw), xyz)
-        else:
-            cmd = Cmd.NAV_SPLINE_WAYPOINT if spline and not tid else Cmd.NAV_WAYPOINT
-            add(cmd, f_nav, (hold_s, accept, 0, yaw), xyz)
+        cmd, params = _waypoint_command(ctx, route, k, hold_s, tid)
+        add(cmd, f_nav, params, xyz)
         if ap == "ardupilot":  # ArduPilot runs the DO items after a nav item as soon as that item starts
             change_speed(timing.speeds[k])
         predicted_segments.append(timing.span_predicted.get(k, 0.0) + hold_s)
     add(Cmd.NAV_LAND, f_nav, (0, 0, 0, yaw), (*home_xy, alt(home_z)))
     return items, predicted_segments
+
+
+
+def _waypoint_command(ctx: _Context, route: _Route, k: int, hold_s: float, tid: str
+                      ) -> tuple[Cmd, tuple[float, float, float, float]]:
+    """Waypoint k's nav command and its params: the stop over the pad held and accepted close, the last
+    waypoint otherwise not held, on ArduPilot with splines asked a spline through every non-task point."""
+    ap, options = ctx.ap, ctx.options
+    yaw = float("nan") if ap == "px4" else 0.0
+    accept = options.acceptance_radius if ap == "px4" else 0.0
+    if k == len(route.waypoints) - 1:
+        if route.over_pad:
+            return Cmd.NAV_WAYPOINT, (hold_s, options.pad_acceptance_radius, 0, yaw)
+        return Cmd.NAV_WAYPOINT, (0, accept, 0, yaw)
+    spline = options.splines and ap == "ardupilot"
+    return (Cmd.NAV_SPLINE_WAYPOINT if spline and not tid else Cmd.NAV_WAYPOINT), (hold_s, accept, 0, yaw)
 
 
 def _legs(ctx: _Context, route: _Route, timing: _Timing, predicted_segments: list[float]) -> list[LegTiming]:
