@@ -34,16 +34,17 @@ from bench.common import publish
 from gcs.flights.checks import check_vehicle
 from gcs.flights.runner import FlightRunner, MissionFlight, new_vehicle_flights
 from gcs.flights.settings import FlightSettings
-from gcs.flights.store import FlightStore
+from gcs.flights.store import FlightRecord, FlightStore
 from gcs.mavlink.builder import BuildOptions
 from gcs.mavlink.protocol import LinkTiming
-from gcs.mavlink.upload import UploadOptions, upload_fleet
+from gcs.mavlink.upload import UploadOptions, VehicleLink, upload_fleet
 from gcs.pathdb import open_path_store
 from gcs.replica import new_owner_id
 from gcs.settings import ConfiguredVehicle
 from gcs.store import Store
 from gcs.vehicles.hub import VehicleHub
 from planner.context import PlanContext
+from planner.model import Mission, Plan
 from planner.pipeline import plan_mission
 from planner.scenarios import generate
 from sitl_mocks.process_fleet import ProcessMockFleet, VehicleSpec
@@ -131,10 +132,7 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bo
         # the set-up upload (not measured) with the patience of a loaded machine's mock processes
         links = vehicle_links(fleet, uavs, timing=LinkTiming(timeout=3.0, item_timeout=1.0, retries=10))
         if mode == "mission":
-            ups = upload_fleet(plan, mission, links, UploadOptions(connect_timeout=20.0))
-            bad = {u: r.error for u, r in ups.items() if not r.ok}
-            if bad:
-                raise RuntimeError(f"upload failed: {bad}")
+            _upload(plan, mission, links)
         store = Store(f"sqlite:///{work / 'gcs.sqlite3'}")
         store.migrate()
         mission_id = store.add_mission(mission.model_dump(mode="json", by_alias=True), mission.name)[0].id
@@ -144,14 +142,7 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bo
         hub.start()
         runner = FlightRunner(fstore, hub, settings, new_owner_id())
         try:
-            _wait(lambda: all((lk := hub.link(u)) is not None and lk.connected and lk.snapshot().home
-                              for u in uavs), 60, "the vehicles' homes")
-            plans = {u.uav: u for u in plan.uavs}
-            checks = {u: check_vehicle(plans[u], mission, u, hub.link(u), settings, "px4",  # type: ignore[arg-type]
-                                       BuildOptions(), mode) for u in uavs}
-            refused = {u: c.refusals for u, c in checks.items() if c.refusals}
-            if refused:
-                raise RuntimeError(f"pre-flight refused: {refused}")
+            _preflight(plan, mission, uavs, hub, settings, mode)
             vehicles = new_vehicle_flights(plan, {u: (u, "px4") for u in uavs})
             rec = fstore.add(mission_id, mode, {"speeds": "mean", "path_db_dir": str(work / "pathdb")}, vehicles,
                              plan.model_dump_json(), speedup, runner.owner, 3600.0)
@@ -163,16 +154,45 @@ def run(preset: str, seed: int, at: float, mode: str, speedup: float, worker: bo
         finally:
             runner.stop()
             hub.stop()
+    return {
+        "preset": preset, "seed": seed, "mode": mode, "speedup": speedup, "at": at, "replan_worker": worker,
+        "uavs": len(uavs), "tasks": len(mission.tasks), "cold_pipeline_s": cold_s,
+        **_outcome(plan, mission, fstore, rec.id, final, flown),
+    }
+
+
+def _upload(plan: Plan, mission: Mission, links: dict[str, VehicleLink]) -> None:
+    """The mission-mode upload to every vehicle; raise naming the ones that failed."""
+    ups = upload_fleet(plan, mission, links, UploadOptions(connect_timeout=20.0))
+    bad = {u: r.error for u, r in ups.items() if not r.ok}
+    if bad:
+        raise RuntimeError(f"upload failed: {bad}")
+
+
+def _preflight(plan: Plan, mission: Mission, uavs: list[str], hub: VehicleHub, settings: FlightSettings,
+               mode: str) -> None:
+    """Wait for every vehicle's home, then the runner's own pre-flight checks; raise on a refusal."""
+    _wait(lambda: all((lk := hub.link(u)) is not None and lk.connected and lk.snapshot().home
+                      for u in uavs), 60, "the vehicles' homes")
+    plans = {u.uav: u for u in plan.uavs}
+    checks = {u: check_vehicle(plans[u], mission, u, hub.link(u), settings, "px4",  # type: ignore[arg-type]
+                               BuildOptions(), mode) for u in uavs}
+    refused = {u: c.refusals for u, c in checks.items() if c.refusals}
+    if refused:
+        raise RuntimeError(f"pre-flight refused: {refused}")
+
+
+def _outcome(plan: Plan, mission: Mission, fstore: FlightStore, flight_id: str, final: FlightRecord,
+             flown: dict[str, Any]) -> dict[str, Any]:
+    """The flight's figures from the runner's report, its telemetry and the re-plans it ran."""
     report = final.report or {}
-    after = _closest_after(fstore, rec.id, flown["event_mission_time_s"], mission, flown["dropped"])
-    takeover = _takeover_errors(fstore, rec.id, flown["takeover"])
+    after = _closest_after(fstore, flight_id, flown["event_mission_time_s"], mission, flown["dropped"])
+    takeover = _takeover_errors(fstore, flight_id, flown["takeover"])
     departures = {u: e.get("departure_error") for u, e in report.get("vehicles", {}).items()}
     known = [d for d in departures.values() if d is not None]
     reached = {u: len(v["reached"]) for u, v in final.vehicles.items()}
     rp = flown["replan"]
     return {
-        "preset": preset, "seed": seed, "mode": mode, "speedup": speedup, "at": at, "replan_worker": worker,
-        "uavs": len(uavs), "tasks": len(mission.tasks), "cold_pipeline_s": cold_s,
         "plan_makespan_s": plan.objective.makespan, "load": os.getloadavg(),
         "departure_error_s": departures,
         "start_spread_s": (max(known) - min(known)) if known else None,
