@@ -152,9 +152,6 @@ def run(preset: str, seed: int, at: float, repeats: int) -> dict[str, Any]:
 def report(res: dict[str, Any], command: str) -> str:
     rp = res["replan"]
     wall = statistics.median(rp["wall_s"])
-    e2e = [r["total_s"] for r in res["loss_to_verified"]]
-    worst = max(e2e)
-    sc = res["scratch"]
     lines = [
         "# Re-planning when a vehicle drops out",
         "",
@@ -179,6 +176,15 @@ def report(res: dict[str, Any], command: str) -> str:
         f"- closest approach from the loss on: {rp['min_separation_m']:.1f} m; same plan on every repeat: "
         f"{rp['deterministic']}",
         "",
+    ]
+    return "\n".join(lines + _loss_to_verified_lines(res) + _objective_lines(res)) + "\n"
+
+
+def _loss_to_verified_lines(res: dict[str, Any]) -> list[str]:
+    """Section 2: per run the loss event to the new plan verified on every changed vehicle, against the target."""
+    e2e = [r["total_s"] for r in res["loss_to_verified"]]
+    worst = max(e2e)
+    lines = [
         "## 2. Loss event to the new plan verified on every changed vehicle (mock vehicles, loopback UDP)",
         "",
         "| run | re-plan s | upload + verify s | total s | changed | verified | items |",
@@ -195,6 +201,14 @@ def report(res: dict[str, Any], command: str) -> str:
         "",
         f"Target <= {TARGET_S:g} s: {'met' if met else 'NOT met'} (worst {worst:.2f} s, median "
         f"{statistics.median(e2e):.2f} s).",
+    ]
+    return lines
+
+
+def _objective_lines(res: dict[str, Any]) -> list[str]:
+    """Section 3: F (eq. 6) of the remaining work per re-plan variant against planning it from scratch."""
+    sc = res["scratch"]
+    lines = [
         "",
         "## 3. F (eq. 6) of the remaining work against planning it from scratch",
         "",
@@ -211,7 +225,7 @@ def report(res: dict[str, Any], command: str) -> str:
                      f"{o['F'] / sc['F']:.3f} | {o['matrix_F']:.1f} |")
     lines.append(f"| from scratch (pipeline) | {sc['vehicles']} | {sc['unplaceable']} | {sc['F']:.1f} | "
                  f"{sc['makespan']:.1f} | 1.000 | {sc['matrix_F']:.1f} |")
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
