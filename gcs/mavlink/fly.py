@@ -167,8 +167,31 @@ def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, Ve
     what was set goes to ``notes[uav]``.
     """
     delays = {u.uav: (u.trajectory.t[0] if u.trajectory is not None else u.departure_delay) for u in plan.uavs}
-    clients: dict[str, MissionClient] = {}
     out: dict[str, str | None] = {}
+    clients = _prepare_fleet(mission, vehicles, timeout, navigation, notes, out)
+    t0 = time.monotonic() + 0.2
+
+    def go(uav: str) -> None:
+        client = clients[uav]
+        link = vehicles[uav]
+        try:
+            time.sleep(max(0.0, t0 + delays.get(uav, 0.0) / time_scale - time.monotonic()))
+            start_mission(client, autopilot_of(uav, link, mission))
+            out[uav] = None
+        except MissionProtocolError as exc:
+            out[uav] = str(exc)
+        finally:
+            client.transport.close()
+
+    in_threads(go, list(clients))
+    return out
+
+
+def _prepare_fleet(mission: Mission, vehicles: Mapping[str, VehicleLink], timeout: float, navigation: bool,
+                   notes: dict[str, list[str]] | None, out: dict[str, str | None]) -> dict[str, MissionClient]:
+    """Connect to every vehicle in parallel and (``navigation``) set its waypoint-navigation parameters;
+    the clients of those ready to start, the reason of each that is not into ``out``."""
+    clients: dict[str, MissionClient] = {}
     lock = threading.Lock()
 
     def prepare(uav: str) -> None:
@@ -190,22 +213,7 @@ def start_fleet_missions(plan: Plan, mission: Mission, vehicles: Mapping[str, Ve
                 notes.setdefault(uav, []).extend(done)
 
     in_threads(prepare, list(vehicles))
-    t0 = time.monotonic() + 0.2
-
-    def go(uav: str) -> None:
-        client = clients[uav]
-        link = vehicles[uav]
-        try:
-            time.sleep(max(0.0, t0 + delays.get(uav, 0.0) / time_scale - time.monotonic()))
-            start_mission(client, autopilot_of(uav, link, mission))
-            out[uav] = None
-        except MissionProtocolError as exc:
-            out[uav] = str(exc)
-        finally:
-            client.transport.close()
-
-    in_threads(go, list(clients))
-    return out
+    return clients
 
 
 def in_threads(fn: Callable[[str], None], uavs: list[str]) -> None:
