@@ -112,15 +112,7 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any, reference: b
     from planner.scenarios import generate
 
     mission = generate(preset, seed)
-    cluster = None
-    address = None
-    if dask:
-        from distributed import LocalCluster
-
-        cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed ships no annotations here
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-        )
-        address = cluster.scheduler_address
+    cluster, address = _local_cluster() if dask else (None, None)
     stage_peak: dict[str, float] = {}
     current = ["start"]
 
@@ -157,6 +149,16 @@ def _child(preset: str, seed: int, db: str, dask: bool, queue: Any, reference: b
             "unassigned": len(plan.unassigned),
         }
     )
+
+
+def _local_cluster() -> tuple[Any, str]:
+    """A two-worker dask cluster on this machine (one process each) and its scheduler's address."""
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(  # type: ignore[no-untyped-call]  # distributed ships no annotations here
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    return cluster, cluster.scheduler_address
 
 
 def _hwm_mb() -> float:
@@ -254,6 +256,12 @@ def run_presets(
                 r["load_average"] = os.getloadavg()
                 rows.append(r)
                 print(json.dumps(r), flush=True)
+    _print_table(rows)
+    return 0
+
+
+def _print_table(rows: list[dict[str, Any]]) -> None:
+    """The runs as a markdown table with each preset's targets met / NOT met, then stage 2 against its reference."""
     print("\n| mission | case | stage 1 s | stage 2 s | stage 3 s | total s | peak RSS MB main (end of stage 1 / 2 / 3)"
           " / workers | F | load avg 1 min | targets |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -284,7 +292,6 @@ def run_presets(
                 f"({REFERENCE_SECONDS:g} s limit, {ref['reference']['wall']:.1f} s wall): {100 * gap:+.2f} % "
                 f"(target <= {100 * REFERENCE_GAP:g} %: {'met' if gap <= REFERENCE_GAP else 'NOT met'})"
             )
-    return 0
 
 
 def write_report(
