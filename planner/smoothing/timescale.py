@@ -100,6 +100,46 @@ def _pass(v: FloatArray, cap: FloatArray, ds: FloatArray, kappa: FloatArray, acc
     return np.asarray(out, dtype=np.float64)
 
 
+def _leg_limits(curve: Curve, uav: UAV, share: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One leg's grid s, its speed cap per grid point (speed, climb, descent, lateral limits; 0 at
+    corners) and the curvature bound per interval (max over its ends and midpoint)."""
+    s, corner = _leg_grid(curve)
+    xi = curve.xi_of_s(s)
+    xm = curve.xi_of_s((s[:-1] + s[1:]) / 2.0)
+    k_pt, k_mid = curve.curvature(xi), curve.curvature(xm)
+    tz_pt, tz_mid = curve.tangent(xi)[:, 2], curve.tangent(xm)[:, 2]
+    kappa = _local_max(k_pt, k_mid)
+    up = _local_max(np.maximum(tz_pt, 0.0), np.maximum(tz_mid, 0.0))
+    down = _local_max(np.maximum(-tz_pt, 0.0), np.maximum(-tz_mid, 0.0))
+    a = share * uav.max_accel
+    cap = np.full(len(s), SPEED_SHARE * uav.max_speed)
+    with np.errstate(divide="ignore"):
+        cap = np.minimum(cap, np.where(up > 0, share * uav.max_climb_rate / up, np.inf))
+        cap = np.minimum(cap, np.where(down > 0, share * uav.max_descent_rate / down, np.inf))
+        cap = np.minimum(cap, np.where(kappa > 0, np.sqrt(a / np.maximum(kappa, 1e-300)), np.inf))
+    cap[corner] = 0.0
+    return s, cap, np.maximum(np.maximum(k_pt[:-1], k_pt[1:]), k_mid)
+
+
+def _join_legs(
+    grids: list[FloatArray], caps: list[FloatArray], kap_int: list[FloatArray]
+) -> tuple[FloatArray, FloatArray, FloatArray, list[int]]:
+    """The legs' grids as one route grid: node k+1 is the last point of leg k and the first of leg k+1,
+    capped by both legs. Returns arc length, cap, interval curvature and each node's grid index."""
+    offsets = [0]
+    s_all, cap_all, k_all = [grids[0]], [caps[0]], [kap_int[0]]
+    for j in range(1, len(grids)):
+        joint = min(cap_all[-1][-1], caps[j][0])
+        cap_all[-1] = cap_all[-1].copy()
+        cap_all[-1][-1] = joint
+        offsets.append(offsets[-1] + len(grids[j - 1]) - 1)
+        s_all.append(grids[j][1:] + (s_all[-1][-1]))
+        cap_all.append(caps[j][1:])
+        k_all.append(kap_int[j])
+    s_cat, cap_cat, k_cat = np.concatenate(s_all), np.concatenate(cap_all), np.concatenate(k_all)
+    return s_cat, cap_cat, k_cat, [*offsets, len(s_cat) - 1]
+
+
 def time_scale(
     curves: Sequence[Curve], uav: UAV, stops: Sequence[bool], share: float = LIMIT_SHARE
 ) -> list[LegProfile]:
@@ -111,37 +151,11 @@ def time_scale(
         raise ValueError(f"stops: need {len(curves) + 1} flags (one per node), got {len(stops)}")
     grids, caps, kap_int = [], [], []
     for curve in curves:
-        s, corner = _leg_grid(curve)
-        xi = curve.xi_of_s(s)
-        xm = curve.xi_of_s((s[:-1] + s[1:]) / 2.0)
-        k_pt, k_mid = curve.curvature(xi), curve.curvature(xm)
-        tz_pt, tz_mid = curve.tangent(xi)[:, 2], curve.tangent(xm)[:, 2]
-        kappa = _local_max(k_pt, k_mid)
-        up = _local_max(np.maximum(tz_pt, 0.0), np.maximum(tz_mid, 0.0))
-        down = _local_max(np.maximum(-tz_pt, 0.0), np.maximum(-tz_mid, 0.0))
-        a = share * uav.max_accel
-        cap = np.full(len(s), SPEED_SHARE * uav.max_speed)
-        with np.errstate(divide="ignore"):
-            cap = np.minimum(cap, np.where(up > 0, share * uav.max_climb_rate / up, np.inf))
-            cap = np.minimum(cap, np.where(down > 0, share * uav.max_descent_rate / down, np.inf))
-            cap = np.minimum(cap, np.where(kappa > 0, np.sqrt(a / np.maximum(kappa, 1e-300)), np.inf))
-        cap[corner] = 0.0
+        s, cap, k_int = _leg_limits(curve, uav, share)
         grids.append(s)
         caps.append(cap)
-        kap_int.append(np.maximum(np.maximum(k_pt[:-1], k_pt[1:]), k_mid))
-    # join the legs: node k+1 is the last point of leg k and the first of leg k+1
-    offsets = [0]
-    s_all, cap_all, k_all = [grids[0]], [caps[0]], [kap_int[0]]
-    for j in range(1, len(curves)):
-        joint = min(cap_all[-1][-1], caps[j][0])
-        cap_all[-1] = cap_all[-1].copy()
-        cap_all[-1][-1] = joint
-        offsets.append(offsets[-1] + len(grids[j - 1]) - 1)
-        s_all.append(grids[j][1:] + (s_all[-1][-1]))
-        cap_all.append(caps[j][1:])
-        k_all.append(kap_int[j])
-    s_cat, cap_cat, k_cat = np.concatenate(s_all), np.concatenate(cap_all), np.concatenate(k_all)
-    node_idx = [*offsets, len(s_cat) - 1]
+        kap_int.append(k_int)
+    s_cat, cap_cat, k_cat, node_idx = _join_legs(grids, caps, kap_int)
     for k, stop in enumerate(stops):
         if stop:
             cap_cat[node_idx[k]] = 0.0
