@@ -238,6 +238,44 @@ def smooth_uav(
     return legs, TimedRoute(profiles, _holds(pairwise, route)), warnings
 
 
+def _scaling_jobs(
+    mission: Mission, routes: Routes, plans: list[_RouteLegs | None], flat: list[SmoothedLeg]
+) -> tuple[list[list[SmoothedLeg]], list[str], list[_Scaling]]:
+    """Each route's share of the smoothed legs, their warnings, and the time scaling of each busy UAV."""
+    all_legs: list[list[SmoothedLeg]] = []
+    warnings: list[str] = []
+    jobs: list[_Scaling] = []
+    at = 0
+    for u, (route, plan) in enumerate(zip(routes.routes, plans, strict=True)):
+        legs = [] if plan is None else flat[at : at + len(plan.problems)]
+        at += len(legs)
+        all_legs.append(legs)
+        if plan is not None:
+            stops, warn = _stops(mission, u, route, plan, legs)
+            warnings += warn
+            jobs.append(_Scaling(mission.fleet[u], tuple(leg.curve for leg in legs), tuple(stops)))
+    return all_legs, warnings, jobs
+
+
+def _timed_routes(
+    pairwise: PairwisePaths,
+    routes: Routes,
+    plans: list[_RouteLegs | None],
+    all_legs: list[list[SmoothedLeg]],
+    profiles_per_job: list[list[Profile]],
+) -> list[TimedRoute | None]:
+    """Each route's legs with their time-scaled profiles and service holds; None for an idle UAV."""
+    scaled = iter(profiles_per_job)
+    timed: list[TimedRoute | None] = []
+    for route, plan, legs in zip(routes.routes, plans, all_legs, strict=True):
+        if plan is None:
+            timed.append(None)
+            continue
+        profiles = [LegProfile(leg.curve, sv, v, t) for leg, (sv, v, t) in zip(legs, next(scaled), strict=True)]
+        timed.append(TimedRoute(profiles, _holds(pairwise, route)))
+    return timed
+
+
 def smooth_routes(
     mission: Mission,
     world: ClearanceWorld,
@@ -258,26 +296,8 @@ def smooth_routes(
     plans = [_route_legs(mission, world, pairwise, u, route) for u, route in enumerate(routes.routes)]
     problems = [p for plan in plans if plan is not None for p in plan.problems]
     flat = smooth_all(problems, settings, executor, cache, progress)
-    all_legs: list[list[SmoothedLeg]] = []
-    warnings: list[str] = []
-    jobs: list[_Scaling] = []
-    at = 0
-    for u, (route, plan) in enumerate(zip(routes.routes, plans, strict=True)):
-        legs = [] if plan is None else flat[at : at + len(plan.problems)]
-        at += len(legs)
-        all_legs.append(legs)
-        if plan is not None:
-            stops, warn = _stops(mission, u, route, plan, legs)
-            warnings += warn
-            jobs.append(_Scaling(mission.fleet[u], tuple(leg.curve for leg in legs), tuple(stops)))
-    scaled = iter(_time_scale_all(jobs, executor))
-    timed: list[TimedRoute | None] = []
-    for route, plan, legs in zip(routes.routes, plans, all_legs, strict=True):
-        if plan is None:
-            timed.append(None)
-            continue
-        profiles = [LegProfile(leg.curve, sv, v, t) for leg, (sv, v, t) in zip(legs, next(scaled), strict=True)]
-        timed.append(TimedRoute(profiles, _holds(pairwise, route)))
+    all_legs, warnings, jobs = _scaling_jobs(mission, routes, plans, flat)
+    timed = _timed_routes(pairwise, routes, plans, all_legs, _time_scale_all(jobs, executor))
     dec = deconflict(timed, [uav.max_speed for uav in mission.fleet], settings.min_separation, settings.sample_dt,
                      endurance=[uav.endurance for uav in mission.fleet])
     uavs = [_deconflicted(mission, u, route, legs, dec, tr, warnings)
