@@ -388,16 +388,7 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
     for uid, up in by_uav.items():
         st = states.get(uid)
         served |= set(st.served) if st is not None else {x for x, _, dep in task_times(up) if dep <= now + 1e-9}
-    candidates: list[str] = []
-    for u in mission.fleet:
-        st = states.get(u.id)
-        mine = by_uav.get(u.id)
-        if st is None or u.id in dropped or mine is None:
-            continue
-        landed = mine.trajectory is not None and now >= mine.trajectory.t[-1] - 1e-9
-        if landed and not st.remaining:
-            continue
-        candidates.append(u.id)
+    candidates = _candidates(mission, by_uav, states, dropped, now)
     owners = [*candidates, *sorted(dropped)]
     wanted = {x for uid in owners for x in (*(by_uav[uid].tasks if uid in by_uav else ()),
                                             *(states[uid].remaining if uid in states else ()))
@@ -422,6 +413,23 @@ def _problem(mission: Mission, plan: Plan, states: Mapping[str, VehicleState], d
         for x in pool:
             out.unplaceable[x] = "no vehicle is still flying that could take it"
     return out
+
+
+def _candidates(mission: Mission, by_uav: Mapping[str, UavPlan], states: Mapping[str, VehicleState],
+                dropped: set[str], now: float) -> list[str]:
+    """The UAVs that can take tasks (fleet order): reporting, not dropped, planned, and not landed with
+    nothing left to do."""
+    candidates: list[str] = []
+    for u in mission.fleet:
+        st = states.get(u.id)
+        mine = by_uav.get(u.id)
+        if st is None or u.id in dropped or mine is None:
+            continue
+        landed = mine.trajectory is not None and now >= mine.trajectory.t[-1] - 1e-9
+        if landed and not st.remaining:
+            continue
+        candidates.append(u.id)
+    return candidates
 
 
 def _start(mission: Mission, st: VehicleState, uav: UAV, world: World, dt: float, pool: list[str], uid: str,
@@ -513,9 +521,7 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
                 c: int) -> tuple[FloatArray, dict[int, FloatArray]] | None:
     """Candidate c's certified paths and eq. 9 times from its start to every pool node, seeded along its
     own plan (``_stage1``); None when a seed fails certification (the caller plans those pairs afresh)."""
-    from planner.paths.matrix import REFINE_ROUNDS, REFINE_TRIES
     from planner.paths.motion import travel_times
-    from planner.paths.roadmap import refine
 
     uid = prob.candidates[c]
     st = prob.states[uid]
@@ -535,20 +541,42 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
     clear = world.clearance(np.vstack([start[None, :], nodes]))
     need = np.maximum(np.minimum(np.minimum(clear[0], clear[1:]), planning), margin)
     straight = world.segment_is_clear(np.repeat(start[None, :], n1, axis=0), nodes, need)
-    cls = pairwise.geometry_class[c]
+    seeds = _seeds(pairwise.paths, pairwise.geometry_class[c], start, nodes, straight, lead, nxt)
+    lines = _certified_lines(world, seeds, straight, need, margin, ceiling)
+    if lines is None:
+        return None
+    tau = travel_times(lines, [uav])[0]
+    row: FloatArray = np.where(np.isfinite(tau), tau, np.nan)
+    return row, dict(enumerate(lines))
+
+
+def _seeds(paths: Mapping[tuple[str, int, int], FloatArray], cls: str, start: FloatArray, nodes: FloatArray,
+           straight: NDArray[np.bool_], lead: FloatArray, nxt: int) -> list[FloatArray]:
+    """The seed path from the start to each node: straight where clear, else the planned lead to the next
+    node followed by the certified path on from it."""
     seeds: list[FloatArray] = []
-    for q in range(n1):
+    for q in range(len(nodes)):
         if straight[q]:
             seeds.append(np.vstack([start, nodes[q]]))
         elif q == nxt:
             seeds.append(lead)
         else:
-            on = pairwise.paths.get((cls, nxt, q))
+            on = paths.get((cls, nxt, q))
             if on is None:
                 seeds.append(np.vstack([start, nodes[q]]))  # forbidden from the next node: let certification say
                 continue
             seeds.append(np.vstack([lead, on[1:]]))
-    bent = [q for q in range(n1) if not straight[q]]
+    return seeds
+
+
+def _certified_lines(world: World, seeds: list[FloatArray], straight: NDArray[np.bool_], need: FloatArray,
+                     margin: float, ceiling: float) -> list[FloatArray] | None:
+    """The seeds with the bent ones refined, each certified (a refined path that fails falls back to its
+    seed); None when a seed itself fails certification."""
+    from planner.paths.matrix import REFINE_ROUNDS, REFINE_TRIES
+    from planner.paths.roadmap import refine
+
+    bent = [q for q in range(len(seeds)) if not straight[q]]
     refined = refine(world, [seeds[q] for q in bent], need[bent], ceiling, REFINE_ROUNDS, REFINE_TRIES)
     lines = list(seeds)
     for q, line in zip(bent, refined, strict=True):
@@ -560,9 +588,7 @@ def _seeded_row(prob: _Problem, up: UavPlan, pairwise: PairwisePaths, world: Wor
             if not raw.ok:
                 return None
             lines[q] = seeds[q]
-    tau = travel_times(lines, [uav])[0]
-    row: FloatArray = np.where(np.isfinite(tau), tau, np.nan)
-    return row, dict(enumerate(lines))
+    return lines
 
 
 def _lead(up: UavPlan, origin: FloatArray, now: float, nxt: int, prob: _Problem) -> FloatArray | None:
@@ -967,22 +993,8 @@ def _uav_plan(prob: _Problem, instance: FleetProblem, c: int, route: list[int], 
     legs = []
     b = prob.brakes.get(uid)
     if b is not None:
-        tau = np.arange(b.steps, dtype=np.float64) * b.dt
-        bp, bv = b.state(tau)
-        acc = -b.decel * b.velocity / max(b.speed, 1e-12)
-        ba = [tuple(map(float, acc)) if x < b.time else zero for x in tau]
-        traj = Trajectory(t=[float(x) for x in prob.now + tau] + traj.t,
-                          position=[(float(a), float(c), float(d)) for a, c, d in bp] + traj.position,
-                          velocity=[(float(a), float(c), float(d)) for a, c, d in bv] + traj.velocity,
-                          acceleration=None if traj.acceleration is None else [*ba, *traj.acceleration])
-        stop = float(np.linalg.norm(b.stop - b.start))
-        legs.append(Leg.model_validate({
-            "from": f"@{uid}", "to": sm.names[0],
-            "raw_path": [tuple(map(float, b.start)), tuple(map(float, b.stop))], "spline": None, "length": stop,
-            "planned_time": b.time, "duration": b.duration, "max_curvature": 0.0,
-            "min_clearance": b.clearance, "fallback": "braking to rest before the new flight",
-            "hold": 0.0,
-        }))
+        traj, brake_leg = _braking(b, prob.now, uid, sm.names[0], traj)
+        legs.append(brake_leg)
     for k, (leg, prof) in enumerate(zip(sm.legs, timed.profiles, strict=True)):
         p, q = sm.route[k], sm.route[k + 1]
         legs.append(contract_leg(sm.names[k], sm.names[k + 1], leg, prof.duration, instance.travel(c, p, q) or 0.0,
@@ -994,6 +1006,28 @@ def _uav_plan(prob: _Problem, instance: FleetProblem, c: int, route: list[int], 
                    departure_delay=prob.now + lead + hold0,
                    over_budget=duration > prob.states[uid].endurance_left + 1e-6, legs=legs,
                    trajectory=traj)
+
+
+def _braking(b: _Brake, now: float, uid: str, first: str, traj: Trajectory) -> tuple[Trajectory, Leg]:
+    """The braking to rest from ``now`` put before ``traj``, and its leg from the vehicle to ``first``."""
+    zero = (0.0, 0.0, 0.0)
+    tau = np.arange(b.steps, dtype=np.float64) * b.dt
+    bp, bv = b.state(tau)
+    acc = -b.decel * b.velocity / max(b.speed, 1e-12)
+    ba = [tuple(map(float, acc)) if x < b.time else zero for x in tau]
+    traj = Trajectory(t=[float(x) for x in now + tau] + traj.t,
+                      position=[(float(a), float(c), float(d)) for a, c, d in bp] + traj.position,
+                      velocity=[(float(a), float(c), float(d)) for a, c, d in bv] + traj.velocity,
+                      acceleration=None if traj.acceleration is None else [*ba, *traj.acceleration])
+    stop = float(np.linalg.norm(b.stop - b.start))
+    leg = Leg.model_validate({
+        "from": f"@{uid}", "to": first,
+        "raw_path": [tuple(map(float, b.start)), tuple(map(float, b.stop))], "spline": None, "length": stop,
+        "planned_time": b.time, "duration": b.duration, "max_curvature": 0.0,
+        "min_clearance": b.clearance, "fallback": "braking to rest before the new flight",
+        "hold": 0.0,
+    })
+    return traj, leg
 
 
 def _finish(plan: Plan, prob: _Problem, new_plans: dict[str, UavPlan], warnings: list[str],
