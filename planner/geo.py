@@ -234,16 +234,7 @@ class _Resolver:
             self.error("altitude_reference", "unknown_altitude_reference",
                        f"unknown altitude reference {self.default_ref!r}; one of amsl, agl, relative")
             self.default_ref = None
-        origin = data.get("origin")
-        if origin is None:
-            self._derive_origin(depot_pos)
-        elif isinstance(origin, dict) and all(
-            isinstance(origin.get(k), int | float) and not isinstance(origin.get(k), bool)
-            for k in ("lat", "lon", "alt")
-        ):
-            lat, lon, alt = (float(origin[k]) for k in ("lat", "lon", "alt"))
-            if -90 <= lat <= 90 and -180 <= lon <= 180 and all(map(math.isfinite, (lat, lon, alt))):
-                self.frame = GeoFrame(lat, lon, alt)
+        self._origin(data.get("origin"), depot_pos)
         if self.frame is None and "origin" in data:
             if has_geographic(data):
                 self.issues.append(Issue("origin", "invalid_value",
@@ -253,15 +244,41 @@ class _Resolver:
             return data
         # The depot first: relative altitudes are measured from it.
         if isinstance(depot, dict):
-            if is_geo(depot_pos):
-                local = self.point3("depot.position", depot_pos, depot=True)
-                if local is not None:
-                    depot["geo"] = depot_pos
-                    depot["position"] = local
-                    self.depot_z = local[2]
-            elif isinstance(depot_pos, list) and len(depot_pos) == 3 and isinstance(depot_pos[2], int | float):
-                self.depot_z = float(depot_pos[2])
-        tasks = data.get("tasks")
+            self._place_depot(depot, depot_pos)
+        self._place_tasks(data.get("tasks"))
+        obstacles = data.get("obstacles")
+        if isinstance(obstacles, list):
+            for k, o in enumerate(obstacles):
+                if isinstance(o, dict):
+                    self._obstacle(f"obstacles[{k}]", o)
+        self._mixed()
+        return data
+
+    def _origin(self, origin: object, depot_pos: object) -> None:
+        """The frame from the given origin (left unset when invalid), or one derived from the depot."""
+        if origin is None:
+            self._derive_origin(depot_pos)
+        elif isinstance(origin, dict) and all(
+            isinstance(origin.get(k), int | float) and not isinstance(origin.get(k), bool)
+            for k in ("lat", "lon", "alt")
+        ):
+            lat, lon, alt = (float(origin[k]) for k in ("lat", "lon", "alt"))
+            if -90 <= lat <= 90 and -180 <= lon <= 180 and all(map(math.isfinite, (lat, lon, alt))):
+                self.frame = GeoFrame(lat, lon, alt)
+
+    def _place_depot(self, depot: dict[str, Any], depot_pos: object) -> None:
+        """The depot in local metres (its geographic position kept as ``geo``) and its altitude."""
+        if is_geo(depot_pos):
+            local = self.point3("depot.position", depot_pos, depot=True)
+            if local is not None:
+                depot["geo"] = depot_pos
+                depot["position"] = local
+                self.depot_z = local[2]
+        elif isinstance(depot_pos, list) and len(depot_pos) == 3 and isinstance(depot_pos[2], int | float):
+            self.depot_z = float(depot_pos[2])
+
+    def _place_tasks(self, tasks: object) -> None:
+        """Each geographic task position in local metres, the given one kept as ``geo``."""
         if isinstance(tasks, list):
             for i, t in enumerate(tasks):
                 if isinstance(t, dict) and is_geo(t.get("position")):
@@ -270,13 +287,6 @@ class _Resolver:
                     if local is not None:
                         t["geo"] = given
                         t["position"] = local
-        obstacles = data.get("obstacles")
-        if isinstance(obstacles, list):
-            for k, o in enumerate(obstacles):
-                if isinstance(o, dict):
-                    self._obstacle(f"obstacles[{k}]", o)
-        self._mixed()
-        return data
 
     def _derive_origin(self, depot_pos: object) -> None:
         if not is_geo(depot_pos):
@@ -379,15 +389,7 @@ def _terrain_checks(data: dict[str, Any], hf: Any, issues: list[Issue]) -> None:
     for i, t in enumerate(data.get("tasks") or []):
         if isinstance(t, dict) and isinstance(t.get("position"), list):
             points.append((f"tasks[{i}].position", t["position"]))
-    for path, p in points:
-        try:
-            x, y, z = (float(v) for v in p)
-        except (TypeError, ValueError):
-            continue
-        g = float(hf.ground(x, y))
-        if math.isfinite(g) and z < g - 1e-6:
-            issues.append(Issue(path, "below_terrain", f"position {p} is {g - z:.2f} m below the ground "
-                                f"(ground at z = {g:.2f} m)"))
+    _below_terrain(hf, points, issues)
     obstacles = data.get("obstacles")
     obstacles = obstacles if isinstance(obstacles, list) else []
     if any(isinstance(o, dict) and str(o.get("id", "")).startswith("terrain:") for o in obstacles):
@@ -403,6 +405,19 @@ def _terrain_checks(data: dict[str, Any], hf: Any, issues: list[Issue]) -> None:
     far = FarField.around(nodes) if nodes and COARSE_FAR_FIELD else None
     outline = hf.spacing * OUTLINE_CELLS
     data["obstacles"] = [*obstacles, *terrain_layers(hf, float(terrain.get("step", 2.0)), pad, margin, far, outline)]
+
+
+def _below_terrain(hf: Any, points: list[tuple[str, Any]], issues: list[Issue]) -> None:
+    """A ``below_terrain`` issue for each (path, [x, y, z]) point under the DEM's ground."""
+    for path, p in points:
+        try:
+            x, y, z = (float(v) for v in p)
+        except (TypeError, ValueError):
+            continue
+        g = float(hf.ground(x, y))
+        if math.isfinite(g) and z < g - 1e-6:
+            issues.append(Issue(path, "below_terrain", f"position {p} is {g - z:.2f} m below the ground "
+                                f"(ground at z = {g:.2f} m)"))
 
 
 def _copy_for_resolving(data: dict[str, Any]) -> dict[str, Any]:
