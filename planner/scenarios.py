@@ -331,27 +331,34 @@ def district_geojson(
         if count >= n_buildings:
             break
         x0, y0 = bi * pitch + street / 2, bj * pitch + street / 2
-        w = pitch - street
-        per_side = int(rng.integers(2, 4))
-        cell = w / per_side
-        for ci in range(per_side):
-            for cj in range(per_side):
-                if count >= n_buildings:
-                    break
-                if rng.uniform() < 0.12:
-                    continue  # a yard
-                cx0, cy0 = x0 + ci * cell, y0 + cj * cell
-                inset = rng.uniform(0.5, 2.5, 4)
-                xa, ya = cx0 + inset[0], cy0 + inset[1]
-                xb, yb = cx0 + cell - inset[2], cy0 + cell - inset[3]
-                polys = _building_shape(rng, xa, ya, xb, yb)
-                props = _building_properties(rng, count)
-                rings_xy.append(polys)
-                props_all.append(props)
-                count += 1
+        count = _fill_block(rng, x0, y0, pitch - street, count, n_buildings, rings_xy, props_all)
     feats = _building_features(frame, rings_xy, props_all)
     feats += _no_fly_features(frame, n_buildings, pitch)
     return {"type": "FeatureCollection", "features": feats}
+
+
+def _fill_block(rng: np.random.Generator, x0: float, y0: float, w: float, count: int, n_buildings: int,
+                rings_xy: list[list[list[NDArray[np.float64]]]], props_all: list[dict[str, Any]]) -> int:
+    """One ``w`` m square block at (x0, y0): a 2x2 or 3x3 grid of lots, each a building or (12 %) a yard,
+    appended to ``rings_xy`` / ``props_all`` until ``n_buildings``; returns the new building count."""
+    per_side = int(rng.integers(2, 4))
+    cell = w / per_side
+    for ci in range(per_side):
+        for cj in range(per_side):
+            if count >= n_buildings:
+                break
+            if rng.uniform() < 0.12:
+                continue  # a yard
+            cx0, cy0 = x0 + ci * cell, y0 + cj * cell
+            inset = rng.uniform(0.5, 2.5, 4)
+            xa, ya = cx0 + inset[0], cy0 + inset[1]
+            xb, yb = cx0 + cell - inset[2], cy0 + cell - inset[3]
+            polys = _building_shape(rng, xa, ya, xb, yb)
+            props = _building_properties(rng, count)
+            rings_xy.append(polys)
+            props_all.append(props)
+            count += 1
+    return count
 
 
 Rings = list[list[NDArray[np.float64]]]
