@@ -54,7 +54,6 @@ def plan_mission(
     pairwise = build_pairwise_paths(mission, s.paths, progress, context, seed=s.seed)
     timings["stage1"] = time.perf_counter() - t0
     problem, routes, smoothed, warnings = _route_and_smooth(mission, context, pairwise, s, progress, timings)
-    timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3"))
     return _assemble(mission, pairwise, problem, routes, smoothed, s.smoothing.sample_dt, timings, warnings)
 
 
@@ -116,7 +115,12 @@ def _assemble(
     timings: dict[str, float],
     warnings: list[str],
 ) -> Plan:
-    """The contract's ``Plan``: F of eq. 6 on the last routing problem, the UAV plans from stage 3."""
+    """The contract's ``Plan``: F of eq. 6 on the last routing problem, the UAV plans from stage 3. Sampling the
+    trajectories is timed as ``assemble`` and counted in ``total`` (at N = 1000 it is seconds)."""
+    t = time.perf_counter()
+    uavs = uav_plans(mission, pairwise.problem, smoothed, sample_dt)
+    timings["assemble"] = time.perf_counter() - t
+    timings["total"] = sum(timings[k] for k in ("stage1", "stage2", "stage3", "assemble"))
     ids = mission.node_ids()
     unassigned = [
         Unassigned(task=ids[int(u.task)] if isinstance(u.task, int) else u.task, reason=u.reason)
@@ -130,7 +134,7 @@ def _assemble(
         origin=mission.origin,
         nodes=plan_nodes(mission),
         objective=evaluate_routes(problem, routes.routes),
-        uavs=uav_plans(mission, pairwise.problem, smoothed, sample_dt),
+        uavs=uavs,
         unassigned=unassigned,
         timings={
             k: round(v, 4) for k, v in ({f"stage1.{k}": v for k, v in pairwise.timings.items()} | timings).items()
