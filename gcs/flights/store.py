@@ -17,7 +17,7 @@ from sqlalchemy.orm import Mapped, mapped_column
 
 from gcs import replica
 from gcs.jsontypes import JsonObject
-from gcs.store import Base, Leased, Store, log_key, new_id, optional, owned_by
+from gcs.store import Base, Leased, Store, log_key, new_id, owned_by
 
 ACTIVE_FLIGHT_STATES = ("starting", "flying", "aborting")
 FLIGHT_STATES = ("refused", *ACTIVE_FLIGHT_STATES, "done", "aborted", "failed")
@@ -40,16 +40,16 @@ class FlightRow(Base):
     state: Mapped[str] = mapped_column(String(16), index=True)
     request: Mapped[JsonObject] = mapped_column(JSON)
     vehicles: Mapped[JsonObject] = mapped_column(JSON, default=dict)
-    t0: Mapped[float | None] = optional(Float)  # wall time (epoch s) of mission time 0
+    t0: Mapped[float | None] = mapped_column(Float, nullable=True)  # wall time (epoch s) of mission time 0
     time_scale: Mapped[float] = mapped_column(Float, default=1.0)
-    reason: Mapped[str | None] = optional(Text)
-    report: Mapped[JsonObject | None] = optional(JSON)
-    plan: Mapped[str | None] = optional(Text)  # the plan flown now (re-plans replace it)
+    reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    report: Mapped[JsonObject | None] = mapped_column(JSON, nullable=True)
+    plan: Mapped[str | None] = mapped_column(Text, nullable=True)  # the plan flown now (re-plans replace it)
     created_at: Mapped[float] = mapped_column(Float)
     updated_at: Mapped[float] = mapped_column(Float)
-    finished_at: Mapped[float | None] = optional(Float)
-    lease_owner: Mapped[str | None] = optional(String(160))
-    lease_expires_at: Mapped[float | None] = optional(Float)
+    finished_at: Mapped[float | None] = mapped_column(Float, nullable=True)
+    lease_owner: Mapped[str | None] = mapped_column(String(160), nullable=True)
+    lease_expires_at: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
 class FlightSampleRow(Base):
@@ -65,7 +65,7 @@ class FlightSampleRow(Base):
     x: Mapped[float] = mapped_column(Float)  # local ENU of the mission's origin
     y: Mapped[float] = mapped_column(Float)
     z: Mapped[float] = mapped_column(Float)
-    mode: Mapped[str | None] = optional(String(32))
+    mode: Mapped[str | None] = mapped_column(String(32), nullable=True)
     armed: Mapped[bool | None] = mapped_column(nullable=True)
 
 
@@ -75,7 +75,7 @@ class FlightEventRow(Base):
     id: Mapped[int] = log_key()
     flight_id: Mapped[str] = owned_by("flights")
     at: Mapped[float] = mapped_column(Float)
-    uav: Mapped[str | None] = optional(String(64))
+    uav: Mapped[str | None] = mapped_column(String(64), nullable=True)
     kind: Mapped[str] = mapped_column(String(32))
     message: Mapped[str] = mapped_column(Text)
 
