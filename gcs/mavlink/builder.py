@@ -656,18 +656,29 @@ def _final_approach(ctx: _Context, waypoints: list[tuple[int, float, str]], j1: 
             waypoints.pop(-2)  # the pass-through waypoints the approach chord replaces
         waypoints[-1] = (k, 0.0, "")
         waypoints.append((j1, ctx.options.pad_hold, "depot"))
-        return True, (min(ctx.options.pad_approach_speed, ctx.nav.speed_xy) if k == start else None)
+        return True, (_approach_speed(ctx) if k == start else None)
     return False, None
+
+
+def _approach_speed(ctx: _Context) -> float:
+    """The slow last leg's speed into a stop (``pad_approach_speed``, at most the cruise speed)."""
+    return min(ctx.options.pad_approach_speed, ctx.nav.speed_xy)
+
+
+def _last_far_enough(ctx: _Context, start: int, end: int, target: NDArray[np.float64]) -> int | None:
+    """The last trajectory sample after ``start`` (up to ``end``) from which the slow leg into ``target`` fits
+    horizontally: braking from the top speed to the approach speed plus ``PX4_APPROACH_TIME`` at it; or None."""
+    v_app = _approach_speed(ctx)
+    need = ctx.nav.brake_distance(ctx.nav.speed_xy, v_app) + v_app * PX4_APPROACH_TIME
+    h = np.linalg.norm(ctx.p[start:end + 1, :2] - target[:2], axis=1)
+    far = np.flatnonzero(h[1:] >= need)  # after ``start``: its waypoint is the stop before
+    return start + 1 + int(far[-1]) if len(far) else None
 
 
 def _approach_start(ctx: _Context, j1: int, last_departure: int) -> int | None:
     """The last trajectory sample after the last task at least the braking distance from the top speed to
     ``pad_approach_speed`` plus ``PX4_APPROACH_TIME`` at it horizontally from the depot, or None."""
-    v_app = min(ctx.options.pad_approach_speed, ctx.nav.speed_xy)
-    need = ctx.nav.brake_distance(ctx.nav.speed_xy, v_app) + v_app * PX4_APPROACH_TIME
-    h = np.linalg.norm(ctx.p[last_departure:j1 + 1, :2] - ctx.depot[:2], axis=1)
-    far = np.flatnonzero(h[1:] >= need)  # after the stop: its waypoint is the task's
-    return last_departure + 1 + int(far[-1]) if len(far) else None
+    return _last_far_enough(ctx, last_departure, j1, ctx.depot)
 
 
 def _reversal_approaches(ctx: _Context, waypoints: list[tuple[int, float, str]],
@@ -679,8 +690,7 @@ def _reversal_approaches(ctx: _Context, waypoints: list[tuple[int, float, str]],
     if ctx.ap != "px4":
         return out
     p = ctx.p
-    v_app = min(ctx.options.pad_approach_speed, ctx.nav.speed_xy)
-    need = ctx.nav.brake_distance(ctx.nav.speed_xy, v_app) + v_app * PX4_APPROACH_TIME
+    v_app = _approach_speed(ctx)
     departs = {n[3]: n for n in nodes}
     for i in range(len(waypoints) - 2, 0, -1):
         arrive, hold, tid = waypoints[i]
@@ -691,11 +701,9 @@ def _reversal_approaches(ctx: _Context, waypoints: list[tuple[int, float, str]],
             continue  # not a reversal
         start = waypoints[i - 1][0] if waypoints[i - 1][2] else next(
             (n[1] for n in reversed(nodes) if n[1] < arrive), 0)  # after the previous stop
-        h = np.linalg.norm(p[start:arrive + 1, :2] - p[arrive, :2], axis=1)
-        far = np.flatnonzero(h[1:] >= need)
-        if not len(far):
+        k = _last_far_enough(ctx, start, arrive, p[arrive])
+        if k is None:
             continue
-        k = start + 1 + int(far[-1])
         guard = _clearance_guard(ctx.world, p[k:arrive + 1], ctx.mission.safety_margin)
         if guard is not None and not guard(p[k], p[arrive]):
             continue
